@@ -2,8 +2,9 @@
 //!
 //! It owns directions and local frames in the project's convention ([`dir`]), angular
 //! sampling grids such as the 151-direction UBO2014 set ([`grid`]), barycentric
-//! interpolation over a grid in the parabolic map ([`interp`]), the colour models of the Bonn
-//! DFMF files ([`colour`]) and the error metrics every stage reports ([`metrics`]).
+//! interpolation over a grid in the parabolic map ([`interp`]), the colour models of the
+//! Bonn DFMF files ([`colour`]), the error metrics every stage reports ([`metrics`]) and
+//! the crash-safe write that every output goes through ([`io`]).
 //!
 //! It must not depend on any other crate of the workspace, does no GPU work, reads no
 //! capture files and holds no stage logic: stage crates build on it, never the other way.
@@ -12,6 +13,7 @@ pub mod colour;
 pub mod dir;
 pub mod grid;
 pub mod interp;
+pub mod io;
 pub mod metrics;
 
 pub use dir::{Frame, Spherical};
