@@ -7,7 +7,7 @@
 
 use crate::device::Device;
 use serde::{Deserialize, Serialize};
-use std::collections::HashSet;
+use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 
 /// The manifest format version this crate reads and writes.
@@ -93,6 +93,9 @@ pub struct Manifest {
     pub sensor: Sensor,
     /// Which file holds which image.
     pub images: ImageTable,
+    /// Free key-value provenance (operator, date, software; for synthetic captures the
+    /// generating config and state, from which the ground truth can be evaluated).
+    pub provenance: BTreeMap<String, String>,
 }
 
 /// One image of the capture with its indices and resolved path.
@@ -151,6 +154,8 @@ struct RawManifest {
     #[serde(default)]
     sensor: Sensor,
     images: RawImages,
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    provenance: BTreeMap<String, String>,
     /// A built-in device name, a path to a device file, or an inline table.
     device: toml::Value,
 }
@@ -243,6 +248,7 @@ impl Manifest {
             sample: raw.sample,
             sensor: raw.sensor,
             images,
+            provenance: raw.provenance,
         };
         manifest
             .check()
@@ -267,6 +273,7 @@ impl Manifest {
             sample: self.sample.clone(),
             sensor: self.sensor.clone(),
             images: RawImages { pattern, files },
+            provenance: self.provenance.clone(),
             device: toml::Value::try_from(&self.device).expect("a device serializes"),
         };
         toml::to_string(&raw).expect("a manifest serializes")
@@ -483,7 +490,9 @@ fn parse_device(text: &str, path: &Path) -> Result<Device, ManifestError> {
     Ok(device)
 }
 
-fn resolve_device(
+/// Resolves a device reference: a built-in name, or a device file relative to `base_dir`;
+/// `manifest_path` names the referring file in errors.
+pub fn resolve_device(
     name: &str,
     manifest_path: &Path,
     base_dir: &Path,

@@ -56,11 +56,13 @@ fn round_trip_through_toml_with_inline_device_and_explicit_files() {
     let mut m = parse(GOOD).unwrap();
     m.description = "round trip".into();
     m.sensor.saturation = Some(60000.0);
+    m.provenance.insert("operator".into(), "lab".into());
     let text = m.to_toml();
     let back = Manifest::parse(&text, Path::new("capture.toml"), Path::new("/data/cap")).unwrap();
     assert_eq!(back.device, m.device);
     assert_eq!(back.sample, m.sample);
     assert_eq!(back.sensor, m.sensor);
+    assert_eq!(back.provenance, m.provenance);
     assert_eq!(back.image_refs(), m.image_refs());
     // The same capture, listed file by file in shuffled order, resolves to the same images.
     let mut files: Vec<ImageFile> = m

@@ -1,1 +1,17 @@
-//! placeholder
+//! Ground truth: an analytic micro-fibre material whose reflectance is known exactly at any
+//! (position, view, light, state) ([`material`], with every formula in its docs), and a
+//! simulator that renders it into a DOME II capture set exactly as the device would see it
+//! ([`simulate`]), driven by the `[synthetic]` section of a material config ([`config`]).
+//!
+//! It depends on btf-core and btf-capture (it writes what a lab would hand over), and on no
+//! stage crate: its physics must stay independent of the code it checks. Never tune the
+//! material or the simulator to flatter a stage.
+
+pub mod config;
+pub mod material;
+pub mod noise;
+pub mod simulate;
+
+pub use config::MaterialConfig;
+pub use material::{FibreMaterial, FibreState, StateKind};
+pub use simulate::{Plan, Summary, SynthError};

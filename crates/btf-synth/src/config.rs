@@ -1,0 +1,224 @@
+//! The synthetic section of a material config (`configs/materials/*.toml`): the analytic
+//! material, its states, the sample plane and how to capture it.
+
+use crate::material::{FibreMaterial, FibreState, MaterialParams};
+use btf_capture::{ExrCompression, PixelType, SamplePlane};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A material config with a synthetic section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialConfig {
+    /// Material name, used for output folders.
+    pub name: String,
+    /// Free text.
+    #[serde(default)]
+    pub description: String,
+    /// How to synthesize the captures.
+    pub synthetic: SyntheticSection,
+}
+
+/// The `[synthetic]` table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SyntheticSection {
+    /// Appearance parameters.
+    pub material: MaterialParams,
+    /// Fibre states, each captured separately.
+    pub states: Vec<FibreState>,
+    /// The sample plane.
+    pub sample: SamplePlane,
+    /// The simulated acquisition.
+    pub capture: CaptureSettings,
+}
+
+/// How the simulated device captures the sample.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureSettings {
+    /// Built-in device name or device file, relative to the config's folder.
+    pub device: String,
+    /// Evenly spaced turntable steps (the device's own number when absent).
+    #[serde(default)]
+    pub turntable_steps: Option<u32>,
+    /// Image size of every camera (the device's poses are kept, its intrinsics replaced).
+    pub image_size: [u32; 2],
+    /// Width of the square each image spans at the turntable centre, mm.
+    pub field_of_view_mm: f64,
+    /// Sub-pixel samples per axis (2 means 4 rays per pixel).
+    pub supersampling: u32,
+    /// Half or float EXR.
+    #[serde(default)]
+    pub pixel_type: PixelType,
+    /// EXR compression.
+    #[serde(default)]
+    pub compression: ExrCompression,
+    /// Sensor defects to simulate.
+    #[serde(default)]
+    pub sensor: SensorSettings,
+}
+
+/// Simulated sensor defects; all off by default.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorSettings {
+    /// Seed of the noise and the dead pixels.
+    #[serde(default)]
+    pub seed: u64,
+    /// Noise standard deviation relative to the value (shot-like).
+    #[serde(default)]
+    pub noise_relative: f64,
+    /// Noise standard deviation in absolute pixel units (read-out-like).
+    #[serde(default)]
+    pub noise_absolute: f64,
+    /// Pixels clip at this value, which the manifest records as the saturation level.
+    #[serde(default)]
+    pub saturation: Option<f64>,
+    /// Fraction of dead pixels per image, written as NaN or +Inf.
+    #[serde(default)]
+    pub dead_pixel_fraction: f64,
+}
+
+/// Why a config could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read '{path}': {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// Malformed TOML, missing, unknown or mistyped field.
+    #[error("'{path}' is not a valid material config: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message, naming the field and line.
+        message: String,
+    },
+    /// A value is out of range.
+    #[error("'{path}': field `{field}`: {message}")]
+    Field {
+        /// The file.
+        path: PathBuf,
+        /// The field, as a TOML path.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl MaterialConfig {
+    /// Reads and checks a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and checks config text; `path` is for messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        config
+            .check()
+            .map_err(|(field, message)| ConfigError::Field {
+                path: path.to_owned(),
+                field,
+                message,
+            })?;
+        Ok(config)
+    }
+
+    /// The analytic material this config describes.
+    pub fn material(&self) -> FibreMaterial {
+        FibreMaterial {
+            params: self.synthetic.material.clone(),
+            states: self.synthetic.states.clone(),
+        }
+    }
+
+    fn check(&self) -> Result<(), (String, String)> {
+        if self.name.is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_".contains(c))
+        {
+            return Err((
+                "name".into(),
+                format!("'{}' must be ASCII letters, digits, - or _", self.name),
+            ));
+        }
+        self.material()
+            .check()
+            .map_err(|e| (format!("synthetic.{}", e.field), e.message))?;
+        let s = &self.synthetic.sample;
+        if !s.size_mm.iter().all(|x| x.is_finite() && *x > 0.0) {
+            return Err((
+                "synthetic.sample.size_mm".into(),
+                format!("{:?} must be positive", s.size_mm),
+            ));
+        }
+        if s.resolution.contains(&0) {
+            return Err((
+                "synthetic.sample.resolution".into(),
+                format!("{:?} must be positive", s.resolution),
+            ));
+        }
+        let c = &self.synthetic.capture;
+        let f = |name: &str| format!("synthetic.capture.{name}");
+        if c.image_size.contains(&0) || c.image_size.iter().any(|&x| x > 1 << 14) {
+            return Err((
+                f("image_size"),
+                format!("{:?} must be between 1 and 16384", c.image_size),
+            ));
+        }
+        if !(c.field_of_view_mm.is_finite() && c.field_of_view_mm > 0.0) {
+            return Err((
+                f("field_of_view_mm"),
+                format!("{} must be positive", c.field_of_view_mm),
+            ));
+        }
+        if !(1..=16).contains(&c.supersampling) {
+            return Err((
+                f("supersampling"),
+                format!("{} must lie in 1..=16", c.supersampling),
+            ));
+        }
+        if c.turntable_steps == Some(0) {
+            return Err((f("turntable_steps"), "must be at least 1".into()));
+        }
+        let n = &c.sensor;
+        for (name, x) in [
+            ("noise_relative", n.noise_relative),
+            ("noise_absolute", n.noise_absolute),
+        ] {
+            if !(x.is_finite() && x >= 0.0) {
+                return Err((
+                    f(&format!("sensor.{name}")),
+                    format!("{x} must be finite and non-negative"),
+                ));
+            }
+        }
+        if !(0.0..=1.0).contains(&n.dead_pixel_fraction) {
+            return Err((
+                f("sensor.dead_pixel_fraction"),
+                format!("{} must lie in [0, 1]", n.dead_pixel_fraction),
+            ));
+        }
+        if let Some(sat) = n.saturation
+            && !(sat.is_finite() && sat > 0.0)
+        {
+            return Err((f("sensor.saturation"), format!("{sat} must be positive")));
+        }
+        Ok(())
+    }
+}

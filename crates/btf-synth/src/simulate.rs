@@ -1,0 +1,327 @@
+//! The capture simulator: renders the analytic material into a capture set exactly as the
+//! device sees it, and writes it as EXR images plus a manifest.
+//!
+//! For every (rotation, camera, LED) image and every pixel, `s x s` stratified rays through
+//! the pixel are intersected with the sample plane on the rotated turntable; a ray that
+//! hits the sample at `P` sees radiance `rho(P, wi, wo) * I / d^2`, with `wo` towards the
+//! camera centre, `wi` towards the LED, `d` the LED distance and `I` its RGB intensity; a
+//! ray that misses sees the black background. The pixel is the mean over its rays. Then the
+//! sensor is simulated: seeded Gaussian noise, clipping at the saturation level, dead
+//! pixels. All randomness is a hash of (seed, state, image, pixel, channel), so a capture is
+//! reproducible and images can be rendered in any order on any thread.
+//!
+//! The geometry is done in the sample's own frame: the turntable rotation is applied to
+//! the camera and the LED instead of the sample (the same thing seen from the sample).
+
+use crate::config::MaterialConfig;
+use crate::material::FibreMaterial;
+use crate::noise;
+use btf_capture::manifest::{ImageTable, Manifest, ManifestError, Sensor, resolve_device};
+use btf_capture::{Device, ExrError, RgbImage, Turntable, write_rgb};
+use glam::{DMat3, DVec2, DVec3};
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The file-name pattern of synthetic captures.
+pub const IMAGE_PATTERN: &str = "rot{rotation:02}/cam{camera:02}/led{led:03}.exr";
+
+/// Why a synthetic capture could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// The device could not be resolved.
+    #[error(transparent)]
+    Device(#[from] ManifestError),
+    /// An image could not be written.
+    #[error(transparent)]
+    Exr(#[from] ExrError),
+    /// A folder or manifest could not be written.
+    #[error("cannot write '{path}': {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A state was asked for that the config does not have.
+    #[error("the config has no state '{name}'; it has {available}")]
+    UnknownState {
+        /// The requested name.
+        name: String,
+        /// The names it has.
+        available: String,
+    },
+}
+
+/// Everything needed to render a capture: the material, the device as simulated, the
+/// turntable angles.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// The config it came from.
+    pub config: MaterialConfig,
+    /// The analytic material.
+    pub material: FibreMaterial,
+    /// The device with the synthetic camera intrinsics.
+    pub device: Device,
+    /// Turntable angles in degrees.
+    pub angles_deg: Vec<f64>,
+}
+
+/// What a synthesis run wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Summary {
+    /// The manifest of each synthesized state.
+    pub manifests: Vec<PathBuf>,
+    /// Images written.
+    pub n_images: usize,
+    /// Bytes written in images.
+    pub image_bytes: u64,
+}
+
+impl Plan {
+    /// Builds the plan; `config_path` locates a device file given by relative path.
+    pub fn new(config: &MaterialConfig, config_path: &Path) -> Result<Self, SynthError> {
+        let c = &config.synthetic.capture;
+        let base_dir = config_path.parent().unwrap_or(Path::new("."));
+        let (mut device, _) = resolve_device(&c.device, config_path, base_dir)?;
+        for cam in &mut device.cameras {
+            let distance = DVec3::from_array(cam.position_mm).length();
+            let focal = c.image_size[0] as f64 * distance / c.field_of_view_mm;
+            cam.image_size = c.image_size;
+            cam.focal_px = [focal, focal];
+            cam.principal_px = [c.image_size[0] as f64 / 2.0, c.image_size[1] as f64 / 2.0];
+        }
+        let steps = c.turntable_steps.unwrap_or(device.turntable.steps).max(1);
+        device.turntable.steps = steps;
+        device.description = format!(
+            "{} Synthetic intrinsics: {}x{} pixels spanning {} mm at the centre.",
+            device.description, c.image_size[0], c.image_size[1], c.field_of_view_mm
+        );
+        Ok(Self {
+            config: config.clone(),
+            material: config.material(),
+            device,
+            angles_deg: Turntable::even_angles_deg(steps),
+        })
+    }
+
+    /// Number of images per state.
+    pub fn images_per_state(&self) -> usize {
+        self.angles_deg.len() * self.device.cameras.len() * self.device.leds.len()
+    }
+
+    /// The manifest of state `state_idx`, for a capture folder `dir`.
+    pub fn manifest(&self, state_idx: usize, dir: &Path) -> Manifest {
+        let state = &self.material.states[state_idx];
+        let mut provenance = BTreeMap::new();
+        provenance.insert(
+            "generator".into(),
+            format!("btf synth {}", env!("CARGO_PKG_VERSION")),
+        );
+        provenance.insert("synthetic_config".into(), "../material.toml".into());
+        provenance.insert("synthetic_state".into(), state.name.clone());
+        Manifest {
+            base_dir: dir.to_owned(),
+            state: state.name.clone(),
+            description: format!(
+                "Synthetic capture of state '{}' of material '{}' (seed {}).",
+                state.name, self.config.name, self.material.params.seed
+            ),
+            device: self.device.clone(),
+            device_source: btf_capture::manifest::DeviceSource::Inline,
+            turntable_angles_deg: self.angles_deg.clone(),
+            sample: self.config.synthetic.sample.clone(),
+            sensor: Sensor {
+                saturation: self.config.synthetic.capture.sensor.saturation,
+            },
+            images: ImageTable::Pattern(IMAGE_PATTERN.into()),
+            provenance,
+        }
+    }
+
+    /// The noiseless image of (rotation, camera, LED) in state `state_idx`.
+    pub fn render_image(
+        &self,
+        state_idx: usize,
+        rotation: usize,
+        camera: usize,
+        led: usize,
+    ) -> RgbImage {
+        let cam = &self.device.cameras[camera];
+        let led = &self.device.leds[led];
+        let to_sample: DMat3 = self
+            .device
+            .turntable
+            .sample_to_world(self.angles_deg[rotation])
+            .transpose();
+        let centre = to_sample * cam.centre();
+        let light = to_sample * led.position();
+        let half = self.config.synthetic.sample.size_mm.map(|s| s / 2.0);
+        let ss = self.config.synthetic.capture.supersampling as usize;
+        let (w, h) = (cam.image_size[0] as usize, cam.image_size[1] as usize);
+        let mut image = RgbImage::new(w, h);
+        for (pixel_idx, out) in image.pixels.iter_mut().enumerate() {
+            let (px, py) = ((pixel_idx % w) as f64, (pixel_idx / w) as f64);
+            let mut sum = [0.0f64; 3];
+            for sy in 0..ss {
+                for sx in 0..ss {
+                    let sub = DVec2::new(
+                        px + (sx as f64 + 0.5) / ss as f64,
+                        py + (sy as f64 + 0.5) / ss as f64,
+                    );
+                    let dir = to_sample * cam.pixel_ray(sub);
+                    if dir.z >= 0.0 || centre.z <= 0.0 {
+                        continue;
+                    }
+                    let hit = centre + dir * (-centre.z / dir.z);
+                    if hit.x.abs() > half[0] || hit.y.abs() > half[1] {
+                        continue;
+                    }
+                    let to_light = light - hit;
+                    let d2 = to_light.length_squared();
+                    let rho = self
+                        .material
+                        .rho(state_idx, [hit.x, hit.y], to_light, centre - hit);
+                    for c in 0..3 {
+                        sum[c] += rho[c] * led.intensity_rgb[c] / d2;
+                    }
+                }
+            }
+            let n = (ss * ss) as f64;
+            *out = sum.map(|s| (s / n) as f32);
+        }
+        image
+    }
+
+    /// Applies the simulated sensor (noise, clipping, dead pixels) to a rendered image.
+    pub fn apply_sensor(&self, image: &mut RgbImage, state_idx: usize, indices: [usize; 3]) {
+        let s = &self.config.synthetic.capture.sensor;
+        if s.noise_relative == 0.0
+            && s.noise_absolute == 0.0
+            && s.saturation.is_none()
+            && s.dead_pixel_fraction == 0.0
+        {
+            return;
+        }
+        let key = [
+            state_idx as i64,
+            indices[0] as i64,
+            indices[1] as i64,
+            indices[2] as i64,
+        ];
+        for (pixel_idx, p) in image.pixels.iter_mut().enumerate() {
+            let at = |k: i64| {
+                noise::hash(
+                    s.seed,
+                    &[key[0], key[1], key[2], key[3], pixel_idx as i64, k],
+                )
+            };
+            for (c, v) in p.iter_mut().enumerate() {
+                let value = *v as f64;
+                let sd = ((s.noise_relative * value).powi(2) + s.noise_absolute.powi(2)).sqrt();
+                let mut noisy =
+                    value + sd * noise::gaussian(at(2 * c as i64), at(2 * c as i64 + 1));
+                if let Some(sat) = s.saturation {
+                    noisy = noisy.min(sat);
+                }
+                *v = noisy as f32;
+            }
+            let dead = at(100);
+            if noise::unit(dead) < s.dead_pixel_fraction {
+                let bad = if mix_bit(dead) {
+                    f32::NAN
+                } else {
+                    f32::INFINITY
+                };
+                *p = [bad; 3];
+            }
+        }
+    }
+
+    /// Writes the capture of the selected states (all when `states` is empty) under
+    /// `out_dir/<state>/`, with the config copied to `out_dir/material.toml`. Each image and
+    /// manifest is written atomically; a state's manifest is written last, so a folder
+    /// without one is an incomplete capture.
+    pub fn synthesize(
+        &self,
+        out_dir: &Path,
+        states: &[String],
+        config_text: &str,
+        on_image: impl Fn() + Sync,
+    ) -> Result<Summary, SynthError> {
+        let selected = self.select_states(states)?;
+        let io = |path: &Path| {
+            let path = path.to_owned();
+            move |source| SynthError::Io { path, source }
+        };
+        std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
+        let config_copy = out_dir.join("material.toml");
+        btf_core::io::write_bytes_atomically(&config_copy, config_text.as_bytes())
+            .map_err(io(&config_copy))?;
+        let mut summary = Summary {
+            manifests: Vec::new(),
+            n_images: 0,
+            image_bytes: 0,
+        };
+        for state_idx in selected {
+            let dir = out_dir.join(&self.material.states[state_idx].name);
+            let manifest = self.manifest(state_idx, &dir);
+            let refs = manifest.image_refs();
+            for r in &refs {
+                let parent = r.path.parent().expect("image paths have a folder");
+                std::fs::create_dir_all(parent).map_err(io(parent))?;
+            }
+            let bytes: Result<Vec<u64>, SynthError> = refs
+                .par_iter()
+                .map(|r| {
+                    let idx = [r.rotation as usize, r.camera as usize, r.led as usize];
+                    let mut image = self.render_image(state_idx, idx[0], idx[1], idx[2]);
+                    self.apply_sensor(&mut image, state_idx, idx);
+                    let c = &self.config.synthetic.capture;
+                    write_rgb(&r.path, &image, c.pixel_type, c.compression)?;
+                    on_image();
+                    Ok(std::fs::metadata(&r.path).map(|m| m.len()).unwrap_or(0))
+                })
+                .collect();
+            summary.image_bytes += bytes?.iter().sum::<u64>();
+            summary.n_images += refs.len();
+            let manifest_path = dir.join("manifest.toml");
+            btf_core::io::write_bytes_atomically(&manifest_path, manifest.to_toml().as_bytes())
+                .map_err(io(&manifest_path))?;
+            summary.manifests.push(manifest_path);
+        }
+        Ok(summary)
+    }
+
+    /// Indices of the named states, or of all states when `names` is empty.
+    pub fn select_states(&self, names: &[String]) -> Result<Vec<usize>, SynthError> {
+        if names.is_empty() {
+            return Ok((0..self.material.states.len()).collect());
+        }
+        names
+            .iter()
+            .map(|name| {
+                self.material
+                    .states
+                    .iter()
+                    .position(|s| &s.name == name)
+                    .ok_or_else(|| {
+                        let names: Vec<&str> = self
+                            .material
+                            .states
+                            .iter()
+                            .map(|s| s.name.as_str())
+                            .collect();
+                        SynthError::UnknownState {
+                            name: name.clone(),
+                            available: names.join(", "),
+                        }
+                    })
+            })
+            .collect()
+    }
+}
+
+fn mix_bit(h: u64) -> bool {
+    noise::mix64(h) & 1 == 1
+}
