@@ -10,6 +10,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+mod preview;
+
 #[derive(Parser)]
 #[command(
     name = "btf",
@@ -47,6 +49,20 @@ enum Command {
         /// The capture manifest.
         manifest: PathBuf,
     },
+    /// Write a PNG contact sheet of a capture (cameras across, a few LEDs down).
+    Preview {
+        /// The capture manifest.
+        manifest: PathBuf,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Turntable rotation index.
+        #[arg(long, default_value_t = 0)]
+        rotation: u32,
+        /// LED indices, comma separated.
+        #[arg(long, value_delimiter = ',', default_values_t = preview::DEFAULT_LEDS)]
+        leds: Vec<u32>,
+    },
 }
 
 fn main() -> Result<()> {
@@ -64,6 +80,23 @@ fn main() -> Result<()> {
         } => synth(&config, &out, &states),
         Command::Info { file } => info(&file),
         Command::Check { manifest } => check(&manifest),
+        Command::Preview {
+            manifest,
+            out,
+            rotation,
+            leds,
+        } => {
+            let m = Manifest::load(&manifest)?;
+            if rotation as usize >= m.n_rotations() {
+                bail!(
+                    "--rotation {rotation}: the capture has {} rotations",
+                    m.n_rotations()
+                );
+            }
+            preview::contact_sheet(&m, rotation, &leds, &out)?;
+            println!("preview: {}", out.display());
+            Ok(())
+        }
     }
 }
 
@@ -107,6 +140,9 @@ fn synth(config_path: &Path, out: &Path, states: &[String]) -> Result<()> {
     );
     for m in &summary.manifests {
         println!("  manifest: {}", m.display());
+    }
+    if let Some(mb) = peak_rss_mb() {
+        println!("peak RSS {mb:.0} MB");
     }
     Ok(())
 }
@@ -229,4 +265,12 @@ fn check(manifest_path: &Path) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Peak resident memory of this process in MB, where the OS tells (Linux).
+fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
 }
