@@ -13,6 +13,10 @@ Commands:
         Synthesize the DOME II capture of a material config's analytic material
         (default output: out/<config name>/capture), check every image, and write a
         PNG contact sheet per state (out/<config name>/preview-<state>.png).
+  bench synth [config.toml]
+        Time the synthesis of one state of a config (default: the embedded default
+        material) on one worker and on all cores, and print images/s, the parallel
+        speed-up (a ratio measured in the same run), output size and peak memory.
   test [ARGS...]
         The whole test gate: cargo test --workspace --release [ARGS...]
         (formatting, tidy checks, config parsing and all unit and integration tests).
@@ -24,6 +28,7 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
         Some("synth-capture") => synth_capture(&args[1..]),
+        Some("bench") => bench(&args[1..]),
         Some("test") => cargo(&["test", "--workspace", "--release"], &args[1..]),
         Some("help" | "--help" | "-h") | None => {
             print!("{HELP}");
@@ -151,5 +156,44 @@ fn synth_capture(args: &[String]) -> Result<(), String> {
     for p in &previews {
         println!("preview:  {}", p.display());
     }
+    Ok(())
+}
+
+fn bench(args: &[String]) -> Result<(), String> {
+    match args.first().map(String::as_str) {
+        Some("synth") => {}
+        other => return Err(format!("unknown benchmark {other:?}; available: synth\n\n{HELP}")),
+    }
+    let config = args.get(1).map(PathBuf::from).unwrap_or_else(|| root().join("configs/materials/velvet-default.toml"));
+    // Build first so that compilation is not timed.
+    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    let exe = root().join("target/release/btf");
+    let out_dir = root().join("target/bench-synth");
+    let mut times = Vec::new();
+    for jobs in ["1", "0"] {
+        let _ = std::fs::remove_dir_all(&out_dir);
+        let mut cmd = Command::new(&exe);
+        if jobs != "0" {
+            cmd.args(["--jobs", jobs]);
+        }
+        let start = std::time::Instant::now();
+        let out = cmd
+            .args(["synth", &config.display().to_string(), "--out", &out_dir.display().to_string(), "--state", "along"])
+            .output()
+            .map_err(|e| format!("cannot run btf: {e}"))?;
+        let secs = start.elapsed().as_secs_f64();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        if !out.status.success() {
+            return Err(format!("btf synth failed:\n{text}{}", String::from_utf8_lossy(&out.stderr)));
+        }
+        let label = if jobs == "1" { "1 worker".to_owned() } else { "all cores".to_owned() };
+        println!("{label:>10}: {secs:.2} s wall");
+        for line in text.lines().filter(|l| l.starts_with("wrote") || l.starts_with("peak")) {
+            println!("            {line}");
+        }
+        times.push(secs);
+    }
+    println!("parallel speed-up (1 worker / all cores): {:.2}x", times[0] / times[1]);
+    let _ = std::fs::remove_dir_all(&out_dir);
     Ok(())
 }
