@@ -162,9 +162,16 @@ fn synth_capture(args: &[String]) -> Result<(), String> {
 fn bench(args: &[String]) -> Result<(), String> {
     match args.first().map(String::as_str) {
         Some("synth") => {}
-        other => return Err(format!("unknown benchmark {other:?}; available: synth\n\n{HELP}")),
+        other => {
+            return Err(format!(
+                "unknown benchmark {other:?}; available: synth\n\n{HELP}"
+            ));
+        }
     }
-    let config = args.get(1).map(PathBuf::from).unwrap_or_else(|| root().join("configs/materials/velvet-default.toml"));
+    let config = args
+        .get(1)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("configs/materials/velvet-default.toml"));
     // Build first so that compilation is not timed.
     cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
     let exe = root().join("target/release/btf");
@@ -178,22 +185,42 @@ fn bench(args: &[String]) -> Result<(), String> {
         }
         let start = std::time::Instant::now();
         let out = cmd
-            .args(["synth", &config.display().to_string(), "--out", &out_dir.display().to_string(), "--state", "along"])
+            .args([
+                "synth",
+                &config.display().to_string(),
+                "--out",
+                &out_dir.display().to_string(),
+                "--state",
+                "along",
+            ])
             .output()
             .map_err(|e| format!("cannot run btf: {e}"))?;
         let secs = start.elapsed().as_secs_f64();
         let text = String::from_utf8_lossy(&out.stdout).into_owned();
         if !out.status.success() {
-            return Err(format!("btf synth failed:\n{text}{}", String::from_utf8_lossy(&out.stderr)));
+            return Err(format!(
+                "btf synth failed:\n{text}{}",
+                String::from_utf8_lossy(&out.stderr)
+            ));
         }
-        let label = if jobs == "1" { "1 worker".to_owned() } else { "all cores".to_owned() };
+        let label = if jobs == "1" {
+            "1 worker".to_owned()
+        } else {
+            "all cores".to_owned()
+        };
         println!("{label:>10}: {secs:.2} s wall");
-        for line in text.lines().filter(|l| l.starts_with("wrote") || l.starts_with("peak")) {
+        for line in text
+            .lines()
+            .filter(|l| l.starts_with("wrote") || l.starts_with("peak"))
+        {
             println!("            {line}");
         }
         times.push(secs);
     }
-    println!("parallel speed-up (1 worker / all cores): {:.2}x", times[0] / times[1]);
+    println!(
+        "parallel speed-up (1 worker / all cores): {:.2}x",
+        times[0] / times[1]
+    );
     let _ = std::fs::remove_dir_all(&out_dir);
     Ok(())
 }
