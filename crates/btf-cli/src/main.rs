@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 mod preview;
+mod truth;
 
 #[derive(Parser)]
 #[command(
@@ -38,6 +39,32 @@ enum Command {
         /// Only these states (repeatable); all by default.
         #[arg(long = "state")]
         states: Vec<String>,
+        /// Override the config's number of turntable steps.
+        #[arg(long)]
+        turntable_steps: Option<u32>,
+        /// Override the sensor's relative noise (standard deviation over value).
+        #[arg(long)]
+        noise_relative: Option<f64>,
+        /// Override the sensor's absolute noise (standard deviation in pixel units).
+        #[arg(long)]
+        noise_absolute: Option<f64>,
+    },
+    /// Resample one state's capture onto an angular grid, in colour model 11.
+    Resample {
+        /// The capture manifest.
+        manifest: PathBuf,
+        /// The store to write (conventionally STATE.resampled).
+        #[arg(long)]
+        out: PathBuf,
+        /// Target angular grid for views and lights.
+        #[arg(long, default_value = "ubo151")]
+        grid: String,
+        /// Memory budget, for example 4GiB, 512MiB or 1000000 (bytes).
+        #[arg(long, default_value = "4GiB")]
+        memory_budget: String,
+        /// Mask missing or unreadable images and go on, instead of failing.
+        #[arg(long)]
+        skip_missing: bool,
     },
     /// Print a summary of a capture manifest, material config, device file or EXR image.
     Info {
@@ -88,7 +115,26 @@ fn run(cli: Cli) -> Result<()> {
             config,
             out,
             states,
-        } => synth(&config, &out, &states),
+            turntable_steps,
+            noise_relative,
+            noise_absolute,
+        } => synth(
+            &config,
+            &out,
+            &states,
+            SynthOverrides {
+                turntable_steps,
+                noise_relative,
+                noise_absolute,
+            },
+        ),
+        Command::Resample {
+            manifest,
+            out,
+            grid,
+            memory_budget,
+            skip_missing,
+        } => resample(&manifest, &out, &grid, &memory_budget, skip_missing),
         Command::Info { file } => info(&file),
         Command::Check { manifest } => check(&manifest),
         Command::Preview {
@@ -122,9 +168,33 @@ fn progress(len: usize, what: &str) -> ProgressBar {
     bar
 }
 
-fn synth(config_path: &Path, out: &Path, states: &[String]) -> Result<()> {
+/// Command-line overrides of a material config's capture settings.
+struct SynthOverrides {
+    turntable_steps: Option<u32>,
+    noise_relative: Option<f64>,
+    noise_absolute: Option<f64>,
+}
+
+fn synth(config_path: &Path, out: &Path, states: &[String], o: SynthOverrides) -> Result<()> {
     let text = std::fs::read_to_string(config_path)
         .with_context(|| format!("cannot read '{}'", config_path.display()))?;
+    let mut config = MaterialConfig::parse(&text, config_path)?;
+    let capture = &mut config.synthetic.capture;
+    if let Some(n) = o.turntable_steps {
+        if n == 0 {
+            bail!("--turntable-steps must be at least 1");
+        }
+        capture.turntable_steps = Some(n);
+    }
+    if let Some(x) = o.noise_relative {
+        capture.sensor.noise_relative = x;
+    }
+    if let Some(x) = o.noise_absolute {
+        capture.sensor.noise_absolute = x;
+    }
+    // The copy next to the capture is what its truth is evaluated from: it must say what
+    // was actually synthesized, overrides included.
+    let text = toml::to_string(&config).context("config serializes")?;
     let config = MaterialConfig::parse(&text, config_path)?;
     let plan = Plan::new(&config, config_path)?;
     let n_states = plan.select_states(states)?.len();
@@ -284,4 +354,133 @@ fn peak_rss_mb() -> Option<f64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
+}
+
+/// Parses a size such as `4GiB`, `512MiB`, `64KiB`, `2GB` or a plain number of bytes.
+fn parse_size(text: &str) -> Result<u64> {
+    let t = text.trim();
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(t.len());
+    let (number, unit) = t.split_at(split);
+    let number: f64 = number
+        .parse()
+        .with_context(|| format!("--memory-budget '{text}': expected a size like 4GiB"))?;
+    let scale = match unit.trim() {
+        "" | "B" => 1.0,
+        "KiB" => 1024.0,
+        "MiB" => 1024.0 * 1024.0,
+        "GiB" => 1024.0 * 1024.0 * 1024.0,
+        "KB" | "kB" => 1e3,
+        "MB" => 1e6,
+        "GB" => 1e9,
+        other => bail!(
+            "--memory-budget '{text}': unknown unit '{other}', expected B, KiB, MiB, GiB, KB, MB or GB"
+        ),
+    };
+    Ok((number * scale) as u64)
+}
+
+fn resample(
+    manifest_path: &Path,
+    out: &Path,
+    grid: &str,
+    budget: &str,
+    skip_missing: bool,
+) -> Result<()> {
+    let manifest = Manifest::load(manifest_path)?;
+    let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
+    let opts = btf_resample::Options {
+        grid,
+        memory_budget: parse_size(budget)?,
+        skip_missing,
+    };
+    let n_texels = manifest.sample.resolution[0] as u64 * manifest.sample.resolution[1] as u64;
+    let bar = progress(manifest.n_images(), "resample");
+    let start = Instant::now();
+    let texels_done = std::sync::atomic::AtomicU64::new(0);
+    let report = btf_resample::resample(&manifest, out, &opts, &|| bar.inc(1), &|| {
+        texels_done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    })?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let c = &report.header.coverage;
+    let pct = |x: u64, of: u64| 100.0 * x as f64 / of.max(1) as f64;
+    println!(
+        "resampled '{}' ({} texels, grid {} x {}) into {}",
+        manifest.state,
+        n_texels,
+        report.header.n_dirs(),
+        report.header.n_dirs(),
+        out.display()
+    );
+    println!(
+        "  {} passes of {} texels, {} images read in {secs:.2} s: {:.0} images/s, {:.3e} texel-samples/s",
+        report.passes,
+        report.tile_texels,
+        report.images_read,
+        report.images_read as f64 / secs,
+        c.samples as f64 / secs
+    );
+    println!(
+        "  samples: {} in all; masked {:.2} % non-finite, {:.2} % saturated, {:.2} % outside, {:.2} % edge, {:.2} % skipped",
+        c.samples,
+        pct(c.masked_non_finite, c.samples),
+        pct(c.masked_saturated, c.samples),
+        pct(c.masked_outside, c.samples),
+        pct(c.masked_edge, c.samples),
+        pct(c.masked_skipped, c.samples)
+    );
+    println!(
+        "  targets: {} in all; {:.2} % measured, {:.2} % partial, {:.2} % nearest-filled, {:.2} % empty",
+        c.targets,
+        pct(c.measured, c.targets),
+        pct(c.extrapolated, c.targets),
+        pct(c.filled_nearest, c.targets),
+        pct(c.empty, c.targets)
+    );
+    for s in &report.skipped {
+        println!("  skipped: {}", s.display());
+    }
+    let rss = peak_rss_mb();
+    if let Some(mb) = rss {
+        println!(
+            "  peak RSS {mb:.0} MB (budget {:.0} MB, planned buffers {:.0} MB)",
+            opts.memory_budget as f64 / 1048576.0,
+            report.planned_bytes as f64 / 1048576.0
+        );
+    }
+    let mut bench = format!(
+        "bench: state={} images={} seconds={secs:.3} images_per_s={:.1} texel_samples_per_s={:.4e} peak_rss_mb={:.1} passes={}",
+        manifest.state,
+        report.images_read,
+        report.images_read as f64 / secs,
+        c.samples as f64 / secs,
+        rss.unwrap_or(f64::NAN),
+        report.passes
+    );
+    if truth::is_synthetic(&manifest) {
+        let store = btf_resample::StoreReader::open(out)?;
+        let e = truth::error_against_truth(&manifest, &store)?;
+        println!(
+            "  relative RMSE against the analytic truth: {:.4} overall",
+            e.overall
+        );
+        let rings = |v: &[(f64, f64)]| {
+            v.iter()
+                .map(|(t, e)| format!("{t}:{e:.4}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        println!("    by view theta:  {}", rings(&e.by_view_ring));
+        println!("    by light theta: {}", rings(&e.by_light_ring));
+        bench += &format!(
+            " rel_rmse={:.5} rel_rmse_view_rings={} rel_rmse_light_rings={}",
+            e.overall,
+            rings(&e.by_view_ring).replace(' ', ","),
+            rings(&e.by_light_ring).replace(' ', ",")
+        );
+    }
+    println!("{bench}");
+    Ok(())
 }

@@ -1,0 +1,688 @@
+//! Captures -> per-texel ABRDFs on the angular grid.
+//!
+//! For every texel of the sample plane and every image, the texel centre is projected into
+//! the image (pinhole camera, turntable rotation), the HDR pixel is sampled bilinearly and
+//! divided by the LED's irradiance `I / d^2` at the texel, giving one measured
+//! `rho(view, light)` with view and light expressed in the texel's own frame (per texel, not
+//! per image: the cameras and LEDs are at finite distance, so every texel sees them under
+//! its own angles). The sample frame is the texel frame: the sample is flat, +x tangent.
+//!
+//! The scattered measurements are then interpolated onto the target grid separably, the
+//! expected baseline for dome-type devices: first over lights on each measured view (for
+//! each rotation the LEDs are triangulated in the parabolic map, and each target light
+//! takes the barycentric blend of its three LEDs), then over views (the measured view
+//! directions of all rotations and cameras are triangulated, and each target view blends
+//! its three measured views, light by light). Separable is chosen over a joint 4-D scheme
+//! because each measured view has a complete, regular light set (198 LEDs), whereas views are
+//! sparse (11 cameras x n rotations); a joint Delaunay in 4-D would cost far more for no gain
+//! on this sampling. Interpolation is done on linear RGB rho, then converted to colour
+//! model 11.
+//!
+//! Bad samples are masked, never averaged in: a bilinear footprint with a NaN, infinite
+//! or saturated pixel; a texel that projects outside the image or behind the camera; a
+//! footprint that reaches past the sample's edge (it would mix in the background). A
+//! blend with masked vertices, or beyond the hull of the measured directions (where the
+//! zero-weight horizon ring would fade it), is renormalized over its valid vertices and
+//! counted as partial. A target with no valid vertex takes the nearest measured view's
+//! value for the same target light (counted as nearest-filled); with none at all it is zero
+//! (counted as empty). Everything is counted in the store's coverage.
+//!
+//! Memory stays under the budget whatever the capture size: texels are processed in tiles
+//! sized so that a tile's samples (texels x images x RGB f32) plus its output fit, and
+//! every pass streams all images once. A capture that fits the budget is read once.
+
+use crate::store::{Coverage, StoreError, StoreHeader, StoreWriter};
+use btf_capture::{ExrError, Manifest, read_rgb};
+use btf_core::colour::{MODEL11_EPS, encode_model11};
+use btf_core::grid::AngularGrid;
+use btf_core::interp::{Barycentric, DirectionTriangulation};
+use glam::{DMat3, DVec2, DVec3};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Settings of a resampling run.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Target grid for views and lights.
+    pub grid: AngularGrid,
+    /// Memory budget in bytes for samples, images in flight and output tiles.
+    pub memory_budget: u64,
+    /// Skip missing or unreadable images (their samples are masked) instead of failing.
+    pub skip_missing: bool,
+}
+
+/// What a run did.
+#[derive(Clone, Debug)]
+pub struct Report {
+    /// The written store's header, with its coverage counts.
+    pub header: StoreHeader,
+    /// Texels per tile.
+    pub tile_texels: usize,
+    /// Passes over the images (one per tile).
+    pub passes: usize,
+    /// Images read, over all passes.
+    pub images_read: u64,
+    /// Images skipped as missing or unreadable.
+    pub skipped: Vec<PathBuf>,
+    /// The planned peak of the buffers the budget covers, bytes.
+    pub planned_bytes: u64,
+}
+
+/// Why a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ResampleError {
+    /// An image is missing or unreadable (and `skip_missing` is off).
+    #[error("{0} (rerun with --skip-missing to mask it and go on)")]
+    Image(#[source] ExrError),
+    /// An image has the wrong size.
+    #[error("image '{path}' is {found_w}x{found_h}, the manifest says {want_w}x{want_h}")]
+    WrongSize {
+        /// The image.
+        path: PathBuf,
+        /// Found width.
+        found_w: usize,
+        /// Found height.
+        found_h: usize,
+        /// Camera width.
+        want_w: u32,
+        /// Camera height.
+        want_h: u32,
+    },
+    /// The budget cannot hold even one texel.
+    #[error(
+        "a memory budget of {budget} bytes cannot hold one texel: at least {needed} bytes are needed"
+    )]
+    Budget {
+        /// The budget.
+        budget: u64,
+        /// The smallest workable budget.
+        needed: u64,
+    },
+    /// Writing the store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The grid contains coinciding directions.
+    #[error("angular grid: {0}")]
+    Grid(String),
+}
+
+/// Per-rotation geometry shared by all texels: rotation matrices, cameras and LEDs in the
+/// sample frame.
+struct Rig {
+    to_world: Vec<DMat3>,
+    cam_centres_s: Vec<Vec<DVec3>>,
+    led_pos_s: Vec<Vec<DVec3>>,
+}
+
+impl Rig {
+    fn new(m: &Manifest) -> Self {
+        let to_world: Vec<DMat3> = m
+            .turntable_angles_deg
+            .iter()
+            .map(|&a| m.device.turntable.sample_to_world(a))
+            .collect();
+        let cam_centres_s = to_world
+            .iter()
+            .map(|r| {
+                m.device
+                    .cameras
+                    .iter()
+                    .map(|c| r.transpose() * c.centre())
+                    .collect()
+            })
+            .collect();
+        let led_pos_s = to_world
+            .iter()
+            .map(|r| {
+                m.device
+                    .leds
+                    .iter()
+                    .map(|l| r.transpose() * l.position())
+                    .collect()
+            })
+            .collect();
+        Self {
+            to_world,
+            cam_centres_s,
+            led_pos_s,
+        }
+    }
+}
+
+/// The texel centre of texel `texel_idx` in the sample frame, mm.
+pub fn texel_centre(m: &Manifest, texel_idx: usize) -> DVec3 {
+    let [w, h] = m.sample.resolution.map(|r| r as usize);
+    let (x, y) = (texel_idx % w, texel_idx / w);
+    let u = (x as f64 + 0.5) / w as f64;
+    let v = (y as f64 + 0.5) / h as f64;
+    DVec3::new(
+        (u - 0.5) * m.sample.size_mm[0],
+        (v - 0.5) * m.sample.size_mm[1],
+        0.0,
+    )
+}
+
+/// Continuous pixel coordinates (pixel centres at +0.5) of the sample-frame point `p_s` in
+/// camera `camera` at rotation `rotation`, or `None` behind the camera.
+pub fn project_sample_point(
+    m: &Manifest,
+    rotation: usize,
+    camera: usize,
+    p_s: DVec3,
+) -> Option<DVec2> {
+    let to_world = m
+        .device
+        .turntable
+        .sample_to_world(m.turntable_angles_deg[rotation]);
+    m.device.cameras[camera].project(to_world * p_s)
+}
+
+/// Bytes the budget must cover per texel of a tile, and once for the whole run.
+fn budget_terms(m: &Manifest, n_dirs: usize) -> (u64, u64) {
+    let n_images = m.n_images() as u64;
+    let values = 3 * (n_dirs * n_dirs) as u64;
+    let per_texel = n_images * 12 + values * 4 + 16;
+    let threads = rayon::current_num_threads() as u64;
+    let largest_image = m
+        .device
+        .cameras
+        .iter()
+        .map(|c| c.image_size[0] as u64 * c.image_size[1] as u64)
+        .max()
+        .unwrap_or(0)
+        * 12;
+    let n_views = (m.n_rotations() * m.device.cameras.len()) as u64;
+    // Per worker: one decoded image, and one texel's light-interpolated views and output.
+    let per_worker = largest_image + n_views * n_dirs as u64 * 16 + values * 4 * 2;
+    (
+        per_texel,
+        threads * per_worker + (m.sample.resolution[0] as u64 * m.sample.resolution[1] as u64) * 16,
+    )
+}
+
+/// Resamples the capture of `manifest` into a store at `out`.
+pub fn resample(
+    manifest: &Manifest,
+    out: &Path,
+    opts: &Options,
+    on_image: &(dyn Fn() + Sync),
+    on_texel: &(dyn Fn() + Sync),
+) -> Result<Report, ResampleError> {
+    let grid_dirs = opts.grid.unit_vectors();
+    let n_dirs = grid_dirs.len();
+    let n_texels = manifest.sample.resolution[0] as usize * manifest.sample.resolution[1] as usize;
+    let (per_texel, fixed) = budget_terms(manifest, n_dirs);
+    if opts.memory_budget < fixed + per_texel {
+        return Err(ResampleError::Budget {
+            budget: opts.memory_budget,
+            needed: fixed + per_texel,
+        });
+    }
+    let tile_texels = (((opts.memory_budget - fixed) / per_texel) as usize).clamp(1, n_texels);
+    let passes = n_texels.div_ceil(tile_texels);
+
+    let refs = manifest.image_refs();
+    if !opts.skip_missing
+        && let Some(r) = refs.iter().find(|r| !r.path.is_file())
+    {
+        return Err(ResampleError::Image(ExrError::Missing {
+            path: r.path.clone(),
+        }));
+    }
+    let rig = Rig::new(manifest);
+    let header = StoreHeader {
+        format: "btf-resampled".into(),
+        version: crate::store::VERSION,
+        state: manifest.state.clone(),
+        grid: opts.grid.name().to_owned(),
+        grid_directions_deg: opts
+            .grid
+            .directions()
+            .iter()
+            .map(|d| [d.theta_deg(), d.phi_deg()])
+            .collect(),
+        resolution: manifest.sample.resolution,
+        size_mm: manifest.sample.size_mm,
+        colour_model: 11,
+        colour_eps: MODEL11_EPS,
+        value_type: "f32le".into(),
+        coverage_offset: 0,
+        data_offset: 0,
+        provenance: {
+            let mut p = manifest.provenance.clone();
+            p.insert(
+                "resampled_from".into(),
+                manifest
+                    .base_dir
+                    .join("manifest.toml")
+                    .display()
+                    .to_string(),
+            );
+            p
+        },
+        coverage: Coverage::default(),
+    };
+    let mut writer = StoreWriter::create(out, header)?;
+    let mut coverage = Coverage::default();
+    let mut per_texel_cov = Vec::with_capacity(n_texels);
+    let skipped = std::sync::Mutex::new(Vec::new());
+    let images_read = AtomicU64::new(0);
+
+    for tile_start in (0..n_texels).step_by(tile_texels) {
+        let tile_len = tile_texels.min(n_texels - tile_start);
+        let centres: Vec<DVec3> = (tile_start..tile_start + tile_len)
+            .map(|t| texel_centre(manifest, t))
+            .collect();
+        let mut samples = vec![[f32::NAN; 3]; refs.len() * tile_len];
+        let masks: Vec<Coverage> = refs
+            .par_iter()
+            .zip(samples.par_chunks_mut(tile_len))
+            .map(|(r, chunk)| {
+                let result = sample_image(manifest, &rig, r, &centres, chunk);
+                images_read.fetch_add(1, Ordering::Relaxed);
+                on_image();
+                match result {
+                    Ok(c) => Ok(c),
+                    Err(e) if opts.skip_missing && matches!(e, ResampleError::Image(_)) => {
+                        skipped.lock().unwrap().push(r.path.clone());
+                        Ok(Coverage {
+                            samples: tile_len as u64,
+                            masked_skipped: tile_len as u64,
+                            ..Default::default()
+                        })
+                    }
+                    Err(e) => Err(e),
+                }
+            })
+            .collect::<Result<_, _>>()?;
+        masks.iter().for_each(|c| coverage.add(c));
+
+        // Texels are independent; each worker interpolates one texel at a time.
+        let outputs: Vec<(Vec<f32>, [f32; 4], Coverage)> = (0..tile_len)
+            .into_par_iter()
+            .map(|t| {
+                let texel = TexelSamples {
+                    samples: &samples,
+                    tile_len,
+                    t,
+                };
+                let result = resample_texel(manifest, &rig, centres[t], &grid_dirs, &texel);
+                on_texel();
+                result
+            })
+            .collect::<Result<_, _>>()?;
+        for (values, fractions, c) in outputs {
+            writer.write_texels(&values)?;
+            per_texel_cov.push(fractions);
+            coverage.add(&c);
+        }
+    }
+    let header = writer.finish(coverage, &per_texel_cov)?;
+    let mut skipped = skipped.into_inner().unwrap();
+    skipped.sort();
+    skipped.dedup();
+    Ok(Report {
+        header,
+        tile_texels,
+        passes,
+        images_read: images_read.into_inner(),
+        skipped,
+        planned_bytes: fixed + per_texel * tile_texels as u64,
+    })
+}
+
+/// The samples of one texel: column `t` of an image-major tile buffer.
+struct TexelSamples<'a> {
+    samples: &'a [[f32; 3]],
+    tile_len: usize,
+    t: usize,
+}
+
+impl TexelSamples<'_> {
+    fn get(&self, image_idx: usize) -> Option<[f32; 3]> {
+        let v = self.samples[image_idx * self.tile_len + self.t];
+        v[0].is_finite().then_some(v)
+    }
+}
+
+/// Reads one image and writes its rho sample for every texel of the tile into `out`.
+fn sample_image(
+    m: &Manifest,
+    rig: &Rig,
+    r: &btf_capture::ImageRef,
+    centres: &[DVec3],
+    out: &mut [[f32; 3]],
+) -> Result<Coverage, ResampleError> {
+    let image = read_rgb(&r.path).map_err(ResampleError::Image)?;
+    let cam = &m.device.cameras[r.camera as usize];
+    if [image.width as u32, image.height as u32] != cam.image_size {
+        return Err(ResampleError::WrongSize {
+            path: r.path.clone(),
+            found_w: image.width,
+            found_h: image.height,
+            want_w: cam.image_size[0],
+            want_h: cam.image_size[1],
+        });
+    }
+    let led = &m.device.leds[r.led as usize];
+    let rot = &rig.to_world[r.rotation as usize];
+    let normal_w = *rot * DVec3::Z;
+    let half = [m.sample.size_mm[0] / 2.0, m.sample.size_mm[1] / 2.0];
+    let saturation = m
+        .sensor
+        .saturation
+        .map(|s| s as f32)
+        .unwrap_or(f32::INFINITY);
+    let on_sample = |px: DVec2| {
+        let d = cam.pixel_ray(px);
+        let denom = d.dot(normal_w);
+        if denom >= 0.0 {
+            return false;
+        }
+        let hit = cam.centre() + d * (-cam.centre().dot(normal_w) / denom);
+        let q = rot.transpose() * hit;
+        q.x.abs() <= half[0] && q.y.abs() <= half[1]
+    };
+    let mut cov = Coverage {
+        samples: centres.len() as u64,
+        ..Default::default()
+    };
+    for (p_s, slot) in centres.iter().zip(out.iter_mut()) {
+        let p_w = *rot * *p_s;
+        let Some(px) = project_sample_point(m, r.rotation as usize, r.camera as usize, *p_s) else {
+            cov.masked_outside += 1;
+            continue;
+        };
+        // Bilinear between pixel centres at (i + 0.5, j + 0.5).
+        let (x, y) = (px.x - 0.5, px.y - 0.5);
+        let (x0, y0) = (x.floor(), y.floor());
+        if !(x0 >= 0.0
+            && y0 >= 0.0
+            && x0 + 1.0 < image.width as f64
+            && y0 + 1.0 < image.height as f64)
+        {
+            cov.masked_outside += 1;
+            continue;
+        }
+        let (fx, fy) = (x - x0, y - y0);
+        let (i, j) = (x0 as usize, y0 as usize);
+        let taps = [
+            (i, j, (1.0 - fx) * (1.0 - fy)),
+            (i + 1, j, fx * (1.0 - fy)),
+            (i, j + 1, (1.0 - fx) * fy),
+            (i + 1, j + 1, fx * fy),
+        ];
+        let mut value = [0.0f64; 3];
+        let (mut non_finite, mut saturated) = (false, false);
+        for (ti, tj, w) in taps {
+            let p = image.at(ti, tj);
+            non_finite |= p.iter().any(|v| !v.is_finite());
+            saturated |= p.iter().any(|&v| v >= saturation);
+            for c in 0..3 {
+                value[c] += w * p[c] as f64;
+            }
+        }
+        if non_finite {
+            cov.masked_non_finite += 1;
+            continue;
+        }
+        if saturated {
+            cov.masked_saturated += 1;
+            continue;
+        }
+        // The footprint of the four pixels spans [i, i + 2] x [j, j + 2] in pixel units.
+        let corners = [(0.0, 0.0), (2.0, 0.0), (0.0, 2.0), (2.0, 2.0)];
+        if !corners
+            .iter()
+            .all(|&(dx, dy)| on_sample(DVec2::new(x0 + dx, y0 + dy)))
+        {
+            cov.masked_edge += 1;
+            continue;
+        }
+        let d2 = (led.position() - p_w).length_squared();
+        *slot = std::array::from_fn(|c| {
+            (value[c] * d2 / led.intensity_rgb[c].max(f64::MIN_POSITIVE)) as f32
+        });
+    }
+    Ok(cov)
+}
+
+/// Blends `n` vertex values with barycentric weights over the valid ones.
+/// Returns the value and whether the blend was complete (every weighted vertex valid, no
+/// dummy weight).
+fn blend(b: &Barycentric, value: impl Fn(usize) -> Option<[f64; 3]>) -> Option<([f64; 3], bool)> {
+    let mut sum = [0.0; 3];
+    let mut w_sum = 0.0;
+    let mut complete = true;
+    for k in 0..3 {
+        let w = b.weights[k];
+        if w <= 0.0 {
+            continue;
+        }
+        match value(b.indices[k] as usize) {
+            Some(v) => {
+                (0..3).for_each(|c| sum[c] += w * v[c]);
+                w_sum += w;
+            }
+            None => complete = false,
+        }
+    }
+    if w_sum <= 0.0 {
+        return None;
+    }
+    // Weights short of 1 mean a zero-weight horizon dummy took part: beyond the hull.
+    complete &= w_sum > 1.0 - 1e-9;
+    Some((sum.map(|s| s / w_sum), complete))
+}
+
+/// Interpolates one texel onto the grid; returns its values (model 11, store layout),
+/// its coverage fractions and counts.
+fn resample_texel(
+    m: &Manifest,
+    rig: &Rig,
+    p_s: DVec3,
+    grid_dirs: &[DVec3],
+    texel: &TexelSamples,
+) -> Result<(Vec<f32>, [f32; 4], Coverage), ResampleError> {
+    let n_dirs = grid_dirs.len();
+    let (n_cam, n_led) = (m.device.cameras.len(), m.device.leds.len());
+    let n_rot = m.n_rotations();
+
+    // Step 1: over lights, for every measured view (rotation, camera).
+    let n_meas = n_rot * n_cam;
+    let mut light_interp: Vec<Option<([f64; 3], bool)>> = vec![None; n_meas * n_dirs];
+    let mut view_dirs = Vec::with_capacity(n_meas);
+    for r in 0..n_rot {
+        let lights: Vec<DVec3> = rig.led_pos_s[r]
+            .iter()
+            .map(|l| (*l - p_s).normalize())
+            .collect();
+        let tri = DirectionTriangulation::new(&lights)
+            .map_err(|e| ResampleError::Grid(format!("LEDs: {e}")))?;
+        let barys: Vec<Barycentric> = grid_dirs
+            .iter()
+            .map(|d| {
+                tri.locate(*d)
+                    .expect("grid directions are on the upper hemisphere")
+            })
+            .collect();
+        for c in 0..n_cam {
+            let m_idx = r * n_cam + c;
+            view_dirs.push((rig.cam_centres_s[r][c] - p_s).normalize());
+            for (j, b) in barys.iter().enumerate() {
+                let image_base = m_idx * n_led;
+                light_interp[m_idx * n_dirs + j] = blend(b, |led| {
+                    texel.get(image_base + led).map(|v| v.map(f64::from))
+                });
+            }
+        }
+    }
+
+    // Views seen from several rotations (the zenith camera) coincide: merge them.
+    let mut unique: Vec<DVec3> = Vec::new();
+    let mut members: Vec<Vec<usize>> = Vec::new();
+    for (m_idx, v) in view_dirs.iter().enumerate() {
+        // A camera below the sample plane sees nothing of it, and a view with every sample
+        // masked (outside the image, or a footprint across the sample's edge) is left out
+        // of the triangulation, so that its neighbours interpolate across it.
+        let any_valid = (0..n_dirs).any(|j| light_interp[m_idx * n_dirs + j].is_some());
+        if v.z <= 0.0 || !any_valid {
+            continue;
+        }
+        match unique.iter().position(|u| u.dot(*v) > 1.0 - 1e-12) {
+            Some(u) => members[u].push(m_idx),
+            None => {
+                unique.push(*v);
+                members.push(vec![m_idx]);
+            }
+        }
+    }
+    let merged = |u: usize, j: usize| -> Option<([f64; 3], bool)> {
+        let mut sum = [0.0; 3];
+        let (mut n, mut complete) = (0.0, true);
+        for &m_idx in &members[u] {
+            match light_interp[m_idx * n_dirs + j] {
+                Some((v, c)) => {
+                    (0..3).for_each(|k| sum[k] += v[k]);
+                    n += 1.0;
+                    complete &= c;
+                }
+                None => complete = false,
+            }
+        }
+        (n > 0.0).then(|| (sum.map(|s| s / n), complete))
+    };
+    if unique.is_empty() {
+        // No camera saw this texel at all: every target is empty.
+        let n_angles = n_dirs * n_dirs;
+        let values = (0..3)
+            .flat_map(|c| std::iter::repeat_n(encode_model11([0.0; 3])[c] as f32, n_angles))
+            .collect();
+        let cov = Coverage {
+            targets: n_angles as u64,
+            empty: n_angles as u64,
+            ..Default::default()
+        };
+        return Ok((values, [0.0, 0.0, 0.0, 1.0], cov));
+    }
+    let view_tri = DirectionTriangulation::new(&unique)
+        .map_err(|e| ResampleError::Grid(format!("views: {e}")))?;
+
+    // Step 2: over views, light by light.
+    let n_angles = n_dirs * n_dirs;
+    let mut values = vec![0.0f32; 3 * n_angles];
+    let mut cov = Coverage {
+        targets: n_angles as u64,
+        ..Default::default()
+    };
+    for (i, view) in grid_dirs.iter().enumerate() {
+        let b = view_tri
+            .locate(*view)
+            .expect("grid directions are on the upper hemisphere");
+        let order: Vec<usize> = {
+            let mut o: Vec<usize> = (0..unique.len()).collect();
+            o.sort_by(|&a, &c| unique[c].dot(*view).total_cmp(&unique[a].dot(*view)));
+            o
+        };
+        for j in 0..n_dirs {
+            let rgb = match blend(&b, |u| merged(u, j).map(|(v, _)| v)) {
+                Some((v, complete)) => {
+                    let all_light_complete = (0..3)
+                        .filter(|&k| b.weights[k] > 0.0)
+                        .all(|k| merged(b.indices[k] as usize, j).is_some_and(|(_, c)| c));
+                    if complete && all_light_complete {
+                        cov.measured += 1;
+                    } else {
+                        cov.extrapolated += 1;
+                    }
+                    v
+                }
+                None => match order.iter().find_map(|&u| merged(u, j)) {
+                    Some((v, _)) => {
+                        cov.filled_nearest += 1;
+                        v
+                    }
+                    None => {
+                        cov.empty += 1;
+                        [0.0; 3]
+                    }
+                },
+            };
+            let enc = encode_model11(rgb);
+            let angle = j + i * n_dirs;
+            for c in 0..3 {
+                values[c * n_angles + angle] = enc[c] as f32;
+            }
+        }
+    }
+    let n = n_angles as f32;
+    let fractions = [
+        cov.measured as f32 / n,
+        cov.extrapolated as f32 / n,
+        cov.filled_nearest as f32 / n,
+        cov.empty as f32 / n,
+    ];
+    Ok((values, fractions, cov))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn manifest(resolution: u32, angles: &str) -> Manifest {
+        let text = format!(
+            "format_version = 1\nstate = \"t\"\ndevice = \"dome2\"\n[turntable]\nangles_deg = {angles}\n\
+             [sample]\nsize_mm = [30.0, 30.0]\nresolution = [{resolution}, {resolution}]\n\
+             [images]\npattern = \"r{{rotation}}c{{camera}}l{{led}}.exr\"\n"
+        );
+        Manifest::parse(&text, Path::new("m.toml"), Path::new(".")).unwrap()
+    }
+
+    #[test]
+    fn centre_texel_lands_on_the_principal_point_of_the_zenith_camera() {
+        let m = manifest(15, "[0.0, 90.0]");
+        let centre = texel_centre(&m, 7 * 15 + 7);
+        assert_eq!(centre, DVec3::ZERO);
+        for rotation in 0..2 {
+            let px = project_sample_point(&m, rotation, 0, centre).unwrap();
+            // The nominal images are 2048 wide: the centre is the corner between pixels 1023 and 1024.
+            assert!((px - DVec2::new(1024.0, 1024.0)).length() < 1e-9, "{px}");
+        }
+        // Texel x grows along +x of the sample: in the zenith camera image right is world +y
+        // and image down is world +x, so at rotation 0 a texel at +x lies lower in the image,
+        // and after a quarter turn counter-clockwise it lies to the right.
+        let plus_x = texel_centre(&m, 7 * 15 + 14);
+        assert!(plus_x.x > 0.0 && plus_x.y == 0.0);
+        let at0 = project_sample_point(&m, 0, 0, plus_x).unwrap();
+        assert!(
+            at0.y > 1024.0 + 100.0 && (at0.x - 1024.0).abs() < 1e-6,
+            "{at0}"
+        );
+        let at90 = project_sample_point(&m, 1, 0, plus_x).unwrap();
+        assert!(
+            at90.x > 1024.0 + 100.0 && (at90.y - 1024.0).abs() < 1e-6,
+            "{at90}"
+        );
+        // Texel y grows along +y: the first row is at -y.
+        assert!(texel_centre(&m, 0).y < 0.0 && texel_centre(&m, 0).x < 0.0);
+    }
+
+    #[test]
+    fn budget_below_one_texel_is_an_error_that_says_what_is_needed() {
+        let m = manifest(4, "[0.0]");
+        let dir = tempfile::tempdir().unwrap();
+        let opts = Options {
+            grid: AngularGrid::ubo151(),
+            memory_budget: 1000,
+            skip_missing: true,
+        };
+        let err = resample(&m, &dir.path().join("x.resampled"), &opts, &|| {}, &|| {}).unwrap_err();
+        assert!(
+            matches!(err, ResampleError::Budget { budget: 1000, .. }),
+            "{err}"
+        );
+        assert!(!dir.path().join("x.resampled").exists());
+    }
+}

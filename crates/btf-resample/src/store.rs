@@ -1,0 +1,541 @@
+//! The resampled store: one state's ABRDFs on the angular grid, in colour model 11, laid
+//! out so that the compressor can stream it in texel ranges without loading it whole.
+//!
+//! Layout (little-endian), specified in `docs/resampled-format.md`:
+//!
+//! ```text
+//! [8]  magic "BTFRSMP1"
+//! [8]  u64 header length in bytes
+//! [..] header, UTF-8 TOML (StoreHeader), zero-padded to `coverage_offset`
+//! [..] coverage: per texel 4 x f32 (measured, extrapolated, nearest-filled, empty fractions)
+//! [..] zero padding to `data_offset` (a multiple of 4096)
+//! [..] data: per texel (row-major), per channel (c0, c1, c2), per angle (light + view x
+//!      n_lights): f32
+//! ```
+//!
+//! A "tile" is any run of consecutive texels: texel `t` starts at
+//! `data_offset + t * 3 * n_angles * 4`, so a reader seeks straight to it. Every size is
+//! checked against the file length before anything is allocated.
+
+use btf_core::dir::Spherical;
+use btf_core::grid::AngularGrid;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+
+/// The file signature.
+pub const MAGIC: &[u8; 8] = b"BTFRSMP1";
+/// The format version this crate writes and reads.
+pub const VERSION: u32 = 1;
+/// Largest header a reader accepts.
+const MAX_HEADER: u64 = 16 << 20;
+const ALIGN: u64 = 4096;
+
+/// Counts of what the resampler measured, masked and filled.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Coverage {
+    /// Image samples considered: texels x images.
+    pub samples: u64,
+    /// Samples masked for a NaN or infinite pixel in their bilinear footprint.
+    pub masked_non_finite: u64,
+    /// Samples masked for a saturated pixel in their footprint.
+    pub masked_saturated: u64,
+    /// Samples whose texel projects outside the image (or behind the camera).
+    pub masked_outside: u64,
+    /// Samples whose pixel footprint reaches past the sample's edge (background mixed in).
+    pub masked_edge: u64,
+    /// Samples from images skipped as missing or unreadable (`--skip-missing`).
+    pub masked_skipped: u64,
+    /// Target (texel, view, light) values: texels x views x lights.
+    pub targets: u64,
+    /// Targets interpolated from measured samples on every side.
+    pub measured: u64,
+    /// Targets blended with renormalized weights ("partial"): some weighted vertices were
+    /// masked, or the target lies beyond the hull of the measured directions.
+    pub extrapolated: u64,
+    /// Targets with no valid interpolation, filled from the nearest measured view.
+    pub filled_nearest: u64,
+    /// Targets with no valid sample for their light at any view, set to zero.
+    pub empty: u64,
+}
+
+impl Coverage {
+    /// Adds another count into this one.
+    pub fn add(&mut self, o: &Coverage) {
+        self.samples += o.samples;
+        self.masked_non_finite += o.masked_non_finite;
+        self.masked_saturated += o.masked_saturated;
+        self.masked_outside += o.masked_outside;
+        self.masked_edge += o.masked_edge;
+        self.masked_skipped += o.masked_skipped;
+        self.targets += o.targets;
+        self.measured += o.measured;
+        self.extrapolated += o.extrapolated;
+        self.filled_nearest += o.filled_nearest;
+        self.empty += o.empty;
+    }
+}
+
+/// The store's header.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StoreHeader {
+    /// Always "btf-resampled".
+    pub format: String,
+    /// Format version.
+    pub version: u32,
+    /// Fibre state name.
+    pub state: String,
+    /// Angular grid name.
+    pub grid: String,
+    /// The grid's directions, [theta, phi] in degrees; the same grid serves views and lights.
+    pub grid_directions_deg: Vec<[f64; 2]>,
+    /// Texel resolution [W, H].
+    pub resolution: [u32; 2],
+    /// Sample size in mm.
+    pub size_mm: [f64; 2],
+    /// Colour model of the values (11: ln(Y + eps), U / (Y + eps), V / (Y + eps)).
+    pub colour_model: i32,
+    /// The colour model's eps.
+    pub colour_eps: f64,
+    /// Value type of the data: "f32le".
+    pub value_type: String,
+    /// Byte offset of the coverage table.
+    pub coverage_offset: u64,
+    /// Byte offset of the data.
+    pub data_offset: u64,
+    /// Where the data came from.
+    pub provenance: BTreeMap<String, String>,
+    /// What was measured, masked and filled.
+    pub coverage: Coverage,
+}
+
+impl StoreHeader {
+    /// Number of texels.
+    pub fn n_texels(&self) -> usize {
+        self.resolution[0] as usize * self.resolution[1] as usize
+    }
+
+    /// Number of grid directions (views = lights).
+    pub fn n_dirs(&self) -> usize {
+        self.grid_directions_deg.len()
+    }
+
+    /// Number of (view, light) angles per texel and channel.
+    pub fn n_angles(&self) -> usize {
+        self.n_dirs() * self.n_dirs()
+    }
+
+    /// f32 values per texel (3 channels x angles).
+    pub fn values_per_texel(&self) -> usize {
+        3 * self.n_angles()
+    }
+
+    /// The angular grid.
+    pub fn angular_grid(&self) -> Result<AngularGrid, btf_core::grid::GridError> {
+        let dirs = self
+            .grid_directions_deg
+            .iter()
+            .map(|&[t, p]| Spherical::from_degrees(t, p))
+            .collect();
+        AngularGrid::from_directions(&self.grid, dirs)
+    }
+}
+
+/// Why a store could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// An I/O error.
+    #[error("'{path}': {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The file is not a valid store.
+    #[error("'{path}' is not a valid resampled store: field `{field}`: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The offending field.
+        field: String,
+        /// What is wrong and what was expected.
+        message: String,
+    },
+}
+
+fn round_up(x: u64) -> u64 {
+    x.div_ceil(ALIGN) * ALIGN
+}
+
+/// Writes a store sequentially, texel by texel, to a temporary file that becomes `path`
+/// only in [`StoreWriter::finish`].
+pub struct StoreWriter {
+    path: PathBuf,
+    tmp: PathBuf,
+    file: Option<std::io::BufWriter<File>>,
+    header: StoreHeader,
+    texels_written: usize,
+}
+
+impl StoreWriter {
+    /// Creates the temporary file and reserves room for the header and the coverage table.
+    pub fn create(path: &Path, mut header: StoreHeader) -> Result<Self, StoreError> {
+        let io = |source| StoreError::Io {
+            path: path.to_owned(),
+            source,
+        };
+        // Reserve the header at its longest: every count at its widest value.
+        let mut widest = header.clone();
+        let big = u64::MAX;
+        widest.coverage = Coverage {
+            samples: big,
+            masked_non_finite: big,
+            masked_saturated: big,
+            masked_outside: big,
+            masked_edge: big,
+            masked_skipped: big,
+            targets: big,
+            measured: big,
+            extrapolated: big,
+            filled_nearest: big,
+            empty: big,
+        };
+        widest.coverage_offset = big;
+        widest.data_offset = big;
+        let reserved = toml::to_string(&widest).expect("a header serializes").len() as u64;
+        header.coverage_offset = round_up(16 + reserved);
+        header.data_offset = round_up(header.coverage_offset + 16 * header.n_texels() as u64);
+        let tmp = btf_core::io::temp_path_for(path);
+        let file = File::create(&tmp).map_err(io)?;
+        let mut file = std::io::BufWriter::with_capacity(1 << 20, file);
+        let zeros = vec![0u8; header.data_offset as usize];
+        file.write_all(&zeros).map_err(io)?;
+        Ok(Self {
+            path: path.to_owned(),
+            tmp,
+            file: Some(file),
+            header,
+            texels_written: 0,
+        })
+    }
+
+    /// Appends the values of the next texels (a multiple of `values_per_texel`).
+    pub fn write_texels(&mut self, values: &[f32]) -> Result<(), StoreError> {
+        let per = self.header.values_per_texel();
+        assert_eq!(values.len() % per, 0, "whole texels only");
+        let mut bytes = Vec::with_capacity(values.len() * 4);
+        for v in values {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        let file = self.file.as_mut().expect("open until finish");
+        file.write_all(&bytes).map_err(|source| StoreError::Io {
+            path: self.tmp.clone(),
+            source,
+        })?;
+        self.texels_written += values.len() / per;
+        Ok(())
+    }
+
+    /// Writes header and coverage, flushes, and renames the file into place.
+    pub fn finish(
+        mut self,
+        coverage: Coverage,
+        per_texel: &[[f32; 4]],
+    ) -> Result<StoreHeader, StoreError> {
+        assert_eq!(
+            self.texels_written,
+            self.header.n_texels(),
+            "every texel written"
+        );
+        assert_eq!(per_texel.len(), self.header.n_texels());
+        let tmp = self.tmp.clone();
+        let io = |source| StoreError::Io {
+            path: tmp.clone(),
+            source,
+        };
+        self.header.coverage = coverage;
+        let text = toml::to_string(&self.header).expect("a header serializes");
+        assert!(
+            16 + text.len() as u64 <= self.header.coverage_offset,
+            "header fits its reservation"
+        );
+        let mut file = self.file.take().expect("open until finish");
+        file.flush().map_err(io)?;
+        let mut file = file.into_inner().map_err(|e| io(e.into_error()))?;
+        file.seek(SeekFrom::Start(0)).map_err(io)?;
+        file.write_all(MAGIC).map_err(io)?;
+        file.write_all(&(text.len() as u64).to_le_bytes())
+            .map_err(io)?;
+        file.write_all(text.as_bytes()).map_err(io)?;
+        let mut cov = Vec::with_capacity(per_texel.len() * 16);
+        for v in per_texel.iter().flatten() {
+            cov.extend_from_slice(&v.to_le_bytes());
+        }
+        file.write_all_at(&cov, self.header.coverage_offset)
+            .map_err(io)?;
+        file.sync_data().map_err(io)?;
+        drop(file);
+        std::fs::rename(&self.tmp, &self.path).map_err(|source| StoreError::Io {
+            path: self.path.clone(),
+            source,
+        })?;
+        Ok(self.header.clone())
+    }
+}
+
+impl Drop for StoreWriter {
+    fn drop(&mut self) {
+        // After a successful finish the temporary name no longer exists; after a failure
+        // this removes the half-written file so it can never be mistaken for a result.
+        let _ = std::fs::remove_file(&self.tmp);
+    }
+}
+
+/// Random access to a store.
+pub struct StoreReader {
+    path: PathBuf,
+    file: File,
+    header: StoreHeader,
+}
+
+impl StoreReader {
+    /// Opens a store and checks every size against the file length.
+    pub fn open(path: &Path) -> Result<Self, StoreError> {
+        let io = |source| StoreError::Io {
+            path: path.to_owned(),
+            source,
+        };
+        let invalid = |field: &str, message: String| StoreError::Invalid {
+            path: path.to_owned(),
+            field: field.into(),
+            message,
+        };
+        let mut file = File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        let mut head = [0u8; 16];
+        if len < 16 {
+            return Err(invalid(
+                "magic",
+                format!("the file has {len} bytes, a store has at least 16"),
+            ));
+        }
+        file.read_exact(&mut head).map_err(io)?;
+        if &head[..8] != MAGIC {
+            return Err(invalid(
+                "magic",
+                format!("expected {:?}", std::str::from_utf8(MAGIC).unwrap()),
+            ));
+        }
+        let header_len = u64::from_le_bytes(head[8..16].try_into().unwrap());
+        if header_len > MAX_HEADER || 16 + header_len > len {
+            return Err(invalid(
+                "header length",
+                format!("{header_len} bytes does not fit a {len}-byte file"),
+            ));
+        }
+        let mut text = vec![0u8; header_len as usize];
+        file.read_exact(&mut text).map_err(io)?;
+        let text = String::from_utf8(text).map_err(|_| invalid("header", "is not UTF-8".into()))?;
+        let header: StoreHeader =
+            toml::from_str(&text).map_err(|e| invalid("header", e.to_string()))?;
+        if header.format != "btf-resampled" || header.version != VERSION {
+            return Err(invalid(
+                "version",
+                format!(
+                    "{} v{}, expected btf-resampled v{VERSION}",
+                    header.format, header.version
+                ),
+            ));
+        }
+        if header.value_type != "f32le" || header.colour_model != 11 {
+            return Err(invalid(
+                "value_type",
+                format!(
+                    "{} / model {}, expected f32le / 11",
+                    header.value_type, header.colour_model
+                ),
+            ));
+        }
+        let data_bytes = (header.n_texels() as u128) * (header.values_per_texel() as u128) * 4;
+        let coverage_end = header.coverage_offset as u128 + 16 * header.n_texels() as u128;
+        if header.coverage_offset < 16 + header_len
+            || coverage_end > header.data_offset as u128
+            || header.data_offset as u128 + data_bytes != len as u128
+        {
+            return Err(invalid(
+                "data_offset",
+                format!(
+                    "{} texels x {} values need {} bytes after offset {}, the file has {len}",
+                    header.n_texels(),
+                    header.values_per_texel(),
+                    data_bytes,
+                    header.data_offset
+                ),
+            ));
+        }
+        Ok(Self {
+            path: path.to_owned(),
+            file,
+            header,
+        })
+    }
+
+    /// The header.
+    pub fn header(&self) -> &StoreHeader {
+        &self.header
+    }
+
+    /// Reads `out.len() / values_per_texel` texels starting at texel `first`.
+    pub fn read_texels(&self, first: usize, out: &mut [f32]) -> Result<(), StoreError> {
+        let per = self.header.values_per_texel();
+        assert_eq!(out.len() % per, 0, "whole texels only");
+        assert!(
+            first + out.len() / per <= self.header.n_texels(),
+            "texel range inside the store"
+        );
+        let mut bytes = vec![0u8; out.len() * 4];
+        let offset = self.header.data_offset + (first * per * 4) as u64;
+        self.file
+            .read_exact_at(&mut bytes, offset)
+            .map_err(|source| StoreError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        for (v, b) in out.iter_mut().zip(bytes.chunks_exact(4)) {
+            *v = f32::from_le_bytes(b.try_into().unwrap());
+        }
+        Ok(())
+    }
+
+    /// Per-texel coverage fractions (measured, extrapolated, nearest-filled, empty).
+    pub fn coverage(&self) -> Result<Vec<[f32; 4]>, StoreError> {
+        let n = self.header.n_texels();
+        let mut bytes = vec![0u8; n * 16];
+        self.file
+            .read_exact_at(&mut bytes, self.header.coverage_offset)
+            .map_err(|source| StoreError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        Ok(bytes
+            .chunks_exact(16)
+            .map(|c| {
+                std::array::from_fn(|k| f32::from_le_bytes(c[4 * k..4 * k + 4].try_into().unwrap()))
+            })
+            .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn header() -> StoreHeader {
+        let grid = AngularGrid::from_rings(
+            "tiny",
+            &[
+                btf_core::grid::Ring {
+                    theta_deg: 0.0,
+                    n_azimuths: 1,
+                    first_phi_deg: 0.0,
+                },
+                btf_core::grid::Ring {
+                    theta_deg: 45.0,
+                    n_azimuths: 3,
+                    first_phi_deg: 0.0,
+                },
+            ],
+        )
+        .unwrap();
+        StoreHeader {
+            format: "btf-resampled".into(),
+            version: VERSION,
+            state: "s".into(),
+            grid: grid.name().into(),
+            grid_directions_deg: grid
+                .directions()
+                .iter()
+                .map(|d| [d.theta_deg(), d.phi_deg()])
+                .collect(),
+            resolution: [3, 2],
+            size_mm: [3.0, 2.0],
+            colour_model: 11,
+            colour_eps: 1e-5,
+            value_type: "f32le".into(),
+            coverage_offset: 0,
+            data_offset: 0,
+            provenance: BTreeMap::new(),
+            coverage: Coverage::default(),
+        }
+    }
+
+    #[test]
+    fn round_trip_and_random_access() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.resampled");
+        let mut w = StoreWriter::create(&path, header()).unwrap();
+        let per = 3 * 16;
+        let values: Vec<f32> = (0..6 * per).map(|i| i as f32 * 0.5 - 7.0).collect();
+        w.write_texels(&values[..2 * per]).unwrap();
+        w.write_texels(&values[2 * per..]).unwrap();
+        assert!(!path.exists(), "nothing at the final name before finish");
+        let cov = Coverage {
+            targets: 96,
+            measured: 90,
+            empty: 6,
+            ..Default::default()
+        };
+        let fractions = vec![[1.0, 0.0, 0.0, 0.0]; 6];
+        w.finish(cov.clone(), &fractions).unwrap();
+        let r = StoreReader::open(&path).unwrap();
+        assert_eq!(r.header().coverage, cov);
+        assert_eq!(r.header().angular_grid().unwrap().len(), 4);
+        let mut out = vec![0.0; 2 * per];
+        r.read_texels(3, &mut out).unwrap();
+        assert_eq!(out, values[3 * per..5 * per]);
+        assert_eq!(r.coverage().unwrap(), fractions);
+        assert_eq!(r.header().data_offset % ALIGN, 0);
+    }
+
+    #[test]
+    fn unfinished_writers_leave_nothing_and_corrupt_files_are_named_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.resampled");
+        {
+            let mut w = StoreWriter::create(&path, header()).unwrap();
+            w.write_texels(&[0.0; 48]).unwrap();
+        } // dropped mid-way, as when a run fails
+        assert!(!path.exists());
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            0,
+            "no temporary left"
+        );
+
+        let mut w = StoreWriter::create(&path, header()).unwrap();
+        w.write_texels(&[1.0; 6 * 48]).unwrap();
+        w.finish(Coverage::default(), &[[1.0, 0.0, 0.0, 0.0]; 6])
+            .unwrap();
+        let good = std::fs::read(&path).unwrap();
+        let check = |bytes: &[u8], field: &str| {
+            std::fs::write(&path, bytes).unwrap();
+            let e = StoreReader::open(&path)
+                .err()
+                .expect("rejected")
+                .to_string();
+            assert!(e.contains(field) && e.contains("s.resampled"), "{e}");
+        };
+        check(&good[..good.len() - 4], "data_offset");
+        check(b"BTFRSMP2xxxxxxxxxxxx", "magic");
+        let mut huge = good.clone();
+        huge[8..16].copy_from_slice(&u64::MAX.to_le_bytes());
+        check(&huge, "header length");
+        check(&good[..10], "magic");
+    }
+}
