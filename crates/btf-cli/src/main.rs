@@ -268,8 +268,45 @@ fn info(file: &Path) -> Result<()> {
                 );
             }
         }
+        "resampled" => {
+            let store = btf_resample::StoreReader::open(file)?;
+            let h = store.header();
+            let c = &h.coverage;
+            println!("resampled store '{}', state '{}'", file.display(), h.state);
+            println!(
+                "  grid:        {} ({} directions for views and lights)",
+                h.grid,
+                h.n_dirs()
+            );
+            println!(
+                "  texels:      {} x {} ({} x {} mm)",
+                h.resolution[0], h.resolution[1], h.size_mm[0], h.size_mm[1]
+            );
+            println!(
+                "  values:      colour model {}, {}, {} per texel",
+                h.colour_model,
+                h.value_type,
+                h.values_per_texel()
+            );
+            println!(
+                "  targets:     {} measured, {} partial, {} nearest-filled, {} empty",
+                c.measured, c.partial, c.filled_nearest, c.empty
+            );
+            println!(
+                "  samples:     {} ({} non-finite, {} saturated, {} outside, {} edge, {} skipped)",
+                c.samples,
+                c.masked_non_finite,
+                c.masked_saturated,
+                c.masked_outside,
+                c.masked_edge,
+                c.masked_skipped
+            );
+            for (k, v) in &h.provenance {
+                println!("  {k}: {v}");
+            }
+        }
         _ => bail!(
-            "'{}': expected a .toml manifest or config, or an .exr image",
+            "'{}': expected a .toml manifest or config, an .exr image or a .resampled store",
             file.display()
         ),
     }
@@ -435,7 +472,7 @@ fn resample(
         "  targets: {} in all; {:.2} % measured, {:.2} % partial, {:.2} % nearest-filled, {:.2} % empty",
         c.targets,
         pct(c.measured, c.targets),
-        pct(c.extrapolated, c.targets),
+        pct(c.partial, c.targets),
         pct(c.filled_nearest, c.targets),
         pct(c.empty, c.targets)
     );

@@ -594,7 +594,7 @@ fn resample_texel(
                     if complete && all_light_complete {
                         cov.measured += 1;
                     } else {
-                        cov.extrapolated += 1;
+                        cov.partial += 1;
                     }
                     v
                 }
@@ -619,7 +619,7 @@ fn resample_texel(
     let n = n_angles as f32;
     let fractions = [
         cov.measured as f32 / n,
-        cov.extrapolated as f32 / n,
+        cov.partial as f32 / n,
         cov.filled_nearest as f32 / n,
         cov.empty as f32 / n,
     ];

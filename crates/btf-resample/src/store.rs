@@ -7,7 +7,7 @@
 //! [8]  magic "BTFRSMP1"
 //! [8]  u64 header length in bytes
 //! [..] header, UTF-8 TOML (StoreHeader), zero-padded to `coverage_offset`
-//! [..] coverage: per texel 4 x f32 (measured, extrapolated, nearest-filled, empty fractions)
+//! [..] coverage: per texel 4 x f32 (measured, partial, nearest-filled, empty fractions)
 //! [..] zero padding to `data_offset` (a multiple of 4096)
 //! [..] data: per texel (row-major), per channel (c0, c1, c2), per angle (light + view x
 //!      n_lights): f32
@@ -56,7 +56,7 @@ pub struct Coverage {
     pub measured: u64,
     /// Targets blended with renormalized weights ("partial"): some weighted vertices were
     /// masked, or the target lies beyond the hull of the measured directions.
-    pub extrapolated: u64,
+    pub partial: u64,
     /// Targets with no valid interpolation, filled from the nearest measured view.
     pub filled_nearest: u64,
     /// Targets with no valid sample for their light at any view, set to zero.
@@ -74,7 +74,7 @@ impl Coverage {
         self.masked_skipped += o.masked_skipped;
         self.targets += o.targets;
         self.measured += o.measured;
-        self.extrapolated += o.extrapolated;
+        self.partial += o.partial;
         self.filled_nearest += o.filled_nearest;
         self.empty += o.empty;
     }
@@ -202,7 +202,7 @@ impl StoreWriter {
             masked_skipped: big,
             targets: big,
             measured: big,
-            extrapolated: big,
+            partial: big,
             filled_nearest: big,
             empty: big,
         };
@@ -413,7 +413,7 @@ impl StoreReader {
         Ok(())
     }
 
-    /// Per-texel coverage fractions (measured, extrapolated, nearest-filled, empty).
+    /// Per-texel coverage fractions (measured, partial, nearest-filled, empty).
     pub fn coverage(&self) -> Result<Vec<[f32; 4]>, StoreError> {
         let n = self.header.n_texels();
         let mut bytes = vec![0u8; n * 16];
