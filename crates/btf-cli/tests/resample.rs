@@ -1,0 +1,303 @@
+//! `btf resample` end to end on synthetic captures: the error against the analytic truth,
+//! azimuth handedness, masking of bad pixels, missing images, and the memory budget.
+
+use btf_core::colour::decode_model11;
+use btf_resample::StoreReader;
+use btf_synth::MaterialConfig;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn btf(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_btf"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn text(out: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// The value of `key=` on the `bench:` line that `btf resample` prints.
+fn bench_value(out: &Output, key: &str) -> String {
+    let t = text(out);
+    let line = t
+        .lines()
+        .find(|l| l.starts_with("bench:"))
+        .unwrap_or_else(|| panic!("no bench line in:\n{t}"));
+    let prefix = format!("{key}=");
+    line.split_whitespace()
+        .find_map(|kv| kv.strip_prefix(&prefix))
+        .unwrap_or_else(|| panic!("no {key} in {line}"))
+        .to_owned()
+}
+
+/// Synthesizes one state of the default config, changed by `edit`, into `dir`.
+fn synth(dir: &Path, state: &str, edit: impl Fn(String) -> String) -> PathBuf {
+    let default =
+        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
+    let config = dir.join("config.toml");
+    std::fs::write(&config, edit(default)).unwrap();
+    let cap = dir.join("cap");
+    let out = btf(&[
+        "synth",
+        config.to_str().unwrap(),
+        "--out",
+        cap.to_str().unwrap(),
+        "--state",
+        state,
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    cap.join(state).join("manifest.toml")
+}
+
+fn resample(manifest: &Path, store: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "resample",
+        manifest.to_str().unwrap(),
+        "--out",
+        store.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    btf(&args)
+}
+
+#[test]
+fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handedness() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = synth(dir.path(), "along", |t| t);
+    let store_path = dir.path().join("along.resampled");
+    let out = resample(&manifest, &store_path, &[]);
+    assert!(out.status.success(), "{}", text(&out));
+    println!("{}", text(&out));
+
+    // Threshold, noise-free, default UBO151 grid. The default capture has 4 turntable steps,
+    // so measured views lie on 4 spokes 90 degrees apart and the anisotropic fibre lobe must
+    // be interpolated across those gaps: that dominates the error (0.41 measured; a
+    // spatially uniform variant of the material gives the same, and 0.23 at 12 steps, see
+    // the README). The light interpolation alone, seen at the zenith view where a camera
+    // measures directly, costs 3 % on a uniform material; clumps smaller than the pixel
+    // footprint add the rest there (0.11). The bounds leave 10 % headroom for rounding.
+    let overall: f64 = bench_value(&out, "rel_rmse").parse().unwrap();
+    assert!(overall < 0.45, "relative RMSE {overall}");
+    let view_rings = bench_value(&out, "rel_rmse_view_rings");
+    let zenith: f64 = view_rings
+        .split(',')
+        .next()
+        .unwrap()
+        .strip_prefix("0:")
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(zenith < 0.125, "relative RMSE at the zenith view {zenith}");
+
+    // Azimuth handedness: fibres brushed along +x. Compare the two mirror configurations
+    // (view on +x, light on -x) and (view on -x, light on +x), both measured directly (a
+    // camera at 60 degrees and a LED ring at 45), summed over interior texels: the resampled
+    // data must be brighter on the same side as the model, by a similar ratio. Texels near
+    // the edge are left out because their grazing views are masked (the pixel footprint
+    // reaches the background) and filled from other azimuths; clumps smaller than the pixel
+    // footprint still leave a spatial error of about 10 % in each sum.
+    let store = StoreReader::open(&store_path).unwrap();
+    let h = store.header().clone();
+    let grid = h.angular_grid().unwrap();
+    let find = |theta: f64, phi: f64| {
+        grid.directions()
+            .iter()
+            .position(|d| (d.theta_deg() - theta).abs() < 1e-6 && (d.phi_deg() - phi).abs() < 1e-6)
+            .unwrap()
+    };
+    let dirs = grid.unit_vectors();
+    let config = MaterialConfig::load(
+        &manifest
+            .parent()
+            .unwrap()
+            .parent()
+            .unwrap()
+            .join("material.toml"),
+    )
+    .unwrap();
+    let material = config.material();
+    let state = material
+        .states
+        .iter()
+        .position(|s| s.name == "along")
+        .unwrap();
+    let (n_dirs, n_angles) = (h.n_dirs(), h.n_angles());
+    let pairs = [((60.0, 0.0), (45.0, 180.0)), ((60.0, 180.0), (45.0, 0.0))];
+    let mut got = [0.0; 2];
+    let mut want = [0.0; 2];
+    let mut values = vec![0.0f32; h.values_per_texel()];
+    let w = h.resolution[0] as usize;
+    for t in
+        (0..h.n_texels()).filter(|t| (4..w - 4).contains(&(t % w)) && (4..w - 4).contains(&(t / w)))
+    {
+        store.read_texels(t, &mut values).unwrap();
+        let p = {
+            let (w, hh) = (h.resolution[0] as usize, h.resolution[1] as usize);
+            [
+                ((t % w) as f64 + 0.5) / w as f64 * h.size_mm[0] - h.size_mm[0] / 2.0,
+                ((t / w) as f64 + 0.5) / hh as f64 * h.size_mm[1] - h.size_mm[1] / 2.0,
+            ]
+        };
+        for (k, (view, light)) in pairs.iter().enumerate() {
+            let (vi, li) = (find(view.0, view.1), find(light.0, light.1));
+            let a = li + vi * n_dirs;
+            let rgb = decode_model11([0, 1, 2].map(|c| values[c * n_angles + a] as f64));
+            got[k] += 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2];
+            let truth = material.rho(state, p, dirs[li], dirs[vi]);
+            want[k] += 0.299 * truth[0] + 0.587 * truth[1] + 0.114 * truth[2];
+        }
+    }
+    let (got_ratio, want_ratio) = (got[0] / got[1], want[0] / want[1]);
+    println!("mirror ratio: resampled {got_ratio:.3}, model {want_ratio:.3} ({got:?} vs {want:?})");
+    assert!(
+        (want_ratio - 1.0).abs() > 0.2,
+        "the configurations differ in the model: {want_ratio}"
+    );
+    assert_eq!(
+        got_ratio > 1.0,
+        want_ratio > 1.0,
+        "brighter on the same side"
+    );
+    assert!(
+        (got_ratio / want_ratio).ln().abs() < 0.3f64.ln_1p(),
+        "{got_ratio} vs {want_ratio}"
+    );
+}
+
+#[test]
+fn nan_and_saturated_pixels_are_masked_and_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let sensor =
+        "\n[synthetic.capture.sensor]\nseed = 3\ndead_pixel_fraction = 0.01\nsaturation = 0.01\n";
+    let manifest = synth(dir.path(), "upright", |t| {
+        t.replace("turntable_steps = 4", "turntable_steps = 1")
+            .replace("image_size = [48, 48]", "image_size = [24, 24]")
+            .replace("field_of_view_mm = 24.0", "field_of_view_mm = 24.0")
+            + sensor
+    });
+    let store_path = dir.path().join("u.resampled");
+    let out = resample(&manifest, &store_path, &[]);
+    assert!(out.status.success(), "{}", text(&out));
+    let store = StoreReader::open(&store_path).unwrap();
+    let c = store.header().coverage.clone();
+    assert!(c.masked_non_finite > 0 && c.masked_saturated > 0, "{c:?}");
+    assert_eq!(
+        c.measured + c.partial + c.filled_nearest + c.empty,
+        c.targets
+    );
+    let mut values = vec![0.0f32; store.header().values_per_texel()];
+    for t in 0..store.header().n_texels() {
+        store.read_texels(t, &mut values).unwrap();
+        assert!(
+            values.iter().all(|v| v.is_finite()),
+            "texel {t} has a non-finite value"
+        );
+    }
+    let fractions = store.coverage().unwrap();
+    assert!(
+        fractions
+            .iter()
+            .all(|f| (f.iter().sum::<f32>() - 1.0).abs() < 1e-4)
+    );
+    assert!(text(&out).contains("% non-finite") && text(&out).contains("% saturated"));
+}
+
+#[test]
+fn missing_images_are_named_errors_unless_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = synth(dir.path(), "against", |t| {
+        t.replace("turntable_steps = 4", "turntable_steps = 1")
+            .replace("image_size = [48, 48]", "image_size = [16, 16]")
+    });
+    let gone = manifest.parent().unwrap().join("rot00/cam03/led017.exr");
+    std::fs::remove_file(&gone).unwrap();
+    std::fs::write(
+        manifest.parent().unwrap().join("rot00/cam04/led018.exr"),
+        b"garbage",
+    )
+    .unwrap();
+    let store_path = dir.path().join("a.resampled");
+    let out = resample(&manifest, &store_path, &[]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("cam03/led017.exr") && text(&out).contains("--skip-missing"),
+        "{}",
+        text(&out)
+    );
+    assert!(!store_path.exists(), "no output in place of a good one");
+    assert_eq!(
+        std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| e
+                .as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .contains("partial"))
+            .count(),
+        0
+    );
+
+    let out = resample(&manifest, &store_path, &["--skip-missing"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let t = text(&out);
+    assert!(
+        t.contains("skipped: ") && t.contains("cam03/led017.exr") && t.contains("cam04/led018.exr"),
+        "{t}"
+    );
+    let store = StoreReader::open(&store_path).unwrap();
+    assert_eq!(store.header().coverage.masked_skipped, 2 * 256);
+}
+
+#[test]
+fn memory_budget_holds_on_a_capture_larger_than_the_budget_and_tiles_change_nothing() {
+    // 32 x 32 texels x 8712 images: the samples and output of the whole state need about
+    // 390 MB; with a 48 MiB budget the resampler must tile and stream the images in passes.
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = synth(dir.path(), "along", |t| {
+        t.replace("resolution = [16, 16]", "resolution = [32, 32]")
+    });
+    let small = dir.path().join("small.resampled");
+    let out = resample(&manifest, &small, &["--memory-budget", "48MiB"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let passes: usize = bench_value(&out, "passes").parse().unwrap();
+    let rss: f64 = bench_value(&out, "peak_rss_mb").parse().unwrap();
+    println!("{}", text(&out));
+    assert!(passes >= 6, "{passes} passes");
+    // The budget covers the resampler's buffers; the process adds its code, the material
+    // config and the allocator's slack, a few MB here.
+    assert!(
+        rss < 48.0 * 1.048_576 + 16.0,
+        "peak RSS {rss} MB over a 48 MiB budget"
+    );
+
+    let big = dir.path().join("big.resampled");
+    let out = resample(&manifest, &big, &[]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(bench_value(&out, "passes"), "1");
+    let (a, b) = (
+        StoreReader::open(&small).unwrap(),
+        StoreReader::open(&big).unwrap(),
+    );
+    assert_eq!(a.header().coverage, b.header().coverage);
+    let per = a.header().values_per_texel();
+    let (mut va, mut vb) = (vec![0.0f32; per * 64], vec![0.0f32; per * 64]);
+    for first in (0..1024).step_by(64) {
+        a.read_texels(first, &mut va).unwrap();
+        b.read_texels(first, &mut vb).unwrap();
+        assert!(
+            va.iter().zip(&vb).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "texels {first}..: tiling changed values"
+        );
+    }
+}
