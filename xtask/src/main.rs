@@ -13,6 +13,12 @@ Commands:
         Synthesize the DOME II capture of a material config's analytic material
         (default output: out/<config name>/capture), check every image, and write a
         PNG contact sheet per state (out/<config name>/preview-<state>.png).
+  bench resample [--full]
+        Resample the default material's 'along' state captured with 1, 2, 4, 8 and 12
+        turntable steps, and with sensor noise at 4 steps; print and write
+        (target/bench-resample/report.md and .csv) images/s, texel-samples/s, peak RSS and
+        the relative RMSE against the analytic truth, overall and per theta ring. With
+        --full, also the benchmark-scale dome2-full capture (about 2 GB, minutes).
   bench synth [config.toml]
         Time the synthesis of one state of a config (default: the embedded default
         material) on one worker and on all cores, and print images/s, the parallel
@@ -162,9 +168,10 @@ fn synth_capture(args: &[String]) -> Result<(), String> {
 fn bench(args: &[String]) -> Result<(), String> {
     match args.first().map(String::as_str) {
         Some("synth") => {}
+        Some("resample") => return bench_resample(args.iter().any(|a| a == "--full")),
         other => {
             return Err(format!(
-                "unknown benchmark {other:?}; available: synth\n\n{HELP}"
+                "unknown benchmark {other:?}; available: synth, resample\n\n{HELP}"
             ));
         }
     }
@@ -222,5 +229,182 @@ fn bench(args: &[String]) -> Result<(), String> {
         times[0] / times[1]
     );
     let _ = std::fs::remove_dir_all(&out_dir);
+    Ok(())
+}
+
+/// Runs the release `btf` binary and returns its stdout, failing with its output.
+fn btf_output(args: &[String]) -> Result<String, String> {
+    let exe = root().join("target/release/btf");
+    let out = Command::new(&exe)
+        .args(args)
+        .output()
+        .map_err(|e| format!("cannot run {}: {e}", exe.display()))?;
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    if !out.status.success() {
+        return Err(format!(
+            "btf {} failed:\n{stdout}{}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    Ok(stdout)
+}
+
+/// The key=value pairs of the `bench:` line of a btf run.
+fn bench_fields(stdout: &str) -> Vec<(String, String)> {
+    stdout
+        .lines()
+        .find(|l| l.starts_with("bench:"))
+        .map(|l| {
+            l.split_whitespace()
+                .filter_map(|kv| {
+                    kv.split_once('=')
+                        .map(|(k, v)| (k.to_owned(), v.to_owned()))
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn bench_resample(full: bool) -> Result<(), String> {
+    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    let dir = root().join("target/bench-resample");
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let default = root()
+        .join("configs/materials/velvet-default.toml")
+        .display()
+        .to_string();
+    let full_config = root()
+        .join("configs/materials/dome2-full.toml")
+        .display()
+        .to_string();
+    // (label, config, turntable steps, relative noise, absolute noise)
+    let mut runs: Vec<(String, String, u32, f64, f64)> = [1, 2, 4, 8, 12]
+        .iter()
+        .map(|&n| (format!("default, {n} steps"), default.clone(), n, 0.0, 0.0))
+        .collect();
+    runs.push((
+        "default, 4 steps, noise 2 % + 1e-4".into(),
+        default.clone(),
+        4,
+        0.02,
+        1e-4,
+    ));
+    if full {
+        runs.push(("dome2-full, 12 steps".into(), full_config, 12, 0.0, 0.0));
+    }
+    let mut rows = Vec::new();
+    for (label, config, steps, rel, abs) in &runs {
+        let cap = dir.join("capture");
+        let _ = std::fs::remove_dir_all(&cap);
+        println!("== {label}");
+        let mut synth: Vec<String> = [
+            "synth",
+            config,
+            "--out",
+            &cap.display().to_string(),
+            "--state",
+            "along",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        synth.extend(["--turntable-steps".into(), steps.to_string()]);
+        synth.extend([
+            "--noise-relative".into(),
+            rel.to_string(),
+            "--noise-absolute".into(),
+            abs.to_string(),
+        ]);
+        btf_output(&synth)?;
+        let store = dir.join("along.resampled");
+        let manifest = cap.join("along/manifest.toml").display().to_string();
+        let out = btf_output(&[
+            "resample".into(),
+            manifest,
+            "--out".into(),
+            store.display().to_string(),
+        ])?;
+        print!("{out}");
+        let fields = bench_fields(&out);
+        let get = |k: &str| {
+            fields
+                .iter()
+                .find(|(key, _)| key == k)
+                .map(|(_, v)| v.clone())
+                .unwrap_or_default()
+        };
+        let ring = |k: &str, which: usize| {
+            let v = get(k);
+            let rings: Vec<&str> = v.split(',').collect();
+            let pick = if which == 0 {
+                rings.first()
+            } else {
+                rings.last()
+            };
+            pick.and_then(|r| r.split(':').nth(1))
+                .unwrap_or("")
+                .to_owned()
+        };
+        rows.push(vec![
+            label.clone(),
+            get("images"),
+            get("seconds"),
+            get("images_per_s"),
+            get("texel_samples_per_s"),
+            get("peak_rss_mb"),
+            get("rel_rmse"),
+            get("rel_rmse_interior"),
+            ring("rel_rmse_view_rings", 0),
+            ring("rel_rmse_view_rings", 1),
+            ring("rel_rmse_light_rings", 0),
+            ring("rel_rmse_light_rings", 1),
+        ]);
+        let _ = std::fs::remove_dir_all(&cap);
+        let _ = std::fs::remove_file(&store);
+    }
+    let header = [
+        "capture",
+        "images",
+        "resample s",
+        "images/s",
+        "texel-samples/s",
+        "peak RSS MB",
+        "rel RMSE",
+        "rel RMSE central",
+        "view 0 deg",
+        "view 75 deg",
+        "light 0 deg",
+        "light 75 deg",
+    ];
+    // Time per image against the 4-step run, measured in the same benchmark run.
+    let base = rows
+        .iter()
+        .find(|r| r[0] == "default, 4 steps")
+        .map(|r| r[2].parse::<f64>().unwrap_or(1.0) / r[1].parse::<f64>().unwrap_or(1.0));
+    let mut md = format!(
+        "| {} | time per image vs 4 steps |\n|{}\n",
+        header.join(" | "),
+        "---|".repeat(header.len() + 1)
+    );
+    let mut csv = format!("{},time_per_image_vs_4_steps\n", header.join(","));
+    for r in &rows {
+        let per_image =
+            r[2].parse::<f64>().unwrap_or(f64::NAN) / r[1].parse::<f64>().unwrap_or(f64::NAN);
+        let ratio = base
+            .map(|b| format!("{:.2}", per_image / b))
+            .unwrap_or_default();
+        md += &format!("| {} | {ratio} |\n", r.join(" | "));
+        csv += &format!(
+            "{},{ratio}\n",
+            r.iter()
+                .map(|c| c.replace(',', ";"))
+                .collect::<Vec<_>>()
+                .join(",")
+        );
+    }
+    std::fs::write(dir.join("report.md"), &md).map_err(|e| e.to_string())?;
+    std::fs::write(dir.join("report.csv"), &csv).map_err(|e| e.to_string())?;
+    println!("\n{md}\nwritten: {}", dir.join("report.md").display());
     Ok(())
 }

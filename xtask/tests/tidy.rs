@@ -70,7 +70,12 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
     ("btf-core", &[]),
     ("btf-capture", &["btf-core"]),
     ("btf-synth", &["btf-core", "btf-capture"]),
-    ("btf-cli", &["btf-core", "btf-capture", "btf-synth"]),
+    // Stage crates never depend on each other sideways, nor on the ground truth.
+    ("btf-resample", &["btf-core", "btf-capture"]),
+    (
+        "btf-cli",
+        &["btf-core", "btf-capture", "btf-synth", "btf-resample"],
+    ),
 ];
 
 #[test]

@@ -4,8 +4,8 @@
 //! back as an "unreadable" error that names the file.
 
 use exr::prelude::{
-    Blocks, Compression, Encoding, Image, Layer, LayerAttributes, LineOrder, ReadChannels,
-    ReadLayers, RgbaChannels, SpecificChannels, Vec2, WritableImage, f16, read,
+    Blocks, Compression, Encoding, Image, IntoSample, Layer, LayerAttributes, LineOrder,
+    ReadChannels, ReadLayers, RgbaChannels, SpecificChannels, Vec2, WritableImage, f16, read,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -173,42 +173,35 @@ pub fn write_rgb(
         blocks: Blocks::ScanLines,
         line_order: LineOrder::Increasing,
     };
-    let size = (image.width, image.height);
-    let at = move |pos: Vec2<usize>| image.pixels[pos.y() * image.width + pos.x()];
     let result: Result<(), exr::error::Error> =
         btf_core::io::write_atomically(path, |out| match pixel_type {
-            PixelType::Half => {
-                let channels = SpecificChannels::rgb(|pos: Vec2<usize>| {
-                    let [r, g, b] = at(pos).map(f16::from_f32);
-                    (r, g, b)
-                });
-                Image::from_layer(Layer::new(
-                    size,
-                    LayerAttributes::default(),
-                    encoding,
-                    channels,
-                ))
-                .write()
-                .non_parallel()
-                .to_buffered(out)
-            }
-            PixelType::Float => {
-                let channels = SpecificChannels::rgb(|pos: Vec2<usize>| {
-                    let [r, g, b] = at(pos);
-                    (r, g, b)
-                });
-                Image::from_layer(Layer::new(
-                    size,
-                    LayerAttributes::default(),
-                    encoding,
-                    channels,
-                ))
-                .write()
-                .non_parallel()
-                .to_buffered(out)
-            }
+            PixelType::Half => write_layer(out, image, encoding, f16::from_f32),
+            PixelType::Float => write_layer(out, image, encoding, |v| v),
         });
     result.map_err(|e| write_err(e.to_string()))
+}
+
+/// Encodes `image` as one RGB layer with samples converted by `convert` (f16 or f32).
+fn write_layer<T: IntoSample>(
+    out: &mut (impl std::io::Write + std::io::Seek),
+    image: &RgbImage,
+    encoding: Encoding,
+    convert: impl Fn(f32) -> T + Sync,
+) -> Result<(), exr::error::Error> {
+    let channels = SpecificChannels::rgb(|pos: Vec2<usize>| {
+        let [r, g, b] = image.pixels[pos.y() * image.width + pos.x()].map(&convert);
+        (r, g, b)
+    });
+    let layer = Layer::new(
+        (image.width, image.height),
+        LayerAttributes::default(),
+        encoding,
+        channels,
+    );
+    Image::from_layer(layer)
+        .write()
+        .non_parallel()
+        .to_buffered(out)
 }
 
 #[cfg(test)]

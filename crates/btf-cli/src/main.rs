@@ -223,7 +223,7 @@ fn synth(config_path: &Path, out: &Path, states: &[String], o: SynthOverrides) -
         println!("  manifest: {}", m.display());
     }
     if let Some(mb) = peak_rss_mb() {
-        println!("peak RSS {mb:.0} MB");
+        println!("peak RSS {mb:.0} MiB");
     }
     Ok(())
 }
@@ -433,7 +433,8 @@ fn resample(
         skip_missing,
     };
     let n_texels = manifest.sample.resolution[0] as u64 * manifest.sample.resolution[1] as u64;
-    let bar = progress(manifest.n_images(), "resample");
+    let (_, passes) = btf_resample::plan_tiles(&manifest, &opts)?;
+    let bar = progress(manifest.n_images() * passes, "resample");
     let start = Instant::now();
     let texels_done = std::sync::atomic::AtomicU64::new(0);
     let report = btf_resample::resample(&manifest, out, &opts, &|| bar.inc(1), &|| {
@@ -482,7 +483,7 @@ fn resample(
     let rss = peak_rss_mb();
     if let Some(mb) = rss {
         println!(
-            "  peak RSS {mb:.0} MB (budget {:.0} MB, planned buffers {:.0} MB)",
+            "  peak RSS {mb:.0} MiB (budget {:.0} MiB, planned {:.0} MiB with headroom for the process)",
             opts.memory_budget as f64 / 1048576.0,
             report.planned_bytes as f64 / 1048576.0
         );
@@ -500,8 +501,8 @@ fn resample(
         let store = btf_resample::StoreReader::open(out)?;
         let e = truth::error_against_truth(&manifest, &store)?;
         println!(
-            "  relative RMSE against the analytic truth: {:.4} overall",
-            e.overall
+            "  relative RMSE against the analytic truth: {:.4} overall, {:.4} on the central texels",
+            e.overall, e.interior
         );
         let rings = |v: &[(f64, f64)]| {
             v.iter()
@@ -512,8 +513,9 @@ fn resample(
         println!("    by view theta:  {}", rings(&e.by_view_ring));
         println!("    by light theta: {}", rings(&e.by_light_ring));
         bench += &format!(
-            " rel_rmse={:.5} rel_rmse_view_rings={} rel_rmse_light_rings={}",
+            " rel_rmse={:.5} rel_rmse_interior={:.5} rel_rmse_view_rings={} rel_rmse_light_rings={}",
             e.overall,
+            e.interior,
             rings(&e.by_view_ring).replace(' ', ","),
             rings(&e.by_light_ring).replace(' ', ",")
         );

@@ -15,6 +15,9 @@ use rayon::prelude::*;
 pub struct TruthError {
     /// Over all texels, views, lights and channels.
     pub overall: f64,
+    /// Over the central texels only (centres in the middle half of each axis), where no
+    /// view is lost to edge masking: what the interpolation itself achieves.
+    pub interior: f64,
     /// Per view ring: (theta in degrees, relative RMSE).
     pub by_view_ring: Vec<(f64, f64)>,
     /// Per light ring.
@@ -42,30 +45,39 @@ pub fn error_against_truth(m: &Manifest, store: &StoreReader) -> Result<TruthErr
     let n_dirs = dirs.len();
     let n_angles = h.n_angles();
     let n_rings = thetas.len();
-    // Per texel: squared error and squared truth per (view ring, light ring).
+    // Per texel: squared error and squared truth per (view ring, light ring), plus one
+    // extra cell for the interior texels' totals.
+    let [w, hh] = h.resolution.map(|r| r as usize);
+    let central = |i: usize, n: usize| 4 * i + 2 >= n && 4 * i + 2 < 3 * n;
     let sums = (0..h.n_texels())
         .into_par_iter()
         .map(|t| -> Result<Vec<[f64; 2]>> {
             let mut values = vec![0.0f32; h.values_per_texel()];
             store.read_texels(t, &mut values)?;
             let p = btf_resample::texel_centre(m, t);
-            let mut acc = vec![[0.0f64; 2]; n_rings * n_rings];
+            let mut acc = vec![[0.0f64; 2]; n_rings * n_rings + 1];
+            let interior = central(t % w, w) && central(t / w, hh);
             for (i, view) in dirs.iter().enumerate() {
                 for (j, light) in dirs.iter().enumerate() {
                     let a = j + i * n_dirs;
                     let got = decode_model11([0, 1, 2].map(|c| values[c * n_angles + a] as f64));
                     let want = material.rho(state, [p.x, p.y], *light, *view);
                     let cell = &mut acc[ring_of[i] * n_rings + ring_of[j]];
-                    for c in 0..3 {
-                        cell[0] += (got[c] - want[c]).powi(2);
-                        cell[1] += want[c].powi(2);
+                    let (e, n) = (0..3).fold((0.0, 0.0), |(e, n), c| {
+                        (e + (got[c] - want[c]).powi(2), n + want[c].powi(2))
+                    });
+                    cell[0] += e;
+                    cell[1] += n;
+                    if interior {
+                        acc[n_rings * n_rings][0] += e;
+                        acc[n_rings * n_rings][1] += n;
                     }
                 }
             }
             Ok(acc)
         })
         .try_reduce(
-            || vec![[0.0; 2]; n_rings * n_rings],
+            || vec![[0.0; 2]; n_rings * n_rings + 1],
             |mut a, b| {
                 a.iter_mut().zip(&b).for_each(|(x, y)| {
                     x[0] += y[0];
@@ -88,6 +100,7 @@ pub fn error_against_truth(m: &Manifest, store: &StoreReader) -> Result<TruthErr
     };
     Ok(TruthError {
         overall: rel(&|_, _| true),
+        interior: (sums[n_rings * n_rings][0] / sums[n_rings * n_rings][1]).sqrt(),
         by_view_ring: (0..n_rings)
             .map(|r| (thetas[r], rel(&|v, _| v == r)))
             .collect(),

@@ -5,26 +5,10 @@
 use btf_capture::{Manifest, read_rgb, validate_images};
 use btf_synth::{MaterialConfig, Plan};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn btf(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_btf"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
+mod common;
+use common::{btf, root, text};
 
 /// The default config with its capture shrunk (1 state, 1 rotation, 8 x 8 pixels) so that
 /// error tests run in a second.

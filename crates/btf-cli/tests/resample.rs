@@ -5,26 +5,10 @@ use btf_core::colour::decode_model11;
 use btf_resample::StoreReader;
 use btf_synth::MaterialConfig;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn btf(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_btf"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
+mod common;
+use common::{btf, root, text};
 
 /// The value of `key=` on the `bench:` line that `btf resample` prints.
 fn bench_value(out: &Output, key: &str) -> String {
@@ -274,12 +258,9 @@ fn memory_budget_holds_on_a_capture_larger_than_the_budget_and_tiles_change_noth
     let rss: f64 = bench_value(&out, "peak_rss_mb").parse().unwrap();
     println!("{}", text(&out));
     assert!(passes >= 6, "{passes} passes");
-    // The budget covers the resampler's buffers; the process adds its code, the material
-    // config and the allocator's slack, a few MB here.
-    assert!(
-        rss < 48.0 * 1.048_576 + 16.0,
-        "peak RSS {rss} MB over a 48 MiB budget"
-    );
+    // The budget covers the whole process: the planned buffers plus a headroom for code,
+    // stacks and allocator slack.
+    assert!(rss < 48.0, "peak RSS {rss} MiB over a 48 MiB budget");
 
     let big = dir.path().join("big.resampled");
     let out = resample(&manifest, &big, &[]);

@@ -9,5 +9,5 @@
 pub mod resample;
 pub mod store;
 
-pub use resample::{Options, Report, ResampleError, resample, texel_centre};
+pub use resample::{Options, Report, ResampleError, plan_tiles, resample, texel_centre};
 pub use store::{Coverage, StoreHeader, StoreReader, StoreWriter};

@@ -179,7 +179,7 @@ pub fn project_sample_point(
 }
 
 /// Bytes the budget must cover per texel of a tile, and once for the whole run.
-fn budget_terms(m: &Manifest, n_dirs: usize) -> (u64, u64) {
+fn budget_terms(m: &Manifest, n_dirs: usize, budget: u64) -> (u64, u64) {
     let n_images = m.n_images() as u64;
     let values = 3 * (n_dirs * n_dirs) as u64;
     let per_texel = n_images * 12 + values * 4 + 16;
@@ -197,8 +197,30 @@ fn budget_terms(m: &Manifest, n_dirs: usize) -> (u64, u64) {
     let per_worker = largest_image + n_views * n_dirs as u64 * 16 + values * 4 * 2;
     (
         per_texel,
-        threads * per_worker + (m.sample.resolution[0] as u64 * m.sample.resolution[1] as u64) * 16,
+        threads * per_worker
+            + (m.sample.resolution[0] as u64 * m.sample.resolution[1] as u64) * 16
+            + process_headroom(budget),
     )
+}
+
+/// What the process needs besides the planned buffers (code, stacks, allocator slack),
+/// kept out of the budget so that peak RSS, not only the buffers, stays under it.
+fn process_headroom(budget: u64) -> u64 {
+    (budget / 16).max(12 << 20)
+}
+
+/// The tiling a run will use: (texels per tile, passes over the images).
+pub fn plan_tiles(manifest: &Manifest, opts: &Options) -> Result<(usize, usize), ResampleError> {
+    let n_texels = manifest.sample.resolution[0] as usize * manifest.sample.resolution[1] as usize;
+    let (per_texel, fixed) = budget_terms(manifest, opts.grid.len(), opts.memory_budget);
+    if opts.memory_budget < fixed + per_texel {
+        return Err(ResampleError::Budget {
+            budget: opts.memory_budget,
+            needed: fixed + per_texel,
+        });
+    }
+    let tile_texels = (((opts.memory_budget - fixed) / per_texel) as usize).clamp(1, n_texels);
+    Ok((tile_texels, n_texels.div_ceil(tile_texels)))
 }
 
 /// Resamples the capture of `manifest` into a store at `out`.
@@ -212,15 +234,8 @@ pub fn resample(
     let grid_dirs = opts.grid.unit_vectors();
     let n_dirs = grid_dirs.len();
     let n_texels = manifest.sample.resolution[0] as usize * manifest.sample.resolution[1] as usize;
-    let (per_texel, fixed) = budget_terms(manifest, n_dirs);
-    if opts.memory_budget < fixed + per_texel {
-        return Err(ResampleError::Budget {
-            budget: opts.memory_budget,
-            needed: fixed + per_texel,
-        });
-    }
-    let tile_texels = (((opts.memory_budget - fixed) / per_texel) as usize).clamp(1, n_texels);
-    let passes = n_texels.div_ceil(tile_texels);
+    let (per_texel, fixed) = budget_terms(manifest, n_dirs, opts.memory_budget);
+    let (tile_texels, passes) = plan_tiles(manifest, opts)?;
 
     let refs = manifest.image_refs();
     if !opts.skip_missing
@@ -269,12 +284,18 @@ pub fn resample(
     let skipped = std::sync::Mutex::new(Vec::new());
     let images_read = AtomicU64::new(0);
 
+    // Both tile buffers are allocated once and reused by every pass: reallocating them per
+    // pass lets the allocator's heap grow past the budget.
+    let values_per_texel = 3 * n_dirs * n_dirs;
+    let mut samples = vec![[f32::NAN; 3]; refs.len() * tile_texels];
+    let mut values = vec![0.0f32; values_per_texel * tile_texels];
     for tile_start in (0..n_texels).step_by(tile_texels) {
         let tile_len = tile_texels.min(n_texels - tile_start);
         let centres: Vec<DVec3> = (tile_start..tile_start + tile_len)
             .map(|t| texel_centre(manifest, t))
             .collect();
-        let mut samples = vec![[f32::NAN; 3]; refs.len() * tile_len];
+        let samples = &mut samples[..refs.len() * tile_len];
+        samples.fill([f32::NAN; 3]);
         let masks: Vec<Coverage> = refs
             .par_iter()
             .zip(samples.par_chunks_mut(tile_len))
@@ -285,6 +306,8 @@ pub fn resample(
                 match result {
                     Ok(c) => Ok(c),
                     Err(e) if opts.skip_missing && matches!(e, ResampleError::Image(_)) => {
+                        // A failed read may have written part of the column: mask it all.
+                        chunk.fill([f32::NAN; 3]);
                         skipped.lock().unwrap().push(r.path.clone());
                         Ok(Coverage {
                             samples: tile_len as u64,
@@ -299,21 +322,24 @@ pub fn resample(
         masks.iter().for_each(|c| coverage.add(c));
 
         // Texels are independent; each worker interpolates one texel at a time.
-        let outputs: Vec<(Vec<f32>, [f32; 4], Coverage)> = (0..tile_len)
-            .into_par_iter()
-            .map(|t| {
+        let samples = &*samples;
+        let values = &mut values[..values_per_texel * tile_len];
+        let outputs: Vec<([f32; 4], Coverage)> = values
+            .par_chunks_mut(values_per_texel)
+            .enumerate()
+            .map(|(t, out)| {
                 let texel = TexelSamples {
-                    samples: &samples,
+                    samples,
                     tile_len,
                     t,
                 };
-                let result = resample_texel(manifest, &rig, centres[t], &grid_dirs, &texel);
+                let result = resample_texel(manifest, &rig, centres[t], &grid_dirs, &texel, out);
                 on_texel();
                 result
             })
             .collect::<Result<_, _>>()?;
-        for (values, fractions, c) in outputs {
-            writer.write_texels(&values)?;
+        writer.write_texels(values)?;
+        for (fractions, c) in outputs {
             per_texel_cov.push(fractions);
             coverage.add(&c);
         }
@@ -484,7 +510,8 @@ fn resample_texel(
     p_s: DVec3,
     grid_dirs: &[DVec3],
     texel: &TexelSamples,
-) -> Result<(Vec<f32>, [f32; 4], Coverage), ResampleError> {
+    values: &mut [f32],
+) -> Result<([f32; 4], Coverage), ResampleError> {
     let n_dirs = grid_dirs.len();
     let (n_cam, n_led) = (m.device.cameras.len(), m.device.leds.len());
     let n_rot = m.n_rotations();
@@ -556,22 +583,23 @@ fn resample_texel(
     if unique.is_empty() {
         // No camera saw this texel at all: every target is empty.
         let n_angles = n_dirs * n_dirs;
-        let values = (0..3)
-            .flat_map(|c| std::iter::repeat_n(encode_model11([0.0; 3])[c] as f32, n_angles))
-            .collect();
+        let black = encode_model11([0.0; 3]);
+        for (c, chunk) in values.chunks_mut(n_angles).enumerate() {
+            chunk.fill(black[c] as f32);
+        }
         let cov = Coverage {
             targets: n_angles as u64,
             empty: n_angles as u64,
             ..Default::default()
         };
-        return Ok((values, [0.0, 0.0, 0.0, 1.0], cov));
+        return Ok(([0.0, 0.0, 0.0, 1.0], cov));
     }
     let view_tri = DirectionTriangulation::new(&unique)
         .map_err(|e| ResampleError::Grid(format!("views: {e}")))?;
 
     // Step 2: over views, light by light.
     let n_angles = n_dirs * n_dirs;
-    let mut values = vec![0.0f32; 3 * n_angles];
+    assert_eq!(values.len(), 3 * n_angles, "one texel's output");
     let mut cov = Coverage {
         targets: n_angles as u64,
         ..Default::default()
@@ -623,7 +651,7 @@ fn resample_texel(
         cov.filled_nearest as f32 / n,
         cov.empty as f32 / n,
     ];
-    Ok((values, fractions, cov))
+    Ok((fractions, cov))
 }
 
 #[cfg(test)]

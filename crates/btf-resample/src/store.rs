@@ -229,15 +229,19 @@ impl StoreWriter {
     pub fn write_texels(&mut self, values: &[f32]) -> Result<(), StoreError> {
         let per = self.header.values_per_texel();
         assert_eq!(values.len() % per, 0, "whole texels only");
-        let mut bytes = Vec::with_capacity(values.len() * 4);
-        for v in values {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
         let file = self.file.as_mut().expect("open until finish");
-        file.write_all(&bytes).map_err(|source| StoreError::Io {
-            path: self.tmp.clone(),
-            source,
-        })?;
+        // Converted through a small buffer: a tile's bytes are never held twice.
+        let mut bytes = Vec::with_capacity(16 << 10);
+        for chunk in values.chunks(4 << 10) {
+            bytes.clear();
+            chunk
+                .iter()
+                .for_each(|v| bytes.extend_from_slice(&v.to_le_bytes()));
+            file.write_all(&bytes).map_err(|source| StoreError::Io {
+                path: self.tmp.clone(),
+                source,
+            })?;
+        }
         self.texels_written += values.len() / per;
         Ok(())
     }
