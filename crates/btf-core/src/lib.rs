@@ -10,6 +10,7 @@
 //! capture files and holds no stage logic: stage crates build on it, never the other way.
 
 pub mod colour;
+pub mod dfmf;
 pub mod dir;
 pub mod grid;
 pub mod interp;
