@@ -1,0 +1,279 @@
+//! Stiff and extreme inputs against exact references computed in f64.
+//!
+//! Every case builds a matrix in f64, rounds it to f32 (what the resampled store holds), and
+//! computes the reference SVD of that f32 matrix in f64 with faer's dense SVD. Tolerances:
+//! - the exact method must reproduce the optimal (Eckart-Young) rank-k error to 1e-9
+//!   relative: both are the same f64 SVD;
+//! - the randomized method (q = 2, p = 10) must come within 1 % of the optimal error when
+//!   the spectrum decays (the Halko et al. bound for q = 2 is far tighter than that there),
+//!   and within 5 % on a flat or clustered spectrum, where any basis of the cluster is
+//!   optimal but the sketch converges slowly;
+//! - on exactly low-rank data the error must be at f32 rounding level (1e-6 relative),
+//!   because the input itself only has 7 digits;
+//! - the error each run reports matches the error of its factors, measured here, to 1e-6
+//!   relative (plus 1.5e-8 absolute for randomized, whose estimate subtracts energies);
+//! - no factor is ever NaN or infinite, and components beyond the rank carry nothing.
+
+use btf_dfmf::{ColumnSource, Components, Method, Settings, compress};
+use faer::Mat;
+
+struct Dense {
+    rows: usize,
+    cols: usize,
+    /// channel-major copies of the three channels (the same matrix scaled per channel).
+    data: Vec<Mat<f32>>,
+}
+
+impl ColumnSource for Dense {
+    fn n_rows(&self) -> usize {
+        self.rows
+    }
+    fn n_cols(&self) -> usize {
+        self.cols
+    }
+    fn read_columns(&self, first: usize, out: &mut [f32]) -> Result<(), String> {
+        let n = out.len() / (3 * self.rows);
+        for j in 0..n {
+            for c in 0..3 {
+                for r in 0..self.rows {
+                    out[(j * 3 + c) * self.rows + r] = self.data[c][(r, first + j)];
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn rng(seed: u64) -> impl FnMut() -> f64 {
+    let mut state = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let u1 = ((state >> 11) as f64 + 1.0) / (1u64 << 53) as f64;
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let u2 = (state >> 11) as f64 / (1u64 << 53) as f64;
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+/// A = U diag(s) V^T with random orthonormal U (rows x r) and V (cols x r), r = s.len().
+fn with_spectrum(rows: usize, cols: usize, s: &[f64], seed: u64) -> Mat<f64> {
+    let mut g = rng(seed);
+    let r = s.len();
+    let u = Mat::from_fn(rows, r, |_, _| g()).qr().compute_thin_Q();
+    let v = Mat::from_fn(cols, r, |_, _| g()).qr().compute_thin_Q();
+    let us = Mat::from_fn(rows, r, |i, j| u[(i, j)] * s[j]);
+    &us * v.transpose()
+}
+
+fn source(a: &Mat<f64>) -> Dense {
+    let scales = [1.0, 0.5, -2.0];
+    Dense {
+        rows: a.nrows(),
+        cols: a.ncols(),
+        data: scales
+            .iter()
+            .map(|s| Mat::from_fn(a.nrows(), a.ncols(), |i, j| (a[(i, j)] * s) as f32))
+            .collect(),
+    }
+}
+
+/// The optimal rank-k relative error of channel 0 of `src`, from its exact SVD in f64.
+fn optimal(src: &Dense, k: usize) -> f64 {
+    let a = Mat::from_fn(src.rows, src.cols, |i, j| src.data[0][(i, j)] as f64);
+    let s = a.singular_values().unwrap();
+    let total: f64 = s.iter().map(|x| x * x).sum();
+    if total == 0.0 {
+        return 0.0;
+    }
+    let tail: f64 = s.iter().skip(k).map(|x| x * x).sum();
+    (tail / total).sqrt()
+}
+
+/// Runs both methods with k components; returns (randomized error, exact error, optimal).
+fn check(name: &str, a: &Mat<f64>, k: usize) -> (f64, f64, f64) {
+    let src = source(a);
+    let opt = optimal(&src, k);
+    let mut errs = [0.0; 2];
+    for (m, method) in [
+        Method::Randomized {
+            power_iterations: 2,
+            oversampling: 10,
+        },
+        Method::Exact,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let settings = Settings {
+            method,
+            components: Components::Fixed([k; 3]),
+            seed: 7,
+            tile_cols: 7,
+        };
+        let f = compress(&src, &settings, &|_| {}).unwrap();
+        for c in &f.channels {
+            assert!(
+                c.u.iter().chain(&c.sxv).chain(&c.s).all(|v| v.is_finite())
+                    && c.rel_error.is_finite(),
+                "{name}: non-finite factors"
+            );
+        }
+        // The reported error is what the factors really achieve.
+        let ch = &f.channels[0];
+        let (mut e, mut n) = (0.0, 0.0);
+        for i in 0..src.rows {
+            for j in 0..src.cols {
+                let x = src.data[0][(i, j)] as f64;
+                e += (ch.decode(i, j) - x).powi(2);
+                n += x * x;
+            }
+        }
+        let measured = if n == 0.0 { 0.0 } else { (e / n).sqrt() };
+        // The randomized estimate subtracts energies: it is good to sqrt(eps) = 1.5e-8.
+        let floor = if method == Method::Exact { 1e-12 } else { 3e-8 };
+        assert!(
+            (measured - ch.rel_error).abs() <= floor + 1e-6 * ch.rel_error,
+            "{name}: reported {} measured {measured}",
+            ch.rel_error
+        );
+        errs[m] = ch.rel_error;
+    }
+    println!(
+        "{name:>28}: optimal {opt:.3e}  randomized {:.3e}  exact {:.3e}",
+        errs[0], errs[1]
+    );
+    assert!(
+        (errs[1] - opt).abs() <= 1e-9 * opt.max(1e-300) + 1e-12,
+        "{name}: exact {} vs optimal {opt}",
+        errs[1]
+    );
+    (errs[0], errs[1], opt)
+}
+
+#[test]
+fn ill_conditioned_spectra_reach_the_optimal_error() {
+    for (cond, name) in [(1e8f64, "condition 1e8"), (1e12, "condition 1e12")] {
+        let n = 40;
+        let s: Vec<f64> = (0..n)
+            .map(|i| cond.powf(-(i as f64) / (n - 1) as f64))
+            .collect();
+        let a = with_spectrum(300, 120, &s, 1);
+        let (rand, _, opt) = check(name, &a, 20);
+        assert!(
+            rand <= opt * 1.01 + 1e-7,
+            "{name}: randomized {rand} vs optimal {opt}"
+        );
+    }
+}
+
+#[test]
+fn clustered_and_repeated_singular_values() {
+    let mut s = vec![1.0; 6];
+    s.extend(vec![0.5; 10]);
+    s.extend((0..30).map(|i| 0.1 * 0.8f64.powi(i)));
+    let a = with_spectrum(200, 90, &s, 2);
+    for k in [6, 10] {
+        let (rand, _, opt) = check(&format!("clustered, k = {k}"), &a, k);
+        assert!(rand <= opt * 1.05, "randomized {rand} vs optimal {opt}");
+    }
+}
+
+#[test]
+fn rank_below_k_gives_zero_components_not_noise() {
+    let s = [3.0, 2.0, 1.0, 0.5, 0.25];
+    let a = with_spectrum(150, 60, &s, 3);
+    let (rand, exact, _) = check("rank 5, k = 20", &a, 20);
+    assert!(rand < 1e-6 && exact < 1e-6, "{rand} {exact}");
+    let src = source(&a);
+    let f = compress(
+        &src,
+        &Settings {
+            components: Components::Fixed([20; 3]),
+            ..Default::default()
+        },
+        &|_| {},
+    )
+    .unwrap();
+    let ch = &f.channels[0];
+    // Beyond the rank, singular values are at f32 rounding level of the input (1e-7 of the
+    // largest) and the components carry no more than that.
+    let beyond: f64 = (5..ch.k)
+        .map(|i| {
+            (0..src.cols)
+                .map(|j| ch.sxv[j * ch.k + i].powi(2))
+                .sum::<f64>()
+        })
+        .sum();
+    assert!(beyond.sqrt() < 1e-5 * ch.s[0], "{beyond}");
+}
+
+#[test]
+fn all_zero_and_constant_matrices() {
+    let zero = Mat::<f64>::zeros(50, 30);
+    let (rand, exact, _) = check("all zero", &zero, 8);
+    assert_eq!((rand, exact), (0.0, 0.0));
+    let src = source(&zero);
+    let f = compress(&src, &Settings::default(), &|_| {}).unwrap();
+    assert!(
+        f.channels
+            .iter()
+            .all(|c| c.sxv.iter().chain(&c.u).all(|v| *v == 0.0)),
+        "exact zeros"
+    );
+    let constant = Mat::from_fn(50, 30, |_, _| -11.512_925);
+    let (rand, exact, _) = check("constant (ln eps everywhere)", &constant, 8);
+    assert!(rand < 1e-6 && exact < 1e-6);
+}
+
+#[test]
+fn hdr_data_through_colour_model_11() {
+    // Texels whose linear RGB spans 1e-6 to 1e5 (a specular peak on a near-black base),
+    // encoded as the compressor sees them: ln(Y + eps) and chroma ratios.
+    let mut g = rng(4);
+    let (rows, cols) = (120, 80);
+    let mut chans: Vec<Mat<f32>> = (0..3).map(|_| Mat::zeros(rows, cols)).collect();
+    let peak: Vec<f64> = (0..cols)
+        .map(|_| 10f64.powf(-6.0 + 11.0 * (g() * 0.3 + 0.5).clamp(0.0, 1.0)))
+        .collect();
+    for j in 0..cols {
+        for i in 0..rows {
+            let lobe = (-(i as f64 - 60.0).powi(2) / 50.0).exp();
+            let rgb = [0.8, 0.3, 0.1].map(|c| c * (1e-6 + peak[j] * lobe));
+            let enc = btf_core::colour::encode_model11(rgb);
+            for c in 0..3 {
+                chans[c][(i, j)] = enc[c] as f32;
+            }
+        }
+    }
+    let a = Mat::from_fn(rows, cols, |i, j| chans[0][(i, j)] as f64);
+    let (rand, _, opt) = check("HDR 1e-6..1e5, ln Y", &a, 8);
+    assert!(rand <= opt * 1.01 + 1e-7, "{rand} vs {opt}");
+}
+
+#[test]
+fn tall_wide_and_one_by_one() {
+    let mut g = rng(5);
+    for (rows, cols, k) in [(400, 6, 4), (6, 400, 4), (1, 1, 1), (1, 50, 1), (50, 1, 3)] {
+        let a = Mat::from_fn(rows, cols, |_, _| g());
+        let (rand, exact, opt) = check(&format!("{rows} x {cols}, k = {k}"), &a, k);
+        assert!(rand <= opt * 1.05 + 1e-6, "{rows}x{cols}: {rand} vs {opt}");
+        assert!(exact.is_finite());
+    }
+}
+
+#[test]
+fn non_finite_input_is_an_error_naming_the_position() {
+    let mut src = source(&Mat::from_fn(10, 10, |i, j| (i + j) as f64));
+    src.data[1][(3, 7)] = f32::NAN;
+    let e = compress(&src, &Settings::default(), &|_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("column 7") && e.contains("channel 1") && e.contains("row 3"),
+        "{e}"
+    );
+}
