@@ -10,6 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+mod dfmf_cmd;
 mod preview;
 mod truth;
 
@@ -65,6 +66,55 @@ enum Command {
         /// Mask missing or unreadable images and go on, instead of failing.
         #[arg(long)]
         skip_missing: bool,
+    },
+    /// Compress a resampled store into a Bonn DFMF file (per-channel truncated SVD).
+    Compress {
+        /// The resampled store.
+        store: PathBuf,
+        /// The DFMF file to write (conventionally STATE.btf).
+        #[arg(long)]
+        out: PathBuf,
+        /// Components for Y, U and V (or one count for all).
+        #[arg(long, default_value = "50,8,8", conflicts_with = "max_rel_error")]
+        components: String,
+        /// Instead of fixed counts: the fewest components per channel whose relative
+        /// Frobenius error is at most this.
+        #[arg(long)]
+        max_rel_error: Option<f64>,
+        /// randomized (streamed, the default) or exact (dense, for small problems).
+        #[arg(long, default_value = "randomized")]
+        method: String,
+        /// Power iterations of the randomized method.
+        #[arg(long, default_value_t = 2)]
+        power_iterations: usize,
+        /// Extra sketch columns of the randomized method.
+        #[arg(long, default_value_t = 10)]
+        oversampling: usize,
+        /// Seed of the random sketch.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Write the RGB texture of a DFMF file at one view and light (degrees) as EXR.
+    Decode {
+        /// The DFMF file.
+        file: PathBuf,
+        /// View direction THETA,PHI in degrees.
+        #[arg(long, allow_hyphen_values = true)]
+        view: String,
+        /// Light direction THETA,PHI in degrees.
+        #[arg(long, allow_hyphen_values = true)]
+        light: String,
+        /// Interpolate barycentrically between the file's directions instead of taking the nearest.
+        #[arg(long)]
+        interpolate: bool,
+        /// The EXR image to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Check a UBO2014 (or any DFMF) file and report what it holds.
+    ImportUbo {
+        /// The .btf file.
+        file: PathBuf,
     },
     /// Print a summary of a capture manifest, material config, device file or EXR image.
     Info {
@@ -135,6 +185,48 @@ fn run(cli: Cli) -> Result<()> {
             memory_budget,
             skip_missing,
         } => resample(&manifest, &out, &grid, &memory_budget, skip_missing),
+        Command::Compress {
+            store,
+            out,
+            components,
+            max_rel_error,
+            method,
+            power_iterations,
+            oversampling,
+            seed,
+        } => {
+            let components = match max_rel_error {
+                Some(e) => btf_dfmf::Components::MaxRelError(e),
+                None => btf_dfmf::Components::Fixed(dfmf_cmd::parse_components(&components)?),
+            };
+            let method = match method.as_str() {
+                "randomized" => btf_dfmf::Method::Randomized {
+                    power_iterations,
+                    oversampling,
+                },
+                "exact" => btf_dfmf::Method::Exact,
+                other => bail!("--method '{other}': expected randomized or exact"),
+            };
+            dfmf_cmd::compress(&dfmf_cmd::CompressArgs {
+                input: &store,
+                out: &out,
+                components,
+                method,
+                seed,
+            })
+        }
+        Command::Decode {
+            file,
+            view,
+            light,
+            interpolate,
+            out,
+        } => {
+            let view = dfmf_cmd::parse_direction(&view, "--view")?;
+            let light = dfmf_cmd::parse_direction(&light, "--light")?;
+            dfmf_cmd::decode(&file, view, light, interpolate, &out)
+        }
+        Command::ImportUbo { file } => dfmf_cmd::info(&file, true),
         Command::Info { file } => info(&file),
         Command::Check { manifest } => check(&manifest),
         Command::Preview {
@@ -268,6 +360,7 @@ fn info(file: &Path) -> Result<()> {
                 );
             }
         }
+        "btf" => dfmf_cmd::info(file, false)?,
         "resampled" => {
             let store = btf_resample::StoreReader::open(file)?;
             let h = store.header();
@@ -499,26 +592,15 @@ fn resample(
     );
     if truth::is_synthetic(&manifest) {
         let store = btf_resample::StoreReader::open(out)?;
-        let e = truth::error_against_truth(&manifest, &store)?;
-        println!(
-            "  relative RMSE against the analytic truth: {:.4} overall, {:.4} on the central texels",
-            e.overall, e.interior
-        );
-        let rings = |v: &[(f64, f64)]| {
-            v.iter()
-                .map(|(t, e)| format!("{t}:{e:.4}"))
-                .collect::<Vec<_>>()
-                .join(" ")
-        };
-        println!("    by view theta:  {}", rings(&e.by_view_ring));
-        println!("    by light theta: {}", rings(&e.by_light_ring));
-        bench += &format!(
-            " rel_rmse={:.5} rel_rmse_interior={:.5} rel_rmse_view_rings={} rel_rmse_light_rings={}",
-            e.overall,
-            e.interior,
-            rings(&e.by_view_ring).replace(' ', ","),
-            rings(&e.by_light_ring).replace(' ', ",")
-        );
+        let grid = store.header().angular_grid()?;
+        let truth = truth::truth_rgb(&manifest, &grid)?;
+        let e = truth::rel_error(
+            &grid,
+            manifest.sample.resolution,
+            &*truth::store_rgb(&store),
+            &*truth,
+        )?;
+        bench += &e.report("against the analytic truth", "rel_rmse");
     }
     println!("{bench}");
     Ok(())

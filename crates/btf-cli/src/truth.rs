@@ -1,18 +1,21 @@
-//! Error of a resampled store against the analytic truth, for synthetic captures.
+//! Errors of a stage's output in linear RGB: against the analytic truth for synthetic
+//! captures, and between two stages (compressed against uncompressed).
 //!
-//! The manifest's provenance names the material config and state it was synthesized from;
-//! the truth is the model evaluated at every texel centre and at the exact grid directions,
-//! compared in linear RGB with the store's values decoded from colour model 11.
+//! The manifest's provenance names the material config and state a capture was synthesized
+//! from; the truth is the model evaluated at every texel centre and at the exact grid
+//! directions. Values are compared as relative RMSE, `sqrt(sum |a - b|^2 / sum |b|^2)`,
+//! overall, on the central texels, and per theta ring of views and of lights.
 
 use anyhow::{Context, Result, bail};
 use btf_capture::Manifest;
+use btf_core::AngularGrid;
 use btf_core::colour::decode_model11;
 use btf_resample::StoreReader;
 use btf_synth::MaterialConfig;
 use rayon::prelude::*;
 
-/// Relative RMSE `sqrt(sum |a - b|^2 / sum |b|^2)`, overall and per theta ring.
-pub struct TruthError {
+/// Relative RMSE overall, on the central texels and per theta ring.
+pub struct RelError {
     /// Over all texels, views, lights and channels.
     pub overall: f64,
     /// Over the central texels only (centres in the middle half of each axis), where no
@@ -24,13 +27,16 @@ pub struct TruthError {
     pub by_light_ring: Vec<(f64, f64)>,
 }
 
+/// Linear RGB of one texel at every (view, light) of the grid, index `light + view * n`.
+pub type TexelRgb<'a> = dyn Fn(usize) -> Result<Vec<[f64; 3]>> + Sync + 'a;
+
 /// Whether the manifest says it is synthetic (and so has a truth to compare with).
 pub fn is_synthetic(m: &Manifest) -> bool {
     m.provenance.contains_key("synthetic_config") && m.provenance.contains_key("synthetic_state")
 }
 
-/// Compares a store with the analytic material the manifest was synthesized from.
-pub fn error_against_truth(m: &Manifest, store: &StoreReader) -> Result<TruthError> {
+/// The analytic truth of a synthetic capture on `grid`.
+pub fn truth_rgb<'a>(m: &'a Manifest, grid: &AngularGrid) -> Result<Box<TexelRgb<'a>>> {
     let config_path = m.base_dir.join(&m.provenance["synthetic_config"]);
     let config = MaterialConfig::load(&config_path)?;
     let material = config.material();
@@ -38,46 +44,72 @@ pub fn error_against_truth(m: &Manifest, store: &StoreReader) -> Result<TruthErr
     let Some(state) = material.states.iter().position(|s| &s.name == state_name) else {
         bail!("'{}' has no state '{state_name}'", config_path.display());
     };
-    let h = store.header();
-    let grid = h.angular_grid().context("store grid")?;
     let dirs = grid.unit_vectors();
+    Ok(Box::new(move |t| {
+        let p = btf_resample::texel_centre(m, t);
+        let mut out = Vec::with_capacity(dirs.len() * dirs.len());
+        for view in &dirs {
+            for light in &dirs {
+                out.push(material.rho(state, [p.x, p.y], *light, *view));
+            }
+        }
+        Ok(out)
+    }))
+}
+
+/// A resampled store's values, decoded from colour model 11.
+pub fn store_rgb(store: &StoreReader) -> Box<TexelRgb<'_>> {
+    Box::new(move |t| {
+        let h = store.header();
+        let n_angles = h.n_angles();
+        let mut values = vec![0.0f32; h.values_per_texel()];
+        store.read_texels(t, &mut values)?;
+        Ok((0..n_angles)
+            .map(|a| decode_model11([0, 1, 2].map(|c| values[c * n_angles + a] as f64)))
+            .collect())
+    })
+}
+
+/// Compares `approx` with `reference` over every texel of a `resolution` sample on `grid`.
+pub fn rel_error(
+    grid: &AngularGrid,
+    resolution: [u32; 2],
+    approx: &TexelRgb,
+    reference: &TexelRgb,
+) -> Result<RelError> {
     let (thetas, ring_of) = grid.theta_rings();
-    let n_dirs = dirs.len();
-    let n_angles = h.n_angles();
+    let n_dirs = grid.len();
     let n_rings = thetas.len();
-    // Per texel: squared error and squared truth per (view ring, light ring), plus one
-    // extra cell for the interior texels' totals.
-    let [w, hh] = h.resolution.map(|r| r as usize);
+    let [w, h] = resolution.map(|r| r as usize);
     let central = |i: usize, n: usize| 4 * i + 2 >= n && 4 * i + 2 < 3 * n;
-    let sums = (0..h.n_texels())
+    // Per texel: squared error and squared reference per (view ring, light ring), plus one
+    // extra cell for the central texels' totals.
+    let cells = n_rings * n_rings + 1;
+    let sums = (0..w * h)
         .into_par_iter()
         .map(|t| -> Result<Vec<[f64; 2]>> {
-            let mut values = vec![0.0f32; h.values_per_texel()];
-            store.read_texels(t, &mut values)?;
-            let p = btf_resample::texel_centre(m, t);
-            let mut acc = vec![[0.0f64; 2]; n_rings * n_rings + 1];
-            let interior = central(t % w, w) && central(t / w, hh);
-            for (i, view) in dirs.iter().enumerate() {
-                for (j, light) in dirs.iter().enumerate() {
+            let (got, want) = (approx(t)?, reference(t)?);
+            let mut acc = vec![[0.0f64; 2]; cells];
+            let interior = central(t % w, w) && central(t / w, h);
+            for i in 0..n_dirs {
+                for j in 0..n_dirs {
                     let a = j + i * n_dirs;
-                    let got = decode_model11([0, 1, 2].map(|c| values[c * n_angles + a] as f64));
-                    let want = material.rho(state, [p.x, p.y], *light, *view);
-                    let cell = &mut acc[ring_of[i] * n_rings + ring_of[j]];
                     let (e, n) = (0..3).fold((0.0, 0.0), |(e, n), c| {
-                        (e + (got[c] - want[c]).powi(2), n + want[c].powi(2))
+                        (e + (got[a][c] - want[a][c]).powi(2), n + want[a][c].powi(2))
                     });
+                    let cell = &mut acc[ring_of[i] * n_rings + ring_of[j]];
                     cell[0] += e;
                     cell[1] += n;
                     if interior {
-                        acc[n_rings * n_rings][0] += e;
-                        acc[n_rings * n_rings][1] += n;
+                        acc[cells - 1][0] += e;
+                        acc[cells - 1][1] += n;
                     }
                 }
             }
             Ok(acc)
         })
         .try_reduce(
-            || vec![[0.0; 2]; n_rings * n_rings + 1],
+            || vec![[0.0; 2]; cells],
             |mut a, b| {
                 a.iter_mut().zip(&b).for_each(|(x, y)| {
                     x[0] += y[0];
@@ -86,6 +118,7 @@ pub fn error_against_truth(m: &Manifest, store: &StoreReader) -> Result<TruthErr
                 Ok(a)
             },
         )?;
+    let ratio = |e: f64, n: f64| if e == 0.0 { 0.0 } else { (e / n).sqrt() };
     let rel = |pick: &dyn Fn(usize, usize) -> bool| {
         let (mut e, mut n) = (0.0, 0.0);
         for vr in 0..n_rings {
@@ -96,11 +129,11 @@ pub fn error_against_truth(m: &Manifest, store: &StoreReader) -> Result<TruthErr
                 }
             }
         }
-        (e / n).sqrt()
+        ratio(e, n)
     };
-    Ok(TruthError {
+    Ok(RelError {
         overall: rel(&|_, _| true),
-        interior: (sums[n_rings * n_rings][0] / sums[n_rings * n_rings][1]).sqrt(),
+        interior: ratio(sums[cells - 1][0], sums[cells - 1][1]),
         by_view_ring: (0..n_rings)
             .map(|r| (thetas[r], rel(&|v, _| v == r)))
             .collect(),
@@ -108,4 +141,43 @@ pub fn error_against_truth(m: &Manifest, store: &StoreReader) -> Result<TruthErr
             .map(|r| (thetas[r], rel(&|_, l| l == r)))
             .collect(),
     })
+}
+
+/// The manifest a store was resampled from, if its provenance names one that exists.
+pub fn source_manifest(store: &StoreReader) -> Result<Option<Manifest>> {
+    let Some(path) = store.header().provenance.get("resampled_from") else {
+        return Ok(None);
+    };
+    let path = std::path::Path::new(path);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    Ok(Some(Manifest::load(path).with_context(|| {
+        format!("the store's source manifest '{}'", path.display())
+    })?))
+}
+
+impl RelError {
+    /// Prints the figures, indented, and returns them as `key=value` fields for a bench line.
+    pub fn report(&self, what: &str, prefix: &str) -> String {
+        let rings = |v: &[(f64, f64)]| {
+            v.iter()
+                .map(|(t, e)| format!("{t}:{e:.4}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        println!(
+            "  relative RMSE {what}: {:.4} overall, {:.4} on the central texels",
+            self.overall, self.interior
+        );
+        println!("    by view theta:  {}", rings(&self.by_view_ring));
+        println!("    by light theta: {}", rings(&self.by_light_ring));
+        format!(
+            " {prefix}={:.5} {prefix}_interior={:.5} {prefix}_view_rings={} {prefix}_light_rings={}",
+            self.overall,
+            self.interior,
+            rings(&self.by_view_ring).replace(' ', ","),
+            rings(&self.by_light_ring).replace(' ', ",")
+        )
+    }
 }

@@ -1,0 +1,393 @@
+//! `btf compress`, `btf decode`, `btf import-ubo` and `btf info` on DFMF files: the glue
+//! between the resampled store, the compressor (btf-dfmf) and the DFMF format (btf-core).
+
+use crate::truth;
+use anyhow::{Context, Result, bail};
+use btf_core::dfmf::{Channel, Dfmf, Meta, Scalar};
+use btf_core::dir::Spherical;
+use btf_core::interp::DirectionTriangulation;
+use btf_dfmf::{ColumnSource, Components, Method, Settings};
+use btf_resample::StoreReader;
+use std::path::Path;
+use std::time::Instant;
+
+/// The store as the compressor's column source: texels are columns, and the store's
+/// texel-major layout (channel, then angle) is exactly the layout the compressor asks for.
+struct StoreColumns<'a>(&'a StoreReader);
+
+impl ColumnSource for StoreColumns<'_> {
+    fn n_rows(&self) -> usize {
+        self.0.header().n_angles()
+    }
+    fn n_cols(&self) -> usize {
+        self.0.header().n_texels()
+    }
+    fn read_columns(&self, first: usize, out: &mut [f32]) -> Result<(), String> {
+        self.0.read_texels(first, out).map_err(|e| e.to_string())
+    }
+}
+
+/// Parsed `--components 50,8,8` (or one number for all three).
+pub fn parse_components(text: &str) -> Result<[usize; 3]> {
+    let parts: Vec<usize> = text
+        .split(',')
+        .map(|p| p.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--components '{text}': expected three counts like 50,8,8"))?;
+    match parts.as_slice() {
+        [k] if *k > 0 => Ok([*k; 3]),
+        [y, u, v] if *y > 0 && *u > 0 && *v > 0 => Ok([*y, *u, *v]),
+        _ => bail!("--components '{text}': expected one or three positive counts, like 50,8,8"),
+    }
+}
+
+/// Options of `btf compress`.
+pub struct CompressArgs<'a> {
+    /// The resampled store.
+    pub input: &'a Path,
+    /// The DFMF file to write.
+    pub out: &'a Path,
+    /// Fixed components per channel, or an error target.
+    pub components: Components,
+    /// Randomized or exact.
+    pub method: Method,
+    /// Seed of the sketch.
+    pub seed: u64,
+}
+
+/// Compresses a store into a DFMF file and reports its errors.
+pub fn compress(a: &CompressArgs) -> Result<()> {
+    let store = StoreReader::open(a.input)?;
+    let h = store.header().clone();
+    let settings = Settings {
+        method: a.method,
+        components: a.components,
+        seed: a.seed,
+        tile_cols: 64,
+    };
+    let start = Instant::now();
+    let factors = btf_dfmf::compress(&StoreColumns(&store), &settings, &|pass| {
+        eprint!("\r  pass {pass} done")
+    })?;
+    eprintln!();
+    let seconds = start.elapsed().as_secs_f64();
+
+    let grid = h.angular_grid()?;
+    let dirs: Vec<[f32; 2]> = grid
+        .directions()
+        .iter()
+        .map(|d| [d.theta_rad as f32, d.phi_rad as f32])
+        .collect();
+    let channels: Vec<Channel> = factors
+        .channels
+        .iter()
+        .map(|c| Channel {
+            k: c.k,
+            rows: h.n_angles(),
+            cols: h.n_texels(),
+            s: c.s.iter().map(|&x| x as f32).collect(),
+            u: c.u.iter().map(|&x| x as f32).collect(),
+            sxv: c.sxv.iter().map(|&x| x as f32).collect(),
+        })
+        .collect();
+    let dfmf = Dfmf {
+        meta: Meta {
+            version: 4,
+            measurement_setup: format!("btf-fibre resampled state '{}'", h.state)
+                .chars()
+                .take(79)
+                .collect(),
+            image_sensor: "see provenance".into(),
+            light_source: "see provenance".into(),
+            ppmm: (h.resolution[0] as f64 / h.size_mm[0]) as f32,
+            rgb_scale: [1.0; 3],
+            cosine_flag: 1,
+            xml: String::new(),
+            channel_names: vec!["Y".into(), "U".into(), "V".into()],
+        },
+        views: dirs.clone(),
+        lights: dirs,
+        width: h.resolution[0],
+        height: h.resolution[1],
+        rotations: Some(Vec::new()),
+        colour_model: 11,
+        colour_mean: [0.0; 3],
+        colour_matrix: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        channels,
+    };
+    let scalar = dfmf.scalar_needed();
+    if scalar == Scalar::F32 {
+        println!(
+            "note: some factors exceed the half-float range; the file is written in f32 (nothing is clamped)"
+        );
+    }
+    btf_core::io::write_atomically(a.out, |w| {
+        dfmf.write(w, scalar).map_err(std::io::Error::other)
+    })
+    .with_context(|| format!("cannot write '{}'", a.out.display()))?;
+    let size = std::fs::metadata(a.out)?.len();
+
+    // What a user gets: the file read back (half precision included), decoded to RGB.
+    let written = Dfmf::parse(&std::fs::read(a.out)?)
+        .with_context(|| format!("reading back '{}'", a.out.display()))?;
+    println!(
+        "compressed '{}' ({} texels x {} angles x 3) into {} in {seconds:.2} s, {} passes",
+        h.state,
+        h.n_texels(),
+        h.n_angles(),
+        a.out.display(),
+        factors.passes
+    );
+    let raw_half_bytes = h.n_texels() as f64 * h.n_angles() as f64 * 3.0 * 2.0;
+    println!(
+        "  {:.2} MB ({:?}), {:.0}x smaller than the half-float data",
+        size as f64 / 1e6,
+        scalar,
+        raw_half_bytes / size as f64
+    );
+    let mut bench = format!(
+        "bench: state={} seconds={seconds:.3} passes={} bytes={size}",
+        h.state, factors.passes
+    );
+    for (name, c) in ["Y", "U", "V"].iter().zip(&factors.channels) {
+        println!(
+            "  {name}: {} components, relative Frobenius error {:.3e} of the encoded data",
+            c.k, c.rel_error
+        );
+        bench += &format!(" k_{name}={} rel_frob_{name}={:.4e}", c.k, c.rel_error);
+    }
+    let decoded = |t: usize| -> Result<Vec<[f64; 3]>> {
+        let n = written.lights.len();
+        Ok((0..written.views.len() * n)
+            .map(|a| written.decode_rgb(a / n, a % n, t).expect("model 11"))
+            .collect())
+    };
+    let e = truth::rel_error(&grid, h.resolution, &decoded, &*truth::store_rgb(&store))?;
+    bench += &e.report(
+        "of the decoded RGB against the uncompressed data",
+        "rel_rmse_vs_resampled",
+    );
+    if let Some(m) = truth::source_manifest(&store)?
+        && truth::is_synthetic(&m)
+    {
+        let truth = truth::truth_rgb(&m, &grid)?;
+        bench += &e_vs_truth(&grid, h.resolution, &decoded, &*truth)?;
+    }
+    if let Some(mb) = crate::peak_rss_mb() {
+        println!("  peak RSS {mb:.0} MiB");
+        bench += &format!(" peak_rss_mb={mb:.1}");
+    }
+    println!("{bench}");
+    Ok(())
+}
+
+fn e_vs_truth(
+    grid: &btf_core::AngularGrid,
+    res: [u32; 2],
+    decoded: &truth::TexelRgb,
+    truth: &truth::TexelRgb,
+) -> Result<String> {
+    Ok(truth::rel_error(grid, res, decoded, truth)?.report(
+        "of the decoded RGB against the analytic truth",
+        "rel_rmse_vs_truth",
+    ))
+}
+
+/// Parses "THETA,PHI" in degrees.
+pub fn parse_direction(text: &str, flag: &str) -> Result<Spherical> {
+    let parts: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{flag} '{text}': expected THETA,PHI in degrees"))?;
+    let [theta, phi] = parts[..] else {
+        bail!("{flag} '{text}': expected THETA,PHI in degrees")
+    };
+    if !(0.0..=90.0).contains(&theta) || !phi.is_finite() {
+        bail!("{flag} '{text}': theta must lie in [0, 90] degrees and phi be finite");
+    }
+    Ok(Spherical::from_degrees(theta, phi))
+}
+
+/// Writes the RGB texture of a DFMF file at one (view, light) as an EXR image; rows are
+/// texel rows (y = 0 first), never flipped.
+pub fn decode(
+    file: &Path,
+    view: Spherical,
+    light: Spherical,
+    interpolate: bool,
+    out: &Path,
+) -> Result<()> {
+    let d = read(file)?;
+    let dirs = |list: &[[f32; 2]]| -> Vec<glam::DVec3> {
+        list.iter()
+            .map(|&[t, p]| {
+                Spherical {
+                    theta_rad: t as f64,
+                    phi_rad: p as f64,
+                }
+                .to_dir()
+            })
+            .collect()
+    };
+    let (views, lights) = (dirs(&d.views), dirs(&d.lights));
+    // Each direction becomes up to three (index, weight) pairs.
+    let weights = |list: &[glam::DVec3], q: Spherical| -> Result<Vec<(usize, f64)>> {
+        let qd = q.to_dir();
+        if interpolate {
+            let tri = DirectionTriangulation::new(list)
+                .map_err(|e| anyhow::anyhow!("'{}': directions: {e}", file.display()))?;
+            let b = tri.locate(qd).context("direction below the horizon")?;
+            Ok((0..3)
+                .map(|k| (b.indices[k] as usize, b.weights[k]))
+                .filter(|(_, w)| *w > 0.0)
+                .collect())
+        } else {
+            let best = (0..list.len())
+                .max_by(|&a, &b| list[a].dot(qd).total_cmp(&list[b].dot(qd)))
+                .context("no directions")?;
+            Ok(vec![(best, 1.0)])
+        }
+    };
+    let (wv, wl) = (weights(&views, view)?, weights(&lights, light)?);
+    let (w, h) = (d.width as usize, d.height as usize);
+    let mut image = btf_capture::RgbImage::new(w, h);
+    let n_lights = d.lights.len();
+    for (t, px) in image.pixels.iter_mut().enumerate() {
+        // Blend the channels (linear in U), then decode the colour model once.
+        let mut c = [0.0f64; 3];
+        for &(vi, vw) in &wv {
+            for &(li, lw) in &wl {
+                for (ch, channel) in d.channels.iter().enumerate().take(3) {
+                    c[ch] += vw * lw * channel.decode(li + vi * n_lights, t);
+                }
+            }
+        }
+        let rgb = match d.colour_model {
+            0 => c,
+            11 => btf_core::colour::decode_model11(c),
+            other => bail!(
+                "'{}': colour model {other} is not supported (0 and 11 are)",
+                file.display()
+            ),
+        };
+        *px = rgb.map(|x| x as f32);
+    }
+    btf_capture::write_rgb(
+        out,
+        &image,
+        btf_capture::PixelType::Float,
+        btf_capture::ExrCompression::Zip,
+    )?;
+    if !interpolate {
+        let name = |list: &[[f32; 2]], i: usize| {
+            format!(
+                "({:.2}, {:.2}) deg",
+                (list[i][0] as f64).to_degrees(),
+                (list[i][1] as f64).to_degrees()
+            )
+        };
+        println!(
+            "nearest grid directions: view {}, light {}",
+            name(&d.views, wv[0].0),
+            name(&d.lights, wl[0].0)
+        );
+    }
+    println!("wrote {} ({w} x {h})", out.display());
+    Ok(())
+}
+
+fn read(file: &Path) -> Result<Dfmf> {
+    let bytes = std::fs::read(file).with_context(|| format!("cannot read '{}'", file.display()))?;
+    Dfmf::parse(&bytes).with_context(|| format!("'{}' is not a valid DFMF file", file.display()))
+}
+
+/// Prints a DFMF file's header and sizes; with `check`, also value ranges and whether its
+/// directions are the UBO2014 grid (what `btf import-ubo` reports).
+pub fn info(file: &Path, check: bool) -> Result<()> {
+    let d = read(file)?;
+    let size = std::fs::metadata(file)?.len();
+    let m = &d.meta;
+    println!(
+        "DFMF file '{}' ({:.2} MB)",
+        file.display(),
+        size as f64 / 1e6
+    );
+    println!(
+        "  meta version {}, cosine flag {}, ppmm {}",
+        m.version, m.cosine_flag, m.ppmm
+    );
+    for (k, v) in [
+        ("setup", &m.measurement_setup),
+        ("sensor", &m.image_sensor),
+        ("light", &m.light_source),
+    ] {
+        if !v.is_empty() {
+            println!("  {k}: {v}");
+        }
+    }
+    println!(
+        "  {} views x {} lights, {} x {} texels, colour model {}",
+        d.views.len(),
+        d.lights.len(),
+        d.width,
+        d.height,
+        d.colour_model
+    );
+    for (name, c) in m.channel_names.iter().zip(&d.channels) {
+        let mb = 2.0 * (c.rows + c.cols) as f64 * c.k as f64 / 1e6;
+        println!(
+            "  channel {name}: K = {}, {} x {} ({mb:.1} MB of half floats on a GPU)",
+            c.k, c.rows, c.cols
+        );
+    }
+    if check {
+        let ubo = btf_core::AngularGrid::ubo151();
+        let same = |list: &[[f32; 2]]| {
+            list.len() == ubo.len()
+                && list.iter().zip(ubo.directions()).all(|(a, b)| {
+                    (a[0] as f64 - b.theta_rad).abs() < 1e-4
+                        && (Spherical {
+                            theta_rad: a[0] as f64,
+                            phi_rad: a[1] as f64,
+                        }
+                        .to_dir()
+                            - b.to_dir())
+                        .length()
+                            < 1e-4
+                })
+        };
+        println!(
+            "  directions: {}",
+            if same(&d.views) && same(&d.lights) {
+                "the UBO2014 151 x 151 grid"
+            } else {
+                "a grid of its own"
+            }
+        );
+        for (name, c) in m.channel_names.iter().zip(&d.channels) {
+            let range = |v: &[f32]| {
+                v.iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| {
+                        (lo.min(x), hi.max(x))
+                    })
+            };
+            let (ulo, uhi) = range(&c.u);
+            let (vlo, vhi) = range(&c.sxv);
+            println!(
+                "  channel {name}: U in [{ulo:.3e}, {uhi:.3e}], SxV in [{vlo:.3e}, {vhi:.3e}], s_0 = {:.4e}",
+                c.s.first().copied().unwrap_or(0.0)
+            );
+        }
+        let sample = d.decode_rgb(0, 0, (d.width * d.height / 2) as usize);
+        match sample {
+            Some(rgb) => println!("  decoded RGB at view 0, light 0, centre texel: {rgb:.4?}"),
+            None => println!(
+                "  colour model {} cannot be decoded to RGB here",
+                d.colour_model
+            ),
+        }
+        println!("  usable: every size matched the file length and every value is finite");
+    }
+    Ok(())
+}
