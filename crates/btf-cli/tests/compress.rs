@@ -1,0 +1,194 @@
+//! `btf compress`, `btf decode`, `btf info` and `btf import-ubo` end to end on the default
+//! synthetic state, and clear errors for corrupt DFMF files.
+
+use btf_core::colour::decode_model11;
+use btf_core::dfmf::Dfmf;
+use btf_resample::StoreReader;
+use std::path::Path;
+use std::process::Output;
+
+mod common;
+use common::{btf, root, text};
+
+fn bench_value(out: &Output, key: &str) -> f64 {
+    let t = text(out);
+    let line = t
+        .lines()
+        .find(|l| l.starts_with("bench:"))
+        .unwrap_or_else(|| panic!("no bench line in:\n{t}"));
+    let prefix = format!("{key}=");
+    line.split_whitespace()
+        .find_map(|kv| kv.strip_prefix(&prefix))
+        .unwrap_or_else(|| panic!("no {key} in {line}"))
+        .parse()
+        .unwrap()
+}
+
+fn run(args: &[&str]) -> Output {
+    let out = btf(args);
+    assert!(out.status.success(), "btf {args:?}:\n{}", text(&out));
+    out
+}
+
+#[test]
+fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
+    let config = root().join("configs/materials/velvet-default.toml");
+    run(&[
+        "synth",
+        config.to_str().unwrap(),
+        "--out",
+        &d("cap"),
+        "--state",
+        "along",
+    ]);
+    run(&[
+        "resample",
+        &d("cap/along/manifest.toml"),
+        "--out",
+        &d("along.resampled"),
+    ]);
+    let out = run(&["compress", &d("along.resampled"), "--out", &d("along.btf")]);
+    println!("{}", text(&out));
+    let reported = bench_value(&out, "rel_rmse_vs_resampled");
+    // 50/8/8 components of a 256-texel state: the decoded RGB is within a few percent of
+    // the uncompressed data (2.4 % measured), and compression adds almost nothing to the
+    // resampling error against the truth.
+    assert!(reported < 0.05, "compression error {reported}");
+    let vs_truth = bench_value(&out, "rel_rmse_vs_truth");
+    assert!(vs_truth < 0.45, "{vs_truth}");
+
+    let info = run(&["info", &d("along.btf")]);
+    assert!(
+        text(&info).contains("151 views x 151 lights, 16 x 16 texels, colour model 11"),
+        "{}",
+        text(&info)
+    );
+    assert!(text(&info).contains("channel Y: K = 50"));
+    let import = run(&["import-ubo", &d("along.btf")]);
+    assert!(
+        text(&import).contains("the UBO2014 151 x 151 grid"),
+        "{}",
+        text(&import)
+    );
+
+    // btf decode at grid directions against the uncompressed store, over several pairs.
+    let store = StoreReader::open(Path::new(&d("along.resampled"))).unwrap();
+    let h = store.header().clone();
+    let grid = h.angular_grid().unwrap();
+    let index = |t: f64, p: f64| {
+        grid.directions()
+            .iter()
+            .position(|x| (x.theta_deg() - t).abs() < 1e-9 && (x.phi_deg() - p).abs() < 1e-9)
+            .unwrap()
+    };
+    let file = Dfmf::parse(&std::fs::read(d("along.btf")).unwrap()).unwrap();
+    let (mut e, mut n) = (0.0, 0.0);
+    let mut values = vec![0.0f32; h.values_per_texel()];
+    for (view, light) in [
+        ((0.0, 0.0), (45.0, 0.0)),
+        ((60.0, 0.0), (45.0, 180.0)),
+        ((37.5, 120.0), (67.5, 7.5)),
+        ((75.0, 0.0), (75.0, 180.0)),
+    ] {
+        let arg = |x: (f64, f64)| format!("{},{}", x.0, x.1);
+        let exr = d("decoded.exr");
+        run(&[
+            "decode",
+            &d("along.btf"),
+            "--view",
+            &arg(view),
+            "--light",
+            &arg(light),
+            "--out",
+            &exr,
+        ]);
+        let image = btf_capture::read_rgb(Path::new(&exr)).unwrap();
+        assert_eq!((image.width, image.height), (16, 16));
+        let (vi, li) = (index(view.0, view.1), index(light.0, light.1));
+        for t in 0..h.n_texels() {
+            store.read_texels(t, &mut values).unwrap();
+            let a = li + vi * h.n_dirs();
+            let want = decode_model11([0, 1, 2].map(|c| values[c * h.n_angles() + a] as f64));
+            let got = image.pixels[t];
+            let exact = file.decode_rgb(vi, li, t).unwrap();
+            for c in 0..3 {
+                assert!(
+                    (got[c] as f64 - exact[c]).abs() <= 1e-6 * exact[c].abs() + 1e-9,
+                    "decode writes what the file holds"
+                );
+                e += (got[c] as f64 - want[c]).powi(2);
+                n += want[c].powi(2);
+            }
+        }
+    }
+    let sampled = (e / n).sqrt();
+    println!("decoded images against the store: {sampled:.4} (reported overall {reported:.4})");
+    assert!(
+        sampled < 2.0 * reported,
+        "sampled {sampled} vs reported {reported}"
+    );
+
+    // Interpolated decode between grid directions is finite and between its neighbours.
+    run(&[
+        "decode",
+        &d("along.btf"),
+        "--view",
+        "40,10",
+        "--light",
+        "20,200",
+        "--interpolate",
+        "--out",
+        &d("i.exr"),
+    ]);
+    let image = btf_capture::read_rgb(Path::new(&d("i.exr"))).unwrap();
+    assert!(image.pixels.iter().flatten().all(|v| v.is_finite()));
+}
+
+#[test]
+fn corrupt_dfmf_files_are_named_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.btf");
+    std::fs::write(&path, b"!DFMF08FCR\x10\x00\x00\x00").unwrap();
+    for cmd in ["info", "import-ubo"] {
+        let out = btf(&[cmd, path.to_str().unwrap()]);
+        assert!(!out.status.success());
+        let t = text(&out);
+        assert!(
+            t.contains("bad.btf") && t.contains("meta version") && !t.contains("panicked"),
+            "{t}"
+        );
+    }
+    std::fs::write(&path, b"not a btf").unwrap();
+    let out = btf(&[
+        "decode",
+        path.to_str().unwrap(),
+        "--view",
+        "0,0",
+        "--light",
+        "0,0",
+        "--out",
+        "/tmp/x.exr",
+    ]);
+    assert!(
+        !out.status.success() && text(&out).contains("signature"),
+        "{}",
+        text(&out)
+    );
+    let out = btf(&[
+        "decode",
+        path.to_str().unwrap(),
+        "--view",
+        "95,0",
+        "--light",
+        "0,0",
+        "--out",
+        "/tmp/x.exr",
+    ]);
+    assert!(
+        !out.status.success() && text(&out).contains("--view"),
+        "{}",
+        text(&out)
+    );
+}
