@@ -23,6 +23,12 @@ Commands:
         Time the synthesis of one state of a config (default: the embedded default
         material) on one worker and on all cores, and print images/s, the parallel
         speed-up (a ratio measured in the same run), output size and peak memory.
+  report compress
+        Sweep components per channel, power iterations and method on the default
+        synthetic state ('along', resampled first) and write the table of error against
+        run time (target/report-compress/report.md and .csv): per-channel relative
+        Frobenius error against the optimal rank-k error (Eckart-Young, from the exact
+        SVD), and the decoded RGB error against the uncompressed data and the truth.
   test [ARGS...]
         The whole test gate: cargo test --workspace --release [ARGS...]
         (formatting, tidy checks, config parsing and all unit and integration tests).
@@ -35,6 +41,7 @@ fn main() -> ExitCode {
     let result = match args.first().map(String::as_str) {
         Some("synth-capture") => synth_capture(&args[1..]),
         Some("bench") => bench(&args[1..]),
+        Some("report") if args.get(1).map(String::as_str) == Some("compress") => report_compress(),
         Some("test") => cargo(&["test", "--workspace", "--release"], &args[1..]),
         Some("help" | "--help" | "-h") | None => {
             print!("{HELP}");
@@ -406,5 +413,137 @@ fn bench_resample(full: bool) -> Result<(), String> {
     std::fs::write(dir.join("report.md"), &md).map_err(|e| e.to_string())?;
     std::fs::write(dir.join("report.csv"), &csv).map_err(|e| e.to_string())?;
     println!("\n{md}\nwritten: {}", dir.join("report.md").display());
+    Ok(())
+}
+
+fn report_compress() -> Result<(), String> {
+    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    let dir = root().join("target/report-compress");
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let cap = dir.join("capture");
+    let store = dir.join("along.resampled");
+    let s = |p: &Path| p.display().to_string();
+    if !store.is_file() {
+        let config = root().join("configs/materials/velvet-default.toml");
+        btf_output(&[
+            "synth".into(),
+            s(&config),
+            "--out".into(),
+            s(&cap),
+            "--state".into(),
+            "along".into(),
+        ])?;
+        btf_output(&[
+            "resample".into(),
+            s(&cap.join("along/manifest.toml")),
+            "--out".into(),
+            s(&store),
+        ])?;
+    }
+    let components = ["4,1,1", "8,2,2", "16,4,4", "32,8,8", "50,8,8", "80,16,16"];
+    let methods: [(&str, &[&str]); 4] = [
+        ("exact", &["--method", "exact"]),
+        ("randomized q=0", &["--power-iterations", "0"]),
+        ("randomized q=1", &["--power-iterations", "1"]),
+        ("randomized q=2", &["--power-iterations", "2"]),
+    ];
+    let mut rows: Vec<Vec<String>> = Vec::new();
+    let mut optimal: Vec<(String, [f64; 3])> = Vec::new();
+    for k in components {
+        for (name, extra) in &methods {
+            let out_file = dir.join("out.btf");
+            let mut args = vec![
+                "compress".to_owned(),
+                s(&store),
+                "--out".into(),
+                s(&out_file),
+                "--components".into(),
+                k.into(),
+            ];
+            args.extend(extra.iter().map(|a| a.to_string()));
+            let out = btf_output(&args)?;
+            let f = bench_fields(&out);
+            let get = |key: &str| {
+                f.iter()
+                    .find(|(k, _)| k == key)
+                    .map(|(_, v)| v.clone())
+                    .unwrap_or_default()
+            };
+            let frob: [f64; 3] =
+                ["Y", "U", "V"].map(|c| get(&format!("rel_frob_{c}")).parse().unwrap_or(f64::NAN));
+            if *name == "exact" {
+                optimal.push((k.to_owned(), frob));
+            }
+            let opt = optimal
+                .iter()
+                .find(|(kk, _)| kk == k)
+                .map(|(_, o)| *o)
+                .unwrap_or([f64::NAN; 3]);
+            let ratio = |c: usize| {
+                if opt[c] > 0.0 {
+                    format!("{:.4}", frob[c] / opt[c])
+                } else {
+                    "1".into()
+                }
+            };
+            println!("{k:>9} {name:<15} {} s", get("seconds"));
+            rows.push(vec![
+                k.to_owned(),
+                name.to_string(),
+                get("seconds"),
+                get("passes"),
+                format!("{:.2}", get("bytes").parse::<f64>().unwrap_or(0.0) / 1e6),
+                format!("{:.3e}", frob[0]),
+                format!("{:.3e}", opt[0]),
+                ratio(0),
+                format!("{:.3e}", frob[1]),
+                ratio(1),
+                format!("{:.3e}", frob[2]),
+                ratio(2),
+                get("rel_rmse_vs_resampled"),
+                get("rel_rmse_vs_truth"),
+                get("peak_rss_mb"),
+            ]);
+        }
+    }
+    let header = [
+        "components Y,U,V",
+        "method",
+        "seconds",
+        "passes",
+        "MB",
+        "Y rel Frobenius",
+        "Y optimal",
+        "Y achieved/optimal",
+        "U rel Frobenius",
+        "U achieved/optimal",
+        "V rel Frobenius",
+        "V achieved/optimal",
+        "RGB vs resampled",
+        "RGB vs truth",
+        "peak RSS MiB",
+    ];
+    let mut md = format!(
+        "| {} |\n|{}\n",
+        header.join(" | "),
+        "---|".repeat(header.len())
+    );
+    let mut csv = format!("{}\n", header.join(","));
+    for r in &rows {
+        md += &format!("| {} |\n", r.join(" | "));
+        csv += &format!(
+            "{}\n",
+            r.iter()
+                .map(|c| c.replace(',', ";"))
+                .collect::<Vec<_>>()
+                .join(",")
+        );
+    }
+    std::fs::write(dir.join("report.md"), &md).map_err(|e| e.to_string())?;
+    std::fs::write(dir.join("report.csv"), &csv).map_err(|e| e.to_string())?;
+    println!(
+        "\n{md}\nwritten: {} and report.csv",
+        dir.join("report.md").display()
+    );
     Ok(())
 }
