@@ -507,7 +507,7 @@ fn report_compress() -> Result<(), String> {
         }
     }
     let header = [
-        "components Y,U,V",
+        "components Y/U/V",
         "method",
         "seconds",
         "passes",
@@ -541,8 +541,46 @@ fn report_compress() -> Result<(), String> {
     }
     std::fs::write(dir.join("report.md"), &md).map_err(|e| e.to_string())?;
     std::fs::write(dir.join("report.csv"), &csv).map_err(|e| e.to_string())?;
+    for (y, file, title, log_y) in [
+        (
+            "RGB vs resampled",
+            "error-vs-time.png",
+            "COMPRESSION: RGB ERROR AGAINST RUN TIME",
+            true,
+        ),
+        (
+            "Y achieved/optimal",
+            "optimality-vs-time.png",
+            "Y ERROR / OPTIMAL RANK-K ERROR",
+            false,
+        ),
+    ] {
+        let mut args: Vec<String> = [
+            "plot",
+            &s(&dir.join("report.csv")),
+            "--x",
+            "seconds",
+            "--y",
+            y,
+            "--series",
+            "method",
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+        if log_y {
+            args.push("--log-y".into());
+        }
+        args.extend([
+            "--title".into(),
+            title.into(),
+            "--out".into(),
+            s(&dir.join(file)),
+        ]);
+        btf_output(&args)?;
+    }
     println!(
-        "\n{md}\nwritten: {} and report.csv",
+        "\n{md}\nwritten: {} with report.csv, error-vs-time.png and optimality-vs-time.png",
         dir.join("report.md").display()
     );
     Ok(())

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 mod dfmf_cmd;
+mod plot;
 mod preview;
 mod truth;
 
@@ -108,6 +109,29 @@ enum Command {
         #[arg(long)]
         interpolate: bool,
         /// The EXR image to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Plot two columns of a report CSV as a PNG, one series per value of a third.
+    Plot {
+        /// The CSV file.
+        csv: PathBuf,
+        /// Column for x.
+        #[arg(long)]
+        x: String,
+        /// Column for y.
+        #[arg(long)]
+        y: String,
+        /// Column whose values name the series.
+        #[arg(long)]
+        series: String,
+        /// Logarithmic y axis.
+        #[arg(long)]
+        log_y: bool,
+        /// Title.
+        #[arg(long, default_value = "")]
+        title: String,
+        /// The PNG to write.
         #[arg(long)]
         out: PathBuf,
     },
@@ -227,6 +251,19 @@ fn run(cli: Cli) -> Result<()> {
             dfmf_cmd::decode(&file, view, light, interpolate, &out)
         }
         Command::ImportUbo { file } => dfmf_cmd::info(&file, true),
+        Command::Plot {
+            csv,
+            x,
+            y,
+            series,
+            log_y,
+            title,
+            out,
+        } => {
+            plot::plot_csv(&csv, &x, &y, &series, log_y, &title, &out)?;
+            println!("plot: {}", out.display());
+            Ok(())
+        }
         Command::Info { file } => info(&file),
         Command::Check { manifest } => check(&manifest),
         Command::Preview {
