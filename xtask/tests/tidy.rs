@@ -72,9 +72,17 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
     ("btf-synth", &["btf-core", "btf-capture"]),
     // Stage crates never depend on each other sideways, nor on the ground truth.
     ("btf-resample", &["btf-core", "btf-capture"]),
+    ("btf-dfmf", &["btf-core"]),
+    // Only the binary ties the stages and the ground truth together.
     (
         "btf-cli",
-        &["btf-core", "btf-capture", "btf-synth", "btf-resample"],
+        &[
+            "btf-core",
+            "btf-capture",
+            "btf-synth",
+            "btf-resample",
+            "btf-dfmf",
+        ],
     ),
 ];
 
