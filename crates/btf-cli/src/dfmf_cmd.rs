@@ -53,6 +53,25 @@ pub struct CompressArgs<'a> {
     pub method: Method,
     /// Seed of the sketch.
     pub seed: u64,
+    /// Time one plain read of the store first: the floor a streamed compressor is held to.
+    pub baseline_read: bool,
+}
+
+/// Reads every texel of the store once, as the compressor's passes do; returns seconds.
+fn read_once(store: &StoreReader) -> Result<f64> {
+    let h = store.header();
+    let start = Instant::now();
+    let tile = 64.min(h.n_texels());
+    let mut buf = vec![0.0f32; tile * h.values_per_texel()];
+    let mut checksum = 0.0f64;
+    for first in (0..h.n_texels()).step_by(tile) {
+        let n = tile.min(h.n_texels() - first);
+        let buf = &mut buf[..n * h.values_per_texel()];
+        store.read_texels(first, buf)?;
+        checksum += buf.iter().map(|&v| v as f64).sum::<f64>();
+    }
+    std::hint::black_box(checksum);
+    Ok(start.elapsed().as_secs_f64())
 }
 
 /// Compresses a store into a DFMF file and reports its errors.
@@ -64,6 +83,11 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         components: a.components,
         seed: a.seed,
         tile_cols: 64,
+    };
+    let read_seconds = if a.baseline_read {
+        Some(read_once(&store)?)
+    } else {
+        None
     };
     let start = Instant::now();
     let factors = btf_dfmf::compress(&StoreColumns(&store), &settings, &|pass| {
@@ -149,6 +173,16 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         "bench: state={} seconds={seconds:.3} passes={} bytes={size}",
         h.state, factors.passes
     );
+    if let Some(r) = read_seconds {
+        println!(
+            "  one plain read of the store: {r:.2} s; compression took {:.2}x that",
+            seconds / r
+        );
+        bench += &format!(
+            " read_once_seconds={r:.3} ratio_to_read_once={:.3}",
+            seconds / r
+        );
+    }
     for (name, c) in ["Y", "U", "V"].iter().zip(&factors.channels) {
         println!(
             "  {name}: {} components, relative Frobenius error {:.3e} of the encoded data",

@@ -94,6 +94,9 @@ enum Command {
         /// Seed of the random sketch.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// First time one plain read of the store, and report compression time against it.
+        #[arg(long)]
+        baseline_read: bool,
     },
     /// Write the RGB texture of a DFMF file at one view and light (degrees) as EXR.
     Decode {
@@ -218,6 +221,7 @@ fn run(cli: Cli) -> Result<()> {
             power_iterations,
             oversampling,
             seed,
+            baseline_read,
         } => {
             let components = match max_rel_error {
                 Some(e) => btf_dfmf::Components::MaxRelError(e),
@@ -237,6 +241,7 @@ fn run(cli: Cli) -> Result<()> {
                 components,
                 method,
                 seed,
+                baseline_read,
             })
         }
         Command::Decode {
