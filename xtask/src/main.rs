@@ -389,29 +389,17 @@ fn bench_resample(full: bool) -> Result<(), String> {
         .iter()
         .find(|r| r[0] == "default, 4 steps")
         .map(|r| r[2].parse::<f64>().unwrap_or(1.0) / r[1].parse::<f64>().unwrap_or(1.0));
-    let mut md = format!(
-        "| {} | time per image vs 4 steps |\n|{}\n",
-        header.join(" | "),
-        "---|".repeat(header.len() + 1)
-    );
-    let mut csv = format!("{},time_per_image_vs_4_steps\n", header.join(","));
-    for r in &rows {
+    let mut header = header.to_vec();
+    header.push("time per image vs 4 steps");
+    for r in &mut rows {
         let per_image =
             r[2].parse::<f64>().unwrap_or(f64::NAN) / r[1].parse::<f64>().unwrap_or(f64::NAN);
-        let ratio = base
-            .map(|b| format!("{:.2}", per_image / b))
-            .unwrap_or_default();
-        md += &format!("| {} | {ratio} |\n", r.join(" | "));
-        csv += &format!(
-            "{},{ratio}\n",
-            r.iter()
-                .map(|c| c.replace(',', ";"))
-                .collect::<Vec<_>>()
-                .join(",")
+        r.push(
+            base.map(|b| format!("{:.2}", per_image / b))
+                .unwrap_or_default(),
         );
     }
-    std::fs::write(dir.join("report.md"), &md).map_err(|e| e.to_string())?;
-    std::fs::write(dir.join("report.csv"), &csv).map_err(|e| e.to_string())?;
+    let md = write_table(&dir, &header, &rows)?;
     println!("\n{md}\nwritten: {}", dir.join("report.md").display());
     Ok(())
 }
@@ -523,24 +511,7 @@ fn report_compress() -> Result<(), String> {
         "RGB vs truth",
         "peak RSS MiB",
     ];
-    let mut md = format!(
-        "| {} |\n|{}\n",
-        header.join(" | "),
-        "---|".repeat(header.len())
-    );
-    let mut csv = format!("{}\n", header.join(","));
-    for r in &rows {
-        md += &format!("| {} |\n", r.join(" | "));
-        csv += &format!(
-            "{}\n",
-            r.iter()
-                .map(|c| c.replace(',', ";"))
-                .collect::<Vec<_>>()
-                .join(",")
-        );
-    }
-    std::fs::write(dir.join("report.md"), &md).map_err(|e| e.to_string())?;
-    std::fs::write(dir.join("report.csv"), &csv).map_err(|e| e.to_string())?;
+    let md = write_table(&dir, &header, &rows)?;
     for (y, file, title, log_y) in [
         (
             "RGB vs resampled",
@@ -584,4 +555,28 @@ fn report_compress() -> Result<(), String> {
         dir.join("report.md").display()
     );
     Ok(())
+}
+
+/// Writes `rows` under `header` as `dir/report.md` and `dir/report.csv` (commas inside a
+/// cell become semicolons) and returns the Markdown.
+fn write_table(dir: &Path, header: &[&str], rows: &[Vec<String>]) -> Result<String, String> {
+    let mut md = format!(
+        "| {} |\n|{}\n",
+        header.join(" | "),
+        "---|".repeat(header.len())
+    );
+    let mut csv = format!("{}\n", header.join(","));
+    for r in rows {
+        md += &format!("| {} |\n", r.join(" | "));
+        csv += &format!(
+            "{}\n",
+            r.iter()
+                .map(|c| c.replace(',', ";"))
+                .collect::<Vec<_>>()
+                .join(",")
+        );
+    }
+    std::fs::write(dir.join("report.md"), &md).map_err(|e| e.to_string())?;
+    std::fs::write(dir.join("report.csv"), &csv).map_err(|e| e.to_string())?;
+    Ok(md)
 }

@@ -8,21 +8,7 @@ use std::path::Path;
 use std::process::Output;
 
 mod common;
-use common::{btf, root, text};
-
-fn bench_value(out: &Output, key: &str) -> f64 {
-    let t = text(out);
-    let line = t
-        .lines()
-        .find(|l| l.starts_with("bench:"))
-        .unwrap_or_else(|| panic!("no bench line in:\n{t}"));
-    let prefix = format!("{key}=");
-    line.split_whitespace()
-        .find_map(|kv| kv.strip_prefix(&prefix))
-        .unwrap_or_else(|| panic!("no {key} in {line}"))
-        .parse()
-        .unwrap()
-}
+use common::{bench_value, btf, root, text};
 
 fn run(args: &[&str]) -> Output {
     let out = btf(args);
@@ -51,12 +37,16 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     ]);
     let out = run(&["compress", &d("along.resampled"), "--out", &d("along.btf")]);
     println!("{}", text(&out));
-    let reported = bench_value(&out, "rel_rmse_vs_resampled");
+    let reported = bench_value(&out, "rel_rmse_vs_resampled")
+        .parse::<f64>()
+        .unwrap();
     // 50/8/8 components of a 256-texel state: the decoded RGB is within a few percent of
     // the uncompressed data (2.4 % measured), and compression adds almost nothing to the
     // resampling error against the truth.
     assert!(reported < 0.05, "compression error {reported}");
-    let vs_truth = bench_value(&out, "rel_rmse_vs_truth");
+    let vs_truth = bench_value(&out, "rel_rmse_vs_truth")
+        .parse::<f64>()
+        .unwrap();
     assert!(vs_truth < 0.45, "{vs_truth}");
 
     let info = run(&["info", &d("along.btf")]);

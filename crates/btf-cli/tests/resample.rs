@@ -8,21 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 mod common;
-use common::{btf, root, text};
-
-/// The value of `key=` on the `bench:` line that `btf resample` prints.
-fn bench_value(out: &Output, key: &str) -> String {
-    let t = text(out);
-    let line = t
-        .lines()
-        .find(|l| l.starts_with("bench:"))
-        .unwrap_or_else(|| panic!("no bench line in:\n{t}"));
-    let prefix = format!("{key}=");
-    line.split_whitespace()
-        .find_map(|kv| kv.strip_prefix(&prefix))
-        .unwrap_or_else(|| panic!("no {key} in {line}"))
-        .to_owned()
-}
+use common::{bench_value, btf, root, text};
 
 /// Synthesizes one state of the default config, changed by `edit`, into `dir`.
 fn synth(dir: &Path, state: &str, edit: impl Fn(String) -> String) -> PathBuf {

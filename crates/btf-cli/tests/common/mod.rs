@@ -24,3 +24,18 @@ pub fn text(out: &Output) -> String {
         String::from_utf8_lossy(&out.stderr)
     )
 }
+
+/// The value of `key=` on the `bench:` line that `btf resample` and `btf compress` print.
+#[allow(dead_code)] // not every test binary reads bench lines
+pub fn bench_value(out: &Output, key: &str) -> String {
+    let t = text(out);
+    let line = t
+        .lines()
+        .find(|l| l.starts_with("bench:"))
+        .unwrap_or_else(|| panic!("no bench line in:\n{t}"));
+    let prefix = format!("{key}=");
+    line.split_whitespace()
+        .find_map(|kv| kv.strip_prefix(&prefix))
+        .unwrap_or_else(|| panic!("no {key} in {line}"))
+        .to_owned()
+}
