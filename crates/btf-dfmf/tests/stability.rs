@@ -277,3 +277,44 @@ fn non_finite_input_is_an_error_naming_the_position() {
         "{e}"
     );
 }
+
+#[test]
+fn error_target_picks_the_fewest_components_that_meet_it() {
+    let s: Vec<f64> = (0..30).map(|i| 0.7f64.powi(i)).collect();
+    let src = source(&with_spectrum(120, 80, &s, 6));
+    for target in [0.3, 0.05, 1e-3] {
+        for method in [
+            Method::Exact,
+            Method::Randomized {
+                power_iterations: 2,
+                oversampling: 10,
+            },
+        ] {
+            let settings = Settings {
+                method,
+                components: Components::MaxRelError(target),
+                seed: 3,
+                tile_cols: 16,
+            };
+            let f = compress(&src, &settings, &|_| {}).unwrap();
+            let ch = &f.channels[0];
+            assert!(
+                ch.rel_error <= target,
+                "{method:?} {target}: {} components give {}",
+                ch.k,
+                ch.rel_error
+            );
+            // One component fewer would miss the target (the optimal error with k - 1).
+            assert!(
+                ch.k == 1 || optimal(&src, ch.k - 1) > target * 0.999,
+                "{method:?} {target}: {} is not the fewest",
+                ch.k
+            );
+        }
+    }
+    let bad = Settings {
+        components: Components::MaxRelError(-1.0),
+        ..Settings::default()
+    };
+    assert!(compress(&src, &bad, &|_| {}).is_err());
+}
