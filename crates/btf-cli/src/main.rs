@@ -571,10 +571,9 @@ fn resample(
     let (_, passes) = btf_resample::plan_tiles(&manifest, &opts)?;
     let bar = progress(manifest.n_images() * passes, "resample");
     let start = Instant::now();
-    let texels_done = std::sync::atomic::AtomicU64::new(0);
-    let report = btf_resample::resample(&manifest, out, &opts, &|| bar.inc(1), &|| {
-        texels_done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    })?;
+    // The bar follows the image reads, which dominate; the per-texel interpolation of a
+    // tile follows its reads and is short.
+    let report = btf_resample::resample(&manifest, out, &opts, &|| bar.inc(1), &|| {})?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let c = &report.header.coverage;
