@@ -63,6 +63,11 @@ pub enum Components {
 /// The most components an error target may choose per channel.
 pub const MAX_ADAPTIVE_COMPONENTS: usize = 128;
 
+/// The largest matrix data `exact` accepts, in bytes (3 channels of f64): its SVD needs
+/// about three times that again in workspace (6.4 GiB peak for 2.2 GB measured), so a
+/// UBO2014-sized state must use the randomized method.
+pub const MAX_EXACT_BYTES: u64 = 4 << 30;
+
 /// Settings of a compression run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Settings {
@@ -221,6 +226,15 @@ pub fn compress(
             [MAX_ADAPTIVE_COMPONENTS.min(full); 3]
         }
     };
+    let exact_bytes = 3 * 8 * rows as u64 * cols as u64;
+    if settings.method == Method::Exact && exact_bytes > MAX_EXACT_BYTES {
+        return Err(CompressError::Settings(format!(
+            "the exact method would hold {:.1} GB of f64 data ({rows} x {cols} x 3) and about three times that \
+             in SVD workspace; the limit is {:.1} GB: use the randomized method",
+            exact_bytes as f64 / 1e9,
+            MAX_EXACT_BYTES as f64 / 1e9
+        )));
+    }
     let (decomp, passes) = match settings.method {
         Method::Exact => (exact(src, settings, on_pass)?, 1),
         Method::Randomized {

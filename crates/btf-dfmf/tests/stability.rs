@@ -318,3 +318,25 @@ fn error_target_picks_the_fewest_components_that_meet_it() {
     };
     assert!(compress(&src, &bad, &|_| {}).is_err());
 }
+
+#[test]
+fn exact_refuses_matrices_beyond_its_memory_limit() {
+    struct Huge;
+    impl ColumnSource for Huge {
+        fn n_rows(&self) -> usize {
+            22_801
+        }
+        fn n_cols(&self) -> usize {
+            400 * 400
+        }
+        fn read_columns(&self, _: usize, _: &mut [f32]) -> Result<(), String> {
+            Err("never read".into())
+        }
+    }
+    let settings = Settings {
+        method: Method::Exact,
+        ..Settings::default()
+    };
+    let e = compress(&Huge, &settings, &|_| {}).unwrap_err().to_string();
+    assert!(e.contains("randomized") && e.contains("87.6 GB"), "{e}");
+}
