@@ -4,23 +4,17 @@
 
 use btf_capture::{Manifest, read_rgb, validate_images};
 use btf_synth::{MaterialConfig, Plan};
-use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
-use common::{btf, root, text};
+use common::{btf, root, synth, text};
 
 /// The default config with its capture shrunk (1 state, 1 rotation, 8 x 8 pixels) so that
 /// error tests run in a second.
-fn tiny_config(dir: &Path) -> PathBuf {
-    let text =
-        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
-    let text = text
+fn tiny(default: String) -> String {
+    default
         .replace("turntable_steps = 4", "turntable_steps = 1")
-        .replace("image_size = [48, 48]", "image_size = [8, 8]");
-    let path = dir.join("tiny.toml");
-    std::fs::write(&path, text).unwrap();
-    path
+        .replace("image_size = [48, 48]", "image_size = [8, 8]")
 }
 
 #[test]
@@ -153,17 +147,8 @@ fn check_reports_every_broken_image_in_one_pass() {
     );
 
     let dir = tempfile::tempdir().unwrap();
-    let config = tiny_config(dir.path());
-    let cap = dir.path().join("cap");
-    let out = btf(&[
-        "synth",
-        config.to_str().unwrap(),
-        "--out",
-        cap.to_str().unwrap(),
-        "--state",
-        "along",
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
+    let manifest = synth(dir.path(), "along", tiny);
+    let cap = manifest.parent().unwrap().parent().unwrap().to_owned();
     let img = |cam: u32, led: u32| cap.join(format!("along/rot00/cam{cam:02}/led{led:03}.exr"));
     std::fs::remove_file(img(0, 5)).unwrap();
     std::fs::write(img(1, 6), b"not an exr").unwrap();
@@ -204,7 +189,9 @@ fn check_reports_every_broken_image_in_one_pass() {
 #[test]
 fn broken_configs_give_one_clear_error_naming_the_field() {
     let dir = tempfile::tempdir().unwrap();
-    let good = std::fs::read_to_string(tiny_config(dir.path())).unwrap();
+    let good = tiny(
+        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap(),
+    );
     let cases = [
         (
             good.replace("fibre_roughness = 0.3", "fibre_roughness = 0.0"),

@@ -4,30 +4,11 @@
 use btf_core::colour::decode_model11;
 use btf_resample::StoreReader;
 use btf_synth::MaterialConfig;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Output;
 
 mod common;
-use common::{bench_value, btf, root, text};
-
-/// Synthesizes one state of the default config, changed by `edit`, into `dir`.
-fn synth(dir: &Path, state: &str, edit: impl Fn(String) -> String) -> PathBuf {
-    let default =
-        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
-    let config = dir.join("config.toml");
-    std::fs::write(&config, edit(default)).unwrap();
-    let cap = dir.join("cap");
-    let out = btf(&[
-        "synth",
-        config.to_str().unwrap(),
-        "--out",
-        cap.to_str().unwrap(),
-        "--state",
-        state,
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
-    cap.join(state).join("manifest.toml")
-}
+use common::{bench_value, btf, synth, text};
 
 fn resample(manifest: &Path, store: &Path, extra: &[&str]) -> Output {
     let mut args = vec![

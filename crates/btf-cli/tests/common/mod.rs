@@ -39,3 +39,24 @@ pub fn bench_value(out: &Output, key: &str) -> String {
         .unwrap_or_else(|| panic!("no {key} in {line}"))
         .to_owned()
 }
+
+/// Synthesizes one state of the default config, changed by `edit`, into `dir`; returns
+/// the state's manifest.
+#[allow(dead_code)] // not every test binary synthesizes
+pub fn synth(dir: &Path, state: &str, edit: impl Fn(String) -> String) -> PathBuf {
+    let default =
+        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
+    let config = dir.join("config.toml");
+    std::fs::write(&config, edit(default)).unwrap();
+    let cap = dir.join("cap");
+    let out = btf(&[
+        "synth",
+        config.to_str().unwrap(),
+        "--out",
+        cap.to_str().unwrap(),
+        "--state",
+        state,
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    cap.join(state).join("manifest.toml")
+}
