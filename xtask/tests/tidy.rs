@@ -73,6 +73,7 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
     // Stage crates never depend on each other sideways, nor on the ground truth.
     ("btf-resample", &["btf-core", "btf-capture"]),
     ("btf-dfmf", &["btf-core"]),
+    ("btf-merge", &["btf-core"]),
     // Only the binary ties the stages and the ground truth together.
     (
         "btf-cli",
@@ -81,6 +82,7 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
             "btf-capture",
             "btf-synth",
             "btf-resample",
+            "btf-merge",
             "btf-dfmf",
         ],
     ),

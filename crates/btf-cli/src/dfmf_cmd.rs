@@ -247,12 +247,22 @@ pub fn parse_direction(text: &str, flag: &str) -> Result<Spherical> {
 /// texel rows (y = 0 first), never flipped.
 pub fn decode(
     file: &Path,
+    state: Option<&str>,
     view: Spherical,
     light: Spherical,
     interpolate: bool,
     out: &Path,
 ) -> Result<()> {
-    let d = read(file)?;
+    let d = if crate::merge_cmd::is_material(file) {
+        crate::merge_cmd::state_as_dfmf(file, state)?
+    } else if let Some(s) = state {
+        bail!(
+            "--state {s}: '{}' is a DFMF file with one state",
+            file.display()
+        );
+    } else {
+        read(file)?
+    };
     let dirs = |list: &[[f32; 2]]| -> Vec<glam::DVec3> {
         list.iter()
             .map(|&[t, p]| {

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 mod dfmf_cmd;
+mod merge_cmd;
 mod plot;
 mod preview;
 mod truth;
@@ -98,10 +99,25 @@ enum Command {
         #[arg(long)]
         baseline_read: bool,
     },
-    /// Write the RGB texture of a DFMF file at one view and light (degrees) as EXR.
+    /// Merge the fibre states of a material description into one .material file.
+    Merge {
+        /// The material description (configs/materials/NAME.toml).
+        config: PathBuf,
+        /// Folder holding STATE.btf for every state without a `dfmf` field.
+        #[arg(long)]
+        inputs: Option<PathBuf>,
+        /// The material to write (conventionally NAME.material).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write the RGB texture of a DFMF file (or one state of a material) at one view and light
+    /// (degrees) as EXR.
     Decode {
-        /// The DFMF file.
+        /// The DFMF file, or a .material file.
         file: PathBuf,
+        /// For a material: the state (the initial one by default).
+        #[arg(long)]
+        state: Option<String>,
         /// View direction THETA,PHI in degrees.
         #[arg(long, allow_hyphen_values = true)]
         view: String,
@@ -138,10 +154,14 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Check a UBO2014 (or any DFMF) file and report what it holds.
+    /// Check a UBO2014 (or any DFMF) file and report what it holds; with --out, also write
+    /// it as a one-state material the renderer can load.
     ImportUbo {
         /// The .btf file.
         file: PathBuf,
+        /// The one-state material to write (NAME.material).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Print a summary of a capture manifest, material config, device file or EXR image.
     Info {
@@ -244,8 +264,14 @@ fn run(cli: Cli) -> Result<()> {
                 baseline_read,
             })
         }
+        Command::Merge {
+            config,
+            inputs,
+            out,
+        } => merge_cmd::merge(&config, inputs.as_deref(), &out),
         Command::Decode {
             file,
+            state,
             view,
             light,
             interpolate,
@@ -253,9 +279,15 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let view = dfmf_cmd::parse_direction(&view, "--view")?;
             let light = dfmf_cmd::parse_direction(&light, "--light")?;
-            dfmf_cmd::decode(&file, view, light, interpolate, &out)
+            dfmf_cmd::decode(&file, state.as_deref(), view, light, interpolate, &out)
         }
-        Command::ImportUbo { file } => dfmf_cmd::info(&file, true),
+        Command::ImportUbo { file, out } => {
+            dfmf_cmd::info(&file, true)?;
+            match out {
+                Some(out) => merge_cmd::import_ubo(&file, &out),
+                None => Ok(()),
+            }
+        }
         Command::Plot {
             csv,
             x,
@@ -384,8 +416,25 @@ fn info(file: &Path) -> Result<()> {
                 .with_context(|| format!("'{}' is not valid TOML", file.display()))?;
             if table.contains_key("format_version") {
                 print_manifest(&Manifest::load(file)?);
-            } else if table.contains_key("synthetic") {
-                print_config(&MaterialConfig::parse(&text, file)?);
+            } else if table.contains_key("synthetic") || table.contains_key("states") {
+                let d = btf_merge::MaterialDescription::parse(&text, file)?;
+                println!(
+                    "material description '{}': dominant direction {}, symmetry {}",
+                    d.name,
+                    d.dominant_direction_deg
+                        .map_or("none".into(), |x| format!("{x} deg")),
+                    d.symmetry().name()
+                );
+                if table.contains_key("synthetic") {
+                    print_config(&MaterialConfig::parse(&text, file)?);
+                } else {
+                    for st in &d.states {
+                        println!(
+                            "  state '{}': {:?}, brush angle {} deg",
+                            st.name, st.kind, st.brush_angle_deg
+                        );
+                    }
+                }
             } else if table.contains_key("cameras") {
                 let d = btf_capture::manifest::load_device(file)?;
                 println!(
@@ -403,6 +452,7 @@ fn info(file: &Path) -> Result<()> {
             }
         }
         "btf" => dfmf_cmd::info(file, false)?,
+        "material" => merge_cmd::info(file)?,
         "resampled" => {
             let store = btf_resample::StoreReader::open(file)?;
             let h = store.header();

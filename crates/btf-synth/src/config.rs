@@ -17,6 +17,20 @@ pub struct MaterialConfig {
     pub description: String,
     /// How to synthesize the captures.
     pub synthetic: SyntheticSection,
+    /// The material description's fields, read by btf-merge (dominant direction, symmetry,
+    /// state list) and by the build (`[build]`); kept opaque here so that one config file
+    /// serves every stage and each stage still refuses fields nobody knows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dominant_direction_deg: Option<toml::Value>,
+    /// See `dominant_direction_deg`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub symmetry: Option<toml::Value>,
+    /// See `dominant_direction_deg`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub states: Option<toml::Value>,
+    /// See `dominant_direction_deg`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub build: Option<toml::Value>,
 }
 
 /// The `[synthetic]` table.

@@ -1,0 +1,23 @@
+//! The merge stage: every fibre state of one sample in one tau-indexed material, laid out for
+//! the GPU, plus what the renderer needs to pick a state from a brush stroke.
+//!
+//! - [`description`]: the material description (name, dominant fibre direction, symmetry,
+//!   states with their kind, brush angle and DFMF file).
+//! - [`lookup`]: the pure state lookup (stroke direction -> measured state + rotation) that the
+//!   CPU reference and the shaders share.
+//! - [`merge`]: consistency checks across the states' DFMF files, GPU packing, the
+//!   precomputed direction lookup; one-state materials from single UBO2014 files.
+//! - [`format`]: the `.material` file (safetensors) and the loader that reads only the parts
+//!   a scene needs.
+//!
+//! Depends on btf-core only; the renderer depends on it.
+
+pub mod description;
+pub mod format;
+pub mod lookup;
+pub mod merge;
+
+pub use description::{MaterialDescription, StateKind, StateSpec};
+pub use format::{Header, Material, MaterialError, MaterialFile, Subset};
+pub use lookup::{Selection, StateTable, Symmetry};
+pub use merge::{MergeError, StateInput};
