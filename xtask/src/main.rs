@@ -9,6 +9,13 @@ const HELP: &str = "\
 cargo xtask <command>
 
 Commands:
+  build-material <config.toml> [--out DIR] [--jobs N] [--memory-budget SIZE] [--force]
+                 [--state NAME]...
+        The whole pipeline for one material (the README's main job): per state
+        synthesize (synthetic configs) -> resample -> compress; then merge, previews,
+        a component sweep and a report (default output: out/<name>/). Cached: a rerun
+        does only what changed settings need. With --state, build only those states'
+        DFMF files (one job per state); a later run without --state merges them.
   synth-capture <config.toml> [--out DIR] [--state NAME]...
         Synthesize the DOME II capture of a material config's analytic material
         (default output: out/<config name>/capture), check every image, and write a
@@ -39,6 +46,7 @@ Commands:
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
+        Some("build-material") => build_material(&args[1..]),
         Some("synth-capture") => synth_capture(&args[1..]),
         Some("bench") => bench(&args[1..]),
         Some("report") if args.get(1).map(String::as_str) == Some("compress") => report_compress(),
@@ -87,6 +95,53 @@ fn btf(args: &[String]) -> Result<(), String> {
         &["run", "--release", "--quiet", "-p", "btf-cli", "--"],
         args,
     )
+}
+
+/// Makes a path given relative to where xtask was started absolute (cargo runs `btf` in the
+/// workspace root).
+fn absolute(path: &str) -> String {
+    let p = Path::new(path);
+    if p.is_absolute() {
+        path.to_owned()
+    } else {
+        std::env::current_dir()
+            .map(|d| d.join(p).display().to_string())
+            .unwrap_or_else(|_| path.to_owned())
+    }
+}
+
+fn build_material(args: &[String]) -> Result<(), String> {
+    let mut global = Vec::new();
+    let mut build = vec!["build".to_owned()];
+    let mut config = false;
+    let mut it = args.iter();
+    while let Some(arg) = it.next() {
+        let mut value = |what: &str| {
+            it.next()
+                .cloned()
+                .ok_or_else(|| format!("{arg} needs {what}"))
+        };
+        match arg.as_str() {
+            "--jobs" => global.extend(["--jobs".to_owned(), value("a number")?]),
+            "--out" => build.extend(["--out".to_owned(), absolute(&value("a folder")?)]),
+            "--memory-budget" => build.extend([arg.clone(), value("a size")?]),
+            "--state" => build.extend([arg.clone(), value("a state name")?]),
+            "--force" => build.push(arg.clone()),
+            flag if flag.starts_with('-') => {
+                return Err(format!("unknown option '{flag}'\n\n{HELP}"));
+            }
+            path if !config => {
+                build.push(absolute(path));
+                config = true;
+            }
+            extra => return Err(format!("unexpected argument '{extra}'")),
+        }
+    }
+    if !config {
+        return Err(format!("build-material needs a config file\n\n{HELP}"));
+    }
+    global.extend(build);
+    btf(&global)
 }
 
 fn synth_capture(args: &[String]) -> Result<(), String> {

@@ -317,12 +317,25 @@ pub fn decode(
         };
         *px = rgb.map(|x| x as f32);
     }
-    btf_capture::write_rgb(
-        out,
-        &image,
-        btf_capture::PixelType::Float,
-        btf_capture::ExrCompression::Zip,
-    )?;
+    if out.extension().is_some_and(|e| e == "png") {
+        // For people: scaled up to at least 256 pixels across with square texels,
+        // +y of the sample at the top (display images may flip; data files never do).
+        let scale = 256usize.div_ceil(w).max(1);
+        let (sw, sh) = (w * scale, h * scale);
+        let mut big = vec![[0f32; 3]; sw * sh];
+        for (i, px) in big.iter_mut().enumerate() {
+            let (x, y) = (i % sw / scale, h - 1 - i / sw / scale);
+            *px = image.pixels[x + y * w];
+        }
+        crate::preview::write_png(&big, sw, sh, out)?;
+    } else {
+        btf_capture::write_rgb(
+            out,
+            &image,
+            btf_capture::PixelType::Float,
+            btf_capture::ExrCompression::Zip,
+        )?;
+    }
     if !interpolate {
         let name = |list: &[[f32; 2]], i: usize| {
             format!(

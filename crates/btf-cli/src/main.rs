@@ -10,6 +10,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+mod build;
+mod build_report;
 mod dfmf_cmd;
 mod merge_cmd;
 mod plot;
@@ -98,6 +100,26 @@ enum Command {
         /// First time one plain read of the store, and report compression time against it.
         #[arg(long)]
         baseline_read: bool,
+    },
+    /// Build a material end to end (what `cargo xtask build-material` runs): per state
+    /// synthesize (synthetic configs), resample, compress; then merge, previews, a component
+    /// sweep and a report. Cached: a rerun does only what its changed settings need.
+    Build {
+        /// The material config (configs/materials/NAME.toml).
+        config: PathBuf,
+        /// Output folder (default out/NAME).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Build only this state's DFMF file (repeatable), for one job per state; a later run
+        /// without --state merges the finished ones.
+        #[arg(long = "state")]
+        states: Vec<String>,
+        /// Memory budget of resample and compress, for example 4GiB.
+        #[arg(long)]
+        memory_budget: Option<String>,
+        /// Rerun every stage.
+        #[arg(long)]
+        force: bool,
     },
     /// Merge the fibre states of a material description into one .material file.
     Merge {
@@ -192,7 +214,13 @@ enum Command {
 fn main() -> std::process::ExitCode {
     // Errors are printed as one chain of causes, never with a backtrace: they are
     // messages for lab staff, not bug reports.
-    match run(Cli::parse()) {
+    let start = Instant::now();
+    let result = run(Cli::parse());
+    if std::env::var_os("BTF_REPORT_USAGE").is_some() {
+        // For `btf build`, which runs every stage as a child and reports what each cost.
+        println!("{}", usage_line(start));
+    }
+    match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -262,6 +290,29 @@ fn run(cli: Cli) -> Result<()> {
                 method,
                 seed,
                 baseline_read,
+            })
+        }
+        Command::Build {
+            config,
+            out,
+            states,
+            memory_budget,
+            force,
+        } => {
+            let out = match out {
+                Some(o) => o,
+                None => {
+                    let d = btf_merge::MaterialDescription::load(&config)?;
+                    PathBuf::from("out").join(d.name)
+                }
+            };
+            build::build(&build::BuildArgs {
+                config: &config,
+                out: &out,
+                states: &states,
+                memory_budget: memory_budget.as_deref(),
+                force,
+                jobs: cli.jobs,
             })
         }
         Command::Merge {
@@ -571,6 +622,26 @@ fn check(manifest_path: &Path) -> Result<()> {
 }
 
 /// Peak resident memory of this process in MB, where the OS tells (Linux).
+/// `usage: wall_seconds=.. cpu_seconds=.. peak_rss_mb=..` of this process. CPU time is
+/// utime + stime from /proc/self/stat, in USER_HZ ticks, which Linux fixes at 100 for /proc.
+fn usage_line(start: Instant) -> String {
+    let cpu = std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|stat| {
+            // Fields after the command name (which may hold spaces) in parentheses.
+            let rest = stat.rsplit_once(')')?.1;
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+            Some(ticks / 100.0)
+        })
+        .unwrap_or(f64::NAN);
+    format!(
+        "usage: wall_seconds={:.3} cpu_seconds={cpu:.2} peak_rss_mb={:.1}",
+        start.elapsed().as_secs_f64(),
+        peak_rss_mb().unwrap_or(f64::NAN)
+    )
+}
+
 fn peak_rss_mb() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;

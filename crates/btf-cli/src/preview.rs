@@ -42,8 +42,13 @@ pub fn contact_sheet(manifest: &Manifest, rotation: u32, leds: &[u32], out: &Pat
             }
         }
     }
-    // Exposure from the 99.5th percentile of lit values, so one highlight does not
-    // darken the sheet; then the sRGB curve.
+    write_png(&linear, width, height, out)
+}
+
+/// Writes linear RGB pixels (row-major, `width x height`) as an sRGB PNG, atomically.
+/// Exposure comes from the 99.5th percentile of lit values, so one highlight does not
+/// darken the picture; non-finite values show as white.
+pub fn write_png(linear: &[[f32; 3]], width: usize, height: usize, out: &Path) -> Result<()> {
     let mut lit: Vec<f32> = linear
         .iter()
         .flatten()
@@ -71,7 +76,7 @@ pub fn contact_sheet(manifest: &Manifest, rotation: u32, leds: &[u32], out: &Pat
     };
     let bytes: Vec<u8> = linear.iter().flat_map(|p| p.map(to_srgb)).collect();
     let png = image::RgbImage::from_raw(width as u32, height as u32, bytes)
-        .context("sheet buffer size")?;
+        .context("image buffer size")?;
     let tmp = btf_core::io::temp_path_for(out);
     png.save_with_format(&tmp, image::ImageFormat::Png)
         .with_context(|| format!("cannot write '{}'", out.display()))?;

@@ -22,9 +22,17 @@ fn every_config_file_parses() {
                     btf_capture::manifest::load_device(&path).unwrap_or_else(|e| panic!("{e}"));
                 }
                 "materials" => {
-                    let config =
-                        btf_synth::MaterialConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
-                    btf_synth::Plan::new(&config, &path).unwrap_or_else(|e| panic!("{e}"));
+                    let text = std::fs::read_to_string(&path).unwrap();
+                    if text.contains("[synthetic") {
+                        let config = btf_synth::MaterialConfig::load(&path)
+                            .unwrap_or_else(|e| panic!("{e}"));
+                        btf_synth::Plan::new(&config, &path).unwrap_or_else(|e| panic!("{e}"));
+                    }
+                    // Benchmark-only captures without an initial state are not materials.
+                    if !text.contains("not a\n# material to merge") {
+                        btf_merge::MaterialDescription::load(&path)
+                            .unwrap_or_else(|e| panic!("{e}"));
+                    }
                 }
                 other => panic!("configs/{other}/ has no reader: add one to this test"),
             }

@@ -1,0 +1,754 @@
+//! `btf build` (what `cargo xtask build-material` runs): the whole pipeline for one material
+//! config, stage by stage, with caching, crash safety and a report.
+//!
+//! Stages: per state `synth` (synthetic configs only), `resample`, `compress`; then `merge`,
+//! `preview` (each state's decoded texture), `sweep` (error against run time over component
+//! counts on the initial state) and `report`. Each stage runs as a child process of this
+//! binary (`btf <stage command>`), so a stage is exactly what a person could run by hand, its
+//! memory is its own, and killing it kills nothing else.
+//!
+//! Caching: a stage's key hashes its settings and the keys of the stages it reads, so a change
+//! invalidates exactly the stages downstream of it (component counts rerun compress, merge,
+//! preview, sweep-free report...). When a stage completes, `DIR/.build/<stage>.toml` records the
+//! key, its outputs with their sizes and what the run cost. Before a stage runs, its record is
+//! removed; every output is written to a temporary name and renamed when complete (all `btf`
+//! commands do). A run killed at any point therefore leaves, per stage, either a complete
+//! output with its record or no record, and the next run resumes at the first stage without
+//! a valid record. Settings that cannot change an output (the memory budget: tiling never
+//! changes a value) are not part of any key.
+
+use anyhow::{Context, Result, bail};
+use btf_merge::MaterialDescription;
+use btf_synth::MaterialConfig;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+/// The `[build]` table of a material config.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BuildSettings {
+    /// Components for Y, U, V (the paper's 50/8/8 by default).
+    #[serde(default = "default_components")]
+    pub components: [usize; 3],
+    /// Instead of fixed components: the relative Frobenius error to reach per channel.
+    #[serde(default)]
+    pub max_rel_error: Option<f64>,
+    /// `randomized` or `exact`.
+    #[serde(default = "default_method")]
+    pub method: String,
+    /// Power iterations of the randomized SVD.
+    #[serde(default = "default_power_iterations")]
+    pub power_iterations: usize,
+    /// Oversampling of the randomized SVD.
+    #[serde(default = "default_oversampling")]
+    pub oversampling: usize,
+    /// Seed of the sketch.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Angular grid.
+    #[serde(default = "default_grid")]
+    pub grid: String,
+    /// Memory budget of resample and compress (`--memory-budget` overrides it).
+    #[serde(default)]
+    pub memory_budget: Option<String>,
+    /// Y components of the error-against-time sweep (U and V use at most 8).
+    #[serde(default = "default_sweep")]
+    pub sweep: Vec<usize>,
+    /// View direction of the previews, THETA,PHI in degrees.
+    #[serde(default = "default_preview_view")]
+    pub preview_view: String,
+    /// Light direction of the previews.
+    #[serde(default = "default_preview_light")]
+    pub preview_light: String,
+}
+
+fn default_components() -> [usize; 3] {
+    [50, 8, 8]
+}
+fn default_method() -> String {
+    "randomized".into()
+}
+fn default_power_iterations() -> usize {
+    2
+}
+fn default_oversampling() -> usize {
+    10
+}
+fn default_seed() -> u64 {
+    1
+}
+fn default_grid() -> String {
+    "ubo151".into()
+}
+fn default_sweep() -> Vec<usize> {
+    vec![4, 8, 16, 32, 50]
+}
+fn default_preview_view() -> String {
+    "45,0".into()
+}
+fn default_preview_light() -> String {
+    "60,180".into()
+}
+
+impl Default for BuildSettings {
+    fn default() -> Self {
+        toml::from_str("").expect("every field has a default")
+    }
+}
+
+/// What `btf build` was asked to do.
+pub struct BuildArgs<'a> {
+    /// The material config.
+    pub config: &'a Path,
+    /// Output folder.
+    pub out: &'a Path,
+    /// Only these states' per-state stages (for job arrays); all stages when empty.
+    pub states: &'a [String],
+    /// Memory budget override.
+    pub memory_budget: Option<&'a str>,
+    /// Ignore every record and rerun everything.
+    pub force: bool,
+    /// Worker threads per stage.
+    pub jobs: Option<usize>,
+}
+
+/// The record of a completed stage (`DIR/.build/<stage>.toml`).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Record {
+    /// The stage's key when it ran.
+    pub key: String,
+    /// Its outputs and their sizes in bytes.
+    pub outputs: Vec<(String, u64)>,
+    /// Wall time of the stage process.
+    pub wall_seconds: f64,
+    /// CPU time (user + system) of the stage process.
+    pub cpu_seconds: f64,
+    /// Peak resident memory of the stage process.
+    pub peak_rss_mb: f64,
+    /// Its `bench:` fields (and `usage_` ones).
+    pub bench: BTreeMap<String, String>,
+}
+
+/// 64-bit FNV-1a: a cache key only has to change when its input does (not resist an
+/// attacker), and this needs no dependency. Two rounds with different offsets give 128 bits.
+fn hash(text: &str) -> String {
+    let round = |offset: u64| {
+        text.bytes().fold(offset, |h, b| {
+            (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+        })
+    };
+    format!(
+        "{:016x}{:016x}",
+        round(0xcbf2_9ce4_8422_2325),
+        round(0x6c62_272e_07bb_0142)
+    )
+}
+
+struct Stage {
+    id: String,
+    key: String,
+    args: Vec<String>,
+    outputs: Vec<PathBuf>,
+}
+
+fn s(p: &Path) -> String {
+    p.to_string_lossy().into_owned()
+}
+
+/// A fingerprint of a real capture: its manifest's text and every image's size and mtime.
+fn capture_fingerprint(manifest: &Path) -> Result<String> {
+    let m = btf_capture::Manifest::load(manifest)?;
+    let mut text = std::fs::read_to_string(manifest)?;
+    for r in m.image_refs() {
+        let meta = std::fs::metadata(&r.path).with_context(|| {
+            format!(
+                "capture '{}': image '{}'",
+                manifest.display(),
+                r.path.display()
+            )
+        })?;
+        let mtime = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
+        text.push_str(&format!("\n{}:{}:{mtime}", r.path.display(), meta.len()));
+    }
+    Ok(hash(&text))
+}
+
+fn cpu_and_rss(bench: &BTreeMap<String, String>) -> (f64, f64, f64) {
+    let f = |k: &str| {
+        bench
+            .get(k)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(f64::NAN)
+    };
+    (
+        f("usage_wall_seconds"),
+        f("usage_cpu_seconds"),
+        f("usage_peak_rss_mb"),
+    )
+}
+
+/// Parses `bench:` and `usage:` lines into one map (`usage_` prefixed).
+fn parse_bench(stdout: &str) -> BTreeMap<String, String> {
+    let mut map = BTreeMap::new();
+    for line in stdout.lines() {
+        let (prefix, rest) = if let Some(r) = line.strip_prefix("bench:") {
+            ("", r)
+        } else if let Some(r) = line.strip_prefix("usage:") {
+            ("usage_", r)
+        } else {
+            continue;
+        };
+        for kv in rest.split_whitespace() {
+            if let Some((k, v)) = kv.split_once('=') {
+                map.insert(format!("{prefix}{k}"), v.to_owned());
+            }
+        }
+    }
+    map
+}
+
+struct Runner<'a> {
+    out: &'a Path,
+    force: bool,
+    jobs: Option<usize>,
+    tty: bool,
+    ran: Vec<String>,
+    records: BTreeMap<String, Record>,
+    total: usize,
+    done: usize,
+}
+
+impl Runner<'_> {
+    fn record_path(&self, id: &str) -> PathBuf {
+        self.out.join(".build").join(format!("{id}.toml"))
+    }
+
+    fn valid_record(&self, stage: &Stage) -> Option<Record> {
+        let text = std::fs::read_to_string(self.record_path(&stage.id)).ok()?;
+        let r: Record = toml::from_str(&text).ok()?;
+        let outputs_intact = r.outputs.len() == stage.outputs.len()
+            && r.outputs
+                .iter()
+                .zip(&stage.outputs)
+                .all(|((p, size), want)| {
+                    *p == s(want) && std::fs::metadata(want).is_ok_and(|m| m.len() == *size)
+                });
+        (r.key == stage.key && outputs_intact).then_some(r)
+    }
+
+    fn line(&self, text: &str) {
+        if self.tty {
+            eprintln!("{text}");
+        } else {
+            println!("{text}");
+            let _ = std::io::stdout().flush();
+        }
+    }
+
+    fn run(&mut self, stage: Stage) -> Result<()> {
+        self.done += 1;
+        let tag = format!("[{}/{}] {:<18}", self.done, self.total, stage.id);
+        if !self.force
+            && let Some(r) = self.valid_record(&stage)
+        {
+            self.line(&format!("{tag} up to date"));
+            self.records.insert(stage.id, r);
+            return Ok(());
+        }
+        let record_path = self.record_path(&stage.id);
+        match std::fs::remove_file(&record_path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e).context(format!("cannot remove '{}'", record_path.display())),
+        }
+        remove_stale_temporaries(&stage);
+        self.line(&format!("start {}", stage.id));
+        let log_path = self.out.join("logs").join(format!("{}.log", stage.id));
+        std::fs::create_dir_all(log_path.parent().unwrap_or(self.out))?;
+        let exe = std::env::current_exe().context("cannot find the btf binary")?;
+        let mut cmd = Command::new(exe);
+        if let Some(j) = self.jobs {
+            cmd.arg("--jobs").arg(j.to_string());
+        }
+        cmd.args(&stage.args).env("BTF_REPORT_USAGE", "1");
+        let bar = if self.tty {
+            let b = indicatif::ProgressBar::new_spinner();
+            b.set_message(format!("{tag} running"));
+            b.enable_steady_tick(std::time::Duration::from_millis(200));
+            Some(b)
+        } else {
+            None
+        };
+        let start = Instant::now();
+        let output = cmd.output().context("cannot start the stage")?;
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+        let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+        btf_core::io::write_bytes_atomically(
+            &log_path,
+            format!("$ btf {}\n{stdout}{stderr}", stage.args.join(" ")).as_bytes(),
+        )?;
+        if !output.status.success() {
+            let last = stderr
+                .lines()
+                .rev()
+                .find(|l| l.starts_with("error:"))
+                .unwrap_or("(no error message)");
+            bail!(
+                "stage {} failed ({}): {last}\n  full log: {}",
+                stage.id,
+                output.status,
+                log_path.display()
+            );
+        }
+        let bench = parse_bench(&stdout);
+        let (wall, cpu, rss) = cpu_and_rss(&bench);
+        let mut outputs = Vec::new();
+        for p in &stage.outputs {
+            let len = std::fs::metadata(p)
+                .with_context(|| format!("stage {} did not write '{}'", stage.id, p.display()))?
+                .len();
+            outputs.push((s(p), len));
+        }
+        let record = Record {
+            key: stage.key.clone(),
+            outputs,
+            wall_seconds: if wall.is_finite() {
+                wall
+            } else {
+                start.elapsed().as_secs_f64()
+            },
+            cpu_seconds: cpu,
+            peak_rss_mb: rss,
+            bench,
+        };
+        std::fs::create_dir_all(record_path.parent().unwrap_or(self.out))?;
+        btf_core::io::write_bytes_atomically(
+            &record_path,
+            toml::to_string(&record)
+                .context("record serializes")?
+                .as_bytes(),
+        )?;
+        self.line(&format!(
+            "{tag} done in {:.1} s (CPU {:.1} s, peak {:.0} MiB)",
+            record.wall_seconds, record.cpu_seconds, record.peak_rss_mb
+        ));
+        self.ran.push(stage.id.clone());
+        self.records.insert(stage.id, record);
+        Ok(())
+    }
+}
+
+/// Removes what a killed earlier run of this stage left under temporary names (every output
+/// is written as `.NAME.partial-PID` and renamed when complete). Only this stage's own
+/// outputs are touched, so jobs building other states in the same folder are safe.
+fn remove_stale_temporaries(stage: &Stage) {
+    fn sweep(dir: &Path, matches: &dyn Fn(&str) -> bool, recurse: bool) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
+            if is_dir && recurse {
+                sweep(&e.path(), matches, true);
+            } else if !is_dir && matches(&name) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    for out in &stage.outputs {
+        let Some(dir) = out.parent() else { continue };
+        let file = out
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        if stage.id.starts_with("synth.") {
+            // A capture folder: every image and the manifest.
+            sweep(
+                dir,
+                &|n: &str| n.starts_with('.') && n.contains(".partial-"),
+                true,
+            );
+        } else {
+            let prefix = format!(".{file}.partial-");
+            sweep(dir, &|n: &str| n.starts_with(&prefix), false);
+        }
+    }
+}
+
+/// Runs the build.
+pub fn build(a: &BuildArgs) -> Result<()> {
+    let start = Instant::now();
+    let text = std::fs::read_to_string(a.config)
+        .with_context(|| format!("cannot read '{}'", a.config.display()))?;
+    let description = MaterialDescription::parse(&text, a.config)?;
+    let settings: BuildSettings = match &description.build {
+        Some(t) => t.clone().try_into().map_err(|e: toml::de::Error| {
+            anyhow::anyhow!(
+                "'{}': table [build]: {}",
+                a.config.display(),
+                e.to_string().trim().replace('\n', " ")
+            )
+        })?,
+        None => BuildSettings::default(),
+    };
+    if !["randomized", "exact"].contains(&settings.method.as_str()) {
+        bail!(
+            "'{}': field `build.method`: '{}', expected randomized or exact",
+            a.config.display(),
+            settings.method
+        );
+    }
+    let synthetic = match description.synthetic {
+        Some(_) => Some(MaterialConfig::parse(&text, a.config)?),
+        None => None,
+    };
+    for name in a.states {
+        if !description.states.iter().any(|s| &s.name == name) {
+            bail!(
+                "--state {name}: '{}' has the states {:?}",
+                a.config.display(),
+                description
+                    .states
+                    .iter()
+                    .map(|s| &s.name)
+                    .collect::<Vec<_>>()
+            );
+        }
+    }
+    std::fs::create_dir_all(a.out)
+        .with_context(|| format!("cannot create '{}'", a.out.display()))?;
+    let out = a.out;
+    let budget = a
+        .memory_budget
+        .map(str::to_owned)
+        .or(settings.memory_budget.clone());
+    let version = env!("CARGO_PKG_VERSION");
+
+    // Plan every stage (and its key) before running any.
+    let mut stages = Vec::new();
+    let mut compress_keys = Vec::new();
+    let mut resample_keys = BTreeMap::new();
+    let selected = |name: &str| a.states.is_empty() || a.states.iter().any(|s| s == name);
+    for (i, st) in description.states.iter().enumerate() {
+        let dfmf = out.join(format!("{}.btf", st.name));
+        // A state given as a finished DFMF file needs no stage.
+        if st.dfmf.is_some() {
+            let path = btf_merge::merge::state_path(&description, a.config, out, i);
+            let meta = std::fs::metadata(&path).with_context(|| {
+                format!(
+                    "'{}': field `states[{i}].dfmf`: cannot read '{}'",
+                    a.config.display(),
+                    path.display()
+                )
+            })?;
+            compress_keys.push(hash(&format!("given|{}|{}", s(&path), meta.len())));
+            continue;
+        }
+        let (manifest, upstream) = match (&synthetic, &st.manifest) {
+            (Some(cfg), _) => {
+                let state = cfg
+                    .synthetic
+                    .states
+                    .iter()
+                    .find(|x| x.name == st.name)
+                    .with_context(|| {
+                        format!(
+                            "'{}': state '{}' is not among synthetic.states",
+                            a.config.display(),
+                            st.name
+                        )
+                    })?;
+                let key = hash(&format!(
+                    "synth|{version}|{}|{}|{}|{}",
+                    toml::to_string(&cfg.synthetic.material)?,
+                    toml::to_string(&cfg.synthetic.sample)?,
+                    toml::to_string(&cfg.synthetic.capture)?,
+                    toml::to_string(state)?
+                ));
+                let capture = out.join("capture");
+                let manifest = capture.join(&st.name).join("manifest.toml");
+                if selected(&st.name) {
+                    stages.push(Stage {
+                        id: format!("synth.{}", st.name),
+                        key: key.clone(),
+                        args: vec![
+                            "synth".into(),
+                            s(a.config),
+                            "--out".into(),
+                            s(&capture),
+                            "--state".into(),
+                            st.name.clone(),
+                        ],
+                        outputs: vec![manifest.clone()],
+                    });
+                }
+                (manifest, key)
+            }
+            (None, Some(m)) => {
+                let manifest = a.config.parent().unwrap_or(Path::new(".")).join(m);
+                let key = capture_fingerprint(&manifest)?;
+                (manifest, key)
+            }
+            (None, None) => bail!(
+                "'{}': field `states[{i}].manifest`: state '{}' needs a capture manifest (or a \
+                 `dfmf` file, or the config a [synthetic] section)",
+                a.config.display(),
+                st.name
+            ),
+        };
+        let store = out.join(format!("{}.resampled", st.name));
+        let rkey = hash(&format!("resample|{version}|{upstream}|{}", settings.grid));
+        resample_keys.insert(st.name.clone(), (rkey.clone(), store.clone()));
+        let mut args = vec![
+            "resample".into(),
+            s(&manifest),
+            "--out".into(),
+            s(&store),
+            "--grid".into(),
+            settings.grid.clone(),
+        ];
+        if let Some(b) = &budget {
+            args.extend(["--memory-budget".into(), b.clone()]);
+        }
+        if selected(&st.name) {
+            stages.push(Stage {
+                id: format!("resample.{}", st.name),
+                key: rkey.clone(),
+                args,
+                outputs: vec![store.clone()],
+            });
+        }
+        let mut args = vec!["compress".into(), s(&store), "--out".into(), s(&dfmf)];
+        args.extend(compress_flags(&settings, None));
+        let ckey = hash(&format!(
+            "compress|{version}|{rkey}|{}",
+            args[4..].join(" ")
+        ));
+        if selected(&st.name) {
+            stages.push(Stage {
+                id: format!("compress.{}", st.name),
+                key: ckey.clone(),
+                args,
+                outputs: vec![dfmf],
+            });
+        }
+        compress_keys.push(ckey);
+    }
+    let material = out.join(format!("{}.material", description.name));
+    let whole = a.states.is_empty();
+    if whole {
+        let mkey = hash(&format!(
+            "merge|{version}|{}|{}|{}|{}",
+            format!("{:?}", description.states),
+            description
+                .dominant_direction_deg
+                .map_or("none".into(), |d| d.to_string()),
+            description.symmetry().name(),
+            compress_keys.join("|")
+        ));
+        stages.push(Stage {
+            id: "merge".into(),
+            key: mkey.clone(),
+            args: vec![
+                "merge".into(),
+                s(a.config),
+                "--inputs".into(),
+                s(out),
+                "--out".into(),
+                s(&material),
+            ],
+            outputs: vec![material.clone()],
+        });
+        for st in &description.states {
+            let png = out.join("previews").join(format!("{}.png", st.name));
+            stages.push(Stage {
+                id: format!("preview.{}", st.name),
+                key: hash(&format!(
+                    "preview|{version}|{mkey}|{}|{}|{}",
+                    st.name, settings.preview_view, settings.preview_light
+                )),
+                args: vec![
+                    "decode".into(),
+                    s(&material),
+                    "--state".into(),
+                    st.name.clone(),
+                    "--view".into(),
+                    settings.preview_view.clone(),
+                    "--light".into(),
+                    settings.preview_light.clone(),
+                    "--interpolate".into(),
+                    "--out".into(),
+                    s(&png),
+                ],
+                outputs: vec![png],
+            });
+        }
+        // The sweep: error against run time over components, on the initial state's store.
+        let initial = &description.states[description.initial()].name;
+        if let Some((rkey, store)) = resample_keys.get(initial) {
+            for &k in &settings.sweep {
+                let file = out.join("sweep").join(format!("{initial}-k{k}.btf"));
+                let mut args = vec!["compress".into(), s(store), "--out".into(), s(&file)];
+                args.extend(compress_flags(&settings, Some(k)));
+                stages.push(Stage {
+                    id: format!("sweep.k{k}"),
+                    key: hash(&format!("sweep|{version}|{rkey}|{}", args[4..].join(" "))),
+                    args,
+                    outputs: vec![file],
+                });
+            }
+        }
+    }
+    std::fs::create_dir_all(out.join("sweep"))?;
+    std::fs::create_dir_all(out.join("previews"))?;
+    let mut runner = Runner {
+        out,
+        force: a.force,
+        jobs: a.jobs,
+        tty: std::io::stderr().is_terminal(),
+        ran: Vec::new(),
+        records: BTreeMap::new(),
+        total: stages.len() + usize::from(whole),
+        done: 0,
+    };
+    println!(
+        "building '{}' from '{}' into '{}': {} stages",
+        description.name,
+        a.config.display(),
+        out.display(),
+        runner.total
+    );
+    let ids: Vec<String> = stages.iter().map(|st| st.id.clone()).collect();
+    for stage in stages {
+        runner.run(stage)?;
+    }
+    if !whole {
+        println!(
+            "ran {} of {} stages in {:.1} s: {}",
+            runner.ran.len(),
+            ids.len(),
+            start.elapsed().as_secs_f64(),
+            runner.ran.join(", ")
+        );
+        println!(
+            "built the states {:?}: {}; run without --state to merge them",
+            a.states,
+            a.states
+                .iter()
+                .map(|n| s(&out.join(format!("{n}.btf"))))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        return Ok(());
+    }
+    let report = out.join("report.md");
+    runner.done += 1;
+    let report_fresh = runner.ran.is_empty() && !a.force && report.exists();
+    if report_fresh {
+        runner.line(&format!(
+            "[{}/{}] {:<18} up to date",
+            runner.done, runner.total, "report"
+        ));
+    } else {
+        crate::build_report::write(&crate::build_report::Inputs {
+            out,
+            description: &description,
+            settings: &settings,
+            material: &material,
+            records: &runner.records,
+            order: &ids,
+        })?;
+        runner.line(&format!(
+            "[{}/{}] {:<18} written",
+            runner.done, runner.total, "report"
+        ));
+    }
+    if runner.ran.is_empty() {
+        println!(
+            "nothing to do: every stage is up to date ({:.1} s)",
+            start.elapsed().as_secs_f64()
+        );
+    } else {
+        println!(
+            "ran {} of {} stages in {:.1} s: {}",
+            runner.ran.len(),
+            ids.len(),
+            start.elapsed().as_secs_f64(),
+            runner.ran.join(", ")
+        );
+    }
+    println!("material: {}", material.display());
+    println!("previews: {}", out.join("previews").display());
+    println!("report:   {}", report.display());
+    Ok(())
+}
+
+/// The compress flags for the settings, or for a sweep point of `k` Y components.
+fn compress_flags(settings: &BuildSettings, sweep_k: Option<usize>) -> Vec<String> {
+    let mut args = Vec::new();
+    match (sweep_k, settings.max_rel_error) {
+        (Some(k), _) => {
+            args.extend([
+                "--components".into(),
+                format!("{k},{},{}", k.min(8), k.min(8)),
+            ]);
+        }
+        (None, Some(e)) => args.extend(["--max-rel-error".into(), e.to_string()]),
+        (None, None) => {
+            let [y, u, v] = settings.components;
+            args.extend(["--components".into(), format!("{y},{u},{v}")]);
+        }
+    }
+    args.extend([
+        "--method".into(),
+        settings.method.clone(),
+        "--power-iterations".into(),
+        settings.power_iterations.to_string(),
+        "--oversampling".into(),
+        settings.oversampling.to_string(),
+        "--seed".into(),
+        settings.seed.to_string(),
+    ]);
+    args
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hash_changes_with_any_byte_and_is_stable() {
+        assert_eq!(hash("abc"), hash("abc"));
+        assert_ne!(hash("abc"), hash("abd"));
+        assert_ne!(hash(""), hash(" "));
+        assert_eq!(hash("").len(), 32);
+    }
+
+    #[test]
+    fn bench_and_usage_lines_are_parsed() {
+        let m = parse_bench("x\nbench: a=1 b=two\nusage: cpu_seconds=0.5\n");
+        assert_eq!(m["a"], "1");
+        assert_eq!(m["b"], "two");
+        assert_eq!(m["usage_cpu_seconds"], "0.5");
+    }
+
+    #[test]
+    fn default_settings_are_the_papers() {
+        let s = BuildSettings::default();
+        assert_eq!(s.components, [50, 8, 8]);
+        assert_eq!(s.method, "randomized");
+        assert_eq!(s.grid, "ubo151");
+    }
+}

@@ -1,0 +1,342 @@
+//! `btf build` (behind `cargo xtask build-material`): caching per stage, resuming after a
+//! kill, and clear errors for a broken config.
+
+mod common;
+
+use common::{btf, root, text};
+use std::io::{BufRead, BufReader};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+/// The default material at one turntable step and a one-point sweep: small, same stages.
+fn config(dir: &Path, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
+    let default =
+        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
+    let text =
+        default.replace("turntable_steps = 4", "turntable_steps = 1") + "\n[build]\nsweep = [4]\n";
+    let path = dir.join(name);
+    std::fs::write(&path, edit(text)).unwrap();
+    path
+}
+
+fn build(config: &Path, out: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "build",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend(extra);
+    let o = btf(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    text(&o)
+}
+
+/// The stages a build ran, from its summary line.
+fn ran(output: &str) -> Vec<String> {
+    if output.contains("nothing to do") {
+        return vec![];
+    }
+    let line = output
+        .lines()
+        .find(|l| l.starts_with("ran "))
+        .unwrap_or_else(|| panic!("no summary in\n{output}"));
+    let mut v: Vec<String> = line
+        .split_once(": ")
+        .unwrap()
+        .1
+        .split(", ")
+        .map(str::to_owned)
+        .collect();
+    v.sort();
+    v
+}
+
+fn sorted(v: &[&str]) -> Vec<String> {
+    let mut v: Vec<String> = v.iter().map(|s| s.to_string()).collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "velvet.toml", |t| t);
+    let a = dir.path().join("a");
+    let first = build(&cfg, &a, &[]);
+    // 3 states x (synth, resample, compress), merge, 3 previews, 1 sweep point.
+    assert_eq!(ran(&first).len(), 14, "{first}");
+    for needle in ["material: ", "previews: ", "report:   "] {
+        assert!(first.contains(needle), "{first}");
+    }
+    let report = std::fs::read_to_string(a.join("report.md")).unwrap();
+    for needle in [
+        "| resample.along |",
+        "Masked and filled",
+        "DFMF vs truth",
+        "sweep.png",
+    ] {
+        assert!(report.contains(needle), "{needle}");
+    }
+    for png in ["sweep.png", "singular-values-Y.png", "previews/against.png"] {
+        assert!(a.join(png).is_file(), "{png}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("report.json")).unwrap()).unwrap();
+    assert_eq!(json["states"].as_array().unwrap().len(), 3);
+    let material = std::fs::read(a.join("velvet-default.material")).unwrap();
+
+    // Nothing changed: nothing runs.
+    let again = build(&cfg, &a, &[]);
+    assert!(again.contains("nothing to do"), "{again}");
+    // A memory budget cannot change an output: still nothing.
+    assert!(build(&cfg, &a, &["--memory-budget", "64MiB"]).contains("nothing to do"));
+
+    // Component counts: compression, merge and previews; not synthesis, resampling or the
+    // sweep (whose components are its own).
+    let cfg2 = config(dir.path(), "velvet2.toml", |t| {
+        t.replace("sweep = [4]", "sweep = [4]\ncomponents = [20, 6, 6]")
+    });
+    assert_eq!(
+        ran(&build(&cfg2, &a, &[])),
+        sorted(&[
+            "compress.upright",
+            "compress.along",
+            "compress.against",
+            "merge",
+            "preview.upright",
+            "preview.along",
+            "preview.against"
+        ])
+    );
+    // One state's physics: that state's whole chain, then merge and previews.
+    let cfg3 = config(dir.path(), "velvet3.toml", |t| {
+        t.replace("lean_deg = 45.0", "lean_deg = 40.0")
+            .replace("sweep = [4]", "sweep = [4]\ncomponents = [20, 6, 6]")
+    });
+    assert_eq!(
+        ran(&build(&cfg3, &a, &[])),
+        sorted(&[
+            "synth.against",
+            "resample.against",
+            "compress.against",
+            "merge",
+            "preview.upright",
+            "preview.along",
+            "preview.against"
+        ])
+    );
+    // A deleted output is rebuilt; keys hash settings and upstream keys, not bytes, and
+    // the stages are deterministic, so what depends on it stays valid.
+    let before = std::fs::read(a.join("along.btf")).unwrap();
+    std::fs::remove_file(a.join("along.btf")).unwrap();
+    assert_eq!(ran(&build(&cfg3, &a, &[])), sorted(&["compress.along"]));
+    assert!(
+        std::fs::read(a.join("along.btf")).unwrap() == before,
+        "along.btf differs"
+    );
+
+    // Killed in the middle of a stage (the whole process group: the build and the stage it
+    // runs), then resumed: the same material as the uninterrupted run.
+    let b = dir.path().join("b");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
+        .args(["build", cfg.to_str().unwrap(), "--out", b.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .process_group(0)
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    for line in BufReader::new(stdout).lines() {
+        if line.unwrap() == "start resample.along" {
+            break;
+        }
+    }
+    // Let the stage get going, then kill build and stage together.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let pgid = child.id().to_string();
+    let status = Command::new("kill")
+        .args(["-KILL", "--", &format!("-{pgid}")])
+        .status();
+    assert!(status.unwrap().success());
+    let _ = child.wait();
+    assert!(!b.join(".build/resample.along.toml").exists());
+    assert!(!b.join("velvet-default.material").exists());
+    let resumed = build(&cfg, &b, &[]);
+    let stages = ran(&resumed);
+    assert!(!stages.contains(&"synth.upright".to_string()), "{resumed}");
+    assert!(stages.contains(&"resample.along".to_string()), "{resumed}");
+    assert_eq!(
+        std::fs::read(b.join("velvet-default.material")).unwrap(),
+        material
+    );
+    // A killed process cannot clean up after itself; the rerun of its stage did.
+    let leftovers: Vec<_> = std::fs::read_dir(&b)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().contains(".partial-"))
+        .map(|e| e.file_name())
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn one_state_per_job_then_merge_picks_up_the_finished_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "velvet.toml", |t| {
+        t.replace("sweep = [4]", "sweep = []")
+    });
+    let out = dir.path().join("o");
+    for state in ["upright", "along", "against"] {
+        let o = build(&cfg, &out, &["--state", state]);
+        assert_eq!(
+            ran(&o),
+            sorted(&[
+                &format!("synth.{state}"),
+                &format!("resample.{state}"),
+                &format!("compress.{state}")
+            ]),
+            "{o}"
+        );
+        assert!(out.join(format!("{state}.btf")).is_file());
+    }
+    assert!(!out.join("velvet-default.material").exists());
+    let o = build(&cfg, &out, &[]);
+    assert_eq!(
+        ran(&o),
+        sorted(&[
+            "merge",
+            "preview.upright",
+            "preview.along",
+            "preview.against"
+        ])
+    );
+}
+
+#[test]
+fn a_broken_config_is_one_clear_error_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("o");
+    for (edit, needle) in [
+        (
+            ("sweep = [4]", "sweep = [4]\nmethod = \"fast\""),
+            "build.method",
+        ),
+        (
+            ("sweep = [4]", "sweep = [4]\ncomponents = [50, 8]"),
+            "components",
+        ),
+        (("sweep = [4]", "sweep = [4]\ncolour = 1"), "colour"),
+        (("kind = \"initial\"", "kind = \"brushed\""), "initial"),
+        (
+            ("turntable_steps = 1", "turntable_steps = 0"),
+            "turntable_steps",
+        ),
+    ] {
+        let cfg = config(dir.path(), "velvet.toml", |t| t.replace(edit.0, edit.1));
+        let o = btf(&[
+            "build",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(!o.status.success());
+        let e = text(&o);
+        assert!(
+            e.contains(needle)
+                && e.contains("velvet.toml")
+                && e.lines().filter(|l| l.starts_with("error:")).count() == 1,
+            "{needle}: {e}"
+        );
+    }
+    let o = btf(&["build", "missing.toml"]);
+    assert!(!o.status.success() && text(&o).contains("missing.toml"));
+}
+
+#[test]
+fn a_real_capture_builds_from_manifests_through_the_same_command() {
+    let dir = tempfile::tempdir().unwrap();
+    // Captures on disk, as a lab's software would leave them (synthesized here).
+    let synth_cfg = config(dir.path(), "synth.toml", |t| t);
+    let o = btf(&[
+        "synth",
+        synth_cfg.to_str().unwrap(),
+        "--out",
+        dir.path().join("lab").to_str().unwrap(),
+        "--state",
+        "upright",
+        "--state",
+        "along",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let cfg = dir.path().join("lab-velvet.toml");
+    std::fs::write(
+        &cfg,
+        r#"name = "lab-velvet"
+dominant_direction_deg = 0.0
+[[states]]
+name = "upright"
+kind = "initial"
+manifest = "lab/upright/manifest.toml"
+[[states]]
+name = "along"
+kind = "brushed"
+brush_angle_deg = 0.0
+manifest = "lab/along/manifest.toml"
+[build]
+components = [16, 4, 4]
+sweep = []
+"#,
+    )
+    .unwrap();
+    let out = dir.path().join("o");
+    let first = build(&cfg, &out, &[]);
+    assert_eq!(
+        ran(&first),
+        sorted(&[
+            "resample.upright",
+            "compress.upright",
+            "resample.along",
+            "compress.along",
+            "merge",
+            "preview.upright",
+            "preview.along"
+        ])
+    );
+    assert!(build(&cfg, &out, &[]).contains("nothing to do"));
+    // A re-exported image (new mtime) invalidates its state's chain and what follows it,
+    // nothing of the other state.
+    let manifest =
+        btf_capture::Manifest::load(&dir.path().join("lab/along/manifest.toml")).unwrap();
+    let image = &manifest.image_refs()[7].path;
+    let bytes = std::fs::read(image).unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    std::fs::write(image, bytes).unwrap();
+    assert_eq!(
+        ran(&build(&cfg, &out, &[])),
+        sorted(&[
+            "resample.along",
+            "compress.along",
+            "merge",
+            "preview.upright",
+            "preview.along"
+        ])
+    );
+    // A state without a manifest is an error naming the field.
+    std::fs::write(
+        &cfg,
+        std::fs::read_to_string(&cfg)
+            .unwrap()
+            .replace("manifest = \"lab/along/manifest.toml\"\n", ""),
+    )
+    .unwrap();
+    let o = btf(&[
+        "build",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("states[1].manifest"), "{}", text(&o));
+}
