@@ -550,8 +550,8 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     let whole = a.states.is_empty();
     if whole {
         let mkey = hash(&format!(
-            "merge|{version}|{}|{}|{}|{}",
-            format!("{:?}", description.states),
+            "merge|{version}|{:?}|{}|{}|{}",
+            description.states,
             description
                 .dominant_direction_deg
                 .map_or("none".into(), |d| d.to_string()),

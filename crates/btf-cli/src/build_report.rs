@@ -28,6 +28,10 @@ pub struct Inputs<'a> {
     pub order: &'a [String],
 }
 
+/// A sweep point: Y components, seconds, error against the resampled data and the truth,
+/// file size.
+type Point = (usize, Option<f64>, Option<f64>, Option<f64>, u64);
+
 fn num(r: &crate::build::Record, key: &str) -> Option<f64> {
     r.bench.get(key).and_then(|v| v.parse().ok())
 }
@@ -261,10 +265,7 @@ pub fn write(i: &Inputs) -> Result<()> {
     }
     if !sweep.is_empty() {
         btf_core::io::write_bytes_atomically(&i.out.join("sweep.csv"), csv.as_bytes())?;
-        let series = |name: &str,
-                      pick: fn(
-            &(usize, Option<f64>, Option<f64>, Option<f64>, u64),
-        ) -> Option<f64>| Series {
+        let series = |name: &str, pick: fn(&Point) -> Option<f64>| Series {
             name: name.into(),
             points: sweep
                 .iter()
