@@ -74,6 +74,7 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
     ("btf-resample", &["btf-core", "btf-capture"]),
     ("btf-dfmf", &["btf-core"]),
     ("btf-merge", &["btf-core"]),
+    ("btf-render", &["btf-core", "btf-merge"]),
     // Only the binary ties the stages and the ground truth together.
     (
         "btf-cli",
@@ -83,6 +84,7 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
             "btf-synth",
             "btf-resample",
             "btf-merge",
+            "btf-render",
             "btf-dfmf",
         ],
     ),

@@ -16,6 +16,7 @@ mod dfmf_cmd;
 mod merge_cmd;
 mod plot;
 mod preview;
+mod render_cmd;
 mod truth;
 
 #[derive(Parser)]
@@ -120,6 +121,24 @@ enum Command {
         /// Rerun every stage.
         #[arg(long)]
         force: bool,
+    },
+    /// Render a scene (configs/scenes/*.toml) headless to PNG or EXR, with its scripted
+    /// strokes, on the GPU (or Mesa's software Vulkan driver) or the CPU reference.
+    Render {
+        /// The scene.
+        scene: PathBuf,
+        /// The image to write (.png, tone-mapped with the scene's exposure, or .exr, linear).
+        #[arg(long)]
+        out: PathBuf,
+        /// gpu, cpu (the reference) or auto (the GPU when there is an adapter).
+        #[arg(long, default_value = "auto")]
+        backend: String,
+        /// Leave out the scene's strokes.
+        #[arg(long)]
+        no_strokes: bool,
+        /// Also render on the CPU and print the difference.
+        #[arg(long)]
+        compare_cpu: bool,
     },
     /// Merge the fibre states of a material description into one .material file.
     Merge {
@@ -315,6 +334,19 @@ fn run(cli: Cli) -> Result<()> {
                 jobs: cli.jobs,
             })
         }
+        Command::Render {
+            scene,
+            out,
+            backend,
+            no_strokes,
+            compare_cpu,
+        } => render_cmd::render(&render_cmd::RenderArgs {
+            scene: &scene,
+            out: &out,
+            backend: render_cmd::parse_backend(&backend)?,
+            no_strokes,
+            compare_cpu,
+        }),
         Command::Merge {
             config,
             inputs,

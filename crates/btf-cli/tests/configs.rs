@@ -34,6 +34,9 @@ fn every_config_file_parses() {
                             .unwrap_or_else(|e| panic!("{e}"));
                     }
                 }
+                "scenes" => {
+                    btf_render::scene::Scene::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                }
                 other => panic!("configs/{other}/ has no reader: add one to this test"),
             }
             checked += 1;

@@ -28,7 +28,8 @@
 
 use crate::description::StateKind;
 use crate::lookup::Symmetry;
-use safetensors::tensor::{Dtype, Metadata, TensorInfo, View};
+pub use safetensors::tensor::Dtype;
+use safetensors::tensor::{Metadata, TensorInfo, View};
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};

@@ -1,0 +1,223 @@
+//! The CPU reference renderer: a small rasterizer (perspective-correct attributes, depth
+//! test, pixel centres at half-integers, no culling, as the GPU pipeline is set up) feeding
+//! [`Evaluator::shade`]. It exists to check the GPU and to render where no adapter is.
+//! Triangles reaching behind the camera are skipped rather than clipped: scenes keep their
+//! geometry in front of the near plane.
+
+use crate::brush::DirectionTexture;
+use crate::mesh::Mesh;
+use crate::shade::{Evaluator, ShadeLight};
+use glam::{Mat4, Vec2, Vec3, Vec4};
+use rayon::prelude::*;
+
+/// A linear RGB image, row 0 at the top.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    /// Pixels across.
+    pub width: u32,
+    /// Pixels down.
+    pub height: u32,
+    /// Row-major linear RGB.
+    pub pixels: Vec<[f32; 3]>,
+}
+
+/// Camera matrices for one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct View {
+    /// Eye position.
+    pub eye: Vec3,
+    /// Projection times view (wgpu's clip space: depth 0 to 1).
+    pub view_proj: Mat4,
+    /// Pixels across.
+    pub width: u32,
+    /// Pixels down.
+    pub height: u32,
+}
+
+impl View {
+    /// A perspective camera.
+    pub fn new(eye: Vec3, target: Vec3, up: Vec3, fov_deg: f32, width: u32, height: u32) -> Self {
+        // wgpu's clip space: z in [0, 1], y up (the Direct3D convention).
+        let view = glam::camera::rh::view::look_at_mat4(eye, target, up);
+        let proj = glam::camera::rh::proj::directx::perspective(
+            fov_deg.to_radians(),
+            width as f32 / height as f32,
+            0.01,
+            100.0,
+        );
+        Self {
+            eye,
+            view_proj: proj * view,
+            width,
+            height,
+        }
+    }
+
+    /// The world-space ray through pixel coordinates (x right, y down), for picking.
+    pub fn ray(&self, x: f32, y: f32) -> (Vec3, Vec3) {
+        let ndc = Vec2::new(
+            2.0 * x / self.width as f32 - 1.0,
+            1.0 - 2.0 * y / self.height as f32,
+        );
+        let inv = self.view_proj.inverse();
+        let far = inv.project_point3(Vec3::new(ndc.x, ndc.y, 1.0));
+        (self.eye, (far - self.eye).normalize())
+    }
+}
+
+/// What a pixel sees.
+#[derive(Clone, Copy)]
+struct Fragment {
+    depth: f32,
+    position: Vec3,
+    normal: Vec3,
+    tangent: Vec3,
+    uv: Vec2,
+}
+
+/// Rasterizes the mesh into per-pixel fragments.
+fn rasterize(mesh: &Mesh, view: &View) -> Vec<Option<Fragment>> {
+    let (w, h) = (view.width as usize, view.height as usize);
+    let mut frags: Vec<Option<Fragment>> = vec![None; w * h];
+    let clip: Vec<Vec4> = mesh
+        .positions
+        .iter()
+        .map(|p| view.view_proj * p.extend(1.0))
+        .collect();
+    for tri in mesh.indices.chunks_exact(3) {
+        let ids = [tri[0], tri[1], tri[2]].map(|i| i as usize);
+        let c = ids.map(|i| clip[i]);
+        if c.iter().any(|c| c.w <= 1e-6) {
+            continue;
+        }
+        let s = c.map(|c| {
+            Vec3::new(
+                (c.x / c.w + 1.0) * 0.5 * w as f32,
+                (1.0 - c.y / c.w) * 0.5 * h as f32,
+                c.z / c.w,
+            )
+        });
+        let area = (s[1].x - s[0].x) * (s[2].y - s[0].y) - (s[2].x - s[0].x) * (s[1].y - s[0].y);
+        if area.abs() < 1e-12 {
+            continue;
+        }
+        let lo = s
+            .iter()
+            .fold(Vec2::splat(f32::INFINITY), |a, p| a.min(p.truncate()));
+        let hi = s
+            .iter()
+            .fold(Vec2::splat(f32::NEG_INFINITY), |a, p| a.max(p.truncate()));
+        let x0 = (lo.x - 0.5).ceil().max(0.0) as usize;
+        let y0 = (lo.y - 0.5).ceil().max(0.0) as usize;
+        let x1 = ((hi.x - 0.5).floor() as isize).min(w as isize - 1);
+        let y1 = ((hi.y - 0.5).floor() as isize).min(h as isize - 1);
+        if x1 < 0 || y1 < 0 {
+            continue;
+        }
+        for y in y0..=y1 as usize {
+            for x in x0..=x1 as usize {
+                let p = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
+                let edge = |a: Vec3, b: Vec3| (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x);
+                let l = [
+                    edge(s[1], s[2]) / area,
+                    edge(s[2], s[0]) / area,
+                    edge(s[0], s[1]) / area,
+                ];
+                if l.iter().any(|&v| v < 0.0) {
+                    continue;
+                }
+                let depth = l[0] * s[0].z + l[1] * s[1].z + l[2] * s[2].z;
+                if !(0.0..=1.0).contains(&depth) {
+                    continue;
+                }
+                let slot = &mut frags[y * w + x];
+                if slot.is_some_and(|f| f.depth <= depth) {
+                    continue;
+                }
+                // Perspective-correct weights.
+                let pw = [l[0] / c[0].w, l[1] / c[1].w, l[2] / c[2].w];
+                let sum = pw[0] + pw[1] + pw[2];
+                let k = pw.map(|v| v / sum);
+                let mix3 = |a: &[Vec3]| ids.iter().zip(k).map(|(&i, k)| a[i] * k).sum::<Vec3>();
+                let uv = ids
+                    .iter()
+                    .zip(k)
+                    .map(|(&i, k)| mesh.uvs[i] * k)
+                    .sum::<Vec2>();
+                *slot = Some(Fragment {
+                    depth,
+                    position: mix3(&mesh.positions),
+                    normal: mix3(&mesh.normals),
+                    tangent: mix3(&mesh.tangents),
+                    uv,
+                });
+            }
+        }
+    }
+    frags
+}
+
+/// Renders a frame on the CPU.
+pub fn render(
+    eval: &Evaluator,
+    mesh: &Mesh,
+    view: &View,
+    lights: &[ShadeLight],
+    directions: &DirectionTexture,
+    background: Vec3,
+) -> Image {
+    let frags = rasterize(mesh, view);
+    let pixels = frags
+        .par_iter()
+        .map(|f| match f {
+            None => background.to_array(),
+            Some(f) => eval
+                .shade(
+                    f.position,
+                    f.normal,
+                    f.tangent,
+                    f.uv,
+                    view.eye,
+                    directions.at(f.uv),
+                    lights,
+                )
+                .to_array(),
+        })
+        .collect();
+    Image {
+        width: view.width,
+        height: view.height,
+        pixels,
+    }
+}
+
+/// The uv a ray hits on the mesh first, if any (Moller-Trumbore, every triangle).
+pub fn pick(mesh: &Mesh, origin: Vec3, dir: Vec3) -> Option<Vec2> {
+    let mut best: Option<(f32, Vec2)> = None;
+    for tri in mesh.indices.chunks_exact(3) {
+        let [a, b, c] = [tri[0], tri[1], tri[2]].map(|i| i as usize);
+        let (p0, e1, e2) = (
+            mesh.positions[a],
+            mesh.positions[b] - mesh.positions[a],
+            mesh.positions[c] - mesh.positions[a],
+        );
+        let pv = dir.cross(e2);
+        let det = e1.dot(pv);
+        if det.abs() < 1e-12 {
+            continue;
+        }
+        let tv = origin - p0;
+        let u = tv.dot(pv) / det;
+        let qv = tv.cross(e1);
+        let v = dir.dot(qv) / det;
+        let t = e2.dot(qv) / det;
+        if u < 0.0 || v < 0.0 || u + v > 1.0 || t <= 0.0 {
+            continue;
+        }
+        if best.is_none_or(|(bt, _)| t < bt) {
+            let uv = mesh.uvs[a] * (1.0 - u - v) + mesh.uvs[b] * u + mesh.uvs[c] * v;
+            best = Some((t, uv));
+        }
+    }
+    best.map(|(_, uv)| uv)
+}

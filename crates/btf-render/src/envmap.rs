@@ -1,0 +1,178 @@
+//! An environment map approximated by a few directional lights (median cut, Debevec 2005):
+//! the equirectangular image is split into regions of equal energy, each becoming one light
+//! at its energy-weighted mean direction carrying its integrated radiance.
+//!
+//! Convention: row 0 is the zenith (+z), the last row the nadir; column 0 starts at +x and
+//! azimuth grows towards +y.
+
+use crate::shade::ShadeLight;
+use glam::Vec3;
+use std::f32::consts::PI;
+use std::path::Path;
+
+struct Region {
+    x0: usize,
+    x1: usize,
+    y0: usize,
+    y1: usize,
+}
+
+/// The `count` lights standing in for the map in `path`.
+pub fn median_cut(path: &Path, count: usize) -> Result<Vec<ShadeLight>, String> {
+    use exr::prelude::*;
+    let image = read_first_rgba_layer_from_file(
+        path,
+        |res, _| {
+            (
+                res.width(),
+                res.height(),
+                vec![[0f32; 3]; res.width() * res.height()],
+            )
+        },
+        |(w, _, px), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+            px[pos.y() * *w + pos.x()] = [r, g, b];
+        },
+    )
+    .map_err(|e| format!("cannot read the environment map '{}': {e}", path.display()))?;
+    let (w, h, px) = image.layer_data.channel_data.pixels;
+    lights_from_pixels(w, h, &px, count)
+        .map_err(|e| format!("environment map '{}': {e}", path.display()))
+}
+
+/// Median cut over linear RGB pixels.
+pub fn lights_from_pixels(
+    w: usize,
+    h: usize,
+    px: &[[f32; 3]],
+    count: usize,
+) -> Result<Vec<ShadeLight>, String> {
+    if w == 0 || h == 0 || px.len() != w * h {
+        return Err(format!("{w}x{h} pixels"));
+    }
+    if !(1..=16).contains(&count) {
+        return Err(format!("count {count}, expected 1 to 16"));
+    }
+    let d_omega = |y: usize| {
+        (2.0 * PI / w as f32) * (PI / h as f32) * ((y as f32 + 0.5) / h as f32 * PI).sin()
+    };
+    let clean = |v: f32| if v.is_finite() && v > 0.0 { v } else { 0.0 };
+    let energy = |x: usize, y: usize| {
+        let [r, g, b] = px[y * w + x];
+        (0.2126 * clean(r) + 0.7152 * clean(g) + 0.0722 * clean(b)) * d_omega(y)
+    };
+    let region_energy = |r: &Region| -> f32 {
+        (r.y0..r.y1)
+            .map(|y| (r.x0..r.x1).map(|x| energy(x, y)).sum::<f32>())
+            .sum()
+    };
+    let mut regions = vec![Region {
+        x0: 0,
+        x1: w,
+        y0: 0,
+        y1: h,
+    }];
+    while regions.len() < count {
+        // Split the most energetic region that can still be split.
+        let Some((i, _)) = regions
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.x1 - r.x0 > 1 || r.y1 - r.y0 > 1)
+            .map(|(i, r)| (i, region_energy(r)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+        else {
+            break;
+        };
+        let r = regions.swap_remove(i);
+        let mid_theta = ((r.y0 + r.y1) as f32 * 0.5 / h as f32 * PI).sin();
+        let wide = (r.x1 - r.x0) as f32 * mid_theta * 2.0 / w as f32
+            >= (r.y1 - r.y0) as f32 / h as f32
+            && r.x1 - r.x0 > 1
+            || r.y1 - r.y0 <= 1;
+        let total = region_energy(&r);
+        let mut acc = 0.0;
+        let (a, b) = if wide {
+            let mut cut = r.x0 + 1;
+            for x in r.x0..r.x1 - 1 {
+                acc += (r.y0..r.y1).map(|y| energy(x, y)).sum::<f32>();
+                cut = x + 1;
+                if acc >= 0.5 * total {
+                    break;
+                }
+            }
+            (Region { x1: cut, ..r }, Region { x0: cut, ..r })
+        } else {
+            let mut cut = r.y0 + 1;
+            for y in r.y0..r.y1 - 1 {
+                acc += (r.x0..r.x1).map(|x| energy(x, y)).sum::<f32>();
+                cut = y + 1;
+                if acc >= 0.5 * total {
+                    break;
+                }
+            }
+            (Region { y1: cut, ..r }, Region { y0: cut, ..r })
+        };
+        regions.push(a);
+        regions.push(b);
+    }
+    Ok(regions
+        .iter()
+        .map(|r| {
+            let mut dir = Vec3::ZERO;
+            let mut rgb = Vec3::ZERO;
+            for y in r.y0..r.y1 {
+                let theta = (y as f32 + 0.5) / h as f32 * PI;
+                for x in r.x0..r.x1 {
+                    let phi = (x as f32 + 0.5) / w as f32 * 2.0 * PI;
+                    let d = Vec3::new(
+                        theta.sin() * phi.cos(),
+                        theta.sin() * phi.sin(),
+                        theta.cos(),
+                    );
+                    let [cr, cg, cb] = px[y * w + x];
+                    let l = Vec3::new(clean(cr), clean(cg), clean(cb)) * d_omega(y);
+                    rgb += l;
+                    dir += d * energy(x, y);
+                }
+            }
+            ShadeLight {
+                vector: dir.normalize_or(Vec3::Z),
+                point: false,
+                rgb,
+            }
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_uniform_sky_conserves_energy_and_a_sun_gets_a_light() {
+        let (w, h) = (64, 32);
+        let mut px = vec![[1.0f32; 3]; w * h];
+        let lights = lights_from_pixels(w, h, &px, 8).unwrap();
+        assert_eq!(lights.len(), 8);
+        let total: f32 = lights.iter().map(|l| l.rgb.x).sum();
+        // A uniform radiance of 1 over the sphere: 4 pi, to the midpoint rule's accuracy.
+        assert!((total - 4.0 * PI).abs() < 0.01 * 4.0 * PI, "{total}");
+        // A bright sun at theta 45 deg, phi 90 deg (+y side): one light points there.
+        let (sx, sy) = (w / 4, h / 4);
+        px[sy * w + sx] = [1e4; 3];
+        let lights = lights_from_pixels(w, h, &px, 8).unwrap();
+        let sun = Vec3::new(0.0, 1.0, 1.0).normalize();
+        assert!(
+            lights.iter().any(|l| l.vector.dot(sun) > 0.99),
+            "{lights:?}"
+        );
+        // NaN pixels count as black, never poison a light.
+        px[0] = [f32::NAN; 3];
+        assert!(
+            lights_from_pixels(w, h, &px, 4)
+                .unwrap()
+                .iter()
+                .all(|l| l.rgb.is_finite() && l.vector.is_finite())
+        );
+        assert!(lights_from_pixels(w, h, &px, 0).is_err());
+    }
+}

@@ -1,0 +1,204 @@
+//! The renderer: a merged fibre material on a mesh, brushed through a painted direction
+//! texture, on the GPU with wgpu (`shaders/render.wgsl`) and on the CPU as the reference.
+//!
+//! - [`scene`]: scene files (mesh, material, camera, lights, scripted strokes).
+//! - [`mesh`]: plane, sphere, cushion, OBJ.
+//! - [`brush`]: the direction texture, strokes with soft edges, undo, changed rectangles.
+//! - [`shade`]: the per-fragment evaluation (state lookup, rotated frame, 3 x 3 eigen-ABRDF
+//!   blend, colour model 11), the CPU twin of the shader.
+//! - [`cpu`]: the CPU reference rasterizer and picking.
+//! - [`gpu`]: the wgpu renderer (headless; uploads exactly the loaded parts).
+//! - [`envmap`]: environment maps as a few directional lights (median cut).
+//!
+//! Depends on btf-core and btf-merge; knows nothing of captures, the synthetic material or
+//! compression.
+
+pub mod brush;
+pub mod cpu;
+pub mod envmap;
+pub mod gpu;
+pub mod mesh;
+pub mod scene;
+pub mod shade;
+
+use brush::DirectionTexture;
+use btf_merge::format::{Material, MaterialFile};
+use btf_merge::{Selection, StateKind, Subset};
+use cpu::{Image, View};
+use glam::Vec3;
+use scene::{LoadedScene, Scene};
+use shade::{Evaluator, ShadeLight};
+use std::path::Path;
+
+/// Where a frame is rendered.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// The GPU (or the software Vulkan driver); an error without an adapter.
+    Gpu,
+    /// The CPU reference.
+    Cpu,
+    /// The GPU when an adapter exists, else the CPU.
+    Auto,
+}
+
+/// Why a scene could not be rendered.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// The scene file.
+    #[error(transparent)]
+    Scene(#[from] scene::SceneError),
+    /// The mesh.
+    #[error(transparent)]
+    Mesh(#[from] mesh::MeshError),
+    /// The material file.
+    #[error(transparent)]
+    Material(#[from] btf_merge::MaterialError),
+    /// The GPU.
+    #[error(transparent)]
+    Gpu(#[from] gpu::GpuError),
+}
+
+/// A scene ready to render: material subset loaded, mesh built, strokes painted.
+pub struct Prepared {
+    /// The scene.
+    pub scene: LoadedScene,
+    /// The loaded parts of the material.
+    pub material: Material,
+    /// The evaluator over them.
+    pub eval: Evaluator,
+    /// The mesh.
+    pub mesh: mesh::Mesh,
+    /// The lights.
+    pub lights: Vec<ShadeLight>,
+    /// The painted direction texture (scene strokes applied unless asked otherwise).
+    pub directions: DirectionTexture,
+    /// The camera.
+    pub view: View,
+    /// Bytes read from the material file.
+    pub bytes_read: u64,
+}
+
+/// The brushed states a scene's strokes reach (names, in material order).
+pub fn states_reached(header: &btf_merge::Header, scene: &Scene) -> Vec<String> {
+    let (table, brushed) = header.state_table();
+    let mut reached = vec![false; brushed.len()];
+    for s in &scene.strokes {
+        for seg in s.points.windows(2) {
+            let (du, dv) = (seg[1][0] - seg[0][0], seg[1][1] - seg[0][1]);
+            let sel = table.select(du, dv, Selection::FIRST);
+            if (du * du + dv * dv).sqrt() >= btf_merge::lookup::MIN_STROKE
+                && let Some(r) = reached.get_mut(sel.brushed as usize)
+            {
+                *r = true;
+            }
+        }
+    }
+    brushed
+        .iter()
+        .zip(reached)
+        .filter(|(_, r)| *r)
+        .map(|(&i, _)| header.states[i].name.clone())
+        .collect()
+}
+
+impl Prepared {
+    /// Loads a scene: only the brushed states its strokes reach (all of them with
+    /// `all_states`, for interactive use) and the components it asks for.
+    pub fn load(path: &Path, paint_strokes: bool, all_states: bool) -> Result<Self, RenderError> {
+        let scene = Scene::load(path)?;
+        let mut file = MaterialFile::open(&scene.material)?;
+        let header = file.header().clone();
+        let states = if all_states {
+            None
+        } else {
+            Some(states_reached(&header, &scene.scene))
+        };
+        let material = file.load(&Subset {
+            states,
+            components: scene.scene.components,
+        })?;
+        let eval = Evaluator::new(&material);
+        let mesh = scene.mesh()?;
+        let lights = scene.lights()?;
+        let [dw, dh] = scene.scene.direction_resolution;
+        let mut directions = DirectionTexture::new(dw, dh);
+        if paint_strokes {
+            for s in &scene.scene.strokes {
+                directions.paint(s);
+            }
+        }
+        let c = &scene.scene.camera;
+        let [w, h] = scene.scene.resolution;
+        let view = View::new(
+            Vec3::from(c.position),
+            Vec3::from(c.target),
+            Vec3::from(c.up),
+            c.fov_deg,
+            w,
+            h,
+        );
+        debug_assert!(
+            material
+                .states
+                .first()
+                .is_none_or(|s| s.header.kind == StateKind::Initial)
+        );
+        Ok(Self {
+            scene,
+            bytes_read: file.bytes_read(),
+            material,
+            eval,
+            mesh,
+            lights,
+            directions,
+            view,
+        })
+    }
+
+    fn background(&self) -> Vec3 {
+        Vec3::from(self.scene.scene.background)
+    }
+
+    /// Renders on the CPU.
+    pub fn render_cpu(&self) -> Image {
+        cpu::render(
+            &self.eval,
+            &self.mesh,
+            &self.view,
+            &self.lights,
+            &self.directions,
+            self.background(),
+        )
+    }
+
+    /// A GPU renderer for this scene.
+    pub fn gpu(&self) -> Result<gpu::GpuRenderer, RenderError> {
+        let [w, h] = self.scene.scene.resolution;
+        Ok(gpu::GpuRenderer::new(
+            &self.material,
+            &self.eval,
+            &self.mesh,
+            &self.directions,
+            w,
+            h,
+        )?)
+    }
+
+    /// Renders one frame with `backend`; returns the image and what rendered it.
+    pub fn render(&self, backend: Backend) -> Result<(Image, String), RenderError> {
+        let gpu = match backend {
+            Backend::Cpu => None,
+            Backend::Gpu => Some(self.gpu()?),
+            Backend::Auto => self.gpu().ok(),
+        };
+        match gpu {
+            Some(g) => {
+                let image = g
+                    .frame(&self.view, &self.lights, self.background(), true)?
+                    .expect("read back");
+                Ok((image, g.adapter.clone()))
+            }
+            None => Ok((self.render_cpu(), "CPU reference".into())),
+        }
+    }
+}

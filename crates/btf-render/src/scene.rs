@@ -1,0 +1,350 @@
+//! Scenes (`configs/scenes/*.toml`): a mesh, a material, a camera, lights and scripted
+//! strokes, plus what the scene needs from the material (components per channel).
+
+use crate::brush::Stroke;
+use crate::mesh::Mesh;
+use crate::shade::ShadeLight;
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The mesh.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum MeshSpec {
+    /// A square in z = 0 of side `size`.
+    Plane {
+        /// Side length.
+        #[serde(default = "one")]
+        size: f32,
+        /// Material repeats across the mesh.
+        #[serde(default = "one")]
+        uv_scale: f32,
+    },
+    /// A sphere at the origin.
+    Sphere {
+        /// Radius.
+        #[serde(default = "one")]
+        radius: f32,
+        /// Material repeats (twice as many around as from pole to pole).
+        #[serde(default = "one")]
+        uv_scale: f32,
+    },
+    /// A cushion: a square of side `size` puffed up to `height`.
+    Cushion {
+        /// Side length.
+        #[serde(default = "one")]
+        size: f32,
+        /// Height in the middle.
+        #[serde(default = "cushion_height")]
+        height: f32,
+        /// Material repeats across the mesh.
+        #[serde(default = "one")]
+        uv_scale: f32,
+    },
+    /// A Wavefront OBJ file with uvs, relative to the scene.
+    Obj {
+        /// The file.
+        path: PathBuf,
+        /// Material repeats.
+        #[serde(default = "one")]
+        uv_scale: f32,
+    },
+}
+
+fn one() -> f32 {
+    1.0
+}
+fn cushion_height() -> f32 {
+    0.25
+}
+
+/// The camera.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Camera {
+    /// Eye position.
+    pub position: [f32; 3],
+    /// Point looked at.
+    #[serde(default)]
+    pub target: [f32; 3],
+    /// Up direction.
+    #[serde(default = "z_up")]
+    pub up: [f32; 3],
+    /// Vertical field of view, degrees.
+    #[serde(default = "fov")]
+    pub fov_deg: f32,
+}
+
+fn z_up() -> [f32; 3] {
+    [0.0, 0.0, 1.0]
+}
+fn fov() -> f32 {
+    35.0
+}
+
+/// A light.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Light {
+    /// A distant light: `direction` points towards it; `irradiance` on a surface facing it.
+    Directional {
+        /// Towards the light.
+        direction: [f32; 3],
+        /// RGB irradiance.
+        #[serde(default = "white")]
+        irradiance: [f32; 3],
+    },
+    /// A point light: irradiance `intensity / d^2` on a surface facing it at distance d.
+    Point {
+        /// Position.
+        position: [f32; 3],
+        /// RGB intensity.
+        #[serde(default = "white")]
+        intensity: [f32; 3],
+    },
+    /// An environment map (equirectangular EXR, +z up, u = 0 at +x), approximated by
+    /// `count` directional lights (median cut, 8 by default as in the paper).
+    Environment {
+        /// The EXR file, relative to the scene.
+        path: PathBuf,
+        /// Directional lights that stand in for it.
+        #[serde(default = "eight")]
+        count: u32,
+        /// Scale of its radiance.
+        #[serde(default = "scale_one")]
+        scale: f32,
+    },
+}
+
+fn white() -> [f32; 3] {
+    [1.0; 3]
+}
+fn eight() -> u32 {
+    8
+}
+fn scale_one() -> f32 {
+    1.0
+}
+
+/// A whole scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    /// The `.material` file, relative to the scene.
+    pub material: PathBuf,
+    /// Components per channel the scene needs (all by default).
+    #[serde(default)]
+    pub components: Option<[usize; 3]>,
+    /// Image size in pixels.
+    #[serde(default = "resolution")]
+    pub resolution: [u32; 2],
+    /// Exposure: PNG values are `radiance * exposure` before the sRGB curve.
+    #[serde(default = "scale_one")]
+    pub exposure: f32,
+    /// Background radiance.
+    #[serde(default)]
+    pub background: [f32; 3],
+    /// Texels of the painted direction texture.
+    #[serde(default = "direction_resolution")]
+    pub direction_resolution: [u32; 2],
+    /// The mesh.
+    pub mesh: MeshSpec,
+    /// The camera.
+    pub camera: Camera,
+    /// The lights (at most 16 after environment maps are expanded).
+    pub lights: Vec<Light>,
+    /// Strokes painted before rendering, in order.
+    #[serde(default)]
+    pub strokes: Vec<Stroke>,
+}
+
+fn resolution() -> [u32; 2] {
+    [256, 256]
+}
+fn direction_resolution() -> [u32; 2] {
+    [256, 256]
+}
+
+/// The most lights a scene may have (the shader's uniform holds this many).
+pub const MAX_LIGHTS: usize = 16;
+
+/// Why a scene could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    /// Unreadable file.
+    #[error("cannot read '{path}': {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// Malformed TOML or a missing, unknown or mistyped field.
+    #[error("'{path}' is not a valid scene: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// A value that cannot work.
+    #[error("'{path}': field `{field}`: {message}")]
+    Field {
+        /// The file.
+        path: PathBuf,
+        /// The field.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// A scene with its paths resolved.
+#[derive(Clone, Debug)]
+pub struct LoadedScene {
+    /// The scene as written.
+    pub scene: Scene,
+    /// The scene file.
+    pub path: PathBuf,
+    /// The material file, resolved.
+    pub material: PathBuf,
+}
+
+impl Scene {
+    /// Reads and checks a scene.
+    pub fn load(path: &Path) -> Result<LoadedScene, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let scene: Scene = toml::from_str(&text).map_err(|e| SceneError::Parse {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        let field = |f: &str, m: String| SceneError::Field {
+            path: path.to_owned(),
+            field: f.into(),
+            message: m,
+        };
+        let [w, h] = scene.resolution;
+        if w == 0 || h == 0 || w > 8192 || h > 8192 {
+            return Err(field(
+                "resolution",
+                format!("{w}x{h}, expected 1..=8192 each"),
+            ));
+        }
+        let [dw, dh] = scene.direction_resolution;
+        if dw == 0 || dh == 0 || dw > 8192 || dh > 8192 {
+            return Err(field(
+                "direction_resolution",
+                format!("{dw}x{dh}, expected 1..=8192 each"),
+            ));
+        }
+        let c = &scene.camera;
+        let (eye, target, up) = (
+            Vec3::from(c.position),
+            Vec3::from(c.target),
+            Vec3::from(c.up),
+        );
+        if !(eye.is_finite() && target.is_finite() && up.is_finite())
+            || (target - eye).length() < 1e-6
+            || (target - eye).cross(up).length() < 1e-6
+        {
+            return Err(field(
+                "camera",
+                "position and target must differ, and up must not be along the view".into(),
+            ));
+        }
+        if !(c.fov_deg > 1.0 && c.fov_deg < 170.0) {
+            return Err(field(
+                "camera.fov_deg",
+                format!("{} must lie in (1, 170)", c.fov_deg),
+            ));
+        }
+        if scene.lights.is_empty() {
+            return Err(field("lights", "a scene needs at least one light".into()));
+        }
+        for (i, s) in scene.strokes.iter().enumerate() {
+            if !(s.radius.is_finite() && s.radius > 0.0) {
+                return Err(field(
+                    &format!("strokes[{i}].radius"),
+                    format!("{} must be positive", s.radius),
+                ));
+            }
+        }
+        let dir = path.parent().unwrap_or(Path::new("."));
+        Ok(LoadedScene {
+            material: dir.join(&scene.material),
+            path: path.to_owned(),
+            scene,
+        })
+    }
+}
+
+impl LoadedScene {
+    /// Builds the mesh.
+    pub fn mesh(&self) -> Result<Mesh, crate::mesh::MeshError> {
+        Ok(match &self.scene.mesh {
+            MeshSpec::Plane { size, uv_scale } => Mesh::plane(*size, *uv_scale),
+            MeshSpec::Sphere { radius, uv_scale } => Mesh::sphere(*radius, *uv_scale),
+            MeshSpec::Cushion {
+                size,
+                height,
+                uv_scale,
+            } => Mesh::cushion(*size, *height, *uv_scale),
+            MeshSpec::Obj { path, uv_scale } => Mesh::obj(
+                &self.path.parent().unwrap_or(Path::new(".")).join(path),
+                *uv_scale,
+            )?,
+        })
+    }
+
+    /// The lights as the shader sees them (environment maps expanded).
+    pub fn lights(&self) -> Result<Vec<ShadeLight>, SceneError> {
+        let mut out = Vec::new();
+        for (i, l) in self.scene.lights.iter().enumerate() {
+            match l {
+                Light::Directional {
+                    direction,
+                    irradiance,
+                } => out.push(ShadeLight {
+                    vector: Vec3::from(*direction).normalize_or(Vec3::Z),
+                    point: false,
+                    rgb: Vec3::from(*irradiance),
+                }),
+                Light::Point {
+                    position,
+                    intensity,
+                } => out.push(ShadeLight {
+                    vector: Vec3::from(*position),
+                    point: true,
+                    rgb: Vec3::from(*intensity),
+                }),
+                Light::Environment { path, count, scale } => {
+                    let file = self.path.parent().unwrap_or(Path::new(".")).join(path);
+                    let lights =
+                        crate::envmap::median_cut(&file, *count as usize).map_err(|message| {
+                            SceneError::Field {
+                                path: self.path.clone(),
+                                field: format!("lights[{i}].path"),
+                                message,
+                            }
+                        })?;
+                    out.extend(lights.into_iter().map(|mut l| {
+                        l.rgb *= *scale;
+                        l
+                    }));
+                }
+            }
+        }
+        if out.len() > MAX_LIGHTS {
+            return Err(SceneError::Field {
+                path: self.path.clone(),
+                field: "lights".into(),
+                message: format!("{} lights, at most {MAX_LIGHTS}", out.len()),
+            });
+        }
+        Ok(out)
+    }
+}
