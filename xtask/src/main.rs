@@ -50,7 +50,8 @@ fn main() -> ExitCode {
         Some("synth-capture") => synth_capture(&args[1..]),
         Some("bench") => bench(&args[1..]),
         Some("report") if args.get(1).map(String::as_str) == Some("compress") => report_compress(),
-        Some("test") => cargo(&["test", "--workspace", "--release"], &args[1..]),
+        Some("test") => ensure_software_vulkan()
+            .and_then(|()| cargo(&["test", "--workspace", "--release"], &args[1..])),
         Some("help" | "--help" | "-h") | None => {
             print!("{HELP}");
             Ok(())
@@ -90,6 +91,44 @@ fn cargo(args: &[&str], extra: &[String]) -> Result<(), String> {
 }
 
 /// Runs `btf` (built in release mode) with `args`.
+/// The GPU tests run on Mesa's software Vulkan driver (lavapipe) where there is no GPU. If
+/// it is missing, install it (as root, with apt-get), or say exactly what to do; with
+/// `BTF_SKIP_GPU=1` the GPU tests skip and say so.
+fn ensure_software_vulkan() -> Result<(), String> {
+    let icd = Path::new("/usr/share/vulkan/icd.d");
+    let has_driver = |name: &str| {
+        std::fs::read_dir(icd).is_ok_and(|d| {
+            d.flatten()
+                .any(|e| e.file_name().to_string_lossy().starts_with(name))
+        })
+    };
+    if std::env::var_os("BTF_SKIP_GPU").is_some() || has_driver("lvp_icd") {
+        return Ok(());
+    }
+    let root = Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
+    let install = "apt-get update && apt-get install -y libvulkan1 mesa-vulkan-drivers";
+    if root && Path::new("/usr/bin/apt-get").exists() {
+        println!("installing Mesa's software Vulkan driver for the GPU tests: {install}");
+        let ok = Command::new("sh")
+            .args([
+                "-c",
+                &format!("DEBIAN_FRONTEND=noninteractive {install} -qq"),
+            ])
+            .status()
+            .is_ok_and(|s| s.success());
+        if ok && has_driver("lvp_icd") {
+            return Ok(());
+        }
+    }
+    Err(format!(
+        "the GPU tests need Mesa's software Vulkan driver (lavapipe), which is missing: run \
+         `sudo sh -c '{install}'`, or set BTF_SKIP_GPU=1 to skip the GPU tests"
+    ))
+}
+
 fn btf(args: &[String]) -> Result<(), String> {
     cargo(
         &["run", "--release", "--quiet", "-p", "btf-cli", "--"],

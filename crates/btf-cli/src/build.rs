@@ -595,6 +595,33 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                 outputs: vec![png],
             });
         }
+        // Rendered previews: the default scene without a stroke, with one along the dominant
+        // direction and one across it, on the GPU where there is one (else the CPU).
+        let scenes = out.join("scenes");
+        std::fs::create_dir_all(&scenes)?;
+        for (name, stroke) in [
+            ("render-initial", None),
+            ("render-along", Some([[0.1, 0.5], [0.9, 0.5]])),
+            ("render-across", Some([[0.5, 0.1], [0.5, 0.9]])),
+        ] {
+            let scene = preview_scene(&material, stroke)?;
+            let scene_path = scenes.join(format!("{name}.toml"));
+            btf_core::io::write_bytes_atomically(&scene_path, scene.as_bytes())?;
+            let png = out.join("previews").join(format!("{name}.png"));
+            stages.push(Stage {
+                id: format!("preview.{name}"),
+                key: hash(&format!("render|{version}|{mkey}|{scene}")),
+                args: vec![
+                    "render".into(),
+                    s(&scene_path),
+                    "--out".into(),
+                    s(&png),
+                    "--backend".into(),
+                    "auto".into(),
+                ],
+                outputs: vec![png],
+            });
+        }
         // The sweep: error against run time over components, on the initial state's store.
         let initial = &description.states[description.initial()].name;
         if let Some((rkey, store)) = resample_keys.get(initial) {
@@ -693,6 +720,37 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     println!("previews: {}", out.join("previews").display());
     println!("report:   {}", report.display());
     Ok(())
+}
+
+/// The default scene (`configs/scenes/velvet-plane.toml`) pointed at `material`, with one
+/// stroke (or none).
+fn preview_scene(material: &Path, stroke: Option<[[f64; 2]; 2]>) -> Result<String> {
+    let mut scene: toml::Table = include_str!("../../../configs/scenes/velvet-plane.toml")
+        .parse()
+        .context("the default scene parses")?;
+    let absolute = std::path::absolute(material)?;
+    scene.insert("material".into(), toml::Value::String(s(&absolute)));
+    let strokes: Vec<toml::Value> = stroke
+        .into_iter()
+        .map(|pts| {
+            let mut t = toml::Table::new();
+            t.insert(
+                "points".into(),
+                toml::Value::Array(
+                    pts.iter()
+                        .map(|p| {
+                            toml::Value::Array(p.iter().map(|&x| toml::Value::Float(x)).collect())
+                        })
+                        .collect(),
+                ),
+            );
+            t.insert("radius".into(), toml::Value::Float(0.15));
+            t.insert("softness".into(), toml::Value::Float(0.5));
+            toml::Value::Table(t)
+        })
+        .collect();
+    scene.insert("strokes".into(), toml::Value::Array(strokes));
+    Ok(toml::to_string(&scene)?)
 }
 
 /// The compress flags for the settings, or for a sweep point of `k` Y components.

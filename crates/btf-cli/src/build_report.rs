@@ -199,10 +199,25 @@ pub fn write(i: &Inputs) -> Result<()> {
     }
     writeln!(
         md,
-        "\nPreviews: each state's decoded texture at view {} and light {} (degrees), \
-         upscaled, +y up.\n",
+        "\nEach state's decoded texture at view {} and light {} (degrees), upscaled, +y up.\n",
         i.settings.preview_view, i.settings.preview_light
     )?;
+    writeln!(
+        md,
+        "Rendered (`scenes/render-*.toml`: the default scene, no stroke / a stroke along the \
+         nap / a stroke across it):\n\n![initial](previews/render-initial.png) \
+         ![along](previews/render-along.png) ![across](previews/render-across.png)\n"
+    )?;
+    for name in ["render-initial", "render-along", "render-across"] {
+        if let Some(r) = i.records.get(&format!("preview.{name}")) {
+            writeln!(
+                md,
+                "- {name}: rendered in {} s (the log names the device: logs/preview.{name}.log)",
+                fmt(num(r, "render_seconds"), 3)
+            )?;
+        }
+    }
+    writeln!(md)?;
 
     // Singular-value decay.
     let mut plots = Vec::new();

@@ -65,8 +65,8 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     let cfg = config(dir.path(), "velvet.toml", |t| t);
     let a = dir.path().join("a");
     let first = build(&cfg, &a, &[]);
-    // 3 states x (synth, resample, compress), merge, 3 previews, 1 sweep point.
-    assert_eq!(ran(&first).len(), 14, "{first}");
+    // 3 states x (synth, resample, compress), merge, 3 + 3 previews, 1 sweep point.
+    assert_eq!(ran(&first).len(), 17, "{first}");
     for needle in ["material: ", "previews: ", "report:   "] {
         assert!(first.contains(needle), "{first}");
     }
@@ -79,7 +79,13 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     ] {
         assert!(report.contains(needle), "{needle}");
     }
-    for png in ["sweep.png", "singular-values-Y.png", "previews/against.png"] {
+    for png in [
+        "sweep.png",
+        "singular-values-Y.png",
+        "previews/against.png",
+        "previews/render-initial.png",
+        "previews/render-along.png",
+    ] {
         assert!(a.join(png).is_file(), "{png}");
     }
     let json: serde_json::Value =
@@ -107,7 +113,10 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
             "merge",
             "preview.upright",
             "preview.along",
-            "preview.against"
+            "preview.against",
+            "preview.render-initial",
+            "preview.render-along",
+            "preview.render-across"
         ])
     );
     // One state's physics: that state's whole chain, then merge and previews.
@@ -124,7 +133,10 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
             "merge",
             "preview.upright",
             "preview.along",
-            "preview.against"
+            "preview.against",
+            "preview.render-initial",
+            "preview.render-along",
+            "preview.render-across"
         ])
     );
     // A deleted output is rebuilt; keys hash settings and upstream keys, not bytes, and
@@ -209,7 +221,10 @@ fn one_state_per_job_then_merge_picks_up_the_finished_ones() {
             "merge",
             "preview.upright",
             "preview.along",
-            "preview.against"
+            "preview.against",
+            "preview.render-initial",
+            "preview.render-along",
+            "preview.render-across"
         ])
     );
 }
@@ -301,7 +316,10 @@ sweep = []
             "compress.along",
             "merge",
             "preview.upright",
-            "preview.along"
+            "preview.along",
+            "preview.render-initial",
+            "preview.render-along",
+            "preview.render-across"
         ])
     );
     assert!(build(&cfg, &out, &[]).contains("nothing to do"));
@@ -320,7 +338,10 @@ sweep = []
             "compress.along",
             "merge",
             "preview.upright",
-            "preview.along"
+            "preview.along",
+            "preview.render-initial",
+            "preview.render-along",
+            "preview.render-across"
         ])
     );
     // A state without a manifest is an error naming the field.

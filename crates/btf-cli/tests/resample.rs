@@ -133,7 +133,6 @@ fn nan_and_saturated_pixels_are_masked_and_counted() {
     let manifest = synth(dir.path(), "upright", |t| {
         t.replace("turntable_steps = 4", "turntable_steps = 1")
             .replace("image_size = [48, 48]", "image_size = [24, 24]")
-            .replace("field_of_view_mm = 24.0", "field_of_view_mm = 24.0")
             + sensor
     });
     let store_path = dir.path().join("u.resampled");

@@ -125,7 +125,8 @@ impl DirectionTexture {
                 for seg in pts.windows(2) {
                     let d = seg[1] - seg[0];
                     let len2 = d.length_squared();
-                    if !(len2 > 1e-12) {
+                    // Zero-length (or NaN-length) segments carry no direction.
+                    if len2.is_nan() || len2 <= 1e-12 {
                         continue;
                     }
                     let t = ((c - seg[0]).dot(d) / len2).clamp(0.0, 1.0);
