@@ -268,9 +268,17 @@ mod tests {
             for t in m.indices.chunks_exact(3) {
                 let [a, b, c] = [t[0], t[1], t[2]].map(|i| i as usize);
                 let face = (m.positions[b] - m.positions[a]).cross(m.positions[c] - m.positions[a]);
-                outward += usize::from(face.dot(m.normals[a] + m.normals[b] + m.normals[c]) >= 0.0);
+                // Degenerate triangles at the sphere's poles have no orientation.
+                let degenerate = face.length() < 1e-6;
+                outward += usize::from(
+                    degenerate || face.dot(m.normals[a] + m.normals[b] + m.normals[c]) >= 0.0,
+                );
             }
-            assert!(outward * 100 >= 99 * m.indices.len() / 3);
+            assert!(
+                outward == m.indices.len() / 3,
+                "{outward} of {} faces outward",
+                m.indices.len() / 3
+            );
         }
     }
 
