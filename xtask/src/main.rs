@@ -50,8 +50,10 @@ fn main() -> ExitCode {
         Some("synth-capture") => synth_capture(&args[1..]),
         Some("bench") => bench(&args[1..]),
         Some("report") if args.get(1).map(String::as_str) == Some("compress") => report_compress(),
-        Some("test") => ensure_software_vulkan()
-            .and_then(|()| cargo(&["test", "--workspace", "--release"], &args[1..])),
+        Some("test") => ensure_software_vulkan().and_then(|()| {
+            quiet_mesa();
+            cargo(&["test", "--workspace", "--release"], &args[1..])
+        }),
         Some("help" | "--help" | "-h") | None => {
             print!("{HELP}");
             Ok(())
@@ -77,12 +79,14 @@ fn root() -> PathBuf {
 /// Runs cargo in the workspace root with `args` followed by `extra`.
 fn cargo(args: &[&str], extra: &[String]) -> Result<(), String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let status = Command::new(cargo)
-        .current_dir(root())
-        .args(args)
-        .args(extra)
-        .status()
-        .map_err(|e| format!("cannot run cargo: {e}"))?;
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(root()).args(args).args(extra);
+    EXTRA_ENV.with(|e| {
+        for (k, v) in e.borrow().iter() {
+            cmd.env(k, v);
+        }
+    });
+    let status = cmd.status().map_err(|e| format!("cannot run cargo: {e}"))?;
     if status.success() {
         Ok(())
     } else {
@@ -127,6 +131,30 @@ fn ensure_software_vulkan() -> Result<(), String> {
         "the GPU tests need Mesa's software Vulkan driver (lavapipe), which is missing: run \
          `sudo sh -c '{install}'`, or set BTF_SKIP_GPU=1 to skip the GPU tests"
     ))
+}
+
+/// Mesa warns on every device when XDG_RUNTIME_DIR is unset; point it at a private folder.
+fn quiet_mesa() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let dir = root().join("target").join("xdg-runtime");
+        if std::fs::create_dir_all(&dir).is_ok() {
+            let _ = Command::new("chmod").arg("700").arg(&dir).status();
+            child_env("XDG_RUNTIME_DIR", &dir);
+        }
+    }
+}
+
+/// Sets a variable for the children xtask starts (`std::env::set_var` would need `unsafe`
+/// in edition 2024, which the workspace forbids).
+fn child_env(key: &str, value: &Path) {
+    EXTRA_ENV.with(|e| {
+        e.borrow_mut()
+            .push((key.to_owned(), value.display().to_string()))
+    });
+}
+
+thread_local! {
+    static EXTRA_ENV: std::cell::RefCell<Vec<(String, String)>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 fn btf(args: &[String]) -> Result<(), String> {

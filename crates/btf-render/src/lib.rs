@@ -20,6 +20,7 @@ pub mod gpu;
 pub mod mesh;
 pub mod scene;
 pub mod shade;
+pub mod testing;
 
 use brush::DirectionTexture;
 use btf_merge::format::{Material, MaterialFile};
