@@ -26,6 +26,11 @@ Commands:
         (target/bench-resample/report.md and .csv) images/s, texel-samples/s, peak RSS and
         the relative RMSE against the analytic truth, overall and per theta ring. With
         --full, also the benchmark-scale dome2-full capture (about 2 GB, minutes).
+  bench render [--quick]
+        Frame times of the renderer for a 900 x 400 material at 50/8/8 (three states), idle
+        and while painting, one light and eight, at 1280 x 720 and 1920 x 1080, on the GPU
+        (Mesa's software driver without one) and the CPU reference in the same run; texture
+        bytes fetched per fragment (target/bench-render/report.md).
   bench synth [config.toml]
         Time the synthesis of one state of a config (default: the embedded default
         material) on one worker and on all cores, and print images/s, the parallel
@@ -298,9 +303,27 @@ fn bench(args: &[String]) -> Result<(), String> {
     match args.first().map(String::as_str) {
         Some("synth") => {}
         Some("resample") => return bench_resample(args.iter().any(|a| a == "--full")),
+        Some("render") => {
+            ensure_software_vulkan()?;
+            quiet_mesa();
+            let mut extra = vec!["--".to_owned()];
+            extra.extend(args[1..].iter().cloned());
+            return cargo(
+                &[
+                    "run",
+                    "--release",
+                    "--quiet",
+                    "-p",
+                    "btf-render",
+                    "--example",
+                    "bench_render",
+                ],
+                &extra,
+            );
+        }
         other => {
             return Err(format!(
-                "unknown benchmark {other:?}; available: synth, resample\n\n{HELP}"
+                "unknown benchmark {other:?}; available: synth, resample, render\n\n{HELP}"
             ));
         }
     }
