@@ -21,6 +21,8 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .map_or_else(|| PathBuf::from("target/bench-render"), PathBuf::from);
     std::fs::create_dir_all(&out).unwrap();
+    // The scene names the material by absolute path (scene paths resolve from the scene).
+    let out = std::path::absolute(&out).unwrap();
     let (w, h) = if quick { (225, 100) } else { (900, 400) };
     let t = Instant::now();
     let material = btf_render::testing::write_material(
