@@ -608,18 +608,29 @@ pub fn build(a: &BuildArgs) -> Result<()> {
             let scene_path = scenes.join(format!("{name}.toml"));
             btf_core::io::write_bytes_atomically(&scene_path, scene.as_bytes())?;
             let png = out.join("previews").join(format!("{name}.png"));
+            let mut args = vec![
+                "render".into(),
+                s(&scene_path),
+                "--out".into(),
+                s(&png),
+                "--backend".into(),
+                "auto".into(),
+            ];
+            let mut outputs = vec![png.clone()];
+            // A synthetic material is also rendered from its analytic model, for the error
+            // of the final image.
+            if synthetic.is_some() {
+                args.extend(["--truth".into(), s(a.config)]);
+                outputs.push(out.join("previews").join(format!("{name}-truth.png")));
+            }
             stages.push(Stage {
                 id: format!("preview.{name}"),
-                key: hash(&format!("render|{version}|{mkey}|{scene}")),
-                args: vec![
-                    "render".into(),
-                    s(&scene_path),
-                    "--out".into(),
-                    s(&png),
-                    "--backend".into(),
-                    "auto".into(),
-                ],
-                outputs: vec![png],
+                key: hash(&format!(
+                    "render|{version}|{mkey}|{scene}|{}",
+                    args.join(" ")
+                )),
+                args,
+                outputs,
             });
         }
         // The sweep: error against run time over components, on the initial state's store.

@@ -212,8 +212,11 @@ pub fn write(i: &Inputs) -> Result<()> {
         if let Some(r) = i.records.get(&format!("preview.{name}")) {
             writeln!(
                 md,
-                "- {name}: rendered in {} s (the log names the device: logs/preview.{name}.log)",
-                fmt(num(r, "render_seconds"), 3)
+                "- {name}: rendered in {} s (the log names the device: logs/preview.{name}.log); \
+                 relative RMSE against the same scene rendered from the analytic model \
+                 (`{name}-truth.png`): {}",
+                fmt(num(r, "render_seconds"), 3),
+                fmt(num(r, "rel_rmse_vs_truth"), 4)
             )?;
         }
     }

@@ -139,6 +139,10 @@ enum Command {
         /// Also render on the CPU and print the difference.
         #[arg(long)]
         compare_cpu: bool,
+        /// The synthetic material config the material was built from: also render the
+        /// analytic model (FRAME-truth.png) and print the relative error against it.
+        #[arg(long)]
+        truth: Option<PathBuf>,
     },
     /// Merge the fibre states of a material description into one .material file.
     Merge {
@@ -340,7 +344,9 @@ fn run(cli: Cli) -> Result<()> {
             backend,
             no_strokes,
             compare_cpu,
+            truth,
         } => render_cmd::render(&render_cmd::RenderArgs {
+            truth: truth.as_deref(),
             scene: &scene,
             out: &out,
             backend: render_cmd::parse_backend(&backend)?,

@@ -166,13 +166,35 @@ pub fn render(
     directions: &DirectionTexture,
     background: Vec3,
 ) -> Image {
+    render_with(
+        eval,
+        &|state, texel, wo, wi| eval.rho(state, texel, wo, wi),
+        mesh,
+        view,
+        lights,
+        directions,
+        background,
+    )
+}
+
+/// Renders a frame on the CPU with another reflectance (see [`Evaluator::shade_with`]).
+pub fn render_with(
+    eval: &Evaluator,
+    rho: &(dyn Fn(usize, usize, Vec3, Vec3) -> Vec3 + Sync),
+    mesh: &Mesh,
+    view: &View,
+    lights: &[ShadeLight],
+    directions: &DirectionTexture,
+    background: Vec3,
+) -> Image {
     let frags = rasterize(mesh, view);
     let pixels = frags
         .par_iter()
         .map(|f| match f {
             None => background.to_array(),
             Some(f) => eval
-                .shade(
+                .shade_with(
+                    rho,
                     f.position,
                     f.normal,
                     f.tangent,

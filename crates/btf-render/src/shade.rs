@@ -234,6 +234,34 @@ impl Evaluator {
         direction: [f32; 4],
         lights: &[ShadeLight],
     ) -> Vec3 {
+        self.shade_with(
+            &|state, texel, wo, wi| self.rho(state, texel, wo, wi),
+            position,
+            normal,
+            tangent,
+            uv,
+            camera,
+            direction,
+            lights,
+        )
+    }
+
+    /// [`Evaluator::shade`] with another reflectance in place of the material's: `rho(state,
+    /// texel, wo, wi)` for a loaded state index and local directions. The brush logic, frames
+    /// and texel choice stay the same, so an analytic model rendered through this is
+    /// compared with the material on equal terms.
+    #[allow(clippy::too_many_arguments)]
+    pub fn shade_with(
+        &self,
+        rho: &(dyn Fn(usize, usize, Vec3, Vec3) -> Vec3 + Sync),
+        position: Vec3,
+        normal: Vec3,
+        tangent: Vec3,
+        uv: Vec2,
+        camera: Vec3,
+        direction: [f32; 4],
+        lights: &[ShadeLight],
+    ) -> Vec3 {
         let n = normal.normalize();
         let t = (tangent - n * n.dot(tangent)).normalize();
         let b = n.cross(t);
@@ -261,11 +289,11 @@ impl Evaluator {
                 (l.vector.normalize(), l.rgb)
             };
             let local = |t: Vec3, b: Vec3, w: Vec3| Vec3::new(w.dot(t), w.dot(b), w.dot(n));
-            let mut rho = Vec3::ZERO;
+            let mut r = Vec3::ZERO;
             if s < 1.0 || sel.is_none() {
                 let texel = self.texel(uv);
-                rho += (1.0 - if sel.is_some() { s } else { 0.0 })
-                    * self.rho(0, texel, local(t, b, wo), local(t, b, wi));
+                r += (1.0 - if sel.is_some() { s } else { 0.0 })
+                    * rho(0, texel, local(t, b, wo), local(t, b, wi));
             }
             if let Some(sel) = sel {
                 let (sa, ca) = sel.rotation.sin_cos();
@@ -274,14 +302,14 @@ impl Evaluator {
                 let c = uv - Vec2::splat(0.5);
                 let uvr = Vec2::new(ca * c.x + sa * c.y, -sa * c.x + ca * c.y) + Vec2::splat(0.5);
                 let texel = self.texel(uvr);
-                rho += s * self.rho(
+                r += s * rho(
                     1 + sel.brushed as usize,
                     texel,
                     local(tr, br, wo),
                     local(tr, br, wi),
                 );
             }
-            out += rho * e;
+            out += r * e;
         }
         out
     }
