@@ -111,14 +111,15 @@ fn ensure_software_vulkan() -> Result<(), String> {
                 .any(|e| e.file_name().to_string_lossy().starts_with(name))
         })
     };
-    if std::env::var_os("BTF_SKIP_GPU").is_some() || has_driver("lvp_icd") {
+    let has_xvfb = Path::new("/usr/bin/xvfb-run").exists();
+    if std::env::var_os("BTF_SKIP_GPU").is_some() || (has_driver("lvp_icd") && has_xvfb) {
         return Ok(());
     }
     let root = Command::new("id")
         .arg("-u")
         .output()
         .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
-    let install = "apt-get update && apt-get install -y libvulkan1 mesa-vulkan-drivers";
+    let install = "apt-get update && apt-get install -y libvulkan1 mesa-vulkan-drivers xvfb xauth";
     if root && Path::new("/usr/bin/apt-get").exists() {
         println!("installing Mesa's software Vulkan driver for the GPU tests: {install}");
         let ok = Command::new("sh")
@@ -128,13 +129,14 @@ fn ensure_software_vulkan() -> Result<(), String> {
             ])
             .status()
             .is_ok_and(|s| s.success());
-        if ok && has_driver("lvp_icd") {
+        if ok && has_driver("lvp_icd") && Path::new("/usr/bin/xvfb-run").exists() {
             return Ok(());
         }
     }
     Err(format!(
-        "the GPU tests need Mesa's software Vulkan driver (lavapipe), which is missing: run \
-         `sudo sh -c '{install}'`, or set BTF_SKIP_GPU=1 to skip the GPU tests"
+        "the GPU tests need Mesa's software Vulkan driver (lavapipe) and the viewer test an X \
+         server (Xvfb), which are missing: run `sudo sh -c '{install}'`, or set BTF_SKIP_GPU=1 \
+         to skip the GPU and viewer tests"
     ))
 }
 

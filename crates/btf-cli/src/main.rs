@@ -144,6 +144,19 @@ enum Command {
         #[arg(long)]
         truth: Option<PathBuf>,
     },
+    /// Open a window on a scene and brush it: left button brushes, right button orbits, the
+    /// wheel zooms, arrow keys move the first light; [ ] radius, - = softness, C components,
+    /// Z undo, S / O save / load the painted direction texture, Esc quits.
+    View {
+        /// The scene.
+        scene: PathBuf,
+        /// Quit after this many frames (scripted runs).
+        #[arg(long)]
+        frames: Option<u64>,
+        /// With --frames: write the last frame as PNG.
+        #[arg(long)]
+        screenshot: Option<PathBuf>,
+    },
     /// Merge the fibre states of a material description into one .material file.
     Merge {
         /// The material description (configs/materials/NAME.toml).
@@ -353,6 +366,29 @@ fn run(cli: Cli) -> Result<()> {
             no_strokes,
             compare_cpu,
         }),
+        Command::View {
+            scene,
+            frames,
+            screenshot,
+        } => {
+            let exposure = btf_render::scene::Scene::load(&scene)?.scene.exposure;
+            let last = btf_render::viewer::run(btf_render::viewer::ViewerOptions {
+                scene,
+                frames,
+                screenshot: screenshot.clone(),
+            })?;
+            if let (Some(path), Some(img)) = (screenshot, last) {
+                preview::write_png_exposed(
+                    &img.pixels,
+                    img.width as usize,
+                    img.height as usize,
+                    exposure,
+                    &path,
+                )?;
+                println!("wrote {}", path.display());
+            }
+            Ok(())
+        }
         Command::Merge {
             config,
             inputs,

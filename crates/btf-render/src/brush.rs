@@ -11,6 +11,7 @@
 
 use glam::Vec2;
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 /// One stroke.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -180,9 +181,55 @@ impl DirectionTexture {
             .collect()
     }
 
-    /// The texture as 32-bit float RGBA EXR-ready rows: (du, dv, s) per texel.
+    /// The texels as little-endian f32 RGBA bytes (the GPU upload).
     pub fn to_bytes(&self) -> Vec<u8> {
         bytemuck::cast_slice(&self.texels).to_vec()
+    }
+
+    /// Saves the painted texture as a float RGBA EXR (R, G = direction, B = strength), row 0
+    /// at v = 0; written to a temporary name and renamed.
+    pub fn save_exr(&self, path: &Path) -> Result<(), String> {
+        let tmp = btf_core::io::temp_path_for(path);
+        let w = self.width as usize;
+        exr::prelude::write_rgba_file(&tmp, w, self.height as usize, |x, y| {
+            let t = self.texels[y * w + x];
+            (t[0], t[1], t[2], 1.0f32)
+        })
+        .map_err(|e| format!("cannot write '{}': {e}", path.display()))?;
+        std::fs::rename(&tmp, path).map_err(|e| format!("cannot write '{}': {e}", path.display()))
+    }
+
+    /// Loads a texture saved by [`DirectionTexture::save_exr`]; it must have the scene's size.
+    /// Values are taken as they are (the shader clamps strength and ignores non-finite values).
+    pub fn load_exr(path: &Path, width: u32, height: u32) -> Result<Self, String> {
+        use exr::prelude::*;
+        let image = read_first_rgba_layer_from_file(
+            path,
+            |res, _| {
+                (
+                    res.width(),
+                    vec![[0f32; 4]; res.width() * res.height()],
+                    res.height(),
+                )
+            },
+            |(w, px, _), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+                px[pos.y() * *w + pos.x()] = [r, g, b, 0.0];
+            },
+        )
+        .map_err(|e| format!("cannot read '{}': {e}", path.display()))?;
+        let (w, texels, h) = image.layer_data.channel_data.pixels;
+        if (w, h) != (width as usize, height as usize) {
+            return Err(format!(
+                "'{}' is {w} x {h} texels; the scene's direction texture is {width} x {height}",
+                path.display()
+            ));
+        }
+        Ok(Self {
+            width,
+            height,
+            texels,
+            undo: Vec::new(),
+        })
     }
 }
 
@@ -242,6 +289,20 @@ mod tests {
         t.undo().unwrap();
         assert!(t.texels.iter().all(|x| x[2] == 0.0));
         assert!(t.undo().is_none());
+    }
+
+    #[test]
+    fn painted_textures_save_and_load() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("d.exr");
+        let mut t = DirectionTexture::new(16, 8);
+        t.paint(&stroke(&[[0.1, 0.5], [0.9, 0.4]], 0.2, 0.5))
+            .unwrap();
+        t.save_exr(&p).unwrap();
+        let back = DirectionTexture::load_exr(&p, 16, 8).unwrap();
+        assert_eq!(back.texels, t.texels);
+        let e = DirectionTexture::load_exr(&p, 32, 8).unwrap_err();
+        assert!(e.contains("d.exr") && e.contains("32 x 8"), "{e}");
     }
 
     #[test]

@@ -243,3 +243,22 @@ pub fn pick(mesh: &Mesh, origin: Vec3, dir: Vec3) -> Option<Vec2> {
     }
     best.map(|(_, uv)| uv)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_ray_through_the_centre_picks_the_middle_of_the_plane() {
+        let mesh = Mesh::plane(2.0, 1.0);
+        let view = View::new(Vec3::new(0.0, -1.0, 2.0), Vec3::ZERO, Vec3::Z, 40.0, 64, 48);
+        let (o, d) = view.ray(32.0, 24.0);
+        let uv = pick(&mesh, o, d).unwrap();
+        assert!((uv - Vec2::splat(0.5)).length() < 1e-4, "{uv}");
+        // Towards the top of the image: farther along +y, so larger v.
+        let (o, d) = view.ray(32.0, 5.0);
+        assert!(pick(&mesh, o, d).unwrap().y > 0.5);
+        // Into the sky: nothing.
+        assert!(pick(&mesh, Vec3::new(0.0, 0.0, 1.0), Vec3::Z).is_none());
+    }
+}

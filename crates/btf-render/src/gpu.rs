@@ -96,6 +96,26 @@ pub struct GpuRenderer {
 
 const TARGET: wgpu::TextureFormat = wgpu::TextureFormat::Rgba16Float;
 
+/// Opens the adapter and a device with its full limits (software drivers report modest ones).
+pub fn open_device(
+    instance: &wgpu::Instance,
+    surface: Option<&wgpu::Surface<'_>>,
+) -> Result<(wgpu::Adapter, wgpu::Device, wgpu::Queue), GpuError> {
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        power_preference: wgpu::PowerPreference::HighPerformance,
+        compatible_surface: surface,
+        ..Default::default()
+    }))
+    .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("btf-render"),
+        required_limits: adapter.limits(),
+        ..Default::default()
+    }))
+    .map_err(|e| GpuError::Device(e.to_string()))?;
+    Ok((adapter, device, queue))
+}
+
 fn padded_row(width: u32) -> u32 {
     (width * 8).div_ceil(256) * 256
 }
@@ -111,19 +131,38 @@ impl GpuRenderer {
         height: u32,
     ) -> Result<Self, GpuError> {
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            ..Default::default()
-        }))
-        .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
+        let (adapter, device, queue) = open_device(&instance, None)?;
+        Self::with_device(
+            &adapter, device, queue, material, eval, mesh, directions, width, height,
+        )
+    }
+
+    /// The device (and queue) the renderer draws with, for a window's surface.
+    pub fn device(&self) -> (&wgpu::Device, &wgpu::Queue) {
+        (&self.device, &self.queue)
+    }
+
+    /// The RGBA16F frame the renderer draws into (linear radiance).
+    pub fn target(&self) -> &wgpu::Texture {
+        &self.target
+    }
+
+    /// Like [`GpuRenderer::new`] on a device opened by the caller (the viewer's, which also
+    /// drives a window surface).
+    #[allow(clippy::too_many_arguments)]
+    pub fn with_device(
+        adapter: &wgpu::Adapter,
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        material: &Material,
+        eval: &Evaluator,
+        mesh: &Mesh,
+        directions: &DirectionTexture,
+        width: u32,
+        height: u32,
+    ) -> Result<Self, GpuError> {
         let info = adapter.get_info();
-        let limits = adapter.limits();
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("btf-render"),
-            required_limits: limits.clone(),
-            ..Default::default()
-        }))
-        .map_err(|e| GpuError::Device(e.to_string()))?;
+        let limits = device.limits();
 
         let n_states = material.states.len();
         if n_states > 1 + MAX_BRUSHED {
@@ -479,7 +518,9 @@ impl GpuRenderer {
         };
         let target = attachment(
             TARGET,
-            wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+            wgpu::TextureUsages::RENDER_ATTACHMENT
+                | wgpu::TextureUsages::COPY_SRC
+                | wgpu::TextureUsages::TEXTURE_BINDING,
         );
         let depth = attachment(
             wgpu::TextureFormat::Depth32Float,

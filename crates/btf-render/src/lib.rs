@@ -21,6 +21,7 @@ pub mod mesh;
 pub mod scene;
 pub mod shade;
 pub mod testing;
+pub mod viewer;
 
 use brush::DirectionTexture;
 use btf_merge::format::{Material, MaterialFile};
