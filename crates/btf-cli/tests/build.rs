@@ -92,6 +92,18 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
         serde_json::from_str(&std::fs::read_to_string(a.join("report.json")).unwrap()).unwrap();
     assert_eq!(json["states"].as_array().unwrap().len(), 3);
     let material = std::fs::read(a.join("velvet-default.material")).unwrap();
+    // The final render against the same scene rendered from the analytic model: reported,
+    // finite, and of the size of the resampling error (the capture has 1 turntable step).
+    let record = std::fs::read_to_string(a.join(".build/preview.render-along.toml")).unwrap();
+    let e: f64 = record
+        .lines()
+        .find_map(|l| l.strip_prefix("rel_rmse_vs_truth = "))
+        .unwrap_or_else(|| panic!("no render error in\n{record}"))
+        .trim_matches('"')
+        .parse()
+        .unwrap();
+    assert!(e.is_finite() && e > 0.0 && e < 0.8, "{e}");
+    assert!(a.join("previews/render-along-truth.png").is_file());
 
     // Nothing changed: nothing runs.
     let again = build(&cfg, &a, &[]);

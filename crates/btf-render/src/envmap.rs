@@ -175,4 +175,24 @@ mod tests {
         );
         assert!(lights_from_pixels(w, h, &px, 0).is_err());
     }
+
+    #[test]
+    fn an_exr_file_becomes_lights_and_a_bad_one_is_a_named_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("sky.exr");
+        // A sky brighter towards the zenith.
+        exr::prelude::write_rgb_file(&p, 32, 16, |_, y| {
+            let v = 1.0 - y as f32 / 16.0;
+            (v, v, v)
+        })
+        .unwrap();
+        let lights = median_cut(&p, 8).unwrap();
+        assert_eq!(lights.len(), 8);
+        // The energy-weighted mean direction points up (the sky is brighter above).
+        let mean: Vec3 = lights.iter().map(|l| l.vector * l.rgb.x).sum();
+        assert!(mean.normalize().z > 0.3, "{lights:?}");
+        std::fs::write(&p, b"not an exr").unwrap();
+        let e = median_cut(&p, 8).unwrap_err();
+        assert!(e.contains("sky.exr"), "{e}");
+    }
 }
