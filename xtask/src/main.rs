@@ -41,6 +41,11 @@ Commands:
         run time (target/report-compress/report.md and .csv): per-channel relative
         Frobenius error against the optimal rank-k error (Eckart-Young, from the exact
         SVD), and the decoded RGB error against the uncompressed data and the truth.
+  fuzz [--seconds N] [TARGET...]
+        Run the fuzz targets (fuzz/: dfmf, material, manifest, config, exr) for N seconds
+        each (default 60) with cargo-fuzz on nightly, installing both if missing. Inputs
+        that grow coverage land in fuzz/corpus/<target>/, crashes in fuzz/artifacts/;
+        after a fix, copy a crash into fuzz/regressions/<target>/ (replayed by the tests).
   test [ARGS...]
         The whole test gate: cargo test --workspace --release [ARGS...]
         (formatting, tidy checks, config parsing and all unit and integration tests).
@@ -55,6 +60,7 @@ fn main() -> ExitCode {
         Some("synth-capture") => synth_capture(&args[1..]),
         Some("bench") => bench(&args[1..]),
         Some("report") if args.get(1).map(String::as_str) == Some("compress") => report_compress(),
+        Some("fuzz") => fuzz(&args[1..]),
         Some("test") => ensure_software_vulkan().and_then(|()| {
             quiet_mesa();
             cargo(&["test", "--workspace", "--release"], &args[1..])
@@ -138,6 +144,84 @@ fn ensure_software_vulkan() -> Result<(), String> {
          server (Xvfb), which are missing: run `sudo sh -c '{install}'`, or set BTF_SKIP_GPU=1 \
          to skip the GPU and viewer tests"
     ))
+}
+
+const FUZZ_TARGETS: [&str; 5] = ["dfmf", "material", "manifest", "config", "exr"];
+
+fn fuzz(args: &[String]) -> Result<(), String> {
+    let mut seconds = 60u32;
+    let mut targets = Vec::new();
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--seconds" => {
+                seconds = it
+                    .next()
+                    .and_then(|s| s.parse().ok())
+                    .ok_or("--seconds needs a number")?;
+            }
+            t if FUZZ_TARGETS.contains(&t) => targets.push(t.to_owned()),
+            other => {
+                return Err(format!(
+                    "unknown fuzz target '{other}'; the targets are {FUZZ_TARGETS:?}"
+                ));
+            }
+        }
+    }
+    if targets.is_empty() {
+        targets = FUZZ_TARGETS.iter().map(|s| s.to_string()).collect();
+    }
+    let run = |cmd: &mut Command, what: &str| -> Result<(), String> {
+        let status = cmd
+            .status()
+            .map_err(|e| format!("cannot run {what}: {e}"))?;
+        if status.success() {
+            Ok(())
+        } else {
+            Err(format!("{what} failed ({status})"))
+        }
+    };
+    let has_nightly = Command::new("rustup")
+        .args(["run", "nightly", "rustc", "--version"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has_nightly {
+        run(
+            Command::new("rustup").args([
+                "toolchain",
+                "install",
+                "nightly",
+                "--profile",
+                "minimal",
+            ]),
+            "rustup toolchain install nightly",
+        )?;
+    }
+    let has_fuzz = Command::new("cargo")
+        .args(["fuzz", "--version"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has_fuzz {
+        run(
+            Command::new("cargo").args(["install", "cargo-fuzz", "--locked"]),
+            "cargo install cargo-fuzz",
+        )?;
+    }
+    let dir = root().join("fuzz");
+    for t in &targets {
+        println!("fuzzing '{t}' for {seconds} s");
+        run(
+            Command::new("cargo")
+                .current_dir(&dir)
+                .args(["+nightly", "fuzz", "run", t, &format!("corpus/{t}"), "--"])
+                .arg(format!("-max_total_time={seconds}"))
+                .arg("-rss_limit_mb=2048")
+                .arg("-timeout=10"),
+            &format!("cargo fuzz run {t}"),
+        )?;
+    }
+    println!("no crash in {} targets x {seconds} s", targets.len());
+    Ok(())
 }
 
 /// Mesa warns on every device when XDG_RUNTIME_DIR is unset; point it at a private folder.
