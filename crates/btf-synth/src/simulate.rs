@@ -79,6 +79,18 @@ pub struct Summary {
 }
 
 impl Plan {
+    /// The saturation level as the images store it: the configured level rounded to the
+    /// pixel type (half or float), so that clipped pixels equal the level the manifest
+    /// records and every reader finds them with `value >= saturation`. (Clipping at 0.4 in
+    /// half precision would otherwise store 0.39990234, below the recorded 0.4.)
+    pub fn stored_saturation(&self) -> Option<f64> {
+        let c = &self.config.synthetic.capture;
+        c.sensor.saturation.map(|sat| match c.pixel_type {
+            btf_capture::PixelType::Half => half::f16::from_f64(sat).to_f64(),
+            btf_capture::PixelType::Float => sat as f32 as f64,
+        })
+    }
+
     /// Builds the plan; `config_path` locates a device file given by relative path.
     pub fn new(config: &MaterialConfig, config_path: &Path) -> Result<Self, SynthError> {
         let c = &config.synthetic.capture;
@@ -132,7 +144,7 @@ impl Plan {
             turntable_angles_deg: self.angles_deg.clone(),
             sample: self.config.synthetic.sample.clone(),
             sensor: Sensor {
-                saturation: self.config.synthetic.capture.sensor.saturation,
+                saturation: self.stored_saturation(),
             },
             images: ImageTable::Pattern(IMAGE_PATTERN.into()),
             provenance,
@@ -221,7 +233,7 @@ impl Plan {
                 let sd = ((s.noise_relative * value).powi(2) + s.noise_absolute.powi(2)).sqrt();
                 let mut noisy =
                     value + sd * noise::gaussian(at(2 * c as i64), at(2 * c as i64 + 1));
-                if let Some(sat) = s.saturation {
+                if let Some(sat) = self.stored_saturation() {
                     noisy = noisy.min(sat);
                 }
                 *v = noisy as f32;

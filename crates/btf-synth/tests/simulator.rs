@@ -221,9 +221,10 @@ fn sensor_noise_saturation_and_dead_pixels_are_seeded_and_counted() {
         n > 100 && (0.035..0.065).contains(&rel_sd),
         "relative sd {rel_sd} over {n} values"
     );
+    // The level as float pixels store it (see the half-precision test below).
     assert_eq!(
         plan.manifest(1, Path::new(".")).sensor.saturation,
-        Some(0.01)
+        Some(0.01f32 as f64)
     );
 }
 
@@ -238,4 +239,30 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
         }
     }
     out
+}
+
+#[test]
+fn clipped_half_pixels_equal_the_recorded_saturation_level() {
+    // 0.4 is not a half float: the images can only hold 0.39990234; the manifest must say
+    // that level, or readers comparing `value >= saturation` miss every clipped pixel.
+    let text = std::fs::read_to_string(default_config_path())
+        .unwrap()
+        .replace("turntable_steps = 4", "turntable_steps = 1")
+        .replace("image_size = [48, 48]", "image_size = [16, 16]")
+        + "\n[synthetic.capture.sensor]\nsaturation = 0.004\n";
+    let config = MaterialConfig::parse(&text, &default_config_path()).unwrap();
+    let plan = Plan::new(&config, &default_config_path()).unwrap();
+    let level = plan.stored_saturation().unwrap();
+    assert_eq!(level, half::f16::from_f64(0.004).to_f64());
+    assert_ne!(level, 0.004);
+    assert_eq!(
+        plan.manifest(0, Path::new(".")).sensor.saturation,
+        Some(level)
+    );
+    let dir = tempfile::tempdir().unwrap();
+    plan.synthesize(dir.path(), &["along".to_string()], &text, || {})
+        .unwrap();
+    let m = Manifest::load(&dir.path().join("along/manifest.toml")).unwrap();
+    let report = btf_capture::validate_images(&m, || {});
+    assert!(report.n_saturated > 0, "{report}");
 }
