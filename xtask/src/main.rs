@@ -43,9 +43,10 @@ Commands:
         SVD), and the decoded RGB error against the uncompressed data and the truth.
   fuzz [--seconds N] [TARGET...]
         Run the fuzz targets (fuzz/: dfmf, material, manifest, config, exr) for N seconds
-        each (default 60) with cargo-fuzz on nightly, installing both if missing. Inputs
-        that grow coverage land in fuzz/corpus/<target>/, crashes in fuzz/artifacts/;
-        after a fix, copy a crash into fuzz/regressions/<target>/ (replayed by the tests).
+        each (default 60) with cargo-fuzz on nightly, installing both if missing, from the
+        committed seeds (fuzz/corpus/<target>/). Inputs that grow coverage land in
+        fuzz/work/<target>/ (not committed), crashes in fuzz/artifacts/; after a fix, copy
+        a crash into fuzz/regressions/<target>/ (replayed by the tests).
   test [ARGS...]
         The whole test gate: cargo test --workspace --release [ARGS...]
         (formatting, tidy checks, config parsing and all unit and integration tests).
@@ -209,11 +210,21 @@ fn fuzz(args: &[String]) -> Result<(), String> {
     }
     let dir = root().join("fuzz");
     for t in &targets {
+        std::fs::create_dir_all(dir.join("work").join(t)).map_err(|e| e.to_string())?;
         println!("fuzzing '{t}' for {seconds} s");
         run(
             Command::new("cargo")
                 .current_dir(&dir)
-                .args(["+nightly", "fuzz", "run", t, &format!("corpus/{t}"), "--"])
+                // New inputs go to work/ (ignored by git); the committed seeds are read too.
+                .args([
+                    "+nightly",
+                    "fuzz",
+                    "run",
+                    t,
+                    &format!("work/{t}"),
+                    &format!("corpus/{t}"),
+                    "--",
+                ])
                 .arg(format!("-max_total_time={seconds}"))
                 .arg("-rss_limit_mb=2048")
                 .arg("-timeout=10"),

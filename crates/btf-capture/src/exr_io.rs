@@ -106,6 +106,40 @@ pub enum ExrError {
     },
 }
 
+/// The most pixels an input image may have (64 Mpixel: 768 MB as f32 RGB); DOME II cameras
+/// have a few.
+pub const MAX_PIXELS: usize = 1 << 26;
+
+/// Reads the headers first and refuses sizes no camera writes before anything is allocated
+/// for the pixels: a hostile or corrupt header (found by fuzzing: a data window whose maximum
+/// lies below its minimum) would otherwise ask for petabytes. Compression can shrink a flat
+/// image a thousandfold, so the size is bounded absolutely and against 4096 pixels per byte.
+fn check_header(path: &Path) -> Result<(), ExrError> {
+    let unreadable = |message: String| ExrError::Unreadable {
+        path: path.to_owned(),
+        message,
+    };
+    let bytes = std::fs::metadata(path)
+        .map_err(|e| unreadable(e.to_string()))?
+        .len() as usize;
+    let meta =
+        exr::meta::MetaData::read_from_file(path, false).map_err(|e| unreadable(e.to_string()))?;
+    for h in meta.headers.iter() {
+        let (w, ht) = (h.layer_size.width(), h.layer_size.height());
+        let pixels = w.checked_mul(ht);
+        match pixels {
+            Some(n) if n > 0 && n <= MAX_PIXELS && n / 4096 <= bytes => {}
+            _ => {
+                return Err(unreadable(format!(
+                    "header: data window of {w} x {ht} pixels in a file of {bytes} bytes; at most \
+                     {MAX_PIXELS} pixels (and 4096 per byte of file) are read"
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Reads the R, G and B channels of the first RGB layer of an EXR file as f32.
 pub fn read_rgb(path: &Path) -> Result<RgbImage, ExrError> {
     if !path.is_file() {
@@ -113,6 +147,7 @@ pub fn read_rgb(path: &Path) -> Result<RgbImage, ExrError> {
             path: path.to_owned(),
         });
     }
+    check_header(path)?;
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
