@@ -61,27 +61,7 @@ pub fn write_png(linear: &[[f32; 3]], width: usize, height: usize, out: &Path) -
         .copied()
         .unwrap_or(1.0)
         .max(f32::MIN_POSITIVE);
-    let to_srgb = |v: f32| {
-        let v = if v.is_finite() {
-            (v / peak).clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
-        let s = if v <= 0.003_130_8 {
-            12.92 * v
-        } else {
-            1.055 * v.powf(1.0 / 2.4) - 0.055
-        };
-        (s * 255.0 + 0.5) as u8
-    };
-    let bytes: Vec<u8> = linear.iter().flat_map(|p| p.map(to_srgb)).collect();
-    let png = image::RgbImage::from_raw(width as u32, height as u32, bytes)
-        .context("image buffer size")?;
-    let tmp = btf_core::io::temp_path_for(out);
-    png.save_with_format(&tmp, image::ImageFormat::Png)
-        .with_context(|| format!("cannot write '{}'", out.display()))?;
-    std::fs::rename(&tmp, out).with_context(|| format!("cannot write '{}'", out.display()))?;
-    Ok(())
+    write_png_exposed(linear, width, height, 1.0 / peak, out)
 }
 
 /// Writes linear RGB as an sRGB PNG with a fixed exposure (values times `exposure`, clipped
