@@ -13,6 +13,7 @@ use std::time::Instant;
 mod build;
 mod build_report;
 mod dfmf_cmd;
+mod make_store;
 mod merge_cmd;
 mod plot;
 mod preview;
@@ -156,6 +157,16 @@ enum Command {
         /// With --frames: write the last frame as PNG.
         #[arg(long)]
         screenshot: Option<PathBuf>,
+    },
+    /// Benchmark input: a resampled store of any size with a known spectrum (the optimal
+    /// compression error is printed), for compression at UBO2014 and paper scale.
+    MakeStore {
+        /// Texels, WxH (400x400 is UBO2014's, 900x400 the paper's).
+        #[arg(long)]
+        resolution: String,
+        /// The store to write.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Merge the fibre states of a material description into one .material file.
     Merge {
@@ -388,6 +399,16 @@ fn run(cli: Cli) -> Result<()> {
                 println!("wrote {}", path.display());
             }
             Ok(())
+        }
+        Command::MakeStore { resolution, out } => {
+            let (w, h) = resolution
+                .split_once('x')
+                .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+                .filter(|&(w, h): &(u32, u32)| w > 0 && h > 0)
+                .with_context(|| {
+                    format!("--resolution '{resolution}': expected WxH, e.g. 400x400")
+                })?;
+            make_store::make_store(&out, [w, h])
         }
         Command::Merge {
             config,
