@@ -26,6 +26,12 @@ Commands:
         (target/bench-resample/report.md and .csv) images/s, texel-samples/s, peak RSS and
         the relative RMSE against the analytic truth, overall and per theta ring. With
         --full, also the benchmark-scale dome2-full capture (about 2 GB, minutes).
+  bench compress [--resolution WxH] [--dir DIR]
+        Compression at scale: a resampled store of WxH texels (default 400x400, UBO2014's;
+        44 GB of f32 at 151 x 151) with a known spectrum (btf make-store), then btf compress
+        at 50/8/8 after one plain read of the store: seconds, passes, ratio to the read,
+        peak memory and achieved against optimal error. Needs the disk space; deletes the
+        store afterwards.
   bench render [--quick]
         Frame times of the renderer for a 900 x 400 material at 50/8/8 (three states), idle
         and while painting, one light and eight, at 1280 x 720 and 1920 x 1080, on the GPU
@@ -145,6 +151,41 @@ fn ensure_software_vulkan() -> Result<(), String> {
          server (Xvfb), which are missing: run `sudo sh -c '{install}'`, or set BTF_SKIP_GPU=1 \
          to skip the GPU and viewer tests"
     ))
+}
+
+fn bench_compress(args: &[String]) -> Result<(), String> {
+    let value = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
+    let resolution = value("--resolution").unwrap_or_else(|| "400x400".into());
+    let dir = value("--dir").map_or_else(|| root().join("target/bench-compress"), PathBuf::from);
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    let exe = root().join("target/release/btf");
+    let store = dir.join(format!("bench-{resolution}.resampled"));
+    let run = |args: &[&str]| -> Result<(), String> {
+        let status = Command::new(&exe)
+            .args(args)
+            .status()
+            .map_err(|e| format!("cannot run btf: {e}"))?;
+        if status.success() {
+            Ok(())
+        } else {
+            Err(format!("btf {} failed", args.join(" ")))
+        }
+    };
+    let s = store.display().to_string();
+    let out = dir
+        .join(format!("bench-{resolution}.btf"))
+        .display()
+        .to_string();
+    let result = run(&["make-store", "--resolution", &resolution, "--out", &s])
+        .and_then(|()| run(&["compress", &s, "--out", &out, "--baseline-read"]));
+    let _ = std::fs::remove_file(&store);
+    result
 }
 
 const FUZZ_TARGETS: [&str; 5] = ["dfmf", "material", "manifest", "config", "exr"];
@@ -400,6 +441,7 @@ fn bench(args: &[String]) -> Result<(), String> {
     match args.first().map(String::as_str) {
         Some("synth") => {}
         Some("resample") => return bench_resample(args.iter().any(|a| a == "--full")),
+        Some("compress") => return bench_compress(&args[1..]),
         Some("render") => {
             ensure_software_vulkan()?;
             quiet_mesa();
@@ -420,7 +462,7 @@ fn bench(args: &[String]) -> Result<(), String> {
         }
         other => {
             return Err(format!(
-                "unknown benchmark {other:?}; available: synth, resample, render\n\n{HELP}"
+                "unknown benchmark {other:?}; available: synth, resample, compress, render\n\n{HELP}"
             ));
         }
     }
