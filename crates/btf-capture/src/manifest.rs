@@ -26,6 +26,48 @@ pub struct SamplePlane {
     pub size_mm: [f64; 2],
     /// Texel resolution (W, H) of the material to build from the capture.
     pub resolution: [u32; 2],
+    /// How far the physical sample extends beyond the material region on every side, mm
+    /// (0 when absent: the material is the whole sample). Only pixel footprints that leave
+    /// the physical sample are masked, so the material's edge texels keep their grazing
+    /// views.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub margin_mm: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+impl SamplePlane {
+    /// Half the physical sample's size along x and y, mm: the material region plus margin.
+    pub fn physical_half_mm(&self) -> [f64; 2] {
+        self.size_mm.map(|s| s / 2.0 + self.margin_mm)
+    }
+
+    /// Checks `margin_mm` (named `field`): finite, not negative, and at most
+    /// `image_span_mm`, the width the widest image spans on the sample. A larger margin is
+    /// a unit mistake, since a sample that reaches past every image is already described by
+    /// that margin.
+    pub fn check_margin(&self, field: &str, image_span_mm: f64) -> Result<(), (String, String)> {
+        let m = self.margin_mm;
+        if !(m.is_finite() && m >= 0.0) {
+            return Err((
+                field.into(),
+                format!("{m} must be a distance in mm, 0 or more"),
+            ));
+        }
+        if m > image_span_mm {
+            return Err((
+                field.into(),
+                format!(
+                    "{m} mm is larger than the {image_span_mm:.1} mm the widest image spans on the \
+                     sample; give the margin in mm (any value up to {image_span_mm:.1} describes a \
+                     sample that reaches past every image)"
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Sensor properties that the resampler needs to mask bad pixels.
@@ -371,6 +413,20 @@ impl Manifest {
                 "sample.size_mm".into(),
                 format!("{:?} must be positive", s.size_mm),
             );
+        }
+        // The widest image's span on the sample plane at the turntable centre.
+        let span = self
+            .device
+            .cameras
+            .iter()
+            .map(|c| {
+                let d = c.centre().length();
+                (c.image_size[0] as f64 / c.focal_px[0]).max(c.image_size[1] as f64 / c.focal_px[1])
+                    * d
+            })
+            .fold(0.0, f64::max);
+        if let Err((f, m)) = s.check_margin("sample.margin_mm", span) {
+            return err(f, m);
         }
         if s.resolution.contains(&0) || s.resolution.iter().any(|&r| r > 1 << 16) {
             return err(

@@ -52,6 +52,15 @@ pub struct BuildSettings {
     /// Angular grid.
     #[serde(default = "default_grid")]
     pub grid: String,
+    /// Resampling's view blending, `aligned` or `separable` (`btf resample --interpolation`).
+    #[serde(default = "default_interpolation")]
+    pub interpolation: String,
+    /// Whether resampling blends in the reciprocal estimate, `on` or `off`.
+    #[serde(default = "default_reciprocity")]
+    pub reciprocity: String,
+    /// The quantity resampling blends: `fr`, `rho`, `log` or `model11`.
+    #[serde(default = "default_quantity")]
+    pub quantity: String,
     /// Memory budget of resample and compress (`--memory-budget` overrides it).
     #[serde(default)]
     pub memory_budget: Option<String>,
@@ -68,6 +77,15 @@ pub struct BuildSettings {
 
 fn default_components() -> [usize; 3] {
     [50, 8, 8]
+}
+fn default_interpolation() -> String {
+    "aligned".into()
+}
+fn default_reciprocity() -> String {
+    "on".into()
+}
+fn default_quantity() -> String {
+    "fr".into()
 }
 fn default_method() -> String {
     "randomized".into()
@@ -509,7 +527,10 @@ pub fn build(a: &BuildArgs) -> Result<()> {
             ),
         };
         let store = out.join(format!("{}.resampled", st.name));
-        let rkey = hash(&format!("resample|{version}|{upstream}|{}", settings.grid));
+        let rkey = hash(&format!(
+            "resample|{version}|{upstream}|{}|{}|{}|{}",
+            settings.grid, settings.interpolation, settings.reciprocity, settings.quantity
+        ));
         resample_keys.insert(st.name.clone(), (rkey.clone(), store.clone()));
         let mut args = vec![
             "resample".into(),
@@ -518,6 +539,12 @@ pub fn build(a: &BuildArgs) -> Result<()> {
             s(&store),
             "--grid".into(),
             settings.grid.clone(),
+            "--interpolation".into(),
+            settings.interpolation.clone(),
+            "--reciprocity".into(),
+            settings.reciprocity.clone(),
+            "--quantity".into(),
+            settings.quantity.clone(),
         ];
         if let Some(b) = &budget {
             args.extend(["--memory-budget".into(), b.clone()]);

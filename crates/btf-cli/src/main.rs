@@ -72,6 +72,37 @@ enum Command {
         /// Mask missing or unreadable images and go on, instead of failing.
         #[arg(long)]
         skip_missing: bool,
+        /// View blending: `aligned` (half-vector aligned, the default) or `separable`
+        /// (measured views blended at the target light, the first release's scheme).
+        #[arg(long, default_value = "aligned")]
+        interpolation: String,
+        /// Blend the reciprocal estimate in (`on`, the default) or not (`off`, for a
+        /// material that is not reciprocal); `on` also prints the reciprocity residual.
+        #[arg(long, default_value = "on")]
+        reciprocity: String,
+        /// The quantity blended: `fr` (rho / cos theta_light, the default), `rho`, `log`
+        /// (ln(f_r + 1e-5)) or `model11` (colour model 11 channels of f_r).
+        #[arg(long, default_value = "fr")]
+        quantity: String,
+    },
+    /// Where the resampling error of a synthetic capture comes from: the interpolation fed
+    /// with the analytic model at the texel centres (no pixel footprint), at the capture's
+    /// directions, with a camera at every target view, and with a LED at every target light.
+    ResampleFloor {
+        /// The capture manifest (synthetic: its provenance names the material).
+        manifest: PathBuf,
+        /// Target angular grid for views and lights.
+        #[arg(long, default_value = "ubo151")]
+        grid: String,
+        /// As for `btf resample`.
+        #[arg(long, default_value = "aligned")]
+        interpolation: String,
+        /// As for `btf resample`.
+        #[arg(long, default_value = "on")]
+        reciprocity: String,
+        /// As for `btf resample`.
+        #[arg(long, default_value = "fr")]
+        quantity: String,
     },
     /// Compress a resampled store into a Bonn DFMF file (per-channel truncated SVD).
     Compress {
@@ -306,7 +337,28 @@ fn run(cli: Cli) -> Result<()> {
             grid,
             memory_budget,
             skip_missing,
-        } => resample(&manifest, &out, &grid, &memory_budget, skip_missing),
+            interpolation,
+            reciprocity,
+            quantity,
+        } => resample(
+            &manifest,
+            &out,
+            &grid,
+            &memory_budget,
+            skip_missing,
+            parse_interpolation(&interpolation, &reciprocity, &quantity)?,
+        ),
+        Command::ResampleFloor {
+            manifest,
+            grid,
+            interpolation,
+            reciprocity,
+            quantity,
+        } => resample_floor(
+            &manifest,
+            &grid,
+            parse_interpolation(&interpolation, &reciprocity, &quantity)?,
+        ),
         Command::Compress {
             store,
             out,
@@ -769,12 +821,85 @@ fn parse_size(text: &str) -> Result<u64> {
     Ok((number * scale) as u64)
 }
 
+fn resample_floor(
+    manifest_path: &Path,
+    grid: &str,
+    method: btf_resample::Interpolation,
+) -> Result<()> {
+    let manifest = Manifest::load(manifest_path)?;
+    if !truth::is_synthetic(&manifest) {
+        bail!(
+            "'{}' is not a synthetic capture: the floor needs the analytic truth",
+            manifest_path.display()
+        );
+    }
+    let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
+    println!(
+        "angular interpolation alone ({}), the model's values at the texel centres:",
+        method.describe()
+    );
+    let mut bench = String::from("bench:");
+    for (what, prefix, variant) in [
+        (
+            "at the capture's directions",
+            "floor_capture",
+            truth::FloorVariant::Capture,
+        ),
+        (
+            "with a camera at every target view (LED spacing alone)",
+            "floor_led_spacing",
+            truth::FloorVariant::CameraAtEveryView,
+        ),
+        (
+            "with a LED at every target light (view spacing alone)",
+            "floor_view_spacing",
+            truth::FloorVariant::LedAtEveryLight,
+        ),
+    ] {
+        let start = Instant::now();
+        let e = truth::angular_floor(&manifest, &grid, method, variant)?;
+        bench += &e.report(what, prefix);
+        println!("    ({:.1} s)", start.elapsed().as_secs_f64());
+    }
+    println!("{bench}");
+    Ok(())
+}
+
+/// The resampling method from the `--interpolation`, `--reciprocity` and `--quantity` flags.
+fn parse_interpolation(
+    view_blend: &str,
+    reciprocity: &str,
+    quantity: &str,
+) -> Result<btf_resample::Interpolation> {
+    let names = |all: &[&str]| all.join(", ");
+    Ok(btf_resample::Interpolation {
+        view_blend: btf_resample::ViewBlend::parse(view_blend).with_context(|| {
+            format!(
+                "--interpolation '{view_blend}': expected one of {}",
+                names(&btf_resample::ViewBlend::ALL.map(|v| v.name()))
+            )
+        })?,
+        reciprocity: match reciprocity {
+            "on" => true,
+            "off" => false,
+            other => bail!("--reciprocity '{other}': expected on or off"),
+        },
+        quantity: btf_resample::Quantity::parse(quantity).with_context(|| {
+            format!(
+                "--quantity '{quantity}': expected one of {}",
+                names(&btf_resample::Quantity::ALL.map(|v| v.name()))
+            )
+        })?,
+    })
+}
+
 fn resample(
     manifest_path: &Path,
     out: &Path,
     grid: &str,
     budget: &str,
     skip_missing: bool,
+    interpolation: btf_resample::Interpolation,
 ) -> Result<()> {
     let manifest = Manifest::load(manifest_path)?;
     let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
@@ -782,6 +907,7 @@ fn resample(
         grid,
         memory_budget: parse_size(budget)?,
         skip_missing,
+        interpolation,
     };
     let n_texels = manifest.sample.resolution[0] as u64 * manifest.sample.resolution[1] as u64;
     let (_, passes) = btf_resample::plan_tiles(&manifest, &opts)?;
@@ -827,8 +953,44 @@ fn resample(
         pct(c.filled_nearest, c.targets),
         pct(c.empty, c.targets)
     );
+    println!("  interpolation: {}", interpolation.describe());
     for s in &report.skipped {
         println!("  skipped: {}", s.display());
+    }
+    let mut reciprocity_fields = String::new();
+    if let Some((total, per_texel)) = &report.reciprocity {
+        let mut values: Vec<f64> = per_texel.iter().flatten().copied().collect();
+        values.sort_by(f64::total_cmp);
+        match total.relative() {
+            Some(overall) => {
+                let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
+                let worst = per_texel
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(t, r)| r.map(|r| (t, r)))
+                    .max_by(|a, b| a.1.total_cmp(&b.1))
+                    .map(|(t, _)| t)
+                    .unwrap_or(0);
+                let w = manifest.sample.resolution[0] as usize;
+                println!(
+                    "  reciprocity residual (forward against reciprocal estimate where both are dense, {} targets): \
+                     {overall:.4} overall; per texel median {:.4}, 95th percentile {:.4}, worst {:.4} at texel ({}, {})",
+                    total.n,
+                    at(0.5),
+                    at(0.95),
+                    at(1.0),
+                    worst % w,
+                    worst / w
+                );
+                reciprocity_fields = format!(
+                    " reciprocity_residual={overall:.5} reciprocity_residual_p95={:.5}",
+                    at(0.95)
+                );
+            }
+            None => println!(
+                "  reciprocity residual: no target where both estimates are dense (too few measured views)"
+            ),
+        }
     }
     let rss = peak_rss_mb();
     if let Some(mb) = rss {
@@ -847,6 +1009,7 @@ fn resample(
         rss.unwrap_or(f64::NAN),
         report.passes
     );
+    bench += &reciprocity_fields;
     if truth::is_synthetic(&manifest) {
         let store = btf_resample::StoreReader::open(out)?;
         let grid = store.header().angular_grid()?;

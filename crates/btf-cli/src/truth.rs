@@ -21,6 +21,9 @@ pub struct RelError {
     /// Over the central texels only (centres in the middle half of each axis), where no
     /// view is lost to edge masking: what the interpolation itself achieves.
     pub interior: f64,
+    /// Over the edge texels only (the outermost eighth of each axis, at least one texel):
+    /// where footprints of grazing views reach past the material region.
+    pub edge: f64,
     /// Per view ring: (theta in degrees, relative RMSE).
     pub by_view_ring: Vec<(f64, f64)>,
     /// Per light ring.
@@ -82,15 +85,20 @@ pub fn rel_error(
     let n_rings = thetas.len();
     let [w, h] = resolution.map(|r| r as usize);
     let central = |i: usize, n: usize| 4 * i + 2 >= n && 4 * i + 2 < 3 * n;
-    // Per texel: squared error and squared reference per (view ring, light ring), plus one
-    // extra cell for the central texels' totals.
-    let cells = n_rings * n_rings + 1;
+    let edge = |i: usize, n: usize| {
+        let k = (n / 8).max(1);
+        i < k || i + k >= n
+    };
+    // Per texel: squared error and squared reference per (view ring, light ring), plus two
+    // extra cells for the central and the edge texels' totals.
+    let cells = n_rings * n_rings + 2;
     let sums = (0..w * h)
         .into_par_iter()
         .map(|t| -> Result<Vec<[f64; 2]>> {
             let (got, want) = (approx(t)?, reference(t)?);
             let mut acc = vec![[0.0f64; 2]; cells];
             let interior = central(t % w, w) && central(t / w, h);
+            let at_edge = edge(t % w, w) || edge(t / w, h);
             for i in 0..n_dirs {
                 for j in 0..n_dirs {
                     let a = j + i * n_dirs;
@@ -101,6 +109,10 @@ pub fn rel_error(
                     cell[0] += e;
                     cell[1] += n;
                     if interior {
+                        acc[cells - 2][0] += e;
+                        acc[cells - 2][1] += n;
+                    }
+                    if at_edge {
                         acc[cells - 1][0] += e;
                         acc[cells - 1][1] += n;
                     }
@@ -133,7 +145,8 @@ pub fn rel_error(
     };
     Ok(RelError {
         overall: rel(&|_, _| true),
-        interior: ratio(sums[cells - 1][0], sums[cells - 1][1]),
+        interior: ratio(sums[cells - 2][0], sums[cells - 2][1]),
+        edge: ratio(sums[cells - 1][0], sums[cells - 1][1]),
         by_view_ring: (0..n_rings)
             .map(|r| (thetas[r], rel(&|v, _| v == r)))
             .collect(),
@@ -167,17 +180,85 @@ impl RelError {
                 .join(" ")
         };
         println!(
-            "  relative RMSE {what}: {:.4} overall, {:.4} on the central texels",
-            self.overall, self.interior
+            "  relative RMSE {what}: {:.4} overall, {:.4} on the central texels, {:.4} on the edge texels",
+            self.overall, self.interior, self.edge
         );
         println!("    by view theta:  {}", rings(&self.by_view_ring));
         println!("    by light theta: {}", rings(&self.by_light_ring));
         format!(
-            " {prefix}={:.5} {prefix}_interior={:.5} {prefix}_view_rings={} {prefix}_light_rings={}",
+            " {prefix}={:.5} {prefix}_interior={:.5} {prefix}_edge={:.5} {prefix}_view_rings={} {prefix}_light_rings={}",
             self.overall,
             self.interior,
+            self.edge,
             rings(&self.by_view_ring).replace(' ', ","),
             rings(&self.by_light_ring).replace(' ', ",")
         )
     }
+}
+
+/// Idealised variants of a capture's directions for [`angular_floor`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FloorVariant {
+    /// The capture's own cameras and LEDs.
+    Capture,
+    /// A camera at every target view, with the capture's LEDs (of its first rotation): what
+    /// the LED spacing alone costs.
+    CameraAtEveryView,
+    /// A LED at every target light, with the capture's cameras: what the view spacing alone
+    /// costs.
+    LedAtEveryLight,
+}
+
+/// The error of the angular interpolation alone: the resampler's interpolation fed with the
+/// analytic model's own values at the texel centre (no image, no pixel footprint), at the
+/// directions of `variant`. Against the store's error, the difference is what the pixel
+/// footprint costs against the texel-centre truth.
+pub fn angular_floor(
+    m: &Manifest,
+    grid: &AngularGrid,
+    method: btf_resample::Interpolation,
+    variant: FloorVariant,
+) -> Result<RelError> {
+    let config_path = m.base_dir.join(&m.provenance["synthetic_config"]);
+    let material = MaterialConfig::load(&config_path)?.material();
+    let state_name = &m.provenance["synthetic_state"];
+    let Some(state) = material.states.iter().position(|s| &s.name == state_name) else {
+        bail!("'{}' has no state '{state_name}'", config_path.display());
+    };
+    let dirs = grid.unit_vectors();
+    let approx = |t: usize| -> Result<Vec<[f64; 3]>> {
+        let p = btf_resample::texel_centre(m, t);
+        let mut g = btf_resample::texel_geometry(m, t);
+        match variant {
+            FloorVariant::Capture => {}
+            FloorVariant::CameraAtEveryView => {
+                g.light_sets.truncate(1);
+                g.views = dirs.clone();
+                g.light_set_of_view = vec![0; dirs.len()];
+            }
+            FloorVariant::LedAtEveryLight => {
+                g.light_sets = vec![dirs.clone()];
+                g.light_set_of_view = vec![0; g.views.len()];
+            }
+        }
+        let sample = |view: usize, led: usize| {
+            Some(material.rho(
+                state,
+                [p.x, p.y],
+                g.light_sets[g.light_set_of_view[view]][led],
+                g.views[view],
+            ))
+        };
+        let capture = btf_resample::TexelCapture {
+            views: &g.views,
+            light_set_of_view: &g.light_set_of_view,
+            light_sets: &g.light_sets,
+            sample: &sample,
+        };
+        let mut out = vec![[0.0; 3]; dirs.len() * dirs.len()];
+        btf_resample::interpolate_texel(&capture, &dirs, method, &mut out)?;
+        Ok(out)
+    };
+    let truth = truth_rgb(m, grid)?;
+    rel_error(grid, m.sample.resolution, &approx, &*truth)
 }

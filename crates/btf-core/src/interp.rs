@@ -71,6 +71,12 @@ pub struct DirectionTriangulation {
     buckets: Vec<Vec<u32>>,
     /// Convex hull vertices sorted by azimuth (the horizon ring, in practice).
     hull: Vec<DVec2>,
+    /// The azimuth of each hull vertex.
+    hull_phi: Vec<f64>,
+    /// The radius of the largest origin-centred circle inside the hull: points within it
+    /// need no projection onto the hull (almost every query, so point location skips the
+    /// hull search).
+    hull_inradius: f64,
 }
 
 /// Buckets per side of the square that holds the disk, for point location.
@@ -117,6 +123,16 @@ impl DirectionTriangulation {
             })
             .collect();
         hull.sort_by(|a, b| a.y.atan2(a.x).total_cmp(&b.y.atan2(b.x)));
+        let hull_phi: Vec<f64> = hull.iter().map(|h| h.y.atan2(h.x)).collect();
+        // The distance from the origin to the nearest hull edge, less a rounding margin.
+        let hull_inradius = (0..hull.len())
+            .map(|k| {
+                let (a, b) = (hull[k], hull[(k + 1) % hull.len()]);
+                let edge = b - a;
+                (a.perp_dot(edge) / edge.length()).abs()
+            })
+            .fold(f64::INFINITY, f64::min)
+            * (1.0 - 1e-12);
         let triangles: Vec<[u32; 3]> = tri
             .inner_faces()
             .map(|f| f.vertices().map(|v| v.fix().index() as u32))
@@ -143,6 +159,8 @@ impl DirectionTriangulation {
             triangles,
             buckets,
             hull,
+            hull_phi,
+            hull_inradius,
         })
     }
 
@@ -191,17 +209,13 @@ impl DirectionTriangulation {
     /// Moves a point outside the convex hull radially onto it, keeping its azimuth.
     fn onto_hull(&self, p: DVec2) -> DVec2 {
         let r = p.length();
-        if r == 0.0 {
+        if r <= self.hull_inradius {
             return p;
         }
         let dir = p / r;
         let phi = p.y.atan2(p.x);
         let n = self.hull.len();
-        let next = self
-            .hull
-            .iter()
-            .position(|h| h.y.atan2(h.x) > phi)
-            .unwrap_or(0);
+        let next = self.hull_phi.iter().position(|&h| h > phi).unwrap_or(0);
         let (a, b) = (self.hull[(next + n - 1) % n], self.hull[next]);
         // The ray t * dir meets the line a + s (b - a) at t = (a x (b - a)) / (dir x (b - a)).
         let edge = b - a;

@@ -6,8 +6,15 @@
 //! It depends on btf-core and btf-capture only: it knows nothing of the synthetic material
 //! (errors against the truth are computed by the caller), of compression or of rendering.
 
+pub mod interpolate;
 pub mod resample;
 pub mod store;
 
-pub use resample::{Options, Report, ResampleError, plan_tiles, resample, texel_centre};
+pub use interpolate::{
+    Interpolation, Quantity, Residual, TexelCapture, ViewBlend, interpolate_texel,
+};
+pub use resample::{
+    Options, Report, ResampleError, TexelGeometry, plan_tiles, resample, texel_centre,
+    texel_geometry,
+};
 pub use store::{Coverage, StoreHeader, StoreReader, StoreWriter};

@@ -31,11 +31,11 @@
 //! sized so that a tile's samples (texels x images x RGB f32) plus its output fit, and
 //! every pass streams all images once. A capture that fits the budget is read once.
 
+use crate::interpolate::{Interpolation, Residual, TexelCapture, interpolate_texel};
 use crate::store::{Coverage, StoreError, StoreHeader, StoreWriter};
 use btf_capture::{ExrError, Manifest, read_rgb};
 use btf_core::colour::{MODEL11_EPS, encode_model11};
 use btf_core::grid::AngularGrid;
-use btf_core::interp::{Barycentric, DirectionTriangulation};
 use glam::{DMat3, DVec2, DVec3};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -50,6 +50,8 @@ pub struct Options {
     pub memory_budget: u64,
     /// Skip missing or unreadable images (their samples are masked) instead of failing.
     pub skip_missing: bool,
+    /// The angular interpolation method.
+    pub interpolation: Interpolation,
 }
 
 /// What a run did.
@@ -67,6 +69,10 @@ pub struct Report {
     pub skipped: Vec<PathBuf>,
     /// The planned peak of the buffers the budget covers, bytes.
     pub planned_bytes: u64,
+    /// With reciprocity on: the disagreement of the forward and reciprocal estimates where
+    /// both are dense, over the whole state and per texel (relative RMS, `None` for a texel
+    /// without dense targets).
+    pub reciprocity: Option<(Residual, Vec<Option<f64>>)>,
 }
 
 /// Why a run failed.
@@ -148,6 +154,49 @@ impl Rig {
             led_pos_s,
         }
     }
+}
+
+impl Rig {
+    /// The measured directions as the texel at `p_s` sees them.
+    fn geometry(&self, p_s: DVec3) -> TexelGeometry {
+        let n_cam = self.cam_centres_s.first().map_or(0, Vec::len);
+        let light_sets = self
+            .led_pos_s
+            .iter()
+            .map(|leds| leds.iter().map(|l| (*l - p_s).normalize()).collect())
+            .collect();
+        let views = self
+            .cam_centres_s
+            .iter()
+            .flat_map(|cams| cams.iter().map(|c| (*c - p_s).normalize()))
+            .collect();
+        let light_set_of_view = (0..self.cam_centres_s.len() * n_cam)
+            .map(|v| v / n_cam)
+            .collect();
+        TexelGeometry {
+            views,
+            light_set_of_view,
+            light_sets,
+        }
+    }
+}
+
+/// The measured directions of one texel, in the texel frame: measured view `v` is
+/// (rotation `v / n_cameras`, camera `v % n_cameras`), and the image of (view, LED) is
+/// image index `v * n_leds + led` of the manifest's image table.
+#[derive(Clone, Debug)]
+pub struct TexelGeometry {
+    /// Towards each camera, per (rotation, camera).
+    pub views: Vec<DVec3>,
+    /// The rotation of each measured view (its light set).
+    pub light_set_of_view: Vec<usize>,
+    /// Towards each LED, per rotation.
+    pub light_sets: Vec<Vec<DVec3>>,
+}
+
+/// The measured directions as texel `texel_idx` of the manifest's sample sees them.
+pub fn texel_geometry(m: &Manifest, texel_idx: usize) -> TexelGeometry {
+    Rig::new(m).geometry(texel_centre(m, texel_idx))
 }
 
 /// The texel centre of texel `texel_idx` in the sample frame, mm.
@@ -266,6 +315,7 @@ pub fn resample(
         data_offset: 0,
         provenance: {
             let mut p = manifest.provenance.clone();
+            p.insert("interpolation".into(), opts.interpolation.describe());
             p.insert(
                 "resampled_from".into(),
                 manifest
@@ -281,6 +331,8 @@ pub fn resample(
     let mut writer = StoreWriter::create(out, header)?;
     let mut coverage = Coverage::default();
     let mut per_texel_cov = Vec::with_capacity(n_texels);
+    let mut residual = Residual::default();
+    let mut per_texel_residual = Vec::with_capacity(n_texels);
     let skipped = std::sync::Mutex::new(Vec::new());
     let images_read = AtomicU64::new(0);
 
@@ -324,7 +376,7 @@ pub fn resample(
         // Texels are independent; each worker interpolates one texel at a time.
         let samples = &*samples;
         let values = &mut values[..values_per_texel * tile_len];
-        let outputs: Vec<([f32; 4], Coverage)> = values
+        let outputs: Vec<TexelOutput> = values
             .par_chunks_mut(values_per_texel)
             .enumerate()
             .map(|(t, out)| {
@@ -333,15 +385,25 @@ pub fn resample(
                     tile_len,
                     t,
                 };
-                let result = resample_texel(manifest, &rig, centres[t], &grid_dirs, &texel, out);
+                let result = resample_texel(
+                    manifest,
+                    &rig,
+                    centres[t],
+                    &grid_dirs,
+                    opts.interpolation,
+                    &texel,
+                    out,
+                );
                 on_texel();
                 result
             })
             .collect::<Result<_, _>>()?;
         writer.write_texels(values)?;
-        for (fractions, c) in outputs {
-            per_texel_cov.push(fractions);
-            coverage.add(&c);
+        for o in outputs {
+            per_texel_cov.push(o.fractions);
+            coverage.add(&o.coverage);
+            residual.add(&o.residual);
+            per_texel_residual.push(o.residual.relative());
         }
     }
     let header = writer.finish(coverage, &per_texel_cov)?;
@@ -355,6 +417,10 @@ pub fn resample(
         images_read: images_read.into_inner(),
         skipped,
         planned_bytes: fixed + per_texel * tile_texels as u64,
+        reciprocity: opts
+            .interpolation
+            .reciprocity
+            .then_some((residual, per_texel_residual)),
     })
 }
 
@@ -394,7 +460,9 @@ fn sample_image(
     let led = &m.device.leds[r.led as usize];
     let rot = &rig.to_world[r.rotation as usize];
     let normal_w = *rot * DVec3::Z;
-    let half = [m.sample.size_mm[0] / 2.0, m.sample.size_mm[1] / 2.0];
+    // Only footprints that leave the physical sample (material region plus margin) mix in
+    // the background.
+    let half = m.sample.physical_half_mm();
     let saturation = m
         .sensor
         .saturation
@@ -474,184 +542,66 @@ fn sample_image(
     Ok(cov)
 }
 
-/// Blends `n` vertex values with barycentric weights over the valid ones.
-/// Returns the value and whether the blend was complete (every weighted vertex valid, no
-/// dummy weight).
-fn blend(b: &Barycentric, value: impl Fn(usize) -> Option<[f64; 3]>) -> Option<([f64; 3], bool)> {
-    let mut sum = [0.0; 3];
-    let mut w_sum = 0.0;
-    let mut complete = true;
-    for k in 0..3 {
-        let w = b.weights[k];
-        if w <= 0.0 {
-            continue;
-        }
-        match value(b.indices[k] as usize) {
-            Some(v) => {
-                (0..3).for_each(|c| sum[c] += w * v[c]);
-                w_sum += w;
-            }
-            None => complete = false,
-        }
-    }
-    if w_sum <= 0.0 {
-        return None;
-    }
-    // Weights short of 1 mean a zero-weight horizon dummy took part: beyond the hull.
-    complete &= w_sum > 1.0 - 1e-9;
-    Some((sum.map(|s| s / w_sum), complete))
-}
-
 /// Interpolates one texel onto the grid; returns its values (model 11, store layout),
-/// its coverage fractions and counts.
+/// its coverage fractions and counts, and its reciprocity residual.
 fn resample_texel(
     m: &Manifest,
     rig: &Rig,
     p_s: DVec3,
     grid_dirs: &[DVec3],
+    method: Interpolation,
     texel: &TexelSamples,
     values: &mut [f32],
-) -> Result<([f32; 4], Coverage), ResampleError> {
+) -> Result<TexelOutput, ResampleError> {
     let n_dirs = grid_dirs.len();
-    let (n_cam, n_led) = (m.device.cameras.len(), m.device.leds.len());
-    let n_rot = m.n_rotations();
-
-    // Step 1: over lights, for every measured view (rotation, camera).
-    let n_meas = n_rot * n_cam;
-    let mut light_interp: Vec<Option<([f64; 3], bool)>> = vec![None; n_meas * n_dirs];
-    let mut view_dirs = Vec::with_capacity(n_meas);
-    for r in 0..n_rot {
-        let lights: Vec<DVec3> = rig.led_pos_s[r]
-            .iter()
-            .map(|l| (*l - p_s).normalize())
-            .collect();
-        let tri = DirectionTriangulation::new(&lights)
-            .map_err(|e| ResampleError::Grid(format!("LEDs: {e}")))?;
-        let barys: Vec<Barycentric> = grid_dirs
-            .iter()
-            .map(|d| {
-                tri.locate(*d)
-                    .expect("grid directions are on the upper hemisphere")
-            })
-            .collect();
-        for c in 0..n_cam {
-            let m_idx = r * n_cam + c;
-            view_dirs.push((rig.cam_centres_s[r][c] - p_s).normalize());
-            for (j, b) in barys.iter().enumerate() {
-                let image_base = m_idx * n_led;
-                light_interp[m_idx * n_dirs + j] = blend(b, |led| {
-                    texel.get(image_base + led).map(|v| v.map(f64::from))
-                });
-            }
-        }
-    }
-
-    // Views seen from several rotations (the zenith camera) coincide: merge them.
-    let mut unique: Vec<DVec3> = Vec::new();
-    let mut members: Vec<Vec<usize>> = Vec::new();
-    for (m_idx, v) in view_dirs.iter().enumerate() {
-        // A camera below the sample plane sees nothing of it, and a view with every sample
-        // masked (outside the image, or a footprint across the sample's edge) is left out
-        // of the triangulation, so that its neighbours interpolate across it.
-        let any_valid = (0..n_dirs).any(|j| light_interp[m_idx * n_dirs + j].is_some());
-        if v.z <= 0.0 || !any_valid {
-            continue;
-        }
-        match unique.iter().position(|u| u.dot(*v) > 1.0 - 1e-12) {
-            Some(u) => members[u].push(m_idx),
-            None => {
-                unique.push(*v);
-                members.push(vec![m_idx]);
-            }
-        }
-    }
-    let merged = |u: usize, j: usize| -> Option<([f64; 3], bool)> {
-        let mut sum = [0.0; 3];
-        let (mut n, mut complete) = (0.0, true);
-        for &m_idx in &members[u] {
-            match light_interp[m_idx * n_dirs + j] {
-                Some((v, c)) => {
-                    (0..3).for_each(|k| sum[k] += v[k]);
-                    n += 1.0;
-                    complete &= c;
-                }
-                None => complete = false,
-            }
-        }
-        (n > 0.0).then(|| (sum.map(|s| s / n), complete))
+    let n_led = m.device.leds.len();
+    let g = rig.geometry(p_s);
+    let sample = |view: usize, led: usize| texel.get(view * n_led + led).map(|v| v.map(f64::from));
+    let capture = TexelCapture {
+        views: &g.views,
+        light_set_of_view: &g.light_set_of_view,
+        light_sets: &g.light_sets,
+        sample: &sample,
     };
-    if unique.is_empty() {
-        // No camera saw this texel at all: every target is empty.
-        let n_angles = n_dirs * n_dirs;
-        let black = encode_model11([0.0; 3]);
-        for (c, chunk) in values.chunks_mut(n_angles).enumerate() {
-            chunk.fill(black[c] as f32);
-        }
-        let cov = Coverage {
-            targets: n_angles as u64,
-            empty: n_angles as u64,
-            ..Default::default()
-        };
-        return Ok(([0.0, 0.0, 0.0, 1.0], cov));
-    }
-    let view_tri = DirectionTriangulation::new(&unique)
-        .map_err(|e| ResampleError::Grid(format!("views: {e}")))?;
-
-    // Step 2: over views, light by light.
     let n_angles = n_dirs * n_dirs;
+    let mut rgb = vec![[0.0f64; 3]; n_angles];
+    let result = interpolate_texel(&capture, grid_dirs, method, &mut rgb)
+        .map_err(|e| ResampleError::Grid(format!("texel at {p_s}: {e}")))?;
     assert_eq!(values.len(), 3 * n_angles, "one texel's output");
-    let mut cov = Coverage {
+    for (angle, v) in rgb.iter().enumerate() {
+        let enc = encode_model11(*v);
+        for c in 0..3 {
+            values[c * n_angles + angle] = enc[c] as f32;
+        }
+    }
+    let k = result.counts;
+    let cov = Coverage {
         targets: n_angles as u64,
+        measured: k.measured,
+        partial: k.partial,
+        filled_nearest: k.filled_nearest,
+        empty: k.empty,
         ..Default::default()
     };
-    for (i, view) in grid_dirs.iter().enumerate() {
-        let b = view_tri
-            .locate(*view)
-            .expect("grid directions are on the upper hemisphere");
-        let order: Vec<usize> = {
-            let mut o: Vec<usize> = (0..unique.len()).collect();
-            o.sort_by(|&a, &c| unique[c].dot(*view).total_cmp(&unique[a].dot(*view)));
-            o
-        };
-        for j in 0..n_dirs {
-            let rgb = match blend(&b, |u| merged(u, j).map(|(v, _)| v)) {
-                Some((v, complete)) => {
-                    let all_light_complete = (0..3)
-                        .filter(|&k| b.weights[k] > 0.0)
-                        .all(|k| merged(b.indices[k] as usize, j).is_some_and(|(_, c)| c));
-                    if complete && all_light_complete {
-                        cov.measured += 1;
-                    } else {
-                        cov.partial += 1;
-                    }
-                    v
-                }
-                None => match order.iter().find_map(|&u| merged(u, j)) {
-                    Some((v, _)) => {
-                        cov.filled_nearest += 1;
-                        v
-                    }
-                    None => {
-                        cov.empty += 1;
-                        [0.0; 3]
-                    }
-                },
-            };
-            let enc = encode_model11(rgb);
-            let angle = j + i * n_dirs;
-            for c in 0..3 {
-                values[c * n_angles + angle] = enc[c] as f32;
-            }
-        }
-    }
     let n = n_angles as f32;
     let fractions = [
-        cov.measured as f32 / n,
-        cov.partial as f32 / n,
-        cov.filled_nearest as f32 / n,
-        cov.empty as f32 / n,
+        k.measured as f32 / n,
+        k.partial as f32 / n,
+        k.filled_nearest as f32 / n,
+        k.empty as f32 / n,
     ];
-    Ok((fractions, cov))
+    Ok(TexelOutput {
+        fractions,
+        coverage: cov,
+        residual: result.residual,
+    })
+}
+
+/// One texel's coverage fractions, counts and reciprocity residual.
+struct TexelOutput {
+    fractions: [f32; 4],
+    coverage: Coverage,
+    residual: Residual,
 }
 
 #[cfg(test)]
@@ -705,6 +655,7 @@ mod tests {
             grid: AngularGrid::ubo151(),
             memory_budget: 1000,
             skip_missing: true,
+            interpolation: Interpolation::default(),
         };
         let err = resample(&m, &dir.path().join("x.resampled"), &opts, &|| {}, &|| {}).unwrap_err();
         assert!(

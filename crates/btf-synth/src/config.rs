@@ -181,6 +181,10 @@ impl MaterialConfig {
                 format!("{:?} must be positive", s.size_mm),
             ));
         }
+        s.check_margin(
+            "synthetic.sample.margin_mm",
+            self.synthetic.capture.field_of_view_mm,
+        )?;
         if s.resolution.contains(&0) {
             return Err((
                 "synthetic.sample.resolution".into(),

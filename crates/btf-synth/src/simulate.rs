@@ -168,7 +168,8 @@ impl Plan {
             .transpose();
         let centre = to_sample * cam.centre();
         let light = to_sample * led.position();
-        let half = self.config.synthetic.sample.size_mm.map(|s| s / 2.0);
+        // The physical sample: the material region plus its margin.
+        let half = self.config.synthetic.sample.physical_half_mm();
         let ss = self.config.synthetic.capture.supersampling as usize;
         let (w, h) = (cam.image_size[0] as usize, cam.image_size[1] as usize);
         let mut image = RgbImage::new(w, h);

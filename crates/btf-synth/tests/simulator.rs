@@ -61,7 +61,11 @@ fn expected_radiance(
         )
     };
     let q = to_sample(hit);
-    let half = [m.sample.size_mm[0] / 2.0, m.sample.size_mm[1] / 2.0];
+    // The physical sample reaches `margin_mm` past the material region on every side.
+    let half = [
+        m.sample.size_mm[0] / 2.0 + m.sample.margin_mm,
+        m.sample.size_mm[1] / 2.0 + m.sample.margin_mm,
+    ];
     if q.x.abs() > half[0] || q.y.abs() > half[1] {
         return [0.0; 3];
     }

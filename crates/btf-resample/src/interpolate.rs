@@ -1,0 +1,530 @@
+//! One texel's scattered measurements -> its ABRDF on the target grid: the angular
+//! interpolation, as a pure function of directions and sample values (no files, no images).
+//!
+//! # The measurements
+//!
+//! DOME II measures, per texel, a complete and regular set of light directions (198 LEDs) at
+//! few view directions (11 cameras x n turntable steps, which lie on n spokes of the view
+//! hemisphere). Every method below first interpolates over lights on each measured view
+//! (barycentric weights over the LEDs, triangulated in the parabolic map), then over views
+//! (barycentric weights over the measured views). The methods differ in three independent
+//! choices, each a setting of [`Interpolation`]:
+//!
+//! * **Which light a measured view contributes** ([`ViewBlend`]). `Fixed` blends the measured
+//!   views at the target light direction: the classic separable scheme. A lobe that moves
+//!   with the view (specular, sheen, the fibre highlight, all functions of the half vector)
+//!   is then smeared into ghosts at the positions it has in each measured view. `HalfVector`
+//!   keeps the half vector fixed instead: for the target pair (v, l) with
+//!   `h = normalize(v + l)`, measured view `v_k` contributes its value at the light
+//!   `l_k = 2 (h . v_k) h - v_k`, the mirror of `v_k` about `h`, so that the pair (v_k, l_k)
+//!   has the same half vector as (v, l) and every half-vector lobe is sampled at the same
+//!   place of its shape. This is the half-vector parameterisation of Rusinkiewicz (1998, "A
+//!   New Change of Variables for Efficient BRDF Representation"), used here only to align the
+//!   blend across views: the difference angle changes from one measured view to the next,
+//!   and the diffuse part, a function of l alone, is blended at slightly wrong lights, which is
+//!   why the blend is done on `f_r` (below), where the diffuse part is flat. Where `l_k` falls
+//!   below 5 degrees of elevation the fixed light is used for that vertex.
+//! * **Reciprocity** (`reciprocity`). Helmholtz reciprocity says `f_r(v, l) = f_r(l, v)`, so
+//!   each estimate at (view l, light v) is also one at (v, l), with
+//!   `rho(v, l) = rho(l, v) cos(theta_l) / cos(theta_v)` under cosine flag 1. Because the
+//!   target grid serves views and lights alike, the reciprocal estimate of target (i, j) is
+//!   the forward estimate of target (j, i): the 198 well-sampled LEDs stand in for the
+//!   missing views. The two are blended with weights `1 / e^2`, `e` an interpolation-error
+//!   proxy of each: `sum_k w_k |p - p_k|^2` over the vertices of the view and the light blend
+//!   in the parabolic map (the squared distance a linear interpolant bridges), plus the
+//!   weight lost to masked vertices or to the horizon beyond the measured hull. An estimate
+//!   with `e = 0` is a measurement and wins outright. Real BTFs are only approximately
+//!   reciprocal (masking, inter-reflection, calibration), so this can be switched off, and
+//!   [`Residual`] reports how far the two estimates disagree where both are dense.
+//! * **The interpolated quantity** ([`Quantity`]): `rho` as measured (it contains
+//!   `cos(theta_l)`), `f_r = rho / cos(theta_l)`, `ln(f_r + 1e-5)` per channel, or the colour
+//!   model 11 channels of `f_r`. Linear `f_r` measures best (README, "Resampling"): `rho`
+//!   carries the cosine, which a barycentric blend of a half-vector-aligned light does not
+//!   follow, and the logarithmic quantities bend the blend of a narrow lobe towards its
+//!   darker neighbour (a blend in log space is a geometric mean, which under-estimates a
+//!   peak between two samples).
+//!
+//! # Rules shared by every method
+//!
+//! A blend with masked vertices, or beyond the hull of the measured directions (where the
+//! zero-weight horizon ring of the triangulation would fade it), is renormalized over its
+//! valid vertices and counted as partial. A target with no valid view vertex takes the
+//! nearest measured view's value at the target light (nearest-filled); with none at all it
+//! is zero (empty). At a measured (view, light) pair every method returns the measured
+//! value: both barycentric blends have one vertex of weight 1, the half-vector mirror of the
+//! view itself is the light itself, and the reciprocal estimate has a larger proxy.
+
+use btf_core::colour::{decode_model11, encode_model11};
+use btf_core::interp::{Barycentric, DirectionTriangulation, TriangulationError, parabolic};
+use glam::{DVec2, DVec3};
+
+/// Which light direction a measured view contributes to a target (view, light) pair.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ViewBlend {
+    /// The target light itself (the separable scheme).
+    Fixed,
+    /// The light that gives the measured view the target's half vector.
+    HalfVector,
+}
+
+/// The quantity the barycentric blends act on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Quantity {
+    /// rho = L / E as measured, containing cos(theta_light).
+    Rho,
+    /// f_r = rho / cos(theta_light).
+    Fr,
+    /// ln(f_r + 1e-5) per RGB channel.
+    LogFr,
+    /// The colour model 11 channels of f_r (ln Y, U/Y, V/Y).
+    Model11Fr,
+}
+
+/// A complete interpolation method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Interpolation {
+    /// How measured views are blended.
+    pub view_blend: ViewBlend,
+    /// Whether the reciprocal estimate is blended in.
+    pub reciprocity: bool,
+    /// The quantity blended.
+    pub quantity: Quantity,
+}
+
+impl Default for Interpolation {
+    /// The best method of the benchmark: half-vector-aligned view blending of f_r with the
+    /// reciprocal estimate.
+    fn default() -> Self {
+        Self {
+            view_blend: ViewBlend::HalfVector,
+            reciprocity: true,
+            quantity: Quantity::Fr,
+        }
+    }
+}
+
+impl Interpolation {
+    /// The method of the first release: separable, on rho, no reciprocity.
+    pub const SEPARABLE_BASELINE: Self = Self {
+        view_blend: ViewBlend::Fixed,
+        reciprocity: false,
+        quantity: Quantity::Rho,
+    };
+
+    /// A short description for stores and reports, e.g. `aligned, f_r, reciprocity on`.
+    pub fn describe(&self) -> String {
+        format!(
+            "{}, {}, reciprocity {}",
+            self.view_blend.name(),
+            self.quantity.name(),
+            if self.reciprocity { "on" } else { "off" }
+        )
+    }
+}
+
+impl ViewBlend {
+    /// Every value, for help texts and benchmarks.
+    pub const ALL: [Self; 2] = [Self::Fixed, Self::HalfVector];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Fixed => "separable",
+            Self::HalfVector => "aligned",
+        }
+    }
+
+    /// Parses a command-line name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|v| v.name() == name)
+    }
+}
+
+impl Quantity {
+    /// Every value, for help texts and benchmarks.
+    pub const ALL: [Self; 4] = [Self::Rho, Self::Fr, Self::LogFr, Self::Model11Fr];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rho => "rho",
+            Self::Fr => "fr",
+            Self::LogFr => "log",
+            Self::Model11Fr => "model11",
+        }
+    }
+
+    /// Parses a command-line name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|v| v.name() == name)
+    }
+
+    /// A measured rho at a light of elevation cosine `cos_l` in this quantity, or `None`
+    /// where the light is at or below the horizon and f_r is undefined.
+    fn encode(self, rho: [f64; 3], cos_l: f64) -> Option<[f64; 3]> {
+        if self == Self::Rho {
+            return Some(rho);
+        }
+        if cos_l < MIN_COS {
+            return None;
+        }
+        let f = rho.map(|c| c / cos_l);
+        Some(match self {
+            Self::Rho | Self::Fr => f,
+            Self::LogFr => f.map(|c| (c.max(0.0) + LOG_EPS).ln()),
+            Self::Model11Fr => encode_model11(f),
+        })
+    }
+
+    /// A blended value back to rho at a target light of elevation cosine `cos_l`.
+    fn decode(self, q: [f64; 3], cos_l: f64) -> [f64; 3] {
+        let f = match self {
+            Self::Rho => return q,
+            Self::Fr => q,
+            Self::LogFr => q.map(|c| c.exp() - LOG_EPS),
+            Self::Model11Fr => decode_model11(q),
+        };
+        f.map(|c| c * cos_l)
+    }
+}
+
+/// The offset of the logarithmic quantity (that of colour model 11).
+const LOG_EPS: f64 = 1e-5;
+/// Lights below this elevation cosine (about 0.06 degrees) have no f_r.
+const MIN_COS: f64 = 1e-3;
+/// A half-vector-aligned light below this elevation (5 degrees) is not used.
+const MIN_ALIGNED_Z: f64 = 0.0871557427;
+/// Both estimates count as dense for the reciprocity residual where the view blend of each
+/// bridges at most this squared parabolic distance (about 4 degrees at the pole).
+pub const DENSE_VIEW_PROXY: f64 = 0.035 * 0.035;
+
+/// One texel's measurements, in the texel's own frame.
+pub struct TexelCapture<'a> {
+    /// Measured view directions (unit, towards the camera), one per (rotation, camera).
+    pub views: &'a [DVec3],
+    /// For each measured view, the index of its light set in `light_sets`.
+    pub light_set_of_view: &'a [usize],
+    /// Light directions (unit, towards the LEDs), per light set (one per rotation).
+    pub light_sets: &'a [Vec<DVec3>],
+    /// The measured rho of (measured view, light of its set), `None` where masked.
+    pub sample: &'a (dyn Fn(usize, usize) -> Option<[f64; 3]> + Sync),
+}
+
+/// Target counts of one texel, as in the store's coverage.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// Complete blends.
+    pub measured: u64,
+    /// Renormalized blends.
+    pub partial: u64,
+    /// Filled from the nearest measured view.
+    pub filled_nearest: u64,
+    /// No measurement at all.
+    pub empty: u64,
+}
+
+/// How far the forward and the reciprocal estimate disagree where both are dense (both
+/// view blends bridge at most [`DENSE_VIEW_PROXY`]): sums over those targets, in rho.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Residual {
+    /// Sum of squared differences.
+    pub diff2: f64,
+    /// Sum of squared forward values.
+    pub norm2: f64,
+    /// Targets compared.
+    pub n: u64,
+}
+
+impl Residual {
+    /// The relative RMS disagreement, `None` without dense targets.
+    pub fn relative(&self) -> Option<f64> {
+        (self.n > 0 && self.norm2 > 0.0).then(|| (self.diff2 / self.norm2).sqrt())
+    }
+
+    /// Adds another texel's sums.
+    pub fn add(&mut self, other: &Residual) {
+        self.diff2 += other.diff2;
+        self.norm2 += other.norm2;
+        self.n += other.n;
+    }
+}
+
+/// What one texel's interpolation found.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TexelResult {
+    /// Target counts of the forward estimate.
+    pub counts: Counts,
+    /// The reciprocity residual (computed whenever reciprocity is on).
+    pub residual: Residual,
+}
+
+/// A light set triangulated, with its parabolic points and elevation cosines.
+struct LightSet {
+    tri: DirectionTriangulation,
+    points: Vec<DVec2>,
+    cos: Vec<f64>,
+}
+
+/// One light blend: value in the quantity, whether complete, and its error proxy.
+type LightValue = Option<([f64; 3], bool, f64)>;
+
+/// Interpolates one texel onto `grid` (unit vectors, used for views and lights alike):
+/// `out[light + view * n]` receives linear RGB rho.
+pub fn interpolate_texel(
+    capture: &TexelCapture,
+    grid: &[DVec3],
+    method: Interpolation,
+    out: &mut [[f64; 3]],
+) -> Result<TexelResult, TriangulationError> {
+    let n = grid.len();
+    assert_eq!(out.len(), n * n, "one texel's output");
+    assert_eq!(capture.views.len(), capture.light_set_of_view.len());
+    let q = method.quantity;
+    let sets: Vec<LightSet> = capture
+        .light_sets
+        .iter()
+        .map(|dirs| {
+            Ok(LightSet {
+                tri: DirectionTriangulation::new(dirs)?,
+                points: dirs.iter().map(|d| parabolic(*d)).collect(),
+                cos: dirs.iter().map(|d| d.z).collect(),
+            })
+        })
+        .collect::<Result<_, TriangulationError>>()?;
+    // Every sample in the blended quantity, view-major.
+    let n_lights_of = |m: usize| capture.light_sets[capture.light_set_of_view[m]].len();
+    let offsets: Vec<usize> = (0..capture.views.len())
+        .scan(0, |acc, m| {
+            let o = *acc;
+            *acc += n_lights_of(m);
+            Some(o)
+        })
+        .collect();
+    let n_samples: usize = (0..capture.views.len()).map(n_lights_of).sum();
+    let mut qvals: Vec<Option<[f64; 3]>> = Vec::with_capacity(n_samples);
+    for m in 0..capture.views.len() {
+        let set = &sets[capture.light_set_of_view[m]];
+        for k in 0..n_lights_of(m) {
+            qvals.push((capture.sample)(m, k).and_then(|rho| q.encode(rho, set.cos[k])));
+        }
+    }
+    let light_blend = |m: usize, b: &Barycentric, p: DVec2| -> LightValue {
+        let set = &sets[capture.light_set_of_view[m]];
+        let (mut sum, mut w_sum, mut proxy, mut complete) = ([0.0; 3], 0.0, 0.0, true);
+        for k in 0..3 {
+            let w = b.weights[k];
+            if w <= 0.0 {
+                continue;
+            }
+            let led = b.indices[k] as usize;
+            match qvals[offsets[m] + led] {
+                Some(v) => {
+                    (0..3).for_each(|c| sum[c] += w * v[c]);
+                    w_sum += w;
+                    proxy += w * p.distance_squared(set.points[led]);
+                }
+                None => complete = false,
+            }
+        }
+        if w_sum <= 0.0 {
+            return None;
+        }
+        // Weights short of 1 mean a zero-weight horizon dummy took part: beyond the hull.
+        complete &= w_sum > 1.0 - 1e-9;
+        Some((
+            sum.map(|s| s / w_sum),
+            complete,
+            proxy / w_sum + (1.0 - w_sum),
+        ))
+    };
+
+    // The separable step at fixed target lights, for every measured view: also the
+    // fallback of the aligned blend and of nearest filling.
+    let grid_points: Vec<DVec2> = grid.iter().map(|d| parabolic(*d)).collect();
+    let set_barys: Vec<Vec<Barycentric>> = sets
+        .iter()
+        .map(|s| {
+            grid.iter()
+                .map(|d| {
+                    s.tri
+                        .locate(*d)
+                        .expect("grid directions are on the upper hemisphere")
+                })
+                .collect()
+        })
+        .collect();
+    let fixed: Vec<LightValue> = (0..capture.views.len())
+        .flat_map(|m| {
+            let barys = &set_barys[capture.light_set_of_view[m]];
+            (0..n).map(move |j| (m, j, barys))
+        })
+        .map(|(m, j, barys)| light_blend(m, &barys[j], grid_points[j]))
+        .collect();
+
+    // Views seen from several rotations (the zenith camera) coincide: merge them. A camera
+    // below the sample plane sees nothing of it, and a view with every sample masked is left
+    // out of the triangulation, so that its neighbours interpolate across it.
+    let mut unique: Vec<DVec3> = Vec::new();
+    let mut members: Vec<Vec<usize>> = Vec::new();
+    for (m, v) in capture.views.iter().enumerate() {
+        let any_valid = (0..n).any(|j| fixed[m * n + j].is_some());
+        if v.z <= 0.0 || !any_valid {
+            continue;
+        }
+        match unique.iter().position(|u| u.dot(*v) > 1.0 - 1e-12) {
+            Some(u) => members[u].push(m),
+            None => {
+                unique.push(*v);
+                members.push(vec![m]);
+            }
+        }
+    }
+    let mut result = TexelResult::default();
+    if unique.is_empty() {
+        out.fill([0.0; 3]);
+        result.counts.empty = (n * n) as u64;
+        return Ok(result);
+    }
+    let view_tri = DirectionTriangulation::new(&unique)?;
+    let unique_points: Vec<DVec2> = unique.iter().map(|d| parabolic(*d)).collect();
+    // The mean over a merged view's members of their light blends.
+    let merged = |u: usize, value: &dyn Fn(usize) -> LightValue| -> LightValue {
+        let (mut sum, mut proxy, mut n_valid, mut complete) = ([0.0; 3], 0.0, 0.0, true);
+        for &m in &members[u] {
+            match value(m) {
+                Some((v, c, e)) => {
+                    (0..3).for_each(|k| sum[k] += v[k]);
+                    proxy += e;
+                    n_valid += 1.0;
+                    complete &= c;
+                }
+                None => complete = false,
+            }
+        }
+        (n_valid > 0.0).then(|| (sum.map(|s| s / n_valid), complete, proxy / n_valid))
+    };
+
+    // The forward estimate of every target, in rho, with its error proxy.
+    let mut proxies = vec![f64::INFINITY; n * n];
+    let mut view_proxy = vec![0.0; n];
+    for (i, view) in grid.iter().enumerate() {
+        let b = view_tri
+            .locate(*view)
+            .expect("grid directions are on the upper hemisphere");
+        let w_all: f64 = b.weights.iter().sum();
+        view_proxy[i] = (0..3)
+            .map(|k| {
+                b.weights[k] * grid_points[i].distance_squared(unique_points[b.indices[k] as usize])
+            })
+            .sum::<f64>()
+            / w_all.max(f64::MIN_POSITIVE)
+            + (1.0 - w_all);
+        let mut order: Option<Vec<usize>> = None;
+        for j in 0..n {
+            let light = grid[j];
+            let half = (*view + light).try_normalize();
+            let (mut sum, mut w_sum, mut proxy, mut complete) = ([0.0; 3], 0.0, 0.0, true);
+            for k in 0..3 {
+                let w = b.weights[k];
+                if w <= 0.0 {
+                    continue;
+                }
+                let u = b.indices[k] as usize;
+                let aligned = match (method.view_blend, half) {
+                    (ViewBlend::HalfVector, Some(h)) => {
+                        let l = 2.0 * h.dot(unique[u]) * h - unique[u];
+                        (l.z > MIN_ALIGNED_Z && l.dot(light) < 1.0 - 1e-15).then_some(l)
+                    }
+                    _ => None,
+                };
+                let value = match aligned {
+                    Some(l) => {
+                        let p = parabolic(l);
+                        merged(u, &|m| {
+                            let set = &sets[capture.light_set_of_view[m]];
+                            let b = set
+                                .tri
+                                .locate(l)
+                                .expect("aligned lights are on the upper hemisphere");
+                            light_blend(m, &b, p)
+                        })
+                    }
+                    None => merged(u, &|m| fixed[m * n + j]),
+                };
+                match value {
+                    Some((v, c, e)) => {
+                        (0..3).for_each(|ch| sum[ch] += w * v[ch]);
+                        w_sum += w;
+                        proxy += w * e;
+                        complete &= c;
+                    }
+                    None => complete = false,
+                }
+            }
+            let cos_l = light.z;
+            let rho = if w_sum > 0.0 {
+                complete &= w_sum > 1.0 - 1e-9;
+                if complete {
+                    result.counts.measured += 1;
+                } else {
+                    result.counts.partial += 1;
+                }
+                proxies[j + i * n] = view_proxy[i] + proxy / w_sum + (1.0 - w_sum);
+                q.decode(sum.map(|s| s / w_sum), cos_l)
+            } else {
+                let order = order.get_or_insert_with(|| {
+                    let mut o: Vec<usize> = (0..unique.len()).collect();
+                    o.sort_by(|&a, &c| unique[c].dot(*view).total_cmp(&unique[a].dot(*view)));
+                    o
+                });
+                match order.iter().find_map(|&u| merged(u, &|m| fixed[m * n + j])) {
+                    Some((v, _, e)) => {
+                        result.counts.filled_nearest += 1;
+                        // A nearest fill bridges at least the whole gap to that view.
+                        proxies[j + i * n] = 1.0 + e;
+                        q.decode(v, cos_l)
+                    }
+                    None => {
+                        result.counts.empty += 1;
+                        [0.0; 3]
+                    }
+                }
+            };
+            out[j + i * n] = rho;
+        }
+    }
+    if !method.reciprocity {
+        return Ok(result);
+    }
+
+    // The reciprocal estimate of (i, j) is the forward estimate of (j, i), rescaled from
+    // cos(theta_i) to cos(theta_j).
+    let forward = out.to_vec();
+    for i in 0..n {
+        for j in 0..n {
+            let (a, r) = (j + i * n, i + j * n);
+            let (e_fwd, e_rec) = (proxies[a], proxies[r]);
+            let (cos_v, cos_l) = (grid[i].z, grid[j].z);
+            if i == j || cos_v < MIN_COS || !e_rec.is_finite() {
+                continue;
+            }
+            let rec = forward[r].map(|c| c * cos_l / cos_v);
+            if view_proxy[i] <= DENSE_VIEW_PROXY && view_proxy[j] <= DENSE_VIEW_PROXY {
+                let f = forward[a];
+                result.residual.diff2 += (0..3).map(|c| (f[c] - rec[c]).powi(2)).sum::<f64>();
+                result.residual.norm2 += (0..3).map(|c| f[c].powi(2)).sum::<f64>();
+                result.residual.n += 1;
+            }
+            let (w_fwd, w_rec) = if e_fwd == 0.0 {
+                (1.0, if e_rec == 0.0 { 1.0 } else { 0.0 })
+            } else if e_rec == 0.0 {
+                (0.0, 1.0)
+            } else {
+                (1.0 / (e_fwd * e_fwd), 1.0 / (e_rec * e_rec))
+            };
+            let f = forward[a];
+            out[a] = std::array::from_fn(|c| (w_fwd * f[c] + w_rec * rec[c]) / (w_fwd + w_rec));
+        }
+    }
+    Ok(result)
+}
