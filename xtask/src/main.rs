@@ -21,11 +21,16 @@ Commands:
         (default output: out/<config name>/capture), check every image, and write a
         PNG contact sheet per state (out/<config name>/preview-<state>.png).
   bench resample [--full]
-        Resample the default material's 'along' state captured with 1, 2, 4, 8 and 12
-        turntable steps, and with sensor noise at 4 steps; print and write
-        (target/bench-resample/report.md and .csv) images/s, texel-samples/s, peak RSS and
-        the relative RMSE against the analytic truth, overall and per theta ring. With
-        --full, also the benchmark-scale dome2-full capture (about 2 GB, minutes).
+        The resampling ablation: the 'along' state of the default and the shiny material
+        (configs/materials/velvet-shiny.toml) captured with 4, 12 and 24 turntable steps,
+        resampled with every interpolation method (the separable baseline, each new part
+        alone, all together, and the other blended quantities), and with sensor noise at 4
+        steps; writes target/bench-resample/report.md and .csv (seconds, time per image
+        against the baseline of the same capture, relative RMSE against the analytic truth
+        overall, central, edge, per view and light ring, reciprocity residual), rings.csv,
+        floor.md (where the error comes from: btf resample-floor) and one error-against-
+        run-time plot per material. With --full, also the benchmark-scale dome2-full
+        capture (about 2 GB, minutes).
   bench compress [--resolution WxH] [--dir DIR]
         Compression at scale: a resampled store of WxH texels (default 400x400, UBO2014's;
         44 GB of f32 at 151 x 151) with a known spectrum (btf make-store), then btf compress
@@ -557,134 +562,262 @@ fn bench_fields(stdout: &str) -> Vec<(String, String)> {
         .unwrap_or_default()
 }
 
+/// The interpolation methods of the resampling ablation: (label, btf resample flags). The
+/// first is the first release's scheme, the baseline every row's time is compared with.
+const RESAMPLE_METHODS: [(&str, [&str; 3]); 7] = [
+    ("separable (baseline)", ["separable", "off", "rho"]),
+    ("f_r alone", ["separable", "off", "fr"]),
+    ("aligned + f_r", ["aligned", "off", "fr"]),
+    ("reciprocity alone", ["separable", "on", "rho"]),
+    (
+        "all: aligned + reciprocity + f_r (default)",
+        ["aligned", "on", "fr"],
+    ),
+    ("all, on log f_r", ["aligned", "on", "log"]),
+    ("all, on model-11 channels", ["aligned", "on", "model11"]),
+];
+
+fn resample_flags(flags: [&str; 3]) -> Vec<String> {
+    vec![
+        "--interpolation".into(),
+        flags[0].into(),
+        "--reciprocity".into(),
+        flags[1].into(),
+        "--quantity".into(),
+        flags[2].into(),
+    ]
+}
+
 fn bench_resample(full: bool) -> Result<(), String> {
     cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
     let dir = root().join("target/bench-resample");
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
-    let default = root()
-        .join("configs/materials/velvet-default.toml")
-        .display()
-        .to_string();
-    let full_config = root()
-        .join("configs/materials/dome2-full.toml")
-        .display()
-        .to_string();
-    // (label, config, turntable steps, relative noise, absolute noise)
-    let mut runs: Vec<(String, String, u32, f64, f64)> = [1, 2, 4, 8, 12]
-        .iter()
-        .map(|&n| (format!("default, {n} steps"), default.clone(), n, 0.0, 0.0))
-        .collect();
-    runs.push((
-        "default, 4 steps, noise 2 % + 1e-4".into(),
-        default.clone(),
-        4,
-        0.02,
-        1e-4,
-    ));
-    if full {
-        runs.push(("dome2-full, 12 steps".into(), full_config, 12, 0.0, 0.0));
-    }
+    let config = |name: &str| {
+        root()
+            .join(format!("configs/materials/{name}.toml"))
+            .display()
+            .to_string()
+    };
+    let field = |fields: &[(String, String)], k: &str| {
+        fields
+            .iter()
+            .find(|(key, _)| key == k)
+            .map(|(_, v)| v.clone())
+            .unwrap_or_default()
+    };
+    // "theta:value,..." -> the values, in ring order.
+    let rings = |v: &str| -> Vec<(String, String)> {
+        v.split(',')
+            .filter_map(|r| r.split_once(':'))
+            .map(|(t, e)| (t.to_owned(), e.to_owned()))
+            .collect()
+    };
     let mut rows = Vec::new();
-    for (label, config, steps, rel, abs) in &runs {
+    let mut ring_rows = Vec::new();
+    let mut floor_rows = Vec::new();
+    // (material, steps, relative noise, absolute noise, every method or the default only)
+    let mut captures: Vec<(&str, u32, f64, f64, bool)> = Vec::new();
+    for material in ["velvet-default", "velvet-shiny"] {
+        for steps in [4, 12, 24] {
+            captures.push((material, steps, 0.0, 0.0, true));
+        }
+    }
+    captures.push(("velvet-default", 4, 0.02, 1e-4, false));
+    if full {
+        captures.push(("dome2-full", 12, 0.0, 0.0, false));
+    }
+    for &(material, steps, rel, abs, all_methods) in &captures {
         let cap = dir.join("capture");
         let _ = std::fs::remove_dir_all(&cap);
-        println!("== {label}");
-        let mut synth: Vec<String> = [
-            "synth",
-            config,
-            "--out",
-            &cap.display().to_string(),
-            "--state",
-            "along",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        synth.extend(["--turntable-steps".into(), steps.to_string()]);
-        synth.extend([
+        let capture_label = if rel > 0.0 {
+            format!(
+                "{material}, {steps} steps, noise {} % + {abs:e}",
+                rel * 100.0
+            )
+        } else {
+            format!("{material}, {steps} steps")
+        };
+        println!("== {capture_label}");
+        let s = |p: &Path| p.display().to_string();
+        btf_output(&[
+            "synth".into(),
+            config(material),
+            "--out".into(),
+            s(&cap),
+            "--state".into(),
+            "along".into(),
+            "--turntable-steps".into(),
+            steps.to_string(),
             "--noise-relative".into(),
             rel.to_string(),
             "--noise-absolute".into(),
             abs.to_string(),
-        ]);
-        btf_output(&synth)?;
-        let store = dir.join("along.resampled");
-        let manifest = cap.join("along/manifest.toml").display().to_string();
-        let out = btf_output(&[
-            "resample".into(),
-            manifest,
-            "--out".into(),
-            store.display().to_string(),
         ])?;
-        print!("{out}");
-        let fields = bench_fields(&out);
-        let get = |k: &str| {
-            fields
+        let manifest = s(&cap.join("along/manifest.toml"));
+        let store = dir.join("along.resampled");
+        let methods: Vec<_> = if all_methods {
+            RESAMPLE_METHODS.to_vec()
+        } else {
+            vec![RESAMPLE_METHODS[4]]
+        };
+        let mut baseline_per_image = None;
+        for (label, flags) in methods {
+            let mut args = vec![
+                "resample".into(),
+                manifest.clone(),
+                "--out".into(),
+                s(&store),
+            ];
+            args.extend(resample_flags(flags));
+            let out = btf_output(&args)?;
+            let fields = bench_fields(&out);
+            let get = |k: &str| field(&fields, k);
+            let (images, secs) = (
+                get("images").parse::<f64>().unwrap_or(f64::NAN),
+                get("seconds").parse::<f64>().unwrap_or(f64::NAN),
+            );
+            let per_image = secs / images;
+            if label.contains("baseline") {
+                baseline_per_image = Some(per_image);
+            }
+            let (views, lights) = (
+                rings(&get("rel_rmse_view_rings")),
+                rings(&get("rel_rmse_light_rings")),
+            );
+            let overall = get("rel_rmse").parse::<f64>().unwrap_or(f64::NAN);
+            let worst_view = views
                 .iter()
-                .find(|(key, _)| key == k)
-                .map(|(_, v)| v.clone())
-                .unwrap_or_default()
-        };
-        let ring = |k: &str, which: usize| {
-            let v = get(k);
-            let rings: Vec<&str> = v.split(',').collect();
-            let pick = if which == 0 {
-                rings.first()
-            } else {
-                rings.last()
+                .filter_map(|(_, e)| e.parse::<f64>().ok())
+                .fold(0.0, f64::max);
+            let pick = |v: &[(String, String)], theta: &str| {
+                v.iter()
+                    .find(|(t, _)| t == theta)
+                    .map(|(_, e)| e.clone())
+                    .unwrap_or_default()
             };
-            pick.and_then(|r| r.split(':').nth(1))
-                .unwrap_or("")
-                .to_owned()
-        };
-        rows.push(vec![
-            label.clone(),
-            get("images"),
-            get("seconds"),
-            get("images_per_s"),
-            get("texel_samples_per_s"),
-            get("peak_rss_mb"),
-            get("rel_rmse"),
-            get("rel_rmse_interior"),
-            ring("rel_rmse_view_rings", 0),
-            ring("rel_rmse_view_rings", 1),
-            ring("rel_rmse_light_rings", 0),
-            ring("rel_rmse_light_rings", 1),
-        ]);
+            println!(
+                "  {label}: rel RMSE {overall:.4}, {secs:.2} s, reciprocity residual {}",
+                get("reciprocity_residual")
+            );
+            rows.push(vec![
+                material.to_owned(),
+                capture_label.clone(),
+                label.to_owned(),
+                format!("{images}"),
+                format!("{secs:.2}"),
+                baseline_per_image
+                    .map(|b| format!("{:.2}", per_image / b))
+                    .unwrap_or_default(),
+                get("rel_rmse"),
+                get("rel_rmse_interior"),
+                get("rel_rmse_edge"),
+                pick(&views, "0"),
+                pick(&views, "45"),
+                pick(&views, "75"),
+                format!("{:.2}", worst_view / overall),
+                pick(&lights, "0"),
+                pick(&lights, "45"),
+                pick(&lights, "75"),
+                get("reciprocity_residual"),
+            ]);
+            let mut ring_row = vec![capture_label.clone(), label.to_owned()];
+            ring_row.extend(views.iter().map(|(_, e)| e.clone()));
+            ring_row.extend(lights.iter().map(|(_, e)| e.clone()));
+            ring_rows.push(ring_row);
+        }
+        if rel == 0.0 {
+            // Where the default method's error comes from.
+            let total = rows.last().map(|r| r[6].clone()).unwrap_or_default();
+            let out = btf_output(&["resample-floor".into(), manifest.clone()])?;
+            let fields = bench_fields(&out);
+            let get = |k: &str| field(&fields, k);
+            let (t, a) = (
+                total.parse::<f64>().unwrap_or(f64::NAN),
+                get("floor_capture").parse::<f64>().unwrap_or(f64::NAN),
+            );
+            floor_rows.push(vec![
+                capture_label.clone(),
+                total,
+                get("floor_capture"),
+                format!("{:.4}", (t * t - a * a).max(0.0).sqrt()),
+                get("floor_led_spacing"),
+                get("floor_view_spacing"),
+            ]);
+        }
         let _ = std::fs::remove_dir_all(&cap);
         let _ = std::fs::remove_file(&store);
     }
     let header = [
+        "material",
         "capture",
+        "method",
         "images",
         "resample s",
-        "images/s",
-        "texel-samples/s",
-        "peak RSS MB",
+        "time per image vs baseline",
         "rel RMSE",
-        "rel RMSE central",
+        "central",
+        "edge",
         "view 0 deg",
+        "view 45 deg",
         "view 75 deg",
+        "worst view ring / overall",
         "light 0 deg",
+        "light 45 deg",
         "light 75 deg",
+        "reciprocity residual",
     ];
-    // Time per image against the 4-step run, measured in the same benchmark run.
-    let base = rows
-        .iter()
-        .find(|r| r[0] == "default, 4 steps")
-        .map(|r| r[2].parse::<f64>().unwrap_or(1.0) / r[1].parse::<f64>().unwrap_or(1.0));
-    let mut header = header.to_vec();
-    header.push("time per image vs 4 steps");
-    for r in &mut rows {
-        let per_image =
-            r[2].parse::<f64>().unwrap_or(f64::NAN) / r[1].parse::<f64>().unwrap_or(f64::NAN);
-        r.push(
-            base.map(|b| format!("{:.2}", per_image / b))
-                .unwrap_or_default(),
-        );
-    }
     let md = write_table(&dir, &header, &rows)?;
-    println!("\n{md}\nwritten: {}", dir.join("report.md").display());
+    let floor_header = [
+        "capture",
+        "rel RMSE (default method)",
+        "angular alone (model at texel centres)",
+        "pixel footprint (in quadrature)",
+        "LED spacing alone",
+        "view spacing alone",
+    ];
+    let floor_md = write_named_table(&dir, "floor", &floor_header, &floor_rows)?;
+    // Per view and light ring, for the CSV only (the rings of the UBO151 grid).
+    let thetas = [
+        "0", "11", "23.5", "30", "37.5", "45", "52.5", "60", "67.5", "75",
+    ];
+    let mut ring_header = vec!["capture".to_owned(), "method".to_owned()];
+    ring_header.extend(thetas.iter().map(|t| format!("view {t}")));
+    ring_header.extend(thetas.iter().map(|t| format!("light {t}")));
+    let ring_header: Vec<&str> = ring_header.iter().map(String::as_str).collect();
+    write_named_table(&dir, "rings", &ring_header, &ring_rows)?;
+    // Error against run time, one line per method (its points are the capture densities).
+    for material in ["velvet-default", "velvet-shiny"] {
+        let mut csv = String::from("method,resample_seconds,rel_rmse\n");
+        for r in rows
+            .iter()
+            .filter(|r| r[0] == material && !r[1].contains("noise"))
+        {
+            csv += &format!("{},{},{}\n", r[2].replace(',', ";"), r[4], r[6]);
+        }
+        let csv_path = dir.join(format!("plot-{material}.csv"));
+        std::fs::write(&csv_path, csv).map_err(|e| e.to_string())?;
+        btf_output(&[
+            "plot".into(),
+            csv_path.display().to_string(),
+            "--x".into(),
+            "resample_seconds".into(),
+            "--y".into(),
+            "rel_rmse".into(),
+            "--series".into(),
+            "method".into(),
+            "--log-y".into(),
+            "--title".into(),
+            format!("{material} along: error against run time (4, 12, 24 steps)"),
+            "--out".into(),
+            dir.join(format!("error-vs-time-{material}.png"))
+                .display()
+                .to_string(),
+        ])?;
+    }
+    println!(
+        "\n{md}\n{floor_md}\nwritten: {} (and floor.md, rings.csv, error-vs-time-*.png)",
+        dir.join("report.md").display()
+    );
     Ok(())
 }
 
@@ -844,6 +977,16 @@ fn report_compress() -> Result<(), String> {
 /// Writes `rows` under `header` as `dir/report.md` and `dir/report.csv` (commas inside a
 /// cell become semicolons) and returns the Markdown.
 fn write_table(dir: &Path, header: &[&str], rows: &[Vec<String>]) -> Result<String, String> {
+    write_named_table(dir, "report", header, rows)
+}
+
+/// Writes `NAME.md` and `NAME.csv` in `dir`; returns the Markdown.
+fn write_named_table(
+    dir: &Path,
+    name: &str,
+    header: &[&str],
+    rows: &[Vec<String>],
+) -> Result<String, String> {
     let mut md = format!(
         "| {} |\n|{}\n",
         header.join(" | "),
@@ -860,7 +1003,7 @@ fn write_table(dir: &Path, header: &[&str], rows: &[Vec<String>]) -> Result<Stri
                 .join(",")
         );
     }
-    std::fs::write(dir.join("report.md"), &md).map_err(|e| e.to_string())?;
-    std::fs::write(dir.join("report.csv"), &csv).map_err(|e| e.to_string())?;
+    std::fs::write(dir.join(format!("{name}.md")), &md).map_err(|e| e.to_string())?;
+    std::fs::write(dir.join(format!("{name}.csv")), &csv).map_err(|e| e.to_string())?;
     Ok(md)
 }

@@ -143,6 +143,36 @@ fn bad_values_are_named() {
 }
 
 #[test]
+fn the_physical_margin_is_optional_and_validated() {
+    // Missing: the material is the whole sample (the first format's meaning), and the
+    // manifest writes no margin back.
+    let m = parse(GOOD).unwrap();
+    assert_eq!(m.sample.margin_mm, 0.0);
+    assert_eq!(m.sample.physical_half_mm(), [10.0, 10.0]);
+    assert!(!m.to_toml().contains("margin_mm"));
+    // Given: the physical sample reaches that far past the material on every side.
+    let with = |margin: &str| {
+        GOOD.replace(
+            "resolution = [16, 16]",
+            &format!("resolution = [16, 16]\nmargin_mm = {margin}"),
+        )
+    };
+    let m = parse(&with("4.0")).unwrap();
+    assert_eq!(m.sample.physical_half_mm(), [14.0, 14.0]);
+    assert_eq!(parse(&m.to_toml()).unwrap().sample, m.sample);
+    check_error(&with("-1.0"), &["sample.margin_mm", "-1", "0 or more"]);
+    check_error(&with("nan"), &["sample.margin_mm", "NaN"]);
+    check_error(&with("\"4\""), &["margin_mm"]);
+    // Larger than an image: the nominal DOME II images span 120 mm at the turntable centre
+    // (the zenith camera; the grazing ones span more), so a margin in inches or tenths of
+    // a mm is caught.
+    check_error(
+        &with("5000.0"),
+        &["sample.margin_mm", "5000 mm", "widest image spans"],
+    );
+}
+
+#[test]
 fn image_list_inconsistent_with_the_device_is_named() {
     let m = parse(GOOD).unwrap();
     let entry = |r: u32, c: u32, l: u32| ImageFile {

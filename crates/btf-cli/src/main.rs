@@ -872,7 +872,7 @@ fn parse_interpolation(
     quantity: &str,
 ) -> Result<btf_resample::Interpolation> {
     let names = |all: &[&str]| all.join(", ");
-    Ok(btf_resample::Interpolation {
+    let method = btf_resample::Interpolation {
         view_blend: btf_resample::ViewBlend::parse(view_blend).with_context(|| {
             format!(
                 "--interpolation '{view_blend}': expected one of {}",
@@ -890,7 +890,11 @@ fn parse_interpolation(
                 names(&btf_resample::Quantity::ALL.map(|v| v.name()))
             )
         })?,
-    })
+    };
+    method
+        .check()
+        .map_err(|e| anyhow::anyhow!("--interpolation {view_blend} --quantity {quantity}: {e}"))?;
+    Ok(method)
 }
 
 fn resample(

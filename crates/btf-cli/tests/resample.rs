@@ -32,13 +32,45 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
 
     // Threshold, noise-free, default UBO151 grid. The default capture has 4 turntable steps,
     // so measured views lie on 4 spokes 90 degrees apart and the anisotropic fibre lobe must
-    // be interpolated across those gaps: that dominates the error (0.41 measured; a
-    // spatially uniform variant of the material gives the same, and 0.23 at 12 steps, see
-    // the README). The light interpolation alone, seen at the zenith view where a camera
-    // measures directly, costs 3 % on a uniform material; clumps smaller than the pixel
-    // footprint add the rest there (0.11). The bounds leave 10 % headroom for rounding.
+    // be interpolated across those gaps. The default interpolation (half-vector aligned, on
+    // f_r, with the reciprocal estimate) measures 0.218 (the separable baseline 0.377); the
+    // angular interpolation alone, fed with the model at the texel centres, costs 0.194, and
+    // clumps smaller than the pixel footprint add the rest (0.11 at the zenith view, where a
+    // camera measures directly; README, "Resampling"). The bounds leave 10 % headroom.
     let overall: f64 = bench_value(&out, "rel_rmse").parse().unwrap();
-    assert!(overall < 0.45, "relative RMSE {overall}");
+    assert!(overall < 0.24, "relative RMSE {overall}");
+    // The material is a crop of a larger physical sample (margin 4 mm): edge texels keep
+    // their grazing views and measure within 10 % of the central ones.
+    let central: f64 = bench_value(&out, "rel_rmse_interior").parse().unwrap();
+    let edge: f64 = bench_value(&out, "rel_rmse_edge").parse().unwrap();
+    assert!(
+        (edge / central - 1.0).abs() < 0.1,
+        "edge {edge:.4} against central {central:.4}"
+    );
+    assert!(text(&out).contains("0.00 % edge"), "{}", text(&out));
+    // The separable baseline stays selectable, and the default beats it on this narrow,
+    // moving fibre lobe by the benchmark's factor (1.73), with a margin.
+    let baseline_store = dir.path().join("baseline.resampled");
+    let baseline = resample(
+        &manifest,
+        &baseline_store,
+        &[
+            "--interpolation",
+            "separable",
+            "--reciprocity",
+            "off",
+            "--quantity",
+            "rho",
+        ],
+    );
+    assert!(baseline.status.success(), "{}", text(&baseline));
+    let base: f64 = bench_value(&baseline, "rel_rmse").parse().unwrap();
+    assert!(
+        base / overall > 1.5,
+        "baseline {base:.4}, default {overall:.4}"
+    );
+    let residual: f64 = bench_value(&out, "reciprocity_residual").parse().unwrap();
+    assert!(residual < 0.1, "reciprocity residual {residual}");
     let view_rings = bench_value(&out, "rel_rmse_view_rings");
     let zenith: f64 = view_rings
         .split(',')
@@ -49,6 +81,18 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
         .parse()
         .unwrap();
     assert!(zenith < 0.125, "relative RMSE at the zenith view {zenith}");
+
+    // Without a margin (the material is the whole sample), grazing footprints of the edge
+    // texels leave the sample and are masked, and the edge texels measure worse.
+    std::fs::create_dir_all(dir.path().join("bare")).unwrap();
+    let bare = synth(&dir.path().join("bare"), "along", |t| {
+        t.replace("margin_mm = 4.0", "margin_mm = 0.0")
+    });
+    let bare_out = resample(&bare, &dir.path().join("bare.resampled"), &[]);
+    assert!(bare_out.status.success(), "{}", text(&bare_out));
+    let bare_edge: f64 = bench_value(&bare_out, "rel_rmse_edge").parse().unwrap();
+    println!("edge texels: {edge:.4} with the margin, {bare_edge:.4} without");
+    assert!(bare_edge > edge * 1.1, "{bare_edge} against {edge}");
 
     // Azimuth handedness: fibres brushed along +x. Compare the two mirror configurations
     // (view on +x, light on -x) and (view on -x, light on +x), both measured directly (a

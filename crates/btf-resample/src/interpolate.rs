@@ -33,7 +33,7 @@
 //!   proxy of each: `sum_k w_k |p - p_k|^2` over the vertices of the view and the light blend
 //!   in the parabolic map (the squared distance a linear interpolant bridges), plus the
 //!   weight lost to masked vertices or to the horizon beyond the measured hull. An estimate
-//!   with `e = 0` is a measurement and wins outright. Real BTFs are only approximately
+//!   with `e = 0` is a measurement and wins outright (the forward one where both are). Real BTFs are only approximately
 //!   reciprocal (masking, inter-reflection, calibration), so this can be switched off, and
 //!   [`Residual`] reports how far the two estimates disagree where both are dense.
 //! * **The interpolated quantity** ([`Quantity`]): `rho` as measured (it contains
@@ -110,6 +110,20 @@ impl Interpolation {
         reciprocity: false,
         quantity: Quantity::Rho,
     };
+
+    /// Refuses the one combination that makes no sense: a half-vector-aligned blend of rho,
+    /// which would carry the cosine of each aligned light instead of the target's.
+    pub fn check(&self) -> Result<(), String> {
+        if self.view_blend == ViewBlend::HalfVector && self.quantity == Quantity::Rho {
+            return Err(
+                "the aligned view blend needs a quantity without the light's cosine \
+                        (fr, log or model11): rho at an aligned light carries that light's \
+                        cos(theta), not the target's"
+                    .into(),
+            );
+        }
+        Ok(())
+    }
 
     /// A short description for stores and reports, e.g. `aligned, f_r, reciprocity on`.
     pub fn describe(&self) -> String {
@@ -278,6 +292,7 @@ pub fn interpolate_texel(
 ) -> Result<TexelResult, TriangulationError> {
     let n = grid.len();
     assert_eq!(out.len(), n * n, "one texel's output");
+    assert!(method.check().is_ok(), "callers check the method first");
     assert_eq!(capture.views.len(), capture.light_set_of_view.len());
     let q = method.quantity;
     let sets: Vec<LightSet> = capture
@@ -503,7 +518,10 @@ pub fn interpolate_texel(
     for i in 0..n {
         for j in 0..n {
             let (a, r) = (j + i * n, i + j * n);
-            let (e_fwd, e_rec) = (proxies[a], proxies[r]);
+            // Proxies at rounding level (a weight of 1 - 1e-16 on a measured vertex) are
+            // measurements.
+            let exact = |e: f64| if e < 1e-12 { 0.0 } else { e };
+            let (e_fwd, e_rec) = (exact(proxies[a]), exact(proxies[r]));
             let (cos_v, cos_l) = (grid[i].z, grid[j].z);
             if i == j || cos_v < MIN_COS || !e_rec.is_finite() {
                 continue;
@@ -515,8 +533,10 @@ pub fn interpolate_texel(
                 result.residual.norm2 += (0..3).map(|c| f[c].powi(2)).sum::<f64>();
                 result.residual.n += 1;
             }
+            // A measurement wins outright; the forward one first, so that a measured pair
+            // returns its own value even on data that is not reciprocal.
             let (w_fwd, w_rec) = if e_fwd == 0.0 {
-                (1.0, if e_rec == 0.0 { 1.0 } else { 0.0 })
+                (1.0, 0.0)
             } else if e_rec == 0.0 {
                 (0.0, 1.0)
             } else {
@@ -527,4 +547,241 @@ pub fn interpolate_texel(
         }
     }
     Ok(result)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use btf_capture::device::dome2;
+    use btf_core::grid::AngularGrid;
+    use btf_core::interp::parabolic_inverse;
+
+    /// Every method the benchmark compares.
+    fn methods() -> Vec<Interpolation> {
+        let mut all = Vec::new();
+        for view_blend in ViewBlend::ALL {
+            for reciprocity in [false, true] {
+                for quantity in Quantity::ALL {
+                    if view_blend == ViewBlend::HalfVector && quantity == Quantity::Rho {
+                        continue; // refused by `Interpolation::check`
+                    }
+                    all.push(Interpolation {
+                        view_blend,
+                        reciprocity,
+                        quantity,
+                    });
+                }
+            }
+        }
+        all
+    }
+
+    /// The nominal DOME II seen from the turntable centre with `steps` rotations: views per
+    /// (rotation, camera), LED directions per rotation, in the sample frame.
+    fn dome(steps: usize) -> (Vec<DVec3>, Vec<usize>, Vec<Vec<DVec3>>) {
+        let device = dome2::device(steps as u32);
+        let (mut views, mut set_of_view, mut sets) = (Vec::new(), Vec::new(), Vec::new());
+        for r in 0..steps {
+            let to_sample = device
+                .turntable
+                .sample_to_world(360.0 * r as f64 / steps as f64)
+                .transpose();
+            for c in &device.cameras {
+                views.push((to_sample * c.centre()).normalize());
+                set_of_view.push(r);
+            }
+            sets.push(
+                device
+                    .leds
+                    .iter()
+                    .map(|l| (to_sample * l.position()).normalize())
+                    .collect(),
+            );
+        }
+        (views, set_of_view, sets)
+    }
+
+    /// Interpolates `rho(view, light)` sampled at the measured directions onto UBO151; returns
+    /// the output, the truth on the grid and the result.
+    fn run(
+        views: &[DVec3],
+        set_of_view: &[usize],
+        sets: &[Vec<DVec3>],
+        rho: &(dyn Fn(DVec3, DVec3) -> [f64; 3] + Sync),
+        method: Interpolation,
+    ) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, TexelResult) {
+        let grid = AngularGrid::ubo151().unit_vectors();
+        let sample = |m: usize, k: usize| Some(rho(views[m], sets[set_of_view[m]][k]));
+        let capture = TexelCapture {
+            views,
+            light_set_of_view: set_of_view,
+            light_sets: sets,
+            sample: &sample,
+        };
+        let mut out = vec![[0.0; 3]; grid.len() * grid.len()];
+        let result = interpolate_texel(&capture, &grid, method, &mut out).unwrap();
+        let truth = grid
+            .iter()
+            .flat_map(|v| grid.iter().map(move |l| (*v, *l)))
+            .map(|(v, l)| rho(v, l))
+            .collect();
+        (out, truth, result)
+    }
+
+    fn rel_rmse(got: &[[f64; 3]], want: &[[f64; 3]]) -> f64 {
+        let (mut e, mut n) = (0.0, 0.0);
+        for (g, w) in got.iter().zip(want) {
+            for c in 0..3 {
+                e += (g[c] - w[c]).powi(2);
+                n += w[c].powi(2);
+            }
+        }
+        (e / n).sqrt()
+    }
+
+    fn lambert(_view: DVec3, light: DVec3) -> [f64; 3] {
+        [0.5, 0.3, 0.1].map(|a| a * light.z.max(0.0))
+    }
+
+    /// A narrow, reciprocal fibre highlight: a band of half vectors across a fibre tangent
+    /// leaning towards +x (as the brushed pile does), over a dim diffuse base.
+    fn fibre_lobe(view: DVec3, light: DVec3) -> [f64; 3] {
+        let t = DVec3::new(1.0, 0.0, 0.6).normalize();
+        let h = (view + light).normalize();
+        let band = (-(h.dot(t)).powi(2) / (2.0 * 0.12f64.powi(2))).exp();
+        let f = [0.6, 0.1, 0.1].map(|a| 0.05 * a + 1.5 * a * band);
+        f.map(|x| x * light.z.max(0.0))
+    }
+
+    #[test]
+    fn every_method_reproduces_a_lambertian_material_at_every_density() {
+        for steps in [4, 12, 24] {
+            let (views, set_of_view, sets) = dome(steps);
+            for method in methods() {
+                let (got, want, result) = run(&views, &set_of_view, &sets, &lambert, method);
+                let worst = got
+                    .iter()
+                    .zip(&want)
+                    .flat_map(|(g, w)| (0..3).map(move |c| (g[c] - w[c]).abs()))
+                    .fold(0.0, f64::max);
+                // Every quantity with the cosine divided out is exact to rounding (the
+                // model-11 one to the precision of the Bonn decoding coefficients). On rho the
+                // blend follows cos(theta_light) linearly between LEDs 10 degrees apart:
+                // 3.2e-3 at worst on an albedo of 0.5 and 5.1e-3 in relative RMSE (7.1e-3 and
+                // 5.9e-3 with reciprocity, whose rescaling by cos ratios amplifies it), one
+                // reason why the default blends f_r.
+                let rel = rel_rmse(&got, &want);
+                let (bound, rel_bound) = if method.quantity == Quantity::Rho {
+                    (8e-3, 7e-3)
+                } else {
+                    (1e-3, 1e-3)
+                };
+                assert!(
+                    worst < bound && rel < rel_bound,
+                    "{} at {steps} steps: worst error {worst:e}, relative RMSE {rel:e}",
+                    method.describe()
+                );
+                assert_eq!(result.counts.empty + result.counts.filled_nearest, 0);
+            }
+        }
+    }
+
+    #[test]
+    fn a_measured_pair_returns_its_measured_value() {
+        // Measured views and lights on grid directions, values with no structure at all (and
+        // not reciprocal): wherever a target is a measured pair, it is that measurement.
+        let grid = AngularGrid::ubo151().unit_vectors();
+        let views: Vec<DVec3> = grid.iter().step_by(7).copied().collect();
+        let sets = vec![grid.clone()];
+        let set_of_view = vec![0; views.len()];
+        let noise = |v: DVec3, l: DVec3| {
+            let x = (v.x * 12.9898 + v.y * 78.233 + l.x * 37.719 + l.y * 4.581 + l.z).sin();
+            let r = (x * 43758.5453).fract().abs();
+            [r, 0.5 * r + 0.1, 1.0 - r]
+        };
+        for method in methods() {
+            let (got, _, _) = run(&views, &set_of_view, &sets, &noise, method);
+            for (i, v) in grid.iter().enumerate() {
+                if !views.contains(v) {
+                    continue;
+                }
+                for (j, l) in grid.iter().enumerate() {
+                    let (g, w) = (got[j + i * grid.len()], noise(*v, *l));
+                    // Colour model 11 decodes with the Bonn coefficients, which invert the
+                    // BT.601 encoding to about 1e-5.
+                    let tol = if method.quantity == Quantity::Model11Fr {
+                        5e-5
+                    } else {
+                        1e-12
+                    };
+                    for c in 0..3 {
+                        assert!(
+                            (g[c] - w[c]).abs() <= tol * w[c].abs().max(1.0),
+                            "{}: ({i}, {j}) {g:?} vs measured {w:?}",
+                            method.describe()
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_default_beats_the_separable_baseline_on_a_narrow_lobe() {
+        let (views, set_of_view, sets) = dome(4);
+        let err = |method| {
+            let (got, want, _) = run(&views, &set_of_view, &sets, &fibre_lobe, method);
+            rel_rmse(&got, &want)
+        };
+        let (base, new) = (
+            err(Interpolation::SEPARABLE_BASELINE),
+            err(Interpolation::default()),
+        );
+        println!("narrow fibre lobe at 4 steps: baseline {base:.4}, default {new:.4}");
+        // The benchmark shows 1.7x on the default velvet at 4 steps (0.377 -> 0.218) and
+        // more on this analytic lobe; 1.5x guards against regressions with a margin.
+        assert!(base / new > 1.5, "baseline {base:.4}, default {new:.4}");
+    }
+
+    #[test]
+    fn reciprocity_residual_is_small_on_a_reciprocal_material_and_flags_a_non_reciprocal_one() {
+        let (views, set_of_view, sets) = dome(24);
+        let method = Interpolation::default();
+        let (_, _, reciprocal) = run(&views, &set_of_view, &sets, &fibre_lobe, method);
+        // A camera response that grows towards grazing views breaks f(v, l) = f(l, v).
+        let skewed = |v: DVec3, l: DVec3| fibre_lobe(v, l).map(|x| x * (1.0 + 0.5 * (1.0 - v.z)));
+        let (_, _, non_reciprocal) = run(&views, &set_of_view, &sets, &skewed, method);
+        let (r, n) = (
+            reciprocal.residual.relative().unwrap(),
+            non_reciprocal.residual.relative().unwrap(),
+        );
+        println!(
+            "reciprocity residual: reciprocal {r:.4} over {} targets, non-reciprocal {n:.4}",
+            reciprocal.residual.n
+        );
+        assert!(reciprocal.residual.n > 1000);
+        assert!(r < 0.05, "reciprocal material: residual {r:.4}");
+        assert!(
+            n > 3.0 * r,
+            "non-reciprocal {n:.4} against reciprocal {r:.4}"
+        );
+        // Without reciprocity there is no residual to report.
+        let off = Interpolation {
+            reciprocity: false,
+            ..method
+        };
+        let (_, _, result) = run(&views, &set_of_view, &sets, &fibre_lobe, off);
+        assert_eq!(result.residual.n, 0);
+    }
+
+    #[test]
+    fn the_half_vector_mirror_keeps_the_half_vector() {
+        let v = parabolic_inverse(DVec2::new(0.3, -0.2));
+        let l = parabolic_inverse(DVec2::new(-0.4, 0.1));
+        let vk = parabolic_inverse(DVec2::new(0.25, 0.05));
+        let h = (v + l).normalize();
+        let lk = 2.0 * h.dot(vk) * h - vk;
+        assert!(((vk + lk).normalize() - h).length() < 1e-12);
+        assert!((lk.length() - 1.0).abs() < 1e-12);
+    }
 }

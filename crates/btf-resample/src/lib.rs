@@ -1,7 +1,8 @@
 //! The first stage of `build-material`: one state's captures -> per-texel ABRDFs on a fixed
 //! angular grid, in colour model 11, written to an on-disk store that the compressor streams
 //! in texel ranges ([`store`]); the resampling itself, with its masking and fill rules and
-//! its memory budget, is in [`resample`].
+//! its memory budget, is in [`resample`], and the angular interpolation of one texel, a pure
+//! function of directions and samples with its methods, in [`interpolate`].
 //!
 //! It depends on btf-core and btf-capture only: it knows nothing of the synthetic material
 //! (errors against the truth are computed by the caller), of compression or of rendering.

@@ -7,20 +7,15 @@
 //! per image: the cameras and LEDs are at finite distance, so every texel sees them under
 //! its own angles). The sample frame is the texel frame: the sample is flat, +x tangent.
 //!
-//! The scattered measurements are then interpolated onto the target grid separably, the
-//! expected baseline for dome-type devices: first over lights on each measured view (for
-//! each rotation the LEDs are triangulated in the parabolic map, and each target light
-//! takes the barycentric blend of its three LEDs), then over views (the measured view
-//! directions of all rotations and cameras are triangulated, and each target view blends
-//! its three measured views, light by light). Separable is chosen over a joint 4-D scheme
-//! because each measured view has a complete, regular light set (198 LEDs), whereas views are
-//! sparse (11 cameras x n rotations); a joint Delaunay in 4-D would cost far more for no gain
-//! on this sampling. Interpolation is done on linear RGB rho, then converted to colour
+//! The scattered measurements are then interpolated onto the target grid texel by texel by
+//! [`crate::interpolate`] (separable over lights, then views; half-vector aligned, with the
+//! reciprocal estimate, on f_r by default; every choice an option), and converted to colour
 //! model 11.
 //!
 //! Bad samples are masked, never averaged in: a bilinear footprint with a NaN, infinite
 //! or saturated pixel; a texel that projects outside the image or behind the camera; a
-//! footprint that reaches past the sample's edge (it would mix in the background). A
+//! footprint that reaches past the physical sample's edge (it would mix in the background;
+//! the physical sample is the material region plus `sample.margin_mm`). A
 //! blend with masked vertices, or beyond the hull of the measured directions (where the
 //! zero-weight horizon ring would fade it), is renormalized over its valid vertices and
 //! counted as partial. A target with no valid vertex takes the nearest measured view's
@@ -111,6 +106,9 @@ pub enum ResampleError {
     /// The grid contains coinciding directions.
     #[error("angular grid: {0}")]
     Grid(String),
+    /// The interpolation method is not a valid combination.
+    #[error("interpolation: {0}")]
+    Method(String),
 }
 
 /// Per-rotation geometry shared by all texels: rotation matrices, cameras and LEDs in the
@@ -242,8 +240,16 @@ fn budget_terms(m: &Manifest, n_dirs: usize, budget: u64) -> (u64, u64) {
         .unwrap_or(0)
         * 12;
     let n_views = (m.n_rotations() * m.device.cameras.len()) as u64;
-    // Per worker: one decoded image, and one texel's light-interpolated views and output.
-    let per_worker = largest_image + n_views * n_dirs as u64 * 16 + values * 4 * 2;
+    // Per worker: one decoded image, and one texel's interpolation: light blends of every
+    // measured view at the target lights (48 bytes each), the samples in the blended
+    // quantity (32 each), the f64 output with its copy for the reciprocal blend and its
+    // error proxies (56 per target), and the store-layout output.
+    let n_angles = (n_dirs * n_dirs) as u64;
+    let per_worker = largest_image
+        + n_views * n_dirs as u64 * 48
+        + n_images / n_views.max(1) * n_views * 32
+        + n_angles * 56
+        + values * 4 * 2;
     (
         per_texel,
         threads * per_worker
@@ -280,6 +286,7 @@ pub fn resample(
     on_image: &(dyn Fn() + Sync),
     on_texel: &(dyn Fn() + Sync),
 ) -> Result<Report, ResampleError> {
+    opts.interpolation.check().map_err(ResampleError::Method)?;
     let grid_dirs = opts.grid.unit_vectors();
     let n_dirs = grid_dirs.len();
     let n_texels = manifest.sample.resolution[0] as usize * manifest.sample.resolution[1] as usize;
