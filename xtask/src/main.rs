@@ -727,7 +727,12 @@ fn bench_resample(full: bool) -> Result<(), String> {
         }
         if rel == 0.0 {
             // Where the default method's error comes from.
-            let total = rows.last().map(|r| r[6].clone()).unwrap_or_default();
+            let total = rows
+                .iter()
+                .rev()
+                .find(|r| r[1] == capture_label && r[2].contains("(default)"))
+                .map(|r| r[6].clone())
+                .unwrap_or_default();
             let out = btf_output(&["resample-floor".into(), manifest.clone()])?;
             let fields = bench_fields(&out);
             let get = |k: &str| field(&fields, k);
