@@ -72,18 +72,9 @@ enum Command {
         /// Mask missing or unreadable images and go on, instead of failing.
         #[arg(long)]
         skip_missing: bool,
-        /// View blending: `aligned` (half-vector aligned, the default) or `separable`
-        /// (measured views blended at the target light, the first release's scheme).
-        #[arg(long, default_value = "aligned")]
-        interpolation: String,
-        /// Blend the reciprocal estimate in (`on`, the default) or not (`off`, for a
-        /// material that is not reciprocal); `on` also prints the reciprocity residual.
-        #[arg(long, default_value = "on")]
-        reciprocity: String,
-        /// The quantity blended: `fr` (rho / cos theta_light, the default), `rho`, `log`
-        /// (ln(f_r + 1e-5)) or `model11` (colour model 11 channels of f_r).
-        #[arg(long, default_value = "fr")]
-        quantity: String,
+        /// The angular interpolation method.
+        #[command(flatten)]
+        method: InterpolationArgs,
     },
     /// Where the resampling error of a synthetic capture comes from: the interpolation fed
     /// with the analytic model at the texel centres (no pixel footprint), at the capture's
@@ -94,15 +85,9 @@ enum Command {
         /// Target angular grid for views and lights.
         #[arg(long, default_value = "ubo151")]
         grid: String,
-        /// As for `btf resample`.
-        #[arg(long, default_value = "aligned")]
-        interpolation: String,
-        /// As for `btf resample`.
-        #[arg(long, default_value = "on")]
-        reciprocity: String,
-        /// As for `btf resample`.
-        #[arg(long, default_value = "fr")]
-        quantity: String,
+        /// The angular interpolation method, as for `btf resample`.
+        #[command(flatten)]
+        method: InterpolationArgs,
     },
     /// Compress a resampled store into a Bonn DFMF file (per-channel truncated SVD).
     Compress {
@@ -337,28 +322,20 @@ fn run(cli: Cli) -> Result<()> {
             grid,
             memory_budget,
             skip_missing,
-            interpolation,
-            reciprocity,
-            quantity,
+            method,
         } => resample(
             &manifest,
             &out,
             &grid,
             &memory_budget,
             skip_missing,
-            parse_interpolation(&interpolation, &reciprocity, &quantity)?,
+            method.parse()?,
         ),
         Command::ResampleFloor {
             manifest,
             grid,
-            interpolation,
-            reciprocity,
-            quantity,
-        } => resample_floor(
-            &manifest,
-            &grid,
-            parse_interpolation(&interpolation, &reciprocity, &quantity)?,
-        ),
+            method,
+        } => resample_floor(&manifest, &grid, method.parse()?),
         Command::Compress {
             store,
             out,
@@ -863,6 +840,29 @@ fn resample_floor(
     }
     println!("{bench}");
     Ok(())
+}
+
+/// The resampling method's flags, shared by `btf resample` and `btf resample-floor`.
+#[derive(clap::Args, Debug)]
+struct InterpolationArgs {
+    /// View blending: `aligned` (half-vector aligned, the default) or `separable`
+    /// (measured views blended at the target light, the first release's scheme).
+    #[arg(long, default_value = "aligned")]
+    interpolation: String,
+    /// Blend the reciprocal estimate in (`on`, the default) or not (`off`, for a
+    /// material that is not reciprocal); `on` also prints the reciprocity residual.
+    #[arg(long, default_value = "on")]
+    reciprocity: String,
+    /// The quantity blended: `fr` (rho / cos theta_light, the default), `rho`, `log`
+    /// (ln(f_r + 1e-5)) or `model11` (colour model 11 channels of f_r).
+    #[arg(long, default_value = "fr")]
+    quantity: String,
+}
+
+impl InterpolationArgs {
+    fn parse(&self) -> Result<btf_resample::Interpolation> {
+        parse_interpolation(&self.interpolation, &self.reciprocity, &self.quantity)
+    }
 }
 
 /// The resampling method from the `--interpolation`, `--reciprocity` and `--quantity` flags.
