@@ -2,11 +2,13 @@
 // crates/btf-render/src/shade.rs (the CPU reference), written in the same order with the same
 // f32 operations; the state lookup mirrors crates/btf-merge/src/lookup.rs line for line.
 //
-// Bindings: eigen-textures and eigen-ABRDFs as RGBA texture arrays (4 components per texel,
-// one array for every loaded state and channel, `layer_base` says where each starts), the
+// Bindings: eigen-textures (with their mip chain when mip-mapping) and eigen-ABRDFs as RGBA
+// texture arrays (4 components per texel, one array for every loaded state and channel,
+// `layer_base` says where each starts), each layer's mean (for seamless tiling), the
 // precomputed parabolic-disk lookup tables of views and lights, and the painted direction
 // texture (du, dv, s). Component layers per channel are pipeline constants, so a scene that
-// needs fewer components runs a shorter loop.
+// needs fewer components runs a shorter loop. Reads are taps (copies x levels x 4 texels,
+// see shade.rs) done once per layer and state; the lights loop inside the layer loop.
 
 override LAYERS_Y: u32 = 13u;
 override LAYERS_U: u32 = 2u;
@@ -17,6 +19,7 @@ const EPS: f32 = 1e-5;
 const MIN_STROKE: f32 = 1e-6;
 const PERPENDICULAR_TOLERANCE: f32 = 0.00872664626; // 0.5 deg
 const MAX_LIGHTS: u32 = 16u;
+const TILING_GRID: f32 = 3.4641016;
 
 struct Light {
     // xyz: towards the light (directional) or its position (point); w: 1 for a point light.
@@ -41,6 +44,9 @@ struct Globals {
     table: vec4<f32>,
     // Direction texture texels across and down.
     dir_dims: vec4<u32>,
+    // Filter (0 nearest, 1 linear, 2 mipmap), tiling (0 plain, 1 seamless), mip levels,
+    // unused.
+    sampling: vec4<u32>,
     background: vec4<f32>,
 }
 
@@ -52,6 +58,7 @@ struct Globals {
 @group(0) @binding(5) var light_lut_indices: texture_2d<u32>;
 @group(0) @binding(6) var light_lut_weights: texture_2d<f32>;
 @group(0) @binding(7) var directions: texture_2d<f32>;
+@group(0) @binding(8) var layer_means: texture_2d<f32>;
 
 struct VsIn {
     @location(0) position: vec3<f32>,
@@ -141,103 +148,291 @@ fn cell(d: vec3<f32>) -> vec2<i32> {
     return vec2<i32>(i32(col), i32(row));
 }
 
-// One channel: 9 eigen-ABRDF rows blended per layer, then a dot product with the texel.
-fn channel(base: u32, layers: u32, texel: vec2<i32>, vi: vec4<u32>, vw: vec4<f32>,
-           li: vec4<u32>, lw: vec4<f32>) -> f32 {
-    var sum = 0.0;
-    for (var layer = 0u; layer < layers; layer++) {
-        var blended = vec4<f32>(0.0);
-        for (var a = 0u; a < 3u; a++) {
-            for (var b = 0u; b < 3u; b++) {
-                let w = vw[a] * lw[b];
-                let u = textureLoad(eigen_abrdfs, vec2<i32>(i32(li[b]), i32(vi[a])),
-                                    i32(base + layer), 0);
-                blended += w * u;
-            }
+// PCG2D (Jarzynski and Olano 2020), as shade.rs hash2: two numbers in [0, 1), 24 bits each.
+fn hash2(p: vec2<i32>) -> vec2<f32> {
+    var v = bitcast<vec2<u32>>(p) * 1664525u + 1013904223u;
+    v.x += v.y * 1664525u;
+    v.y += v.x * 1664525u;
+    v = v ^ (v >> vec2<u32>(16u));
+    v.x += v.y * 1664525u;
+    v.y += v.x * 1664525u;
+    v = v ^ (v >> vec2<u32>(16u));
+    return vec2<f32>(v >> vec2<u32>(8u)) * (1.0 / 16777216.0);
+}
+
+// One fragment's read of the eigen-textures (shade.rs Taps, not expanded: copies, levels).
+struct Read {
+    uv: array<vec2<f32>, 3>,
+    w: vec3<f32>,
+    copies: u32,
+    level: vec2<u32>,
+    lw: vec2<f32>,
+    levels: u32,
+    mean: f32,
+}
+
+fn make_read(uv: vec2<f32>, dx: vec2<f32>, dy: vec2<f32>) -> Read {
+    var r: Read;
+    r.uv[0] = uv;
+    r.w = vec3<f32>(1.0, 0.0, 0.0);
+    r.copies = 1u;
+    r.mean = 0.0;
+    if g.sampling.y == 1u {
+        // Heitz and Neyret's triangle grid, variance-preserving weights (shade.rs).
+        let s = uv * TILING_GRID;
+        let skewed = vec2<f32>(s.x, -0.57735027 * s.x + 1.1547005 * s.y);
+        let base = floor(skewed);
+        let f = skewed - base;
+        let b = vec2<i32>(base);
+        let z = 1.0 - f.x - f.y;
+        var w: vec3<f32>;
+        var v0: vec2<i32>;
+        var v1: vec2<i32>;
+        var v2: vec2<i32>;
+        if z > 0.0 {
+            w = vec3<f32>(z, f.y, f.x);
+            v0 = b;
+            v1 = b + vec2<i32>(0, 1);
+            v2 = b + vec2<i32>(1, 0);
+        } else {
+            w = vec3<f32>(-z, 1.0 - f.y, 1.0 - f.x);
+            v0 = b + vec2<i32>(1, 1);
+            v1 = b + vec2<i32>(1, 0);
+            v2 = b + vec2<i32>(0, 1);
         }
-        let t = textureLoad(eigen_textures, texel, i32(base + layer), 0);
-        sum += blended.x * t.x + blended.y * t.y + blended.z * t.z + blended.w * t.w;
+        let norm = sqrt(w.x * w.x + w.y * w.y + w.z * w.z);
+        w = w / norm;
+        r.w = w;
+        r.uv[0] = uv + hash2(v0);
+        r.uv[1] = uv + hash2(v1);
+        r.uv[2] = uv + hash2(v2);
+        r.copies = 3u;
+        r.mean = 1.0 - (w.x + w.y + w.z);
     }
-    return sum;
+    r.level = vec2<u32>(0u, 0u);
+    r.lw = vec2<f32>(1.0, 0.0);
+    r.levels = 1u;
+    if g.sampling.x == 2u {
+        let size = vec2<f32>(f32(g.dims.x), f32(g.dims.y));
+        let a = dx * size;
+        let c = dy * size;
+        let rho2 = max(dot(a, a), dot(c, c));
+        var lambda = 0.5 * log2(rho2);
+        // Non-finite (zero or NaN derivatives): level 0.
+        if !is_finite(lambda) {
+            lambda = 0.0;
+        }
+        lambda = max(lambda, 0.0);
+        let top = f32(g.sampling.z - 1u);
+        if lambda >= top {
+            r.level = vec2<u32>(g.sampling.z - 1u, 0u);
+        } else if lambda > 0.0 {
+            let l0 = floor(lambda);
+            let fr = lambda - l0;
+            r.level = vec2<u32>(u32(l0), u32(l0) + 1u);
+            r.lw = vec2<f32>(1.0 - fr, fr);
+            r.levels = 2u;
+        }
+    }
+    return r;
 }
 
-fn rho(state: u32, texel: vec2<i32>, wo: vec3<f32>, wi: vec3<f32>) -> vec3<f32> {
-    if wo.z <= 0.0 || wi.z <= 0.0 {
-        return vec3<f32>(0.0);
-    }
-    let vc = cell(wo);
-    let lc = cell(wi);
-    let vi = textureLoad(view_lut_indices, vc, 0);
-    var vw = textureLoad(view_lut_weights, vc, 0);
-    let li = textureLoad(light_lut_indices, lc, 0);
-    var lw = textureLoad(light_lut_weights, lc, 0);
-    let vsum = vw.x + vw.y + vw.z;
-    let lsum = lw.x + lw.y + lw.z;
-    if !(vsum > 0.0 && lsum > 0.0) {
-        return vec3<f32>(0.0);
-    }
-    vw = vw / vsum;
-    lw = lw / lsum;
-    let base = g.layer_base[state];
-    let c0 = channel(base.x, LAYERS_Y, texel, vi, vw, li, lw);
-    let c1 = channel(base.y, LAYERS_U, texel, vi, vw, li, lw);
-    let c2 = channel(base.z, LAYERS_V, texel, vi, vw, li, lw);
-    var rgb = vec3<f32>(c0, c1, c2);
-    if g.counts.z == 11u {
-        let e = exp(c0);
-        let y = e - EPS;
-        let u = c1 * e;
-        let v = c2 * e;
-        rgb = vec3<f32>(y + 1.13983 * v, y - 0.39465 * u - 0.5806 * v, y + 2.03211 * u);
-    }
-    rgb = rgb * (vsum * lsum);
-    if g.counts.w == 1u {
-        return rgb;
-    }
-    return rgb * wi.z;
+fn wrap_index(v: i32, n: i32) -> i32 {
+    let m = v % n;
+    return select(m, m + n, m < 0);
 }
 
-fn texel_of(uv: vec2<f32>) -> vec2<i32> {
-    let f = uv - floor(uv);
-    let x = min(u32(f.x * f32(g.dims.x)), g.dims.x - 1u);
-    let y = min(u32(f.y * f32(g.dims.y)), g.dims.y - 1u);
-    return vec2<i32>(i32(x), i32(y));
-}
-
-fn direction_texel(uv: vec2<f32>) -> vec2<i32> {
-    let f = uv - floor(uv);
-    let x = min(u32(f.x * f32(g.dir_dims.x)), g.dir_dims.x - 1u);
-    let y = min(u32(f.y * f32(g.dir_dims.y)), g.dir_dims.y - 1u);
-    return vec2<i32>(i32(x), i32(y));
+// The read of one texture layer: taps in shade.rs's order, then the mean.
+fn fetch(layer: u32, r: Read) -> vec4<f32> {
+    var t = vec4<f32>(0.0);
+    for (var i = 0u; i < r.copies; i++) {
+        let f = r.uv[i] - floor(r.uv[i]);
+        if g.sampling.x == 0u {
+            let x = min(u32(f.x * f32(g.dims.x)), g.dims.x - 1u);
+            let y = min(u32(f.y * f32(g.dims.y)), g.dims.y - 1u);
+            t += r.w[i] * textureLoad(eigen_textures, vec2<i32>(i32(x), i32(y)), i32(layer), 0);
+            continue;
+        }
+        for (var j = 0u; j < r.levels; j++) {
+            let level = r.level[j];
+            let sw = i32(max(g.dims.x >> level, 1u));
+            let sh = i32(max(g.dims.y >> level, 1u));
+            let p = vec2<f32>(f.x * f32(sw) - 0.5, f.y * f32(sh) - 0.5);
+            let i0 = floor(p);
+            let fr = p - i0;
+            let x0 = wrap_index(i32(i0.x), sw);
+            let y0 = wrap_index(i32(i0.y), sh);
+            let x1 = wrap_index(i32(i0.x) + 1, sw);
+            let y1 = wrap_index(i32(i0.y) + 1, sh);
+            let wt = r.w[i] * r.lw[j];
+            let l = i32(layer);
+            let m = i32(level);
+            t += (wt * ((1.0 - fr.x) * (1.0 - fr.y))) * textureLoad(eigen_textures, vec2<i32>(x0, y0), l, m);
+            t += (wt * (fr.x * (1.0 - fr.y))) * textureLoad(eigen_textures, vec2<i32>(x1, y0), l, m);
+            t += (wt * ((1.0 - fr.x) * fr.y)) * textureLoad(eigen_textures, vec2<i32>(x0, y1), l, m);
+            t += (wt * (fr.x * fr.y)) * textureLoad(eigen_textures, vec2<i32>(x1, y1), l, m);
+        }
+    }
+    if r.mean != 0.0 {
+        t += r.mean * textureLoad(layer_means, vec2<i32>(i32(layer), 0), 0);
+    }
+    return t;
 }
 
 fn to_local(t: vec3<f32>, b: vec3<f32>, n: vec3<f32>, w: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(dot(w, t), dot(w, b), dot(w, n));
 }
 
+// Lights of the fragment in world space (direction towards the light, irradiance).
+var<private> light_dir: array<vec3<f32>, 16>;
+var<private> light_e: array<vec3<f32>, 16>;
+
+// sum over lights of rho(wo, wi) E for loaded state `state` in frame (t, b, n) read through
+// `r` (shade.rs Evaluator::radiance): the view lookup and the texture reads once, the lights
+// inside the layer loop.
+fn radiance(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f32>,
+            wo_world: vec3<f32>) -> vec3<f32> {
+    var out = vec3<f32>(0.0);
+    let wo = to_local(t, b, n, wo_world);
+    if wo.z <= 0.0 {
+        return out;
+    }
+    let vc = cell(wo);
+    let vi = textureLoad(view_lut_indices, vc, 0);
+    var vw = textureLoad(view_lut_weights, vc, 0);
+    let vsum = vw.x + vw.y + vw.z;
+    if !(vsum > 0.0) {
+        return out;
+    }
+    vw = vw / vsum;
+    let nl = min(g.counts.x, MAX_LIGHTS);
+    var li: array<vec4<u32>, 16>;
+    var lw: array<vec4<f32>, 16>;
+    var lsum: array<f32, 16>;
+    var wiz: array<f32, 16>;
+    for (var k = 0u; k < nl; k++) {
+        let wi = to_local(t, b, n, light_dir[k]);
+        wiz[k] = wi.z;
+        lsum[k] = 0.0;
+        if wi.z > 0.0 {
+            let lc = cell(wi);
+            li[k] = textureLoad(light_lut_indices, lc, 0);
+            let w = textureLoad(light_lut_weights, lc, 0);
+            let s = w.x + w.y + w.z;
+            if s > 0.0 {
+                lsum[k] = s;
+                lw[k] = w / s;
+            }
+        }
+    }
+    var c: array<vec3<f32>, 16>;
+    for (var k = 0u; k < nl; k++) {
+        c[k] = vec3<f32>(0.0);
+    }
+    let base = g.layer_base[state];
+    for (var ch = 0u; ch < 3u; ch++) {
+        var layers = LAYERS_Y;
+        var first = base.x;
+        if ch == 1u {
+            layers = LAYERS_U;
+            first = base.y;
+        } else if ch == 2u {
+            layers = LAYERS_V;
+            first = base.z;
+        }
+        for (var layer = 0u; layer < layers; layer++) {
+            let tex = fetch(first + layer, r);
+            for (var k = 0u; k < nl; k++) {
+                if lsum[k] <= 0.0 {
+                    continue;
+                }
+                var blended = vec4<f32>(0.0);
+                for (var a = 0u; a < 3u; a++) {
+                    for (var bb = 0u; bb < 3u; bb++) {
+                        let w = vw[a] * lw[k][bb];
+                        let u = textureLoad(eigen_abrdfs, vec2<i32>(i32(li[k][bb]), i32(vi[a])),
+                                            i32(first + layer), 0);
+                        blended += w * u;
+                    }
+                }
+                c[k][ch] += blended.x * tex.x + blended.y * tex.y + blended.z * tex.z
+                    + blended.w * tex.w;
+            }
+        }
+    }
+    for (var k = 0u; k < nl; k++) {
+        if lsum[k] <= 0.0 {
+            continue;
+        }
+        var rgb = c[k];
+        if g.counts.z == 11u {
+            let e = exp(rgb.x);
+            let y = e - EPS;
+            let u = rgb.y * e;
+            let v = rgb.z * e;
+            rgb = vec3<f32>(y + 1.13983 * v, y - 0.39465 * u - 0.5806 * v, y + 2.03211 * u);
+        }
+        rgb = rgb * (vsum * lsum[k]);
+        if g.counts.w != 1u {
+            rgb = rgb * wiz[k];
+        }
+        out += rgb * light_e[k];
+    }
+    return out;
+}
+
+// The direction texture at uv: nearest (du, dv, s), or bilinear with the direction weighted
+// by the strength (brush.rs DirectionTexture::bilinear).
+fn read_direction(uv: vec2<f32>) -> vec4<f32> {
+    let f = uv - floor(uv);
+    if g.sampling.x == 0u {
+        let x = min(u32(f.x * f32(g.dir_dims.x)), g.dir_dims.x - 1u);
+        let y = min(u32(f.y * f32(g.dir_dims.y)), g.dir_dims.y - 1u);
+        return textureLoad(directions, vec2<i32>(i32(x), i32(y)), 0);
+    }
+    let w = i32(g.dir_dims.x);
+    let h = i32(g.dir_dims.y);
+    let p = vec2<f32>(f.x * f32(w) - 0.5, f.y * f32(h) - 0.5);
+    let i0 = floor(p);
+    let fr = p - i0;
+    let x0 = wrap_index(i32(i0.x), w);
+    let y0 = wrap_index(i32(i0.y), h);
+    let x1 = wrap_index(i32(i0.x) + 1, w);
+    let y1 = wrap_index(i32(i0.y) + 1, h);
+    var out = vec4<f32>(0.0);
+    let texels = array<vec2<i32>, 4>(vec2<i32>(x0, y0), vec2<i32>(x1, y0), vec2<i32>(x0, y1),
+                                     vec2<i32>(x1, y1));
+    let weights = array<f32, 4>((1.0 - fr.x) * (1.0 - fr.y), fr.x * (1.0 - fr.y),
+                                (1.0 - fr.x) * fr.y, fr.x * fr.y);
+    for (var k = 0; k < 4; k++) {
+        let t = textureLoad(directions, texels[k], 0);
+        var s = 0.0;
+        if is_finite(t.z) {
+            s = clamp(t.z, 0.0, 1.0);
+        }
+        let ks = weights[k] * s;
+        out.x += ks * t.x;
+        out.y += ks * t.y;
+        out.z += ks;
+    }
+    return out;
+}
+
 @fragment
 fn fs(f: VsOut) -> @location(0) vec4<f32> {
+    // Derivatives first, in uniform control flow.
+    let dx = dpdxFine(f.uv);
+    let dy = dpdyFine(f.uv);
     let n = normalize(f.normal);
     let t = normalize(f.tangent - n * dot(n, f.tangent));
     let b = cross(n, t);
-    let d = textureLoad(directions, direction_texel(f.uv), 0);
+    let d = read_direction(f.uv);
     var s = 0.0;
     if is_finite(d.z) {
         s = clamp(d.z, 0.0, 1.0);
     }
     let wo = normalize(g.eye.xyz - f.position);
     let brushed = s > 0.0 && g.counts.y > 0u;
-    var sel = vec2<f32>(0.0, 0.0);
-    if brushed {
-        sel = select_state(d.x, d.y);
-    }
-    let sa = sin(sel.y);
-    let ca = cos(sel.y);
-    let tr = t * ca + b * sa;
-    let br = cross(n, tr);
-    let c = f.uv - vec2<f32>(0.5);
-    let uvr = vec2<f32>(ca * c.x + sa * c.y, -sa * c.x + ca * c.y) + vec2<f32>(0.5);
-    var out = vec3<f32>(0.0);
     for (var i = 0u; i < min(g.counts.x, MAX_LIGHTS); i++) {
         let l = g.lights[i];
         var wi = normalize(l.vector.xyz);
@@ -248,19 +443,28 @@ fn fs(f: VsOut) -> @location(0) vec4<f32> {
             wi = dv / sqrt(d2);
             e = l.rgb.xyz / d2;
         }
-        var r = vec3<f32>(0.0);
-        if s < 1.0 || !brushed {
-            var keep = 1.0;
-            if brushed {
-                keep = 1.0 - s;
-            }
-            r += keep * rho(0u, texel_of(f.uv), to_local(t, b, n, wo), to_local(t, b, n, wi));
-        }
+        light_dir[i] = wi;
+        light_e[i] = e;
+    }
+    var out = vec3<f32>(0.0);
+    if s < 1.0 || !brushed {
+        var keep = 1.0;
         if brushed {
-            r += s * rho(1u + u32(sel.x), texel_of(uvr), to_local(tr, br, n, wo),
-                         to_local(tr, br, n, wi));
+            keep = 1.0 - s;
         }
-        out += r * e;
+        out += keep * radiance(0u, make_read(f.uv, dx, dy), t, b, n, wo);
+    }
+    if brushed {
+        let sel = select_state(d.x, d.y);
+        let sa = sin(sel.y);
+        let ca = cos(sel.y);
+        let tr = t * ca + b * sa;
+        let br = cross(n, tr);
+        let c = f.uv - vec2<f32>(0.5);
+        let uvr = vec2<f32>(ca * c.x + sa * c.y, -sa * c.x + ca * c.y) + vec2<f32>(0.5);
+        let dxr = vec2<f32>(ca * dx.x + sa * dx.y, -sa * dx.x + ca * dx.y);
+        let dyr = vec2<f32>(ca * dy.x + sa * dy.y, -sa * dy.x + ca * dy.y);
+        out += s * radiance(1u + u32(sel.x), make_read(uvr, dxr, dyr), tr, br, n, wo);
     }
     return vec4<f32>(out, 1.0);
 }

@@ -95,6 +95,7 @@ fn main() {
                     }
                     g.frame(&p.view, &p.lights, bg, false).unwrap();
                 }
+                g.wait().unwrap();
                 let gpu_ms = start.elapsed().as_secs_f64() * 1e3 / frames as f64;
                 // The CPU reference on the same frame (once: it is the slow one).
                 let t = Instant::now();

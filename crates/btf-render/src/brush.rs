@@ -80,6 +80,41 @@ impl DirectionTexture {
         self.texels[(y.min(self.height - 1) * self.width + x.min(self.width - 1)) as usize]
     }
 
+    /// The bilinear read at uv (wrapping), as the shader reads it with a filter other than
+    /// nearest: stroke edges fade over a texel instead of stepping. The direction is weighted
+    /// by the strength (each texel contributes `(s du, s dv, s)`, s clamped to [0, 1], a
+    /// non-finite s as 0), so unbrushed texels do not turn the stroke's direction at its
+    /// edge; only the direction of (du, dv) is used, never its length.
+    pub fn bilinear(&self, uv: Vec2) -> [f32; 4] {
+        let (w, h) = (self.width, self.height);
+        let f = uv - uv.floor();
+        let p = Vec2::new(f.x * w as f32 - 0.5, f.y * h as f32 - 0.5);
+        let i0 = p.floor();
+        let fr = p - i0;
+        let wrap = |v: i32, n: u32| v.rem_euclid(n as i32) as u32;
+        let (x0, y0) = (wrap(i0.x as i32, w), wrap(i0.y as i32, h));
+        let (x1, y1) = (wrap(i0.x as i32 + 1, w), wrap(i0.y as i32 + 1, h));
+        let at = |x: u32, y: u32| self.texels[(y * w + x) as usize];
+        let mut out = [0f32; 4];
+        for (t, k) in [
+            (at(x0, y0), (1.0 - fr.x) * (1.0 - fr.y)),
+            (at(x1, y0), fr.x * (1.0 - fr.y)),
+            (at(x0, y1), (1.0 - fr.x) * fr.y),
+            (at(x1, y1), fr.x * fr.y),
+        ] {
+            let s = if t[2].is_finite() {
+                t[2].clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let ks = k * s;
+            out[0] += ks * t[0];
+            out[1] += ks * t[1];
+            out[2] += ks;
+        }
+        out
+    }
+
     /// Paints a stroke; returns the changed rectangle (the one to upload), `None` when the
     /// stroke changed nothing. The stroke can be undone.
     pub fn paint(&mut self, stroke: &Stroke) -> Option<Rect> {

@@ -2,7 +2,9 @@
 //! test, pixel centres at half-integers, no culling, as the GPU pipeline is set up) feeding
 //! [`Evaluator::shade`]. It exists to check the GPU and to render where no adapter is.
 //! Triangles reaching behind the camera are skipped rather than clipped: scenes keep their
-//! geometry in front of the near plane.
+//! geometry in front of the near plane. The uv derivatives of a fragment are those of the
+//! GPU's `dpdxFine` and `dpdyFine`: differences across its 2 x 2 pixel quad, with the
+//! triangle's attributes extrapolated to quad pixels outside it (as helper invocations do).
 
 use crate::brush::DirectionTexture;
 use crate::mesh::Mesh;
@@ -73,6 +75,7 @@ struct Fragment {
     normal: Vec3,
     tangent: Vec3,
     uv: Vec2,
+    duv: [Vec2; 2],
 }
 
 /// Rasterizes the mesh into per-pixel fragments.
@@ -114,15 +117,31 @@ fn rasterize(mesh: &Mesh, view: &View) -> Vec<Option<Fragment>> {
         if x1 < 0 || y1 < 0 {
             continue;
         }
+        let bary = |p: Vec2| {
+            let edge = |a: Vec3, b: Vec3| (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x);
+            [
+                edge(s[1], s[2]) / area,
+                edge(s[2], s[0]) / area,
+                edge(s[0], s[1]) / area,
+            ]
+        };
+        // Perspective-correct weights of screen-space barycentrics.
+        let correct = |l: [f32; 3]| {
+            let pw = [l[0] / c[0].w, l[1] / c[1].w, l[2] / c[2].w];
+            let sum = pw[0] + pw[1] + pw[2];
+            pw.map(|v| v / sum)
+        };
+        let uv_at = |x: usize, y: usize| {
+            let k = correct(bary(Vec2::new(x as f32 + 0.5, y as f32 + 0.5)));
+            ids.iter()
+                .zip(k)
+                .map(|(&i, k)| mesh.uvs[i] * k)
+                .sum::<Vec2>()
+        };
         for y in y0..=y1 as usize {
             for x in x0..=x1 as usize {
                 let p = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
-                let edge = |a: Vec3, b: Vec3| (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x);
-                let l = [
-                    edge(s[1], s[2]) / area,
-                    edge(s[2], s[0]) / area,
-                    edge(s[0], s[1]) / area,
-                ];
+                let l = bary(p);
                 if l.iter().any(|&v| v < 0.0) {
                     continue;
                 }
@@ -134,10 +153,7 @@ fn rasterize(mesh: &Mesh, view: &View) -> Vec<Option<Fragment>> {
                 if slot.is_some_and(|f| f.depth <= depth) {
                     continue;
                 }
-                // Perspective-correct weights.
-                let pw = [l[0] / c[0].w, l[1] / c[1].w, l[2] / c[2].w];
-                let sum = pw[0] + pw[1] + pw[2];
-                let k = pw.map(|v| v / sum);
+                let k = correct(l);
                 let mix3 = |a: &[Vec3]| ids.iter().zip(k).map(|(&i, k)| a[i] * k).sum::<Vec3>();
                 let uv = ids
                     .iter()
@@ -150,6 +166,13 @@ fn rasterize(mesh: &Mesh, view: &View) -> Vec<Option<Fragment>> {
                     normal: mix3(&mesh.normals),
                     tangent: mix3(&mesh.tangents),
                     uv,
+                    duv: {
+                        let (xe, ye) = (x & !1, y & !1);
+                        [
+                            uv_at(xe + 1, y) - uv_at(xe, y),
+                            uv_at(x, ye + 1) - uv_at(x, ye),
+                        ]
+                    },
                 });
             }
         }
@@ -166,15 +189,49 @@ pub fn render(
     directions: &DirectionTexture,
     background: Vec3,
 ) -> Image {
-    render_with(
-        eval,
-        &|state, texel, wo, wi| eval.rho(state, texel, wo, wi),
-        mesh,
-        view,
-        lights,
-        directions,
-        background,
-    )
+    let frags = rasterize(mesh, view);
+    shade_fragments(&frags, view, background, &|f| {
+        eval.shade(
+            f.position,
+            f.normal,
+            f.tangent,
+            f.uv,
+            f.duv,
+            view.eye,
+            read_direction(eval, directions, f.uv),
+            lights,
+        )
+    })
+}
+
+/// The direction texture as the shader reads it (nearest with the nearest filter, else
+/// bilinear).
+fn read_direction(eval: &Evaluator, directions: &DirectionTexture, uv: Vec2) -> [f32; 4] {
+    if eval.sampling.filter == crate::shade::Filter::Nearest {
+        directions.at(uv)
+    } else {
+        directions.bilinear(uv)
+    }
+}
+
+fn shade_fragments(
+    frags: &[Option<Fragment>],
+    view: &View,
+    background: Vec3,
+    shade: &(dyn Fn(&Fragment) -> Vec3 + Sync),
+) -> Image {
+    let pixels = frags
+        .par_iter()
+        .map(|f| match f {
+            None => background.to_array(),
+            Some(f) => shade(f).to_array(),
+        })
+        .collect();
+    Image {
+        width: view.width,
+        height: view.height,
+        pixels,
+    }
 }
 
 /// Renders a frame on the CPU with another reflectance (see [`Evaluator::shade_with`]).
@@ -188,29 +245,19 @@ pub fn render_with(
     background: Vec3,
 ) -> Image {
     let frags = rasterize(mesh, view);
-    let pixels = frags
-        .par_iter()
-        .map(|f| match f {
-            None => background.to_array(),
-            Some(f) => eval
-                .shade_with(
-                    rho,
-                    f.position,
-                    f.normal,
-                    f.tangent,
-                    f.uv,
-                    view.eye,
-                    directions.at(f.uv),
-                    lights,
-                )
-                .to_array(),
-        })
-        .collect();
-    Image {
-        width: view.width,
-        height: view.height,
-        pixels,
-    }
+    shade_fragments(&frags, view, background, &|f| {
+        eval.shade_with(
+            rho,
+            f.position,
+            f.normal,
+            f.tangent,
+            f.uv,
+            f.duv,
+            view.eye,
+            read_direction(eval, directions, f.uv),
+            lights,
+        )
+    })
 }
 
 /// The uv a ray hits on the mesh first, if any (Moller-Trumbore, every triangle).

@@ -6,7 +6,7 @@ use crate::brush::{DirectionTexture, Rect};
 use crate::cpu::{Image, View};
 use crate::mesh::Mesh;
 use crate::scene::MAX_LIGHTS;
-use crate::shade::{Evaluator, ShadeLight};
+use crate::shade::{Evaluator, Filter, ShadeLight, Tiling};
 use btf_merge::Symmetry;
 use btf_merge::format::Material;
 use glam::Vec3;
@@ -50,6 +50,8 @@ pub struct Globals {
     pub table: [f32; 4],
     /// Direction texture size.
     pub dir_dims: [u32; 4],
+    /// Filter (0 nearest, 1 linear, 2 mipmap), tiling (0 plain, 1 seamless), mip levels.
+    pub sampling: [u32; 4],
     /// Background.
     pub background: [f32; 4],
 }
@@ -76,6 +78,12 @@ pub struct GpuRenderer {
     device: wgpu::Device,
     queue: wgpu::Queue,
     pipeline: wgpu::RenderPipeline,
+    module: wgpu::ShaderModule,
+    pipeline_layout: wgpu::PipelineLayout,
+    /// Layers per channel uploaded (the most `set_layers` can use).
+    uploaded_layers: [usize; 3],
+    /// Layers per channel the pipeline uses now.
+    pub layers: [usize; 3],
     bind_group: wgpu::BindGroup,
     globals: wgpu::Buffer,
     vertices: wgpu::Buffer,
@@ -83,7 +91,8 @@ pub struct GpuRenderer {
     n_indices: u32,
     direction: wgpu::Texture,
     target: wgpu::Texture,
-    depth: wgpu::Texture,
+    target_view: wgpu::TextureView,
+    depth_view: wgpu::TextureView,
     readback: wgpu::Buffer,
     width: u32,
     height: u32,
@@ -187,32 +196,37 @@ impl GpuRenderer {
         let rows = (material.header.n_views * material.header.n_lights) as usize;
         let mut tex_bytes = Vec::new();
         let mut abrdf_bytes = Vec::new();
+        let mut means: Vec<[f32; 4]> = Vec::new();
         let mut layer_base = [[0u32; 4]; 1 + MAX_BRUSHED];
         let mut layer = 0u32;
+        let push = |dst: &mut Vec<u8>, v: &[[f32; 4]]| {
+            for x in v.iter().flatten() {
+                if half {
+                    dst.extend_from_slice(&half::f16::from_f32(*x).to_le_bytes());
+                } else {
+                    dst.extend_from_slice(&x.to_le_bytes());
+                }
+            }
+        };
+        // Layer by layer, so that no f32 copy of the whole material is ever held: level 0 as
+        // in the file (half floats exactly), the mip chain built here (shade.rs mip_chain).
         for (si, s) in material.states.iter().enumerate() {
             for (c, ch) in s.channels.iter().enumerate() {
                 layer_base[si][c] = layer;
                 let keep = eval.layers[c];
                 layer += keep as u32;
-                let size = if ch.dtype == btf_merge::format::Dtype::F16 {
-                    2
-                } else {
-                    4
-                };
-                let t = &ch.textures[..keep * texels * 4 * size];
-                let a = &ch.abrdfs[..keep * rows * 4 * size];
-                if half {
-                    tex_bytes.extend_from_slice(t);
-                    abrdf_bytes.extend_from_slice(a);
-                } else {
-                    for (src, dst, n) in [(t, &mut tex_bytes, texels), (a, &mut abrdf_bytes, rows)]
-                    {
-                        for i in 0..keep * n {
-                            for j in 0..4 {
-                                let v = ch.value(src, n, i % n, 4 * (i / n) + j);
-                                dst.extend_from_slice(&v.to_le_bytes());
-                            }
-                        }
+                for l in 0..keep {
+                    let t = eval.texture_layer(ch, l);
+                    means.push(crate::shade::layer_mean(&t[..texels]));
+                    push(&mut tex_bytes, &t);
+                    if half {
+                        let a = &ch.abrdfs[l * rows * 8..(l + 1) * rows * 8];
+                        abrdf_bytes.extend_from_slice(a);
+                    } else {
+                        push(
+                            &mut abrdf_bytes,
+                            &crate::shade::layer_values(ch, &ch.abrdfs, rows, l),
+                        );
                     }
                 }
             }
@@ -226,10 +240,11 @@ impl GpuRenderer {
         }
         if tex_bytes.is_empty() {
             let bytes = if half { 8 } else { 16 };
-            tex_bytes = vec![0; texels * bytes];
+            tex_bytes = vec![0; eval.layer_stride() * bytes];
             abrdf_bytes = vec![0; rows * bytes];
+            means.push([0.0; 4]);
         }
-        let array = |label, w: u32, h: u32, data: &[u8]| {
+        let array = |label, w: u32, h: u32, mips: u32, data: &[u8]| {
             device.create_texture_with_data(
                 &queue,
                 &wgpu::TextureDescriptor {
@@ -239,7 +254,7 @@ impl GpuRenderer {
                         height: h,
                         depth_or_array_layers: layers,
                     },
-                    mip_level_count: 1,
+                    mip_level_count: mips,
                     sample_count: 1,
                     dimension: wgpu::TextureDimension::D2,
                     format,
@@ -254,12 +269,14 @@ impl GpuRenderer {
             "eigen-textures",
             material.header.width,
             material.header.height,
+            eval.levels,
             &tex_bytes,
         );
         let eigen_abrdfs = array(
             "eigen-abrdfs",
             material.header.n_lights,
             material.header.n_views,
+            1,
             &abrdf_bytes,
         );
         let r = material.header.lookup_resolution;
@@ -314,7 +331,16 @@ impl GpuRenderer {
             directions.height,
             wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
         );
+        let layer_means = plain(
+            "layer means",
+            wgpu::TextureFormat::Rgba32Float,
+            bytemuck::cast_slice(&means),
+            means.len() as u32,
+            1,
+            wgpu::TextureUsages::TEXTURE_BINDING,
+        );
         let material_bytes = (tex_bytes.len()
+            + 16 * means.len()
             + abrdf_bytes.len()
             + 4 * (material.view_lookup.indices.len() + material.view_lookup.weights.len())
             + 4 * (material.light_lookup.indices.len() + material.light_lookup.weights.len()))
@@ -357,6 +383,19 @@ impl GpuRenderer {
                 0.0,
             ],
             dir_dims: [directions.width, directions.height, 0, 0],
+            sampling: [
+                match eval.sampling.filter {
+                    Filter::Nearest => 0,
+                    Filter::Linear => 1,
+                    Filter::Mipmap => 2,
+                },
+                match eval.sampling.tiling {
+                    Tiling::Plain => 0,
+                    Tiling::Seamless => 1,
+                },
+                eval.levels,
+                0,
+            ],
             background: [0.0; 4],
         };
         let globals = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -404,6 +443,7 @@ impl GpuRenderer {
                 tex_entry(5, wgpu::TextureSampleType::Uint),
                 tex_entry(6, float),
                 tex_entry(7, float),
+                tex_entry(8, float),
             ],
         });
         let view = |t: &wgpu::Texture| t.create_view(&wgpu::TextureViewDescriptor::default());
@@ -421,6 +461,7 @@ impl GpuRenderer {
             view(&lli),
             view(&llw),
             view(&direction),
+            view(&layer_means),
         ];
         let mut entries = vec![wgpu::BindGroupEntry {
             binding: 0,
@@ -442,54 +483,7 @@ impl GpuRenderer {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let constants = [
-            ("LAYERS_Y", eval.layers[0] as f64),
-            ("LAYERS_U", eval.layers[1] as f64),
-            ("LAYERS_V", eval.layers[2] as f64),
-        ];
-        let options = wgpu::PipelineCompilationOptions {
-            constants: &constants,
-            zero_initialize_workgroup_memory: false,
-        };
-        let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x3, 3 => Float32x2];
-        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("render"),
-            layout: Some(&pipeline_layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs"),
-                compilation_options: options.clone(),
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: 44,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &attributes,
-                })],
-            },
-            primitive: wgpu::PrimitiveState {
-                cull_mode: None,
-                ..Default::default()
-            },
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: wgpu::TextureFormat::Depth32Float,
-                depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Less),
-                stencil: Default::default(),
-                bias: Default::default(),
-            }),
-            multisample: Default::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs"),
-                compilation_options: options,
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: TARGET,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+        let pipeline = make_pipeline(&device, &module, &pipeline_layout, eval.layers);
         let vertices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("vertices"),
             contents: bytemuck::cast_slice(&mesh.vertices()),
@@ -526,6 +520,8 @@ impl GpuRenderer {
             wgpu::TextureFormat::Depth32Float,
             wgpu::TextureUsages::RENDER_ATTACHMENT,
         );
+        let target_view = target.create_view(&Default::default());
+        let depth_view = depth.create_view(&Default::default());
         let readback = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("readback"),
             size: (padded_row(width) * height) as u64,
@@ -536,6 +532,10 @@ impl GpuRenderer {
             device,
             queue,
             pipeline,
+            module,
+            pipeline_layout,
+            uploaded_layers: eval.layers,
+            layers: eval.layers,
             bind_group,
             globals,
             vertices,
@@ -543,7 +543,8 @@ impl GpuRenderer {
             n_indices: mesh.indices.len() as u32,
             direction,
             target,
-            depth,
+            target_view,
+            depth_view,
             readback,
             width,
             height,
@@ -581,14 +582,27 @@ impl GpuRenderer {
         );
     }
 
-    /// Records and submits one frame; `read` also reads it back.
-    pub fn frame(
+    /// Uses `layers` layers per channel (at most those uploaded): only the pipeline's
+    /// constants change, nothing is uploaded again. Returns the layers now in use.
+    pub fn set_layers(&mut self, layers: [usize; 3]) -> [usize; 3] {
+        let layers = std::array::from_fn(|c| layers[c].min(self.uploaded_layers[c]));
+        if layers != self.layers {
+            self.pipeline =
+                make_pipeline(&self.device, &self.module, &self.pipeline_layout, layers);
+            self.layers = layers;
+        }
+        layers
+    }
+
+    /// Records one frame's render pass into `enc` (the uniform is written now, on the
+    /// queue): for callers that add their own passes and submit once (the viewer).
+    pub fn record(
         &self,
+        enc: &mut wgpu::CommandEncoder,
         view: &View,
         lights: &[ShadeLight],
         background: Vec3,
-        read: bool,
-    ) -> Result<Option<Image>, GpuError> {
+    ) {
         let mut g = self.base;
         g.view_proj = view.view_proj.to_cols_array_2d();
         g.eye = view.eye.extend(1.0).to_array();
@@ -602,74 +616,81 @@ impl GpuRenderer {
         g.background = background.extend(1.0).to_array();
         self.queue
             .write_buffer(&self.globals, 0, bytemuck::bytes_of(&g));
-        let target = self.target.create_view(&Default::default());
-        let depth = self.depth.create_view(&Default::default());
+        let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("frame"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &self.target_view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color {
+                        r: background.x as f64,
+                        g: background.y as f64,
+                        b: background.z as f64,
+                        a: 1.0,
+                    }),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &self.depth_view,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Store,
+                }),
+                stencil_ops: None,
+            }),
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        pass.set_vertex_buffer(0, self.vertices.slice(..));
+        pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
+        pass.draw_indexed(0..self.n_indices, 0, 0..1);
+    }
+
+    /// Records and submits one frame. With `read` it waits and reads the frame back; without,
+    /// it returns as soon as the frame is submitted (the GPU runs on; [`GpuRenderer::wait`]
+    /// waits for it), so a frame loop never stalls on the GPU.
+    pub fn frame(
+        &self,
+        view: &View,
+        lights: &[ShadeLight],
+        background: Vec3,
+        read: bool,
+    ) -> Result<Option<Image>, GpuError> {
         let mut enc = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-        {
-            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("frame"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &target,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color {
-                            r: background.x as f64,
-                            g: background.y as f64,
-                            b: background.z as f64,
-                            a: 1.0,
-                        }),
-                        store: wgpu::StoreOp::Store,
-                    },
-                })],
-                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view: &depth,
-                    depth_ops: Some(wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(1.0),
-                        store: wgpu::StoreOp::Store,
-                    }),
-                    stencil_ops: None,
-                }),
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
-            pass.set_pipeline(&self.pipeline);
-            pass.set_bind_group(0, &self.bind_group, &[]);
-            pass.set_vertex_buffer(0, self.vertices.slice(..));
-            pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
-            pass.draw_indexed(0..self.n_indices, 0, 0..1);
-        }
-        if read {
-            enc.copy_texture_to_buffer(
-                wgpu::TexelCopyTextureInfo {
-                    texture: &self.target,
-                    mip_level: 0,
-                    origin: wgpu::Origin3d::ZERO,
-                    aspect: wgpu::TextureAspect::All,
-                },
-                wgpu::TexelCopyBufferInfo {
-                    buffer: &self.readback,
-                    layout: wgpu::TexelCopyBufferLayout {
-                        offset: 0,
-                        bytes_per_row: Some(padded_row(self.width)),
-                        rows_per_image: None,
-                    },
-                },
-                wgpu::Extent3d {
-                    width: self.width,
-                    height: self.height,
-                    depth_or_array_layers: 1,
-                },
-            );
-        }
-        self.queue.submit([enc.finish()]);
+        self.record(&mut enc, view, lights, background);
         if !read {
-            self.wait()?;
+            self.queue.submit([enc.finish()]);
             return Ok(None);
         }
+        enc.copy_texture_to_buffer(
+            wgpu::TexelCopyTextureInfo {
+                texture: &self.target,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::TexelCopyBufferInfo {
+                buffer: &self.readback,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(padded_row(self.width)),
+                    rows_per_image: None,
+                },
+            },
+            wgpu::Extent3d {
+                width: self.width,
+                height: self.height,
+                depth_or_array_layers: 1,
+            },
+        );
+        self.queue.submit([enc.finish()]);
         let slice = self.readback.slice(..);
         slice.map_async(wgpu::MapMode::Read, |_| {});
         self.wait()?;
@@ -698,6 +719,11 @@ impl GpuRenderer {
         }))
     }
 
+    /// The view of the RGBA16F frame (made once), for a window's present pass.
+    pub fn target_view(&self) -> &wgpu::TextureView {
+        &self.target_view
+    }
+
     /// Waits for the queue; a long frame on a software driver may time out once, so retry.
     pub fn wait(&self) -> Result<(), GpuError> {
         let mut last = None;
@@ -709,4 +735,62 @@ impl GpuRenderer {
         }
         Err(GpuError::Device(format!("{last:?}")))
     }
+}
+
+/// The render pipeline with `layers` layers per channel as constants.
+fn make_pipeline(
+    device: &wgpu::Device,
+    module: &wgpu::ShaderModule,
+    layout: &wgpu::PipelineLayout,
+    layers: [usize; 3],
+) -> wgpu::RenderPipeline {
+    let constants = [
+        ("LAYERS_Y", layers[0] as f64),
+        ("LAYERS_U", layers[1] as f64),
+        ("LAYERS_V", layers[2] as f64),
+    ];
+    let options = wgpu::PipelineCompilationOptions {
+        constants: &constants,
+        zero_initialize_workgroup_memory: false,
+    };
+    let attributes =
+        wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x3, 3 => Float32x2];
+    device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some("render"),
+        layout: Some(layout),
+        vertex: wgpu::VertexState {
+            module,
+            entry_point: Some("vs"),
+            compilation_options: options.clone(),
+            buffers: &[Some(wgpu::VertexBufferLayout {
+                array_stride: 44,
+                step_mode: wgpu::VertexStepMode::Vertex,
+                attributes: &attributes,
+            })],
+        },
+        primitive: wgpu::PrimitiveState {
+            cull_mode: None,
+            ..Default::default()
+        },
+        depth_stencil: Some(wgpu::DepthStencilState {
+            format: wgpu::TextureFormat::Depth32Float,
+            depth_write_enabled: Some(true),
+            depth_compare: Some(wgpu::CompareFunction::Less),
+            stencil: Default::default(),
+            bias: Default::default(),
+        }),
+        multisample: Default::default(),
+        fragment: Some(wgpu::FragmentState {
+            module,
+            entry_point: Some("fs"),
+            compilation_options: options,
+            targets: &[Some(wgpu::ColorTargetState {
+                format: TARGET,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
+        }),
+        multiview_mask: None,
+        cache: None,
+    })
 }

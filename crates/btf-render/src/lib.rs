@@ -66,7 +66,8 @@ pub struct Prepared {
     pub scene: LoadedScene,
     /// The loaded parts of the material.
     pub material: Material,
-    /// The evaluator over them.
+    /// The evaluator over them (its f32 factors are built when something renders on the
+    /// CPU: [`Prepared::render_cpu`]).
     pub eval: Evaluator,
     /// The mesh.
     pub mesh: mesh::Mesh,
@@ -119,7 +120,13 @@ impl Prepared {
             states,
             components: scene.scene.components,
         })?;
-        let eval = Evaluator::new(&material);
+        let eval = Evaluator::with_sampling(
+            &material,
+            shade::Sampling {
+                filter: scene.scene.filter,
+                tiling: scene.scene.tiling,
+            },
+        );
         let mesh = scene.mesh()?;
         let lights = scene.lights()?;
         let [dw, dh] = scene.scene.direction_resolution;
@@ -163,6 +170,7 @@ impl Prepared {
 
     /// Renders on the CPU.
     pub fn render_cpu(&self) -> Image {
+        self.eval.prepare_cpu(&self.material);
         cpu::render(
             &self.eval,
             &self.mesh,

@@ -3,7 +3,7 @@
 
 use crate::brush::Stroke;
 use crate::mesh::Mesh;
-use crate::shade::ShadeLight;
+use crate::shade::{Filter, ShadeLight, Tiling};
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -148,6 +148,13 @@ pub struct Scene {
     /// Texels of the painted direction texture.
     #[serde(default = "direction_resolution")]
     pub direction_resolution: [u32; 2],
+    /// Eigen-texture filter: `nearest`, `linear` or `mipmap` (the default; see `shade`).
+    #[serde(default = "mipmap")]
+    pub filter: Filter,
+    /// `plain` repetition of the patch (the default) or `seamless` (randomly offset copies,
+    /// variance-preserving blend: the period is hidden).
+    #[serde(default)]
+    pub tiling: Tiling,
     /// The mesh.
     pub mesh: MeshSpec,
     /// The camera.
@@ -159,6 +166,9 @@ pub struct Scene {
     pub strokes: Vec<Stroke>,
 }
 
+fn mipmap() -> Filter {
+    Filter::Mipmap
+}
 fn resolution() -> [u32; 2] {
     [256, 256]
 }

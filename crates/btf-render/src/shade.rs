@@ -20,17 +20,210 @@
 //! 5. radiance = sum over lights of rho E (rho includes cos theta_light when the material's
 //!    cosine flag says so, else it is multiplied in), E the light's irradiance.
 //!
-//! Directions below the surface contribute nothing. Eigen-textures are read at the nearest
-//! texel (no filtering), wrapping.
+//! Directions below the surface contribute nothing.
+//!
+//! Texture reads ([`Sampling`]). Every value is `sum_k U_k(view, light) T_k(texel)`, linear in
+//! the eigen-texture values, so filtering the eigen-textures filters the stored quantity
+//! exactly (for colour model 11 that is ln Y and the chroma ratios: a footprint's luminance is
+//! then a geometric mean, not an arithmetic one). A fragment's read is a list of taps (level,
+//! texel, weight) plus a weight on the layer's mean ([`Taps`]), applied to every layer alike:
+//! - `nearest`: the texel under uv (the first release's read);
+//! - `linear`: bilinear between the 4 nearest texel centres, wrapping;
+//! - `mipmap`: trilinear over a box-filtered mip chain built at load ([`mip_chain`]), the level
+//!   from the uv derivatives across the pixel quad (`dpdxFine`, `dpdyFine`), isotropic (the
+//!   longer axis decides: no aliasing, some blur at grazing angles);
+//! - `seamless` tiling (Heitz and Neyret 2018, without the histogram transform): three copies
+//!   of the patch at random offsets on a triangle grid, blended by barycentric weights `w_i`
+//!   with the variance-preserving rule `mean + sum w_i (T_i - mean) / |w|`, so each layer keeps
+//!   its mean and its variance and the period disappears. The offsets come from an integer
+//!   hash (PCG2D), bit-identical on the CPU and the GPU.
+//!
+//! The direction texture is read at the nearest texel with `nearest`, bilinearly otherwise.
+//! The view lookup and the eigen-texture reads do not depend on the light: per state they
+//! are done once and the lights are looped inside the layer loop (the shader does the same).
 
-use btf_merge::format::Material;
+use btf_merge::format::{Dtype, LoadedChannel, Material};
 use btf_merge::{Selection, StateTable};
 use glam::{Vec2, Vec3};
+use serde::{Deserialize, Serialize};
+use std::sync::OnceLock;
 
 /// The eps of colour model 11.
 const EPS: f32 = 1e-5;
 
-/// A material prepared for evaluation: factors as f32, layers of four components.
+/// Cells of the seamless-tiling triangle grid per patch (Heitz and Neyret's 2 sqrt 3: each
+/// blended copy covers about a third of the patch, so its structure survives).
+pub const TILING_GRID: f32 = 3.464_101_6;
+
+/// Most taps of one read: 3 copies x 2 levels x 4 texels.
+pub const MAX_TAPS: usize = 24;
+
+/// How eigen-textures are filtered.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Filter {
+    /// The texel under uv.
+    #[default]
+    Nearest,
+    /// Bilinear, wrapping.
+    Linear,
+    /// Trilinear over the mip chain.
+    Mipmap,
+}
+
+/// How the patch repeats across a mesh.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Tiling {
+    /// Plain repetition (the period shows).
+    #[default]
+    Plain,
+    /// Three randomly offset copies, variance-preserving blend (the period is hidden).
+    Seamless,
+}
+
+/// Texture reads of a render.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Sampling {
+    /// Eigen-texture filter.
+    pub filter: Filter,
+    /// Tiling.
+    pub tiling: Tiling,
+}
+
+/// One fragment's read of the eigen-textures: `sum taps + mean * layer mean`.
+#[derive(Clone, Copy, Debug)]
+pub struct Taps {
+    /// Taps in use.
+    pub n: usize,
+    /// (mip level, texel index in that level, weight).
+    pub tap: [(u32, u32, f32); MAX_TAPS],
+    /// Weight of the layer's mean (seamless tiling; 0 otherwise).
+    pub mean: f32,
+}
+
+impl Taps {
+    /// One texel of level 0, weight 1.
+    pub fn texel(texel: usize) -> Self {
+        let mut tap = [(0, 0, 0.0); MAX_TAPS];
+        tap[0] = (0, texel as u32, 1.0);
+        Self {
+            n: 1,
+            tap,
+            mean: 0.0,
+        }
+    }
+
+    fn push(&mut self, level: u32, texel: u32, w: f32) {
+        self.tap[self.n] = (level, texel, w);
+        self.n += 1;
+    }
+}
+
+/// The PCG2D hash (Jarzynski and Olano 2020) of a grid vertex, as two numbers in [0, 1)
+/// with 24 bits each; integer arithmetic, so the shader gets the same bits.
+pub fn hash2(x: i32, y: i32) -> Vec2 {
+    let mut v = [
+        (x as u32)
+            .wrapping_mul(1_664_525)
+            .wrapping_add(1_013_904_223),
+        (y as u32)
+            .wrapping_mul(1_664_525)
+            .wrapping_add(1_013_904_223),
+    ];
+    v[0] = v[0].wrapping_add(v[1].wrapping_mul(1_664_525));
+    v[1] = v[1].wrapping_add(v[0].wrapping_mul(1_664_525));
+    v = [v[0] ^ (v[0] >> 16), v[1] ^ (v[1] >> 16)];
+    v[0] = v[0].wrapping_add(v[1].wrapping_mul(1_664_525));
+    v[1] = v[1].wrapping_add(v[0].wrapping_mul(1_664_525));
+    v = [v[0] ^ (v[0] >> 16), v[1] ^ (v[1] >> 16)];
+    Vec2::new((v[0] >> 8) as f32, (v[1] >> 8) as f32) * (1.0 / 16_777_216.0)
+}
+
+/// The seamless-tiling copies at uv: offset coordinates and variance-preserving weights
+/// `w_i / |w|` (Heitz and Neyret 2018, their triangle grid), and the weight of the mean.
+pub fn tiling_copies(uv: Vec2) -> ([Vec2; 3], [f32; 3], f32) {
+    let s = uv * TILING_GRID;
+    let skewed = Vec2::new(s.x, -0.577_350_27 * s.x + 1.154_700_5 * s.y);
+    let base = skewed.floor();
+    let f = skewed - base;
+    let (bx, by) = (base.x as i32, base.y as i32);
+    let z = 1.0 - f.x - f.y;
+    let (w, v) = if z > 0.0 {
+        ([z, f.y, f.x], [(bx, by), (bx, by + 1), (bx + 1, by)])
+    } else {
+        (
+            [-z, 1.0 - f.y, 1.0 - f.x],
+            [(bx + 1, by + 1), (bx + 1, by), (bx, by + 1)],
+        )
+    };
+    let norm = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+    let w = w.map(|x| x / norm);
+    let uvs = v.map(|(x, y)| uv + hash2(x, y));
+    (uvs, w, 1.0 - (w[0] + w[1] + w[2]))
+}
+
+/// Mip levels of a `width x height` texture: halving (rounded down) to 1 x 1.
+pub fn mip_levels(width: u32, height: u32) -> u32 {
+    32 - width.max(height).max(1).leading_zeros()
+}
+
+/// Size of mip level `level`.
+pub fn level_size(size: [u32; 2], level: u32) -> [u32; 2] {
+    [(size[0] >> level).max(1), (size[1] >> level).max(1)]
+}
+
+/// Levels 1 and up of a box-filtered mip chain of one layer, concatenated (level 0 not
+/// included). Level l + 1 texel (x, y) is the mean of level l texels 2x..2x+1 x 2y..2y+1
+/// (clamped at a size of 1). With `half`, each level is rounded to half floats before the next
+/// is built, exactly as it is uploaded, so the CPU and the GPU read the same values.
+pub fn mip_chain(level0: &[[f32; 4]], size: [u32; 2], levels: u32, half: bool) -> Vec<[f32; 4]> {
+    let round = |v: f32| {
+        if half {
+            half::f16::from_f32(v).to_f32()
+        } else {
+            v
+        }
+    };
+    let mut out = Vec::new();
+    let mut prev: Vec<[f32; 4]> = level0.to_vec();
+    for l in 1..levels {
+        let [pw, ph] = level_size(size, l - 1);
+        let [w, h] = level_size(size, l);
+        let mut next = Vec::with_capacity((w * h) as usize);
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = [0f32; 4];
+                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let sx = (2 * x + dx).min(pw - 1);
+                    let sy = (2 * y + dy).min(ph - 1);
+                    let t = prev[(sy * pw + sx) as usize];
+                    for j in 0..4 {
+                        acc[j] += 0.25 * t[j];
+                    }
+                }
+                next.push(acc.map(round));
+            }
+        }
+        out.extend_from_slice(&next);
+        prev = next;
+    }
+    out
+}
+
+/// The f32 factors the CPU path reads (built only when something renders on the CPU).
+pub struct Factors {
+    /// Per loaded state and channel: eigen-textures `[layer][level texels...][4]`, levels
+    /// concatenated per layer.
+    pub textures: Vec<[Vec<[f32; 4]>; 3]>,
+    /// Per loaded state and channel: each layer's mean over level 0.
+    pub means: Vec<[Vec<[f32; 4]>; 3]>,
+    /// The same for eigen-ABRDFs, `[layers][row][4]`.
+    pub abrdfs: Vec<[Vec<[f32; 4]>; 3]>,
+}
+
+/// A material prepared for evaluation: what every path needs (sizes, layers, lookups, state
+/// table), and the f32 factors for the CPU path, built on first use.
 pub struct Evaluator {
     /// Texels across and down.
     pub size: [u32; 2],
@@ -44,10 +237,6 @@ pub struct Evaluator {
     pub colour_model: i32,
     /// Whether cos(theta_light) is in the values.
     pub cosine_in_values: bool,
-    /// Per loaded state (initial first) and channel: eigen-textures `[layers][texel][4]`.
-    pub textures: Vec<[Vec<[f32; 4]>; 3]>,
-    /// The same for eigen-ABRDFs, `[layers][row][4]`.
-    pub abrdfs: Vec<[Vec<[f32; 4]>; 3]>,
     /// Layers per channel (the same for every state: the fewest any state has).
     pub layers: [usize; 3],
     /// View lookup: indices and weights per cell.
@@ -56,7 +245,17 @@ pub struct Evaluator {
     pub light_lut: (Vec<[u32; 4]>, Vec<[f32; 4]>),
     /// The state lookup; `brushed[i]` is loaded state `i + 1`.
     pub table: StateTable,
+    /// Texture reads.
+    pub sampling: Sampling,
+    /// Mip levels in the chain (1 unless `sampling.filter` is `Mipmap`).
+    pub levels: u32,
+    /// Texels before each mip level within a layer, and the layer's total.
+    pub level_offsets: Vec<usize>,
+    factors: OnceLock<Factors>,
 }
+
+/// `sum over lights of rho E` of one loaded state through taps, for local view and lights.
+type StateRadiance<'a> = dyn Fn(usize, &Taps, Vec3, &[(Vec3, Vec3)]) -> Vec3 + Sync + 'a;
 
 /// One light as the shader sees it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -69,20 +268,35 @@ pub struct ShadeLight {
     pub rgb: Vec3,
 }
 
-fn unpack(c: &btf_merge::format::LoadedChannel, bytes: &[u8], n: usize) -> Vec<[f32; 4]> {
-    (0..c.layers * n)
-        .map(|i| {
-            let (layer, item) = (i / n, i % n);
-            std::array::from_fn(|j| c.value(bytes, n, item, 4 * layer + j))
-        })
+/// Layer `layer` of a channel's packed eigen-textures (or eigen-ABRDFs) as f32.
+pub fn layer_values(c: &LoadedChannel, bytes: &[u8], n: usize, layer: usize) -> Vec<[f32; 4]> {
+    (0..n)
+        .map(|item| std::array::from_fn(|j| c.value(bytes, n, item, 4 * layer + j)))
         .collect()
 }
 
+/// The mean of one layer (f64 sums).
+pub fn layer_mean(values: &[[f32; 4]]) -> [f32; 4] {
+    let mut acc = [0f64; 4];
+    for v in values {
+        for j in 0..4 {
+            acc[j] += v[j] as f64;
+        }
+    }
+    acc.map(|a| (a / values.len().max(1) as f64) as f32)
+}
+
 impl Evaluator {
-    /// Prepares a loaded material (the states and components a scene asked for).
+    /// Prepares a loaded material (the states and components a scene asked for) with the
+    /// nearest-texel read, and its f32 factors for the CPU.
     pub fn new(m: &Material) -> Self {
-        let texels = (m.header.width * m.header.height) as usize;
-        let rows = (m.header.n_views * m.header.n_lights) as usize;
+        let e = Self::with_sampling(m, Sampling::default());
+        e.prepare_cpu(m);
+        e
+    }
+
+    /// What every path needs, without the f32 factors (the GPU path never builds them).
+    pub fn with_sampling(m: &Material, sampling: Sampling) -> Self {
         let layers = std::array::from_fn(|c| {
             m.states
                 .iter()
@@ -90,18 +304,6 @@ impl Evaluator {
                 .min()
                 .unwrap_or(0)
         });
-        let textures = m
-            .states
-            .iter()
-            .map(|s| {
-                std::array::from_fn(|c| unpack(&s.channels[c], &s.channels[c].textures, texels))
-            })
-            .collect();
-        let abrdfs = m
-            .states
-            .iter()
-            .map(|s| std::array::from_fn(|c| unpack(&s.channels[c], &s.channels[c].abrdfs, rows)))
-            .collect();
         let lut = |l: &btf_merge::format::LoadedLookup| {
             (
                 l.indices
@@ -128,20 +330,94 @@ impl Evaluator {
             .filter(|(i, _)| loaded.contains(&m.header.states[**i].name.as_str()))
             .map(|(_, a)| *a)
             .collect();
+        let size = [m.header.width, m.header.height];
+        let levels = if sampling.filter == Filter::Mipmap {
+            mip_levels(size[0], size[1])
+        } else {
+            1
+        };
+        let mut level_offsets = vec![0];
+        for l in 0..levels {
+            let [w, h] = level_size(size, l);
+            level_offsets.push(level_offsets[l as usize] + (w * h) as usize);
+        }
         Self {
-            size: [m.header.width, m.header.height],
+            size,
             n_views: m.header.n_views,
             n_lights: m.header.n_lights,
             lut: m.header.lookup_resolution,
             colour_model: m.header.colour_model,
             cosine_in_values: m.header.cosine_flag == 1,
-            textures,
-            abrdfs,
             layers,
             view_lut: lut(&m.view_lookup),
             light_lut: lut(&m.light_lookup),
             table,
+            sampling,
+            levels,
+            level_offsets,
+            factors: OnceLock::new(),
         }
+    }
+
+    /// Texels of one layer with its mip chain.
+    pub fn layer_stride(&self) -> usize {
+        self.level_offsets[self.levels as usize]
+    }
+
+    /// One layer of eigen-textures with its mip chain, as uploaded and as the CPU reads it.
+    pub fn texture_layer(&self, c: &LoadedChannel, layer: usize) -> Vec<[f32; 4]> {
+        let texels = (self.size[0] * self.size[1]) as usize;
+        let mut v = layer_values(c, &c.textures, texels, layer);
+        let chain = mip_chain(&v, self.size, self.levels, c.dtype == Dtype::F16);
+        v.extend_from_slice(&chain);
+        v
+    }
+
+    /// Builds the f32 factors of `m` (the material this evaluator was made from) for the CPU
+    /// path, once.
+    pub fn prepare_cpu(&self, m: &Material) {
+        self.factors.get_or_init(|| {
+            let texels = (self.size[0] * self.size[1]) as usize;
+            let rows = (self.n_views * self.n_lights) as usize;
+            let mut textures = Vec::new();
+            let mut means = Vec::new();
+            let mut abrdfs = Vec::new();
+            for s in &m.states {
+                let t: [Vec<[f32; 4]>; 3] = std::array::from_fn(|c| {
+                    (0..self.layers[c])
+                        .flat_map(|l| self.texture_layer(&s.channels[c], l))
+                        .collect()
+                });
+                let mean: [Vec<[f32; 4]>; 3] = std::array::from_fn(|c| {
+                    (0..self.layers[c])
+                        .map(|l| {
+                            let at = l * self.layer_stride();
+                            layer_mean(&t[c][at..at + texels])
+                        })
+                        .collect()
+                });
+                let a = std::array::from_fn(|c| {
+                    let ch = &s.channels[c];
+                    (0..self.layers[c])
+                        .flat_map(|l| layer_values(ch, &ch.abrdfs, rows, l))
+                        .collect()
+                });
+                textures.push(t);
+                means.push(mean);
+                abrdfs.push(a);
+            }
+            Factors {
+                textures,
+                means,
+                abrdfs,
+            }
+        });
+    }
+
+    fn factors(&self) -> &Factors {
+        self.factors
+            .get()
+            .expect("Evaluator::prepare_cpu before evaluating on the CPU")
     }
 
     /// The lookup cell of a unit direction in the local frame (z > 0).
@@ -153,49 +429,201 @@ impl Evaluator {
         row * self.lut as usize + col
     }
 
-    /// rho (linear RGB) of loaded state `state` at texel `texel` for local directions.
-    pub fn rho(&self, state: usize, texel: usize, wo: Vec3, wi: Vec3) -> Vec3 {
-        if wo.z <= 0.0 || wi.z <= 0.0 {
-            return Vec3::ZERO;
+    /// The texel index of a texture coordinate (nearest, wrapping).
+    pub fn texel(&self, uv: Vec2) -> usize {
+        let f = uv - uv.floor();
+        let x = ((f.x * self.size[0] as f32) as u32).min(self.size[0] - 1);
+        let y = ((f.y * self.size[1] as f32) as u32).min(self.size[1] - 1);
+        (y * self.size[0] + x) as usize
+    }
+
+    /// The mip level of a read with uv derivatives `dx`, `dy` across the pixel (trilinear:
+    /// fractional), from the longer axis in level-0 texels.
+    pub fn lod(&self, dx: Vec2, dy: Vec2) -> f32 {
+        let s = Vec2::new(self.size[0] as f32, self.size[1] as f32);
+        let (a, b) = (dx * s, dy * s);
+        let rho2 = a.dot(a).max(b.dot(b));
+        let lambda = 0.5 * rho2.log2();
+        if lambda.is_finite() {
+            lambda.max(0.0)
+        } else {
+            0.0
         }
+    }
+
+    /// The taps of a read at uv with uv derivatives `dx`, `dy` (in the order the shader sums
+    /// them: copies, then levels, then the 4 texels).
+    pub fn taps(&self, uv: Vec2, dx: Vec2, dy: Vec2) -> Taps {
+        let mut t = Taps {
+            n: 0,
+            tap: [(0, 0, 0.0); MAX_TAPS],
+            mean: 0.0,
+        };
+        let (uvs, w, n_copies) = match self.sampling.tiling {
+            Tiling::Plain => ([uv; 3], [1.0, 0.0, 0.0], 1),
+            Tiling::Seamless => {
+                let (uvs, w, mean) = tiling_copies(uv);
+                t.mean = mean;
+                (uvs, w, 3)
+            }
+        };
+        // Levels and their weights.
+        let (mut lv, mut lw, mut n_levels) = ([0u32; 2], [1.0f32, 0.0], 1);
+        if self.sampling.filter == Filter::Mipmap {
+            let lambda = self.lod(dx, dy);
+            let top = (self.levels - 1) as f32;
+            if lambda >= top {
+                lv[0] = self.levels - 1;
+            } else if lambda > 0.0 {
+                let l0 = lambda.floor();
+                let f = lambda - l0;
+                lv = [l0 as u32, l0 as u32 + 1];
+                lw = [1.0 - f, f];
+                n_levels = 2;
+            }
+        }
+        for i in 0..n_copies {
+            let f = uvs[i] - uvs[i].floor();
+            if self.sampling.filter == Filter::Nearest {
+                let x = ((f.x * self.size[0] as f32) as u32).min(self.size[0] - 1);
+                let y = ((f.y * self.size[1] as f32) as u32).min(self.size[1] - 1);
+                t.push(0, y * self.size[0] + x, w[i]);
+                continue;
+            }
+            for j in 0..n_levels {
+                let [sw, sh] = level_size(self.size, lv[j]);
+                let p = Vec2::new(f.x * sw as f32 - 0.5, f.y * sh as f32 - 0.5);
+                let i0 = p.floor();
+                let fr = p - i0;
+                let wrap = |v: i32, n: u32| v.rem_euclid(n as i32) as u32;
+                let (x0, y0) = (wrap(i0.x as i32, sw), wrap(i0.y as i32, sh));
+                let (x1, y1) = (wrap(i0.x as i32 + 1, sw), wrap(i0.y as i32 + 1, sh));
+                let wt = w[i] * lw[j];
+                t.push(lv[j], y0 * sw + x0, wt * ((1.0 - fr.x) * (1.0 - fr.y)));
+                t.push(lv[j], y0 * sw + x1, wt * (fr.x * (1.0 - fr.y)));
+                t.push(lv[j], y1 * sw + x0, wt * ((1.0 - fr.x) * fr.y));
+                t.push(lv[j], y1 * sw + x1, wt * (fr.x * fr.y));
+            }
+        }
+        t
+    }
+
+    /// The level-0 texel that stands for a tap (the top-left texel of a higher level's
+    /// block), for reflectances given per texel (the analytic truth).
+    pub fn level0_texel(&self, level: u32, texel: u32) -> usize {
+        let [w, _] = level_size(self.size, level);
+        let (x, y) = (texel % w, texel / w);
+        let half = (1u32 << level) / 2;
+        let x0 = ((x << level) + half).min(self.size[0] - 1);
+        let y0 = ((y << level) + half).min(self.size[1] - 1);
+        (y0 * self.size[0] + x0) as usize
+    }
+
+    /// rho (linear RGB) of loaded state `state` at level-0 texel `texel` for local
+    /// directions (no filtering).
+    pub fn rho(&self, state: usize, texel: usize, wo: Vec3, wi: Vec3) -> Vec3 {
+        self.radiance(state, &Taps::texel(texel), wo, &[(wi, Vec3::ONE)])
+    }
+
+    /// `sum over lights of rho(wo, wi) E` for loaded state `state` read through `taps`, view
+    /// `wo` and lights `(wi, E)` in local directions, summed in light order. The view lookup
+    /// and the texture reads are done once for all lights.
+    pub fn radiance(&self, state: usize, taps: &Taps, wo: Vec3, lights: &[(Vec3, Vec3)]) -> Vec3 {
+        let mut out = Vec3::ZERO;
+        if wo.z <= 0.0 {
+            return out;
+        }
+        let f = self.factors();
         let (vi, vw) = (
             self.view_lut.0[self.cell(wo)],
             self.view_lut.1[self.cell(wo)],
         );
-        let (li, lw) = (
-            self.light_lut.0[self.cell(wi)],
-            self.light_lut.1[self.cell(wi)],
-        );
         let vsum = vw[0] + vw[1] + vw[2];
-        let lsum = lw[0] + lw[1] + lw[2];
-        if !(vsum > 0.0 && lsum > 0.0) {
-            return Vec3::ZERO;
+        // NaN sums fail this too.
+        if vsum.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+            return out;
         }
-        let texels = (self.size[0] * self.size[1]) as usize;
+        let vw = vw.map(|w| w / vsum);
+        // Per light: lookup, normalised weights, weight sum (0: contributes nothing).
+        let n = lights.len();
+        let mut li = vec![[0u32; 4]; n];
+        let mut lw = vec![[0f32; 4]; n];
+        let mut lsum = vec![0f32; n];
+        for (k, (wi, _)) in lights.iter().enumerate() {
+            if wi.z > 0.0 {
+                let c = self.cell(*wi);
+                li[k] = self.light_lut.0[c];
+                let w = self.light_lut.1[c];
+                let s = w[0] + w[1] + w[2];
+                if s > 0.0 {
+                    lsum[k] = s;
+                    lw[k] = w.map(|x| x / s);
+                }
+            }
+        }
         let rows = (self.n_views * self.n_lights) as usize;
-        let mut c = [0f32; 3];
-        for (ch, out) in c.iter_mut().enumerate() {
-            let mut sum = 0f32;
+        let stride = self.layer_stride();
+        let mut c = vec![[0f32; 3]; n];
+        #[allow(clippy::needless_range_loop)]
+        for ch in 0..3 {
+            let tex = &f.textures[state][ch];
+            let abr = &f.abrdfs[state][ch];
             for layer in 0..self.layers[ch] {
-                // Blend the 9 rows of this layer, then one dot product.
-                let mut blended = [0f32; 4];
-                for a in 0..3 {
-                    for b in 0..3 {
-                        let w = (vw[a] / vsum) * (lw[b] / lsum);
-                        let row = (li[b] + vi[a] * self.n_lights) as usize;
-                        let u = self.abrdfs[state][ch][layer * rows + row];
-                        for j in 0..4 {
-                            blended[j] += w * u[j];
-                        }
+                // The texture read, once for every light.
+                let mut t = [0f32; 4];
+                for &(level, texel, w) in &taps.tap[..taps.n] {
+                    let v =
+                        tex[layer * stride + self.level_offsets[level as usize] + texel as usize];
+                    for j in 0..4 {
+                        t[j] += w * v[j];
                     }
                 }
-                let t = self.textures[state][ch][layer * texels + texel];
-                sum +=
-                    blended[0] * t[0] + blended[1] * t[1] + blended[2] * t[2] + blended[3] * t[3];
+                if taps.mean != 0.0 {
+                    let m = f.means[state][ch][layer];
+                    for j in 0..4 {
+                        t[j] += taps.mean * m[j];
+                    }
+                }
+                for k in 0..n {
+                    if lsum[k] <= 0.0 {
+                        continue;
+                    }
+                    // Blend the 9 rows of this layer, then one dot product.
+                    let mut blended = [0f32; 4];
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            let w = vw[a] * lw[k][b];
+                            let row = (li[k][b] + vi[a] * self.n_lights) as usize;
+                            let u = abr[layer * rows + row];
+                            for j in 0..4 {
+                                blended[j] += w * u[j];
+                            }
+                        }
+                    }
+                    c[k][ch] += blended[0] * t[0]
+                        + blended[1] * t[1]
+                        + blended[2] * t[2]
+                        + blended[3] * t[3];
+                }
             }
-            *out = sum;
         }
-        let rgb = if self.colour_model == 11 {
+        for k in 0..n {
+            if lsum[k] <= 0.0 {
+                continue;
+            }
+            let rgb = self.to_rgb(c[k]) * (vsum * lsum[k]);
+            let rgb = if self.cosine_in_values {
+                rgb
+            } else {
+                rgb * lights[k].0.z
+            };
+            out += rgb * lights[k].1;
+        }
+        out
+    }
+
+    fn to_rgb(&self, c: [f32; 3]) -> Vec3 {
+        if self.colour_model == 11 {
             let e = c[0].exp();
             let (y, u, v) = (e - EPS, c[1] * e, c[2] * e);
             Vec3::new(
@@ -205,24 +633,11 @@ impl Evaluator {
             )
         } else {
             Vec3::new(c[0], c[1], c[2])
-        };
-        let rgb = rgb * (vsum * lsum);
-        if self.cosine_in_values {
-            rgb
-        } else {
-            rgb * wi.z
         }
     }
 
-    /// The texel index of a texture coordinate (nearest, wrapping).
-    pub fn texel(&self, uv: Vec2) -> usize {
-        let f = uv - uv.floor();
-        let x = ((f.x * self.size[0] as f32) as u32).min(self.size[0] - 1);
-        let y = ((f.y * self.size[1] as f32) as u32).min(self.size[1] - 1);
-        (y * self.size[0] + x) as usize
-    }
-
-    /// Radiance towards the camera of one fragment.
+    /// Radiance towards the camera of one fragment; `duv` are the uv derivatives across the
+    /// pixel (x, then y; zero for a single point).
     #[allow(clippy::too_many_arguments)]
     pub fn shade(
         &self,
@@ -230,16 +645,18 @@ impl Evaluator {
         normal: Vec3,
         tangent: Vec3,
         uv: Vec2,
+        duv: [Vec2; 2],
         camera: Vec3,
         direction: [f32; 4],
         lights: &[ShadeLight],
     ) -> Vec3 {
-        self.shade_with(
-            &|state, texel, wo, wi| self.rho(state, texel, wo, wi),
+        self.shade_impl(
+            &|state, taps, wo, l| self.radiance(state, taps, wo, l),
             position,
             normal,
             tangent,
             uv,
+            duv,
             camera,
             direction,
             lights,
@@ -247,8 +664,9 @@ impl Evaluator {
     }
 
     /// [`Evaluator::shade`] with another reflectance in place of the material's: `rho(state,
-    /// texel, wo, wi)` for a loaded state index and local directions. The brush logic, frames
-    /// and texel choice stay the same, so an analytic model rendered through this is
+    /// texel, wo, wi)` for a loaded state index, a level-0 texel and local directions. The
+    /// brush logic, frames and taps stay the same (the mean of seamless tiling is left out
+    /// and the other weights renormalised), so an analytic model rendered through this is
     /// compared with the material on equal terms.
     #[allow(clippy::too_many_arguments)]
     pub fn shade_with(
@@ -258,6 +676,39 @@ impl Evaluator {
         normal: Vec3,
         tangent: Vec3,
         uv: Vec2,
+        duv: [Vec2; 2],
+        camera: Vec3,
+        direction: [f32; 4],
+        lights: &[ShadeLight],
+    ) -> Vec3 {
+        let per_texel = |state: usize, taps: &Taps, wo: Vec3, l: &[(Vec3, Vec3)]| {
+            let total: f32 = taps.tap[..taps.n].iter().map(|t| t.2).sum();
+            let mut out = Vec3::ZERO;
+            for (wi, e) in l {
+                let mut r = Vec3::ZERO;
+                for &(level, texel, w) in &taps.tap[..taps.n] {
+                    if w != 0.0 {
+                        r += w * rho(state, self.level0_texel(level, texel), wo, *wi);
+                    }
+                }
+                out += r / total * *e;
+            }
+            out
+        };
+        self.shade_impl(
+            &per_texel, position, normal, tangent, uv, duv, camera, direction, lights,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn shade_impl(
+        &self,
+        state_radiance: &StateRadiance,
+        position: Vec3,
+        normal: Vec3,
+        tangent: Vec3,
+        uv: Vec2,
+        duv: [Vec2; 2],
         camera: Vec3,
         direction: [f32; 4],
         lights: &[ShadeLight],
@@ -279,37 +730,36 @@ impl Evaluator {
         } else {
             None
         };
+        // World directions and irradiance of the lights, once per fragment.
+        let world: Vec<(Vec3, Vec3)> = lights
+            .iter()
+            .map(|l| {
+                if l.point {
+                    let d = l.vector - position;
+                    let d2 = d.dot(d).max(1e-12);
+                    (d / d2.sqrt(), l.rgb / d2)
+                } else {
+                    (l.vector.normalize(), l.rgb)
+                }
+            })
+            .collect();
+        let local = |t: Vec3, b: Vec3, w: Vec3| Vec3::new(w.dot(t), w.dot(b), w.dot(n));
         let mut out = Vec3::ZERO;
-        for l in lights {
-            let (wi, e) = if l.point {
-                let d = l.vector - position;
-                let d2 = d.dot(d).max(1e-12);
-                (d / d2.sqrt(), l.rgb / d2)
-            } else {
-                (l.vector.normalize(), l.rgb)
-            };
-            let local = |t: Vec3, b: Vec3, w: Vec3| Vec3::new(w.dot(t), w.dot(b), w.dot(n));
-            let mut r = Vec3::ZERO;
-            if s < 1.0 || sel.is_none() {
-                let texel = self.texel(uv);
-                r += (1.0 - if sel.is_some() { s } else { 0.0 })
-                    * rho(0, texel, local(t, b, wo), local(t, b, wi));
-            }
-            if let Some(sel) = sel {
-                let (sa, ca) = sel.rotation.sin_cos();
-                let tr = t * ca + b * sa;
-                let br = n.cross(tr);
-                let c = uv - Vec2::splat(0.5);
-                let uvr = Vec2::new(ca * c.x + sa * c.y, -sa * c.x + ca * c.y) + Vec2::splat(0.5);
-                let texel = self.texel(uvr);
-                r += s * rho(
-                    1 + sel.brushed as usize,
-                    texel,
-                    local(tr, br, wo),
-                    local(tr, br, wi),
-                );
-            }
-            out += r * e;
+        if s < 1.0 || sel.is_none() {
+            let l: Vec<(Vec3, Vec3)> = world.iter().map(|&(w, e)| (local(t, b, w), e)).collect();
+            let taps = self.taps(uv, duv[0], duv[1]);
+            let r = state_radiance(0, &taps, local(t, b, wo), &l);
+            out += (1.0 - if sel.is_some() { s } else { 0.0 }) * r;
+        }
+        if let Some(sel) = sel {
+            let (sa, ca) = sel.rotation.sin_cos();
+            let tr = t * ca + b * sa;
+            let br = n.cross(tr);
+            let rot = |c: Vec2| Vec2::new(ca * c.x + sa * c.y, -sa * c.x + ca * c.y);
+            let uvr = rot(uv - Vec2::splat(0.5)) + Vec2::splat(0.5);
+            let l: Vec<(Vec3, Vec3)> = world.iter().map(|&(w, e)| (local(tr, br, w), e)).collect();
+            let taps = self.taps(uvr, rot(duv[0]), rot(duv[1]));
+            out += s * state_radiance(1 + sel.brushed as usize, &taps, local(tr, br, wo), &l);
         }
         out
     }

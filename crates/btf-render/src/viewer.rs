@@ -65,9 +65,8 @@ struct Gfx {
     config: wgpu::SurfaceConfiguration,
     renderer: GpuRenderer,
     present: wgpu::RenderPipeline,
-    present_layout: wgpu::BindGroupLayout,
+    present_bind: wgpu::BindGroup,
     present_uniform: wgpu::Buffer,
-    adapter: wgpu::Adapter,
 }
 
 struct App {
@@ -250,52 +249,49 @@ impl App {
             w,
             h,
         )?;
+        // Made once: the frame's view never changes (the frame keeps the scene's size).
+        let present_bind = renderer
+            .device()
+            .0
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("present"),
+                layout: &present_layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: present_uniform.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: wgpu::BindingResource::TextureView(renderer.target_view()),
+                    },
+                ],
+            });
         self.gfx = Some(Gfx {
             window,
             surface,
             config,
             renderer,
             present,
-            present_layout,
+            present_bind,
             present_uniform,
-            adapter,
         });
         Ok(())
     }
 
     /// Reloads the material with other components and rebuilds the renderer (the component
     /// loops are pipeline constants).
-    fn set_components(&mut self, index: usize) -> Result<(), RenderError> {
+    /// Cycles the components in use: only the pipeline's constants change (every layer was
+    /// uploaded once), so nothing is read or uploaded again.
+    fn set_components(&mut self, index: usize) {
         self.components = index % COMPONENTS.len();
-        let mut p = Prepared::load(&self.options.scene, false, true)?;
-        if let Some(k) = COMPONENTS[self.components] {
-            let mut file = btf_merge::format::MaterialFile::open(&p.scene.material)?;
-            p.material = file.load(&btf_merge::Subset {
-                states: None,
-                components: Some(k),
-            })?;
-            p.eval = crate::shade::Evaluator::new(&p.material);
+        if let Some(g) = &mut self.gfx {
+            let layers = match COMPONENTS[self.components] {
+                Some(k) => k.map(|k| k.div_ceil(4)),
+                None => [usize::MAX; 3],
+            };
+            g.renderer.set_layers(layers);
         }
-        p.directions =
-            std::mem::replace(&mut self.prepared.directions, DirectionTexture::new(1, 1));
-        self.prepared = p;
-        if let Some(g) = self.gfx.take() {
-            let [w, h] = self.prepared.scene.scene.resolution;
-            let (device, queue) = g.renderer.device();
-            let renderer = GpuRenderer::with_device(
-                &g.adapter,
-                device.clone(),
-                queue.clone(),
-                &self.prepared.material,
-                &self.prepared.eval,
-                &self.prepared.mesh,
-                &self.prepared.directions,
-                w,
-                h,
-            )?;
-            self.gfx = Some(Gfx { renderer, ..g });
-        }
-        Ok(())
     }
 
     fn upload(&self, rect: Rect) {
@@ -326,12 +322,12 @@ impl App {
         self.brushing = Some(Some(uv));
     }
 
+    /// One frame: the material pass and the present pass in one encoder, one submit, no wait.
     fn redraw(&mut self) -> Result<(), RenderError> {
         let start = Instant::now();
         let view = self.view();
         let Some(g) = &self.gfx else { return Ok(()) };
         let bg = Vec3::from(self.prepared.scene.scene.background);
-        g.renderer.frame(&view, &self.prepared.lights, bg, false)?;
         let frame = match g.surface.get_current_texture() {
             wgpu::CurrentSurfaceTexture::Success(f)
             | wgpu::CurrentSurfaceTexture::Suboptimal(f) => f,
@@ -354,23 +350,10 @@ impl App {
             0.0,
         ];
         queue.write_buffer(&g.present_uniform, 0, bytemuck::cast_slice(&uniform));
-        let source = g.renderer.target().create_view(&Default::default());
-        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("present"),
-            layout: &g.present_layout,
-            entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: g.present_uniform.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: wgpu::BindingResource::TextureView(&source),
-                },
-            ],
-        });
         let target = frame.texture.create_view(&Default::default());
         let mut enc = device.create_command_encoder(&Default::default());
+        g.renderer
+            .record(&mut enc, &view, &self.prepared.lights, bg);
         {
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("present"),
@@ -389,7 +372,7 @@ impl App {
                 multiview_mask: None,
             });
             pass.set_pipeline(&g.present);
-            pass.set_bind_group(0, &bind, &[]);
+            pass.set_bind_group(0, &g.present_bind, &[]);
             pass.draw(0..3, 0..1);
         }
         queue.submit([enc.finish()]);
@@ -403,7 +386,7 @@ impl App {
         };
         let comps = COMPONENTS[self.components].map_or("all".to_string(), |k| format!("{k:?}"));
         g.window.set_title(&format!(
-            "btf view: {:.1} ms/frame, brush radius {:.3} softness {:.2}, components {comps}",
+            "btf view: {:.1} ms/frame (CPU side), brush radius {:.3} softness {:.2}, components {comps}",
             self.frame_ms, self.radius, self.softness
         ));
         Ok(())
@@ -431,9 +414,7 @@ impl App {
             Key::Character("]") => self.radius = (self.radius * 1.25).min(1.0),
             Key::Character("-") => self.softness = (self.softness - 0.1).max(0.0),
             Key::Character("=") => self.softness = (self.softness + 0.1).min(1.0),
-            Key::Character("c") | Key::Character("C") => {
-                self.set_components(self.components + 1)?
-            }
+            Key::Character("c") | Key::Character("C") => self.set_components(self.components + 1),
             Key::Character("z") | Key::Character("Z") => {
                 for _ in 0..self.drags.pop().unwrap_or(0) {
                     if let Some(rect) = self.prepared.directions.undo() {
@@ -494,9 +475,13 @@ impl ApplicationHandler for App {
     }
 
     fn window_event(&mut self, event_loop: &ActiveEventLoop, _: WindowId, event: WindowEvent) {
+        // Whether the event changes what is shown (then one redraw is requested: an idle
+        // window draws nothing).
+        let mut changed = true;
         let result = match event {
             WindowEvent::CloseRequested => {
                 event_loop.exit();
+                changed = false;
                 Ok(())
             }
             WindowEvent::Resized(size) => {
@@ -526,6 +511,7 @@ impl ApplicationHandler for App {
                 if self.brushing.is_some() {
                     self.brush_to(c);
                 }
+                changed = self.orbiting.is_some() || self.brushing.is_some();
                 self.cursor = c;
                 Ok(())
             }
@@ -557,6 +543,7 @@ impl ApplicationHandler for App {
                 self.key(event.logical_key, event_loop)
             }
             WindowEvent::RedrawRequested => {
+                changed = false;
                 let r = self.redraw();
                 let done = self.options.frames.is_some_and(|n| self.frames >= n);
                 if done {
@@ -573,13 +560,19 @@ impl ApplicationHandler for App {
                         }
                     }
                     event_loop.exit();
-                } else if let Some(g) = &self.gfx {
+                } else if self.options.frames.is_some()
+                    && let Some(g) = &self.gfx
+                {
+                    // Counting frames (a benchmark or a screenshot): draw continuously.
                     g.window.request_redraw();
                 }
                 r
             }
-            _ => Ok(()),
+            _ => return,
         };
+        if changed && let Some(g) = &self.gfx {
+            g.window.request_redraw();
+        }
         if let Err(e) = result {
             self.error = Some(e);
             event_loop.exit();

@@ -27,6 +27,7 @@ fn at_centre(e: &Evaluator, camera: Vec3, l: Vec3, direction: [f32; 4]) -> Vec3 
         Vec3::Z,
         Vec3::X,
         Vec2::splat(0.5),
+        [Vec2::ZERO; 2],
         camera,
         direction,
         &light(l),

@@ -55,6 +55,7 @@ fn rust_and_wgsl_layouts_agree() {
         ("counts", offset_of!(Globals, counts)),
         ("table", offset_of!(Globals, table)),
         ("dir_dims", offset_of!(Globals, dir_dims)),
+        ("sampling", offset_of!(Globals, sampling)),
         ("background", offset_of!(Globals, background)),
     ];
     assert_eq!(members.len(), rust.len());
