@@ -764,3 +764,54 @@ impl Evaluator {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mip_levels_halve_to_one_and_keep_the_mean_of_even_sizes() {
+        assert_eq!(mip_levels(1, 1), 1);
+        assert_eq!(mip_levels(64, 64), 7);
+        assert_eq!(mip_levels(24, 20), 5);
+        assert_eq!(level_size([24, 20], 3), [3, 2]);
+        assert_eq!(level_size([24, 20], 4), [1, 1]);
+        let level0: Vec<[f32; 4]> = (0..64).map(|i| [i as f32, 1.0, -(i as f32), 0.5]).collect();
+        let chain = mip_chain(&level0, [8, 8], mip_levels(8, 8), false);
+        assert_eq!(chain.len(), 16 + 4 + 1);
+        let top = chain[chain.len() - 1];
+        let mean = layer_mean(&level0);
+        for j in 0..4 {
+            assert!((top[j] - mean[j]).abs() < 1e-5, "{top:?} {mean:?}");
+        }
+        // Half rounding happens level by level.
+        let halves = mip_chain(&level0, [8, 8], 4, true);
+        assert!(
+            halves
+                .iter()
+                .flatten()
+                .all(|&v| half::f16::from_f32(v).to_f32() == v)
+        );
+    }
+
+    #[test]
+    fn tap_weights_sum_to_one_and_seamless_weights_preserve_variance() {
+        for (x, y) in [(0.1f32, 0.7f32), (3.3, -2.9), (0.5, 0.5), (10.01, 7.77)] {
+            let (uvs, w, mean) = tiling_copies(Vec2::new(x, y));
+            let sq: f32 = w.iter().map(|v| v * v).sum();
+            assert!((sq - 1.0).abs() < 1e-5, "{w:?}");
+            assert!((w.iter().sum::<f32>() + mean - 1.0).abs() < 1e-5);
+            assert!(uvs.iter().all(|u| u.is_finite()));
+        }
+        // The hash is deterministic and spreads over [0, 1).
+        assert_eq!(hash2(3, -7), hash2(3, -7));
+        assert_ne!(hash2(3, -7), hash2(-7, 3));
+        let h: Vec<Vec2> = (0..1000).map(|i| hash2(i, i * 7 + 1)).collect();
+        let mean = h.iter().map(|v| v.x).sum::<f32>() / 1000.0;
+        assert!((mean - 0.5).abs() < 0.05, "{mean}");
+        assert!(
+            h.iter()
+                .all(|v| (0.0..1.0).contains(&v.x) && (0.0..1.0).contains(&v.y))
+        );
+    }
+}

@@ -2,7 +2,9 @@
 //! renderer's tests and benchmarks: states on a 61-direction grid (rings at 0 to 80 deg),
 //! a lobe of ln Y towards each state's brush azimuth (so rotations show), texture variation
 //! across texels, small chroma, and any number of further small components (so that 50/8/8
-//! costs what it would). Written as a real `.material` file through btf-merge.
+//! costs what it would). Written as a real `.material` file through btf-merge. Options pick
+//! the texture pattern (smooth, a checkerboard for filtering, white noise for tiling) and
+//! half floats or f32 (values that are not halves make the merge store F32).
 
 use btf_core::AngularGrid;
 use btf_core::dfmf::{Channel, Dfmf, Meta};
@@ -36,13 +38,51 @@ fn grid() -> Vec<[f32; 2]> {
         .collect()
 }
 
-fn h(x: f32) -> f32 {
-    half::f16::from_f32(x).to_f32()
+/// The texture pattern of the test material.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Pattern {
+    /// Slow sines across texels.
+    #[default]
+    Smooth,
+    /// ln Y alternates by 0.8 between neighbouring texels.
+    Checker,
+    /// ln Y and one lobe weight are white noise per texel (no structure at the period).
+    Noise,
+}
+
+/// How the test material is built.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Options {
+    /// The texture pattern.
+    pub pattern: Pattern,
+    /// Keep f32 values (the file stores F32) instead of rounding to halves (F16).
+    pub f32: bool,
+}
+
+/// A number in [0, 1) from a texel index and a salt.
+fn noise(t: u32, salt: u32) -> f32 {
+    let v = crate::shade::hash2(t as i32, salt as i32);
+    v.x
 }
 
 /// A state whose ln Y has a lobe towards azimuth `lobe_deg` (anisotropic, so rotations
 /// show), a texture that varies across texels, and small chroma.
-fn state(lobe_deg: f32, strength: f32, width: u32, height: u32, k: [usize; 3]) -> Dfmf {
+fn state(
+    lobe_deg: f32,
+    strength: f32,
+    width: u32,
+    height: u32,
+    k: [usize; 3],
+    options: Options,
+) -> Dfmf {
+    let h = |x: f32| {
+        if options.f32 {
+            // A value no half float holds, so that the file stores F32.
+            x + 1e-7
+        } else {
+            half::f16::from_f32(x).to_f32()
+        }
+    };
     let views = grid();
     let lights = grid();
     let rows = views.len() * lights.len();
@@ -68,11 +108,22 @@ fn state(lobe_deg: f32, strength: f32, width: u32, height: u32, k: [usize; 3]) -
     let mut sy = Vec::with_capacity(cols * ky);
     for t in 0..cols {
         let (x, y) = ((t as u32 % width) as f32, (t as u32 / width) as f32);
-        sy.extend_from_slice(&[
-            h(-1.6 + 0.05 * (x * 0.9).sin()),
-            h(0.5),
-            h(0.3 + 0.2 * (y * 0.7).cos()),
-        ]);
+        let (level, lobe) = match options.pattern {
+            Pattern::Smooth => (-1.6 + 0.05 * (x * 0.9).sin(), 0.3 + 0.2 * (y * 0.7).cos()),
+            Pattern::Checker => (
+                if ((x + y) as u32).is_multiple_of(2) {
+                    -1.2
+                } else {
+                    -2.0
+                },
+                0.3,
+            ),
+            Pattern::Noise => (
+                -1.6 + 0.6 * (noise(t as u32, 1) - 0.5),
+                0.3 + 0.3 * (noise(t as u32, 2) - 0.5),
+            ),
+        };
+        sy.extend_from_slice(&[h(level), h(0.5), h(lobe)]);
     }
     let chroma = |level: f32, k: usize| {
         let k = k.max(1);
@@ -141,13 +192,26 @@ pub fn write_material(
     height: u32,
     k: [usize; 3],
 ) -> PathBuf {
+    write_material_with(dir, symmetry, brushed, width, height, k, Options::default())
+}
+
+/// [`write_material`] with a pattern and a precision.
+pub fn write_material_with(
+    dir: &Path,
+    symmetry: &str,
+    brushed: &[(&str, f32)],
+    width: u32,
+    height: u32,
+    k: [usize; 3],
+    options: Options,
+) -> PathBuf {
     let mut text = format!(
         "name = \"test\"\ndominant_direction_deg = 0.0\nsymmetry = \"{symmetry}\"\n\
          [[states]]\nname = \"initial\"\nkind = \"initial\"\n"
     );
     let mut inputs = vec![StateInput {
         path: dir.join("initial.btf"),
-        dfmf: state(0.0, 0.05, width, height, k),
+        dfmf: state(0.0, 0.05, width, height, k, options),
     }];
     for (name, angle) in brushed {
         text += &format!(
@@ -155,7 +219,7 @@ pub fn write_material(
         );
         inputs.push(StateInput {
             path: dir.join(format!("{name}.btf")),
-            dfmf: state(*angle, 0.8, width, height, k),
+            dfmf: state(*angle, 0.8, width, height, k, options),
         });
     }
     let d = MaterialDescription::parse(&text, Path::new("test.toml")).unwrap();

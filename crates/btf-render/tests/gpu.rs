@@ -9,47 +9,10 @@ use btf_render::brush::Stroke;
 use btf_render::cpu::Image;
 use std::path::Path;
 
+use common::{flip, rel_rmse, srgb8};
+
 fn skip() -> bool {
-    if std::env::var_os("BTF_SKIP_GPU").is_some() {
-        eprintln!("note: BTF_SKIP_GPU is set: GPU tests skipped");
-        return true;
-    }
-    false
-}
-
-fn srgb8(img: &Image, exposure: f32) -> Vec<u8> {
-    img.pixels
-        .iter()
-        .flatten()
-        .map(|&v| {
-            let v = (v * exposure).clamp(0.0, 1.0);
-            let s = if v <= 0.003_130_8 {
-                12.92 * v
-            } else {
-                1.055 * v.powf(1.0 / 2.4) - 0.055
-            };
-            (s * 255.0 + 0.5) as u8
-        })
-        .collect()
-}
-
-/// Mean FLIP error between two renders (0: identical, 1: as different as can be).
-fn flip(a: &Image, b: &Image, exposure: f32) -> f32 {
-    let fa = nv_flip::FlipImageRgb8::with_data(a.width, a.height, &srgb8(a, exposure));
-    let fb = nv_flip::FlipImageRgb8::with_data(b.width, b.height, &srgb8(b, exposure));
-    let err = nv_flip::flip(fa, fb, nv_flip::DEFAULT_PIXELS_PER_DEGREE);
-    nv_flip::FlipPool::from_image(&err).mean()
-}
-
-fn rel_rmse(a: &Image, b: &Image) -> f64 {
-    let (mut e, mut n) = (0.0f64, 0.0f64);
-    for (p, q) in a.pixels.iter().zip(&b.pixels) {
-        for c in 0..3 {
-            e += ((p[c] - q[c]) as f64).powi(2);
-            n += (q[c] as f64).powi(2);
-        }
-    }
-    (e / n).sqrt()
+    common::skip_gpu()
 }
 
 fn gpu_against_cpu(scene: &Path) -> (f32, f64, Image) {
@@ -209,5 +172,60 @@ fn golden_image_of_a_brushed_cushion() {
         .unwrap()
         .save(target.join("cushion-stroke-difference.png"));
         panic!("golden image differs: mean FLIP {mean}; see target/cushion-stroke-*.png");
+    }
+}
+
+#[test]
+fn gpu_matches_the_cpu_with_real_component_counts_in_f32_and_half() {
+    if skip() {
+        return;
+    }
+    // 50/8/8: 13 Y layers with a partial last one (50 = 12 x 4 + 2), 2 U and 2 V layers;
+    // 24 x 20 texels, so the mip chain has odd and unequal sizes (24x20, 12x10, 6x5, 3x2, 1x1).
+    for f32 in [true, false] {
+        let dir = tempfile::tempdir().unwrap();
+        let options = btf_render::testing::Options {
+            pattern: btf_render::testing::Pattern::Noise,
+            f32,
+        };
+        let m = btf_render::testing::write_material_with(
+            dir.path(),
+            "none",
+            &[("along", 0.0), ("against", 180.0)],
+            24,
+            20,
+            [50, 8, 8],
+            options,
+        );
+        let loaded = common::load(&m);
+        let dtype = loaded.states[0].channels[0].dtype;
+        assert_eq!(
+            dtype == btf_merge::format::Dtype::F32,
+            f32,
+            "the test material's precision"
+        );
+        assert_eq!(loaded.states[0].channels[0].layers, 13);
+        for (what, extra) in [
+            ("mipmap, plain", "filter = \"mipmap\"\n"),
+            (
+                "mipmap, seamless",
+                "filter = \"mipmap\"\ntiling = \"seamless\"\n",
+            ),
+            ("nearest", "filter = \"nearest\"\n"),
+        ] {
+            let scene = common::scene(dir.path(), &m, "");
+            // Sampling settings belong before the first table; a tiled plane so that minified
+            // levels are read too; a stroke so that both states are evaluated.
+            let text = std::fs::read_to_string(&scene).unwrap();
+            let text = format!("{extra}{text}").replace("size = 2.0", "size = 2.0\nuv_scale = 6.0")
+                + "[[strokes]]\npoints = [[0.1, 0.4], [0.9, 0.6]]\nradius = 0.2\nsoftness = 0.8\n";
+            std::fs::write(&scene, text).unwrap();
+            let (f, r, _) = gpu_against_cpu(&scene);
+            eprintln!("50/8/8, f32 {f32}, {what}: FLIP {f:.5}, relative RMSE {r:.3e}");
+            assert!(
+                f < MAX_FLIP && r < MAX_REL_RMSE,
+                "f32 {f32}, {what}: FLIP {f}, relative RMSE {r}"
+            );
+        }
     }
 }

@@ -5,6 +5,7 @@ use btf_merge::format::MaterialFile;
 use std::path::{Path, PathBuf};
 
 /// The synthetic test material, 8 x 8 texels, 3/1/1 components.
+#[allow(dead_code)]
 pub fn material(dir: &Path, symmetry: &str, brushed: &[(&str, f32)]) -> PathBuf {
     btf_render::testing::write_material(dir, symmetry, brushed, 8, 8, [3, 1, 1])
 }
@@ -41,4 +42,54 @@ direction = [-0.4, -0.6, 1.0]
     let path = dir.join("scene.toml");
     std::fs::write(&path, text).unwrap();
     path
+}
+
+/// 8-bit sRGB of a linear image times `exposure`.
+#[allow(dead_code)]
+pub fn srgb8(img: &btf_render::cpu::Image, exposure: f32) -> Vec<u8> {
+    img.pixels
+        .iter()
+        .flatten()
+        .map(|&v| {
+            let v = (v * exposure).clamp(0.0, 1.0);
+            let s = if v <= 0.003_130_8 {
+                12.92 * v
+            } else {
+                1.055 * v.powf(1.0 / 2.4) - 0.055
+            };
+            (s * 255.0 + 0.5) as u8
+        })
+        .collect()
+}
+
+/// Mean FLIP error between two renders (0: identical, 1: as different as can be).
+#[allow(dead_code)]
+pub fn flip(a: &btf_render::cpu::Image, b: &btf_render::cpu::Image, exposure: f32) -> f32 {
+    let fa = nv_flip::FlipImageRgb8::with_data(a.width, a.height, &srgb8(a, exposure));
+    let fb = nv_flip::FlipImageRgb8::with_data(b.width, b.height, &srgb8(b, exposure));
+    let err = nv_flip::flip(fa, fb, nv_flip::DEFAULT_PIXELS_PER_DEGREE);
+    nv_flip::FlipPool::from_image(&err).mean()
+}
+
+/// Relative RMSE of `a` against `b`.
+#[allow(dead_code)]
+pub fn rel_rmse(a: &btf_render::cpu::Image, b: &btf_render::cpu::Image) -> f64 {
+    let (mut e, mut n) = (0.0f64, 0.0f64);
+    for (p, q) in a.pixels.iter().zip(&b.pixels) {
+        for c in 0..3 {
+            e += ((p[c] - q[c]) as f64).powi(2);
+            n += (q[c] as f64).powi(2);
+        }
+    }
+    (e / n).sqrt()
+}
+
+/// True (and says so) where `BTF_SKIP_GPU` asks to skip the GPU tests.
+#[allow(dead_code)]
+pub fn skip_gpu() -> bool {
+    if std::env::var_os("BTF_SKIP_GPU").is_some() {
+        eprintln!("note: BTF_SKIP_GPU is set: GPU tests skipped");
+        return true;
+    }
+    false
 }
