@@ -47,6 +47,9 @@ struct Globals {
     // Filter (0 nearest, 1 linear, 2 mipmap), tiling (0 plain, 1 seamless), mip levels,
     // unused.
     sampling: vec4<u32>,
+    // Direction texture scale: it is read at uv * xy (it spans the mesh, the material
+    // repeats); zw unused.
+    dir_scale: vec4<f32>,
     background: vec4<f32>,
 }
 
@@ -383,7 +386,8 @@ fn radiance(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f32>,
 
 // The direction texture at uv: nearest (du, dv, s), or bilinear with the direction weighted
 // by the strength (brush.rs DirectionTexture::bilinear).
-fn read_direction(uv: vec2<f32>) -> vec4<f32> {
+fn read_direction(uv_mesh: vec2<f32>) -> vec4<f32> {
+    let uv = uv_mesh * g.dir_scale.xy;
     let f = uv - floor(uv);
     if g.sampling.x == 0u {
         let x = min(u32(f.x * f32(g.dir_dims.x)), g.dir_dims.x - 1u);

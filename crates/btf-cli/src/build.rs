@@ -64,6 +64,10 @@ pub struct BuildSettings {
     /// Memory budget of resample and compress (`--memory-budget` overrides it).
     #[serde(default)]
     pub memory_budget: Option<String>,
+    /// Errors against the truth and the uncompressed data over a seeded subset of this many
+    /// texels (`--error-texels` of resample and compress); all texels when absent.
+    #[serde(default)]
+    pub error_texels: Option<usize>,
     /// Y components of the error-against-time sweep (U and V use at most 8).
     #[serde(default = "default_sweep")]
     pub sweep: Vec<usize>,
@@ -132,6 +136,15 @@ pub struct BuildArgs<'a> {
     pub force: bool,
     /// Worker threads per stage.
     pub jobs: Option<usize>,
+    /// Stages run at once (default: 2, or 1 on one core).
+    pub parallel: Option<usize>,
+}
+
+/// Two stages at a time where there are two cores: no stage keeps both busy all the time
+/// (EXR encoding, file reads and the SVD's small factorizations are serial), so a second one
+/// fills the gaps (the default build: about 25 % less wall time on 2 cores).
+fn default_parallel() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get().min(2))
 }
 
 /// The record of a completed stage (`DIR/.build/<stage>.toml`).
@@ -171,6 +184,8 @@ struct Stage {
     key: String,
     args: Vec<String>,
     outputs: Vec<PathBuf>,
+    /// Stages whose outputs this one reads (filled by [`dependencies`]).
+    deps: Vec<String>,
 }
 
 fn s(p: &Path) -> String {
@@ -271,15 +286,13 @@ impl Runner<'_> {
         }
     }
 
-    fn run(&mut self, stage: Stage) -> Result<()> {
-        self.done += 1;
-        let tag = format!("[{}/{}] {:<18}", self.done, self.total, stage.id);
+    /// A stage's record if it is up to date (and not forced); else removes the stale record
+    /// and temporaries so that it can run.
+    fn check(&mut self, stage: &Stage) -> Result<Option<Record>> {
         if !self.force
-            && let Some(r) = self.valid_record(&stage)
+            && let Some(r) = self.valid_record(stage)
         {
-            self.line(&format!("{tag} up to date"));
-            self.records.insert(stage.id, r);
-            return Ok(());
+            return Ok(Some(r));
         }
         let record_path = self.record_path(&stage.id);
         match std::fs::remove_file(&record_path) {
@@ -287,83 +300,191 @@ impl Runner<'_> {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
             Err(e) => return Err(e).context(format!("cannot remove '{}'", record_path.display())),
         }
-        remove_stale_temporaries(&stage);
-        self.line(&format!("start {}", stage.id));
-        let log_path = self.out.join("logs").join(format!("{}.log", stage.id));
-        std::fs::create_dir_all(log_path.parent().unwrap_or(self.out))?;
+        remove_stale_temporaries(stage);
+        Ok(None)
+    }
+
+    /// Runs the stages, at most `parallel` at a time, each as soon as the stages it reads
+    /// from are done (in plan order among the ready ones). On a failure no new stage
+    /// starts, the running ones finish, and the first error is returned.
+    fn run_all(&mut self, stages: Vec<Stage>, parallel: usize) -> Result<()> {
+        let ids: std::collections::HashSet<String> =
+            stages.iter().map(|st| st.id.clone()).collect();
+        let mut pending: Vec<Stage> = stages;
+        let mut finished: std::collections::HashSet<String> = Default::default();
+        let progress = self.tty.then(indicatif::MultiProgress::new);
         let exe = std::env::current_exe().context("cannot find the btf binary")?;
-        let mut cmd = Command::new(exe);
-        if let Some(j) = self.jobs {
-            cmd.arg("--jobs").arg(j.to_string());
+        let mut failure: Option<anyhow::Error> = None;
+        std::thread::scope(|scope| -> Result<()> {
+            let (tx, rx) = std::sync::mpsc::channel::<(Stage, Result<Record>)>();
+            let mut running = 0usize;
+            loop {
+                let mut i = 0;
+                while failure.is_none() && running < parallel.max(1) && i < pending.len() {
+                    let ready = pending[i]
+                        .deps
+                        .iter()
+                        .all(|d| finished.contains(d) || !ids.contains(d));
+                    if !ready {
+                        i += 1;
+                        continue;
+                    }
+                    let stage = pending.remove(i);
+                    if let Some(r) = self.check(&stage)? {
+                        self.done += 1;
+                        let tag = format!("[{}/{}] {:<18}", self.done, self.total, stage.id);
+                        self.line(&format!("{tag} up to date"));
+                        finished.insert(stage.id.clone());
+                        self.records.insert(stage.id, r);
+                        i = 0;
+                        continue;
+                    }
+                    self.line(&format!("start {}", stage.id));
+                    let bar = progress.as_ref().map(|m| {
+                        let b = m.add(indicatif::ProgressBar::new_spinner());
+                        b.set_message(format!("{} running", stage.id));
+                        b.enable_steady_tick(std::time::Duration::from_millis(200));
+                        b
+                    });
+                    let (tx, exe, out, jobs) = (tx.clone(), exe.clone(), self.out, self.jobs);
+                    scope.spawn(move || {
+                        let result = execute(&exe, out, jobs, &stage);
+                        if let Some(b) = bar {
+                            b.finish_and_clear();
+                        }
+                        let _ = tx.send((stage, result));
+                    });
+                    running += 1;
+                }
+                if running == 0 {
+                    break;
+                }
+                let (stage, result) = rx.recv().context("a stage thread ended without a word")?;
+                running -= 1;
+                self.done += 1;
+                let tag = format!("[{}/{}] {:<18}", self.done, self.total, stage.id);
+                match result {
+                    Ok(record) => {
+                        let record_path = self.record_path(&stage.id);
+                        std::fs::create_dir_all(record_path.parent().unwrap_or(self.out))?;
+                        btf_core::io::write_bytes_atomically(
+                            &record_path,
+                            toml::to_string(&record)
+                                .context("record serializes")?
+                                .as_bytes(),
+                        )?;
+                        self.line(&format!(
+                            "{tag} done in {:.1} s (CPU {:.1} s, peak {:.0} MiB)",
+                            record.wall_seconds, record.cpu_seconds, record.peak_rss_mb
+                        ));
+                        self.ran.push(stage.id.clone());
+                        finished.insert(stage.id.clone());
+                        self.records.insert(stage.id, record);
+                    }
+                    Err(e) => {
+                        if failure.is_none() {
+                            failure = Some(e);
+                        }
+                    }
+                }
+            }
+            Ok(())
+        })?;
+        if let Some(e) = failure {
+            return Err(e);
         }
-        cmd.args(&stage.args).env("BTF_REPORT_USAGE", "1");
-        let bar = if self.tty {
-            let b = indicatif::ProgressBar::new_spinner();
-            b.set_message(format!("{tag} running"));
-            b.enable_steady_tick(std::time::Duration::from_millis(200));
-            Some(b)
-        } else {
-            None
-        };
-        let start = Instant::now();
-        let output = cmd.output().context("cannot start the stage")?;
-        if let Some(b) = bar {
-            b.finish_and_clear();
-        }
-        let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
-        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
-        btf_core::io::write_bytes_atomically(
-            &log_path,
-            format!("$ btf {}\n{stdout}{stderr}", stage.args.join(" ")).as_bytes(),
-        )?;
-        if !output.status.success() {
-            let last = stderr
-                .lines()
-                .rev()
-                .find(|l| l.starts_with("error:"))
-                .unwrap_or("(no error message)");
+        if let Some(st) = pending.first() {
             bail!(
-                "stage {} failed ({}): {last}\n  full log: {}",
-                stage.id,
-                output.status,
-                log_path.display()
+                "stage {} waits on stages that never ran: {:?}",
+                st.id,
+                st.deps
             );
         }
-        let bench = parse_bench(&stdout);
-        let (wall, cpu, rss) = cpu_and_rss(&bench);
-        let mut outputs = Vec::new();
-        for p in &stage.outputs {
-            let len = std::fs::metadata(p)
-                .with_context(|| format!("stage {} did not write '{}'", stage.id, p.display()))?
-                .len();
-            outputs.push((s(p), len));
-        }
-        let record = Record {
-            key: stage.key.clone(),
-            outputs,
-            wall_seconds: if wall.is_finite() {
-                wall
-            } else {
-                start.elapsed().as_secs_f64()
-            },
-            cpu_seconds: cpu,
-            peak_rss_mb: rss,
-            bench,
-        };
-        std::fs::create_dir_all(record_path.parent().unwrap_or(self.out))?;
-        btf_core::io::write_bytes_atomically(
-            &record_path,
-            toml::to_string(&record)
-                .context("record serializes")?
-                .as_bytes(),
-        )?;
-        self.line(&format!(
-            "{tag} done in {:.1} s (CPU {:.1} s, peak {:.0} MiB)",
-            record.wall_seconds, record.cpu_seconds, record.peak_rss_mb
-        ));
-        self.ran.push(stage.id.clone());
-        self.records.insert(stage.id, record);
         Ok(())
+    }
+}
+
+/// Runs one stage as a child process of this binary, with its log, and returns its record.
+fn execute(exe: &Path, out: &Path, jobs: Option<usize>, stage: &Stage) -> Result<Record> {
+    let log_path = out.join("logs").join(format!("{}.log", stage.id));
+    std::fs::create_dir_all(log_path.parent().unwrap_or(out))?;
+    let mut cmd = Command::new(exe);
+    if let Some(j) = jobs {
+        cmd.arg("--jobs").arg(j.to_string());
+    }
+    cmd.args(&stage.args).env("BTF_REPORT_USAGE", "1");
+    let start = Instant::now();
+    let output = cmd.output().context("cannot start the stage")?;
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    btf_core::io::write_bytes_atomically(
+        &log_path,
+        format!("$ btf {}\n{stdout}{stderr}", stage.args.join(" ")).as_bytes(),
+    )?;
+    if !output.status.success() {
+        let last = stderr
+            .lines()
+            .rev()
+            .find(|l| l.starts_with("error:"))
+            .unwrap_or("(no error message)");
+        bail!(
+            "stage {} failed ({}): {last}\n  full log: {}",
+            stage.id,
+            output.status,
+            log_path.display()
+        );
+    }
+    let bench = parse_bench(&stdout);
+    let (wall, cpu, rss) = cpu_and_rss(&bench);
+    let mut outputs = Vec::new();
+    for p in &stage.outputs {
+        let len = std::fs::metadata(p)
+            .with_context(|| format!("stage {} did not write '{}'", stage.id, p.display()))?
+            .len();
+        outputs.push((s(p), len));
+    }
+    Ok(Record {
+        key: stage.key.clone(),
+        outputs,
+        wall_seconds: if wall.is_finite() {
+            wall
+        } else {
+            start.elapsed().as_secs_f64()
+        },
+        cpu_seconds: cpu,
+        peak_rss_mb: rss,
+        bench,
+    })
+}
+
+/// What each stage reads from: a state's resample its synth, its compress its resample, the
+/// merge every compress, the sweep the initial state's resample, previews the merge. Also
+/// puts the stages in the order the runner prefers among ready ones: every synthesis first,
+/// then resampling, then compression (the longest chains start first, so that two slots stay
+/// busy to the end), the rest as planned.
+fn dependencies(stages: &mut Vec<Stage>, initial: &str) {
+    let rank = |id: &str| match id.split_once('.').map_or(id, |(k, _)| k) {
+        "synth" => 0,
+        "resample" => 1,
+        "compress" => 2,
+        _ => 3,
+    };
+    stages.sort_by_key(|st| rank(&st.id));
+    let ids: Vec<String> = stages.iter().map(|st| st.id.clone()).collect();
+    for st in stages.iter_mut() {
+        let (kind, name) = st.id.split_once('.').unwrap_or((st.id.as_str(), ""));
+        st.deps = match kind {
+            "resample" => vec![format!("synth.{name}")],
+            "compress" => vec![format!("resample.{name}")],
+            "merge" => ids
+                .iter()
+                .filter(|i| i.starts_with("compress."))
+                .cloned()
+                .collect(),
+            "sweep" => vec![format!("resample.{initial}")],
+            "preview" => vec!["merge".to_string()],
+            _ => Vec::new(),
+        };
     }
 }
 
@@ -510,6 +631,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                             st.name.clone(),
                         ],
                         outputs: vec![manifest.clone()],
+                        deps: Vec::new(),
                     });
                 }
                 (manifest, key)
@@ -528,8 +650,12 @@ pub fn build(a: &BuildArgs) -> Result<()> {
         };
         let store = out.join(format!("{}.resampled", st.name));
         let rkey = hash(&format!(
-            "resample|{version}|{upstream}|{}|{}|{}|{}",
-            settings.grid, settings.interpolation, settings.reciprocity, settings.quantity
+            "resample|{version}|{upstream}|{}|{}|{}|{}|{:?}",
+            settings.grid,
+            settings.interpolation,
+            settings.reciprocity,
+            settings.quantity,
+            settings.error_texels
         ));
         resample_keys.insert(st.name.clone(), (rkey.clone(), store.clone()));
         let mut args = vec![
@@ -549,12 +675,16 @@ pub fn build(a: &BuildArgs) -> Result<()> {
         if let Some(b) = &budget {
             args.extend(["--memory-budget".into(), b.clone()]);
         }
+        if let Some(n) = settings.error_texels {
+            args.extend(["--error-texels".into(), n.to_string()]);
+        }
         if selected(&st.name) {
             stages.push(Stage {
                 id: format!("resample.{}", st.name),
                 key: rkey.clone(),
                 args,
                 outputs: vec![store.clone()],
+                deps: Vec::new(),
             });
         }
         let mut args = vec!["compress".into(), s(&store), "--out".into(), s(&dfmf)];
@@ -569,6 +699,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                 key: ckey.clone(),
                 args,
                 outputs: vec![dfmf],
+                deps: Vec::new(),
             });
         }
         compress_keys.push(ckey);
@@ -597,6 +728,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                 s(&material),
             ],
             outputs: vec![material.clone()],
+            deps: Vec::new(),
         });
         for st in &description.states {
             let png = out.join("previews").join(format!("{}.png", st.name));
@@ -620,6 +752,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                     s(&png),
                 ],
                 outputs: vec![png],
+                deps: Vec::new(),
             });
         }
         // Rendered previews: the default scene without a stroke, with one along the dominant
@@ -658,6 +791,55 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                 )),
                 args,
                 outputs,
+                deps: Vec::new(),
+            });
+        }
+        // The default scenes: a cushion and a sphere under the studio environment map, with
+        // brushed patterns, and an animation of the cushion's strokes being painted.
+        let studio = scenes.join("studio.exr");
+        btf_render::envmap::write_studio(&studio, STUDIO_SIZE[0], STUDIO_SIZE[1])
+            .map_err(anyhow::Error::msg)?;
+        for (name, text, animate) in [
+            (
+                "render-cushion",
+                include_str!("../../../configs/scenes/velvet-cushion.toml"),
+                None,
+            ),
+            (
+                "render-sphere",
+                include_str!("../../../configs/scenes/velvet-sphere.toml"),
+                None,
+            ),
+            (
+                "stroke",
+                include_str!("../../../configs/scenes/velvet-cushion.toml"),
+                Some(ANIMATION_FRAMES),
+            ),
+        ] {
+            let scene = default_scene(text, &material, &studio, animate.map(|_| ANIMATION_SIZE))?;
+            let scene_path = scenes.join(format!("{name}.toml"));
+            btf_core::io::write_bytes_atomically(&scene_path, scene.as_bytes())?;
+            let png = out.join("previews").join(format!("{name}.png"));
+            let mut args = vec![
+                "render".into(),
+                s(&scene_path),
+                "--out".into(),
+                s(&png),
+                "--backend".into(),
+                "auto".into(),
+            ];
+            if let Some(n) = animate {
+                args.extend(["--animate".into(), n.to_string()]);
+            }
+            stages.push(Stage {
+                id: format!("preview.{name}"),
+                key: hash(&format!(
+                    "render|{version}|{mkey}|{scene}|studio {STUDIO_SIZE:?}|{}",
+                    args.join(" ")
+                )),
+                args,
+                outputs: vec![png],
+                deps: Vec::new(),
             });
         }
         // The sweep: error against run time over components, on the initial state's store.
@@ -672,6 +854,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                     key: hash(&format!("sweep|{version}|{rkey}|{}", args[4..].join(" "))),
                     args,
                     outputs: vec![file],
+                    deps: Vec::new(),
                 });
             }
         }
@@ -695,10 +878,9 @@ pub fn build(a: &BuildArgs) -> Result<()> {
         out.display(),
         runner.total
     );
+    dependencies(&mut stages, &description.states[description.initial()].name);
     let ids: Vec<String> = stages.iter().map(|st| st.id.clone()).collect();
-    for stage in stages {
-        runner.run(stage)?;
-    }
+    runner.run_all(stages, a.parallel.unwrap_or_else(default_parallel))?;
     if !whole {
         println!(
             "ran {} of {} stages in {:.1} s: {}",
@@ -791,6 +973,48 @@ fn preview_scene(material: &Path, stroke: Option<[[f64; 2]; 2]>) -> Result<Strin
     Ok(toml::to_string(&scene)?)
 }
 
+/// Pixels of the studio environment map the default scenes are lit by.
+const STUDIO_SIZE: [usize; 2] = [512, 256];
+/// Frames of the stroke animation (12 per second).
+pub const ANIMATION_FRAMES: u32 = 24;
+/// Pixels of the stroke animation.
+pub const ANIMATION_SIZE: [u32; 2] = [512, 384];
+
+/// A default scene (`configs/scenes/*.toml`) pointed at `material` and the studio map, at
+/// another resolution if asked.
+fn default_scene(
+    text: &str,
+    material: &Path,
+    studio: &Path,
+    resolution: Option<[u32; 2]>,
+) -> Result<String> {
+    let mut scene: toml::Table = text.parse().context("a default scene parses")?;
+    scene.insert(
+        "material".into(),
+        toml::Value::String(s(&std::path::absolute(material)?)),
+    );
+    if let Some([w, h]) = resolution {
+        scene.insert(
+            "resolution".into(),
+            toml::Value::Array(vec![
+                toml::Value::Integer(w.into()),
+                toml::Value::Integer(h.into()),
+            ]),
+        );
+    }
+    let studio = s(&std::path::absolute(studio)?);
+    if let Some(toml::Value::Array(lights)) = scene.get_mut("lights") {
+        for l in lights {
+            if let Some(t) = l.as_table_mut()
+                && t.get("kind").and_then(|k| k.as_str()) == Some("environment")
+            {
+                t.insert("path".into(), toml::Value::String(studio.clone()));
+            }
+        }
+    }
+    Ok(toml::to_string(&scene)?)
+}
+
 /// The compress flags for the settings, or for a sweep point of `k` Y components.
 fn compress_flags(settings: &BuildSettings, sweep_k: Option<usize>) -> Vec<String> {
     let mut args = Vec::new();
@@ -817,6 +1041,9 @@ fn compress_flags(settings: &BuildSettings, sweep_k: Option<usize>) -> Vec<Strin
         "--seed".into(),
         settings.seed.to_string(),
     ]);
+    if let Some(n) = settings.error_texels {
+        args.extend(["--error-texels".into(), n.to_string()]);
+    }
     args
 }
 

@@ -220,6 +220,25 @@ pub fn write(i: &Inputs) -> Result<()> {
             )?;
         }
     }
+    writeln!(
+        md,
+        "\nThe default scenes (`scenes/render-cushion.toml`, `scenes/render-sphere.toml`: the \
+         studio environment map as 8 lights, seamless tiling, mip-mapping, brushed patterns) \
+         and the cushion's strokes being painted ({} frames at 12 per second, `previews/stroke.png`, \
+         an animated PNG):\n\n![cushion](previews/render-cushion.png)\n\n\
+         ![sphere](previews/render-sphere.png)\n\n![stroke](previews/stroke.png)\n",
+        crate::build::ANIMATION_FRAMES
+    )?;
+    for name in ["render-cushion", "render-sphere", "stroke"] {
+        if let Some(r) = i.records.get(&format!("preview.{name}")) {
+            let secs = num(r, "render_seconds").or(num(r, "seconds"));
+            writeln!(
+                md,
+                "- {name}: rendered in {} s (the log names the device: logs/preview.{name}.log)",
+                fmt(secs, 2)
+            )?;
+        }
+    }
     writeln!(md)?;
 
     // Singular-value decay.

@@ -55,6 +55,8 @@ pub struct CompressArgs<'a> {
     pub seed: u64,
     /// Time one plain read of the store first: the floor a streamed compressor is held to.
     pub baseline_read: bool,
+    /// Errors after compressing over a seeded subset of this many texels (all: `None`).
+    pub error_texels: Option<usize>,
 }
 
 /// Reads every texel of the store once, as the compressor's passes do; returns seconds.
@@ -196,7 +198,13 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
             .map(|a| written.decode_rgb(a / n, a % n, t).expect("model 11"))
             .collect())
     };
-    let e = truth::rel_error(&grid, h.resolution, &decoded, &*truth::store_rgb(&store))?;
+    let e = truth::rel_error(
+        &grid,
+        h.resolution,
+        &decoded,
+        &*truth::store_rgb(&store),
+        a.error_texels,
+    )?;
     bench += &e.report(
         "of the decoded RGB against the uncompressed data",
         "rel_rmse_vs_resampled",
@@ -205,7 +213,7 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         && truth::is_synthetic(&m)
     {
         let truth = truth::truth_rgb(&m, &grid)?;
-        bench += &e_vs_truth(&grid, h.resolution, &decoded, &*truth)?;
+        bench += &e_vs_truth(&grid, h.resolution, &decoded, &*truth, a.error_texels)?;
     }
     if let Some(mb) = crate::peak_rss_mb() {
         println!("  peak RSS {mb:.0} MiB");
@@ -220,8 +228,9 @@ fn e_vs_truth(
     res: [u32; 2],
     decoded: &truth::TexelRgb,
     truth: &truth::TexelRgb,
+    sample: Option<usize>,
 ) -> Result<String> {
-    Ok(truth::rel_error(grid, res, decoded, truth)?.report(
+    Ok(truth::rel_error(grid, res, decoded, truth, sample)?.report(
         "of the decoded RGB against the analytic truth",
         "rel_rmse_vs_truth",
     ))

@@ -75,6 +75,10 @@ enum Command {
         /// The angular interpolation method.
         #[command(flatten)]
         method: InterpolationArgs,
+        /// Compute the error against the truth (synthetic captures) over a seeded subset of
+        /// this many texels instead of all.
+        #[arg(long)]
+        error_texels: Option<usize>,
     },
     /// Where the resampling error of a synthetic capture comes from: the interpolation fed
     /// with the analytic model at the texel centres (no pixel footprint), at the capture's
@@ -118,6 +122,10 @@ enum Command {
         /// First time one plain read of the store, and report compression time against it.
         #[arg(long)]
         baseline_read: bool,
+        /// Compute the errors after compressing over a seeded subset of this many texels
+        /// instead of all.
+        #[arg(long)]
+        error_texels: Option<usize>,
     },
     /// Build a material end to end (what `cargo xtask build-material` runs): per state
     /// synthesize (synthetic configs), resample, compress; then merge, previews, a component
@@ -138,6 +146,10 @@ enum Command {
         /// Rerun every stage.
         #[arg(long)]
         force: bool,
+        /// Stages run at once (default 2, or 1 on one core); each stage gets the memory
+        /// budget.
+        #[arg(long)]
+        parallel: Option<usize>,
     },
     /// Render a scene (configs/scenes/*.toml) headless to PNG or EXR, with its scripted
     /// strokes, on the GPU (or Mesa's software Vulkan driver) or the CPU reference.
@@ -160,6 +172,9 @@ enum Command {
         /// analytic model (FRAME-truth.png) and print the relative error against it.
         #[arg(long)]
         truth: Option<PathBuf>,
+        /// Write an animated PNG of this many frames of the scene's strokes being painted.
+        #[arg(long, conflicts_with_all = ["truth", "compare_cpu", "no_strokes"])]
+        animate: Option<u32>,
     },
     /// Open a window on a scene and brush it: left button brushes, right button orbits, the
     /// wheel zooms, arrow keys move the first light; [ ] radius, - = softness, C components,
@@ -323,6 +338,7 @@ fn run(cli: Cli) -> Result<()> {
             memory_budget,
             skip_missing,
             method,
+            error_texels,
         } => resample(
             &manifest,
             &out,
@@ -330,6 +346,7 @@ fn run(cli: Cli) -> Result<()> {
             &memory_budget,
             skip_missing,
             method.parse()?,
+            error_texels,
         ),
         Command::ResampleFloor {
             manifest,
@@ -346,6 +363,7 @@ fn run(cli: Cli) -> Result<()> {
             oversampling,
             seed,
             baseline_read,
+            error_texels,
         } => {
             let components = match max_rel_error {
                 Some(e) => btf_dfmf::Components::MaxRelError(e),
@@ -366,6 +384,7 @@ fn run(cli: Cli) -> Result<()> {
                 method,
                 seed,
                 baseline_read,
+                error_texels,
             })
         }
         Command::Build {
@@ -374,6 +393,7 @@ fn run(cli: Cli) -> Result<()> {
             states,
             memory_budget,
             force,
+            parallel,
         } => {
             let out = match out {
                 Some(o) => o,
@@ -389,6 +409,7 @@ fn run(cli: Cli) -> Result<()> {
                 memory_budget: memory_budget.as_deref(),
                 force,
                 jobs: cli.jobs,
+                parallel,
             })
         }
         Command::Render {
@@ -398,7 +419,9 @@ fn run(cli: Cli) -> Result<()> {
             no_strokes,
             compare_cpu,
             truth,
+            animate,
         } => render_cmd::render(&render_cmd::RenderArgs {
+            animate,
             truth: truth.as_deref(),
             scene: &scene,
             out: &out,
@@ -904,6 +927,7 @@ fn resample(
     budget: &str,
     skip_missing: bool,
     interpolation: btf_resample::Interpolation,
+    error_texels: Option<usize>,
 ) -> Result<()> {
     let manifest = Manifest::load(manifest_path)?;
     let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
@@ -1023,6 +1047,7 @@ fn resample(
             manifest.sample.resolution,
             &*truth::store_rgb(&store),
             &*truth,
+            error_texels,
         )?;
         bench += &e.report("against the analytic truth", "rel_rmse");
     }

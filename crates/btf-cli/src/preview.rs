@@ -73,6 +73,18 @@ pub fn write_png_exposed(
     exposure: f32,
     out: &Path,
 ) -> Result<()> {
+    let bytes = srgb8_exposed(linear, exposure);
+    let png = image::RgbImage::from_raw(width as u32, height as u32, bytes)
+        .context("image buffer size")?;
+    let tmp = btf_core::io::temp_path_for(out);
+    png.save_with_format(&tmp, image::ImageFormat::Png)
+        .with_context(|| format!("cannot write '{}'", out.display()))?;
+    std::fs::rename(&tmp, out).with_context(|| format!("cannot write '{}'", out.display()))?;
+    Ok(())
+}
+
+/// 8-bit sRGB of linear RGB times `exposure` (non-finite values white).
+pub fn srgb8_exposed(linear: &[[f32; 3]], exposure: f32) -> Vec<u8> {
     let to_srgb = |v: f32| {
         let v = if v.is_finite() {
             (v * exposure).clamp(0.0, 1.0)
@@ -86,12 +98,5 @@ pub fn write_png_exposed(
         };
         (s * 255.0 + 0.5) as u8
     };
-    let bytes: Vec<u8> = linear.iter().flat_map(|p| p.map(to_srgb)).collect();
-    let png = image::RgbImage::from_raw(width as u32, height as u32, bytes)
-        .context("image buffer size")?;
-    let tmp = btf_core::io::temp_path_for(out);
-    png.save_with_format(&tmp, image::ImageFormat::Png)
-        .with_context(|| format!("cannot write '{}'", out.display()))?;
-    std::fs::rename(&tmp, out).with_context(|| format!("cannot write '{}'", out.display()))?;
-    Ok(())
+    linear.iter().flat_map(|p| p.map(to_srgb)).collect()
 }

@@ -19,6 +19,138 @@ pub struct RenderArgs<'a> {
     pub compare_cpu: bool,
     /// For a synthetic material: its config, to render the analytic model too.
     pub truth: Option<&'a Path>,
+    /// Instead of one frame: an animated PNG of this many frames, the scene's strokes being
+    /// painted (frame i shows the first i / (n - 1) of their total length).
+    pub animate: Option<u32>,
+}
+
+/// The strokes cut at a fraction of their total length (in the direction texture's uv).
+fn strokes_up_to(
+    strokes: &[btf_render::brush::Stroke],
+    fraction: f32,
+) -> Vec<btf_render::brush::Stroke> {
+    let length = |s: &btf_render::brush::Stroke| {
+        s.points
+            .windows(2)
+            .map(|w| glam::Vec2::from(w[1]).distance(glam::Vec2::from(w[0])))
+            .filter(|d| d.is_finite())
+            .sum::<f32>()
+    };
+    let total: f32 = strokes.iter().map(length).sum();
+    let mut left = fraction.clamp(0.0, 1.0) * total;
+    let mut out = Vec::new();
+    for s in strokes {
+        if left <= 0.0 {
+            break;
+        }
+        let mut cut = s.clone();
+        cut.points.truncate(1);
+        for w in s.points.windows(2) {
+            let (a, b) = (glam::Vec2::from(w[0]), glam::Vec2::from(w[1]));
+            let d = a.distance(b);
+            if !d.is_finite() {
+                continue;
+            }
+            if d <= left {
+                cut.points.push(w[1]);
+                left -= d;
+            } else {
+                cut.points.push(a.lerp(b, left / d).to_array());
+                left = 0.0;
+                break;
+            }
+        }
+        out.push(cut);
+    }
+    out
+}
+
+/// Renders the scene's strokes being painted into an animated PNG of `frames` frames.
+fn animate(a: &RenderArgs, frames: u32) -> Result<()> {
+    if frames < 2 {
+        bail!("--animate {frames}: expected at least 2 frames");
+    }
+    if a.out.extension().and_then(|e| e.to_str()) != Some("png") {
+        bail!(
+            "--out '{}': an animation is written as an animated PNG (.png)",
+            a.out.display()
+        );
+    }
+    let start = Instant::now();
+    let mut prepared = Prepared::load(a.scene, false, true)?;
+    let strokes = prepared.scene.scene.strokes.clone();
+    let gpu = match a.backend {
+        Backend::Cpu => None,
+        Backend::Gpu => Some(prepared.gpu()?),
+        Backend::Auto => btf_render::gpu::hardware_adapter()
+            .then(|| prepared.gpu().ok())
+            .flatten(),
+    };
+    let device = gpu
+        .as_ref()
+        .map_or("CPU reference".to_string(), |g| g.adapter.clone());
+    let [w, h] = prepared.scene.scene.resolution;
+    let exposure = prepared.scene.scene.exposure;
+    let bg = glam::Vec3::from(prepared.scene.scene.background);
+    let [dw, dh] = prepared.scene.scene.direction_resolution;
+    let mut rgb = Vec::with_capacity(frames as usize);
+    for i in 0..frames {
+        let mut d = btf_render::brush::DirectionTexture::new(dw, dh);
+        for s in strokes_up_to(&strokes, i as f32 / (frames - 1) as f32) {
+            d.paint(&s);
+        }
+        prepared.directions = d;
+        let image = match &gpu {
+            Some(g) => {
+                g.update_directions(
+                    &prepared.directions,
+                    btf_render::brush::Rect {
+                        x0: 0,
+                        y0: 0,
+                        x1: dw,
+                        y1: dh,
+                    },
+                );
+                g.frame(&prepared.view, &prepared.lights, bg, true)?
+                    .context("the frame was read back")?
+            }
+            None => prepared.render_cpu(),
+        };
+        if let Some(bad) = image.pixels.iter().flatten().find(|v| !v.is_finite()) {
+            bail!("frame {i} holds a non-finite value ({bad}); this is a bug");
+        }
+        rgb.push(crate::preview::srgb8_exposed(&image.pixels, exposure));
+    }
+    btf_core::io::write_atomically(a.out, |file| {
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_animated(frames, 0).map_err(std::io::Error::other)?;
+        // 12 frames per second, and a pause on the finished pattern.
+        enc.set_frame_delay(1, 12).map_err(std::io::Error::other)?;
+        let mut writer = enc.write_header().map_err(std::io::Error::other)?;
+        for (i, frame) in rgb.iter().enumerate() {
+            if i + 1 == rgb.len() {
+                writer
+                    .set_frame_delay(3, 2)
+                    .map_err(std::io::Error::other)?;
+            }
+            writer
+                .write_image_data(frame)
+                .map_err(std::io::Error::other)?;
+        }
+        writer.finish().map_err(std::io::Error::other)?;
+        Ok::<(), std::io::Error>(())
+    })
+    .with_context(|| format!("cannot write '{}'", a.out.display()))?;
+    let secs = start.elapsed().as_secs_f64();
+    println!(
+        "rendered '{}' ({w} x {h}) as {frames} frames of a stroke being painted on {device} in          {secs:.2} s; wrote {}",
+        a.scene.display(),
+        a.out.display()
+    );
+    println!("bench: stage=animation frames={frames} seconds={secs:.3} width={w} height={h}");
+    Ok(())
 }
 
 /// The same scene rendered with the analytic material of a synthetic config in place of the
@@ -101,8 +233,11 @@ pub fn difference(a: &btf_render::cpu::Image, b: &btf_render::cpu::Image) -> (f6
     ((e / n.max(f64::MIN_POSITIVE)).sqrt(), max)
 }
 
-/// Renders and writes the frame.
+/// Renders and writes the frame (or the animation).
 pub fn render(a: &RenderArgs) -> Result<()> {
+    if let Some(frames) = a.animate {
+        return animate(a, frames);
+    }
     let start = Instant::now();
     let prepared = Prepared::load(a.scene, !a.no_strokes, false)?;
     let load_s = start.elapsed().as_secs_f64();

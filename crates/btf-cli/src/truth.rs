@@ -16,7 +16,11 @@ use rayon::prelude::*;
 
 /// Relative RMSE overall, on the central texels and per theta ring.
 pub struct RelError {
-    /// Over all texels, views, lights and channels.
+    /// Texels compared (all, or a seeded subset: [`error_texels`]).
+    pub texels: usize,
+    /// Texels of the sample.
+    pub of: usize,
+    /// Over the compared texels, all views, lights and channels.
     pub overall: f64,
     /// Over the central texels only (centres in the middle half of each axis), where no
     /// view is lost to edge masking: what the interpolation itself achieves.
@@ -73,12 +77,39 @@ pub fn store_rgb(store: &StoreReader) -> Box<TexelRgb<'_>> {
     })
 }
 
-/// Compares `approx` with `reference` over every texel of a `resolution` sample on `grid`.
+/// The texels an error is computed over: all of them, or a seeded random subset of
+/// `sample` (the same for every run and stage, so errors of one build compare texel for texel).
+pub fn error_texels(n: usize, sample: Option<usize>) -> Vec<usize> {
+    let mut all: Vec<usize> = (0..n).collect();
+    let Some(k) = sample.filter(|&k| k < n) else {
+        return all;
+    };
+    // A partial Fisher-Yates shuffle driven by splitmix64 (fixed seed).
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = || {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    };
+    for i in 0..k {
+        let j = i + (next() % (n - i) as u64) as usize;
+        all.swap(i, j);
+    }
+    all.truncate(k);
+    all.sort_unstable();
+    all
+}
+
+/// Compares `approx` with `reference` over every texel of a `resolution` sample on `grid`,
+/// or over a seeded subset of `sample` texels ([`error_texels`]).
 pub fn rel_error(
     grid: &AngularGrid,
     resolution: [u32; 2],
     approx: &TexelRgb,
     reference: &TexelRgb,
+    sample: Option<usize>,
 ) -> Result<RelError> {
     let (thetas, ring_of) = grid.theta_rings();
     let n_dirs = grid.len();
@@ -92,9 +123,10 @@ pub fn rel_error(
     // Per texel: squared error and squared reference per (view ring, light ring), plus two
     // extra cells for the central and the edge texels' totals.
     let cells = n_rings * n_rings + 2;
-    let sums = (0..w * h)
-        .into_par_iter()
-        .map(|t| -> Result<Vec<[f64; 2]>> {
+    let texels = error_texels(w * h, sample);
+    let sums = texels
+        .par_iter()
+        .map(|&t| -> Result<Vec<[f64; 2]>> {
             let (got, want) = (approx(t)?, reference(t)?);
             let mut acc = vec![[0.0f64; 2]; cells];
             let interior = central(t % w, w) && central(t / w, h);
@@ -144,6 +176,8 @@ pub fn rel_error(
         ratio(e, n)
     };
     Ok(RelError {
+        texels: texels.len(),
+        of: w * h,
         overall: rel(&|_, _| true),
         interior: ratio(sums[cells - 2][0], sums[cells - 2][1]),
         edge: ratio(sums[cells - 1][0], sums[cells - 1][1]),
@@ -179,17 +213,26 @@ impl RelError {
                 .collect::<Vec<_>>()
                 .join(" ")
         };
+        let subset = if self.texels < self.of {
+            format!(
+                " (over a seeded subset of {} of {} texels)",
+                self.texels, self.of
+            )
+        } else {
+            String::new()
+        };
         println!(
-            "  relative RMSE {what}: {:.4} overall, {:.4} on the central texels, {:.4} on the edge texels",
+            "  relative RMSE {what}: {:.4} overall, {:.4} on the central texels, {:.4} on the edge texels{subset}",
             self.overall, self.interior, self.edge
         );
         println!("    by view theta:  {}", rings(&self.by_view_ring));
         println!("    by light theta: {}", rings(&self.by_light_ring));
         format!(
-            " {prefix}={:.5} {prefix}_interior={:.5} {prefix}_edge={:.5} {prefix}_view_rings={} {prefix}_light_rings={}",
+            " {prefix}={:.5} {prefix}_interior={:.5} {prefix}_edge={:.5} {prefix}_texels={} {prefix}_view_rings={} {prefix}_light_rings={}",
             self.overall,
             self.interior,
             self.edge,
+            self.texels,
             rings(&self.by_view_ring).replace(' ', ","),
             rings(&self.by_light_ring).replace(' ', ",")
         )
@@ -260,5 +303,5 @@ pub fn angular_floor(
         Ok(out)
     };
     let truth = truth_rgb(m, grid)?;
-    rel_error(grid, m.sample.resolution, &approx, &*truth)
+    rel_error(grid, m.sample.resolution, &approx, &*truth, None)
 }

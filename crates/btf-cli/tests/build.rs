@@ -9,12 +9,16 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-/// The default material at one turntable step and a one-point sweep: small, same stages.
+/// The default material at one turntable step, 16 x 16 texels and a one-point sweep: small,
+/// same stages.
 fn config(dir: &Path, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
     let default =
         std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
-    let text =
-        default.replace("turntable_steps = 4", "turntable_steps = 1") + "\n[build]\nsweep = [4]\n";
+    assert!(default.contains("sweep = []") && default.contains("resolution = [64, 64]"));
+    let text = default
+        .replace("turntable_steps = 4", "turntable_steps = 1")
+        .replace("resolution = [64, 64]", "resolution = [16, 16]")
+        .replace("sweep = []", "sweep = [4]");
     let path = dir.join(name);
     std::fs::write(&path, edit(text)).unwrap();
     path
@@ -65,8 +69,9 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     let cfg = config(dir.path(), "velvet.toml", |t| t);
     let a = dir.path().join("a");
     let first = build(&cfg, &a, &[]);
-    // 3 states x (synth, resample, compress), merge, 3 + 3 previews, 1 sweep point.
-    assert_eq!(ran(&first).len(), 17, "{first}");
+    // 3 states x (synth, resample, compress), merge, 3 + 3 previews, the cushion, the sphere
+    // and the stroke animation, 1 sweep point.
+    assert_eq!(ran(&first).len(), 20, "{first}");
     for needle in ["material: ", "previews: ", "report:   "] {
         assert!(first.contains(needle), "{first}");
     }
@@ -88,6 +93,7 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     ] {
         assert!(a.join(png).is_file(), "{png}");
     }
+    default_outputs_look_right(&a);
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(a.join("report.json")).unwrap()).unwrap();
     assert_eq!(json["states"].as_array().unwrap().len(), 3);
@@ -128,7 +134,10 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
             "preview.against",
             "preview.render-initial",
             "preview.render-along",
-            "preview.render-across"
+            "preview.render-across",
+            "preview.render-cushion",
+            "preview.render-sphere",
+            "preview.stroke"
         ])
     );
     // One state's physics: that state's whole chain, then merge and previews.
@@ -148,7 +157,10 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
             "preview.against",
             "preview.render-initial",
             "preview.render-along",
-            "preview.render-across"
+            "preview.render-across",
+            "preview.render-cushion",
+            "preview.render-sphere",
+            "preview.stroke"
         ])
     );
     // A deleted output is rebuilt; keys hash settings and upstream keys, not bytes, and
@@ -164,8 +176,16 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     // Killed in the middle of a stage (the whole process group: the build and the stage it
     // runs), then resumed: the same material as the uninterrupted run.
     let b = dir.path().join("b");
+    // One stage at a time, so that the stages before the killed one are known to be done.
     let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
-        .args(["build", cfg.to_str().unwrap(), "--out", b.to_str().unwrap()])
+        .args([
+            "build",
+            cfg.to_str().unwrap(),
+            "--out",
+            b.to_str().unwrap(),
+            "--parallel",
+            "1",
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .process_group(0)
@@ -187,7 +207,7 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     let _ = child.wait();
     assert!(!b.join(".build/resample.along.toml").exists());
     assert!(!b.join("velvet-default.material").exists());
-    let resumed = build(&cfg, &b, &[]);
+    let resumed = build(&cfg, &b, &["--parallel", "1"]);
     let stages = ran(&resumed);
     assert!(!stages.contains(&"synth.upright".to_string()), "{resumed}");
     assert!(stages.contains(&"resample.along".to_string()), "{resumed}");
@@ -203,6 +223,72 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
         .map(|e| e.file_name())
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+/// The default scenes' outputs: previews of at least 1024 x 768, an animated PNG with the
+/// stated frame count, and no dark frame at the sample's edge in the unbrushed preview.
+fn default_outputs_look_right(out: &Path) {
+    for name in [
+        "render-initial",
+        "render-along",
+        "render-across",
+        "render-cushion",
+        "render-sphere",
+    ] {
+        let img = image::open(out.join(format!("previews/{name}.png")))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert!(
+            img.width() >= 1024 && img.height() >= 768,
+            "{name}: {}x{}",
+            img.width(),
+            img.height()
+        );
+    }
+    // The animation decodes frame by frame.
+    let file = std::fs::File::open(out.join("previews/stroke.png")).unwrap();
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap();
+    let frames = reader.info().animation_control().unwrap().num_frames;
+    assert_eq!(frames, 24);
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let mut decoded = 0;
+    let mut first: Option<Vec<u8>> = None;
+    let mut last = Vec::new();
+    while let Ok(info) = reader.next_frame(&mut buf) {
+        let frame = buf[..info.buffer_size()].to_vec();
+        first.get_or_insert_with(|| frame.clone());
+        last = frame;
+        decoded += 1;
+    }
+    assert_eq!(decoded, 24);
+    assert_ne!(first.unwrap(), last, "the stroke must change the frame");
+    // No dark border: the unbrushed state's decoded texture (previews/upright.png, each
+    // texel a block of pixels) is as bright at its outermost texels as inside.
+    let img = image::open(out.join("previews/upright.png"))
+        .unwrap()
+        .to_luma32f();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let (bw, bh) = (w / 16, h / 16);
+    let (mut edge, mut ne, mut inner, mut ni) = (0f64, 0f64, 0f64, 0f64);
+    for (x, y, p) in img.enumerate_pixels() {
+        let (tx, ty) = (x as usize / bw.max(1), y as usize / bh.max(1));
+        let v = p.0[0] as f64;
+        if tx == 0 || ty == 0 || tx == 15 || ty == 15 {
+            edge += v;
+            ne += 1.0;
+        } else if (4..12).contains(&tx) && (4..12).contains(&ty) {
+            inner += v;
+            ni += 1.0;
+        }
+    }
+    let ratio = (edge / ne) / (inner / ni);
+    eprintln!(
+        "unbrushed preview: edge texels at {:.3} of the interior",
+        ratio
+    );
+    // Measured: 0.99 (the first release's frame was 0.6 dark).
+    assert!((ratio - 1.0).abs() < 0.05, "edge over interior {ratio}");
 }
 
 #[test]
@@ -236,7 +322,10 @@ fn one_state_per_job_then_merge_picks_up_the_finished_ones() {
             "preview.against",
             "preview.render-initial",
             "preview.render-along",
-            "preview.render-across"
+            "preview.render-across",
+            "preview.render-cushion",
+            "preview.render-sphere",
+            "preview.stroke"
         ])
     );
 }

@@ -198,6 +198,12 @@ impl DirectionTriangulation {
         for &t_idx in &self.buckets[by * N_BUCKETS + bx] {
             let w = self.weights_in(t_idx as usize, p);
             let min_w = w[0].min(w[1]).min(w[2]);
+            // Strictly inside: no other (non-overlapping) triangle can contain p, so stop
+            // (a point on a shared edge has weight 0 on it in both and is not strictly
+            // inside either, so it still takes the best of all).
+            if min_w > 1e-12 {
+                return self.finish(t_idx as usize, w);
+            }
             if best.is_none_or(|(m, _, _)| min_w > m) {
                 best = Some((min_w, t_idx, w));
             }

@@ -207,6 +207,7 @@ pub fn render(
 /// The direction texture as the shader reads it (nearest with the nearest filter, else
 /// bilinear).
 fn read_direction(eval: &Evaluator, directions: &DirectionTexture, uv: Vec2) -> [f32; 4] {
+    let uv = uv * eval.direction_scale;
     if eval.sampling.filter == crate::shade::Filter::Nearest {
         directions.at(uv)
     } else {

@@ -39,6 +39,62 @@ pub fn median_cut(path: &Path, count: usize) -> Result<Vec<ShadeLight>, String> 
         .map_err(|e| format!("environment map '{}': {e}", path.display()))
 }
 
+/// A procedural studio environment, equirectangular `width x height` linear RGB in this
+/// module's convention: a soft key light (a bright disk 12 degrees wide at 40 degrees
+/// elevation, azimuth 225 degrees: in front of and to the left of a camera on -y), a dimmer
+/// cool rim light behind (azimuth 80 degrees, 25 degrees up), a pale sky gradient and a dark
+/// warm floor. The default scenes light the material with it through median cut, so their
+/// previews show the pile under an environment, not under two point-like lights.
+pub fn studio(width: usize, height: usize) -> Vec<[f32; 3]> {
+    let dir = |az: f32, el: f32| {
+        let (a, e) = (az.to_radians(), el.to_radians());
+        Vec3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin())
+    };
+    let key = dir(225.0, 40.0);
+    let rim = dir(80.0, 25.0);
+    let mut px = Vec::with_capacity(width * height);
+    for y in 0..height {
+        let theta = (y as f32 + 0.5) / height as f32 * PI;
+        for x in 0..width {
+            let phi = (x as f32 + 0.5) / width as f32 * 2.0 * PI;
+            let d = Vec3::new(
+                theta.sin() * phi.cos(),
+                theta.sin() * phi.sin(),
+                theta.cos(),
+            );
+            let mut c = if d.z >= 0.0 {
+                // Sky: brighter and bluer towards the zenith.
+                Vec3::new(0.25, 0.28, 0.33) + d.z * Vec3::new(0.10, 0.14, 0.22)
+            } else {
+                Vec3::new(0.05, 0.04, 0.03)
+            };
+            // Soft-edged disks (cosine falloff over their last few degrees).
+            let disk = |centre: Vec3, radius_deg: f32| {
+                let a = d.dot(centre).clamp(-1.0, 1.0).acos().to_degrees();
+                ((radius_deg - a) / 3.0).clamp(0.0, 1.0)
+            };
+            c += disk(key, 6.0) * Vec3::new(60.0, 56.0, 50.0);
+            c += disk(rim, 8.0) * Vec3::new(12.0, 14.0, 18.0);
+            px.push(c.to_array());
+        }
+    }
+    px
+}
+
+/// Writes [`studio`] as a half-float EXR (what `Environment` lights read).
+pub fn write_studio(path: &Path, width: usize, height: usize) -> Result<(), String> {
+    let px = studio(width, height);
+    exr::prelude::write_rgb_file(path, width, height, |x, y| {
+        let [r, g, b] = px[y * width + x];
+        (
+            half::f16::from_f32(r),
+            half::f16::from_f32(g),
+            half::f16::from_f32(b),
+        )
+    })
+    .map_err(|e| format!("cannot write the environment map '{}': {e}", path.display()))
+}
+
 /// Median cut over linear RGB pixels.
 pub fn lights_from_pixels(
     w: usize,
@@ -174,6 +230,24 @@ mod tests {
                 .all(|l| l.rgb.is_finite() && l.vector.is_finite())
         );
         assert!(lights_from_pixels(w, h, &px, 0).is_err());
+    }
+
+    #[test]
+    fn the_studio_map_puts_its_brightest_light_at_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("studio.exr");
+        write_studio(&p, 256, 128).unwrap();
+        let lights = median_cut(&p, 8).unwrap();
+        let brightest = lights
+            .iter()
+            .max_by(|a, b| a.rgb.x.total_cmp(&b.rgb.x))
+            .unwrap();
+        let key = Vec3::new(
+            40f32.to_radians().cos() * 225f32.to_radians().cos(),
+            40f32.to_radians().cos() * 225f32.to_radians().sin(),
+            40f32.to_radians().sin(),
+        );
+        assert!(brightest.vector.normalize().dot(key) > 0.95, "{lights:?}");
     }
 
     #[test]

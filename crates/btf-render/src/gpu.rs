@@ -52,6 +52,8 @@ pub struct Globals {
     pub dir_dims: [u32; 4],
     /// Filter (0 nearest, 1 linear, 2 mipmap), tiling (0 plain, 1 seamless), mip levels.
     pub sampling: [u32; 4],
+    /// Direction texture scale (uv multipliers of u and v), unused.
+    pub dir_scale: [f32; 4],
     /// Background.
     pub background: [f32; 4],
 }
@@ -123,6 +125,16 @@ pub fn open_device(
     }))
     .map_err(|e| GpuError::Device(e.to_string()))?;
     Ok((adapter, device, queue))
+}
+
+/// Whether wgpu finds an adapter that is not a CPU (software) one.
+pub fn hardware_adapter() -> bool {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+    pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        power_preference: wgpu::PowerPreference::HighPerformance,
+        ..Default::default()
+    }))
+    .is_ok_and(|a| a.get_info().device_type != wgpu::DeviceType::Cpu)
 }
 
 fn padded_row(width: u32) -> u32 {
@@ -396,6 +408,7 @@ impl GpuRenderer {
                 eval.levels,
                 0,
             ],
+            dir_scale: [eval.direction_scale.x, eval.direction_scale.y, 0.0, 0.0],
             background: [0.0; 4],
         };
         let globals = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {

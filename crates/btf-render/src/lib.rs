@@ -39,7 +39,9 @@ pub enum Backend {
     Gpu,
     /// The CPU reference.
     Cpu,
-    /// The GPU when an adapter exists, else the CPU.
+    /// A hardware GPU when there is one, else the CPU reference (a software driver such as
+    /// lavapipe is 2 to 5 times slower than the CPU reference on the same cores: see the
+    /// README's rendering figures).
     Auto,
 }
 
@@ -127,6 +129,8 @@ impl Prepared {
                 tiling: scene.scene.tiling,
             },
         );
+        let mut eval = eval;
+        eval.direction_scale = glam::Vec2::ONE / scene.scene.mesh.uv_extent();
         let mesh = scene.mesh()?;
         let lights = scene.lights()?;
         let [dw, dh] = scene.scene.direction_resolution;
@@ -199,7 +203,13 @@ impl Prepared {
         let gpu = match backend {
             Backend::Cpu => None,
             Backend::Gpu => Some(self.gpu()?),
-            Backend::Auto => self.gpu().ok(),
+            Backend::Auto => {
+                if gpu::hardware_adapter() {
+                    self.gpu().ok()
+                } else {
+                    None
+                }
+            }
         };
         match gpu {
             Some(g) => {

@@ -52,6 +52,27 @@ pub enum MeshSpec {
     },
 }
 
+impl MeshSpec {
+    /// How many times the material repeats across the mesh.
+    pub fn uv_scale(&self) -> f32 {
+        match self {
+            MeshSpec::Plane { uv_scale, .. }
+            | MeshSpec::Sphere { uv_scale, .. }
+            | MeshSpec::Cushion { uv_scale, .. }
+            | MeshSpec::Obj { uv_scale, .. } => *uv_scale,
+        }
+    }
+
+    /// The range of the mesh's texture coordinates, u and v (a sphere goes twice as far
+    /// around as from pole to pole).
+    pub fn uv_extent(&self) -> glam::Vec2 {
+        match self {
+            MeshSpec::Sphere { uv_scale, .. } => glam::Vec2::new(2.0 * uv_scale, *uv_scale),
+            _ => glam::Vec2::splat(self.uv_scale()),
+        }
+    }
+}
+
 fn one() -> f32 {
     1.0
 }
@@ -161,7 +182,9 @@ pub struct Scene {
     pub camera: Camera,
     /// The lights (at most 16 after environment maps are expanded).
     pub lights: Vec<Light>,
-    /// Strokes painted before rendering, in order.
+    /// Strokes painted before rendering, in order; their points are in the direction
+    /// texture's coordinates, which span the whole mesh ([0, 1] across it, whatever its
+    /// `uv_scale`).
     #[serde(default)]
     pub strokes: Vec<Stroke>,
 }
@@ -271,6 +294,10 @@ impl Scene {
                 "camera.fov_deg",
                 format!("{} must lie in (1, 170)", c.fov_deg),
             ));
+        }
+        let k = scene.mesh.uv_scale();
+        if !(k.is_finite() && k > 0.0 && k <= 1000.0) {
+            return Err(field("mesh.uv_scale", format!("{k}, expected (0, 1000]")));
         }
         if scene.lights.is_empty() {
             return Err(field("lights", "a scene needs at least one light".into()));

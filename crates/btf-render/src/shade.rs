@@ -247,6 +247,9 @@ pub struct Evaluator {
     pub table: StateTable,
     /// Texture reads.
     pub sampling: Sampling,
+    /// The direction texture is read at `uv * direction_scale`: it spans the whole mesh
+    /// (1 / the mesh's uv extent), while the material repeats across it.
+    pub direction_scale: Vec2,
     /// Mip levels in the chain (1 unless `sampling.filter` is `Mipmap`).
     pub levels: u32,
     /// Texels before each mip level within a layer, and the layer's total.
@@ -353,6 +356,7 @@ impl Evaluator {
             light_lut: lut(&m.light_lookup),
             table,
             sampling,
+            direction_scale: Vec2::ONE,
             levels,
             level_offsets,
             factors: OnceLock::new(),

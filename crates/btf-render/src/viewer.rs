@@ -307,6 +307,8 @@ impl App {
             self.brushing = Some(None);
             return;
         };
+        // Mesh uv to the direction texture's, which spans the whole mesh.
+        let uv = uv * self.prepared.eval.direction_scale;
         if let Some(Some(prev)) = self.brushing
             && let Some(rect) = self.prepared.directions.paint(&Stroke {
                 points: vec![prev.to_array(), uv.to_array()],

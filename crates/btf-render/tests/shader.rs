@@ -56,6 +56,7 @@ fn rust_and_wgsl_layouts_agree() {
         ("table", offset_of!(Globals, table)),
         ("dir_dims", offset_of!(Globals, dir_dims)),
         ("sampling", offset_of!(Globals, sampling)),
+        ("dir_scale", offset_of!(Globals, dir_scale)),
         ("background", offset_of!(Globals, background)),
     ];
     assert_eq!(members.len(), rust.len());
