@@ -9,7 +9,7 @@ const HELP: &str = "\
 cargo xtask <command>
 
 Commands:
-  build-material <config.toml> [--out DIR] [--jobs N] [--memory-budget SIZE] [--force]
+  build-material <config.toml> [--out DIR] [--jobs N] [--parallel N] [--memory-budget SIZE] [--force]
                  [--state NAME]...
         The whole pipeline for one material (the README's main job): per state
         synthesize (synthetic configs) -> resample -> compress; then merge, previews,
@@ -340,6 +340,7 @@ fn build_material(args: &[String]) -> Result<(), String> {
             "--jobs" => global.extend(["--jobs".to_owned(), value("a number")?]),
             "--out" => build.extend(["--out".to_owned(), absolute(&value("a folder")?)]),
             "--memory-budget" => build.extend([arg.clone(), value("a size")?]),
+            "--parallel" => build.extend([arg.clone(), value("a number")?]),
             "--state" => build.extend([arg.clone(), value("a state name")?]),
             "--force" => build.push(arg.clone()),
             flag if flag.starts_with('-') => {

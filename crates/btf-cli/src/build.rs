@@ -462,7 +462,7 @@ fn execute(exe: &Path, out: &Path, jobs: Option<usize>, stage: &Stage) -> Result
 /// puts the stages in the order the runner prefers among ready ones: every synthesis first,
 /// then resampling, then compression (the longest chains start first, so that two slots stay
 /// busy to the end), the rest as planned.
-fn dependencies(stages: &mut Vec<Stage>, initial: &str) {
+fn dependencies(stages: &mut [Stage], initial: &str) {
     let rank = |id: &str| match id.split_once('.').map_or(id, |(k, _)| k) {
         "synth" => 0,
         "resample" => 1,
