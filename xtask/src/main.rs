@@ -594,10 +594,13 @@ fn bench_resample(full: bool) -> Result<(), String> {
     let dir = root().join("target/bench-resample");
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
     let config = |name: &str| {
-        root()
+        if name == "velvet-default" {
+            return default_at_16(&dir).map(|p| p.display().to_string());
+        }
+        Ok(root()
             .join(format!("configs/materials/{name}.toml"))
             .display()
-            .to_string()
+            .to_string())
     };
     let field = |fields: &[(String, String)], k: &str| {
         fields
@@ -642,7 +645,7 @@ fn bench_resample(full: bool) -> Result<(), String> {
         let s = |p: &Path| p.display().to_string();
         btf_output(&[
             "synth".into(),
-            config(material),
+            config(material)?,
             "--out".into(),
             s(&cap),
             "--state".into(),
@@ -827,6 +830,25 @@ fn bench_resample(full: bool) -> Result<(), String> {
     Ok(())
 }
 
+/// The default material config at the 16 x 16 texels the resampling and compression
+/// benchmarks were measured at (the default itself is 64 x 64: 16 times the time), written
+/// into `dir`.
+fn default_at_16(dir: &Path) -> Result<PathBuf, String> {
+    let text = std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
+        .map_err(|e| e.to_string())?;
+    if !text.contains("resolution = [64, 64]") {
+        return Err("configs/materials/velvet-default.toml: expected resolution = [64, 64]".into());
+    }
+    std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
+    let path = dir.join("velvet-default-16.toml");
+    std::fs::write(
+        &path,
+        text.replace("resolution = [64, 64]", "resolution = [16, 16]"),
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(path)
+}
+
 fn report_compress() -> Result<(), String> {
     cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
     let dir = root().join("target/report-compress");
@@ -835,7 +857,7 @@ fn report_compress() -> Result<(), String> {
     let store = dir.join("along.resampled");
     let s = |p: &Path| p.display().to_string();
     if !store.is_file() {
-        let config = root().join("configs/materials/velvet-default.toml");
+        let config = default_at_16(&dir)?;
         btf_output(&[
             "synth".into(),
             s(&config),

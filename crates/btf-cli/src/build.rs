@@ -880,7 +880,8 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     );
     dependencies(&mut stages, &description.states[description.initial()].name);
     let ids: Vec<String> = stages.iter().map(|st| st.id.clone()).collect();
-    runner.run_all(stages, a.parallel.unwrap_or_else(default_parallel))?;
+    let parallel = a.parallel.unwrap_or_else(default_parallel);
+    runner.run_all(stages, parallel)?;
     if !whole {
         println!(
             "ran {} of {} stages in {:.1} s: {}",
@@ -916,6 +917,8 @@ pub fn build(a: &BuildArgs) -> Result<()> {
             material: &material,
             records: &runner.records,
             order: &ids,
+            elapsed: start.elapsed().as_secs_f64(),
+            parallel,
         })?;
         runner.line(&format!(
             "[{}/{}] {:<18} written",

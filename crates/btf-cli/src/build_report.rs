@@ -26,6 +26,11 @@ pub struct Inputs<'a> {
     pub records: &'a BTreeMap<String, crate::build::Record>,
     /// Stage ids in run order.
     pub order: &'a [String],
+    /// Seconds this build took, start to report (stages run side by side, so less than the
+    /// sum of their wall times).
+    pub elapsed: f64,
+    /// Stages run at once.
+    pub parallel: usize,
 }
 
 /// A sweep point: Y components, seconds, error against the resampled data and the truth,
@@ -97,18 +102,25 @@ pub fn write(i: &Inputs) -> Result<()> {
     }
     writeln!(
         md,
-        "\nTotal {wall:.1} s wall, {cpu:.1} s CPU (stages as last run; cached stages keep \
-         their figures).\n"
+        "\nThis run: {:.1} s from start to report, {} stages at a time. The stages' own times \
+         add up to {wall:.1} s wall, {cpu:.1} s CPU (stages as last run; cached stages keep \
+         their figures).\n",
+        i.elapsed, i.parallel
     )?;
 
     // Per state: errors, coverage, sizes.
     writeln!(md, "## States\n")?;
     writeln!(
         md,
-        "Errors are relative RMSE of linear RGB over every texel and grid direction: \
+        "Errors are relative RMSE of linear RGB over {} and every grid direction: \
          resampling against the analytic truth (synthetic input only), the DFMF file against \
          the uncompressed resampled data, and the DFMF file against the truth (the error of \
-         the material the renderer gets).\n"
+         the material the renderer gets).\n",
+        i.settings
+            .error_texels
+            .map_or("every texel".to_string(), |n| format!(
+                "a seeded subset of {n} texels (`error_texels`)"
+            ))
     )?;
     writeln!(
         md,

@@ -420,7 +420,10 @@ sweep = []
             "preview.along",
             "preview.render-initial",
             "preview.render-along",
-            "preview.render-across"
+            "preview.render-across",
+            "preview.render-cushion",
+            "preview.render-sphere",
+            "preview.stroke"
         ])
     );
     assert!(build(&cfg, &out, &[]).contains("nothing to do"));
@@ -442,7 +445,10 @@ sweep = []
             "preview.along",
             "preview.render-initial",
             "preview.render-along",
-            "preview.render-across"
+            "preview.render-across",
+            "preview.render-cushion",
+            "preview.render-sphere",
+            "preview.stroke"
         ])
     );
     // A state without a manifest is an error naming the field.

@@ -20,7 +20,16 @@ fn run(args: &[&str]) -> Output {
 fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     let dir = tempfile::tempdir().unwrap();
     let d = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
-    let config = root().join("configs/materials/velvet-default.toml");
+    // The default material at the first release's 16 x 16 texels (the error bounds below
+    // were measured there; 64 x 64 would take 16 times as long).
+    let config = dir.path().join("velvet.toml");
+    std::fs::write(
+        &config,
+        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
+            .unwrap()
+            .replace("resolution = [64, 64]", "resolution = [16, 16]"),
+    )
+    .unwrap();
     run(&[
         "synth",
         config.to_str().unwrap(),

@@ -27,7 +27,9 @@ fn default_material_merges_and_each_state_decodes_as_its_dfmf_file() {
         std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
     std::fs::write(
         &config,
-        default.replace("turntable_steps = 4", "turntable_steps = 1"),
+        default
+            .replace("turntable_steps = 4", "turntable_steps = 1")
+            .replace("resolution = [64, 64]", "resolution = [16, 16]"),
     )
     .unwrap();
     run(&["synth", s(&config), "--out", s(&d.join("cap"))]);

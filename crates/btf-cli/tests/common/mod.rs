@@ -40,12 +40,14 @@ pub fn bench_value(out: &Output, key: &str) -> String {
         .to_owned()
 }
 
-/// Synthesizes one state of the default config, changed by `edit`, into `dir`; returns
-/// the state's manifest.
+/// Synthesizes one state of the default config at 16 x 16 texels (where these tests' bounds
+/// were measured; the default's 64 x 64 takes 16 times as long), changed by `edit`, into
+/// `dir`; returns the state's manifest.
 #[allow(dead_code)] // not every test binary synthesizes
 pub fn synth(dir: &Path, state: &str, edit: impl Fn(String) -> String) -> PathBuf {
-    let default =
-        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
+    let default = std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
+        .unwrap()
+        .replace("resolution = [64, 64]", "resolution = [16, 16]");
     let config = dir.join("config.toml");
     std::fs::write(&config, edit(default)).unwrap();
     let cap = dir.join("cap");
