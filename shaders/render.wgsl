@@ -13,6 +13,10 @@
 override LAYERS_Y: u32 = 13u;
 override LAYERS_U: u32 = 2u;
 override LAYERS_V: u32 = 2u;
+// true: the texture reads once per layer, the lights inside the layer loop (per-light state in
+// private arrays); false: the lights outside, the reads repeated per light (no arrays). The
+// same values either way; which is faster depends on the device (the benchmark measures both).
+override READS_ONCE: bool = true;
 
 const PI: f32 = 3.14159265358979;
 const EPS: f32 = 1e-5;
@@ -20,6 +24,7 @@ const MIN_STROKE: f32 = 1e-6;
 const PERPENDICULAR_TOLERANCE: f32 = 0.00872664626; // 0.5 deg
 const MAX_LIGHTS: u32 = 16u;
 const TILING_GRID: f32 = 3.4641016;
+const MAX_ANISOTROPY: f32 = 4.0;
 
 struct Light {
     // xyz: towards the light (directional) or its position (point); w: 1 for a point light.
@@ -44,8 +49,8 @@ struct Globals {
     table: vec4<f32>,
     // Direction texture texels across and down.
     dir_dims: vec4<u32>,
-    // Filter (0 nearest, 1 linear, 2 mipmap), tiling (0 plain, 1 seamless), mip levels,
-    // unused.
+    // Filter (0 nearest, 1 linear, 2 mipmap, 3 anisotropic), tiling (0 plain, 1 seamless),
+    // mip levels, unused.
     sampling: vec4<u32>,
     // Direction texture scale: it is read at uv * xy (it spans the mesh, the material
     // repeats); zw unused.
@@ -172,6 +177,9 @@ struct Read {
     lw: vec2<f32>,
     levels: u32,
     mean: f32,
+    // Probes along the footprint's longer axis (anisotropic), and that axis in uv.
+    probes: u32,
+    axis: vec2<f32>,
 }
 
 fn make_read(uv: vec2<f32>, dx: vec2<f32>, dy: vec2<f32>) -> Read {
@@ -215,12 +223,34 @@ fn make_read(uv: vec2<f32>, dx: vec2<f32>, dy: vec2<f32>) -> Read {
     r.level = vec2<u32>(0u, 0u);
     r.lw = vec2<f32>(1.0, 0.0);
     r.levels = 1u;
-    if g.sampling.x == 2u {
+    r.probes = 1u;
+    r.axis = vec2<f32>(0.0);
+    if g.sampling.x >= 2u {
+        // shade.rs Evaluator::footprint.
         let size = vec2<f32>(f32(g.dims.x), f32(g.dims.y));
         let a = dx * size;
         let c = dy * size;
-        let rho2 = max(dot(a, a), dot(c, c));
-        var lambda = 0.5 * log2(rho2);
+        let la2 = dot(a, a);
+        let lb2 = dot(c, c);
+        var major2 = la2;
+        var minor2 = lb2;
+        r.axis = dx;
+        if !(la2 >= lb2) {
+            major2 = lb2;
+            minor2 = la2;
+            r.axis = dy;
+        }
+        var lambda = 0.5 * log2(major2);
+        if g.sampling.x == 3u {
+            let major = sqrt(major2);
+            let minor = sqrt(minor2);
+            var n = 1.0;
+            if major > 0.0 {
+                n = clamp(ceil(major / max(minor, major * 1e-6)), 1.0, MAX_ANISOTROPY);
+            }
+            lambda = log2(major / n);
+            r.probes = u32(n);
+        }
         // Non-finite (zero or NaN derivatives): level 0.
         if !is_finite(lambda) {
             lambda = 0.0;
@@ -249,14 +279,18 @@ fn wrap_index(v: i32, n: i32) -> i32 {
 fn fetch(layer: u32, r: Read) -> vec4<f32> {
     var t = vec4<f32>(0.0);
     for (var i = 0u; i < r.copies; i++) {
-        let f = r.uv[i] - floor(r.uv[i]);
         if g.sampling.x == 0u {
+            let f = r.uv[i] - floor(r.uv[i]);
             let x = min(u32(f.x * f32(g.dims.x)), g.dims.x - 1u);
             let y = min(u32(f.y * f32(g.dims.y)), g.dims.y - 1u);
             t += r.w[i] * textureLoad(eigen_textures, vec2<i32>(i32(x), i32(y)), i32(layer), 0);
             continue;
         }
-        for (var j = 0u; j < r.levels; j++) {
+        let wp = r.w[i] / f32(r.probes);
+        for (var k = 0u; k < r.probes; k++) {
+          let at = r.uv[i] + r.axis * ((f32(k) + 0.5) / f32(r.probes) - 0.5);
+          let f = at - floor(at);
+          for (var j = 0u; j < r.levels; j++) {
             let level = r.level[j];
             let sw = i32(max(g.dims.x >> level, 1u));
             let sh = i32(max(g.dims.y >> level, 1u));
@@ -267,13 +301,14 @@ fn fetch(layer: u32, r: Read) -> vec4<f32> {
             let y0 = wrap_index(i32(i0.y), sh);
             let x1 = wrap_index(i32(i0.x) + 1, sw);
             let y1 = wrap_index(i32(i0.y) + 1, sh);
-            let wt = r.w[i] * r.lw[j];
+            let wt = wp * r.lw[j];
             let l = i32(layer);
             let m = i32(level);
             t += (wt * ((1.0 - fr.x) * (1.0 - fr.y))) * textureLoad(eigen_textures, vec2<i32>(x0, y0), l, m);
             t += (wt * (fr.x * (1.0 - fr.y))) * textureLoad(eigen_textures, vec2<i32>(x1, y0), l, m);
             t += (wt * ((1.0 - fr.x) * fr.y)) * textureLoad(eigen_textures, vec2<i32>(x0, y1), l, m);
             t += (wt * (fr.x * fr.y)) * textureLoad(eigen_textures, vec2<i32>(x1, y1), l, m);
+          }
         }
     }
     if r.mean != 0.0 {
@@ -309,6 +344,9 @@ fn radiance(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f32>,
     }
     vw = vw / vsum;
     let nl = min(g.counts.x, MAX_LIGHTS);
+    if !READS_ONCE {
+        return radiance_per_light(state, r, t, b, n, vi, vw, vsum);
+    }
     var li: array<vec4<u32>, 16>;
     var lw: array<vec4<f32>, 16>;
     var lsum: array<f32, 16>;
@@ -378,6 +416,70 @@ fn radiance(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f32>,
         rgb = rgb * (vsum * lsum[k]);
         if g.counts.w != 1u {
             rgb = rgb * wiz[k];
+        }
+        out += rgb * light_e[k];
+    }
+    return out;
+}
+
+// radiance with the lights outside: each light's lookup, then every layer's read and blend
+// (the reads repeated per light). Same sums in the same order as the hoisted loop.
+fn radiance_per_light(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f32>,
+                      vi: vec4<u32>, vw: vec4<f32>, vsum: f32) -> vec3<f32> {
+    var out = vec3<f32>(0.0);
+    let base = g.layer_base[state];
+    for (var k = 0u; k < min(g.counts.x, MAX_LIGHTS); k++) {
+        let wi = to_local(t, b, n, light_dir[k]);
+        if !(wi.z > 0.0) {
+            continue;
+        }
+        let lc = cell(wi);
+        let li = textureLoad(light_lut_indices, lc, 0);
+        var lw = textureLoad(light_lut_weights, lc, 0);
+        let lsum = lw.x + lw.y + lw.z;
+        if !(lsum > 0.0) {
+            continue;
+        }
+        lw = lw / lsum;
+        var c = vec3<f32>(0.0);
+        for (var ch = 0u; ch < 3u; ch++) {
+            var layers = LAYERS_Y;
+            var first = base.x;
+            if ch == 1u {
+                layers = LAYERS_U;
+                first = base.y;
+            } else if ch == 2u {
+                layers = LAYERS_V;
+                first = base.z;
+            }
+            var sum = 0.0;
+            for (var layer = 0u; layer < layers; layer++) {
+                let tex = fetch(first + layer, r);
+                var blended = vec4<f32>(0.0);
+                for (var a = 0u; a < 3u; a++) {
+                    for (var bb = 0u; bb < 3u; bb++) {
+                        let w = vw[a] * lw[bb];
+                        let u = textureLoad(eigen_abrdfs, vec2<i32>(i32(li[bb]), i32(vi[a])),
+                                            i32(first + layer), 0);
+                        blended += w * u;
+                    }
+                }
+                sum += blended.x * tex.x + blended.y * tex.y + blended.z * tex.z
+                    + blended.w * tex.w;
+            }
+            c[ch] = sum;
+        }
+        var rgb = c;
+        if g.counts.z == 11u {
+            let e = exp(rgb.x);
+            let y = e - EPS;
+            let u = rgb.y * e;
+            let v = rgb.z * e;
+            rgb = vec3<f32>(y + 1.13983 * v, y - 0.39465 * u - 0.5806 * v, y + 2.03211 * u);
+        }
+        rgb = rgb * (vsum * lsum);
+        if g.counts.w != 1u {
+            rgb = rgb * wi.z;
         }
         out += rgb * light_e[k];
     }

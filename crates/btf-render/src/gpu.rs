@@ -50,7 +50,8 @@ pub struct Globals {
     pub table: [f32; 4],
     /// Direction texture size.
     pub dir_dims: [u32; 4],
-    /// Filter (0 nearest, 1 linear, 2 mipmap), tiling (0 plain, 1 seamless), mip levels.
+    /// Filter (0 nearest, 1 linear, 2 mipmap, 3 anisotropic), tiling (0 plain, 1
+    /// seamless), mip levels.
     pub sampling: [u32; 4],
     /// Direction texture scale (uv multipliers of u and v), unused.
     pub dir_scale: [f32; 4],
@@ -86,6 +87,8 @@ pub struct GpuRenderer {
     uploaded_layers: [usize; 3],
     /// Layers per channel the pipeline uses now.
     pub layers: [usize; 3],
+    /// The shader's loop order (see [`GpuRenderer::set_reads_once`]).
+    pub reads_once: bool,
     bind_group: wgpu::BindGroup,
     globals: wgpu::Buffer,
     vertices: wgpu::Buffer,
@@ -400,6 +403,7 @@ impl GpuRenderer {
                     Filter::Nearest => 0,
                     Filter::Linear => 1,
                     Filter::Mipmap => 2,
+                    Filter::Anisotropic => 3,
                 },
                 match eval.sampling.tiling {
                     Tiling::Plain => 0,
@@ -496,7 +500,7 @@ impl GpuRenderer {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let pipeline = make_pipeline(&device, &module, &pipeline_layout, eval.layers);
+        let pipeline = make_pipeline(&device, &module, &pipeline_layout, eval.layers, true);
         let vertices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("vertices"),
             contents: bytemuck::cast_slice(&mesh.vertices()),
@@ -549,6 +553,7 @@ impl GpuRenderer {
             pipeline_layout,
             uploaded_layers: eval.layers,
             layers: eval.layers,
+            reads_once: true,
             bind_group,
             globals,
             vertices,
@@ -600,11 +605,32 @@ impl GpuRenderer {
     pub fn set_layers(&mut self, layers: [usize; 3]) -> [usize; 3] {
         let layers = std::array::from_fn(|c| layers[c].min(self.uploaded_layers[c]));
         if layers != self.layers {
-            self.pipeline =
-                make_pipeline(&self.device, &self.module, &self.pipeline_layout, layers);
+            self.pipeline = make_pipeline(
+                &self.device,
+                &self.module,
+                &self.pipeline_layout,
+                layers,
+                self.reads_once,
+            );
             self.layers = layers;
         }
         layers
+    }
+
+    /// Chooses the shader's loop order (`READS_ONCE`): the texture reads once per layer with
+    /// the lights inside (the default), or the lights outside with the reads repeated per
+    /// light. The values are the same; only speed differs, by device.
+    pub fn set_reads_once(&mut self, reads_once: bool) {
+        if reads_once != self.reads_once {
+            self.pipeline = make_pipeline(
+                &self.device,
+                &self.module,
+                &self.pipeline_layout,
+                self.layers,
+                reads_once,
+            );
+            self.reads_once = reads_once;
+        }
     }
 
     /// Records one frame's render pass into `enc` (the uniform is written now, on the
@@ -756,11 +782,13 @@ fn make_pipeline(
     module: &wgpu::ShaderModule,
     layout: &wgpu::PipelineLayout,
     layers: [usize; 3],
+    reads_once: bool,
 ) -> wgpu::RenderPipeline {
     let constants = [
         ("LAYERS_Y", layers[0] as f64),
         ("LAYERS_U", layers[1] as f64),
         ("LAYERS_V", layers[2] as f64),
+        ("READS_ONCE", if reads_once { 1.0 } else { 0.0 }),
     ];
     let options = wgpu::PipelineCompilationOptions {
         constants: &constants,

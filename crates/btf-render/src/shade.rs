@@ -32,6 +32,9 @@
 //! - `mipmap`: trilinear over a box-filtered mip chain built at load ([`mip_chain`]), the level
 //!   from the uv derivatives across the pixel quad (`dpdxFine`, `dpdyFine`), isotropic (the
 //!   longer axis decides: no aliasing, some blur at grazing angles);
+//! - `anisotropic`: n = the footprint axes' ratio rounded up, at most 4, trilinear probes
+//!   spread along the longer axis, each at the level of the longer axis over n (less blur at
+//!   grazing angles, up to 4 times the taps; computed in the shader, so every GPU has it);
 //! - `seamless` tiling (Heitz and Neyret 2018, without the histogram transform): three copies
 //!   of the patch at random offsets on a triangle grid, blended by barycentric weights `w_i`
 //!   with the variance-preserving rule `mean + sum w_i (T_i - mean) / |w|`, so each layer keeps
@@ -51,12 +54,18 @@ use std::sync::OnceLock;
 /// The eps of colour model 11.
 const EPS: f32 = 1e-5;
 
+/// Lights the shader's uniform holds (`scene::MAX_LIGHTS`).
+const MAX_LIGHTS: usize = crate::scene::MAX_LIGHTS;
+
 /// Cells of the seamless-tiling triangle grid per patch (Heitz and Neyret's 2 sqrt 3: each
 /// blended copy covers about a third of the patch, so its structure survives).
 pub const TILING_GRID: f32 = 3.464_101_6;
 
-/// Most taps of one read: 3 copies x 2 levels x 4 texels.
-pub const MAX_TAPS: usize = 24;
+/// Most probes of the anisotropic filter along the footprint's longer axis.
+pub const MAX_ANISOTROPY: u32 = 4;
+
+/// Most taps of one read: 3 copies x 4 probes x 2 levels x 4 texels.
+pub const MAX_TAPS: usize = 3 * MAX_ANISOTROPY as usize * 8;
 
 /// How eigen-textures are filtered.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -69,6 +78,9 @@ pub enum Filter {
     Linear,
     /// Trilinear over the mip chain.
     Mipmap,
+    /// Up to 4 trilinear probes along the footprint's longer axis, each at the level of the
+    /// footprint's length over the probes (sharper than `mipmap` at grazing angles).
+    Anisotropic,
 }
 
 /// How the patch repeats across a mesh.
@@ -334,7 +346,7 @@ impl Evaluator {
             .map(|(_, a)| *a)
             .collect();
         let size = [m.header.width, m.header.height];
-        let levels = if sampling.filter == Filter::Mipmap {
+        let levels = if matches!(sampling.filter, Filter::Mipmap | Filter::Anisotropic) {
             mip_levels(size[0], size[1])
         } else {
             1
@@ -441,18 +453,37 @@ impl Evaluator {
         (y * self.size[0] + x) as usize
     }
 
-    /// The mip level of a read with uv derivatives `dx`, `dy` across the pixel (trilinear:
-    /// fractional), from the longer axis in level-0 texels.
-    pub fn lod(&self, dx: Vec2, dy: Vec2) -> f32 {
+    /// The footprint of a read with uv derivatives `dx`, `dy` across the pixel: its mip
+    /// level (fractional), the probes along its longer axis and that axis in uv. `mipmap`:
+    /// one probe, the level of the longer axis in level-0 texels; `anisotropic`: n = the axes'
+    /// ratio rounded up (at most 4) probes, the level of the longer axis over n.
+    pub fn footprint(&self, dx: Vec2, dy: Vec2) -> (f32, u32, Vec2) {
         let s = Vec2::new(self.size[0] as f32, self.size[1] as f32);
         let (a, b) = (dx * s, dy * s);
-        let rho2 = a.dot(a).max(b.dot(b));
-        let lambda = 0.5 * rho2.log2();
-        if lambda.is_finite() {
+        let (la2, lb2) = (a.dot(a), b.dot(b));
+        let (major2, minor2, axis) = if la2 >= lb2 {
+            (la2, lb2, dx)
+        } else {
+            (lb2, la2, dy)
+        };
+        let (lambda, n) = if self.sampling.filter == Filter::Anisotropic {
+            let (major, minor) = (major2.sqrt(), minor2.sqrt());
+            let mut n = 1.0f32;
+            if major > 0.0 {
+                n = (major / minor.max(major * 1e-6))
+                    .ceil()
+                    .clamp(1.0, MAX_ANISOTROPY as f32);
+            }
+            ((major / n).log2(), n)
+        } else {
+            (0.5 * major2.log2(), 1.0)
+        };
+        let lambda = if lambda.is_finite() {
             lambda.max(0.0)
         } else {
             0.0
-        }
+        };
+        (lambda, n as u32, axis)
     }
 
     /// The taps of a read at uv with uv derivatives `dx`, `dy` (in the order the shader sums
@@ -471,10 +502,12 @@ impl Evaluator {
                 (uvs, w, 3)
             }
         };
-        // Levels and their weights.
+        // Levels and their weights, probes along the longer axis.
         let (mut lv, mut lw, mut n_levels) = ([0u32; 2], [1.0f32, 0.0], 1);
-        if self.sampling.filter == Filter::Mipmap {
-            let lambda = self.lod(dx, dy);
+        let (mut probes, mut axis) = (1u32, Vec2::ZERO);
+        if matches!(self.sampling.filter, Filter::Mipmap | Filter::Anisotropic) {
+            let (lambda, n, ax) = self.footprint(dx, dy);
+            (probes, axis) = (n, ax);
             let top = (self.levels - 1) as f32;
             if lambda >= top {
                 lv[0] = self.levels - 1;
@@ -487,26 +520,31 @@ impl Evaluator {
             }
         }
         for i in 0..n_copies {
-            let f = uvs[i] - uvs[i].floor();
             if self.sampling.filter == Filter::Nearest {
+                let f = uvs[i] - uvs[i].floor();
                 let x = ((f.x * self.size[0] as f32) as u32).min(self.size[0] - 1);
                 let y = ((f.y * self.size[1] as f32) as u32).min(self.size[1] - 1);
                 t.push(0, y * self.size[0] + x, w[i]);
                 continue;
             }
-            for j in 0..n_levels {
-                let [sw, sh] = level_size(self.size, lv[j]);
-                let p = Vec2::new(f.x * sw as f32 - 0.5, f.y * sh as f32 - 0.5);
-                let i0 = p.floor();
-                let fr = p - i0;
-                let wrap = |v: i32, n: u32| v.rem_euclid(n as i32) as u32;
-                let (x0, y0) = (wrap(i0.x as i32, sw), wrap(i0.y as i32, sh));
-                let (x1, y1) = (wrap(i0.x as i32 + 1, sw), wrap(i0.y as i32 + 1, sh));
-                let wt = w[i] * lw[j];
-                t.push(lv[j], y0 * sw + x0, wt * ((1.0 - fr.x) * (1.0 - fr.y)));
-                t.push(lv[j], y0 * sw + x1, wt * (fr.x * (1.0 - fr.y)));
-                t.push(lv[j], y1 * sw + x0, wt * ((1.0 - fr.x) * fr.y));
-                t.push(lv[j], y1 * sw + x1, wt * (fr.x * fr.y));
+            let wp = w[i] / probes as f32;
+            for k in 0..probes {
+                let at = uvs[i] + axis * ((k as f32 + 0.5) / probes as f32 - 0.5);
+                let f = at - at.floor();
+                for j in 0..n_levels {
+                    let [sw, sh] = level_size(self.size, lv[j]);
+                    let p = Vec2::new(f.x * sw as f32 - 0.5, f.y * sh as f32 - 0.5);
+                    let i0 = p.floor();
+                    let fr = p - i0;
+                    let wrap = |v: i32, n: u32| v.rem_euclid(n as i32) as u32;
+                    let (x0, y0) = (wrap(i0.x as i32, sw), wrap(i0.y as i32, sh));
+                    let (x1, y1) = (wrap(i0.x as i32 + 1, sw), wrap(i0.y as i32 + 1, sh));
+                    let wt = wp * lw[j];
+                    t.push(lv[j], y0 * sw + x0, wt * ((1.0 - fr.x) * (1.0 - fr.y)));
+                    t.push(lv[j], y0 * sw + x1, wt * (fr.x * (1.0 - fr.y)));
+                    t.push(lv[j], y1 * sw + x0, wt * ((1.0 - fr.x) * fr.y));
+                    t.push(lv[j], y1 * sw + x1, wt * (fr.x * fr.y));
+                }
             }
         }
         t
@@ -549,10 +587,12 @@ impl Evaluator {
         }
         let vw = vw.map(|w| w / vsum);
         // Per light: lookup, normalised weights, weight sum (0: contributes nothing).
-        let n = lights.len();
-        let mut li = vec![[0u32; 4]; n];
-        let mut lw = vec![[0f32; 4]; n];
-        let mut lsum = vec![0f32; n];
+        // Fixed arrays (a scene has at most 16 lights): no allocation per fragment.
+        let n = lights.len().min(MAX_LIGHTS);
+        let lights = &lights[..n];
+        let mut li = [[0u32; 4]; MAX_LIGHTS];
+        let mut lw = [[0f32; 4]; MAX_LIGHTS];
+        let mut lsum = [0f32; MAX_LIGHTS];
         for (k, (wi, _)) in lights.iter().enumerate() {
             if wi.z > 0.0 {
                 let c = self.cell(*wi);
@@ -567,7 +607,7 @@ impl Evaluator {
         }
         let rows = (self.n_views * self.n_lights) as usize;
         let stride = self.layer_stride();
-        let mut c = vec![[0f32; 3]; n];
+        let mut c = [[0f32; 3]; MAX_LIGHTS];
         #[allow(clippy::needless_range_loop)]
         for ch in 0..3 {
             let tex = &f.textures[state][ch];
@@ -734,25 +774,33 @@ impl Evaluator {
         } else {
             None
         };
-        // World directions and irradiance of the lights, once per fragment.
-        let world: Vec<(Vec3, Vec3)> = lights
-            .iter()
-            .map(|l| {
-                if l.point {
-                    let d = l.vector - position;
-                    let d2 = d.dot(d).max(1e-12);
-                    (d / d2.sqrt(), l.rgb / d2)
-                } else {
-                    (l.vector.normalize(), l.rgb)
-                }
-            })
-            .collect();
+        // World directions and irradiance of the lights, once per fragment (fixed arrays: no
+        // allocation per fragment).
+        let lights = &lights[..lights.len().min(MAX_LIGHTS)];
+        let mut world = [(Vec3::ZERO, Vec3::ZERO); MAX_LIGHTS];
+        for (w, l) in world.iter_mut().zip(lights) {
+            *w = if l.point {
+                let d = l.vector - position;
+                let d2 = d.dot(d).max(1e-12);
+                (d / d2.sqrt(), l.rgb / d2)
+            } else {
+                (l.vector.normalize(), l.rgb)
+            };
+        }
+        let world = &world[..lights.len()];
         let local = |t: Vec3, b: Vec3, w: Vec3| Vec3::new(w.dot(t), w.dot(b), w.dot(n));
+        let in_frame = |t: Vec3, b: Vec3| {
+            let mut l = [(Vec3::ZERO, Vec3::ZERO); MAX_LIGHTS];
+            for (x, &(w, e)) in l.iter_mut().zip(world) {
+                *x = (local(t, b, w), e);
+            }
+            l
+        };
         let mut out = Vec3::ZERO;
         if s < 1.0 || sel.is_none() {
-            let l: Vec<(Vec3, Vec3)> = world.iter().map(|&(w, e)| (local(t, b, w), e)).collect();
+            let l = in_frame(t, b);
             let taps = self.taps(uv, duv[0], duv[1]);
-            let r = state_radiance(0, &taps, local(t, b, wo), &l);
+            let r = state_radiance(0, &taps, local(t, b, wo), &l[..world.len()]);
             out += (1.0 - if sel.is_some() { s } else { 0.0 }) * r;
         }
         if let Some(sel) = sel {
@@ -761,9 +809,14 @@ impl Evaluator {
             let br = n.cross(tr);
             let rot = |c: Vec2| Vec2::new(ca * c.x + sa * c.y, -sa * c.x + ca * c.y);
             let uvr = rot(uv - Vec2::splat(0.5)) + Vec2::splat(0.5);
-            let l: Vec<(Vec3, Vec3)> = world.iter().map(|&(w, e)| (local(tr, br, w), e)).collect();
+            let l = in_frame(tr, br);
             let taps = self.taps(uvr, rot(duv[0]), rot(duv[1]));
-            out += s * state_radiance(1 + sel.brushed as usize, &taps, local(tr, br, wo), &l);
+            out += s * state_radiance(
+                1 + sel.brushed as usize,
+                &taps,
+                local(tr, br, wo),
+                &l[..world.len()],
+            );
         }
         out
     }

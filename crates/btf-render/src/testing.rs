@@ -46,6 +46,8 @@ pub enum Pattern {
     Smooth,
     /// ln Y alternates by 0.8 between neighbouring texels.
     Checker,
+    /// ln Y alternates by 0.8 between squares of this many texels.
+    Squares(u32),
     /// ln Y and one lobe weight are white noise per texel (no structure at the period).
     Noise,
 }
@@ -110,8 +112,14 @@ fn state(
         let (x, y) = ((t as u32 % width) as f32, (t as u32 / width) as f32);
         let (level, lobe) = match options.pattern {
             Pattern::Smooth => (-1.6 + 0.05 * (x * 0.9).sin(), 0.3 + 0.2 * (y * 0.7).cos()),
-            Pattern::Checker => (
-                if ((x + y) as u32).is_multiple_of(2) {
+            Pattern::Checker | Pattern::Squares(_) => (
+                if {
+                    let n = match options.pattern {
+                        Pattern::Squares(n) => n.max(1),
+                        _ => 1,
+                    };
+                    (x as u32 / n + y as u32 / n).is_multiple_of(2)
+                } {
                     -1.2
                 } else {
                     -2.0

@@ -150,16 +150,18 @@ fn downsample(img: &Image, factor: usize) -> Vec<f64> {
 #[test]
 fn a_minified_plane_at_a_grazing_angle_aliases_no_more_than_the_mip_mapped_reference() {
     let dir = tempfile::tempdir().unwrap();
+    // Squares of 4 texels: structure that survives the first mip levels, so that what each
+    // filter keeps and loses shows.
     let options = Options {
-        pattern: Pattern::Checker,
+        pattern: Pattern::Squares(4),
         f32: false,
     };
-    let m = write_material_with(dir.path(), "none", &[], 16, 16, [3, 1, 1], options);
-    // 32 repeats of 16 texels across the plane, seen at about 75 degrees from the normal.
+    let m = write_material_with(dir.path(), "none", &[], 64, 64, [3, 1, 1], options);
+    // 8 repeats of 64 texels across the plane, seen at about 75 degrees from the normal.
     let grazing = "position = [0.0, -2.6, 0.7]\ntarget = [0.0, 0.0, 0.0]\nfov_deg = 40.0";
     let (w, h, factor) = (192u32, 128u32, 6u32);
     let load = |name: &str, filter: &str, res: [u32; 2]| {
-        let s = scene(dir.path(), name, &m, 32.0, grazing, res, filter, "plain");
+        let s = scene(dir.path(), name, &m, 8.0, grazing, res, filter, "plain");
         Prepared::load(&s, true, true).unwrap()
     };
     // The reference: 6 x 6 samples per pixel, each bilinear, box-averaged.
@@ -180,25 +182,40 @@ fn a_minified_plane_at_a_grazing_angle_aliases_no_more_than_the_mip_mapped_refer
         "aliasing energy against the 36-sample reference: nearest {en:.4}, linear {el:.4}, \
          mipmap {em:.4}"
     );
-    // Measured: nearest 0.182, linear 0.034, mipmap 0.014 (isotropic mip-mapping trades the
+    // Measured: nearest 0.168, linear 0.126, mipmap 0.0212 (isotropic mip-mapping trades the
     // aliasing for some blur along the view at this angle, which the energy also counts).
-    assert!(em < 0.6 * el, "mipmap {em} against linear {el}");
-    assert!(em < en / 5.0, "mipmap {em} against nearest {en}");
+    assert!(em < el / 3.0, "mipmap {em} against linear {el}");
+    assert!(em < en / 3.0, "mipmap {em} against nearest {en}");
+    // Anisotropic probes along the footprint take back some of that blur (measured 0.0177,
+    // 0.84 of mipmap's).
+    let aniso = load("anisotropic", "anisotropic", [w, h]);
+    let aniso_cpu = aniso.render_cpu();
+    let ea = energy(&luminance(&aniso_cpu), &reference);
+    eprintln!("anisotropic: {ea:.4}");
+    assert!(ea < 0.92 * em, "anisotropic {ea} against mipmap {em}");
     if common::skip_gpu() {
         return;
     }
-    let gpu = mip
-        .gpu()
-        .unwrap()
-        .frame(&mip.view, &mip.lights, glam::Vec3::ZERO, true)
-        .unwrap()
-        .unwrap();
-    let eg = energy(&luminance(&gpu), &reference);
-    let f = common::flip(&gpu, &mip_cpu, 2.0);
-    eprintln!("GPU mipmap: aliasing energy {eg:.4}, FLIP against the CPU's {f:.5}");
-    // The same maths; the GPU's quad derivatives and log2 may round a level differently.
-    assert!(eg <= em * 1.05 + 1e-5, "GPU {eg} against CPU {em}");
-    assert!(f < 0.02, "FLIP {f}");
+    for (p, cpu, e_cpu, what) in [
+        (&mip, &mip_cpu, em, "mipmap"),
+        (&aniso, &aniso_cpu, ea, "anisotropic"),
+    ] {
+        let gpu = p
+            .gpu()
+            .unwrap()
+            .frame(&p.view, &p.lights, glam::Vec3::ZERO, true)
+            .unwrap()
+            .unwrap();
+        let eg = energy(&luminance(&gpu), &reference);
+        let f = common::flip(&gpu, cpu, 2.0);
+        eprintln!("GPU {what}: aliasing energy {eg:.4}, FLIP against the CPU's {f:.5}");
+        // The same maths; the GPU's quad derivatives and log2 may round a level differently.
+        assert!(
+            eg <= e_cpu * 1.05 + 1e-5,
+            "{what}: GPU {eg} against CPU {e_cpu}"
+        );
+        assert!(f < 0.02, "{what}: FLIP {f}");
+    }
 }
 
 /// Normalised autocorrelation of an image's luminance at a shift of `lag` pixels along x

@@ -220,12 +220,22 @@ fn gpu_matches_the_cpu_with_real_component_counts_in_f32_and_half() {
             let text = format!("{extra}{text}").replace("size = 2.0", "size = 2.0\nuv_scale = 6.0")
                 + "[[strokes]]\npoints = [[0.1, 0.4], [0.9, 0.6]]\nradius = 0.2\nsoftness = 0.8\n";
             std::fs::write(&scene, text).unwrap();
-            let (f, r, _) = gpu_against_cpu(&scene);
+            let (f, r, gpu) = gpu_against_cpu(&scene);
             eprintln!("50/8/8, f32 {f32}, {what}: FLIP {f:.5}, relative RMSE {r:.3e}");
             assert!(
                 f < MAX_FLIP && r < MAX_REL_RMSE,
                 "f32 {f32}, {what}: FLIP {f}, relative RMSE {r}"
             );
+            // The other loop order of the shader computes the same sums in the same order.
+            let p = Prepared::load(&scene, true, true).unwrap();
+            let mut g = p.gpu().unwrap();
+            g.set_reads_once(false);
+            let per_light = g
+                .frame(&p.view, &p.lights, glam::Vec3::ZERO, true)
+                .unwrap()
+                .unwrap();
+            let r2 = rel_rmse(&per_light, &gpu);
+            assert!(r2 < 1e-3, "{what}: the loop orders differ by {r2}");
         }
     }
 }

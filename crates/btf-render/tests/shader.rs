@@ -25,7 +25,10 @@ fn the_shader_parses_and_validates() {
         .iter()
         .filter_map(|(_, o)| o.name.as_deref())
         .collect();
-    assert_eq!(overrides, ["LAYERS_Y", "LAYERS_U", "LAYERS_V"]);
+    assert_eq!(
+        overrides,
+        ["LAYERS_Y", "LAYERS_U", "LAYERS_V", "READS_ONCE"]
+    );
 }
 
 #[test]
