@@ -185,17 +185,20 @@ impl Prepared {
         )
     }
 
-    /// A GPU renderer for this scene.
+    /// A GPU renderer for this scene, with the shader's loop order for its light count
+    /// ([`gpu::reads_once_for`]).
     pub fn gpu(&self) -> Result<gpu::GpuRenderer, RenderError> {
         let [w, h] = self.scene.scene.resolution;
-        Ok(gpu::GpuRenderer::new(
+        let mut g = gpu::GpuRenderer::new(
             &self.material,
             &self.eval,
             &self.mesh,
             &self.directions,
             w,
             h,
-        )?)
+        )?;
+        g.set_reads_once(gpu::reads_once_for(self.lights.len()));
+        Ok(g)
     }
 
     /// Renders one frame with `backend`; returns the image and what rendered it.

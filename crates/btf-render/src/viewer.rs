@@ -238,7 +238,7 @@ impl App {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let renderer = GpuRenderer::with_device(
+        let mut renderer = GpuRenderer::with_device(
             &adapter,
             device,
             queue,
@@ -249,6 +249,7 @@ impl App {
             w,
             h,
         )?;
+        renderer.set_reads_once(crate::gpu::reads_once_for(self.prepared.lights.len()));
         // Made once: the frame's view never changes (the frame keeps the scene's size).
         let present_bind = renderer
             .device()
