@@ -84,7 +84,9 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         method: a.method,
         components: a.components,
         seed: a.seed,
-        tile_cols: 64,
+        // 256 columns per tile: larger products for faer than 64 (12 % faster on a 4096-texel
+        // state, 356 MiB peak instead of 180 MiB); issue 17 tunes this further.
+        tile_cols: 256,
     };
     let read_seconds = if a.baseline_read {
         Some(read_once(&store)?)
