@@ -981,7 +981,7 @@ const STUDIO_SIZE: [usize; 2] = [512, 256];
 /// Frames of the stroke animation (12 per second).
 pub const ANIMATION_FRAMES: u32 = 24;
 /// Pixels of the stroke animation.
-pub const ANIMATION_SIZE: [u32; 2] = [512, 384];
+pub const ANIMATION_SIZE: [u32; 2] = [400, 300];
 
 /// A default scene (`configs/scenes/*.toml`) pointed at `material` and the studio map, at
 /// another resolution if asked.
