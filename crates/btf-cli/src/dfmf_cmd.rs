@@ -329,9 +329,10 @@ pub fn decode(
         *px = rgb.map(|x| x as f32);
     }
     if out.extension().is_some_and(|e| e == "png") {
-        // For people: scaled up to at least 256 pixels across with square texels,
-        // +y of the sample at the top (display images may flip; data files never do).
-        let scale = 256usize.div_ceil(w).max(1);
+        // For people: scaled up to at least 1024 pixels across with square texels (each texel
+        // a block, so that texels show), +y of the sample at the top (display images may flip;
+        // data files never do).
+        let scale = 1024usize.div_ceil(w).max(1);
         let (sw, sh) = (w * scale, h * scale);
         let mut big = vec![[0f32; 3]; sw * sh];
         for (i, px) in big.iter_mut().enumerate() {
