@@ -385,3 +385,52 @@ impl LoadedScene {
         Ok(out)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scene_with(dir: &Path, extra_top: &str, mesh: &str) -> Result<LoadedScene, SceneError> {
+        let path = dir.join("scene.toml");
+        std::fs::write(
+            &path,
+            format!(
+                "material = \"m.material\"\n{extra_top}\n[mesh]\n{mesh}\n[camera]\n\
+                 position = [0.0, -2.0, 2.0]\n[[lights]]\nkind = \"directional\"\n\
+                 direction = [0.0, 0.0, 1.0]\n"
+            ),
+        )
+        .unwrap();
+        Scene::load(&path)
+    }
+
+    #[test]
+    fn sampling_fields_parse_and_bad_values_are_named_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = scene_with(dir.path(), "", "kind = \"plane\"").unwrap();
+        assert_eq!(s.scene.filter, Filter::Mipmap);
+        assert_eq!(s.scene.tiling, Tiling::Plain);
+        let s = scene_with(
+            dir.path(),
+            "filter = \"anisotropic\"\ntiling = \"seamless\"",
+            "kind = \"sphere\"\nuv_scale = 2.0",
+        )
+        .unwrap();
+        assert_eq!(s.scene.filter, Filter::Anisotropic);
+        assert_eq!(s.scene.tiling, Tiling::Seamless);
+        assert_eq!(s.scene.mesh.uv_extent(), glam::Vec2::new(4.0, 2.0));
+        for (top, mesh, needle) in [
+            ("filter = \"cubic\"", "kind = \"plane\"", "filter"),
+            ("tiling = \"wang\"", "kind = \"plane\"", "tiling"),
+            ("", "kind = \"plane\"\nuv_scale = 0.0", "mesh.uv_scale"),
+            ("", "kind = \"cushion\"\nuv_scale = -3.0", "mesh.uv_scale"),
+            ("", "kind = \"plane\"\nuv_scale = nan", "mesh.uv_scale"),
+        ] {
+            let e = scene_with(dir.path(), top, mesh).unwrap_err().to_string();
+            assert!(
+                e.contains(needle) && e.contains("scene.toml"),
+                "{needle}: {e}"
+            );
+        }
+    }
+}
