@@ -321,6 +321,25 @@ fn to_local(t: vec3<f32>, b: vec3<f32>, n: vec3<f32>, w: vec3<f32>) -> vec3<f32>
     return vec3<f32>(dot(w, t), dot(w, b), dot(w, n));
 }
 
+// rho of one light from its three channel sums: colour model 11 to RGB, faded by the lookup
+// weight sums, times cos(theta_light) unless the values hold it (shade.rs, the end of
+// Evaluator::radiance).
+fn light_rgb(c: vec3<f32>, fade: f32, cos_light: f32) -> vec3<f32> {
+    var rgb = c;
+    if g.counts.z == 11u {
+        let e = exp(rgb.x);
+        let y = e - EPS;
+        let u = rgb.y * e;
+        let v = rgb.z * e;
+        rgb = vec3<f32>(y + 1.13983 * v, y - 0.39465 * u - 0.5806 * v, y + 2.03211 * u);
+    }
+    rgb = rgb * fade;
+    if g.counts.w != 1u {
+        rgb = rgb * cos_light;
+    }
+    return rgb;
+}
+
 // Lights of the fragment in world space (direction towards the light, irradiance).
 var<private> light_dir: array<vec3<f32>, 16>;
 var<private> light_e: array<vec3<f32>, 16>;
@@ -405,19 +424,7 @@ fn radiance(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f32>,
         if lsum[k] <= 0.0 {
             continue;
         }
-        var rgb = c[k];
-        if g.counts.z == 11u {
-            let e = exp(rgb.x);
-            let y = e - EPS;
-            let u = rgb.y * e;
-            let v = rgb.z * e;
-            rgb = vec3<f32>(y + 1.13983 * v, y - 0.39465 * u - 0.5806 * v, y + 2.03211 * u);
-        }
-        rgb = rgb * (vsum * lsum[k]);
-        if g.counts.w != 1u {
-            rgb = rgb * wiz[k];
-        }
-        out += rgb * light_e[k];
+        out += light_rgb(c[k], vsum * lsum[k], wiz[k]) * light_e[k];
     }
     return out;
 }
@@ -469,19 +476,7 @@ fn radiance_per_light(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f
             }
             c[ch] = sum;
         }
-        var rgb = c;
-        if g.counts.z == 11u {
-            let e = exp(rgb.x);
-            let y = e - EPS;
-            let u = rgb.y * e;
-            let v = rgb.z * e;
-            rgb = vec3<f32>(y + 1.13983 * v, y - 0.39465 * u - 0.5806 * v, y + 2.03211 * u);
-        }
-        rgb = rgb * (vsum * lsum);
-        if g.counts.w != 1u {
-            rgb = rgb * wi.z;
-        }
-        out += rgb * light_e[k];
+        out += light_rgb(c, vsum * lsum, wi.z) * light_e[k];
     }
     return out;
 }
