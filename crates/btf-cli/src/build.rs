@@ -755,68 +755,38 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                 deps: Vec::new(),
             });
         }
-        // Rendered previews: the default scene without a stroke, with one along the dominant
-        // direction and one across it, on the GPU where there is one (else the CPU).
+        // Rendered previews: the plane scene without a stroke, with one along the dominant
+        // direction and one across it (and, for a synthetic material, the same rendered from
+        // the analytic model, for the error of the final image); the cushion and the sphere
+        // under the studio environment map with brushed patterns; and an animation of the
+        // cushion's strokes being painted. On a hardware GPU where there is one, else the CPU.
         let scenes = out.join("scenes");
         std::fs::create_dir_all(&scenes)?;
+        let studio = scenes.join("studio.exr");
+        btf_render::envmap::write_studio(&studio, STUDIO_SIZE[0], STUDIO_SIZE[1])
+            .map_err(anyhow::Error::msg)?;
+        // (name, scene text, extra `btf render` flags, rendered from the truth too)
+        let mut renders: Vec<(&str, String, Vec<String>, bool)> = Vec::new();
         for (name, stroke) in [
             ("render-initial", None),
             ("render-along", Some([[0.1, 0.5], [0.9, 0.5]])),
             ("render-across", Some([[0.5, 0.1], [0.5, 0.9]])),
         ] {
             let scene = preview_scene(&material, stroke)?;
-            let scene_path = scenes.join(format!("{name}.toml"));
-            btf_core::io::write_bytes_atomically(&scene_path, scene.as_bytes())?;
-            let png = out.join("previews").join(format!("{name}.png"));
-            let mut args = vec![
-                "render".into(),
-                s(&scene_path),
-                "--out".into(),
-                s(&png),
-                "--backend".into(),
-                "auto".into(),
-            ];
-            let mut outputs = vec![png.clone()];
-            // A synthetic material is also rendered from its analytic model, for the error
-            // of the final image.
-            if synthetic.is_some() {
-                args.extend(["--truth".into(), s(a.config)]);
-                outputs.push(out.join("previews").join(format!("{name}-truth.png")));
-            }
-            stages.push(Stage {
-                id: format!("preview.{name}"),
-                key: hash(&format!(
-                    "render|{version}|{mkey}|{scene}|{}",
-                    args.join(" ")
-                )),
-                args,
-                outputs,
-                deps: Vec::new(),
-            });
+            renders.push((name, scene, Vec::new(), synthetic.is_some()));
         }
-        // The default scenes: a cushion and a sphere under the studio environment map, with
-        // brushed patterns, and an animation of the cushion's strokes being painted.
-        let studio = scenes.join("studio.exr");
-        btf_render::envmap::write_studio(&studio, STUDIO_SIZE[0], STUDIO_SIZE[1])
-            .map_err(anyhow::Error::msg)?;
+        let cushion = include_str!("../../../configs/scenes/velvet-cushion.toml");
+        let sphere = include_str!("../../../configs/scenes/velvet-sphere.toml");
         for (name, text, animate) in [
-            (
-                "render-cushion",
-                include_str!("../../../configs/scenes/velvet-cushion.toml"),
-                None,
-            ),
-            (
-                "render-sphere",
-                include_str!("../../../configs/scenes/velvet-sphere.toml"),
-                None,
-            ),
-            (
-                "stroke",
-                include_str!("../../../configs/scenes/velvet-cushion.toml"),
-                Some(ANIMATION_FRAMES),
-            ),
+            ("render-cushion", cushion, None),
+            ("render-sphere", sphere, None),
+            ("stroke", cushion, Some(ANIMATION_FRAMES)),
         ] {
             let scene = default_scene(text, &material, &studio, animate.map(|_| ANIMATION_SIZE))?;
+            let extra = animate.map_or_else(Vec::new, |n| vec!["--animate".into(), n.to_string()]);
+            renders.push((name, scene, extra, false));
+        }
+        for (name, scene, extra, truth) in renders {
             let scene_path = scenes.join(format!("{name}.toml"));
             btf_core::io::write_bytes_atomically(&scene_path, scene.as_bytes())?;
             let png = out.join("previews").join(format!("{name}.png"));
@@ -828,8 +798,11 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                 "--backend".into(),
                 "auto".into(),
             ];
-            if let Some(n) = animate {
-                args.extend(["--animate".into(), n.to_string()]);
+            args.extend(extra);
+            let mut outputs = vec![png];
+            if truth {
+                args.extend(["--truth".into(), s(a.config)]);
+                outputs.push(out.join("previews").join(format!("{name}-truth.png")));
             }
             stages.push(Stage {
                 id: format!("preview.{name}"),
@@ -838,7 +811,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                     args.join(" ")
                 )),
                 args,
-                outputs: vec![png],
+                outputs,
                 deps: Vec::new(),
             });
         }
