@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use btf_core::dfmf::{Channel, Dfmf, Meta, Scalar};
 use btf_core::dir::Spherical;
 use btf_core::interp::DirectionTriangulation;
-use btf_dfmf::{ColumnSource, Components, Method, Settings};
+use btf_dfmf::{ColumnSource, Components, Method, Precision, Settings};
 use btf_resample::StoreReader;
 use std::path::Path;
 use std::time::Instant;
@@ -41,6 +41,11 @@ pub fn parse_components(text: &str) -> Result<[usize; 3]> {
     }
 }
 
+/// Texels the check after compressing decodes by default (`--verify sampled`): enough for a
+/// 95 % interval a few per cent wide on the default material, and a fixed cost whatever the
+/// sample's size (a 400 x 400 state decoded in full takes longer than its compression).
+pub const VERIFY_TEXELS: usize = 1024;
+
 /// Options of `btf compress`.
 pub struct CompressArgs<'a> {
     /// The resampled store.
@@ -49,8 +54,10 @@ pub struct CompressArgs<'a> {
     pub out: &'a Path,
     /// Fixed components per channel, or an error target.
     pub components: Components,
-    /// Randomized or exact.
+    /// Randomized, single-pass or exact.
     pub method: Method,
+    /// The scalar of the products over the store.
+    pub precision: Precision,
     /// Seed of the sketch.
     pub seed: u64,
     /// Time one plain read of the store first: the floor a streamed compressor is held to.
@@ -59,11 +66,16 @@ pub struct CompressArgs<'a> {
     pub error_texels: Option<usize>,
 }
 
+/// Columns per tile: with f32 products in place, 256 columns ran faer's GEMM fastest on
+/// the pass shapes (22 801 rows, 18 to 60 sketch columns) of the shapes tried, 64 to 4096;
+/// two tiles are in memory at once (the one read ahead), 140 MB at 22 801 angles.
+const TILE_COLS: usize = 256;
+
 /// Reads every texel of the store once, as the compressor's passes do; returns seconds.
 fn read_once(store: &StoreReader) -> Result<f64> {
     let h = store.header();
     let start = Instant::now();
-    let tile = 64.min(h.n_texels());
+    let tile = TILE_COLS.min(h.n_texels());
     let mut buf = vec![0.0f32; tile * h.values_per_texel()];
     let mut checksum = 0.0f64;
     for first in (0..h.n_texels()).step_by(tile) {
@@ -84,9 +96,8 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         method: a.method,
         components: a.components,
         seed: a.seed,
-        // 256 columns per tile: larger products for faer than 64 (12 % faster on a 4096-texel
-        // state, 356 MiB peak instead of 180 MiB); issue 17 tunes this further.
-        tile_cols: 256,
+        tile_cols: TILE_COLS,
+        precision: a.precision,
     };
     let read_seconds = if a.baseline_read {
         Some(read_once(&store)?)
@@ -173,9 +184,40 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         scalar,
         raw_half_bytes / size as f64
     );
+    let t = factors.timing;
+    println!(
+        "  {}: {:.2} s reading (in a thread of its own), {:.2} s computing, {:.2} s waiting for data",
+        if t.disk_bound() {
+            "disk-bound"
+        } else {
+            "compute-bound"
+        },
+        t.read_seconds,
+        t.compute_seconds(),
+        t.wait_seconds
+    );
+    let names = ["Y", "U", "V"];
+    let redone: Vec<&str> = (0..3)
+        .filter(|&c| a.precision == Precision::F32 && factors.precision[c] == Precision::F64)
+        .map(|c| names[c])
+        .collect();
+    if !redone.is_empty() {
+        println!(
+            "  note: {} redone with f64 products: the f32 error was below {:.0e}, which f32 cannot resolve",
+            redone.join(", "),
+            btf_dfmf::F32_FLOOR
+        );
+    }
+    let precision_name = |p: Precision| if p == Precision::F32 { "f32" } else { "f64" };
     let mut bench = format!(
-        "bench: state={} seconds={seconds:.3} passes={} bytes={size}",
-        h.state, factors.passes
+        "bench: state={} seconds={seconds:.3} passes={} bytes={size} read_seconds={:.3} wait_seconds={:.3} compute_seconds={:.3} bound={} precision={}",
+        h.state,
+        factors.passes,
+        t.read_seconds,
+        t.wait_seconds,
+        t.compute_seconds(),
+        if t.disk_bound() { "disk" } else { "compute" },
+        factors.precision.map(precision_name).join(",")
     );
     if let Some(r) = read_seconds {
         println!(
@@ -187,9 +229,14 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
             seconds / r
         );
     }
-    for (name, c) in ["Y", "U", "V"].iter().zip(&factors.channels) {
+    let how = if factors.error_estimated {
+        "estimated from a test sketch, about 15 % standard error"
+    } else {
+        "of the encoded data"
+    };
+    for (name, c) in names.iter().zip(&factors.channels) {
         println!(
-            "  {name}: {} components, relative Frobenius error {:.3e} of the encoded data",
+            "  {name}: {} components, relative Frobenius error {:.3e} ({how})",
             c.k, c.rel_error
         );
         bench += &format!(" k_{name}={} rel_frob_{name}={:.4e}", c.k, c.rel_error);

@@ -107,7 +107,8 @@ enum Command {
         /// Frobenius error is at most this.
         #[arg(long)]
         max_rel_error: Option<f64>,
-        /// randomized (streamed, the default) or exact (dense, for small problems).
+        /// randomized (streamed, the default), single-pass (one read, two sketches) or exact
+        /// (dense, for small problems).
         #[arg(long, default_value = "randomized")]
         method: String,
         /// Power iterations of the randomized method.
@@ -116,6 +117,18 @@ enum Command {
         /// Extra sketch columns of the randomized method.
         #[arg(long, default_value_t = 10)]
         oversampling: usize,
+        /// Randomized power iterations in one read each (fused, the default) or two
+        /// (separate, re-orthonormalised in between).
+        #[arg(long, default_value = "fused")]
+        passes: String,
+        /// Scalar of the products over the store: f32 (the default; channels whose error f32
+        /// cannot resolve are redone in f64) or f64.
+        #[arg(long, default_value = "f32")]
+        precision: String,
+        /// The error check after writing: sampled (over --error-texels texels, 1024 if not
+        /// given, with a 95 % confidence interval) or full (every texel).
+        #[arg(long, default_value = "sampled")]
+        verify: String,
         /// Seed of the random sketch.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -361,6 +374,9 @@ fn run(cli: Cli) -> Result<()> {
             method,
             power_iterations,
             oversampling,
+            passes,
+            precision,
+            verify,
             seed,
             baseline_read,
             error_texels,
@@ -369,19 +385,40 @@ fn run(cli: Cli) -> Result<()> {
                 Some(e) => btf_dfmf::Components::MaxRelError(e),
                 None => btf_dfmf::Components::Fixed(dfmf_cmd::parse_components(&components)?),
             };
+            let fused = match passes.as_str() {
+                "fused" => true,
+                "separate" => false,
+                other => bail!("--passes '{other}': expected fused or separate"),
+            };
             let method = match method.as_str() {
                 "randomized" => btf_dfmf::Method::Randomized {
                     power_iterations,
                     oversampling,
+                    fused,
                 },
+                "single-pass" => btf_dfmf::Method::SinglePass,
                 "exact" => btf_dfmf::Method::Exact,
-                other => bail!("--method '{other}': expected randomized or exact"),
+                other => bail!("--method '{other}': expected randomized, single-pass or exact"),
+            };
+            let precision = match precision.as_str() {
+                "f32" => btf_dfmf::Precision::F32,
+                "f64" => btf_dfmf::Precision::F64,
+                other => bail!("--precision '{other}': expected f32 or f64"),
+            };
+            let error_texels = match verify.as_str() {
+                "sampled" => Some(error_texels.unwrap_or(dfmf_cmd::VERIFY_TEXELS)),
+                "full" if error_texels.is_some() => {
+                    bail!("--verify full checks every texel: leave out --error-texels")
+                }
+                "full" => None,
+                other => bail!("--verify '{other}': expected sampled or full"),
             };
             dfmf_cmd::compress(&dfmf_cmd::CompressArgs {
                 input: &store,
                 out: &out,
                 components,
                 method,
+                precision,
                 seed,
                 baseline_read,
                 error_texels,

@@ -22,6 +22,9 @@ pub struct RelError {
     pub of: usize,
     /// Over the compared texels, all views, lights and channels.
     pub overall: f64,
+    /// For a subset: the 95 % confidence interval of what `overall` would be over every
+    /// texel (the ratio estimator's standard error, finite-population corrected).
+    pub overall_interval: Option<(f64, f64)>,
     /// Over the central texels only (centres in the middle half of each axis), where no
     /// view is lost to edge masking: what the interpolation itself achieves.
     pub interior: f64,
@@ -77,14 +80,17 @@ pub fn store_rgb(store: &StoreReader) -> Box<TexelRgb<'_>> {
     })
 }
 
-/// The texels an error is computed over: all of them, or a seeded random subset of
-/// `sample` (the same for every run and stage, so errors of one build compare texel for texel).
+/// The texels an error is computed over: all of them, or a seeded stratified subset of
+/// `sample`: texel indices (row-major) cut into `sample` equal runs and one texel drawn from
+/// each, the same for every run and stage, so errors of one build compare texel for texel.
+/// Stratifying keeps every part of the sample in proportion (a hot edge or corner is never
+/// under-drawn by chance), and the simple-random-sample interval of [`ratio_interval`] is
+/// then conservative.
 pub fn error_texels(n: usize, sample: Option<usize>) -> Vec<usize> {
-    let mut all: Vec<usize> = (0..n).collect();
     let Some(k) = sample.filter(|&k| k < n) else {
-        return all;
+        return (0..n).collect();
     };
-    // A partial Fisher-Yates shuffle driven by splitmix64 (fixed seed).
+    // One draw per stratum, driven by splitmix64 (fixed seed).
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut next = || {
         state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
@@ -93,13 +99,12 @@ pub fn error_texels(n: usize, sample: Option<usize>) -> Vec<usize> {
         z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
         z ^ (z >> 31)
     };
-    for i in 0..k {
-        let j = i + (next() % (n - i) as u64) as usize;
-        all.swap(i, j);
-    }
-    all.truncate(k);
-    all.sort_unstable();
-    all
+    (0..k)
+        .map(|i| {
+            let (lo, hi) = (i * n / k, (i + 1) * n / k);
+            lo + (next() % (hi - lo) as u64) as usize
+        })
+        .collect()
 }
 
 /// Compares `approx` with `reference` over every texel of a `resolution` sample on `grid`,
@@ -124,7 +129,7 @@ pub fn rel_error(
     // extra cells for the central and the edge texels' totals.
     let cells = n_rings * n_rings + 2;
     let texels = error_texels(w * h, sample);
-    let sums = texels
+    let per_texel: Vec<Vec<[f64; 2]>> = texels
         .par_iter()
         .map(|&t| -> Result<Vec<[f64; 2]>> {
             let (got, want) = (approx(t)?, reference(t)?);
@@ -152,16 +157,22 @@ pub fn rel_error(
             }
             Ok(acc)
         })
-        .try_reduce(
-            || vec![[0.0; 2]; cells],
-            |mut a, b| {
-                a.iter_mut().zip(&b).for_each(|(x, y)| {
-                    x[0] += y[0];
-                    x[1] += y[1];
-                });
-                Ok(a)
-            },
-        )?;
+        .collect::<Result<_>>()?;
+    let mut sums = vec![[0.0f64; 2]; cells];
+    for acc in &per_texel {
+        sums.iter_mut().zip(acc).for_each(|(x, y)| {
+            x[0] += y[0];
+            x[1] += y[1];
+        });
+    }
+    let totals: Vec<[f64; 2]> = per_texel
+        .iter()
+        .map(|acc| {
+            acc[..cells - 2]
+                .iter()
+                .fold([0.0; 2], |t, c| [t[0] + c[0], t[1] + c[1]])
+        })
+        .collect();
     let ratio = |e: f64, n: f64| if e == 0.0 { 0.0 } else { (e / n).sqrt() };
     let rel = |pick: &dyn Fn(usize, usize) -> bool| {
         let (mut e, mut n) = (0.0, 0.0);
@@ -179,6 +190,7 @@ pub fn rel_error(
         texels: texels.len(),
         of: w * h,
         overall: rel(&|_, _| true),
+        overall_interval: (texels.len() < w * h).then(|| ratio_interval(&totals, w * h)),
         interior: ratio(sums[cells - 2][0], sums[cells - 2][1]),
         edge: ratio(sums[cells - 1][0], sums[cells - 1][1]),
         by_view_ring: (0..n_rings)
@@ -188,6 +200,30 @@ pub fn rel_error(
             .map(|r| (thetas[r], rel(&|_, l| l == r)))
             .collect(),
     })
+}
+
+/// The 95 % confidence interval of `sqrt(sum e / sum n)` over a population of `of` texels,
+/// from a simple random sample of per-texel `[e, n]`: the ratio estimator `R = sum e / sum n`
+/// has variance `(1 - m / N) / (m nbar^2) * var(e - R n)` (Cochran, "Sampling Techniques",
+/// 6.3), and the interval of `R` is mapped through the square root.
+pub fn ratio_interval(sample: &[[f64; 2]], of: usize) -> (f64, f64) {
+    let m = sample.len() as f64;
+    let (e, n) = sample
+        .iter()
+        .fold((0.0, 0.0), |(e, n), t| (e + t[0], n + t[1]));
+    if n == 0.0 || sample.len() < 2 {
+        return (0.0, 0.0);
+    }
+    let r = e / n;
+    let nbar = n / m;
+    let var_d = sample
+        .iter()
+        .map(|t| (t[0] - r * t[1]).powi(2))
+        .sum::<f64>()
+        / (m - 1.0);
+    let fpc = (1.0 - m / of as f64).max(0.0);
+    let se = (fpc * var_d / m).sqrt() / nbar;
+    ((r - 1.96 * se).max(0.0).sqrt(), (r + 1.96 * se).sqrt())
 }
 
 /// The manifest a store was resampled from, if its provenance names one that exists.
@@ -213,13 +249,12 @@ impl RelError {
                 .collect::<Vec<_>>()
                 .join(" ")
         };
-        let subset = if self.texels < self.of {
-            format!(
-                " (over a seeded subset of {} of {} texels)",
+        let subset = match self.overall_interval {
+            Some((lo, hi)) if self.texels < self.of => format!(
+                " (over a seeded subset of {} of {} texels; over all of them: {lo:.4} to {hi:.4}, 95 % confidence)",
                 self.texels, self.of
-            )
-        } else {
-            String::new()
+            ),
+            _ => String::new(),
         };
         println!(
             "  relative RMSE {what}: {:.4} overall, {:.4} on the central texels, {:.4} on the edge texels{subset}",
@@ -228,8 +263,12 @@ impl RelError {
         println!("    by view theta:  {}", rings(&self.by_view_ring));
         println!("    by light theta: {}", rings(&self.by_light_ring));
         format!(
-            " {prefix}={:.5} {prefix}_interior={:.5} {prefix}_edge={:.5} {prefix}_texels={} {prefix}_view_rings={} {prefix}_light_rings={}",
+            " {prefix}={:.5}{} {prefix}_interior={:.5} {prefix}_edge={:.5} {prefix}_texels={} {prefix}_view_rings={} {prefix}_light_rings={}",
             self.overall,
+            self.overall_interval
+                .map_or(String::new(), |(lo, hi)| format!(
+                    " {prefix}_lo95={lo:.5} {prefix}_hi95={hi:.5}"
+                )),
             self.interior,
             self.edge,
             self.texels,
@@ -304,4 +343,54 @@ pub fn angular_floor(
     };
     let truth = truth_rgb(m, grid)?;
     rel_error(grid, m.sample.resolution, &approx, &*truth, None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A sampled error's interval holds the full error, on a sample whose texels err very
+    /// differently (a hot corner), for several subset sizes.
+    #[test]
+    fn sampled_error_interval_contains_the_full_error() {
+        let grid = AngularGrid::by_name("ubo151").unwrap();
+        let n = grid.len() * grid.len();
+        let res = [32u32, 32];
+        let reference = |t: usize| -> Result<Vec<[f64; 3]>> {
+            Ok((0..n)
+                .map(|a| [1.0 + (a % 7) as f64 * 0.1, 0.5, 0.25 + t as f64 * 1e-3])
+                .collect())
+        };
+        // The error grows across the sample and is ten times larger in one corner.
+        let approx = |t: usize| -> Result<Vec<[f64; 3]>> {
+            let (x, y) = (t % 32, t / 32);
+            let scale = 0.01 * (1.0 + x as f64 / 8.0) * if x < 8 && y < 8 { 10.0 } else { 1.0 };
+            Ok(reference(t)?
+                .iter()
+                .enumerate()
+                .map(|(a, v)| v.map(|c| c * (1.0 + scale * ((a * 31 + t * 17) % 13) as f64 / 13.0)))
+                .collect())
+        };
+        let full = rel_error(&grid, res, &approx, &reference, None).unwrap();
+        assert!(full.overall_interval.is_none());
+        for m in [64, 128, 256, 512] {
+            let e = rel_error(&grid, res, &approx, &reference, Some(m)).unwrap();
+            let (lo, hi) = e.overall_interval.unwrap();
+            println!(
+                "{m} texels: {:.5} in [{lo:.5}, {hi:.5}], full {:.5}",
+                e.overall, full.overall
+            );
+            assert!(
+                lo <= full.overall && full.overall <= hi,
+                "{m}: {lo} {hi} {}",
+                full.overall
+            );
+            // The interval says something, and more with more texels.
+            let width = if m >= 256 { 0.3 } else { 1.0 };
+            assert!(
+                hi - lo < width * full.overall,
+                "{m}: {lo}..{hi} is too wide"
+            );
+        }
+    }
 }

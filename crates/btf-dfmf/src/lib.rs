@@ -2,25 +2,48 @@
 //! giving eigen-ABRDFs `U` and eigen-textures `SxV` (singular values folded in), ordered by
 //! singular value so that fewer components is a prefix.
 //!
-//! - The default is a randomized SVD (Halko, Martinsson and Tropp 2011, algorithms 4.4 and
-//!   5.1): a Gaussian sketch `Y = A Omega`, `q` power iterations with re-orthonormalisation
-//!   after every product with `A` and with `A^T` (so singular values far below the largest
-//!   are not lost to rounding, as they are when `A A^T` is applied in one go), then
-//!   `B = Q^T A` and a small SVD of `B`. It needs `2 q + 2` passes over the columns and
-//!   memory for the sketches only; the three channels share every pass.
+//! - `randomized` (the default): a Gaussian sketch `Y = A Omega` and `q` power iterations
+//!   (Halko, Martinsson and Tropp 2011, algorithms 4.4 and 5.1), then `B = Q^T A` and a small
+//!   SVD of `B`. Separate passes re-orthonormalise after every product with `A` and with
+//!   `A^T` (`2 q + 2` passes); fused passes compute `A (A^T Q)` tile by tile in one read
+//!   (`q + 2` passes), which is exact algebra (`A A^T` is the sum of the tiles' `A_t A_t^T`)
+//!   but squares the spectrum between two orthonormalisations, so singular values below
+//!   about `sqrt(eps)` of the largest are lost to rounding. In f64 that is 1e-8; in f32 it is
+//!   3e-4 of the largest singular value, yet the stiff tests measure fused f32 errors equal
+//!   to f64's to 1e-5 relative down to errors of 1.3e-4 (the f32 floor below catches the
+//!   rest).
+//! - `single-pass` (Tropp, Yurtsever, Udell and Cevher 2017, "Practical sketching algorithms
+//!   for low-rank matrix approximation", fixed-rank approximation with their natural sketch
+//!   sizes `k = 2 r + 1`, `l = 2 k + 1`): `Y = A Omega` and `W = Psi A` from one read,
+//!   `Q = qr(Y)`, `X = (Psi Q)^+ W`, and the rank-r truncation of `Q X`. Its error is not an
+//!   orthogonal projection's, so it is estimated from a third sketch `A Phi` of
+//!   [`ERROR_SKETCH`] Gaussian columns (Tropp et al. 2019, section 6: `||(A - A_k) Phi||^2 / s`
+//!   is an unbiased estimate of `||A - A_k||^2`, with a relative standard error of about
+//!   `sqrt(2 / s)` on the squared error).
 //! - `exact` is a dense SVD of the whole matrix, for small problems and for reference.
-//! - All sums, products, QR and SVD are f64 (faer); inputs are f32.
-//! - The relative error `||A - A_k||_F / ||A||_F` is computed without another pass: the
-//!   factors are an orthogonal projection of `A`, so the squared error is the energy outside
-//!   the sketch, `||A||^2 - ||B||^2`, plus the dropped tail `sum_{i>=k} s_i^2` of `B`. For
-//!   `exact` that is the tail alone, accurate to rounding; for randomized, the subtraction
-//!   limits it to about `sqrt(eps) = 1.5e-8` relative, far below any error that matters.
+//! - Products over the store run in f32 or f64 ([`Precision`]); the sums across tiles, QR,
+//!   SVD, the least-squares solve and the last pass of `randomized` (`B = Q^T A`, which the
+//!   error is measured from) are always f64. An f32 channel whose error lands below what f32
+//!   products resolve ([`F32_FLOOR`]) is recomputed in f64 automatically, and the run says so.
+//! - For `randomized` and `exact` the relative error `||A - A_k||_F / ||A||_F` is computed
+//!   without another pass: the factors are an orthogonal projection of `A`, so the squared
+//!   error is the energy outside the sketch, `||A||^2 - ||B||^2`, plus the dropped tail
+//!   `sum_{i>=k} s_i^2` of `B`. The subtraction limits it to about `sqrt(eps) = 1.5e-8`
+//!   relative, far below any error that matters.
 //! - Components whose singular value is below `max(rows, cols) * eps * s_0` (beyond the
 //!   numerical rank) are written as exact zeros, so a `k` above the rank never produces
 //!   noise components.
+//! - A reader thread fills the next tile while the current one is multiplied; [`Timing`] says
+//!   whether a run waited for the disk or for the products.
 //!
 //! It reads no files and knows nothing of wgpu: columns come through [`ColumnSource`], and
 //! the caller writes the DFMF file (`btf_core::dfmf`).
+
+mod randomized;
+mod single_pass;
+mod stream;
+
+pub use stream::Timing;
 
 use faer::Mat;
 
@@ -45,10 +68,42 @@ pub enum Method {
         power_iterations: usize,
         /// Oversampling p.
         oversampling: usize,
+        /// Each power iteration in one read (`A (A^T Q)` per tile) instead of two.
+        fused: bool,
     },
+    /// One read: two sketches and a least-squares solve (Tropp et al. 2017).
+    SinglePass,
     /// Dense SVD of the whole matrix.
     Exact,
 }
+
+impl Method {
+    /// The default randomized settings: q = 2, p = 10, fused passes.
+    pub const DEFAULT_RANDOMIZED: Method = Method::Randomized {
+        power_iterations: 2,
+        oversampling: 10,
+        fused: true,
+    };
+}
+
+/// The scalar of the products over the store.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Precision {
+    /// f64 throughout (each tile converted from the store's f32).
+    F64,
+    /// f32 products over the tiles in place (twice the SIMD width, no conversion), f64 for
+    /// everything else; channels whose error f32 cannot resolve are redone in f64.
+    F32,
+}
+
+/// The relative error below which f32 products are not trusted: a channel whose f32 run
+/// reports less is recomputed in f64. The sketch and power products carry rounding of about
+/// `sqrt(rows) * 6e-8` relative to the largest singular value; 1e-4 leaves a margin of a
+/// hundred over that at 22 801 rows (the stiff tests measure the f32 and f64 errors).
+pub const F32_FLOOR: f64 = 1e-4;
+
+/// Gaussian test columns of the single-pass error estimate.
+pub const ERROR_SKETCH: usize = 24;
 
 /// How many components to keep.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -79,18 +134,18 @@ pub struct Settings {
     pub seed: u64,
     /// Columns read per tile.
     pub tile_cols: usize,
+    /// The scalar of the products over the store.
+    pub precision: Precision,
 }
 
 impl Default for Settings {
     fn default() -> Self {
         Self {
-            method: Method::Randomized {
-                power_iterations: 2,
-                oversampling: 10,
-            },
+            method: Method::DEFAULT_RANDOMIZED,
             components: Components::Fixed([50, 8, 8]),
             seed: 1,
-            tile_cols: 64,
+            tile_cols: 256,
+            precision: Precision::F64,
         }
     }
 }
@@ -119,8 +174,14 @@ pub struct ChannelFactors {
 pub struct Factors {
     /// Y, U, V (colour model 11 channels, in source order).
     pub channels: Vec<ChannelFactors>,
-    /// Passes over the source.
+    /// Passes over the source (reads of every column), fallbacks included.
     pub passes: usize,
+    /// The precision each channel's factors were finally computed in.
+    pub precision: [Precision; 3],
+    /// Whether `rel_error` is a sketched estimate (single-pass) rather than computed.
+    pub error_estimated: bool,
+    /// Where the time went.
+    pub timing: Timing,
 }
 
 /// Why a run failed.
@@ -151,7 +212,7 @@ pub enum CompressError {
 
 /// Standard normal numbers from a position-addressable hash, so that the sketch of column
 /// `j` is the same whatever the tiling (SplitMix64 and Box-Muller).
-fn gaussian(seed: u64, channel: usize, col: usize, i: usize) -> f64 {
+pub(crate) fn gaussian(seed: u64, channel: usize, col: usize, i: usize) -> f64 {
     let mix = |mut z: u64| {
         z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -163,38 +224,30 @@ fn gaussian(seed: u64, channel: usize, col: usize, i: usize) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
-/// Streams the source tile by tile as three f64 matrices (rows x tile) per tile.
-fn for_each_tile(
-    src: &dyn ColumnSource,
-    tile_cols: usize,
-    mut f: impl FnMut(usize, [Mat<f64>; 3]) -> Result<(), CompressError>,
-) -> Result<(), CompressError> {
-    let (rows, cols) = (src.n_rows(), src.n_cols());
-    let mut buf = vec![0.0f32; 3 * rows * tile_cols.min(cols)];
-    for first in (0..cols).step_by(tile_cols) {
-        let n = tile_cols.min(cols - first);
-        let buf = &mut buf[..3 * rows * n];
-        src.read_columns(first, buf)
-            .map_err(CompressError::Source)?;
-        if let Some(pos) = buf.iter().position(|v| !v.is_finite()) {
-            let (col, rest) = (pos / (3 * rows), pos % (3 * rows));
-            return Err(CompressError::NonFinite {
-                col: first + col,
-                channel: rest / rows,
-                row: rest % rows,
-                value: buf[pos],
-            });
-        }
-        let mats = std::array::from_fn(|c| {
-            Mat::from_fn(rows, n, |r, j| buf[(j * 3 + c) * rows + r] as f64)
-        });
-        f(first, mats)?;
-    }
-    Ok(())
+pub(crate) fn orthonormal_basis(y: &Mat<f64>) -> Mat<f64> {
+    y.qr().compute_thin_Q()
 }
 
-fn orthonormal_basis(y: &Mat<f64>) -> Mat<f64> {
-    y.qr().compute_thin_Q()
+/// What every method shares: the source, the settings, the pass counter and the timing.
+pub(crate) struct Run<'a> {
+    pub src: &'a dyn ColumnSource,
+    pub settings: &'a Settings,
+    pub on_pass: &'a dyn Fn(usize),
+    pub passes: usize,
+    pub timing: Timing,
+}
+
+impl Run<'_> {
+    /// One read of every column, counted and timed.
+    pub fn pass(
+        &mut self,
+        f: impl FnMut(&stream::Tile) -> Result<(), CompressError>,
+    ) -> Result<(), CompressError> {
+        stream::for_each_tile(self.src, self.settings.tile_cols, &mut self.timing, f)?;
+        self.passes += 1;
+        (self.on_pass)(self.passes);
+        Ok(())
+    }
 }
 
 /// Factorizes the three channels of `src`; `on_pass` is told each completed pass.
@@ -235,38 +288,121 @@ pub fn compress(
             MAX_EXACT_BYTES as f64 / 1e9
         )));
     }
-    let (decomp, passes) = match settings.method {
-        Method::Exact => (exact(src, settings, on_pass)?, 1),
-        Method::Randomized {
-            power_iterations,
-            oversampling,
-        } => {
-            let l = wanted.map(|k| (k + oversampling).min(full));
-            (
-                randomized(src, settings, l, power_iterations, on_pass)?,
-                2 * power_iterations + 2,
-            )
-        }
+    let mut run = Run {
+        src,
+        settings,
+        on_pass,
+        passes: 0,
+        timing: Timing::default(),
     };
-    let channels = decomp
-        .into_iter()
-        .zip(wanted)
-        .map(|(d, max_k)| truncate(d, max_k, settings.components))
-        .collect();
-    Ok(Factors { channels, passes })
+    // An error target below what f32 resolves goes to f64 straight away.
+    let start_f32 = settings.precision == Precision::F32
+        && !matches!(settings.components, Components::MaxRelError(e) if e < F32_FLOOR);
+    let mut precision = [if start_f32 {
+        Precision::F32
+    } else {
+        Precision::F64
+    }; 3];
+    let mut decomp = factorize(&mut run, wanted, precision[0], [true; 3])?;
+    let mut channels: Vec<Option<ChannelFactors>> = vec![None; 3];
+    let mut redo = [false; 3];
+    for c in 0..3 {
+        let d = decomp[c].take().expect("every channel was computed");
+        let f = truncate(d, wanted[c], settings.components);
+        // f32 cannot vouch for an error below its floor (nor for an overflow): redo in f64.
+        redo[c] = precision[c] == Precision::F32
+            && (f.norm > 0.0 && f.rel_error < F32_FLOOR || !f.is_finite());
+        channels[c] = Some(f);
+    }
+    if redo.contains(&true) {
+        decomp = factorize(&mut run, wanted, Precision::F64, redo)?;
+        for c in (0..3).filter(|&c| redo[c]) {
+            let d = decomp[c].take().expect("redone channel was computed");
+            channels[c] = Some(truncate(d, wanted[c], settings.components));
+            precision[c] = Precision::F64;
+        }
+    }
+    Ok(Factors {
+        channels: channels.into_iter().map(|c| c.expect("set")).collect(),
+        passes: run.passes,
+        precision,
+        error_estimated: settings.method == Method::SinglePass,
+        timing: run.timing,
+    })
 }
 
-/// A full-rank-l decomposition `A ~ U diag(S) V^T` of one channel, with `||A||_F^2`.
-struct Decomposition {
-    u: Mat<f64>,
-    s: Vec<f64>,
-    v: Mat<f64>,
-    norm2: f64,
-    /// `||A||^2` outside the span of `u` (zero for the exact SVD).
-    outside2: f64,
+/// The chosen method over the `active` channels, in one precision.
+fn factorize(
+    run: &mut Run,
+    wanted: [usize; 3],
+    precision: Precision,
+    active: [bool; 3],
+) -> Result<[Option<Decomposition>; 3], CompressError> {
+    let full = run.src.n_rows().min(run.src.n_cols());
+    match (run.settings.method, precision) {
+        (Method::Exact, _) => exact(run, active),
+        (
+            Method::Randomized {
+                power_iterations,
+                oversampling,
+                fused,
+            },
+            p,
+        ) => {
+            let l = wanted.map(|k| (k + oversampling).min(full));
+            let q = power_iterations;
+            match p {
+                Precision::F64 => randomized::run::<f64>(run, l, q, fused, active),
+                Precision::F32 => randomized::run::<f32>(run, l, q, fused, active),
+            }
+        }
+        (Method::SinglePass, Precision::F64) => single_pass::run::<f64>(run, wanted, active),
+        (Method::SinglePass, Precision::F32) => single_pass::run::<f32>(run, wanted, active),
+    }
 }
 
-fn svd_of(m: &Mat<f64>) -> Result<(Mat<f64>, Vec<f64>, Mat<f64>), CompressError> {
+/// A decomposition `A ~ U diag(S) V^T` of one channel, with `||A||_F^2` and the squared
+/// error of every truncation.
+pub(crate) struct Decomposition {
+    pub u: Mat<f64>,
+    pub s: Vec<f64>,
+    pub v: Mat<f64>,
+    pub norm2: f64,
+    /// `err2[k]`: `||A - A_k||_F^2` for `k` in `0..=s.len()` (computed or estimated).
+    pub err2: Vec<f64>,
+}
+
+impl Decomposition {
+    /// For an orthogonal projection onto `u`: the energy outside it plus the dropped tail.
+    pub fn projected(u: Mat<f64>, s: Vec<f64>, v: Mat<f64>, norm2: f64) -> Self {
+        let captured: f64 = s.iter().map(|x| x * x).sum();
+        Self::with_outside(u, s, v, norm2, (norm2 - captured).max(0.0))
+    }
+
+    /// For the full SVD: nothing lies outside, the error is the dropped tail alone.
+    fn complete(u: Mat<f64>, s: Vec<f64>, v: Mat<f64>, norm2: f64) -> Self {
+        Self::with_outside(u, s, v, norm2, 0.0)
+    }
+
+    fn with_outside(u: Mat<f64>, s: Vec<f64>, v: Mat<f64>, norm2: f64, outside2: f64) -> Self {
+        let mut err2 = vec![outside2; s.len() + 1];
+        for k in (0..s.len()).rev() {
+            err2[k] = err2[k + 1] + s[k] * s[k];
+        }
+        Self {
+            u,
+            s,
+            v,
+            norm2,
+            err2,
+        }
+    }
+}
+
+/// `U`, the singular values and `V` of a thin SVD.
+pub(crate) type Svd = (Mat<f64>, Vec<f64>, Mat<f64>);
+
+pub(crate) fn svd_of(m: &Mat<f64>) -> Result<Svd, CompressError> {
     let svd = m
         .thin_svd()
         .map_err(|e| CompressError::Svd(format!("{e:?}")))?;
@@ -275,115 +411,28 @@ fn svd_of(m: &Mat<f64>) -> Result<(Mat<f64>, Vec<f64>, Mat<f64>), CompressError>
     Ok((svd.U().to_owned(), s, svd.V().to_owned()))
 }
 
-fn exact(
-    src: &dyn ColumnSource,
-    settings: &Settings,
-    on_pass: &dyn Fn(usize),
-) -> Result<Vec<Decomposition>, CompressError> {
-    let (rows, cols) = (src.n_rows(), src.n_cols());
-    let mut a: [Mat<f64>; 3] = std::array::from_fn(|_| Mat::zeros(rows, cols));
-    for_each_tile(src, settings.tile_cols, |first, tile| {
-        for (c, t) in tile.iter().enumerate() {
+fn exact(run: &mut Run, active: [bool; 3]) -> Result<[Option<Decomposition>; 3], CompressError> {
+    let (rows, cols) = (run.src.n_rows(), run.src.n_cols());
+    let mut a: Vec<Mat<f64>> = (0..3)
+        .map(|c| Mat::zeros(rows, if active[c] { cols } else { 0 }))
+        .collect();
+    let mut scratch = Mat::<f64>::zeros(0, 0);
+    run.pass(|t| {
+        for c in (0..3).filter(|&c| active[c]) {
+            let ch = <f64 as stream::Real>::channel(t, c, &mut scratch);
             a[c].as_mut()
-                .submatrix_mut(0, first, rows, t.ncols())
-                .copy_from(t);
+                .submatrix_mut(0, t.first, rows, t.n)
+                .copy_from(ch);
         }
         Ok(())
     })?;
-    on_pass(1);
-    a.iter()
-        .map(|a| {
-            let norm2 = a.squared_norm_l2();
-            let (u, s, v) = svd_of(a)?;
-            Ok(Decomposition {
-                u,
-                s,
-                v,
-                norm2,
-                outside2: 0.0,
-            })
-        })
-        .collect()
-}
-
-fn randomized(
-    src: &dyn ColumnSource,
-    settings: &Settings,
-    l: [usize; 3],
-    power_iterations: usize,
-    on_pass: &dyn Fn(usize),
-) -> Result<Vec<Decomposition>, CompressError> {
-    let (rows, cols) = (src.n_rows(), src.n_cols());
-    let mut pass = 0;
-    // Pass 1: Y = A Omega, and the norms.
-    let mut y: [Mat<f64>; 3] = std::array::from_fn(|c| Mat::zeros(rows, l[c]));
-    let mut norm2 = [0.0f64; 3];
-    for_each_tile(src, settings.tile_cols, |first, tile| {
-        for (c, t) in tile.iter().enumerate() {
-            norm2[c] += t.squared_norm_l2();
-            let omega = Mat::from_fn(t.ncols(), l[c], |j, i| {
-                gaussian(settings.seed, c, first + j, i)
-            });
-            y[c] += t * &omega;
-        }
-        Ok(())
-    })?;
-    pass += 1;
-    on_pass(pass);
-    let mut q: [Mat<f64>; 3] = std::array::from_fn(|c| orthonormal_basis(&y[c]));
-    for _ in 0..power_iterations {
-        // Z = A^T Q, re-orthonormalized; then Y = A Z, re-orthonormalized.
-        let mut z: [Mat<f64>; 3] = std::array::from_fn(|c| Mat::zeros(cols, l[c]));
-        for_each_tile(src, settings.tile_cols, |first, tile| {
-            for (c, t) in tile.iter().enumerate() {
-                let zt = t.transpose() * &q[c];
-                z[c].as_mut()
-                    .submatrix_mut(first, 0, t.ncols(), l[c])
-                    .copy_from(&zt);
-            }
-            Ok(())
-        })?;
-        pass += 1;
-        on_pass(pass);
-        let zq: [Mat<f64>; 3] = std::array::from_fn(|c| orthonormal_basis(&z[c]));
-        let mut y: [Mat<f64>; 3] = std::array::from_fn(|c| Mat::zeros(rows, l[c]));
-        for_each_tile(src, settings.tile_cols, |first, tile| {
-            for (c, t) in tile.iter().enumerate() {
-                y[c] += t * zq[c].as_ref().submatrix(first, 0, t.ncols(), l[c]);
-            }
-            Ok(())
-        })?;
-        pass += 1;
-        on_pass(pass);
-        q = std::array::from_fn(|c| orthonormal_basis(&y[c]));
+    let mut out: [Option<Decomposition>; 3] = [None, None, None];
+    for c in (0..3).filter(|&c| active[c]) {
+        let norm2 = a[c].squared_norm_l2();
+        let (u, s, v) = svd_of(&a[c])?;
+        out[c] = Some(Decomposition::complete(u, s, v, norm2));
     }
-    // Last pass: B = Q^T A, then the small SVD B = U_b S V^T and U = Q U_b.
-    let mut b: [Mat<f64>; 3] = std::array::from_fn(|c| Mat::zeros(l[c], cols));
-    for_each_tile(src, settings.tile_cols, |first, tile| {
-        for (c, t) in tile.iter().enumerate() {
-            let bt = q[c].transpose() * t;
-            b[c].as_mut()
-                .submatrix_mut(0, first, l[c], t.ncols())
-                .copy_from(&bt);
-        }
-        Ok(())
-    })?;
-    pass += 1;
-    on_pass(pass);
-    (0..3)
-        .map(|c| {
-            let (ub, s, v) = svd_of(&b[c])?;
-            let captured: f64 = s.iter().map(|x| x * x).sum();
-            let outside2 = (norm2[c] - captured).max(0.0);
-            Ok(Decomposition {
-                u: &q[c] * &ub,
-                s,
-                v,
-                norm2: norm2[c],
-                outside2,
-            })
-        })
-        .collect()
+    Ok(out)
 }
 
 /// Keeps `max_k` components (or the fewest meeting the error target), zeroes those beyond
@@ -391,10 +440,7 @@ fn randomized(
 fn truncate(d: Decomposition, max_k: usize, components: Components) -> ChannelFactors {
     let (rows, cols) = (d.u.nrows(), d.v.nrows());
     let available = d.s.len().min(max_k);
-    let err_after = |k: usize| {
-        let tail: f64 = d.s[k..].iter().map(|s| s * s).sum();
-        ((d.outside2 + tail) / d.norm2).sqrt()
-    };
+    let err_after = |k: usize| (d.err2[k] / d.norm2).sqrt();
     let k = match components {
         Components::Fixed(_) => available,
         Components::MaxRelError(target) => {
@@ -438,6 +484,17 @@ fn truncate(d: Decomposition, max_k: usize, components: Components) -> ChannelFa
 }
 
 impl ChannelFactors {
+    /// Whether every factor and the error are finite.
+    pub fn is_finite(&self) -> bool {
+        self.rel_error.is_finite()
+            && self
+                .u
+                .iter()
+                .chain(&self.sxv)
+                .chain(&self.s)
+                .all(|v| v.is_finite())
+    }
+
     /// Decodes one value.
     pub fn decode(&self, row: usize, col: usize) -> f64 {
         (0..self.k)

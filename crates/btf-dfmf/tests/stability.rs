@@ -14,7 +14,9 @@
 //!   relative (plus 1.5e-8 absolute for randomized, whose estimate subtracts energies);
 //! - no factor is ever NaN or infinite, and components beyond the rank carry nothing.
 
-use btf_dfmf::{ColumnSource, Components, Method, Settings, compress};
+use btf_dfmf::{
+    ColumnSource, Components, ERROR_SKETCH, F32_FLOOR, Method, Precision, Settings, compress,
+};
 use faer::Mat;
 
 struct Dense {
@@ -43,6 +45,11 @@ impl ColumnSource for Dense {
         Ok(())
     }
 }
+
+/// What single-pass may lose against the optimal error on these small, stiff cases: with
+/// the natural sketch sizes Tropp et al. bound the expected squared error by three times the
+/// optimal tail; measured here it stays far inside that.
+const SINGLE_PASS_BOUND: f64 = 1.5;
 
 fn rng(seed: u64) -> impl FnMut() -> f64 {
     let mut state = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
@@ -93,65 +100,111 @@ fn optimal(src: &Dense, k: usize) -> f64 {
     (tail / total).sqrt()
 }
 
-/// Runs both methods with k components; returns (randomized error, exact error, optimal).
-fn check(name: &str, a: &Mat<f64>, k: usize) -> (f64, f64, f64) {
+/// Every method and precision a case runs with.
+fn methods() -> Vec<(&'static str, Method, Precision)> {
+    let randomized = |fused| Method::Randomized {
+        power_iterations: 2,
+        oversampling: 10,
+        fused,
+    };
+    vec![
+        ("exact", Method::Exact, Precision::F64),
+        ("q=2 f64", randomized(false), Precision::F64),
+        ("q=2 fused f64", randomized(true), Precision::F64),
+        ("q=2 f32", randomized(false), Precision::F32),
+        ("q=2 fused f32", randomized(true), Precision::F32),
+        ("single-pass f64", Method::SinglePass, Precision::F64),
+        ("single-pass f32", Method::SinglePass, Precision::F32),
+    ]
+}
+
+/// The errors of one case: the exact method's, the worst randomized run's, the worst
+/// single-pass run's, and the optimal rank-k error.
+struct Errors {
+    exact: f64,
+    randomized: f64,
+    single_pass: f64,
+    optimal: f64,
+}
+
+/// Runs every method and precision with k components; checks that no factor is
+/// non-finite, that each reported error is what the factors achieve (exactly for exact and
+/// randomized, within the sketched estimate's spread for single-pass), that exact is optimal,
+/// and that an f32 run whose error f32 cannot resolve was redone in f64.
+fn check(name: &str, a: &Mat<f64>, k: usize) -> Errors {
     let src = source(a);
     let opt = optimal(&src, k);
-    let mut errs = [0.0; 2];
-    for (m, method) in [
-        Method::Randomized {
-            power_iterations: 2,
-            oversampling: 10,
-        },
-        Method::Exact,
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    let mut e = Errors {
+        exact: 0.0,
+        randomized: 0.0,
+        single_pass: 0.0,
+        optimal: opt,
+    };
+    let mut line = format!("{name:>28}: optimal {opt:.3e}");
+    for (label, method, precision) in methods() {
         let settings = Settings {
             method,
             components: Components::Fixed([k; 3]),
             seed: 7,
             tile_cols: 7,
+            precision,
         };
         let f = compress(&src, &settings, &|_| {}).unwrap();
         for c in &f.channels {
-            assert!(
-                c.u.iter().chain(&c.sxv).chain(&c.s).all(|v| v.is_finite())
-                    && c.rel_error.is_finite(),
-                "{name}: non-finite factors"
-            );
+            assert!(c.is_finite(), "{name}, {label}: non-finite factors");
         }
-        // The reported error is what the factors really achieve.
         let ch = &f.channels[0];
-        let (mut e, mut n) = (0.0, 0.0);
+        let (mut err, mut norm) = (0.0, 0.0);
         for i in 0..src.rows {
             for j in 0..src.cols {
                 let x = src.data[0][(i, j)] as f64;
-                e += (ch.decode(i, j) - x).powi(2);
-                n += x * x;
+                err += (ch.decode(i, j) - x).powi(2);
+                norm += x * x;
             }
         }
-        let measured = if n == 0.0 { 0.0 } else { (e / n).sqrt() };
-        // The randomized estimate subtracts energies: it is good to sqrt(eps) = 1.5e-8.
-        let floor = if method == Method::Exact { 1e-12 } else { 3e-8 };
-        assert!(
-            (measured - ch.rel_error).abs() <= floor + 1e-6 * ch.rel_error,
-            "{name}: reported {} measured {measured}",
-            ch.rel_error
-        );
-        errs[m] = ch.rel_error;
+        let measured = if norm == 0.0 {
+            0.0
+        } else {
+            (err / norm).sqrt()
+        };
+        if f.error_estimated {
+            // sqrt(2 / s) relative spread of the squared error; three of them, on the norm.
+            let spread = 1.5 * (2.0 / ERROR_SKETCH as f64).sqrt();
+            assert!(
+                (measured - ch.rel_error).abs() <= spread * measured + 1e-7,
+                "{name}, {label}: estimated {} measured {measured}",
+                ch.rel_error
+            );
+        } else {
+            // The randomized error subtracts energies: it is good to sqrt(eps) = 1.5e-8.
+            let floor = if method == Method::Exact { 1e-12 } else { 3e-8 };
+            assert!(
+                (measured - ch.rel_error).abs() <= floor + 1e-6 * ch.rel_error,
+                "{name}, {label}: reported {} measured {measured}",
+                ch.rel_error
+            );
+        }
+        if precision == Precision::F32 && measured < F32_FLOOR * 0.5 && norm > 0.0 {
+            assert_eq!(
+                f.precision[0],
+                Precision::F64,
+                "{name}, {label}: no f64 fallback"
+            );
+        }
+        line += &format!("  {label} {measured:.3e}");
+        match method {
+            Method::Exact => e.exact = measured,
+            Method::Randomized { .. } => e.randomized = e.randomized.max(measured),
+            Method::SinglePass => e.single_pass = e.single_pass.max(measured),
+        }
     }
-    println!(
-        "{name:>28}: optimal {opt:.3e}  randomized {:.3e}  exact {:.3e}",
-        errs[0], errs[1]
-    );
+    println!("{line}");
     assert!(
-        (errs[1] - opt).abs() <= 1e-9 * opt.max(1e-300) + 1e-12,
+        (e.exact - opt).abs() <= 1e-9 * opt.max(1e-300) + 1e-12,
         "{name}: exact {} vs optimal {opt}",
-        errs[1]
+        e.exact
     );
-    (errs[0], errs[1], opt)
+    e
 }
 
 #[test]
@@ -162,10 +215,17 @@ fn ill_conditioned_spectra_reach_the_optimal_error() {
             .map(|i| cond.powf(-(i as f64) / (n - 1) as f64))
             .collect();
         let a = with_spectrum(300, 120, &s, 1);
-        let (rand, _, opt) = check(name, &a, 20);
+        let e = check(name, &a, 20);
         assert!(
-            rand <= opt * 1.01 + 1e-7,
-            "{name}: randomized {rand} vs optimal {opt}"
+            e.randomized <= e.optimal * 1.01 + 1e-7,
+            "{name}: randomized {} vs optimal {}",
+            e.randomized,
+            e.optimal
+        );
+        assert!(
+            e.single_pass <= e.optimal * SINGLE_PASS_BOUND + 1e-7,
+            "{name}: single-pass {}",
+            e.single_pass
         );
     }
 }
@@ -177,8 +237,18 @@ fn clustered_and_repeated_singular_values() {
     s.extend((0..30).map(|i| 0.1 * 0.8f64.powi(i)));
     let a = with_spectrum(200, 90, &s, 2);
     for k in [6, 10] {
-        let (rand, _, opt) = check(&format!("clustered, k = {k}"), &a, k);
-        assert!(rand <= opt * 1.05, "randomized {rand} vs optimal {opt}");
+        let e = check(&format!("clustered, k = {k}"), &a, k);
+        assert!(
+            e.randomized <= e.optimal * 1.05,
+            "randomized {} vs optimal {}",
+            e.randomized,
+            e.optimal
+        );
+        assert!(
+            e.single_pass <= e.optimal * SINGLE_PASS_BOUND,
+            "single-pass {}",
+            e.single_pass
+        );
     }
 }
 
@@ -186,8 +256,14 @@ fn clustered_and_repeated_singular_values() {
 fn rank_below_k_gives_zero_components_not_noise() {
     let s = [3.0, 2.0, 1.0, 0.5, 0.25];
     let a = with_spectrum(150, 60, &s, 3);
-    let (rand, exact, _) = check("rank 5, k = 20", &a, 20);
-    assert!(rand < 1e-6 && exact < 1e-6, "{rand} {exact}");
+    let e = check("rank 5, k = 20", &a, 20);
+    assert!(
+        e.randomized < 1e-6 && e.exact < 1e-6 && e.single_pass < 1e-6,
+        "{} {} {}",
+        e.randomized,
+        e.exact,
+        e.single_pass
+    );
     let src = source(&a);
     let f = compress(
         &src,
@@ -214,8 +290,8 @@ fn rank_below_k_gives_zero_components_not_noise() {
 #[test]
 fn all_zero_and_constant_matrices() {
     let zero = Mat::<f64>::zeros(50, 30);
-    let (rand, exact, _) = check("all zero", &zero, 8);
-    assert_eq!((rand, exact), (0.0, 0.0));
+    let e = check("all zero", &zero, 8);
+    assert_eq!((e.randomized, e.exact, e.single_pass), (0.0, 0.0, 0.0));
     let src = source(&zero);
     let f = compress(&src, &Settings::default(), &|_| {}).unwrap();
     assert!(
@@ -225,8 +301,8 @@ fn all_zero_and_constant_matrices() {
         "exact zeros"
     );
     let constant = Mat::from_fn(50, 30, |_, _| -11.512_925);
-    let (rand, exact, _) = check("constant (ln eps everywhere)", &constant, 8);
-    assert!(rand < 1e-6 && exact < 1e-6);
+    let e = check("constant (ln eps everywhere)", &constant, 8);
+    assert!(e.randomized < 1e-6 && e.exact < 1e-6 && e.single_pass < 1e-6);
 }
 
 #[test]
@@ -250,8 +326,18 @@ fn hdr_data_through_colour_model_11() {
         }
     }
     let a = Mat::from_fn(rows, cols, |i, j| chans[0][(i, j)] as f64);
-    let (rand, _, opt) = check("HDR 1e-6..1e5, ln Y", &a, 8);
-    assert!(rand <= opt * 1.01 + 1e-7, "{rand} vs {opt}");
+    let e = check("HDR 1e-6..1e5, ln Y", &a, 8);
+    assert!(
+        e.randomized <= e.optimal * 1.01 + 1e-7,
+        "{} vs {}",
+        e.randomized,
+        e.optimal
+    );
+    assert!(
+        e.single_pass <= e.optimal * SINGLE_PASS_BOUND + 1e-7,
+        "single-pass {}",
+        e.single_pass
+    );
 }
 
 #[test]
@@ -259,9 +345,18 @@ fn tall_wide_and_one_by_one() {
     let mut g = rng(5);
     for (rows, cols, k) in [(400, 6, 4), (6, 400, 4), (1, 1, 1), (1, 50, 1), (50, 1, 3)] {
         let a = Mat::from_fn(rows, cols, |_, _| g());
-        let (rand, exact, opt) = check(&format!("{rows} x {cols}, k = {k}"), &a, k);
-        assert!(rand <= opt * 1.05 + 1e-6, "{rows}x{cols}: {rand} vs {opt}");
-        assert!(exact.is_finite());
+        let e = check(&format!("{rows} x {cols}, k = {k}"), &a, k);
+        assert!(
+            e.randomized <= e.optimal * 1.05 + 1e-6,
+            "{rows}x{cols}: {} vs {}",
+            e.randomized,
+            e.optimal
+        );
+        assert!(
+            e.single_pass <= e.optimal * SINGLE_PASS_BOUND + 1e-6,
+            "{rows}x{cols}: single-pass {}",
+            e.single_pass
+        );
     }
 }
 
@@ -283,18 +378,13 @@ fn error_target_picks_the_fewest_components_that_meet_it() {
     let s: Vec<f64> = (0..30).map(|i| 0.7f64.powi(i)).collect();
     let src = source(&with_spectrum(120, 80, &s, 6));
     for target in [0.3, 0.05, 1e-3] {
-        for method in [
-            Method::Exact,
-            Method::Randomized {
-                power_iterations: 2,
-                oversampling: 10,
-            },
-        ] {
+        for method in [Method::Exact, Method::DEFAULT_RANDOMIZED] {
             let settings = Settings {
                 method,
                 components: Components::MaxRelError(target),
                 seed: 3,
                 tile_cols: 16,
+                precision: Precision::F64,
             };
             let f = compress(&src, &settings, &|_| {}).unwrap();
             let ch = &f.channels[0];
@@ -339,4 +429,133 @@ fn exact_refuses_matrices_beyond_its_memory_limit() {
     };
     let e = compress(&Huge, &settings, &|_| {}).unwrap_err().to_string();
     assert!(e.contains("randomized") && e.contains("87.6 GB"), "{e}");
+}
+
+/// One run of `method` with k components in `precision`: (reported error, measured
+/// error, the precision channel 0 ended in).
+fn run_one(src: &Dense, method: Method, precision: Precision, k: usize) -> (f64, f64, Precision) {
+    let settings = Settings {
+        method,
+        components: Components::Fixed([k; 3]),
+        seed: 11,
+        tile_cols: 64,
+        precision,
+    };
+    let f = compress(src, &settings, &|_| {}).unwrap();
+    let ch = &f.channels[0];
+    let (mut err, mut norm) = (0.0, 0.0);
+    for i in 0..src.rows {
+        for j in 0..src.cols {
+            let x = src.data[0][(i, j)] as f64;
+            err += (ch.decode(i, j) - x).powi(2);
+            norm += x * x;
+        }
+    }
+    (ch.rel_error, (err / norm).sqrt(), f.precision[0])
+}
+
+#[test]
+fn f32_products_match_f64_above_their_floor_and_fall_back_below_it() {
+    // A BTF-like power-law spectrum (s_j = (j + 1)^-1.5) on a 1500 x 600 matrix: the rank-k
+    // errors run from 1e-2 down to below the f32 floor.
+    let s: Vec<f64> = (0..300).map(|j| (j as f64 + 1.0).powf(-1.5)).collect();
+    let src = source(&with_spectrum(1500, 600, &s, 8));
+    let randomized = Method::Randomized {
+        power_iterations: 1,
+        oversampling: 10,
+        fused: false,
+    };
+    let fused = Method::Randomized {
+        power_iterations: 1,
+        oversampling: 10,
+        fused: true,
+    };
+    for (k, method) in [8, 50, 200]
+        .into_iter()
+        .flat_map(|k| [(k, randomized), (k, fused)])
+    {
+        let opt = optimal(&src, k);
+        let (_, e64, _) = run_one(&src, method, Precision::F64, k);
+        let (reported, e32, p) = run_one(&src, method, Precision::F32, k);
+        println!("k = {k} {method:?}: optimal {opt:.4e}, f64 {e64:.4e}, f32 {e32:.4e} ({p:?})");
+        if p == Precision::F32 {
+            // Kept in f32: within 0.1 % of the f64 run's error, and the error it reports
+            // (measured by the f64 last pass) is what its factors achieve.
+            assert!(opt >= F32_FLOOR, "k = {k}: f32 kept below its floor");
+            assert!(
+                (e32 - e64).abs() <= 1e-3 * e64,
+                "k = {k}: f32 {e32} vs f64 {e64}"
+            );
+            assert!(
+                (reported - e32).abs() <= 1e-6 * e32 + 3e-8,
+                "k = {k}: {reported} vs {e32}"
+            );
+        } else {
+            assert!(reported < F32_FLOOR, "k = {k}: fell back at {reported}");
+        }
+    }
+    // A fast-decaying spectrum whose rank-80 error (about 1e-6) is below the floor: that
+    // channel must be redone in f64, and then reach the f64 error.
+    let s: Vec<f64> = (0..200).map(|j| 0.85f64.powi(j)).collect();
+    let src = source(&with_spectrum(800, 400, &s, 12));
+    let (_, e64, _) = run_one(&src, randomized, Precision::F64, 80);
+    let (reported, e32, p) = run_one(&src, randomized, Precision::F32, 80);
+    println!(
+        "fast decay, k = 80: optimal {:.4e}, f64 {e64:.4e}, f32 run {e32:.4e} ({p:?})",
+        optimal(&src, 80)
+    );
+    assert!(reported < F32_FLOOR);
+    assert_eq!(p, Precision::F64);
+    assert_eq!(e32, e64, "the redone channel is the f64 run");
+}
+
+#[test]
+fn fused_power_iterations_match_separate_ones_in_f64() {
+    let s: Vec<f64> = (0..300).map(|j| (j as f64 + 1.0).powf(-1.5)).collect();
+    let src = source(&with_spectrum(1500, 600, &s, 9));
+    for q in [1, 2] {
+        let m = |fused| Method::Randomized {
+            power_iterations: q,
+            oversampling: 10,
+            fused,
+        };
+        let (_, separate, _) = run_one(&src, m(false), Precision::F64, 50);
+        let (_, fused, _) = run_one(&src, m(true), Precision::F64, 50);
+        println!("q = {q}: separate {separate:.5e}, fused {fused:.5e}");
+        assert!((separate - fused).abs() <= 1e-6 * separate, "q = {q}");
+    }
+}
+
+#[test]
+fn single_pass_meets_its_error_bound_on_a_known_spectrum() {
+    // Tropp et al. 2017 with k = 2r + 1, l = 2k + 1: E||A - A_hat||^2 <= 4 tau_{r+1}^2, and
+    // the rank-r truncation adds at most twice that error to tau_{r+1}: 5 times the optimal.
+    let s: Vec<f64> = (0..300).map(|j| (j as f64 + 1.0).powf(-1.5)).collect();
+    let src = source(&with_spectrum(1500, 600, &s, 10));
+    for (r, q1_bound) in [(8, 1.05), (50, 1.05)] {
+        let opt = optimal(&src, r);
+        let (estimate, single, _) = run_one(&src, Method::SinglePass, Precision::F64, r);
+        let q1 = Method::Randomized {
+            power_iterations: 1,
+            oversampling: 10,
+            fused: true,
+        };
+        let (_, e1, _) = run_one(&src, q1, Precision::F64, r);
+        println!(
+            "r = {r}: optimal {opt:.4e}, single-pass {single:.4e} ({:.3}x, estimated {estimate:.4e}), q = 1 {e1:.4e} ({:.3}x)",
+            single / opt,
+            e1 / opt
+        );
+        assert!(
+            single <= 5.0 * opt,
+            "r = {r}: {single} vs bound {}",
+            5.0 * opt
+        );
+        assert!(e1 <= q1_bound * opt, "r = {r}: q = 1 {e1}");
+        let spread = 1.5 * (2.0 / ERROR_SKETCH as f64).sqrt();
+        assert!(
+            (estimate - single).abs() <= spread * single,
+            "r = {r}: estimate {estimate}"
+        );
+    }
 }
