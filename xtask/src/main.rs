@@ -31,12 +31,16 @@ Commands:
         floor.md (where the error comes from: btf resample-floor) and one error-against-
         run-time plot per material. With --full, also the benchmark-scale dome2-full
         capture (about 2 GB, minutes).
-  bench compress [--resolution WxH] [--dir DIR]
+  bench compress [--resolution WxH] [--dir DIR] [--gpu]
         Compression at scale: a resampled store of WxH texels (default 400x400, UBO2014's;
         44 GB of f32 at 151 x 151) with a known spectrum (btf make-store), then btf compress
-        at 50/8/8 after one plain read of the store: seconds, passes, ratio to the read,
-        peak memory and achieved against optimal error. Needs the disk space; deletes the
-        store afterwards.
+        at 50/8/8 with every method and precision (q = 2 f64 separate passes as before,
+        q = 2 f64 fused, q = 1 and q = 2 f32 fused, single-pass), each after one plain read
+        of the store: seconds, passes, ratio to the read, disk- or compute-bound, peak
+        memory, achieved against optimal error and the sampled RGB error with its interval
+        (DIR/bench-WxH.md, .csv and an error-against-time .png); --gpu adds the q = 1 and
+        q = 2 runs with --device gpu. Says how much disk is missing when the store does not
+        fit; deletes the store afterwards.
   bench render [--quick]
         Frame times of the renderer for a 900 x 400 material at 50/8/8 (three states), idle
         and while painting, one light and eight, at 1280 x 720 and 1920 x 1080, on the GPU
@@ -158,6 +162,42 @@ fn ensure_software_vulkan() -> Result<(), String> {
     ))
 }
 
+/// The compression variants `cargo xtask bench compress` times, with `btf compress` flags.
+const COMPRESS_VARIANTS: [(&str, &[&str]); 5] = [
+    (
+        "q=2 f64 separate (before)",
+        &["--precision", "f64", "--passes", "separate"],
+    ),
+    ("q=2 f64 fused", &["--precision", "f64"]),
+    ("q=1 f32 fused", &["--power-iterations", "1"]),
+    ("q=2 f32 fused (default)", &[]),
+    ("single-pass f32", &["--method", "single-pass"]),
+];
+// The single-pass rows' Frobenius errors are sketched estimates (about 15 % standard
+// error); the RGB column is measured over a stratified texel subset for every row.
+
+/// With `--gpu`: the same passes on the GPU (any wgpu adapter; Mesa's software driver
+/// without one, which is far slower than the CPU path).
+const GPU_VARIANTS: [(&str, &[&str]); 2] = [
+    ("q=1 gpu fused", &["--device", "gpu", "--power-iterations", "1"]),
+    ("q=2 gpu fused", &["--device", "gpu"]),
+];
+
+/// Free bytes on the file system holding `dir` (from `df`), if it can tell.
+fn free_bytes(dir: &Path) -> Option<u64> {
+    let out = Command::new("df")
+        .args(["-B1", "--output=avail"])
+        .arg(dir)
+        .output()
+        .ok()?;
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .nth(1)?
+        .trim()
+        .parse()
+        .ok()
+}
+
 fn bench_compress(args: &[String]) -> Result<(), String> {
     let value = |flag: &str| {
         args.iter()
@@ -168,27 +208,137 @@ fn bench_compress(args: &[String]) -> Result<(), String> {
     let resolution = value("--resolution").unwrap_or_else(|| "400x400".into());
     let dir = value("--dir").map_or_else(|| root().join("target/bench-compress"), PathBuf::from);
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let texels: u64 = resolution
+        .split('x')
+        .map(|v| v.parse::<u64>().map_err(|_| format!("--resolution {resolution}: expected WxH")))
+        .product::<Result<u64, String>>()?;
+    // 151 x 151 angles x 3 channels of f32, and a margin for the DFMF file and the header.
+    let needed = texels * 22_801 * 3 * 4 + (1 << 30);
+    if let Some(free) = free_bytes(&dir)
+        && free < needed
+    {
+        return Err(format!(
+            "a {resolution} f32 store needs {:.1} GB in '{}', which has {:.1} GB free: {:.1} GB are missing \
+             (pass --dir on a disk with room)",
+            needed as f64 / 1e9,
+            dir.display(),
+            free as f64 / 1e9,
+            (needed - free) as f64 / 1e9
+        ));
+    }
     cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
-    let exe = root().join("target/release/btf");
     let store = dir.join(format!("bench-{resolution}.resampled"));
-    let run = |args: &[&str]| -> Result<(), String> {
-        let status = Command::new(&exe)
-            .args(args)
-            .status()
-            .map_err(|e| format!("cannot run btf: {e}"))?;
-        if status.success() {
-            Ok(())
-        } else {
-            Err(format!("btf {} failed", args.join(" ")))
+    let s = |p: &Path| p.display().to_string();
+    let out = s(&dir.join(format!("bench-{resolution}.btf")));
+    let made = btf_output(&[
+        "make-store".into(),
+        "--resolution".into(),
+        resolution.clone(),
+        "--out".into(),
+        s(&store),
+    ]);
+    let result = made.and_then(|made| {
+        print!("{made}");
+        // "optimal relative errors at 50/8/8: Y 7.9452e-3, U ..., V ...".
+        let optimal = |c: &str| -> f64 {
+            made.split(&format!(" {c} "))
+                .nth(1)
+                .and_then(|t| t.split([',', ' ', '\n']).next())
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(f64::NAN)
+        };
+        let opt = ["Y", "U", "V"].map(optimal);
+        let mut rows = Vec::new();
+        let mut variants = COMPRESS_VARIANTS.to_vec();
+        if args.iter().any(|a| a == "--gpu") {
+            variants.extend(GPU_VARIANTS);
         }
-    };
-    let s = store.display().to_string();
-    let out = dir
-        .join(format!("bench-{resolution}.btf"))
-        .display()
-        .to_string();
-    let result = run(&["make-store", "--resolution", &resolution, "--out", &s])
-        .and_then(|()| run(&["compress", &s, "--out", &out, "--baseline-read"]));
+        for (name, extra) in variants {
+            let mut args: Vec<String> = ["compress", &s(&store), "--out", &out, "--baseline-read"]
+                .iter()
+                .map(|a| a.to_string())
+                .collect();
+            args.extend(extra.iter().map(|a| a.to_string()));
+            let stdout = btf_output(&args)?;
+            let f = bench_fields(&stdout);
+            let get = |key: &str| {
+                f.iter()
+                    .find(|(k, _)| k == key)
+                    .map(|(_, v)| v.clone())
+                    .unwrap_or_default()
+            };
+            let num = |key: &str| get(key).parse::<f64>().unwrap_or(f64::NAN);
+            let ratio = |c: usize, key: &str| format!("{:.4}", num(key) / opt[c]);
+            println!(
+                "{name:<28} {} s, {} passes, {}x one read, {}-bound",
+                get("seconds"),
+                get("passes"),
+                get("ratio_to_read_once"),
+                get("bound")
+            );
+            rows.push(vec![
+                name.to_owned(),
+                get("passes"),
+                get("read_once_seconds"),
+                get("seconds"),
+                get("ratio_to_read_once"),
+                get("bound"),
+                get("read_seconds"),
+                get("compute_seconds"),
+                get("wait_seconds"),
+                get("peak_rss_mb"),
+                get("rel_frob_Y"),
+                ratio(0, "rel_frob_Y"),
+                ratio(1, "rel_frob_U"),
+                ratio(2, "rel_frob_V"),
+                format!(
+                    "{} ({} to {})",
+                    get("rel_rmse_vs_resampled"),
+                    get("rel_rmse_vs_resampled_lo95"),
+                    get("rel_rmse_vs_resampled_hi95")
+                ),
+                get("precision"),
+            ]);
+        }
+        let header = [
+            "method",
+            "passes",
+            "one read s",
+            "compression s",
+            "ratio to one read",
+            "bound",
+            "reading s",
+            "computing s",
+            "waiting s",
+            "peak RSS MiB",
+            "Y error",
+            "Y achieved/optimal",
+            "U achieved/optimal",
+            "V achieved/optimal",
+            "RGB vs store (95 %)",
+            "precision Y,U,V",
+        ];
+        let md = write_named_table(&dir, &format!("bench-{resolution}"), &header, &rows)?;
+        btf_output(&[
+            "plot".into(),
+            s(&dir.join(format!("bench-{resolution}.csv"))),
+            "--x".into(),
+            "ratio to one read".into(),
+            "--y".into(),
+            "Y achieved/optimal".into(),
+            "--series".into(),
+            "method".into(),
+            "--title".into(),
+            format!("COMPRESSION AT {resolution}: Y ERROR / OPTIMAL AGAINST TIME / ONE READ"),
+            "--out".into(),
+            s(&dir.join(format!("bench-{resolution}.png"))),
+        ])?;
+        println!(
+            "\n{md}\nwritten: {}",
+            dir.join(format!("bench-{resolution}.md")).display()
+        );
+        Ok(())
+    });
     let _ = std::fs::remove_file(&store);
     result
 }
@@ -874,11 +1024,16 @@ fn report_compress() -> Result<(), String> {
         ])?;
     }
     let components = ["4,1,1", "8,2,2", "16,4,4", "32,8,8", "50,8,8", "80,16,16"];
-    let methods: [(&str, &[&str]); 4] = [
+    let methods: [(&str, &[&str]); 6] = [
         ("exact", &["--method", "exact"]),
         ("randomized q=0", &["--power-iterations", "0"]),
         ("randomized q=1", &["--power-iterations", "1"]),
         ("randomized q=2", &["--power-iterations", "2"]),
+        (
+            "q=2 f64 separate (before)",
+            &["--precision", "f64", "--passes", "separate"],
+        ),
+        ("single-pass", &["--method", "single-pass"]),
     ];
     let mut rows: Vec<Vec<String>> = Vec::new();
     let mut optimal: Vec<(String, [f64; 3])> = Vec::new();

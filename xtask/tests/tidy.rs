@@ -73,6 +73,8 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
     // Stage crates never depend on each other sideways, nor on the ground truth.
     ("btf-resample", &["btf-core", "btf-capture"]),
     ("btf-dfmf", &["btf-core"]),
+    // The GPU products only multiply: the compressor's algebra stays in btf-dfmf.
+    ("btf-dfmf-gpu", &["btf-dfmf"]),
     ("btf-merge", &["btf-core"]),
     ("btf-render", &["btf-core", "btf-merge"]),
     // Only the binary ties the stages and the ground truth together.
@@ -86,6 +88,7 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
             "btf-merge",
             "btf-render",
             "btf-dfmf",
+            "btf-dfmf-gpu",
         ],
     ),
 ];

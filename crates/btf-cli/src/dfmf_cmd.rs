@@ -58,6 +58,8 @@ pub struct CompressArgs<'a> {
     pub method: Method,
     /// The scalar of the products over the store.
     pub precision: Precision,
+    /// Run the products over the store on the GPU.
+    pub gpu: bool,
     /// Seed of the sketch.
     pub seed: u64,
     /// Time one plain read of the store first: the floor a streamed compressor is held to.
@@ -105,7 +107,13 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         None
     };
     let start = Instant::now();
-    let factors = btf_dfmf::compress(&StoreColumns(&store), &settings, &|pass| {
+    let mut gpu = if a.gpu {
+        Some(btf_dfmf_gpu::GpuProducts::new()?)
+    } else {
+        None
+    };
+    let accelerator = gpu.as_mut().map(|g| g as &mut dyn btf_dfmf::Accelerator);
+    let factors = btf_dfmf::compress_with(&StoreColumns(&store), &settings, accelerator, &|pass| {
         eprint!("\r  pass {pass} done")
     })?;
     eprintln!();
@@ -198,7 +206,7 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
     );
     let names = ["Y", "U", "V"];
     let redone: Vec<&str> = (0..3)
-        .filter(|&c| a.precision == Precision::F32 && factors.precision[c] == Precision::F64)
+        .filter(|&c| (a.precision == Precision::F32 || a.gpu) && factors.precision[c] == Precision::F64)
         .map(|c| names[c])
         .collect();
     if !redone.is_empty() {
@@ -207,6 +215,9 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
             redone.join(", "),
             btf_dfmf::F32_FLOOR
         );
+    }
+    if let Some(name) = &factors.accelerator {
+        println!("  products on the GPU: {name}");
     }
     let precision_name = |p: Precision| if p == Precision::F32 { "f32" } else { "f64" };
     let mut bench = format!(
@@ -218,7 +229,7 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         t.compute_seconds(),
         if t.disk_bound() { "disk" } else { "compute" },
         factors.precision.map(precision_name).join(",")
-    );
+    ) + if factors.accelerator.is_some() { " device=gpu" } else { " device=cpu" };
     if let Some(r) = read_seconds {
         println!(
             "  one plain read of the store: {r:.2} s; compression took {:.2}x that",

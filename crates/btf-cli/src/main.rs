@@ -129,6 +129,10 @@ enum Command {
         /// given, with a 95 % confidence interval) or full (every texel).
         #[arg(long, default_value = "sampled")]
         verify: String,
+        /// Where the products over the store run: cpu (the default) or gpu (any wgpu
+        /// adapter, f32; randomized method only).
+        #[arg(long, default_value = "cpu")]
+        device: String,
         /// Seed of the random sketch.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -377,6 +381,7 @@ fn run(cli: Cli) -> Result<()> {
             passes,
             precision,
             verify,
+            device,
             seed,
             baseline_read,
             error_texels,
@@ -413,12 +418,18 @@ fn run(cli: Cli) -> Result<()> {
                 "full" => None,
                 other => bail!("--verify '{other}': expected sampled or full"),
             };
+            let gpu = match device.as_str() {
+                "cpu" => false,
+                "gpu" => true,
+                other => bail!("--device '{other}': expected cpu or gpu"),
+            };
             dfmf_cmd::compress(&dfmf_cmd::CompressArgs {
                 input: &store,
                 out: &out,
                 components,
                 method,
                 precision,
+                gpu,
                 seed,
                 baseline_read,
                 error_texels,

@@ -58,6 +58,45 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
         .unwrap();
     assert!(vs_truth < 0.45, "{vs_truth}");
 
+    // The same state in f64 with separate passes (the first release's products), single-pass
+    // and, where a driver exists, on the GPU: the same file error to a stated tolerance.
+    let variant = |extra: &[&str]| -> f64 {
+        let (store, out) = (d("along.resampled"), d("variant.btf"));
+        let mut args = vec!["compress", store.as_str(), "--out", out.as_str()];
+        args.extend_from_slice(extra);
+        let out = run(&args);
+        bench_value(&out, "rel_rmse_vs_resampled").parse().unwrap()
+    };
+    let f64_separate = variant(&["--precision", "f64", "--passes", "separate"]);
+    assert!((f64_separate - reported).abs() <= 1e-3 * reported, "{f64_separate} vs {reported}");
+    let single = variant(&["--method", "single-pass"]);
+    println!("single-pass: {single:.5} against the default's {reported:.5}");
+    assert!(single < 1.5 * reported, "single-pass {single}");
+    if std::env::var_os("BTF_SKIP_GPU").is_none() {
+        let gpu = variant(&["--device", "gpu"]);
+        assert!((gpu - reported).abs() <= 1e-3 * reported, "gpu {gpu} vs cpu {reported}");
+    } else {
+        eprintln!("note: BTF_SKIP_GPU is set: the GPU compression run is skipped");
+    }
+    // The sampled check over 64 of the 256 texels: its 95 % interval holds the full error.
+    let out = run(&[
+        "compress",
+        &d("along.resampled"),
+        "--out",
+        &d("variant.btf"),
+        "--error-texels",
+        "64",
+    ]);
+    let [lo, hi] = ["lo95", "hi95"].map(|k| {
+        bench_value(&out, &format!("rel_rmse_vs_resampled_{k}"))
+            .parse::<f64>()
+            .unwrap()
+    });
+    let full = variant(&["--verify", "full"]);
+    println!("sampled over 64 texels: {lo:.5} to {hi:.5}; full {full:.5}");
+    assert!(lo <= full && full <= hi, "{lo}..{hi} misses {full}");
+    assert!(full == reported, "256 texels: the default already checks them all");
+
     let info = run(&["info", &d("along.btf")]);
     assert!(
         text(&info).contains("151 views x 151 lights, 16 x 16 texels, colour model 11"),

@@ -102,6 +102,37 @@ pub enum Precision {
 /// hundred over that at 22 801 rows (the stiff tests measure the f32 and f64 errors).
 pub const F32_FLOOR: f64 = 1e-4;
 
+/// A pass of the randomized method run by an [`Accelerator`], with the basis `Q_c`
+/// (rows x l_c) of each active channel where the pass needs one.
+pub enum AcceleratedPass<'a> {
+    /// `Y_c = sum_t A_t Omega_t` (the Gaussian columns come with each tile).
+    Sketch,
+    /// `Y_c = sum_t A_t (A_t^T Q_c)`: one fused power iteration.
+    Power([Option<&'a Mat<f64>>; 3]),
+    /// `B_t = Q_c^T A_t` and `||A_t - Q_c B_t||_F^2` per tile.
+    Project([Option<&'a Mat<f64>>; 3]),
+}
+
+/// What one tile of a pass returns: for a projection, `B_t` (l_c x n) and the squared
+/// residual per active channel; nothing for the other passes.
+pub type ProjectedTile = [Option<(Mat<f64>, f64)>; 3];
+
+/// Products over the store on another device (a GPU), in f32: the randomized method with
+/// fused power iterations, whose small factorizations stay on the CPU in f64. The error is
+/// measured from the residual of the last pass itself (not by subtracting energies, which f32
+/// products would spoil), and channels below [`F32_FLOOR`] are redone on the CPU in f64.
+pub trait Accelerator {
+    /// The device's name, for reports.
+    fn name(&self) -> String;
+    /// Starts a pass over tiles of `rows` rows; channels with `widths[c] == 0` are inactive.
+    fn begin(&mut self, rows: usize, widths: [usize; 3], pass: AcceleratedPass) -> Result<(), String>;
+    /// One tile, laid out as [`ColumnSource::read_columns`] fills it (`n` columns); a sketch
+    /// pass gets each active channel's `n x l_c` Gaussian columns.
+    fn tile(&mut self, tile: &[f32], n: usize, omega: [Option<&Mat<f32>>; 3]) -> Result<ProjectedTile, String>;
+    /// Ends a sketch or power pass: `Y_c` of each active channel.
+    fn end(&mut self) -> Result<[Option<Mat<f64>>; 3], String>;
+}
+
 /// Gaussian test columns of the single-pass error estimate.
 pub const ERROR_SKETCH: usize = 24;
 
@@ -182,6 +213,8 @@ pub struct Factors {
     pub error_estimated: bool,
     /// Where the time went.
     pub timing: Timing,
+    /// The accelerator's name, where one ran the products.
+    pub accelerator: Option<String>,
 }
 
 /// Why a run failed.
@@ -231,6 +264,7 @@ pub(crate) fn orthonormal_basis(y: &Mat<f64>) -> Mat<f64> {
 /// What every method shares: the source, the settings, the pass counter and the timing.
 pub(crate) struct Run<'a> {
     pub src: &'a dyn ColumnSource,
+    pub accelerator: Option<&'a mut dyn Accelerator>,
     pub settings: &'a Settings,
     pub on_pass: &'a dyn Fn(usize),
     pub passes: usize,
@@ -255,6 +289,17 @@ pub fn compress(
     src: &dyn ColumnSource,
     settings: &Settings,
     on_pass: &dyn Fn(usize),
+) -> Result<Factors, CompressError> {
+    compress_with(src, settings, None, on_pass)
+}
+
+/// Like [`compress`], with the products over the store on `accelerator` (randomized method
+/// only; its precision is f32 whatever `settings.precision` says).
+pub fn compress_with<'a>(
+    src: &'a dyn ColumnSource,
+    settings: &'a Settings,
+    accelerator: Option<&'a mut dyn Accelerator>,
+    on_pass: &'a dyn Fn(usize),
 ) -> Result<Factors, CompressError> {
     let (rows, cols) = (src.n_rows(), src.n_cols());
     if rows == 0 || cols == 0 {
@@ -288,15 +333,23 @@ pub fn compress(
             MAX_EXACT_BYTES as f64 / 1e9
         )));
     }
+    if accelerator.is_some() && !matches!(settings.method, Method::Randomized { .. }) {
+        return Err(CompressError::Settings(
+            "the GPU path runs the randomized method only: leave out --method or use --device cpu".into(),
+        ));
+    }
+    let accelerated = accelerator.is_some();
+    let accelerator_name = accelerator.as_ref().map(|a| a.name());
     let mut run = Run {
         src,
+        accelerator,
         settings,
         on_pass,
         passes: 0,
         timing: Timing::default(),
     };
     // An error target below what f32 resolves goes to f64 straight away.
-    let start_f32 = settings.precision == Precision::F32
+    let start_f32 = (settings.precision == Precision::F32 || accelerated)
         && !matches!(settings.components, Components::MaxRelError(e) if e < F32_FLOOR);
     let mut precision = [if start_f32 {
         Precision::F32
@@ -315,6 +368,7 @@ pub fn compress(
         channels[c] = Some(f);
     }
     if redo.contains(&true) {
+        run.accelerator = None; // the f64 redo runs on the CPU
         decomp = factorize(&mut run, wanted, Precision::F64, redo)?;
         for c in (0..3).filter(|&c| redo[c]) {
             let d = decomp[c].take().expect("redone channel was computed");
@@ -328,6 +382,7 @@ pub fn compress(
         precision,
         error_estimated: settings.method == Method::SinglePass,
         timing: run.timing,
+        accelerator: accelerator_name,
     })
 }
 
@@ -351,6 +406,9 @@ fn factorize(
         ) => {
             let l = wanted.map(|k| (k + oversampling).min(full));
             let q = power_iterations;
+            if p == Precision::F32 && run.accelerator.is_some() {
+                return randomized::run_accelerated(run, l, q, active);
+            }
             match p {
                 Precision::F64 => randomized::run::<f64>(run, l, q, fused, active),
                 Precision::F32 => randomized::run::<f32>(run, l, q, fused, active),
@@ -384,7 +442,7 @@ impl Decomposition {
         Self::with_outside(u, s, v, norm2, 0.0)
     }
 
-    fn with_outside(u: Mat<f64>, s: Vec<f64>, v: Mat<f64>, norm2: f64, outside2: f64) -> Self {
+    pub(crate) fn with_outside(u: Mat<f64>, s: Vec<f64>, v: Mat<f64>, norm2: f64, outside2: f64) -> Self {
         let mut err2 = vec![outside2; s.len() + 1];
         for k in (0..s.len()).rev() {
             err2[k] = err2[k + 1] + s[k] * s[k];

@@ -1,7 +1,9 @@
 //! The randomized range finder with power iterations, products in precision `T`.
 
 use crate::stream::{Real, Tile, add_into, cast};
-use crate::{CompressError, Decomposition, Run, gaussian, orthonormal_basis, svd_of};
+use crate::{
+    AcceleratedPass, CompressError, Decomposition, Run, gaussian, orthonormal_basis, svd_of,
+};
 use faer::linalg::matmul::matmul;
 use faer::reborrow::ReborrowMut;
 use faer::{Accum, Mat, MatRef, Par};
@@ -172,6 +174,79 @@ pub(crate) fn run<T: Real>(
     for c in each(active) {
         let (ub, s, v) = svd_of(&b[c])?;
         out[c] = Some(Decomposition::projected(&qs[c] * &ub, s, v, norm2[c]));
+    }
+    Ok(out)
+}
+
+/// The fused randomized method with every product over the store on the run's accelerator
+/// (f32); QR and SVD on the CPU in f64. The error is the measured residual of the last pass.
+pub(crate) fn run_accelerated(
+    run: &mut Run,
+    l: [usize; 3],
+    q: usize,
+    active: [bool; 3],
+) -> Result<[Option<Decomposition>; 3], CompressError> {
+    let (rows, cols) = (run.src.n_rows(), run.src.n_cols());
+    let seed = run.settings.seed;
+    let widths = std::array::from_fn(|c| if active[c] { l[c] } else { 0 });
+    let gpu = |e: String| CompressError::Source(format!("the GPU: {e}"));
+    let mut norm2 = [0.0f64; 3];
+    // Sketch, then q power iterations, each followed by an orthonormalisation on the CPU.
+    let mut qs: [Option<Mat<f64>>; 3] = [None, None, None];
+    for iteration in 0..=q {
+        let pass = if iteration == 0 {
+            AcceleratedPass::Sketch
+        } else {
+            AcceleratedPass::Power(std::array::from_fn(|c| qs[c].as_ref()))
+        };
+        let acc = run.accelerator.take().expect("an accelerated run has an accelerator");
+        acc.begin(rows, widths, pass).map_err(gpu)?;
+        let result = run.pass(|t| {
+            let omega: [Option<Mat<f32>>; 3] = std::array::from_fn(|c| {
+                (active[c] && iteration == 0).then(|| omega::<f32>(seed, c, t, l[c]))
+            });
+            if iteration == 0 {
+                for c in each(active) {
+                    norm2[c] += t.squared_norm(c);
+                }
+            }
+            acc.tile(t.data, t.n, std::array::from_fn(|c| omega[c].as_ref()))
+                .map(|_| ())
+                .map_err(gpu)
+        });
+        let ys = result.and_then(|()| acc.end().map_err(gpu));
+        run.accelerator = Some(acc);
+        let ys = ys?;
+        for c in each(active) {
+            let y = ys[c].as_ref().ok_or_else(|| gpu(format!("no sketch for channel {c}")))?;
+            qs[c] = Some(orthonormal_basis(y));
+        }
+    }
+    // Last pass: B = Q^T A and the residual energy, per tile.
+    let mut b: Vec<Mat<f64>> = (0..3)
+        .map(|c| if active[c] { Mat::zeros(l[c], cols) } else { Mat::zeros(0, 0) })
+        .collect();
+    let mut outside2 = [0.0f64; 3];
+    let acc = run.accelerator.take().expect("an accelerated run has an accelerator");
+    let begun = acc.begin(rows, widths, AcceleratedPass::Project(std::array::from_fn(|c| qs[c].as_ref())));
+    let result = begun.map_err(gpu).and_then(|()| {
+        run.pass(|t| {
+            let out = acc.tile(t.data, t.n, [None, None, None]).map_err(gpu)?;
+            for c in each(active) {
+                let (bt, r2) = out[c].as_ref().ok_or_else(|| gpu(format!("no projection for channel {c}")))?;
+                b[c].as_mut().submatrix_mut(0, t.first, l[c], t.n).copy_from(bt);
+                outside2[c] += r2;
+            }
+            Ok(())
+        })
+    });
+    run.accelerator = Some(acc);
+    result?;
+    let mut out: [Option<Decomposition>; 3] = [None, None, None];
+    for c in each(active) {
+        let (ub, s, v) = svd_of(&b[c])?;
+        let qc = qs[c].as_ref().expect("computed above");
+        out[c] = Some(Decomposition::with_outside(qc * &ub, s, v, norm2[c], outside2[c]));
     }
     Ok(out)
 }

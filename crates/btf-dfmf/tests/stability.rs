@@ -559,3 +559,41 @@ fn single_pass_meets_its_error_bound_on_a_known_spectrum() {
         );
     }
 }
+
+#[test]
+fn a_read_error_mid_stream_is_an_error_and_no_thread_hangs() {
+    struct Failing(Dense);
+    impl ColumnSource for Failing {
+        fn n_rows(&self) -> usize {
+            self.0.rows
+        }
+        fn n_cols(&self) -> usize {
+            self.0.cols
+        }
+        fn read_columns(&self, first: usize, out: &mut [f32]) -> Result<(), String> {
+            if first >= 21 {
+                return Err(format!("disk gone at column {first}"));
+            }
+            self.0.read_columns(first, out)
+        }
+    }
+    let src = Failing(source(&Mat::from_fn(30, 40, |i, j| (i * j) as f64 + 1.0)));
+    for method in [Method::DEFAULT_RANDOMIZED, Method::SinglePass, Method::Exact] {
+        let settings = Settings {
+            method,
+            tile_cols: 7,
+            ..Settings::default()
+        };
+        let e = compress(&src, &settings, &|_| {}).unwrap_err().to_string();
+        assert!(e.contains("disk gone at column 21"), "{method:?}: {e}");
+    }
+    // A non-finite value in a later tile, read ahead while an earlier one is multiplied.
+    let mut src = source(&Mat::from_fn(30, 40, |i, j| (i + j) as f64));
+    src.data[2][(5, 33)] = f32::INFINITY;
+    let settings = Settings {
+        tile_cols: 7,
+        ..Settings::default()
+    };
+    let e = compress(&src, &settings, &|_| {}).unwrap_err().to_string();
+    assert!(e.contains("column 33") && e.contains("channel 2"), "{e}");
+}
