@@ -179,7 +179,10 @@ const COMPRESS_VARIANTS: [(&str, &[&str]); 5] = [
 /// With `--gpu`: the same passes on the GPU (any wgpu adapter; Mesa's software driver
 /// without one, which is far slower than the CPU path).
 const GPU_VARIANTS: [(&str, &[&str]); 2] = [
-    ("q=1 gpu fused", &["--device", "gpu", "--power-iterations", "1"]),
+    (
+        "q=1 gpu fused",
+        &["--device", "gpu", "--power-iterations", "1"],
+    ),
     ("q=2 gpu fused", &["--device", "gpu"]),
 ];
 
@@ -210,7 +213,10 @@ fn bench_compress(args: &[String]) -> Result<(), String> {
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
     let texels: u64 = resolution
         .split('x')
-        .map(|v| v.parse::<u64>().map_err(|_| format!("--resolution {resolution}: expected WxH")))
+        .map(|v| {
+            v.parse::<u64>()
+                .map_err(|_| format!("--resolution {resolution}: expected WxH"))
+        })
         .product::<Result<u64, String>>()?;
     // 151 x 151 angles x 3 channels of f32, and a margin for the DFMF file and the header.
     let needed = texels * 22_801 * 3 * 4 + (1 << 30);

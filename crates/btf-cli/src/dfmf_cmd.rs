@@ -113,9 +113,10 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         None
     };
     let accelerator = gpu.as_mut().map(|g| g as &mut dyn btf_dfmf::Accelerator);
-    let factors = btf_dfmf::compress_with(&StoreColumns(&store), &settings, accelerator, &|pass| {
-        eprint!("\r  pass {pass} done")
-    })?;
+    let factors =
+        btf_dfmf::compress_with(&StoreColumns(&store), &settings, accelerator, &|pass| {
+            eprint!("\r  pass {pass} done")
+        })?;
     eprintln!();
     let seconds = start.elapsed().as_secs_f64();
 
@@ -206,7 +207,9 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
     );
     let names = ["Y", "U", "V"];
     let redone: Vec<&str> = (0..3)
-        .filter(|&c| (a.precision == Precision::F32 || a.gpu) && factors.precision[c] == Precision::F64)
+        .filter(|&c| {
+            (a.precision == Precision::F32 || a.gpu) && factors.precision[c] == Precision::F64
+        })
         .map(|c| names[c])
         .collect();
     if !redone.is_empty() {
@@ -229,7 +232,11 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         t.compute_seconds(),
         if t.disk_bound() { "disk" } else { "compute" },
         factors.precision.map(precision_name).join(",")
-    ) + if factors.accelerator.is_some() { " device=gpu" } else { " device=cpu" };
+    ) + if factors.accelerator.is_some() {
+        " device=gpu"
+    } else {
+        " device=cpu"
+    };
     if let Some(r) = read_seconds {
         println!(
             "  one plain read of the store: {r:.2} s; compression took {:.2}x that",

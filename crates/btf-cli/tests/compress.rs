@@ -68,13 +68,19 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
         bench_value(&out, "rel_rmse_vs_resampled").parse().unwrap()
     };
     let f64_separate = variant(&["--precision", "f64", "--passes", "separate"]);
-    assert!((f64_separate - reported).abs() <= 1e-3 * reported, "{f64_separate} vs {reported}");
+    assert!(
+        (f64_separate - reported).abs() <= 1e-3 * reported,
+        "{f64_separate} vs {reported}"
+    );
     let single = variant(&["--method", "single-pass"]);
     println!("single-pass: {single:.5} against the default's {reported:.5}");
     assert!(single < 1.5 * reported, "single-pass {single}");
     if std::env::var_os("BTF_SKIP_GPU").is_none() {
         let gpu = variant(&["--device", "gpu"]);
-        assert!((gpu - reported).abs() <= 1e-3 * reported, "gpu {gpu} vs cpu {reported}");
+        assert!(
+            (gpu - reported).abs() <= 1e-3 * reported,
+            "gpu {gpu} vs cpu {reported}"
+        );
     } else {
         eprintln!("note: BTF_SKIP_GPU is set: the GPU compression run is skipped");
     }
@@ -95,7 +101,10 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     let full = variant(&["--verify", "full"]);
     println!("sampled over 64 texels: {lo:.5} to {hi:.5}; full {full:.5}");
     assert!(lo <= full && full <= hi, "{lo}..{hi} misses {full}");
-    assert!(full == reported, "256 texels: the default already checks them all");
+    assert!(
+        full == reported,
+        "256 texels: the default already checks them all"
+    );
 
     let info = run(&["info", &d("along.btf")]);
     assert!(

@@ -197,7 +197,9 @@ impl GpuProducts {
         let mut readback_floats = 0;
         let mut per_channel: Vec<Option<[wgpu::Buffer; 3]>> = Vec::new();
         for c in 0..3 {
-            let l = self.pass.as_ref().unwrap().channels[c].as_ref().map(|ch| ch.l);
+            let l = self.pass.as_ref().unwrap().channels[c]
+                .as_ref()
+                .map(|ch| ch.l);
             per_channel.push(l.map(|l| {
                 readback_floats = readback_floats.max(l * n + n).max(rows * l);
                 [
@@ -266,7 +268,12 @@ impl Accelerator for GpuProducts {
         self.name.clone()
     }
 
-    fn begin(&mut self, rows: usize, widths: [usize; 3], pass: AcceleratedPass) -> Result<(), String> {
+    fn begin(
+        &mut self,
+        rows: usize,
+        widths: [usize; 3],
+        pass: AcceleratedPass,
+    ) -> Result<(), String> {
         let (kind, bases) = match pass {
             AcceleratedPass::Sketch => (Kind::Sketch, [None, None, None]),
             AcceleratedPass::Power(q) => (Kind::Power, q),
@@ -309,18 +316,28 @@ impl Accelerator for GpuProducts {
         Ok(())
     }
 
-    fn tile(&mut self, tile: &[f32], n: usize, omega: [Option<&Mat<f32>>; 3]) -> Result<ProjectedTile, String> {
+    fn tile(
+        &mut self,
+        tile: &[f32],
+        n: usize,
+        omega: [Option<&Mat<f32>>; 3],
+    ) -> Result<ProjectedTile, String> {
         let (rows, kind) = {
             let p = self.pass.as_ref().ok_or("no pass was begun")?;
             (p.rows, p.kind)
         };
         if tile.len() != 3 * rows * n {
-            return Err(format!("tile of {} values, expected {}", tile.len(), 3 * rows * n));
+            return Err(format!(
+                "tile of {} values, expected {}",
+                tile.len(),
+                3 * rows * n
+            ));
         }
         self.ensure_capacity(n);
         let p = self.pass.as_ref().expect("begun");
         let tile_buf = p.tile.as_ref().expect("sized");
-        self.queue.write_buffer(tile_buf, 0, bytemuck::cast_slice(tile));
+        self.queue
+            .write_buffer(tile_buf, 0, bytemuck::cast_slice(tile));
         let mut enc = self.device.create_command_encoder(&Default::default());
         {
             let mut cp = enc.begin_compute_pass(&Default::default());
@@ -334,7 +351,11 @@ impl Accelerator for GpuProducts {
                 );
                 let tile_view = view(c * rows, 1, 3 * rows);
                 let groups = |m: usize, n: usize| (m.div_ceil(16) as u32, n.div_ceil(16) as u32);
-                let mut gemm = |u: &wgpu::Buffer, d: Dims, a: &wgpu::Buffer, b: &wgpu::Buffer, out: &wgpu::Buffer| {
+                let mut gemm = |u: &wgpu::Buffer,
+                                d: Dims,
+                                a: &wgpu::Buffer,
+                                b: &wgpu::Buffer,
+                                out: &wgpu::Buffer| {
                     self.queue.write_buffer(u, 0, bytemuck::bytes_of(&d));
                     let bg = self.bind(&self.gemm, &[u, a, b, out]);
                     cp.set_pipeline(&self.gemm);
@@ -344,30 +365,81 @@ impl Accelerator for GpuProducts {
                 };
                 match kind {
                     Kind::Sketch => {
-                        let o = omega[c].ok_or_else(|| format!("channel {c}: no sketch columns"))?;
+                        let o =
+                            omega[c].ok_or_else(|| format!("channel {c}: no sketch columns"))?;
                         if o.nrows() != n || o.ncols() != l {
-                            return Err(format!("channel {c}: sketch columns are {} x {}", o.nrows(), o.ncols()));
+                            return Err(format!(
+                                "channel {c}: sketch columns are {} x {}",
+                                o.nrows(),
+                                o.ncols()
+                            ));
                         }
-                        let data: Vec<f32> = (0..l).flat_map(|j| (0..n).map(move |i| o[(i, j)])).collect();
+                        let data: Vec<f32> = (0..l)
+                            .flat_map(|j| (0..n).map(move |i| o[(i, j)]))
+                            .collect();
                         self.queue.write_buffer(om, 0, bytemuck::cast_slice(&data));
                         // Y += A_t Omega_t.
-                        let d = Dims { m: rows as u32, n: l as u32, k: n as u32, accumulate: 1, a: tile_view, b: view(0, 1, n), c: view(0, 1, rows) };
+                        let d = Dims {
+                            m: rows as u32,
+                            n: l as u32,
+                            k: n as u32,
+                            accumulate: 1,
+                            a: tile_view,
+                            b: view(0, 1, n),
+                            c: view(0, 1, rows),
+                        };
                         gemm(&ch.uniforms[0], d, tile_buf, om, &ch.y);
                     }
                     Kind::Power => {
                         // W = A_t^T Q, then Y += A_t W.
-                        let d = Dims { m: n as u32, n: l as u32, k: rows as u32, accumulate: 0, a: view(c * rows, 3 * rows, 1), b: view(0, 1, rows), c: view(0, 1, n) };
+                        let d = Dims {
+                            m: n as u32,
+                            n: l as u32,
+                            k: rows as u32,
+                            accumulate: 0,
+                            a: view(c * rows, 3 * rows, 1),
+                            b: view(0, 1, rows),
+                            c: view(0, 1, n),
+                        };
                         gemm(&ch.uniforms[0], d, tile_buf, &ch.basis, w);
-                        let d = Dims { m: rows as u32, n: l as u32, k: n as u32, accumulate: 1, a: tile_view, b: view(0, 1, n), c: view(0, 1, rows) };
+                        let d = Dims {
+                            m: rows as u32,
+                            n: l as u32,
+                            k: n as u32,
+                            accumulate: 1,
+                            a: tile_view,
+                            b: view(0, 1, n),
+                            c: view(0, 1, rows),
+                        };
                         gemm(&ch.uniforms[1], d, tile_buf, w, &ch.y);
                     }
                     Kind::Project => {
                         // B_t = Q^T A_t (l x n, in w), then the residual per column.
-                        let d = Dims { m: l as u32, n: n as u32, k: rows as u32, accumulate: 0, a: view(0, rows, 1), b: tile_view, c: view(0, 1, l) };
+                        let d = Dims {
+                            m: l as u32,
+                            n: n as u32,
+                            k: rows as u32,
+                            accumulate: 0,
+                            a: view(0, rows, 1),
+                            b: tile_view,
+                            c: view(0, 1, l),
+                        };
                         gemm(&ch.uniforms[0], d, &ch.basis, tile_buf, w);
-                        let d = Dims { m: rows as u32, n: n as u32, k: l as u32, accumulate: 0, a: tile_view, b: [0; 4], c: [0; 4] };
-                        self.queue.write_buffer(&ch.uniforms[1], 0, bytemuck::bytes_of(&d));
-                        let bg = self.bind(&self.residual, &[&ch.uniforms[1], tile_buf, &ch.basis, w, resid]);
+                        let d = Dims {
+                            m: rows as u32,
+                            n: n as u32,
+                            k: l as u32,
+                            accumulate: 0,
+                            a: tile_view,
+                            b: [0; 4],
+                            c: [0; 4],
+                        };
+                        self.queue
+                            .write_buffer(&ch.uniforms[1], 0, bytemuck::bytes_of(&d));
+                        let bg = self.bind(
+                            &self.residual,
+                            &[&ch.uniforms[1], tile_buf, &ch.basis, w, resid],
+                        );
                         cp.set_pipeline(&self.residual);
                         cp.set_bind_group(0, &bg, &[]);
                         cp.dispatch_workgroups(n as u32, 1, 1);
@@ -379,9 +451,14 @@ impl Accelerator for GpuProducts {
         let mut out: ProjectedTile = [None, None, None];
         if kind == Kind::Project {
             for (c, slot) in out.iter_mut().enumerate() {
-                let Some(ch) = p.channels[c].as_ref() else { continue };
+                let Some(ch) = p.channels[c].as_ref() else {
+                    continue;
+                };
                 let l = ch.l;
-                let data = self.read(&[(ch.w.as_ref().expect("sized"), l * n), (ch.resid.as_ref().expect("sized"), n)])?;
+                let data = self.read(&[
+                    (ch.w.as_ref().expect("sized"), l * n),
+                    (ch.resid.as_ref().expect("sized"), n),
+                ])?;
                 let r2: f64 = data[l * n..].iter().map(|&x| x as f64).sum();
                 *slot = Some((to_mat(&data[..l * n], l, n), r2));
             }
@@ -404,7 +481,9 @@ impl Accelerator for GpuProducts {
         }
         let mut out: [Option<Mat<f64>>; 3] = [None, None, None];
         for (c, slot) in out.iter_mut().enumerate() {
-            let Some(ch) = p.channels[c].as_ref() else { continue };
+            let Some(ch) = p.channels[c].as_ref() else {
+                continue;
+            };
             let data = self.read(&[(&ch.y, rows * ch.l)])?;
             *slot = Some(to_mat(&data, rows, ch.l));
         }

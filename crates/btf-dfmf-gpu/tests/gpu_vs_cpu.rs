@@ -20,7 +20,8 @@ impl Synthetic {
         for k in 0..40 {
             let s = (k as f64 + 1.0).powf(-1.5);
             let f = (std::f64::consts::PI * (r as f64 + 0.5) * k as f64 / self.rows as f64).cos();
-            let g = (std::f64::consts::PI * (j as f64 + 0.5) * (k + c) as f64 / self.cols as f64).cos();
+            let g =
+                (std::f64::consts::PI * (j as f64 + 0.5) * (k + c) as f64 / self.cols as f64).cos();
             v += s * f * g;
         }
         let noise = (((r * 7919 + j * 104_729 + c * 31) % 1000) as f64 / 1000.0 - 0.5) * self.noise;
@@ -83,8 +84,14 @@ fn gpu_factors_match_the_cpu_path() {
         assert_eq!(a.k, b.k);
         assert!(b.is_finite());
         // Errors agree to 1e-3 relative (f32 products against f64 ones).
-        println!("channel {c}: cpu error {:.6e}, gpu error {:.6e} ({:?})", a.rel_error, b.rel_error, g.precision[c]);
-        assert!((a.rel_error - b.rel_error).abs() <= 1e-3 * a.rel_error + 1e-6, "channel {c}");
+        println!(
+            "channel {c}: cpu error {:.6e}, gpu error {:.6e} ({:?})",
+            a.rel_error, b.rel_error, g.precision[c]
+        );
+        assert!(
+            (a.rel_error - b.rel_error).abs() <= 1e-3 * a.rel_error + 1e-6,
+            "channel {c}"
+        );
         // Singular values to 1e-4 relative of the largest.
         for (x, y) in a.s.iter().zip(&b.s) {
             assert!((x - y).abs() <= 1e-4 * a.s[0], "channel {c}: s {x} vs {y}");
@@ -93,7 +100,11 @@ fn gpu_factors_match_the_cpu_path() {
         let rows = src.rows;
         for i in 0..4.min(a.k) {
             let dot: f64 = (0..rows).map(|r| a.u[r * a.k + i] * b.u[r * b.k + i]).sum();
-            assert!(dot.abs() > 1.0 - 1e-4, "channel {c}, component {i}: |cos| {}", dot.abs());
+            assert!(
+                dot.abs() > 1.0 - 1e-4,
+                "channel {c}, component {i}: |cos| {}",
+                dot.abs()
+            );
         }
     }
     // The reported error is what the GPU factors achieve, measured here in f64.
@@ -102,14 +113,18 @@ fn gpu_factors_match_the_cpu_path() {
     let mut buf = vec![0.0f32; 3 * src.rows];
     for j in 0..src.cols {
         src.read_columns(j, &mut buf).unwrap();
-        for r in 0..src.rows {
-            let x = buf[r] as f64;
+        for (r, &x) in buf[..src.rows].iter().enumerate() {
+            let x = x as f64;
             e += (ch.decode(r, j) - x).powi(2);
             n += x * x;
         }
     }
     let measured = (e / n).sqrt();
-    assert!((measured - ch.rel_error).abs() <= 1e-3 * measured, "{measured} vs {}", ch.rel_error);
+    assert!(
+        (measured - ch.rel_error).abs() <= 1e-3 * measured,
+        "{measured} vs {}",
+        ch.rel_error
+    );
 }
 
 #[test]
@@ -124,7 +139,9 @@ fn the_gpu_refuses_other_methods_and_falls_back_below_the_f32_floor() {
         method: Method::SinglePass,
         ..Settings::default()
     };
-    let e = compress_with(&src, &single, Some(&mut gpu), &|_| {}).unwrap_err().to_string();
+    let e = compress_with(&src, &single, Some(&mut gpu), &|_| {})
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("randomized"), "{e}");
     // 45 components of a rank-40 matrix: the error is rounding, far below what f32 resolves,
     // so every such channel is redone on the CPU in f64.

@@ -125,10 +125,20 @@ pub trait Accelerator {
     /// The device's name, for reports.
     fn name(&self) -> String;
     /// Starts a pass over tiles of `rows` rows; channels with `widths[c] == 0` are inactive.
-    fn begin(&mut self, rows: usize, widths: [usize; 3], pass: AcceleratedPass) -> Result<(), String>;
+    fn begin(
+        &mut self,
+        rows: usize,
+        widths: [usize; 3],
+        pass: AcceleratedPass,
+    ) -> Result<(), String>;
     /// One tile, laid out as [`ColumnSource::read_columns`] fills it (`n` columns); a sketch
     /// pass gets each active channel's `n x l_c` Gaussian columns.
-    fn tile(&mut self, tile: &[f32], n: usize, omega: [Option<&Mat<f32>>; 3]) -> Result<ProjectedTile, String>;
+    fn tile(
+        &mut self,
+        tile: &[f32],
+        n: usize,
+        omega: [Option<&Mat<f32>>; 3],
+    ) -> Result<ProjectedTile, String>;
     /// Ends a sketch or power pass: `Y_c` of each active channel.
     fn end(&mut self) -> Result<[Option<Mat<f64>>; 3], String>;
 }
@@ -277,7 +287,14 @@ impl Run<'_> {
         &mut self,
         f: impl FnMut(&stream::Tile) -> Result<(), CompressError>,
     ) -> Result<(), CompressError> {
-        stream::for_each_tile(self.src, self.settings.tile_cols, &mut self.timing, f)?;
+        let check = self.passes == 0;
+        stream::for_each_tile(
+            self.src,
+            self.settings.tile_cols,
+            check,
+            &mut self.timing,
+            f,
+        )?;
         self.passes += 1;
         (self.on_pass)(self.passes);
         Ok(())
@@ -335,7 +352,8 @@ pub fn compress_with<'a>(
     }
     if accelerator.is_some() && !matches!(settings.method, Method::Randomized { .. }) {
         return Err(CompressError::Settings(
-            "the GPU path runs the randomized method only: leave out --method or use --device cpu".into(),
+            "the GPU path runs the randomized method only: leave out --method or use --device cpu"
+                .into(),
         ));
     }
     let accelerated = accelerator.is_some();
@@ -442,7 +460,13 @@ impl Decomposition {
         Self::with_outside(u, s, v, norm2, 0.0)
     }
 
-    pub(crate) fn with_outside(u: Mat<f64>, s: Vec<f64>, v: Mat<f64>, norm2: f64, outside2: f64) -> Self {
+    pub(crate) fn with_outside(
+        u: Mat<f64>,
+        s: Vec<f64>,
+        v: Mat<f64>,
+        norm2: f64,
+        outside2: f64,
+    ) -> Self {
         let mut err2 = vec![outside2; s.len() + 1];
         for k in (0..s.len()).rev() {
             err2[k] = err2[k + 1] + s[k] * s[k];

@@ -1,20 +1,16 @@
 //! The randomized range finder with power iterations, products in precision `T`.
 
-use crate::stream::{Real, Tile, add_into, cast};
+use crate::stream::{Real, Tile, add_into, cast, par, project, project_f64};
 use crate::{
     AcceleratedPass, CompressError, Decomposition, Run, gaussian, orthonormal_basis, svd_of,
 };
 use faer::linalg::matmul::matmul;
 use faer::reborrow::ReborrowMut;
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Accum, Mat, MatRef};
 
 /// The active channels, in order.
 fn each(active: [bool; 3]) -> impl Iterator<Item = usize> {
     (0..3).filter(move |&c| active[c])
-}
-
-fn par() -> Par {
-    faer::get_global_parallelism()
 }
 
 /// `Y += A_t M` for one tile, through a per-tile product in `T` (the sum across tiles is f64).
@@ -80,14 +76,7 @@ pub(crate) fn run<T: Real>(
                     if w.nrows() != t.n || w.ncols() != l[c] {
                         w = Mat::zeros(t.n, l[c]);
                     }
-                    matmul(
-                        w.as_mut(),
-                        Accum::Replace,
-                        a.transpose(),
-                        qt[c].as_ref(),
-                        T::of(1.0),
-                        par(),
-                    );
+                    project(w.as_mut().transpose_mut(), qt[c].as_ref(), a);
                     accumulate(&mut y[c], &mut scratch_p, a, w.as_ref());
                 }
                 Ok(())
@@ -102,14 +91,7 @@ pub(crate) fn run<T: Real>(
                     if zt.nrows() != t.n || zt.ncols() != l[c] {
                         zt = Mat::zeros(t.n, l[c]);
                     }
-                    matmul(
-                        zt.as_mut(),
-                        Accum::Replace,
-                        a.transpose(),
-                        qt[c].as_ref(),
-                        T::of(1.0),
-                        par(),
-                    );
+                    project(zt.as_mut().transpose_mut(), qt[c].as_ref(), a);
                     let mut dst = z[c].as_mut().submatrix_mut(t.first, 0, t.n, l[c]);
                     for j in 0..l[c] {
                         for (d, s) in dst.rb_mut().col_mut(j).iter_mut().zip(zt.col(j).iter()) {
@@ -161,12 +143,10 @@ pub(crate) fn run<T: Real>(
             }
         })
         .collect::<Vec<Mat<f64>>>();
-    let mut scratch64 = Mat::<f64>::zeros(0, 0);
     run.pass(|t| {
         for c in each(active) {
-            let a = <f64 as Real>::channel(t, c, &mut scratch64);
             let dst = b[c].as_mut().submatrix_mut(0, t.first, l[c], t.n);
-            matmul(dst, Accum::Replace, qs[c].transpose(), a, 1.0, par());
+            project_f64(dst, qs[c].as_ref(), t, c);
         }
         Ok(())
     })?;
@@ -199,7 +179,10 @@ pub(crate) fn run_accelerated(
         } else {
             AcceleratedPass::Power(std::array::from_fn(|c| qs[c].as_ref()))
         };
-        let acc = run.accelerator.take().expect("an accelerated run has an accelerator");
+        let acc = run
+            .accelerator
+            .take()
+            .expect("an accelerated run has an accelerator");
         acc.begin(rows, widths, pass).map_err(gpu)?;
         let result = run.pass(|t| {
             let omega: [Option<Mat<f32>>; 3] = std::array::from_fn(|c| {
@@ -218,23 +201,42 @@ pub(crate) fn run_accelerated(
         run.accelerator = Some(acc);
         let ys = ys?;
         for c in each(active) {
-            let y = ys[c].as_ref().ok_or_else(|| gpu(format!("no sketch for channel {c}")))?;
+            let y = ys[c]
+                .as_ref()
+                .ok_or_else(|| gpu(format!("no sketch for channel {c}")))?;
             qs[c] = Some(orthonormal_basis(y));
         }
     }
     // Last pass: B = Q^T A and the residual energy, per tile.
     let mut b: Vec<Mat<f64>> = (0..3)
-        .map(|c| if active[c] { Mat::zeros(l[c], cols) } else { Mat::zeros(0, 0) })
+        .map(|c| {
+            if active[c] {
+                Mat::zeros(l[c], cols)
+            } else {
+                Mat::zeros(0, 0)
+            }
+        })
         .collect();
     let mut outside2 = [0.0f64; 3];
-    let acc = run.accelerator.take().expect("an accelerated run has an accelerator");
-    let begun = acc.begin(rows, widths, AcceleratedPass::Project(std::array::from_fn(|c| qs[c].as_ref())));
+    let acc = run
+        .accelerator
+        .take()
+        .expect("an accelerated run has an accelerator");
+    let begun = acc.begin(
+        rows,
+        widths,
+        AcceleratedPass::Project(std::array::from_fn(|c| qs[c].as_ref())),
+    );
     let result = begun.map_err(gpu).and_then(|()| {
         run.pass(|t| {
             let out = acc.tile(t.data, t.n, [None, None, None]).map_err(gpu)?;
             for c in each(active) {
-                let (bt, r2) = out[c].as_ref().ok_or_else(|| gpu(format!("no projection for channel {c}")))?;
-                b[c].as_mut().submatrix_mut(0, t.first, l[c], t.n).copy_from(bt);
+                let (bt, r2) = out[c]
+                    .as_ref()
+                    .ok_or_else(|| gpu(format!("no projection for channel {c}")))?;
+                b[c].as_mut()
+                    .submatrix_mut(0, t.first, l[c], t.n)
+                    .copy_from(bt);
                 outside2[c] += r2;
             }
             Ok(())
@@ -246,7 +248,13 @@ pub(crate) fn run_accelerated(
     for c in each(active) {
         let (ub, s, v) = svd_of(&b[c])?;
         let qc = qs[c].as_ref().expect("computed above");
-        out[c] = Some(Decomposition::with_outside(qc * &ub, s, v, norm2[c], outside2[c]));
+        out[c] = Some(Decomposition::with_outside(
+            qc * &ub,
+            s,
+            v,
+            norm2[c],
+            outside2[c],
+        ));
     }
     Ok(out)
 }

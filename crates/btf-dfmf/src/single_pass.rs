@@ -1,19 +1,15 @@
 //! The single-pass sketch of Tropp, Yurtsever, Udell and Cevher (2017), fixed-rank variant,
 //! with the sketched error estimate of their 2019 paper.
 
-use crate::stream::{Real, Tile, add_into, cast};
+use crate::stream::{Real, Tile, add_into, cast, par, project};
 use crate::{CompressError, Decomposition, ERROR_SKETCH, Run, gaussian, orthonormal_basis, svd_of};
 use faer::linalg::matmul::matmul;
 use faer::prelude::SolveLstsq;
 use faer::reborrow::ReborrowMut;
-use faer::{Accum, Mat, Par};
+use faer::{Accum, Mat};
 
 /// Decorrelates the row sketch `Psi` from the column sketch `Omega` (same hash, other seed).
 const PSI_SALT: u64 = 0x5053_495f_726f_7773;
-
-fn par() -> Par {
-    faer::get_global_parallelism()
-}
 
 /// One read of the active channels: `Y = A [Omega Phi]` and `W = Psi A`, then the rank-`r`
 /// truncation of `Q (Psi Q)^+ W` with `k = 2 r + 1` and `l = 2 k + 1`.
@@ -72,14 +68,7 @@ pub(crate) fn run<T: Real>(
             if scratch_w.nrows() != l[c] || scratch_w.ncols() != t.n {
                 scratch_w = Mat::zeros(l[c], t.n);
             }
-            matmul(
-                scratch_w.as_mut(),
-                Accum::Replace,
-                psi_t[c].as_ref(),
-                a,
-                T::of(1.0),
-                par(),
-            );
+            project(scratch_w.as_mut(), psi_t[c].transpose(), a);
             let mut dst = w[c].as_mut().submatrix_mut(0, t.first, l[c], t.n);
             for j in 0..t.n {
                 for (d, x) in dst

@@ -2,7 +2,9 @@
 //! multiplied, and the two precisions of the products over the store.
 
 use crate::{ColumnSource, CompressError};
-use faer::{Mat, MatRef};
+use faer::linalg::matmul::matmul;
+use faer::reborrow::ReborrowMut;
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 use std::sync::mpsc;
 use std::time::Instant;
 
@@ -72,13 +74,74 @@ impl Real for f64 {
         if scratch.nrows() != tile.rows || scratch.ncols() != tile.n {
             *scratch = Mat::zeros(tile.rows, tile.n);
         }
-        for j in 0..tile.n {
-            let src = &tile.data[(j * 3 + c) * tile.rows..][..tile.rows];
-            for (d, &s) in scratch.col_mut(j).iter_mut().zip(src) {
-                *d = s as f64;
-            }
-        }
+        convert(tile.channel(c), scratch.as_mut());
         scratch.as_ref()
+    }
+}
+
+/// faer's parallelism for the products whose output is large (`A Omega`, `A W`).
+pub(crate) fn par() -> Par {
+    faer::get_global_parallelism()
+}
+
+/// `out (p x n) = m^T a` for `m` (rows x p) and a tile channel `a` (rows x n): a small output
+/// over a long inner dimension, which faer splits poorly between threads (measured on the
+/// pass shapes, 22 801 rows: 38 GFLOP/s on 2 threads against 100 sequential), so the tile's
+/// columns are split between the threads instead, each a sequential product.
+pub(crate) fn project<T: Real>(out: MatMut<'_, T>, m: MatRef<'_, T>, a: MatRef<'_, T>) {
+    split_columns(out, a, rayon::current_num_threads(), &|out, a| {
+        matmul(out, Accum::Replace, m.transpose(), a, T::of(1.0), Par::Seq)
+    });
+}
+
+/// [`project`] in f64 of channel `c` of an f32 tile, each thread converting its own columns.
+pub(crate) fn project_f64(out: MatMut<'_, f64>, m: MatRef<'_, f64>, tile: &Tile, c: usize) {
+    split_columns(
+        out,
+        tile.channel(c),
+        rayon::current_num_threads(),
+        &|out, a| {
+            let mut a64 = Mat::<f64>::zeros(a.nrows(), a.ncols());
+            convert(a, a64.as_mut());
+            matmul(out, Accum::Replace, m.transpose(), &a64, 1.0, Par::Seq)
+        },
+    );
+}
+
+fn split_columns<T: Send + Sync, U: Sync>(
+    out: MatMut<'_, T>,
+    a: MatRef<'_, U>,
+    parts: usize,
+    f: &(dyn Fn(MatMut<'_, T>, MatRef<'_, U>) + Sync),
+) {
+    if parts <= 1 || a.ncols() < 64 {
+        return f(out, a);
+    }
+    let mid = a.ncols() / 2;
+    let (left, right) = out.split_at_col_mut(mid);
+    let (a_left, a_right) = a.split_at_col(mid);
+    rayon::join(
+        || split_columns(left, a_left, parts / 2, f),
+        || split_columns(right, a_right, parts - parts / 2, f),
+    );
+}
+
+/// `dst = src` in f64, column by column over contiguous slices (a loop the compiler
+/// vectorizes; element-wise indexing ran at 4 ns a value).
+fn convert(src: MatRef<'_, f32>, mut dst: MatMut<'_, f64>) {
+    for j in 0..src.ncols() {
+        let s = src
+            .col(j)
+            .try_as_col_major()
+            .expect("tile columns are contiguous");
+        let d = dst
+            .rb_mut()
+            .col_mut(j)
+            .try_as_col_major_mut()
+            .expect("a fresh matrix");
+        for (d, &s) in d.as_slice_mut().iter_mut().zip(s.as_slice()) {
+            *d = s as f64;
+        }
     }
 }
 
@@ -121,10 +184,12 @@ impl Timing {
 
 /// Streams every column of `src` once, calling `f` on each tile in order. A reader thread
 /// fills the next of two buffers while `f` works on the current one, so reading and computing
-/// overlap; a non-finite value is an error naming its position.
+/// overlap; with `check`, a non-finite value is an error naming its position (the first pass
+/// of a run checks; later passes read the same values).
 pub(crate) fn for_each_tile(
     src: &dyn ColumnSource,
     tile_cols: usize,
+    check: bool,
     timing: &mut Timing,
     mut f: impl FnMut(&Tile) -> Result<(), CompressError>,
 ) -> Result<(), CompressError> {
@@ -148,7 +213,13 @@ pub(crate) fn for_each_tile(
                 let read = src
                     .read_columns(first, &mut buf[..3 * rows * n])
                     .map_err(CompressError::Source)
-                    .and_then(|()| check_finite(&buf[..3 * rows * n], first, rows));
+                    .and_then(|()| {
+                        if check {
+                            check_finite(&buf[..3 * rows * n], first, rows)
+                        } else {
+                            Ok(())
+                        }
+                    });
                 let seconds = t.elapsed().as_secs_f64();
                 let failed = read.is_err();
                 if full_tx.send(read.map(|()| (first, buf, seconds))).is_err() || failed {
@@ -186,16 +257,23 @@ pub(crate) fn for_each_tile(
 }
 
 fn check_finite(buf: &[f32], first: usize, rows: usize) -> Result<(), CompressError> {
-    match buf.iter().position(|v| !v.is_finite()) {
-        None => Ok(()),
-        Some(pos) => {
-            let (col, rest) = (pos / (3 * rows), pos % (3 * rows));
-            Err(CompressError::NonFinite {
-                col: first + col,
-                channel: rest / rows,
-                row: rest % rows,
-                value: buf[pos],
-            })
-        }
-    }
+    // A branch-free scan per chunk (it vectorizes; `position` would not), then the position
+    // only where a chunk holds a bad value.
+    const CHUNK: usize = 4096;
+    let bad = buf
+        .chunks(CHUNK)
+        .position(|c| !c.iter().fold(true, |ok, v| ok & v.is_finite()));
+    let Some(chunk) = bad else { return Ok(()) };
+    let pos = chunk * CHUNK
+        + buf[chunk * CHUNK..]
+            .iter()
+            .position(|v| !v.is_finite())
+            .expect("the chunk holds one");
+    let (col, rest) = (pos / (3 * rows), pos % (3 * rows));
+    Err(CompressError::NonFinite {
+        col: first + col,
+        channel: rest / rows,
+        row: rest % rows,
+        value: buf[pos],
+    })
 }

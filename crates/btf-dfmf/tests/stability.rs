@@ -578,7 +578,11 @@ fn a_read_error_mid_stream_is_an_error_and_no_thread_hangs() {
         }
     }
     let src = Failing(source(&Mat::from_fn(30, 40, |i, j| (i * j) as f64 + 1.0)));
-    for method in [Method::DEFAULT_RANDOMIZED, Method::SinglePass, Method::Exact] {
+    for method in [
+        Method::DEFAULT_RANDOMIZED,
+        Method::SinglePass,
+        Method::Exact,
+    ] {
         let settings = Settings {
             method,
             tile_cols: 7,

@@ -403,16 +403,18 @@ impl StoreReader {
             first + out.len() / per <= self.header.n_texels(),
             "texel range inside the store"
         );
-        let mut bytes = vec![0u8; out.len() * 4];
+        // Straight into the caller's buffer: no temporary (a fresh 70 MB one per compression
+        // tile cost page faults and a second copy), then little-endian to native in place (a
+        // no-op the compiler removes on little-endian machines).
         let offset = self.header.data_offset + (first * per * 4) as u64;
         self.file
-            .read_exact_at(&mut bytes, offset)
+            .read_exact_at(bytemuck::cast_slice_mut(out), offset)
             .map_err(|source| StoreError::Io {
                 path: self.path.clone(),
                 source,
             })?;
-        for (v, b) in out.iter_mut().zip(bytes.chunks_exact(4)) {
-            *v = f32::from_le_bytes(b.try_into().unwrap());
+        for v in out.iter_mut() {
+            *v = f32::from_bits(u32::from_le(v.to_bits()));
         }
         Ok(())
     }
