@@ -31,11 +31,12 @@ Commands:
         floor.md (where the error comes from: btf resample-floor) and one error-against-
         run-time plot per material. With --full, also the benchmark-scale dome2-full
         capture (about 2 GB, minutes).
-  bench compress [--resolution WxH] [--dir DIR] [--gpu]
+  bench compress [--resolution WxH] [--dir DIR] [--gpu] [--quick]
         Compression at scale: a resampled store of WxH texels (default 400x400, UBO2014's;
         44 GB of f32 at 151 x 151) with a known spectrum (btf make-store), then btf compress
-        at 50/8/8 with every method and precision (q = 2 f64 separate passes as before,
-        q = 2 f64 fused, q = 1 and q = 2 f32 fused, single-pass), each after one plain read
+        at 50/8/8 with every method and precision (q = 2 f64 separate passes as in the first
+        release, q = 2 f64 fused, q = 1 and q = 2 f32 fused, single-pass; --quick: the
+        default, q = 2 f32 and single-pass), each after one plain read
         of the store: seconds, passes, ratio to the read, disk- or compute-bound, peak
         memory, achieved against optimal error and the sampled RGB error with its interval
         (DIR/bench-WxH.md, .csv and an error-against-time .png); --gpu adds the q = 1 and
@@ -162,28 +163,63 @@ fn ensure_software_vulkan() -> Result<(), String> {
     ))
 }
 
-/// The compression variants `cargo xtask bench compress` times, with `btf compress` flags.
-const COMPRESS_VARIANTS: [(&str, &[&str]); 5] = [
+/// The compression variants `cargo xtask bench compress` times, with `btf compress` flags,
+/// and whether `--quick` keeps them.
+const COMPRESS_VARIANTS: [(&str, &[&str], bool); 6] = [
     (
-        "q=2 f64 separate (before)",
-        &["--precision", "f64", "--passes", "separate"],
+        "q=2 p=10 f64 separate (the first release's passes)",
+        &[
+            "--power-iterations",
+            "2",
+            "--oversampling",
+            "10",
+            "--precision",
+            "f64",
+            "--passes",
+            "separate",
+        ],
+        false,
     ),
-    ("q=2 f64 fused", &["--precision", "f64"]),
-    ("q=1 f32 fused", &["--power-iterations", "1"]),
-    ("q=2 f32 fused (default)", &[]),
-    ("single-pass f32", &["--method", "single-pass"]),
+    (
+        "q=2 p=10 f64 fused",
+        &[
+            "--power-iterations",
+            "2",
+            "--oversampling",
+            "10",
+            "--precision",
+            "f64",
+        ],
+        false,
+    ),
+    (
+        "q=2 p=10 f32 fused",
+        &["--power-iterations", "2", "--oversampling", "10"],
+        true,
+    ),
+    ("q=1 p=10 f32 fused", &["--oversampling", "10"], false),
+    ("q=1 p=20 f32 fused (default)", &[], true),
+    ("single-pass f32", &["--method", "single-pass"], true),
 ];
 // The single-pass rows' Frobenius errors are sketched estimates (about 15 % standard
 // error); the RGB column is measured over a stratified texel subset for every row.
 
 /// With `--gpu`: the same passes on the GPU (any wgpu adapter; Mesa's software driver
 /// without one, which is far slower than the CPU path).
-const GPU_VARIANTS: [(&str, &[&str]); 2] = [
+const GPU_VARIANTS: [(&str, &[&str], bool); 2] = [
+    ("q=1 p=20 gpu fused", &["--device", "gpu"], true),
     (
-        "q=1 gpu fused",
-        &["--device", "gpu", "--power-iterations", "1"],
+        "q=2 p=10 gpu fused",
+        &[
+            "--device",
+            "gpu",
+            "--power-iterations",
+            "2",
+            "--oversampling",
+            "10",
+        ],
+        true,
     ),
-    ("q=2 gpu fused", &["--device", "gpu"]),
 ];
 
 /// Free bytes on the file system holding `dir` (from `df`), if it can tell.
@@ -259,7 +295,8 @@ fn bench_compress(args: &[String]) -> Result<(), String> {
         if args.iter().any(|a| a == "--gpu") {
             variants.extend(GPU_VARIANTS);
         }
-        for (name, extra) in variants {
+        let quick = args.iter().any(|a| a == "--quick");
+        for (name, extra, _) in variants.into_iter().filter(|v| v.2 || !quick) {
             let mut args: Vec<String> = ["compress", &s(&store), "--out", &out, "--baseline-read"]
                 .iter()
                 .map(|a| a.to_string())
@@ -1032,12 +1069,24 @@ fn report_compress() -> Result<(), String> {
     let components = ["4,1,1", "8,2,2", "16,4,4", "32,8,8", "50,8,8", "80,16,16"];
     let methods: [(&str, &[&str]); 6] = [
         ("exact", &["--method", "exact"]),
-        ("randomized q=0", &["--power-iterations", "0"]),
-        ("randomized q=1", &["--power-iterations", "1"]),
-        ("randomized q=2", &["--power-iterations", "2"]),
+        ("randomized q=0 p=20", &["--power-iterations", "0"]),
+        ("randomized q=1 p=20 (default)", &[]),
         (
-            "q=2 f64 separate (before)",
-            &["--precision", "f64", "--passes", "separate"],
+            "randomized q=2 p=10",
+            &["--power-iterations", "2", "--oversampling", "10"],
+        ),
+        (
+            "q=2 p=10 f64 separate (first release)",
+            &[
+                "--power-iterations",
+                "2",
+                "--oversampling",
+                "10",
+                "--precision",
+                "f64",
+                "--passes",
+                "separate",
+            ],
         ),
         ("single-pass", &["--method", "single-pass"]),
     ];

@@ -94,11 +94,13 @@ fn default_quantity() -> String {
 fn default_method() -> String {
     "randomized".into()
 }
+// The same defaults as `btf compress` (README, "Compression": q = 1 with p = 20 reaches
+// 1.01x the optimal error in 3 passes).
 fn default_power_iterations() -> usize {
-    2
+    1
 }
 fn default_oversampling() -> usize {
-    10
+    20
 }
 fn default_seed() -> u64 {
     1

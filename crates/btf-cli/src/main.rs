@@ -111,11 +111,12 @@ enum Command {
         /// (dense, for small problems).
         #[arg(long, default_value = "randomized")]
         method: String,
-        /// Power iterations of the randomized method.
-        #[arg(long, default_value_t = 2)]
+        /// Power iterations of the randomized method (one, with 20 extra columns, is within
+        /// 1.02x of the optimal error in 3 passes: README, "Compression").
+        #[arg(long, default_value_t = 1)]
         power_iterations: usize,
         /// Extra sketch columns of the randomized method.
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 20)]
         oversampling: usize,
         /// Randomized power iterations in one read each (fused, the default) or two
         /// (separate, re-orthonormalised in between).

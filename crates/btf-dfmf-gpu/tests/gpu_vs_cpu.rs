@@ -62,7 +62,7 @@ fn gpu() -> Option<GpuProducts> {
 #[test]
 fn gpu_factors_match_the_cpu_path() {
     let Some(mut gpu) = gpu() else { return };
-    // Tiles of 48 columns, the last one narrower; 2 power iterations.
+    // Tiles of 48 columns, the last one narrower; the default randomized settings (fused).
     let src = Synthetic {
         rows: 333,
         cols: 200,

@@ -78,10 +78,11 @@ pub enum Method {
 }
 
 impl Method {
-    /// The default randomized settings: q = 2, p = 10, fused passes.
+    /// The default randomized settings: q = 1, p = 20, fused passes (3 passes; within
+    /// 1.02x of the optimal error on the benchmark states, README "Compression").
     pub const DEFAULT_RANDOMIZED: Method = Method::Randomized {
-        power_iterations: 2,
-        oversampling: 10,
+        power_iterations: 1,
+        oversampling: 20,
         fused: true,
     };
 }
@@ -368,6 +369,7 @@ pub fn compress_with<'a>(
     };
     // An error target below what f32 resolves goes to f64 straight away.
     let start_f32 = (settings.precision == Precision::F32 || accelerated)
+        && settings.method != Method::Exact
         && !matches!(settings.components, Components::MaxRelError(e) if e < F32_FLOOR);
     let mut precision = [if start_f32 {
         Precision::F32
