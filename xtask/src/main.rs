@@ -31,7 +31,7 @@ Commands:
         floor.md (where the error comes from: btf resample-floor) and one error-against-
         run-time plot per material. With --full, also the benchmark-scale dome2-full
         capture (about 2 GB, minutes).
-  bench compress [--resolution WxH] [--dir DIR] [--gpu] [--quick]
+  bench compress [--resolution WxH | --store STATE.resampled] [--dir DIR] [--gpu] [--quick]
         Compression at scale: a resampled store of WxH texels (default 400x400, UBO2014's;
         44 GB of f32 at 151 x 151) with a known spectrum (btf make-store), then btf compress
         at 50/8/8 with every method and precision (q = 2 f64 separate passes as in the first
@@ -39,7 +39,9 @@ Commands:
         default, q = 2 f32 and single-pass), each after one plain read
         of the store: seconds, passes, ratio to the read, disk- or compute-bound, peak
         memory, achieved against optimal error and the sampled RGB error with its interval
-        (DIR/bench-WxH.md, .csv and an error-against-time .png); --gpu adds the q = 1 and
+        (DIR/bench-WxH.md, .csv and an error-against-time .png). --store runs the variants
+        on an existing resampled state instead (a real spectrum; its optimum from an exact
+        run first, DIR/bench-STEM.*). --gpu adds the q = 1 and
         q = 2 runs with --device gpu. Says how much disk is missing when the store does not
         fit; deletes the store afterwards.
   bench render [--quick]
@@ -247,49 +249,88 @@ fn bench_compress(args: &[String]) -> Result<(), String> {
     let resolution = value("--resolution").unwrap_or_else(|| "400x400".into());
     let dir = value("--dir").map_or_else(|| root().join("target/bench-compress"), PathBuf::from);
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
-    let texels: u64 = resolution
-        .split('x')
-        .map(|v| {
-            v.parse::<u64>()
-                .map_err(|_| format!("--resolution {resolution}: expected WxH"))
-        })
-        .product::<Result<u64, String>>()?;
-    // 151 x 151 angles x 3 channels of f32, and a margin for the DFMF file and the header.
-    let needed = texels * 22_801 * 3 * 4 + (1 << 30);
-    if let Some(free) = free_bytes(&dir)
-        && free < needed
-    {
-        return Err(format!(
-            "a {resolution} f32 store needs {:.1} GB in '{}', which has {:.1} GB free: {:.1} GB are missing \
-             (pass --dir on a disk with room)",
-            needed as f64 / 1e9,
-            dir.display(),
-            free as f64 / 1e9,
-            (needed - free) as f64 / 1e9
-        ));
+    // --store: an existing resampled state (a real spectrum) instead of a made one; its optimal
+    // errors come from an exact run first.
+    let given = value("--store").map(PathBuf::from);
+    let label = match &given {
+        Some(p) => p
+            .file_stem()
+            .map_or("store".into(), |s| s.to_string_lossy().into_owned()),
+        None => resolution.clone(),
+    };
+    if given.is_none() {
+        let texels: u64 = resolution
+            .split('x')
+            .map(|v| {
+                v.parse::<u64>()
+                    .map_err(|_| format!("--resolution {resolution}: expected WxH"))
+            })
+            .product::<Result<u64, String>>()?;
+        // 151 x 151 angles x 3 channels of f32, and a margin for the DFMF file and the header.
+        let needed = texels * 22_801 * 3 * 4 + (1 << 30);
+        if let Some(free) = free_bytes(&dir)
+            && free < needed
+        {
+            return Err(format!(
+                "a {resolution} f32 store needs {:.1} GB in '{}', which has {:.1} GB free: {:.1} GB are missing \
+                 (pass --dir on a disk with room)",
+                needed as f64 / 1e9,
+                dir.display(),
+                free as f64 / 1e9,
+                (needed - free) as f64 / 1e9
+            ));
+        }
     }
     cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
-    let store = dir.join(format!("bench-{resolution}.resampled"));
+    let store = given
+        .clone()
+        .unwrap_or_else(|| dir.join(format!("bench-{resolution}.resampled")));
     let s = |p: &Path| p.display().to_string();
-    let out = s(&dir.join(format!("bench-{resolution}.btf")));
-    let made = btf_output(&[
-        "make-store".into(),
-        "--resolution".into(),
-        resolution.clone(),
-        "--out".into(),
-        s(&store),
-    ]);
-    let result = made.and_then(|made| {
-        print!("{made}");
-        // "optimal relative errors at 50/8/8: Y 7.9452e-3, U ..., V ...".
-        let optimal = |c: &str| -> f64 {
-            made.split(&format!(" {c} "))
-                .nth(1)
-                .and_then(|t| t.split([',', ' ', '\n']).next())
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(f64::NAN)
-        };
-        let opt = ["Y", "U", "V"].map(optimal);
+    let out = s(&dir.join(format!("bench-{label}.btf")));
+    let opt: Result<[f64; 3], String> = if given.is_some() {
+        btf_output(&[
+            "compress".into(),
+            s(&store),
+            "--out".into(),
+            out.clone(),
+            "--method".into(),
+            "exact".into(),
+        ])
+        .map(|stdout| {
+            let f = bench_fields(&stdout);
+            ["Y", "U", "V"].map(|c| {
+                f.iter()
+                    .find(|(k, _)| *k == format!("rel_frob_{c}"))
+                    .and_then(|(_, v)| v.parse().ok())
+                    .unwrap_or(f64::NAN)
+            })
+        })
+    } else {
+        btf_output(&[
+            "make-store".into(),
+            "--resolution".into(),
+            resolution.clone(),
+            "--out".into(),
+            s(&store),
+        ])
+        .map(|made| {
+            print!("{made}");
+            // "optimal relative errors at 50/8/8: Y 7.9452e-3, U ..., V ...".
+            let optimal = |c: &str| -> f64 {
+                made.split(&format!(" {c} "))
+                    .nth(1)
+                    .and_then(|t| t.split([',', ' ', '\n']).next())
+                    .and_then(|v| v.parse().ok())
+                    .unwrap_or(f64::NAN)
+            };
+            ["Y", "U", "V"].map(optimal)
+        })
+    };
+    let result = opt.and_then(|opt| {
+        println!(
+            "optimal relative errors: Y {:.4e}, U {:.4e}, V {:.4e}",
+            opt[0], opt[1], opt[2]
+        );
         let mut rows = Vec::new();
         let mut variants = COMPRESS_VARIANTS.to_vec();
         if args.iter().any(|a| a == "--gpu") {
@@ -332,6 +373,11 @@ fn bench_compress(args: &[String]) -> Result<(), String> {
                 get("peak_rss_mb"),
                 get("rel_frob_Y"),
                 ratio(0, "rel_frob_Y"),
+                // On a log axis: at least 1e-3 % (a sketch wider than the rank is exact).
+                format!(
+                    "{:.4}",
+                    ((num("rel_frob_Y") / opt[0] - 1.0) * 100.0).max(1e-3)
+                ),
                 ratio(1, "rel_frob_U"),
                 ratio(2, "rel_frob_V"),
                 format!(
@@ -356,33 +402,37 @@ fn bench_compress(args: &[String]) -> Result<(), String> {
             "peak RSS MiB",
             "Y error",
             "Y achieved/optimal",
+            "Y above optimal %",
             "U achieved/optimal",
             "V achieved/optimal",
             "RGB vs store (95 %)",
             "precision Y,U,V",
         ];
-        let md = write_named_table(&dir, &format!("bench-{resolution}"), &header, &rows)?;
+        let md = write_named_table(&dir, &format!("bench-{label}"), &header, &rows)?;
         btf_output(&[
             "plot".into(),
-            s(&dir.join(format!("bench-{resolution}.csv"))),
+            s(&dir.join(format!("bench-{label}.csv"))),
             "--x".into(),
             "ratio to one read".into(),
             "--y".into(),
-            "Y achieved/optimal".into(),
+            "Y above optimal %".into(),
             "--series".into(),
             "method".into(),
             "--title".into(),
-            format!("COMPRESSION AT {resolution}: Y ERROR / OPTIMAL AGAINST TIME / ONE READ"),
+            format!("COMPRESSION OF {label}: Y ERROR ABOVE OPTIMAL (%) AGAINST TIME / ONE READ"),
+            "--log-y".into(),
             "--out".into(),
-            s(&dir.join(format!("bench-{resolution}.png"))),
+            s(&dir.join(format!("bench-{label}.png"))),
         ])?;
         println!(
             "\n{md}\nwritten: {}",
-            dir.join(format!("bench-{resolution}.md")).display()
+            dir.join(format!("bench-{label}.md")).display()
         );
         Ok(())
     });
-    let _ = std::fs::remove_file(&store);
+    if given.is_none() {
+        let _ = std::fs::remove_file(&store);
+    }
     result
 }
 

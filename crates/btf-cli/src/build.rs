@@ -1019,8 +1019,11 @@ fn compress_flags(settings: &BuildSettings, sweep_k: Option<usize>) -> Vec<Strin
         "--seed".into(),
         settings.seed.to_string(),
     ]);
-    if let Some(n) = settings.error_texels {
-        args.extend(["--error-texels".into(), n.to_string()]);
+    match settings.error_texels {
+        Some(n) => args.extend(["--error-texels".into(), n.to_string()]),
+        // No subset asked for: every texel, as in the other stages (compress alone would
+        // sample 1024).
+        None => args.extend(["--verify".into(), "full".into()]),
     }
     args
 }
