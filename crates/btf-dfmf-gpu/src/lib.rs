@@ -42,6 +42,29 @@ struct Dims {
     c: [u32; 4],
 }
 
+impl Dims {
+    /// `C (m x n) = A (m x k) B (k x n)`, added to C with `accumulate`, on three views.
+    fn product(
+        m: usize,
+        n: usize,
+        k: usize,
+        accumulate: bool,
+        a: [u32; 4],
+        b: [u32; 4],
+        c: [u32; 4],
+    ) -> Self {
+        Self {
+            m: m as u32,
+            n: n as u32,
+            k: k as u32,
+            accumulate: accumulate as u32,
+            a,
+            b,
+            c,
+        }
+    }
+}
+
 /// A column-major view: (offset, row stride, column stride).
 fn view(off: usize, rs: usize, cs: usize) -> [u32; 4] {
     [off as u32, rs as u32, cs as u32, 0]
@@ -379,61 +402,53 @@ impl Accelerator for GpuProducts {
                             .collect();
                         self.queue.write_buffer(om, 0, bytemuck::cast_slice(&data));
                         // Y += A_t Omega_t.
-                        let d = Dims {
-                            m: rows as u32,
-                            n: l as u32,
-                            k: n as u32,
-                            accumulate: 1,
-                            a: tile_view,
-                            b: view(0, 1, n),
-                            c: view(0, 1, rows),
-                        };
+                        let d = Dims::product(
+                            rows,
+                            l,
+                            n,
+                            true,
+                            tile_view,
+                            view(0, 1, n),
+                            view(0, 1, rows),
+                        );
                         gemm(&ch.uniforms[0], d, tile_buf, om, &ch.y);
                     }
                     Kind::Power => {
                         // W = A_t^T Q, then Y += A_t W.
-                        let d = Dims {
-                            m: n as u32,
-                            n: l as u32,
-                            k: rows as u32,
-                            accumulate: 0,
-                            a: view(c * rows, 3 * rows, 1),
-                            b: view(0, 1, rows),
-                            c: view(0, 1, n),
-                        };
+                        let d = Dims::product(
+                            n,
+                            l,
+                            rows,
+                            false,
+                            view(c * rows, 3 * rows, 1),
+                            view(0, 1, rows),
+                            view(0, 1, n),
+                        );
                         gemm(&ch.uniforms[0], d, tile_buf, &ch.basis, w);
-                        let d = Dims {
-                            m: rows as u32,
-                            n: l as u32,
-                            k: n as u32,
-                            accumulate: 1,
-                            a: tile_view,
-                            b: view(0, 1, n),
-                            c: view(0, 1, rows),
-                        };
+                        let d = Dims::product(
+                            rows,
+                            l,
+                            n,
+                            true,
+                            tile_view,
+                            view(0, 1, n),
+                            view(0, 1, rows),
+                        );
                         gemm(&ch.uniforms[1], d, tile_buf, w, &ch.y);
                     }
                     Kind::Project => {
                         // B_t = Q^T A_t (l x n, in w), then the residual per column.
-                        let d = Dims {
-                            m: l as u32,
-                            n: n as u32,
-                            k: rows as u32,
-                            accumulate: 0,
-                            a: view(0, rows, 1),
-                            b: tile_view,
-                            c: view(0, 1, l),
-                        };
+                        let d = Dims::product(
+                            l,
+                            n,
+                            rows,
+                            false,
+                            view(0, rows, 1),
+                            tile_view,
+                            view(0, 1, l),
+                        );
                         gemm(&ch.uniforms[0], d, &ch.basis, tile_buf, w);
-                        let d = Dims {
-                            m: rows as u32,
-                            n: n as u32,
-                            k: l as u32,
-                            accumulate: 0,
-                            a: tile_view,
-                            b: [0; 4],
-                            c: [0; 4],
-                        };
+                        let d = Dims::product(rows, n, l, false, tile_view, [0; 4], [0; 4]);
                         self.queue
                             .write_buffer(&ch.uniforms[1], 0, bytemuck::bytes_of(&d));
                         let bg = self.bind(
