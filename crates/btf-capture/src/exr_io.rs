@@ -114,7 +114,7 @@ pub const MAX_PIXELS: usize = 1 << 26;
 /// for the pixels: a hostile or corrupt header (found by fuzzing: a data window whose maximum
 /// lies below its minimum) would otherwise ask for petabytes. Compression can shrink a flat
 /// image a thousandfold, so the size is bounded absolutely and against 4096 pixels per byte.
-fn check_header(path: &Path) -> Result<(), ExrError> {
+pub(crate) fn check_header(path: &Path) -> Result<(), ExrError> {
     let unreadable = |message: String| ExrError::Unreadable {
         path: path.to_owned(),
         message,

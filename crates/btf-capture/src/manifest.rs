@@ -6,6 +6,7 @@
 //! it rejects (`images.files[12].led`), so a lab sees at once what to fix.
 
 use crate::device::Device;
+use crate::height::{HeightMap, HeightMapFile, SampleSurface};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -135,6 +136,9 @@ pub struct Manifest {
     pub sensor: Sensor,
     /// Which file holds which image.
     pub images: ImageTable,
+    /// The sample's measured surface (`[height_map]`), loaded and checked; `None` for a
+    /// flat sample.
+    pub height_map: Option<SampleSurface>,
     /// Free key-value provenance (operator, date, software; for synthetic captures the
     /// generating config and state, from which the ground truth can be evaluated).
     pub provenance: BTreeMap<String, String>,
@@ -196,6 +200,8 @@ struct RawManifest {
     #[serde(default)]
     sensor: Sensor,
     images: RawImages,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    height_map: Option<HeightMapFile>,
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     provenance: BTreeMap<String, String>,
     /// A built-in device name, a path to a device file, or an inline table.
@@ -280,7 +286,7 @@ impl Manifest {
                 return Err(field_err("images", "expected `pattern` or `files`".into()));
             }
         };
-        let manifest = Self {
+        let mut manifest = Self {
             base_dir: base_dir.to_owned(),
             state: raw.state,
             description: raw.description,
@@ -290,11 +296,17 @@ impl Manifest {
             sample: raw.sample,
             sensor: raw.sensor,
             images,
+            height_map: None,
             provenance: raw.provenance,
         };
         manifest
             .check()
             .map_err(|(field, message)| field_err(&field, message))?;
+        if let Some(file) = raw.height_map {
+            let map = HeightMap::load(&file, base_dir, manifest.sample.size_mm)
+                .map_err(|(field, message)| field_err(&field, message))?;
+            manifest.height_map = Some(SampleSurface { file, map });
+        }
         Ok(manifest)
     }
 
@@ -315,6 +327,7 @@ impl Manifest {
             sample: self.sample.clone(),
             sensor: self.sensor.clone(),
             images: RawImages { pattern, files },
+            height_map: self.height_map.as_ref().map(|s| s.file.clone()),
             provenance: self.provenance.clone(),
             device: toml::Value::try_from(&self.device).expect("a device serializes"),
         };

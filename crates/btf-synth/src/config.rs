@@ -2,6 +2,7 @@
 //! material, its states, the sample plane and how to capture it.
 
 use crate::material::{FibreMaterial, FibreState, MaterialParams};
+use crate::relief::ReliefSettings;
 use btf_capture::{ExrCompression, PixelType, SamplePlane};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -43,6 +44,9 @@ pub struct SyntheticSection {
     pub states: Vec<FibreState>,
     /// The sample plane.
     pub sample: SamplePlane,
+    /// The sample's relief (flat when absent); the capture then carries its height map.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relief: Option<ReliefSettings>,
     /// The simulated acquisition.
     pub capture: CaptureSettings,
 }
@@ -190,6 +194,9 @@ impl MaterialConfig {
                 "synthetic.sample.resolution".into(),
                 format!("{:?} must be positive", s.resolution),
             ));
+        }
+        if let Some(r) = &self.synthetic.relief {
+            r.check()?;
         }
         let c = &self.synthetic.capture;
         let f = |name: &str| format!("synthetic.capture.{name}");

@@ -10,8 +10,10 @@
 pub mod config;
 pub mod material;
 pub mod noise;
+pub mod relief;
 pub mod simulate;
 
 pub use config::MaterialConfig;
 pub use material::{FibreMaterial, FibreState, StateKind};
+pub use relief::{Relief, ReliefSettings, ReliefShape};
 pub use simulate::{Plan, Summary, SynthError};

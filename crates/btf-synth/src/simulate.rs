@@ -12,12 +12,19 @@
 //!
 //! The geometry is done in the sample's own frame: the turntable rotation is applied to
 //! the camera and the LED instead of the sample (the same thing seen from the sample).
+//!
+//! With `[synthetic.relief]` the sample is a height field instead of a plane ([`crate::relief`]):
+//! rays are marched against it, the LED's light is blocked where the field casts a shadow,
+//! the material is evaluated in the tilted local frame of the hit point, and each state's
+//! folder gets the height map a scan would give (`height.exr`), named in its manifest.
 
 use crate::config::MaterialConfig;
 use crate::material::FibreMaterial;
 use crate::noise;
+use crate::relief::Relief;
 use btf_capture::manifest::{ImageTable, Manifest, ManifestError, Sensor, resolve_device};
-use btf_capture::{Device, ExrError, RgbImage, Turntable, write_rgb};
+use btf_capture::{Device, ExrError, HeightMapFile, RgbImage, SampleSurface, Turntable, write_rgb};
+use btf_core::dir::Frame;
 use glam::{DMat3, DVec2, DVec3};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
@@ -65,7 +72,12 @@ pub struct Plan {
     pub device: Device,
     /// Turntable angles in degrees.
     pub angles_deg: Vec<f64>,
+    /// The sample's relief, when the config has one.
+    pub relief: Option<Relief>,
 }
+
+/// The file name of the height map in each state's folder.
+pub const HEIGHT_MAP_FILE: &str = "height.exr";
 
 /// What a synthesis run wrote.
 #[derive(Clone, Debug, PartialEq)]
@@ -114,6 +126,29 @@ impl Plan {
             material: config.material(),
             device,
             angles_deg: Turntable::even_angles_deg(steps),
+            relief: config
+                .synthetic
+                .relief
+                .as_ref()
+                .map(|r| Relief::new(r, config.synthetic.material.seed)),
+        })
+    }
+
+    /// The height map of the relief as a scan would give it (over the physical sample),
+    /// with its manifest entry; `None` for a flat sample.
+    pub fn surface(&self) -> Option<SampleSurface> {
+        let relief = self.relief.as_ref()?;
+        let settings = self.config.synthetic.relief.as_ref()?;
+        let half = self.config.synthetic.sample.physical_half_mm();
+        let extent_mm = half.map(|h| 2.0 * h);
+        Some(SampleSurface {
+            file: HeightMapFile {
+                path: HEIGHT_MAP_FILE.into(),
+                extent_mm,
+                resolution: settings.map_resolution,
+                png_range_mm: None,
+            },
+            map: relief.sample_map(extent_mm, settings.map_resolution),
         })
     }
 
@@ -147,6 +182,7 @@ impl Plan {
                 saturation: self.stored_saturation(),
             },
             images: ImageTable::Pattern(IMAGE_PATTERN.into()),
+            height_map: self.surface(),
             provenance,
         }
     }
@@ -183,6 +219,14 @@ impl Plan {
                         py + (sy as f64 + 0.5) / ss as f64,
                     );
                     let dir = to_sample * cam.pixel_ray(sub);
+                    if let Some(relief) = &self.relief {
+                        let rho = self.relief_rho(relief, state_idx, centre, dir, light, half);
+                        let Some((rho, d2)) = rho else { continue };
+                        for c in 0..3 {
+                            sum[c] += rho[c] * led.intensity_rgb[c] / d2;
+                        }
+                        continue;
+                    }
                     if dir.z >= 0.0 || centre.z <= 0.0 {
                         continue;
                     }
@@ -204,6 +248,35 @@ impl Plan {
             *out = sum.map(|s| (s / n) as f32);
         }
         image
+    }
+
+    /// What a ray from the camera at `centre` along `dir` sees on the relief: `rho` in the
+    /// hit point's tilted frame and the squared LED distance, with `rho` zero where the
+    /// relief shadows the LED; `None` when the ray misses the sample.
+    fn relief_rho(
+        &self,
+        relief: &Relief,
+        state_idx: usize,
+        centre: DVec3,
+        dir: DVec3,
+        light: DVec3,
+        half: [f64; 2],
+    ) -> Option<([f64; 3], f64)> {
+        let hit = relief.intersect(centre, dir, half)?;
+        let to_light = light - hit;
+        let d2 = to_light.length_squared();
+        if relief.blocked(hit, light, half) {
+            return Some(([0.0; 3], d2));
+        }
+        let frame = Frame::from_normal_tangent(relief.normal(hit.x, hit.y), DVec3::X)
+            .expect("a height field's normal is never along +x");
+        let rho = self.material.rho(
+            state_idx,
+            [hit.x, hit.y],
+            frame.to_local(to_light),
+            frame.to_local(centre - hit),
+        );
+        Some((rho, d2))
     }
 
     /// Applies the simulated sensor (noise, clipping, dead pixels) to a rendered image.
@@ -279,6 +352,10 @@ impl Plan {
         for state_idx in selected {
             let dir = out_dir.join(&self.material.states[state_idx].name);
             let manifest = self.manifest(state_idx, &dir);
+            std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+            if let Some(surface) = &manifest.height_map {
+                surface.map.write_exr(&dir.join(&surface.file.path))?;
+            }
             let refs = manifest.image_refs();
             for r in &refs {
                 let parent = r.path.parent().expect("image paths have a folder");
