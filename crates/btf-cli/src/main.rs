@@ -72,6 +72,10 @@ enum Command {
         /// Mask missing or unreadable images and go on, instead of failing.
         #[arg(long)]
         skip_missing: bool,
+        /// Resample as if the sample were flat, even though the manifest has a height map
+        /// (to compare the two on one capture).
+        #[arg(long)]
+        ignore_height_map: bool,
         /// The angular interpolation method.
         #[command(flatten)]
         method: InterpolationArgs,
@@ -355,6 +359,7 @@ fn run(cli: Cli) -> Result<()> {
             grid,
             memory_budget,
             skip_missing,
+            ignore_height_map,
             method,
             error_texels,
         } => resample(
@@ -363,6 +368,7 @@ fn run(cli: Cli) -> Result<()> {
             &grid,
             &memory_budget,
             skip_missing,
+            ignore_height_map,
             method.parse()?,
             error_texels,
         ),
@@ -975,16 +981,24 @@ fn resample(
     grid: &str,
     budget: &str,
     skip_missing: bool,
+    ignore_height_map: bool,
     interpolation: btf_resample::Interpolation,
     error_texels: Option<usize>,
 ) -> Result<()> {
     let manifest = Manifest::load(manifest_path)?;
+    if ignore_height_map && manifest.height_map.is_none() {
+        bail!(
+            "--ignore-height-map: '{}' has no [height_map]; the sample is flat already",
+            manifest_path.display()
+        );
+    }
     let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
     let opts = btf_resample::Options {
         grid,
         memory_budget: parse_size(budget)?,
         skip_missing,
         interpolation,
+        ignore_height_map,
     };
     let n_texels = manifest.sample.resolution[0] as u64 * manifest.sample.resolution[1] as u64;
     let (_, passes) = btf_resample::plan_tiles(&manifest, &opts)?;
@@ -1014,14 +1028,33 @@ fn resample(
         c.samples as f64 / secs
     );
     println!(
-        "  samples: {} in all; masked {:.2} % non-finite, {:.2} % saturated, {:.2} % outside, {:.2} % edge, {:.2} % skipped",
+        "  samples: {} in all; masked {:.2} % non-finite, {:.2} % saturated, {:.2} % outside, {:.2} % edge, {:.2} % skipped, {:.2} % occluded",
         c.samples,
         pct(c.masked_non_finite, c.samples),
         pct(c.masked_saturated, c.samples),
         pct(c.masked_outside, c.samples),
         pct(c.masked_edge, c.samples),
-        pct(c.masked_skipped, c.samples)
+        pct(c.masked_skipped, c.samples),
+        pct(c.masked_occluded, c.samples)
     );
+    if let Some(s) = &manifest.height_map {
+        println!(
+            "  height map '{}' ({} x {} samples, heights {:.2} to {:.2} mm): {}",
+            s.file.path,
+            s.map.resolution[0],
+            s.map.resolution[1],
+            s.map
+                .heights_mm
+                .iter()
+                .fold(f32::INFINITY, |a, &b| a.min(b)),
+            s.map.max_height_mm(),
+            if ignore_height_map {
+                "ignored, resampled as a flat sample"
+            } else {
+                "texels projected through it, in their tilted local frames"
+            }
+        );
+    }
     println!(
         "  targets: {} in all; {:.2} % measured, {:.2} % partial, {:.2} % nearest-filled, {:.2} % empty",
         c.targets,
@@ -1078,13 +1111,14 @@ fn resample(
         );
     }
     let mut bench = format!(
-        "bench: state={} images={} seconds={secs:.3} images_per_s={:.1} texel_samples_per_s={:.4e} peak_rss_mb={:.1} passes={}",
+        "bench: state={} images={} seconds={secs:.3} images_per_s={:.1} texel_samples_per_s={:.4e} peak_rss_mb={:.1} passes={} masked_occluded={}",
         manifest.state,
         report.images_read,
         report.images_read as f64 / secs,
         c.samples as f64 / secs,
         rss.unwrap_or(f64::NAN),
-        report.passes
+        report.passes,
+        c.masked_occluded
     );
     bench += &reciprocity_fields;
     if truth::is_synthetic(&manifest) {

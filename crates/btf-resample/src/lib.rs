@@ -2,7 +2,8 @@
 //! angular grid, in colour model 11, written to an on-disk store that the compressor streams
 //! in texel ranges ([`store`]); the resampling itself, with its masking and fill rules and
 //! its memory budget, is in [`resample`], and the angular interpolation of one texel, a pure
-//! function of directions and samples with its methods, in [`interpolate`].
+//! function of directions and samples with its methods, in [`interpolate`]; a texel's
+//! surface point, frame and visibility through the capture's height map in [`surface`].
 //!
 //! It depends on btf-core and btf-capture only: it knows nothing of the synthetic material
 //! (errors against the truth are computed by the caller), of compression or of rendering.
@@ -10,12 +11,14 @@
 pub mod interpolate;
 pub mod resample;
 pub mod store;
+pub mod surface;
 
 pub use interpolate::{
     Interpolation, Quantity, Residual, TexelCapture, ViewBlend, interpolate_texel,
 };
 pub use resample::{
     Options, Report, ResampleError, TexelGeometry, plan_tiles, resample, texel_centre,
-    texel_geometry,
+    texel_geometry, texel_surface_of,
 };
 pub use store::{Coverage, StoreHeader, StoreReader, StoreWriter};
+pub use surface::TexelSurface;

@@ -5,7 +5,10 @@
 //! divided by the LED's irradiance `I / d^2` at the texel, giving one measured
 //! `rho(view, light)` with view and light expressed in the texel's own frame (per texel, not
 //! per image: the cameras and LEDs are at finite distance, so every texel sees them under
-//! its own angles). The sample frame is the texel frame: the sample is flat, +x tangent.
+//! its own angles). Without a height map the sample frame is the texel frame (the sample is
+//! flat, +x tangent); with one ([`crate::surface`]), each texel is projected through its
+//! surface point, its directions are expressed in its tilted local frame, the LED distance
+//! is measured from that point, and cameras and LEDs hidden by the relief are masked.
 //!
 //! The scattered measurements are then interpolated onto the target grid texel by texel by
 //! [`crate::interpolate`] (separable over lights, then views; half-vector aligned, with the
@@ -28,6 +31,7 @@
 
 use crate::interpolate::{Interpolation, Residual, TexelCapture, interpolate_texel};
 use crate::store::{Coverage, StoreError, StoreHeader, StoreWriter};
+use crate::surface::{TexelSurface, height_map_in_use, texel_surface};
 use btf_capture::{ExrError, Manifest, read_rgb};
 use btf_core::colour::{MODEL11_EPS, encode_model11};
 use btf_core::grid::AngularGrid;
@@ -47,6 +51,9 @@ pub struct Options {
     pub skip_missing: bool,
     /// The angular interpolation method.
     pub interpolation: Interpolation,
+    /// Resample as if the sample were flat, even when the manifest has a height map (to
+    /// compare the two on one capture).
+    pub ignore_height_map: bool,
 }
 
 /// What a run did.
@@ -155,18 +162,41 @@ impl Rig {
 }
 
 impl Rig {
-    /// The measured directions as the texel at `p_s` sees them.
-    fn geometry(&self, p_s: DVec3) -> TexelGeometry {
+    /// The surface of the texel centred at `centre`, through `map` when there is one.
+    fn surface(&self, centre: DVec3, map: Option<&btf_capture::HeightMap>) -> TexelSurface {
+        texel_surface(centre, map, &self.cam_centres_s, &self.led_pos_s)
+    }
+
+    /// The measured directions as the texel with surface `s` sees them, in its frame; LEDs
+    /// it does not see are left out of its light sets.
+    fn geometry(&self, s: &TexelSurface) -> TexelGeometry {
         let n_cam = self.cam_centres_s.first().map_or(0, Vec::len);
+        let n_led = self.led_pos_s.first().map_or(0, Vec::len);
+        let p_s = s.point;
+        let light_leds: Vec<Vec<usize>> = (0..self.led_pos_s.len())
+            .map(|r| {
+                (0..n_led)
+                    .filter(|&l| s.led_visible[r * n_led + l])
+                    .collect()
+            })
+            .collect();
         let light_sets = self
             .led_pos_s
             .iter()
-            .map(|leds| leds.iter().map(|l| (*l - p_s).normalize()).collect())
+            .zip(&light_leds)
+            .map(|(leds, kept)| {
+                kept.iter()
+                    .map(|&l| s.frame.to_local((leds[l] - p_s).normalize()))
+                    .collect()
+            })
             .collect();
         let views = self
             .cam_centres_s
             .iter()
-            .flat_map(|cams| cams.iter().map(|c| (*c - p_s).normalize()))
+            .flat_map(|cams| {
+                cams.iter()
+                    .map(|c| s.frame.to_local((*c - p_s).normalize()))
+            })
             .collect();
         let light_set_of_view = (0..self.cam_centres_s.len() * n_cam)
             .map(|v| v / n_cam)
@@ -175,6 +205,7 @@ impl Rig {
             views,
             light_set_of_view,
             light_sets,
+            light_leds,
         }
     }
 }
@@ -188,16 +219,29 @@ pub struct TexelGeometry {
     pub views: Vec<DVec3>,
     /// The rotation of each measured view (its light set).
     pub light_set_of_view: Vec<usize>,
-    /// Towards each LED, per rotation.
+    /// Towards each LED the texel sees, per rotation.
     pub light_sets: Vec<Vec<DVec3>>,
+    /// The device LED of each light of `light_sets`, per rotation.
+    pub light_leds: Vec<Vec<usize>>,
 }
 
-/// The measured directions as texel `texel_idx` of the manifest's sample sees them.
+/// The measured directions as texel `texel_idx` of the manifest's sample sees them, through
+/// its height map when it has one.
 pub fn texel_geometry(m: &Manifest, texel_idx: usize) -> TexelGeometry {
-    Rig::new(m).geometry(texel_centre(m, texel_idx))
+    let rig = Rig::new(m);
+    rig.geometry(&rig.surface(texel_centre(m, texel_idx), height_map_in_use(m, false)))
 }
 
-/// The texel centre of texel `texel_idx` in the sample frame, mm.
+/// The surface point, frame and visibility of texel `texel_idx`, through the manifest's
+/// height map unless `ignore_height_map`.
+pub fn texel_surface_of(m: &Manifest, texel_idx: usize, ignore_height_map: bool) -> TexelSurface {
+    Rig::new(m).surface(
+        texel_centre(m, texel_idx),
+        height_map_in_use(m, ignore_height_map),
+    )
+}
+
+/// The texel centre of texel `texel_idx` on the sample plane z = 0 in the sample frame, mm.
 pub fn texel_centre(m: &Manifest, texel_idx: usize) -> DVec3 {
     let [w, h] = m.sample.resolution.map(|r| r as usize);
     let (x, y) = (texel_idx % w, texel_idx / w);
@@ -229,7 +273,10 @@ pub fn project_sample_point(
 fn budget_terms(m: &Manifest, n_dirs: usize, budget: u64) -> (u64, u64) {
     let n_images = m.n_images() as u64;
     let values = 3 * (n_dirs * n_dirs) as u64;
-    let per_texel = n_images * 12 + values * 4 + 16;
+    // Samples, output, coverage fractions, and the surface with its visibility flags.
+    let n_rot = m.n_rotations() as u64;
+    let visibility = n_rot * (m.device.cameras.len() + m.device.leds.len()) as u64;
+    let per_texel = n_images * 12 + values * 4 + 16 + visibility + 160;
     let threads = rayon::current_num_threads() as u64;
     let largest_image = m
         .device
@@ -323,6 +370,24 @@ pub fn resample(
         provenance: {
             let mut p = manifest.provenance.clone();
             p.insert("interpolation".into(), opts.interpolation.describe());
+            if let Some(s) = &manifest.height_map {
+                let what = format!(
+                    "'{}', {} x {} samples over {} x {} mm",
+                    s.file.path,
+                    s.map.resolution[0],
+                    s.map.resolution[1],
+                    s.map.extent_mm[0],
+                    s.map.extent_mm[1]
+                );
+                p.insert(
+                    "height_map".into(),
+                    if opts.ignore_height_map {
+                        format!("ignored (--ignore-height-map): {what}")
+                    } else {
+                        format!("projected through {what}")
+                    },
+                );
+            }
             p.insert(
                 "resampled_from".into(),
                 manifest
@@ -350,8 +415,10 @@ pub fn resample(
     let mut values = vec![0.0f32; values_per_texel * tile_texels];
     for tile_start in (0..n_texels).step_by(tile_texels) {
         let tile_len = tile_texels.min(n_texels - tile_start);
-        let centres: Vec<DVec3> = (tile_start..tile_start + tile_len)
-            .map(|t| texel_centre(manifest, t))
+        let map = height_map_in_use(manifest, opts.ignore_height_map);
+        let surfaces: Vec<TexelSurface> = (tile_start..tile_start + tile_len)
+            .into_par_iter()
+            .map(|t| rig.surface(texel_centre(manifest, t), map))
             .collect();
         let samples = &mut samples[..refs.len() * tile_len];
         samples.fill([f32::NAN; 3]);
@@ -359,7 +426,7 @@ pub fn resample(
             .par_iter()
             .zip(samples.par_chunks_mut(tile_len))
             .map(|(r, chunk)| {
-                let result = sample_image(manifest, &rig, r, &centres, chunk);
+                let result = sample_image(manifest, &rig, r, &surfaces, chunk);
                 images_read.fetch_add(1, Ordering::Relaxed);
                 on_image();
                 match result {
@@ -395,7 +462,7 @@ pub fn resample(
                 let result = resample_texel(
                     manifest,
                     &rig,
-                    centres[t],
+                    &surfaces[t],
                     &grid_dirs,
                     opts.interpolation,
                     &texel,
@@ -450,7 +517,7 @@ fn sample_image(
     m: &Manifest,
     rig: &Rig,
     r: &btf_capture::ImageRef,
-    centres: &[DVec3],
+    surfaces: &[TexelSurface],
     out: &mut [[f32; 3]],
 ) -> Result<Coverage, ResampleError> {
     let image = read_rgb(&r.path).map_err(ResampleError::Image)?;
@@ -475,21 +542,30 @@ fn sample_image(
         .saturation
         .map(|s| s as f32)
         .unwrap_or(f32::INFINITY);
-    let on_sample = |px: DVec2| {
+    // The footprint's rays meet the plane through the texel's surface point parallel to
+    // the sample (z = 0 for a flat sample).
+    let on_sample = |px: DVec2, z: f64| {
         let d = cam.pixel_ray(px);
         let denom = d.dot(normal_w);
         if denom >= 0.0 {
             return false;
         }
-        let hit = cam.centre() + d * (-cam.centre().dot(normal_w) / denom);
+        let hit = cam.centre() + d * ((z - cam.centre().dot(normal_w)) / denom);
         let q = rot.transpose() * hit;
         q.x.abs() <= half[0] && q.y.abs() <= half[1]
     };
     let mut cov = Coverage {
-        samples: centres.len() as u64,
+        samples: surfaces.len() as u64,
         ..Default::default()
     };
-    for (p_s, slot) in centres.iter().zip(out.iter_mut()) {
+    let view = r.rotation as usize * m.device.cameras.len() + r.camera as usize;
+    let light = r.rotation as usize * m.device.leds.len() + r.led as usize;
+    for (s, slot) in surfaces.iter().zip(out.iter_mut()) {
+        if !(s.view_visible[view] && s.led_visible[light]) {
+            cov.masked_occluded += 1;
+            continue;
+        }
+        let p_s = &s.point;
         let p_w = *rot * *p_s;
         let Some(px) = project_sample_point(m, r.rotation as usize, r.camera as usize, *p_s) else {
             cov.masked_outside += 1;
@@ -536,7 +612,7 @@ fn sample_image(
         let corners = [(0.0, 0.0), (2.0, 0.0), (0.0, 2.0), (2.0, 2.0)];
         if !corners
             .iter()
-            .all(|&(dx, dy)| on_sample(DVec2::new(x0 + dx, y0 + dy)))
+            .all(|&(dx, dy)| on_sample(DVec2::new(x0 + dx, y0 + dy), p_s.z))
         {
             cov.masked_edge += 1;
             continue;
@@ -554,7 +630,7 @@ fn sample_image(
 fn resample_texel(
     m: &Manifest,
     rig: &Rig,
-    p_s: DVec3,
+    surface: &TexelSurface,
     grid_dirs: &[DVec3],
     method: Interpolation,
     texel: &TexelSamples,
@@ -562,8 +638,12 @@ fn resample_texel(
 ) -> Result<TexelOutput, ResampleError> {
     let n_dirs = grid_dirs.len();
     let n_led = m.device.leds.len();
-    let g = rig.geometry(p_s);
-    let sample = |view: usize, led: usize| texel.get(view * n_led + led).map(|v| v.map(f64::from));
+    let p_s = surface.point;
+    let g = rig.geometry(surface);
+    let sample = |view: usize, k: usize| {
+        let led = g.light_leds[g.light_set_of_view[view]][k];
+        texel.get(view * n_led + led).map(|v| v.map(f64::from))
+    };
     let capture = TexelCapture {
         views: &g.views,
         light_set_of_view: &g.light_set_of_view,
@@ -663,6 +743,7 @@ mod tests {
             memory_budget: 1000,
             skip_missing: true,
             interpolation: Interpolation::default(),
+            ignore_height_map: false,
         };
         let err = resample(&m, &dir.path().join("x.resampled"), &opts, &|| {}, &|| {}).unwrap_err();
         assert!(

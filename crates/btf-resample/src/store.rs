@@ -50,6 +50,10 @@ pub struct Coverage {
     pub masked_edge: u64,
     /// Samples from images skipped as missing or unreadable (`--skip-missing`).
     pub masked_skipped: u64,
+    /// Samples whose camera or LED the texel does not see: behind its tangent plane, or
+    /// hidden by the sample's relief (captures with a height map only).
+    #[serde(default)]
+    pub masked_occluded: u64,
     /// Target (texel, view, light) values: texels x views x lights.
     pub targets: u64,
     /// Targets interpolated from measured samples on every side.
@@ -72,6 +76,7 @@ impl Coverage {
         self.masked_outside += o.masked_outside;
         self.masked_edge += o.masked_edge;
         self.masked_skipped += o.masked_skipped;
+        self.masked_occluded += o.masked_occluded;
         self.targets += o.targets;
         self.measured += o.measured;
         self.partial += o.partial;
@@ -200,6 +205,7 @@ impl StoreWriter {
             masked_outside: big,
             masked_edge: big,
             masked_skipped: big,
+            masked_occluded: big,
             targets: big,
             measured: big,
             partial: big,

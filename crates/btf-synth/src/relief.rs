@@ -204,37 +204,76 @@ impl Relief {
                 f64::INFINITY
             }
         };
-        let t_top = ((hi - origin.z) / dir.z).max(0.0);
-        let t_bottom = (lo - origin.z) / dir.z;
+        let mut t_top = ((hi - origin.z) / dir.z).max(0.0);
+        let mut t_bottom = (lo - origin.z) / dir.z;
+        // Clip to the slab over the sample: off it there is no surface.
+        for (o, d, h) in [(origin.x, dir.x, half[0]), (origin.y, dir.y, half[1])] {
+            if d == 0.0 {
+                if o.abs() > h {
+                    return None;
+                }
+            } else {
+                let (a, b) = ((-h - o) / d, (h - o) / d);
+                t_top = t_top.max(a.min(b));
+                t_bottom = t_bottom.min(a.max(b));
+            }
+        }
         if t_bottom < t_top {
             return None;
         }
         let dt = self.step(dir.truncate().length());
         let n = (((t_bottom - t_top) / dt).ceil() as usize).max(1);
-        let mut t_prev = t_top;
-        // At t_bottom the ray is at the lowest height, so on the sample it is below (or on)
-        // the surface there.
-        for s in 0..=n {
+        let (mut t_prev, mut f_prev) = (t_top, above(t_top));
+        if f_prev == 0.0 {
+            return Some(origin + dir * t_top);
+        }
+        if f_prev < 0.0 {
+            // Entering the slab below the surface: through the sample's side.
+            return None;
+        }
+        for s in 1..=n {
             let t = (t_top + s as f64 * dt).min(t_bottom);
-            if above(t) <= 0.0 {
-                // Bisect between t_prev (above or off the sample) and t (below).
-                let (mut a, mut b) = (t_prev, t);
-                for _ in 0..64 {
-                    let m = 0.5 * (a + b);
-                    if above(m) <= 0.0 {
-                        b = m;
+            let f = above(t);
+            if f <= 0.0 {
+                // The surface lies between t_prev (above) and t (below or on it): refine by
+                // regula falsi with the Illinois modification, which converges superlinearly
+                // on a smooth bracket.
+                let (mut a, mut fa, mut b, mut fb) = (t_prev, f_prev, t, f);
+                let mut side = 0;
+                for _ in 0..60 {
+                    let m = if fa.is_finite() && fb.is_finite() && fa != fb {
+                        (a * fb - b * fa) / (fb - fa)
                     } else {
+                        0.5 * (a + b)
+                    };
+                    let fm = above(m);
+                    if fm.abs() < 1e-10 || (b - a).abs() < 1e-12 {
                         a = m;
+                        b = m;
+                        break;
+                    }
+                    if fm > 0.0 {
+                        (a, fa) = (m, fm);
+                        if side == 1 {
+                            fb *= 0.5;
+                        }
+                        side = 1;
+                    } else {
+                        (b, fb) = (m, fm);
+                        if side == -1 {
+                            fa *= 0.5;
+                        }
+                        side = -1;
                     }
                 }
-                let p = origin + dir * b;
+                let p = origin + dir * (0.5 * (a + b));
                 // The bracket closed on the sample's side wall, not on its surface.
                 if (p.z - self.height(p.x, p.y)).abs() > 1e-6 {
                     return None;
                 }
                 return Some(p);
             }
-            t_prev = t;
+            (t_prev, f_prev) = (t, f);
         }
         None
     }
