@@ -20,6 +20,10 @@ Commands:
         Synthesize the DOME II capture of a material config's analytic material
         (default output: out/<config name>/capture), check every image, and write a
         PNG contact sheet per state (out/<config name>/preview-<state>.png).
+  bench resample --relief
+        The default material on a sample with relief (waves of 1 and 2 mm) against the
+        flat sample: error per view ring through the height map and with the flat
+        assumption, samples the relief hides, and the run time of both at 64 x 64.
   bench resample [--full]
         The resampling ablation: the 'along' state of the default and the shiny material
         (configs/materials/velvet-shiny.toml) captured with 4, 12 and 24 turntable steps,
@@ -689,6 +693,7 @@ fn synth_capture(args: &[String]) -> Result<(), String> {
 fn bench(args: &[String]) -> Result<(), String> {
     match args.first().map(String::as_str) {
         Some("synth") => {}
+        Some("resample") if args.iter().any(|a| a == "--relief") => return bench_relief(),
         Some("resample") => return bench_resample(args.iter().any(|a| a == "--full")),
         Some("compress") => return bench_compress(&args[1..]),
         Some("render") => {
@@ -1070,6 +1075,139 @@ fn bench_resample(full: bool) -> Result<(), String> {
         "\n{md}\n{floor_md}\nwritten: {} (and floor.md, rings.csv, error-vs-time-*.png)",
         dir.join("report.md").display()
     );
+    Ok(())
+}
+
+/// `bench resample --relief`: the default material on a sample with relief (waves of 1 and
+/// 2 mm amplitude) against the same material flat: the error against the truth per view
+/// ring with the height map and with the flat assumption (`--ignore-height-map`), the share
+/// of samples the relief hides, and what projecting through the map costs in run time
+/// (timed at 64 x 64 texels on the same images, against the flat assumption).
+fn bench_relief() -> Result<(), String> {
+    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    let dir = root().join("target/bench-relief");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let flat_config = default_at_16(&dir)?;
+    let flat_text = std::fs::read_to_string(&flat_config).map_err(|e| e.to_string())?;
+    let s = |p: &Path| p.display().to_string();
+    let thetas = [
+        "0", "11", "23.5", "30", "37.5", "45", "52.5", "60", "67.5", "75",
+    ];
+    let mut rows = Vec::new();
+    for amplitude in [0.0, 1.0, 2.0] {
+        let label = if amplitude == 0.0 {
+            "flat sample".to_owned()
+        } else {
+            format!("waves, amplitude {amplitude} mm, scale 10 mm")
+        };
+        println!("== {label}");
+        let config = dir.join(format!("relief-{amplitude}.toml"));
+        let text = if amplitude == 0.0 {
+            flat_text.clone()
+        } else {
+            flat_text.replace(
+                "[synthetic.capture]",
+                &format!(
+                    "[synthetic.relief]\nshape = \"waves\"\namplitude_mm = {amplitude}\nscale_mm = 10.0\n\n[synthetic.capture]"
+                ),
+            )
+        };
+        std::fs::write(&config, text).map_err(|e| e.to_string())?;
+        let cap = dir.join(format!("capture-{amplitude}"));
+        let start = std::time::Instant::now();
+        btf_output(&[
+            "synth".into(),
+            s(&config),
+            "--out".into(),
+            s(&cap),
+            "--state".into(),
+            "along".into(),
+        ])?;
+        let synth_secs = start.elapsed().as_secs_f64();
+        let manifest = cap.join("along/manifest.toml");
+        // The same images as a 64 x 64 material, for the run time.
+        let manifest_64 = cap.join("along/manifest-64.toml");
+        let m_text = std::fs::read_to_string(&manifest).map_err(|e| e.to_string())?;
+        std::fs::write(
+            &manifest_64,
+            m_text.replace("resolution = [16, 16]", "resolution = [64, 64]"),
+        )
+        .map_err(|e| e.to_string())?;
+        let variants: &[(&str, &[&str])] = if amplitude == 0.0 {
+            &[("flat, no height map", &[])]
+        } else {
+            &[
+                ("through the height map", &[]),
+                ("flat assumption", &["--ignore-height-map"]),
+            ]
+        };
+        for (method, flags) in variants {
+            let run = |m: &Path, extra: &[&str]| -> Result<Vec<(String, String)>, String> {
+                let mut args = vec![
+                    "resample".into(),
+                    s(m),
+                    "--out".into(),
+                    s(&dir.join("along.resampled")),
+                ];
+                args.extend(flags.iter().chain(extra).map(|f| f.to_string()));
+                Ok(bench_fields(&btf_output(&args)?))
+            };
+            let small = run(&manifest, &[])?;
+            let big = run(&manifest_64, &["--error-texels", "256"])?;
+            let get = |f: &[(String, String)], k: &str| {
+                f.iter()
+                    .find(|(key, _)| key == k)
+                    .map(|(_, v)| v.clone())
+                    .unwrap_or_default()
+            };
+            let samples = get(&small, "images").parse::<f64>().unwrap_or(f64::NAN) * 256.0;
+            let occluded = get(&small, "masked_occluded")
+                .parse::<f64>()
+                .unwrap_or(f64::NAN);
+            let rings: Vec<String> = get(&small, "rel_rmse_view_rings")
+                .split(',')
+                .filter_map(|r| r.split_once(':'))
+                .map(|(_, e)| e.to_owned())
+                .collect();
+            println!(
+                "  {method}: rel RMSE {} (64 x 64: {}), 64 x 64 in {} s",
+                get(&small, "rel_rmse"),
+                get(&big, "rel_rmse"),
+                get(&big, "seconds")
+            );
+            let mut row = vec![
+                label.clone(),
+                (*method).to_owned(),
+                format!("{synth_secs:.0}"),
+                get(&small, "rel_rmse"),
+            ];
+            row.extend(rings.iter().cloned());
+            row.extend([
+                format!("{:.2}", 100.0 * occluded / samples),
+                get(&big, "rel_rmse"),
+                get(&big, "seconds"),
+            ]);
+            rows.push(row);
+        }
+        let _ = std::fs::remove_dir_all(&cap);
+        let _ = std::fs::remove_file(dir.join("along.resampled"));
+    }
+    let mut header = vec![
+        "capture".to_owned(),
+        "resampled".to_owned(),
+        "synth s".to_owned(),
+        "rel RMSE 16 x 16".to_owned(),
+    ];
+    header.extend(thetas.iter().map(|t| format!("view {t}")));
+    header.extend([
+        "occluded %".to_owned(),
+        "rel RMSE 64 x 64 (256 texels)".to_owned(),
+        "resample s 64 x 64".to_owned(),
+    ]);
+    let header: Vec<&str> = header.iter().map(String::as_str).collect();
+    let md = write_table(&dir, &header, &rows)?;
+    println!("\n{md}\nwritten: {}", dir.join("report.md").display());
     Ok(())
 }
 
