@@ -775,6 +775,21 @@ fn print_manifest(m: &Manifest) {
     if let Some(s) = m.sensor.saturation {
         println!("  saturation:  {s}");
     }
+    if let Some(h) = &m.height_map {
+        println!(
+            "  height map:  '{}', {} x {} samples over {} x {} mm, heights {:.3} to {:.3} mm",
+            h.file.path,
+            h.map.resolution[0],
+            h.map.resolution[1],
+            h.map.extent_mm[0],
+            h.map.extent_mm[1],
+            h.map
+                .heights_mm
+                .iter()
+                .fold(f32::INFINITY, |a, &b| a.min(b)),
+            h.map.max_height_mm()
+        );
+    }
     for (k, v) in &m.provenance {
         println!("  {k}: {v}");
     }
