@@ -795,6 +795,18 @@ fn btf_output(args: &[String]) -> Result<String, String> {
     Ok(stdout)
 }
 
+/// Synthesizes the `along` state of `config` into `cap`.
+fn synth_along(config: &Path, cap: &Path) -> Result<String, String> {
+    btf_output(&[
+        "synth".into(),
+        config.display().to_string(),
+        "--out".into(),
+        cap.display().to_string(),
+        "--state".into(),
+        "along".into(),
+    ])
+}
+
 /// The key=value pairs of the `bench:` line of a btf run.
 fn bench_fields(stdout: &str) -> Vec<(String, String)> {
     stdout
@@ -1116,14 +1128,7 @@ fn bench_relief() -> Result<(), String> {
         std::fs::write(&config, text).map_err(|e| e.to_string())?;
         let cap = dir.join(format!("capture-{amplitude}"));
         let start = std::time::Instant::now();
-        btf_output(&[
-            "synth".into(),
-            s(&config),
-            "--out".into(),
-            s(&cap),
-            "--state".into(),
-            "along".into(),
-        ])?;
+        synth_along(&config, &cap)?;
         let synth_secs = start.elapsed().as_secs_f64();
         let manifest = cap.join("along/manifest.toml");
         // The same images as a 64 x 64 material, for the run time.
@@ -1239,14 +1244,7 @@ fn report_compress() -> Result<(), String> {
     let s = |p: &Path| p.display().to_string();
     if !store.is_file() {
         let config = default_at_16(&dir)?;
-        btf_output(&[
-            "synth".into(),
-            s(&config),
-            "--out".into(),
-            s(&cap),
-            "--state".into(),
-            "along".into(),
-        ])?;
+        synth_along(&config, &cap)?;
         btf_output(&[
             "resample".into(),
             s(&cap.join("along/manifest.toml")),

@@ -62,6 +62,18 @@ pub struct SampleSurface {
     pub map: HeightMap,
 }
 
+impl SampleSurface {
+    /// The map in one line: file, samples, extent and height range.
+    pub fn describe(&self) -> String {
+        let (lo, hi) = self.map.height_range_mm();
+        let ([w, h], [ew, eh]) = (self.map.resolution, self.map.extent_mm);
+        format!(
+            "'{}', {w} x {h} samples over {ew} x {eh} mm, heights {lo:.3} to {hi:.3} mm",
+            self.file.path
+        )
+    }
+}
+
 impl HeightMap {
     /// A map of zeros: the flat sample.
     pub fn flat(extent_mm: [f64; 2], resolution: [usize; 2]) -> Self {
@@ -87,9 +99,16 @@ impl HeightMap {
 
     /// The highest sample, mm.
     pub fn max_height_mm(&self) -> f64 {
+        self.height_range_mm().1
+    }
+
+    /// The lowest and the highest sample, mm.
+    pub fn height_range_mm(&self) -> (f64, f64) {
         self.heights_mm
             .iter()
-            .fold(f64::NEG_INFINITY, |m, &h| m.max(h as f64))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &h| {
+                (lo.min(h as f64), hi.max(h as f64))
+            })
     }
 
     fn at(&self, i: usize, j: usize) -> f64 {

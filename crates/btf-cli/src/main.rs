@@ -776,19 +776,7 @@ fn print_manifest(m: &Manifest) {
         println!("  saturation:  {s}");
     }
     if let Some(h) = &m.height_map {
-        println!(
-            "  height map:  '{}', {} x {} samples over {} x {} mm, heights {:.3} to {:.3} mm",
-            h.file.path,
-            h.map.resolution[0],
-            h.map.resolution[1],
-            h.map.extent_mm[0],
-            h.map.extent_mm[1],
-            h.map
-                .heights_mm
-                .iter()
-                .fold(f32::INFINITY, |a, &b| a.min(b)),
-            h.map.max_height_mm()
-        );
+        println!("  height map:  {}", h.describe());
     }
     for (k, v) in &m.provenance {
         println!("  {k}: {v}");
@@ -1054,15 +1042,8 @@ fn resample(
     );
     if let Some(s) = &manifest.height_map {
         println!(
-            "  height map '{}' ({} x {} samples, heights {:.2} to {:.2} mm): {}",
-            s.file.path,
-            s.map.resolution[0],
-            s.map.resolution[1],
-            s.map
-                .heights_mm
-                .iter()
-                .fold(f32::INFINITY, |a, &b| a.min(b)),
-            s.map.max_height_mm(),
+            "  height map {}: {}",
+            s.describe(),
             if ignore_height_map {
                 "ignored, resampled as a flat sample"
             } else {

@@ -34,15 +34,9 @@ fn capture(dir: &Path, relief: &str) -> PathBuf {
     })
 }
 
+/// `btf resample`, which must succeed; its output is printed.
 fn resample(manifest: &Path, store: &Path, extra: &[&str]) -> Output {
-    let mut args = vec![
-        "resample",
-        manifest.to_str().unwrap(),
-        "--out",
-        store.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    let out = btf(&args);
+    let out = common::resample(manifest, store, extra);
     assert!(out.status.success(), "{}", text(&out));
     println!("{}", text(&out));
     out

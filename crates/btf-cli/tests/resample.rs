@@ -4,22 +4,9 @@
 use btf_core::colour::decode_model11;
 use btf_resample::StoreReader;
 use btf_synth::MaterialConfig;
-use std::path::Path;
-use std::process::Output;
 
 mod common;
-use common::{bench_value, btf, synth, text};
-
-fn resample(manifest: &Path, store: &Path, extra: &[&str]) -> Output {
-    let mut args = vec![
-        "resample",
-        manifest.to_str().unwrap(),
-        "--out",
-        store.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    btf(&args)
-}
+use common::{bench_value, resample, synth, text};
 
 #[test]
 fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handedness() {

@@ -371,14 +371,7 @@ pub fn resample(
             let mut p = manifest.provenance.clone();
             p.insert("interpolation".into(), opts.interpolation.describe());
             if let Some(s) = &manifest.height_map {
-                let what = format!(
-                    "'{}', {} x {} samples over {} x {} mm",
-                    s.file.path,
-                    s.map.resolution[0],
-                    s.map.resolution[1],
-                    s.map.extent_mm[0],
-                    s.map.extent_mm[1]
-                );
+                let what = s.describe();
                 p.insert(
                     "height_map".into(),
                     if opts.ignore_height_map {

@@ -62,3 +62,16 @@ pub fn synth(dir: &Path, state: &str, edit: impl Fn(String) -> String) -> PathBu
     assert!(out.status.success(), "{}", text(&out));
     cap.join(state).join("manifest.toml")
 }
+
+/// Runs `btf resample MANIFEST --out STORE EXTRA...`.
+#[allow(dead_code)] // not every test binary resamples
+pub fn resample(manifest: &Path, store: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "resample",
+        manifest.to_str().unwrap(),
+        "--out",
+        store.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    btf(&args)
+}
