@@ -169,8 +169,13 @@ pub struct Record {
 /// 64-bit FNV-1a: a cache key only has to change when its input does (not resist an
 /// attacker), and this needs no dependency. Two rounds with different offsets give 128 bits.
 fn hash(text: &str) -> String {
+    hash_bytes(text.as_bytes())
+}
+
+/// [`hash`] of raw bytes.
+fn hash_bytes(bytes: &[u8]) -> String {
     let round = |offset: u64| {
-        text.bytes().fold(offset, |h, b| {
+        bytes.iter().fold(offset, |h, &b| {
             (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
         })
     };
@@ -212,6 +217,20 @@ fn capture_fingerprint(manifest: &Path) -> Result<String> {
             .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
             .map_or(0, |d| d.as_nanos());
         text.push_str(&format!("\n{}:{}:{mtime}", r.path.display(), meta.len()));
+    }
+    // The height map's content (it is loaded and checked with the manifest).
+    if let Some(h) = &m.height_map {
+        let bytes: Vec<u8> = h
+            .map
+            .heights_mm
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        text.push_str(&format!(
+            "\nheight_map:{}:{}",
+            h.describe(),
+            hash_bytes(&bytes)
+        ));
     }
     Ok(hash(&text))
 }
@@ -612,11 +631,12 @@ pub fn build(a: &BuildArgs) -> Result<()> {
                         )
                     })?;
                 let key = hash(&format!(
-                    "synth|{version}|{}|{}|{}|{}",
+                    "synth|{version}|{}|{}|{}|{}|{:?}",
                     toml::to_string(&cfg.synthetic.material)?,
                     toml::to_string(&cfg.synthetic.sample)?,
                     toml::to_string(&cfg.synthetic.capture)?,
-                    toml::to_string(state)?
+                    toml::to_string(state)?,
+                    cfg.synthetic.relief
                 ));
                 let capture = out.join("capture");
                 let manifest = capture.join(&st.name).join("manifest.toml");
