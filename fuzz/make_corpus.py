@@ -3,7 +3,7 @@
 the fuzzer mutates from. Run from the repository root; the files are committed.
 
 - dfmf: a 1 x 1 texel DFMF file with one view, one light and K = 1 per channel, half floats,
-  laid out as shared/reference/dfmf-format.md says.
+  laid out as docs/dfmf-format.md says.
 - material: a btf-material with one initial state, 1 x 1 texels, one direction and a 2 x 2
   lookup table (docs/material-format.md), written with Hugging Face's safetensors.
 - manifest, config: the committed example manifest, the default material config and scene.

@@ -4,7 +4,7 @@
 Reads the material with Hugging Face's `safetensors` (numpy flavour), unpacks the state's
 eigen-textures and eigen-ABRDFs from their RGBA layers, and compares every channel's full
 reconstruction U SxV^T with the one from the DFMF file, parsed here from the layout in
-shared/reference/dfmf-format.md without any project code. Exits non-zero on a mismatch.
+docs/dfmf-format.md without any project code. Exits non-zero on a mismatch.
 
 usage: check_material.py MATERIAL STATE.btf   (the state's name is the file's stem)
 """

@@ -17,10 +17,17 @@ fn scratch(name: &str, data: &[u8]) -> PathBuf {
 /// The DFMF (UBO2014 `.btf`) reader.
 pub fn dfmf(data: &[u8]) {
     if let Ok(d) = btf_core::dfmf::Dfmf::parse(data) {
-        // What parses must decode to finite values wherever it is asked.
-        let texels = (d.width * d.height) as usize;
-        if texels > 0 && !d.views.is_empty() && !d.lights.is_empty() {
-            let _ = d.decode_rgb(0, 0, texels - 1);
+        // What parses must decode wherever it is asked, as `btf decode` does: up to 4096
+        // texels spread over the texture, at the first, middle and last (view, light).
+        let texels = d.width as usize * d.height as usize;
+        let (nv, nl) = (d.views.len(), d.lights.len());
+        if texels > 0 && nv > 0 && nl > 0 {
+            let step = texels.div_ceil(4096);
+            for (v, l) in [(0, 0), (nv / 2, nl / 2), (nv - 1, nl - 1)] {
+                for t in (0..texels).step_by(step) {
+                    let _ = d.decode_rgb(v, l, t);
+                }
+            }
         }
     }
 }
@@ -28,8 +35,22 @@ pub fn dfmf(data: &[u8]) {
 /// The merged material reader and loader.
 pub fn material(data: &[u8]) {
     let path = scratch("m.material", data);
-    if let Ok(mut f) = btf_merge::MaterialFile::open(&path) {
-        let _ = f.load(&btf_merge::Subset::default());
+    if let Ok(mut f) = btf_merge::MaterialFile::open(&path)
+        && let Ok(m) = f.load(&btf_merge::Subset::default())
+    {
+        // What loads must evaluate, as the CPU renderer does: every loaded state at up to
+        // 1024 texels, for a view and a light off the normal.
+        let e = btf_render::shade::Evaluator::new(&m);
+        let texels = m.header.width as usize * m.header.height as usize;
+        let (wo, wi) = (
+            glam::Vec3::new(0.3, 0.1, 0.95).normalize(),
+            glam::Vec3::new(-0.5, 0.2, 0.84).normalize(),
+        );
+        for state in 0..m.states.len() {
+            for t in (0..texels).step_by(texels.div_ceil(1024).max(1)) {
+                let _ = e.rho(state, t, wo, wi);
+            }
+        }
     }
 }
 

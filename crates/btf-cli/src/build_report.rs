@@ -193,7 +193,7 @@ pub fn write(i: &Inputs) -> Result<()> {
     let m = file.load(&Subset::default())?;
     let material_bytes = std::fs::metadata(i.material)?.len();
     let rows = (m.header.n_views * m.header.n_lights) as u64;
-    let texels = (m.header.width * m.header.height) as u64;
+    let texels = m.header.width as u64 * m.header.height as u64;
     let raw_half = rows * texels * 3 * 2 * m.states.len() as u64;
     writeln!(
         md,

@@ -513,7 +513,7 @@ pub fn info(file: &Path, check: bool) -> Result<()> {
                 c.s.first().copied().unwrap_or(0.0)
             );
         }
-        let sample = d.decode_rgb(0, 0, (d.width * d.height / 2) as usize);
+        let sample = d.decode_rgb(0, 0, d.width as usize * d.height as usize / 2);
         match sample {
             Some(rgb) => println!("  decoded RGB at view 0, light 0, centre texel: {rgb:.4?}"),
             None => println!(

@@ -95,3 +95,49 @@ fn a_nearly_rank_one_material_compresses_finitely_with_a_steep_decay() {
     ]);
     assert!(o.status.success(), "{}", text(&o));
 }
+
+/// Untrusted sizes: files from the regression corpus that claim 60000 x 60000 texels with no
+/// components (so no data bytes betray them) are refused by every command that reads them,
+/// with the field named, instead of aborting on the allocation; nothing is written.
+#[test]
+fn files_claiming_huge_textures_without_data_are_refused_by_every_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = root().join("fuzz/regressions");
+    let dfmfs = [
+        reg.join("dfmf/k0-60000x60000.btf"),
+        reg.join("dfmf/k0-65536x65536-overflows-u32.btf"),
+    ];
+    let material = reg.join("material/k0-60000x60000.material");
+    let exr = dir.path().join("decoded.exr");
+    let imported = dir.path().join("imported.material");
+    for file in dfmfs.iter().chain([&material]) {
+        let f = file.to_str().unwrap();
+        let runs: Vec<Vec<&str>> = vec![
+            vec!["info", f],
+            vec![
+                "decode",
+                f,
+                "--view",
+                "0,0",
+                "--light",
+                "0,0",
+                "--out",
+                exr.to_str().unwrap(),
+            ],
+            vec!["import-ubo", f, "--out", imported.to_str().unwrap()],
+        ];
+        for args in runs {
+            if args[0] == "import-ubo" && file == &material {
+                continue;
+            }
+            let out = btf(&args);
+            let t = text(&out);
+            assert_eq!(out.status.code(), Some(1), "{args:?}: {t}");
+            assert!(
+                t.contains("width x height") && t.contains("texels"),
+                "{args:?}: {t}"
+            );
+        }
+    }
+    assert!(!exr.exists() && !imported.exists());
+}

@@ -1,5 +1,5 @@
 //! The Bonn DFMF file (the UBO2014 `.btf` format), read and written byte for byte as
-//! specified in `shared/reference/dfmf-format.md` (and `docs/dfmf-format.md` here).
+//! specified field by field in `docs/dfmf-format.md`.
 //!
 //! A DFMF file holds, per colour channel, a truncated SVD of the (angles x texels) matrix:
 //! eigen-ABRDFs `U` (rows = `light + view * n_lights`, component index fastest) and
@@ -20,6 +20,27 @@ pub const SIGNATURE: &[u8; 10] = b"!DFMF08FCR";
 /// The signature without the rotation table, which readers also accept.
 pub const SIGNATURE_NO_ROTATIONS: &[u8; 9] = b"!DFMF08FC";
 /// Largest meta version this reader knows; Bonn writes 4.
+/// The most texels (width x height) a DFMF file or a material may have: 2^26, an 8192 x
+/// 8192 texture, over 180 times the paper's 900 x 400. A channel with K = 0 needs no data
+/// bytes, so without this bound a 520-byte file could claim 60000 x 60000 texels and every
+/// reader would allocate for them.
+pub const MAX_TEXELS: u64 = 1 << 26;
+
+/// Checks a texture size against [`MAX_TEXELS`]: (field, message) when it is empty or too
+/// large. The product is taken in u64, so no size overflows.
+pub fn check_texture_size(width: u32, height: u32) -> Result<(), (String, String)> {
+    let texels = width as u64 * height as u64;
+    if width == 0 || height == 0 || texels > MAX_TEXELS {
+        return Err((
+            "width x height".into(),
+            format!(
+                "{width} x {height} texels, expected 1 to {MAX_TEXELS} texels in all (8192 x 8192)"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 pub const META_VERSION: u32 = 4;
 
 /// Scalar size of the factors in a file.
@@ -414,6 +435,8 @@ impl Dfmf {
         }
         let width = r.u32("width")?;
         let height = r.u32("height")?;
+        check_texture_size(width, height)
+            .map_err(|(field, message)| DfmfError { field, message })?;
         let rotations = if rotations_follow {
             let n = r.count("rotation count", 36)?;
             Some(
@@ -766,5 +789,35 @@ mod tests {
             let _ = Dfmf::parse(&b);
         }
         assert_eq!(Dfmf::parse(b"BTF").unwrap_err().field, "signature");
+    }
+
+    /// K = 0 needs no data bytes, so only the size bound stops a tiny file from claiming
+    /// billions of texels (found by a new user's `btf decode` aborting on allocation).
+    #[test]
+    fn a_file_with_no_components_and_a_huge_texture_is_refused() {
+        let mut d = sample(4, [0, 0, 0]);
+        (d.width, d.height) = (60000, 60000);
+        for c in &mut d.channels {
+            c.cols = 60000 * 60000;
+        }
+        let b = bytes(&d, Scalar::F16);
+        assert!(b.len() < 600, "{} bytes", b.len());
+        let e = Dfmf::parse(&b).unwrap_err();
+        assert_eq!(e.field, "width x height");
+        assert!(e.message.contains("60000 x 60000"), "{e}");
+        (d.width, d.height) = (0, 5);
+        for c in &mut d.channels {
+            c.cols = 0;
+        }
+        assert_eq!(
+            Dfmf::parse(&bytes(&d, Scalar::F16)).unwrap_err().field,
+            "width x height"
+        );
+        // The largest accepted size parses (no components, so no data).
+        (d.width, d.height) = (8192, 8192);
+        for c in &mut d.channels {
+            c.cols = 8192 * 8192;
+        }
+        assert!(Dfmf::parse(&bytes(&d, Scalar::F16)).is_ok());
     }
 }

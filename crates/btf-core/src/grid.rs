@@ -1,7 +1,7 @@
 //! Angular sampling grids: the directions at which views and lights are tabulated.
 //!
 //! The default is the 151-direction set of the Bonn UBO2014 database (rings of constant
-//! theta, `shared/reference/dfmf-format.md`), used for views and lights alike so that every
+//! theta, `docs/dfmf-format.md`), used for views and lights alike so that every
 //! file we write is readable by the Bonn readers. Other grids are built from rings or from
 //! an explicit list of directions.
 

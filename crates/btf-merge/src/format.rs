@@ -531,6 +531,9 @@ impl MaterialFile {
     fn check(&self) -> Result<(), MaterialError> {
         let h = &self.header;
         let (nv, nl) = (h.n_views as usize, h.n_lights as usize);
+        if let Err((field, message)) = btf_core::dfmf::check_texture_size(h.width, h.height) {
+            return invalid(&self.path, &field, message);
+        }
         let (w, ht) = (h.width as usize, h.height as usize);
         let r = h.lookup_resolution as usize;
         if h.channel_names.len() != 3 {

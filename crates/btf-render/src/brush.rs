@@ -68,7 +68,7 @@ impl DirectionTexture {
         Self {
             width,
             height,
-            texels: vec![[1.0, 0.0, 0.0, 0.0]; (width * height) as usize],
+            texels: vec![[1.0, 0.0, 0.0, 0.0]; width as usize * height as usize],
             undo: Vec::new(),
         }
     }

@@ -215,8 +215,8 @@ impl GpuRenderer {
         } else {
             wgpu::TextureFormat::Rgba32Float
         };
-        let texels = (material.header.width * material.header.height) as usize;
-        let rows = (material.header.n_views * material.header.n_lights) as usize;
+        let texels = material.header.width as usize * material.header.height as usize;
+        let rows = material.header.n_views as usize * material.header.n_lights as usize;
         let mut tex_bytes = Vec::new();
         let mut abrdf_bytes = Vec::new();
         let mut means: Vec<[f32; 4]> = Vec::new();
@@ -267,6 +267,32 @@ impl GpuRenderer {
             abrdf_bytes = vec![0; rows * bytes];
             means.push([0.0; 4]);
         }
+        // Sizes the adapter cannot hold are refused by name rather than left to wgpu's
+        // validation, and anything it still rejects comes back as an error, not a panic.
+        let max = limits.max_texture_dimension_2d;
+        let h = &material.header;
+        for (what, w, ht) in [
+            ("eigen-textures", h.width, h.height),
+            ("eigen-ABRDFs (lights x views)", h.n_lights, h.n_views),
+            (
+                "direction lookup tables",
+                h.lookup_resolution,
+                h.lookup_resolution,
+            ),
+            (
+                "painted direction texture",
+                directions.width,
+                directions.height,
+            ),
+        ] {
+            if w > max || ht > max {
+                return Err(GpuError::Material(format!(
+                    "the {what} are {w} x {ht} texels; the adapter '{}' holds at most {max} x {max}",
+                    info.name
+                )));
+            }
+        }
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let array = |label, w: u32, h: u32, mips: u32, data: &[u8]| {
             device.create_texture_with_data(
                 &queue,
@@ -362,6 +388,12 @@ impl GpuRenderer {
             1,
             wgpu::TextureUsages::TEXTURE_BINDING,
         );
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(GpuError::Material(format!(
+                "the adapter '{}' refused the material's textures: {e}",
+                info.name
+            )));
+        }
         let material_bytes = (tex_bytes.len()
             + 16 * means.len()
             + abrdf_bytes.len()
@@ -746,7 +778,7 @@ impl GpuRenderer {
                 .get_mapped_range()
                 .map_err(|e| GpuError::Device(format!("{e:?}")))?;
             let row = padded_row(self.width) as usize;
-            let mut px = Vec::with_capacity((self.width * self.height) as usize);
+            let mut px = Vec::with_capacity(self.width as usize * self.height as usize);
             for y in 0..self.height as usize {
                 for x in 0..self.width as usize {
                     let at = y * row + x * 8;

@@ -88,7 +88,7 @@ fn state(
     let views = grid();
     let lights = grid();
     let rows = views.len() * lights.len();
-    let cols = (width * height) as usize;
+    let cols = width as usize * height as usize;
     let lobe = lobe_deg.to_radians();
     // Y: component 0 is the mean level, 1 and 2 the lobe and a texel pattern.
     let ky = k[0].max(3);
