@@ -547,312 +547,86 @@ fn remove_stale_temporaries(stage: &Stage) {
     }
 }
 
+/// The algorithm version of each stage's code, part of every key (see
+/// `btf_synth::ALGORITHM_VERSION` and its siblings).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Versions {
+    /// Synthesis.
+    pub synth: u32,
+    /// Resampling.
+    pub resample: u32,
+    /// Compression (and the sweep).
+    pub compress: u32,
+    /// Merging.
+    pub merge: u32,
+    /// Decoded and rendered previews.
+    pub render: u32,
+}
+
+impl Versions {
+    /// The versions of the code in this binary.
+    pub const CURRENT: Self = Self {
+        synth: btf_synth::ALGORITHM_VERSION,
+        resample: btf_resample::ALGORITHM_VERSION,
+        compress: btf_dfmf::ALGORITHM_VERSION,
+        merge: btf_merge::ALGORITHM_VERSION,
+        render: btf_render::ALGORITHM_VERSION,
+    };
+}
+
+/// What a build will do: every stage with its key and arguments, and the scene files the
+/// render stages read (written by [`build`] before it runs anything). Planning reads the
+/// configs and, for real captures, the files' sizes and times, and writes nothing.
+pub struct Plan {
+    /// The material description.
+    pub description: MaterialDescription,
+    /// The `[build]` settings.
+    pub settings: BuildSettings,
+    /// The stages, in planning order.
+    stages: Vec<Stage>,
+    /// Scene files (path, text) for the render stages.
+    pub scene_files: Vec<(PathBuf, String)>,
+    /// Where the studio environment map goes, when render stages need it.
+    pub studio: Option<PathBuf>,
+    /// The material file the merge writes.
+    pub material: PathBuf,
+    /// Whether every state is built (and merged), not only `--state` ones.
+    pub whole: bool,
+}
+
+impl Plan {
+    /// (stage id, key) of every stage, in planning order.
+    #[cfg(test)]
+    fn keys(&self) -> Vec<(String, String)> {
+        self.stages
+            .iter()
+            .map(|s| (s.id.clone(), s.key.clone()))
+            .collect()
+    }
+}
+
 /// Runs the build.
 pub fn build(a: &BuildArgs) -> Result<()> {
     let start = Instant::now();
-    let text = std::fs::read_to_string(a.config)
-        .with_context(|| format!("cannot read '{}'", a.config.display()))?;
-    let description = MaterialDescription::parse(&text, a.config)?;
-    let settings: BuildSettings = match &description.build {
-        Some(t) => t.clone().try_into().map_err(|e: toml::de::Error| {
-            anyhow::anyhow!(
-                "'{}': table [build]: {}",
-                a.config.display(),
-                e.to_string().trim().replace('\n', " ")
-            )
-        })?,
-        None => BuildSettings::default(),
-    };
-    if !["randomized", "exact"].contains(&settings.method.as_str()) {
-        bail!(
-            "'{}': field `build.method`: '{}', expected randomized or exact",
-            a.config.display(),
-            settings.method
-        );
-    }
-    let synthetic = match description.synthetic {
-        Some(_) => Some(MaterialConfig::parse(&text, a.config)?),
-        None => None,
-    };
-    for name in a.states {
-        if !description.states.iter().any(|s| &s.name == name) {
-            bail!(
-                "--state {name}: '{}' has the states {:?}",
-                a.config.display(),
-                description
-                    .states
-                    .iter()
-                    .map(|s| &s.name)
-                    .collect::<Vec<_>>()
-            );
-        }
-    }
     std::fs::create_dir_all(a.out)
         .with_context(|| format!("cannot create '{}'", a.out.display()))?;
+    let Plan {
+        description,
+        settings,
+        mut stages,
+        scene_files,
+        studio,
+        material,
+        whole,
+    } = plan(a, Versions::CURRENT)?;
     let out = a.out;
-    let budget = a
-        .memory_budget
-        .map(str::to_owned)
-        .or(settings.memory_budget.clone());
-    let version = env!("CARGO_PKG_VERSION");
-
-    // Plan every stage (and its key) before running any.
-    let mut stages = Vec::new();
-    let mut compress_keys = Vec::new();
-    let mut resample_keys = BTreeMap::new();
-    let selected = |name: &str| a.states.is_empty() || a.states.iter().any(|s| s == name);
-    for (i, st) in description.states.iter().enumerate() {
-        let dfmf = out.join(format!("{}.btf", st.name));
-        // A state given as a finished DFMF file needs no stage.
-        if st.dfmf.is_some() {
-            let path = btf_merge::merge::state_path(&description, a.config, out, i);
-            let meta = std::fs::metadata(&path).with_context(|| {
-                format!(
-                    "'{}': field `states[{i}].dfmf`: cannot read '{}'",
-                    a.config.display(),
-                    path.display()
-                )
-            })?;
-            compress_keys.push(hash(&format!("given|{}|{}", s(&path), meta.len())));
-            continue;
-        }
-        let (manifest, upstream) = match (&synthetic, &st.manifest) {
-            (Some(cfg), _) => {
-                let state = cfg
-                    .synthetic
-                    .states
-                    .iter()
-                    .find(|x| x.name == st.name)
-                    .with_context(|| {
-                        format!(
-                            "'{}': state '{}' is not among synthetic.states",
-                            a.config.display(),
-                            st.name
-                        )
-                    })?;
-                let key = hash(&format!(
-                    "synth|{version}|{}|{}|{}|{}|{:?}",
-                    toml::to_string(&cfg.synthetic.material)?,
-                    toml::to_string(&cfg.synthetic.sample)?,
-                    toml::to_string(&cfg.synthetic.capture)?,
-                    toml::to_string(state)?,
-                    cfg.synthetic.relief
-                ));
-                let capture = out.join("capture");
-                let manifest = capture.join(&st.name).join("manifest.toml");
-                if selected(&st.name) {
-                    stages.push(Stage {
-                        id: format!("synth.{}", st.name),
-                        key: key.clone(),
-                        args: vec![
-                            "synth".into(),
-                            s(a.config),
-                            "--out".into(),
-                            s(&capture),
-                            "--state".into(),
-                            st.name.clone(),
-                        ],
-                        outputs: vec![manifest.clone()],
-                        deps: Vec::new(),
-                    });
-                }
-                (manifest, key)
-            }
-            (None, Some(m)) => {
-                let manifest = a.config.parent().unwrap_or(Path::new(".")).join(m);
-                let key = capture_fingerprint(&manifest)?;
-                (manifest, key)
-            }
-            (None, None) => bail!(
-                "'{}': field `states[{i}].manifest`: state '{}' needs a capture manifest (or a \
-                 `dfmf` file, or the config a [synthetic] section)",
-                a.config.display(),
-                st.name
-            ),
-        };
-        let store = out.join(format!("{}.resampled", st.name));
-        let rkey = hash(&format!(
-            "resample|{version}|{upstream}|{}|{}|{}|{}|{:?}",
-            settings.grid,
-            settings.interpolation,
-            settings.reciprocity,
-            settings.quantity,
-            settings.error_texels
-        ));
-        resample_keys.insert(st.name.clone(), (rkey.clone(), store.clone()));
-        let mut args = vec![
-            "resample".into(),
-            s(&manifest),
-            "--out".into(),
-            s(&store),
-            "--grid".into(),
-            settings.grid.clone(),
-            "--interpolation".into(),
-            settings.interpolation.clone(),
-            "--reciprocity".into(),
-            settings.reciprocity.clone(),
-            "--quantity".into(),
-            settings.quantity.clone(),
-        ];
-        if let Some(b) = &budget {
-            args.extend(["--memory-budget".into(), b.clone()]);
-        }
-        if let Some(n) = settings.error_texels {
-            args.extend(["--error-texels".into(), n.to_string()]);
-        }
-        if selected(&st.name) {
-            stages.push(Stage {
-                id: format!("resample.{}", st.name),
-                key: rkey.clone(),
-                args,
-                outputs: vec![store.clone()],
-                deps: Vec::new(),
-            });
-        }
-        let mut args = vec!["compress".into(), s(&store), "--out".into(), s(&dfmf)];
-        args.extend(compress_flags(&settings, None));
-        let ckey = hash(&format!(
-            "compress|{version}|{rkey}|{}",
-            args[4..].join(" ")
-        ));
-        if selected(&st.name) {
-            stages.push(Stage {
-                id: format!("compress.{}", st.name),
-                key: ckey.clone(),
-                args,
-                outputs: vec![dfmf],
-                deps: Vec::new(),
-            });
-        }
-        compress_keys.push(ckey);
-    }
-    let material = out.join(format!("{}.material", description.name));
-    let whole = a.states.is_empty();
-    if whole {
-        let mkey = hash(&format!(
-            "merge|{version}|{:?}|{}|{}|{}",
-            description.states,
-            description
-                .dominant_direction_deg
-                .map_or("none".into(), |d| d.to_string()),
-            description.symmetry().name(),
-            compress_keys.join("|")
-        ));
-        stages.push(Stage {
-            id: "merge".into(),
-            key: mkey.clone(),
-            args: vec![
-                "merge".into(),
-                s(a.config),
-                "--inputs".into(),
-                s(out),
-                "--out".into(),
-                s(&material),
-            ],
-            outputs: vec![material.clone()],
-            deps: Vec::new(),
-        });
-        for st in &description.states {
-            let png = out.join("previews").join(format!("{}.png", st.name));
-            stages.push(Stage {
-                id: format!("preview.{}", st.name),
-                key: hash(&format!(
-                    "preview|{version}|{mkey}|{}|{}|{}",
-                    st.name, settings.preview_view, settings.preview_light
-                )),
-                args: vec![
-                    "decode".into(),
-                    s(&material),
-                    "--state".into(),
-                    st.name.clone(),
-                    "--view".into(),
-                    settings.preview_view.clone(),
-                    "--light".into(),
-                    settings.preview_light.clone(),
-                    "--interpolate".into(),
-                    "--out".into(),
-                    s(&png),
-                ],
-                outputs: vec![png],
-                deps: Vec::new(),
-            });
-        }
-        // Rendered previews: the plane scene without a stroke, with one along the dominant
-        // direction and one across it (and, for a synthetic material, the same rendered from
-        // the analytic model, for the error of the final image); the cushion and the sphere
-        // under the studio environment map with brushed patterns; and an animation of the
-        // cushion's strokes being painted. On a hardware GPU where there is one, else the CPU.
-        let scenes = out.join("scenes");
-        std::fs::create_dir_all(&scenes)?;
-        let studio = scenes.join("studio.exr");
-        btf_render::envmap::write_studio(&studio, STUDIO_SIZE[0], STUDIO_SIZE[1])
+    if let Some(studio) = &studio {
+        std::fs::create_dir_all(out.join("scenes"))?;
+        btf_render::envmap::write_studio(studio, STUDIO_SIZE[0], STUDIO_SIZE[1])
             .map_err(anyhow::Error::msg)?;
-        // (name, scene text, extra `btf render` flags, rendered from the truth too)
-        let mut renders: Vec<(&str, String, Vec<String>, bool)> = Vec::new();
-        for (name, stroke) in [
-            ("render-initial", None),
-            ("render-along", Some([[0.1, 0.5], [0.9, 0.5]])),
-            ("render-across", Some([[0.5, 0.1], [0.5, 0.9]])),
-        ] {
-            let scene = preview_scene(&material, stroke)?;
-            renders.push((name, scene, Vec::new(), synthetic.is_some()));
-        }
-        let cushion = include_str!("../../../configs/scenes/velvet-cushion.toml");
-        let sphere = include_str!("../../../configs/scenes/velvet-sphere.toml");
-        for (name, text, animate) in [
-            ("render-cushion", cushion, None),
-            ("render-sphere", sphere, None),
-            ("stroke", cushion, Some(ANIMATION_FRAMES)),
-        ] {
-            let scene = default_scene(text, &material, &studio, animate.map(|_| ANIMATION_SIZE))?;
-            let extra = animate.map_or_else(Vec::new, |n| vec!["--animate".into(), n.to_string()]);
-            renders.push((name, scene, extra, false));
-        }
-        for (name, scene, extra, truth) in renders {
-            let scene_path = scenes.join(format!("{name}.toml"));
-            btf_core::io::write_bytes_atomically(&scene_path, scene.as_bytes())?;
-            let png = out.join("previews").join(format!("{name}.png"));
-            let mut args = vec![
-                "render".into(),
-                s(&scene_path),
-                "--out".into(),
-                s(&png),
-                "--backend".into(),
-                "auto".into(),
-            ];
-            args.extend(extra);
-            let mut outputs = vec![png];
-            if truth {
-                args.extend(["--truth".into(), s(a.config)]);
-                outputs.push(out.join("previews").join(format!("{name}-truth.png")));
-            }
-            stages.push(Stage {
-                id: format!("preview.{name}"),
-                key: hash(&format!(
-                    "render|{version}|{mkey}|{scene}|studio {STUDIO_SIZE:?}|{}",
-                    args.join(" ")
-                )),
-                args,
-                outputs,
-                deps: Vec::new(),
-            });
-        }
-        // The sweep: error against run time over components, on the initial state's store.
-        let initial = &description.states[description.initial()].name;
-        if let Some((rkey, store)) = resample_keys.get(initial) {
-            for &k in &settings.sweep {
-                let file = out.join("sweep").join(format!("{initial}-k{k}.btf"));
-                let mut args = vec!["compress".into(), s(store), "--out".into(), s(&file)];
-                args.extend(compress_flags(&settings, Some(k)));
-                stages.push(Stage {
-                    id: format!("sweep.k{k}"),
-                    key: hash(&format!("sweep|{version}|{rkey}|{}", args[4..].join(" "))),
-                    args,
-                    outputs: vec![file],
-                    deps: Vec::new(),
-                });
-            }
-        }
+    }
+    for (path, text) in &scene_files {
+        btf_core::io::write_bytes_atomically(path, text.as_bytes())?;
     }
     std::fs::create_dir_all(out.join("sweep"))?;
     std::fs::create_dir_all(out.join("previews"))?;
@@ -938,6 +712,332 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     println!("previews: {}", out.join("previews").display());
     println!("report:   {}", report.display());
     Ok(())
+}
+
+/// Plans the build of `a` with the stage code `versions`: every stage's key is a hash of its
+/// settings, of its code's version and of the keys of the stages it reads, so a change to
+/// any of them reruns that stage and everything downstream, and nothing else.
+pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
+    let text = std::fs::read_to_string(a.config)
+        .with_context(|| format!("cannot read '{}'", a.config.display()))?;
+    let description = MaterialDescription::parse(&text, a.config)?;
+    let settings: BuildSettings = match &description.build {
+        Some(t) => t.clone().try_into().map_err(|e: toml::de::Error| {
+            anyhow::anyhow!(
+                "'{}': table [build]: {}",
+                a.config.display(),
+                e.to_string().trim().replace('\n', " ")
+            )
+        })?,
+        None => BuildSettings::default(),
+    };
+    if !["randomized", "exact"].contains(&settings.method.as_str()) {
+        bail!(
+            "'{}': field `build.method`: '{}', expected randomized or exact",
+            a.config.display(),
+            settings.method
+        );
+    }
+    let synthetic = match description.synthetic {
+        Some(_) => Some(MaterialConfig::parse(&text, a.config)?),
+        None => None,
+    };
+    for name in a.states {
+        if !description.states.iter().any(|s| &s.name == name) {
+            bail!(
+                "--state {name}: '{}' has the states {:?}",
+                a.config.display(),
+                description
+                    .states
+                    .iter()
+                    .map(|s| &s.name)
+                    .collect::<Vec<_>>()
+            );
+        }
+    }
+    let out = a.out;
+    let budget = a
+        .memory_budget
+        .map(str::to_owned)
+        .or(settings.memory_budget.clone());
+    let Versions {
+        synth: v_synth,
+        resample: v_resample,
+        compress: v_compress,
+        merge: v_merge,
+        render: v_render,
+    } = versions;
+
+    // Plan every stage (and its key) before running any.
+    let mut stages = Vec::new();
+    let mut scene_files = Vec::new();
+    let mut studio_path = None;
+    let mut compress_keys = Vec::new();
+    let mut resample_keys = BTreeMap::new();
+    let selected = |name: &str| a.states.is_empty() || a.states.iter().any(|s| s == name);
+    for (i, st) in description.states.iter().enumerate() {
+        let dfmf = out.join(format!("{}.btf", st.name));
+        // A state given as a finished DFMF file needs no stage.
+        if st.dfmf.is_some() {
+            let path = btf_merge::merge::state_path(&description, a.config, out, i);
+            let meta = std::fs::metadata(&path).with_context(|| {
+                format!(
+                    "'{}': field `states[{i}].dfmf`: cannot read '{}'",
+                    a.config.display(),
+                    path.display()
+                )
+            })?;
+            compress_keys.push(hash(&format!("given|{}|{}", s(&path), meta.len())));
+            continue;
+        }
+        let (manifest, upstream) = match (&synthetic, &st.manifest) {
+            (Some(cfg), _) => {
+                let state = cfg
+                    .synthetic
+                    .states
+                    .iter()
+                    .find(|x| x.name == st.name)
+                    .with_context(|| {
+                        format!(
+                            "'{}': state '{}' is not among synthetic.states",
+                            a.config.display(),
+                            st.name
+                        )
+                    })?;
+                let key = hash(&format!(
+                    "synth|v{v_synth}|{}|{}|{}|{}|{:?}",
+                    toml::to_string(&cfg.synthetic.material)?,
+                    toml::to_string(&cfg.synthetic.sample)?,
+                    toml::to_string(&cfg.synthetic.capture)?,
+                    toml::to_string(state)?,
+                    cfg.synthetic.relief
+                ));
+                let capture = out.join("capture");
+                let manifest = capture.join(&st.name).join("manifest.toml");
+                if selected(&st.name) {
+                    stages.push(Stage {
+                        id: format!("synth.{}", st.name),
+                        key: key.clone(),
+                        args: vec![
+                            "synth".into(),
+                            s(a.config),
+                            "--out".into(),
+                            s(&capture),
+                            "--state".into(),
+                            st.name.clone(),
+                        ],
+                        outputs: vec![manifest.clone()],
+                        deps: Vec::new(),
+                    });
+                }
+                (manifest, key)
+            }
+            (None, Some(m)) => {
+                let manifest = a.config.parent().unwrap_or(Path::new(".")).join(m);
+                let key = capture_fingerprint(&manifest)?;
+                (manifest, key)
+            }
+            (None, None) => bail!(
+                "'{}': field `states[{i}].manifest`: state '{}' needs a capture manifest (or a \
+                 `dfmf` file, or the config a [synthetic] section)",
+                a.config.display(),
+                st.name
+            ),
+        };
+        let store = out.join(format!("{}.resampled", st.name));
+        let rkey = hash(&format!(
+            "resample|v{v_resample}|{upstream}|{}|{}|{}|{}|{:?}",
+            settings.grid,
+            settings.interpolation,
+            settings.reciprocity,
+            settings.quantity,
+            settings.error_texels
+        ));
+        resample_keys.insert(st.name.clone(), (rkey.clone(), store.clone()));
+        let mut args = vec![
+            "resample".into(),
+            s(&manifest),
+            "--out".into(),
+            s(&store),
+            "--grid".into(),
+            settings.grid.clone(),
+            "--interpolation".into(),
+            settings.interpolation.clone(),
+            "--reciprocity".into(),
+            settings.reciprocity.clone(),
+            "--quantity".into(),
+            settings.quantity.clone(),
+        ];
+        if let Some(b) = &budget {
+            args.extend(["--memory-budget".into(), b.clone()]);
+        }
+        if let Some(n) = settings.error_texels {
+            args.extend(["--error-texels".into(), n.to_string()]);
+        }
+        if selected(&st.name) {
+            stages.push(Stage {
+                id: format!("resample.{}", st.name),
+                key: rkey.clone(),
+                args,
+                outputs: vec![store.clone()],
+                deps: Vec::new(),
+            });
+        }
+        let mut args = vec!["compress".into(), s(&store), "--out".into(), s(&dfmf)];
+        args.extend(compress_flags(&settings, None));
+        let ckey = hash(&format!(
+            "compress|v{v_compress}|{rkey}|{}",
+            args[4..].join(" ")
+        ));
+        if selected(&st.name) {
+            stages.push(Stage {
+                id: format!("compress.{}", st.name),
+                key: ckey.clone(),
+                args,
+                outputs: vec![dfmf],
+                deps: Vec::new(),
+            });
+        }
+        compress_keys.push(ckey);
+    }
+    let material = out.join(format!("{}.material", description.name));
+    let whole = a.states.is_empty();
+    if whole {
+        let mkey = hash(&format!(
+            "merge|v{v_merge}|{:?}|{}|{}|{}",
+            description.states,
+            description
+                .dominant_direction_deg
+                .map_or("none".into(), |d| d.to_string()),
+            description.symmetry().name(),
+            compress_keys.join("|")
+        ));
+        stages.push(Stage {
+            id: "merge".into(),
+            key: mkey.clone(),
+            args: vec![
+                "merge".into(),
+                s(a.config),
+                "--inputs".into(),
+                s(out),
+                "--out".into(),
+                s(&material),
+            ],
+            outputs: vec![material.clone()],
+            deps: Vec::new(),
+        });
+        for st in &description.states {
+            let png = out.join("previews").join(format!("{}.png", st.name));
+            stages.push(Stage {
+                id: format!("preview.{}", st.name),
+                key: hash(&format!(
+                    "preview|v{v_render}|{mkey}|{}|{}|{}",
+                    st.name, settings.preview_view, settings.preview_light
+                )),
+                args: vec![
+                    "decode".into(),
+                    s(&material),
+                    "--state".into(),
+                    st.name.clone(),
+                    "--view".into(),
+                    settings.preview_view.clone(),
+                    "--light".into(),
+                    settings.preview_light.clone(),
+                    "--interpolate".into(),
+                    "--out".into(),
+                    s(&png),
+                ],
+                outputs: vec![png],
+                deps: Vec::new(),
+            });
+        }
+        // Rendered previews: the plane scene without a stroke, with one along the dominant
+        // direction and one across it (and, for a synthetic material, the same rendered from
+        // the analytic model, for the error of the final image); the cushion and the sphere
+        // under the studio environment map with brushed patterns; and an animation of the
+        // cushion's strokes being painted. On a hardware GPU where there is one, else the CPU.
+        let scenes = out.join("scenes");
+        let studio = scenes.join("studio.exr");
+        studio_path = Some(studio.clone());
+        // (name, scene text, extra `btf render` flags, rendered from the truth too)
+        let mut renders: Vec<(&str, String, Vec<String>, bool)> = Vec::new();
+        for (name, stroke) in [
+            ("render-initial", None),
+            ("render-along", Some([[0.1, 0.5], [0.9, 0.5]])),
+            ("render-across", Some([[0.5, 0.1], [0.5, 0.9]])),
+        ] {
+            let scene = preview_scene(&material, stroke)?;
+            renders.push((name, scene, Vec::new(), synthetic.is_some()));
+        }
+        let cushion = include_str!("../../../configs/scenes/velvet-cushion.toml");
+        let sphere = include_str!("../../../configs/scenes/velvet-sphere.toml");
+        for (name, text, animate) in [
+            ("render-cushion", cushion, None),
+            ("render-sphere", sphere, None),
+            ("stroke", cushion, Some(ANIMATION_FRAMES)),
+        ] {
+            let scene = default_scene(text, &material, &studio, animate.map(|_| ANIMATION_SIZE))?;
+            let extra = animate.map_or_else(Vec::new, |n| vec!["--animate".into(), n.to_string()]);
+            renders.push((name, scene, extra, false));
+        }
+        for (name, scene, extra, truth) in renders {
+            let scene_path = scenes.join(format!("{name}.toml"));
+            let png = out.join("previews").join(format!("{name}.png"));
+            let mut args = vec![
+                "render".into(),
+                s(&scene_path),
+                "--out".into(),
+                s(&png),
+                "--backend".into(),
+                "auto".into(),
+            ];
+            args.extend(extra);
+            let mut outputs = vec![png];
+            if truth {
+                args.extend(["--truth".into(), s(a.config)]);
+                outputs.push(out.join("previews").join(format!("{name}-truth.png")));
+            }
+            scene_files.push((scene_path, scene.clone()));
+            stages.push(Stage {
+                id: format!("preview.{name}"),
+                key: hash(&format!(
+                    "render|v{v_render}|{mkey}|{scene}|studio {STUDIO_SIZE:?}|{}",
+                    args.join(" ")
+                )),
+                args,
+                outputs,
+                deps: Vec::new(),
+            });
+        }
+        // The sweep: error against run time over components, on the initial state's store.
+        let initial = &description.states[description.initial()].name;
+        if let Some((rkey, store)) = resample_keys.get(initial) {
+            for &k in &settings.sweep {
+                let file = out.join("sweep").join(format!("{initial}-k{k}.btf"));
+                let mut args = vec!["compress".into(), s(store), "--out".into(), s(&file)];
+                args.extend(compress_flags(&settings, Some(k)));
+                stages.push(Stage {
+                    id: format!("sweep.k{k}"),
+                    key: hash(&format!(
+                        "sweep|v{v_compress}|{rkey}|{}",
+                        args[4..].join(" ")
+                    )),
+                    args,
+                    outputs: vec![file],
+                    deps: Vec::new(),
+                });
+            }
+        }
+    }
+    Ok(Plan {
+        description,
+        settings,
+        stages,
+        scene_files,
+        studio: studio_path,
+        material,
+        whole,
+    })
 }
 
 /// The default scene (`configs/scenes/velvet-plane.toml`) pointed at `material`, with one
@@ -1066,6 +1166,130 @@ mod tests {
         assert_eq!(m["a"], "1");
         assert_eq!(m["b"], "two");
         assert_eq!(m["usage_cpu_seconds"], "0.5");
+    }
+
+    /// Plans the default config (with `edit` appended) into a scratch folder; returns the
+    /// stage keys by id.
+    fn keys(dir: &Path, edit: &str, versions: Versions) -> BTreeMap<String, String> {
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../configs/materials/velvet-default.toml"),
+        )
+        .unwrap();
+        let config = dir.join("m.toml");
+        std::fs::write(&config, format!("{text}\n{edit}")).unwrap();
+        let out = dir.join("out");
+        let args = BuildArgs {
+            config: &config,
+            out: &out,
+            states: &[],
+            memory_budget: None,
+            force: false,
+            jobs: None,
+            parallel: None,
+        };
+        let plan = plan(&args, versions).unwrap();
+        assert!(!out.exists(), "planning wrote to the output folder");
+        assert!(plan.whole && plan.studio.is_some() && !plan.scene_files.is_empty());
+        plan.keys().into_iter().collect()
+    }
+
+    /// The stages a change reruns: those whose key changed.
+    fn changed(a: &BTreeMap<String, String>, b: &BTreeMap<String, String>) -> Vec<String> {
+        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+        a.iter()
+            .filter(|(id, k)| b[*id] != **k)
+            .map(|(id, _)| id.clone())
+            .collect()
+    }
+
+    #[test]
+    fn a_code_version_or_setting_reruns_its_stage_and_everything_downstream_only() {
+        // One folder for every plan: paths are part of the keys.
+        let dir = tempfile::tempdir().unwrap();
+        let keys = |edit: &str, v: Versions| keys(dir.path(), edit, v);
+        let v = Versions::CURRENT;
+        let base = keys("", v);
+        assert_eq!(base, keys("", v), "planning is deterministic");
+        let count =
+            |ids: &[String], prefix: &str| ids.iter().filter(|i| i.starts_with(prefix)).count();
+        // A new resampling algorithm: every resample, compress, merge and preview stage.
+        let resample = changed(
+            &base,
+            &keys(
+                "",
+                Versions {
+                    resample: v.resample + 1,
+                    ..v
+                },
+            ),
+        );
+        assert_eq!(count(&resample, "synth."), 0, "{resample:?}");
+        assert_eq!(count(&resample, "resample."), 3, "{resample:?}");
+        assert_eq!(count(&resample, "compress."), 3, "{resample:?}");
+        assert!(resample.contains(&"merge".to_owned()));
+        assert!(count(&resample, "preview.") > 3, "{resample:?}");
+        // Each stage's version reaches its own stage.
+        for (bumped, prefix) in [
+            (
+                Versions {
+                    synth: v.synth + 1,
+                    ..v
+                },
+                "synth.",
+            ),
+            (
+                Versions {
+                    compress: v.compress + 1,
+                    ..v
+                },
+                "compress.",
+            ),
+            (
+                Versions {
+                    merge: v.merge + 1,
+                    ..v
+                },
+                "merge",
+            ),
+            (
+                Versions {
+                    render: v.render + 1,
+                    ..v
+                },
+                "preview.",
+            ),
+        ] {
+            let ids = changed(&base, &keys("", bumped));
+            assert!(count(&ids, prefix) > 0, "{prefix}: {ids:?}");
+            if prefix != "synth." {
+                assert_eq!(count(&ids, "resample."), 0, "{prefix}: {ids:?}");
+            }
+        }
+        // A new renderer reruns no stage before the previews.
+        let render = changed(
+            &base,
+            &keys(
+                "",
+                Versions {
+                    render: v.render + 1,
+                    ..v
+                },
+            ),
+        );
+        assert!(
+            render.iter().all(|i| i.starts_with("preview.")),
+            "{render:?}"
+        );
+        // The relief of the synthetic sample is part of the capture.
+        let relief = changed(
+            &base,
+            &keys(
+                "[synthetic.relief]\nshape = \"ridge\"\namplitude_mm = 1.0\nscale_mm = 3.0",
+                v,
+            ),
+        );
+        assert_eq!(count(&relief, "synth."), 3, "{relief:?}");
     }
 
     #[test]

@@ -19,7 +19,6 @@ use std::io::Write;
 pub const SIGNATURE: &[u8; 10] = b"!DFMF08FCR";
 /// The signature without the rotation table, which readers also accept.
 pub const SIGNATURE_NO_ROTATIONS: &[u8; 9] = b"!DFMF08FC";
-/// Largest meta version this reader knows; Bonn writes 4.
 /// The most texels (width x height) a DFMF file or a material may have: 2^26, an 8192 x
 /// 8192 texture, over 180 times the paper's 900 x 400. A channel with K = 0 needs no data
 /// bytes, so without this bound a 520-byte file could claim 60000 x 60000 texels and every
@@ -41,6 +40,7 @@ pub fn check_texture_size(width: u32, height: u32) -> Result<(), (String, String
     Ok(())
 }
 
+/// Largest meta version this reader knows; Bonn writes 4.
 pub const META_VERSION: u32 = 4;
 
 /// Scalar size of the factors in a file.

@@ -7,6 +7,13 @@
 //! stage crate: its physics must stay independent of the code it checks. Never tune the
 //! material or the simulator to flatter a stage.
 
+/// The version of the simulator and the analytic material (an image of the same config): part of
+/// `build-material`'s cache key for every stage this crate's code decides, so an upgrade
+/// that changes the synthetic capture never reuses a cached one. Bump it with any change to the output;
+/// `crates/btf-cli/tests/stage_versions.rs` pins a fingerprint of a small fixed input's
+/// output next to it and fails until both are updated together.
+pub const ALGORITHM_VERSION: u32 = 1;
+
 pub mod config;
 pub mod material;
 pub mod noise;
