@@ -72,6 +72,10 @@ Commands:
   test [ARGS...]
         The whole test gate: cargo test --workspace --release [ARGS...]
         (formatting, tidy checks, config parsing and all unit and integration tests).
+  test --fast [ARGS...]
+        The quick tier while working: every crate's unit tests and the tidy checks in the
+        dev profile, with debug assertions and overflow checks on. .ci/run runs the full
+        gate.
   help
         This text.
 ";
@@ -84,6 +88,16 @@ fn main() -> ExitCode {
         Some("bench") => bench(&args[1..]),
         Some("report") if args.get(1).map(String::as_str) == Some("compress") => report_compress(),
         Some("fuzz") => fuzz(&args[1..]),
+        Some("test") if args.get(1).map(String::as_str) == Some("--fast") => {
+            // The quick tier: every crate's unit tests and the tidy checks in the dev
+            // profile, where debug assertions and overflow checks are on (the release gate
+            // has neither); the slow end-to-end tests stay in the full gate.
+            ensure_software_vulkan().and_then(|()| {
+                quiet_mesa();
+                cargo(&["test", "--workspace", "--lib", "--bins"], &args[2..])?;
+                cargo(&["test", "-p", "xtask", "--test", "tidy"], &[])
+            })
+        }
         Some("test") => ensure_software_vulkan().and_then(|()| {
             quiet_mesa();
             cargo(&["test", "--workspace", "--release"], &args[1..])

@@ -978,6 +978,21 @@ fn parse_interpolation(
     Ok(method)
 }
 
+/// A hook for tests that must kill a stage at a known point: when `BTF_PAUSE_AT` names
+/// `point`, touch the file `BTF_PAUSE_MARKER` and wait to be killed. (A kill after a sleep
+/// can land before the stage started or after it finished.)
+fn pause_if_asked(point: &str) {
+    if std::env::var("BTF_PAUSE_AT").ok().as_deref() != Some(point) {
+        return;
+    }
+    if let Ok(marker) = std::env::var("BTF_PAUSE_MARKER") {
+        let _ = std::fs::write(marker, point);
+    }
+    loop {
+        std::thread::sleep(std::time::Duration::from_secs(1));
+    }
+}
+
 fn resample(
     manifest_path: &Path,
     out: &Path,
@@ -1009,7 +1024,16 @@ fn resample(
     let start = Instant::now();
     // The bar follows the image reads, which dominate; the per-texel interpolation of a
     // tile follows its reads and is short.
-    let report = btf_resample::resample(&manifest, out, &opts, &|| bar.inc(1), &|| {})?;
+    // A test hook: stop half-way through the first pass (see `pause_if_asked`).
+    let images_done = std::sync::atomic::AtomicUsize::new(0);
+    let half = manifest.n_images() / 2;
+    let on_image = || {
+        bar.inc(1);
+        if images_done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1 == half {
+            pause_if_asked(&format!("resample.{}.half", manifest.state));
+        }
+    };
+    let report = btf_resample::resample(&manifest, out, &opts, &on_image, &|| {})?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let c = &report.header.coverage;

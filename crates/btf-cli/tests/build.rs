@@ -4,7 +4,6 @@
 mod common;
 
 use common::{btf, root, text};
-use std::io::{BufRead, BufReader};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -108,7 +107,10 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
         .trim_matches('"')
         .parse()
         .unwrap();
-    assert!(e.is_finite() && e > 0.0 && e < 0.8, "{e}");
+    // Measured 0.153 on this capture (1 turntable step, 16 x 16 texels); the bound leaves
+    // 30 %, so a regression of the resampling, compression or renderer shows.
+    println!("render against the truth: {e}");
+    assert!(e.is_finite() && e > 0.0 && e < 0.20, "{e}");
     assert!(a.join("previews/render-along-truth.png").is_file());
 
     // Nothing changed: nothing runs.
@@ -174,8 +176,10 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     );
 
     // Killed in the middle of a stage (the whole process group: the build and the stage it
-    // runs), then resumed: the same material as the uninterrupted run.
+    // runs), then resumed: the same material as the uninterrupted run. The kill is
+    // deterministic: the stage stops at a named point (`BTF_PAUSE_AT`) and says so.
     let b = dir.path().join("b");
+    let marker = dir.path().join("paused");
     // One stage at a time, so that the stages before the killed one are known to be done.
     let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
         .args([
@@ -186,19 +190,30 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
             "--parallel",
             "1",
         ])
-        .stdout(Stdio::piped())
+        // The resampler of `along` stops half-way through its images and waits.
+        .env("BTF_PAUSE_AT", "resample.along.half")
+        .env("BTF_PAUSE_MARKER", &marker)
+        .stdout(Stdio::null())
         .stderr(Stdio::null())
         .process_group(0)
         .spawn()
         .unwrap();
-    let stdout = child.stdout.take().unwrap();
-    for line in BufReader::new(stdout).lines() {
-        if line.unwrap() == "start resample.along" {
-            break;
-        }
+    let waited = std::time::Instant::now();
+    while !marker.exists() {
+        assert!(
+            waited.elapsed().as_secs() < 600 && child.try_wait().unwrap().is_none(),
+            "the build never reached resample.along half-way"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    // Let the stage get going, then kill build and stage together.
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    // Mid-stage for certain: its output is a partial file.
+    let partial = std::fs::read_dir(&b).unwrap().flatten().any(|e| {
+        e.file_name()
+            .to_string_lossy()
+            .contains("along.resampled.partial-")
+    });
+    assert!(partial, "no partial store while paused");
+    // Kill build and stage together.
     let pgid = child.id().to_string();
     let status = Command::new("kill")
         .args(["-KILL", "--", &format!("-{pgid}")])
