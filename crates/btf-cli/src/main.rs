@@ -3,22 +3,27 @@
 //! holds no stage logic of its own: parse arguments, call a library, show progress, print.
 
 use anyhow::{Context, Result, bail};
-use btf_capture::{Manifest, read_rgb, validate_images};
-use btf_synth::{MaterialConfig, Plan};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 mod build;
 mod build_report;
 mod dfmf_cmd;
+mod info_cmd;
 mod make_store;
 mod merge_cmd;
 mod plot;
 mod preview;
 mod render_cmd;
+mod resample_cmd;
+mod synth_cmd;
 mod truth;
+
+use info_cmd::{check, info};
+use resample_cmd::{InterpolationArgs, resample, resample_floor};
+use synth_cmd::{SynthOverrides, synth};
 
 #[derive(Parser)]
 #[command(
@@ -64,7 +69,7 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Target angular grid for views and lights.
-        #[arg(long, default_value = "ubo151")]
+        #[arg(long, default_value = "ubo151", value_parser = ["ubo151"])]
         grid: String,
         /// Memory budget, for example 4GiB, 512MiB or 1000000 (bytes).
         #[arg(long, default_value = "4GiB")]
@@ -91,7 +96,7 @@ enum Command {
         /// The capture manifest (synthetic: its provenance names the material).
         manifest: PathBuf,
         /// Target angular grid for views and lights.
-        #[arg(long, default_value = "ubo151")]
+        #[arg(long, default_value = "ubo151", value_parser = ["ubo151"])]
         grid: String,
         /// The angular interpolation method, as for `btf resample`.
         #[command(flatten)]
@@ -113,7 +118,7 @@ enum Command {
         max_rel_error: Option<f64>,
         /// randomized (streamed, the default), single-pass (one read, two sketches) or exact
         /// (dense, for small problems).
-        #[arg(long, default_value = "randomized")]
+        #[arg(long, default_value = "randomized", value_parser = ["randomized", "single-pass", "exact"])]
         method: String,
         /// Power iterations of the randomized method (one, with 20 extra columns, is within
         /// 1.02x of the optimal error in 3 passes: README, "Compression").
@@ -124,19 +129,19 @@ enum Command {
         oversampling: usize,
         /// Randomized power iterations in one read each (fused, the default) or two
         /// (separate, re-orthonormalised in between).
-        #[arg(long, default_value = "fused")]
+        #[arg(long, default_value = "fused", value_parser = ["fused", "separate"])]
         passes: String,
         /// Scalar of the products over the store: f32 (the default; channels whose error f32
         /// cannot resolve are redone in f64) or f64.
-        #[arg(long, default_value = "f32")]
+        #[arg(long, default_value = "f32", value_parser = ["f32", "f64"])]
         precision: String,
         /// The error check after writing: sampled (over --error-texels texels, 1024 if not
         /// given, with a 95 % confidence interval) or full (every texel).
-        #[arg(long, default_value = "sampled")]
+        #[arg(long, default_value = "sampled", value_parser = ["sampled", "full"])]
         verify: String,
         /// Where the products over the store run: cpu (the default) or gpu (any wgpu
         /// adapter, f32; randomized method only).
-        #[arg(long, default_value = "cpu")]
+        #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
         device: String,
         /// Seed of the random sketch.
         #[arg(long, default_value_t = 1)]
@@ -182,7 +187,7 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// gpu, cpu (the reference) or auto (the GPU when there is an adapter).
-        #[arg(long, default_value = "auto")]
+        #[arg(long, default_value = "auto", value_parser = ["auto", "gpu", "cpu"])]
         backend: String,
         /// Leave out the scene's strokes.
         #[arg(long)]
@@ -562,7 +567,7 @@ fn run(cli: Cli) -> Result<()> {
             rotation,
             leds,
         } => {
-            let m = Manifest::load(&manifest)?;
+            let m = btf_capture::Manifest::load(&manifest)?;
             if rotation as usize >= m.n_rotations() {
                 bail!(
                     "--rotation {rotation}: the capture has {} rotations",
@@ -587,246 +592,6 @@ fn progress(len: usize, what: &str) -> ProgressBar {
     bar
 }
 
-/// Command-line overrides of a material config's capture settings.
-struct SynthOverrides {
-    turntable_steps: Option<u32>,
-    noise_relative: Option<f64>,
-    noise_absolute: Option<f64>,
-}
-
-fn synth(config_path: &Path, out: &Path, states: &[String], o: SynthOverrides) -> Result<()> {
-    let text = std::fs::read_to_string(config_path)
-        .with_context(|| format!("cannot read '{}'", config_path.display()))?;
-    let mut config = MaterialConfig::parse(&text, config_path)?;
-    let capture = &mut config.synthetic.capture;
-    if let Some(n) = o.turntable_steps {
-        if n == 0 {
-            bail!("--turntable-steps must be at least 1");
-        }
-        capture.turntable_steps = Some(n);
-    }
-    if let Some(x) = o.noise_relative {
-        capture.sensor.noise_relative = x;
-    }
-    if let Some(x) = o.noise_absolute {
-        capture.sensor.noise_absolute = x;
-    }
-    // The copy next to the capture is what its truth is evaluated from: it must say what
-    // was actually synthesized, overrides included.
-    let text = toml::to_string(&config).context("config serializes")?;
-    let config = MaterialConfig::parse(&text, config_path)?;
-    let plan = Plan::new(&config, config_path)?;
-    let n_states = plan.select_states(states)?.len();
-    let total = n_states * plan.images_per_state();
-    println!(
-        "synthesizing '{}': {n_states} states x {} rotations x {} cameras x {} LEDs = {total} images of {}x{}",
-        config.name,
-        plan.angles_deg.len(),
-        plan.device.cameras.len(),
-        plan.device.leds.len(),
-        config.synthetic.capture.image_size[0],
-        config.synthetic.capture.image_size[1],
-    );
-    let bar = progress(total, "synth");
-    let start = Instant::now();
-    let summary = plan.synthesize(out, states, &text, || bar.inc(1))?;
-    bar.finish_and_clear();
-    let secs = start.elapsed().as_secs_f64();
-    println!(
-        "wrote {} images ({:.1} MB) in {secs:.1} s ({:.0} images/s)",
-        summary.n_images,
-        summary.image_bytes as f64 / 1e6,
-        summary.n_images as f64 / secs
-    );
-    for m in &summary.manifests {
-        println!("  manifest: {}", m.display());
-    }
-    if let Some(mb) = peak_rss_mb() {
-        println!("peak RSS {mb:.0} MiB");
-    }
-    Ok(())
-}
-
-fn info(file: &Path) -> Result<()> {
-    let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("");
-    match ext {
-        "exr" => {
-            let image = read_rgb(file)?;
-            let values: Vec<f32> = image.pixels.iter().flatten().copied().collect();
-            let finite: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
-            let min = finite.iter().copied().fold(f32::INFINITY, f32::min);
-            let max = finite.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            println!("EXR image '{}'", file.display());
-            println!("  size:        {} x {}", image.width, image.height);
-            println!("  range:       {min} .. {max}");
-            println!("  non-finite:  {}", values.len() - finite.len());
-        }
-        "toml" => {
-            let text = std::fs::read_to_string(file)
-                .with_context(|| format!("cannot read '{}'", file.display()))?;
-            let table: toml::Table = text
-                .parse()
-                .with_context(|| format!("'{}' is not valid TOML", file.display()))?;
-            if table.contains_key("format_version") {
-                print_manifest(&Manifest::load(file)?);
-            } else if table.contains_key("synthetic") || table.contains_key("states") {
-                let d = btf_merge::MaterialDescription::parse(&text, file)?;
-                println!(
-                    "material description '{}': dominant direction {}, symmetry {}",
-                    d.name,
-                    d.dominant_direction_deg
-                        .map_or("none".into(), |x| format!("{x} deg")),
-                    d.symmetry().name()
-                );
-                if table.contains_key("synthetic") {
-                    print_config(&MaterialConfig::parse(&text, file)?);
-                } else {
-                    for st in &d.states {
-                        println!(
-                            "  state '{}': {:?}, brush angle {} deg",
-                            st.name, st.kind, st.brush_angle_deg
-                        );
-                    }
-                }
-            } else if table.contains_key("cameras") {
-                let d = btf_capture::manifest::load_device(file)?;
-                println!(
-                    "device '{}': {} cameras, {} LEDs, turntable {} steps",
-                    d.name,
-                    d.cameras.len(),
-                    d.leds.len(),
-                    d.turntable.steps
-                );
-            } else {
-                bail!(
-                    "'{}' is neither a capture manifest (format_version), a material config ([synthetic]) nor a device file (cameras)",
-                    file.display()
-                );
-            }
-        }
-        "btf" => dfmf_cmd::info(file, false)?,
-        "material" => merge_cmd::info(file)?,
-        "resampled" => {
-            let store = btf_resample::StoreReader::open(file)?;
-            let h = store.header();
-            let c = &h.coverage;
-            println!("resampled store '{}', state '{}'", file.display(), h.state);
-            println!(
-                "  grid:        {} ({} directions for views and lights)",
-                h.grid,
-                h.n_dirs()
-            );
-            println!(
-                "  texels:      {} x {} ({} x {} mm)",
-                h.resolution[0], h.resolution[1], h.size_mm[0], h.size_mm[1]
-            );
-            println!(
-                "  values:      colour model {}, {}, {} per texel",
-                h.colour_model,
-                h.value_type,
-                h.values_per_texel()
-            );
-            println!(
-                "  targets:     {} measured, {} partial, {} nearest-filled, {} empty",
-                c.measured, c.partial, c.filled_nearest, c.empty
-            );
-            println!(
-                "  samples:     {} ({} non-finite, {} saturated, {} outside, {} edge, {} skipped)",
-                c.samples,
-                c.masked_non_finite,
-                c.masked_saturated,
-                c.masked_outside,
-                c.masked_edge,
-                c.masked_skipped
-            );
-            for (k, v) in &h.provenance {
-                println!("  {k}: {v}");
-            }
-        }
-        _ => bail!(
-            "'{}': expected a .toml manifest or config, an .exr image or a .resampled store",
-            file.display()
-        ),
-    }
-    Ok(())
-}
-
-fn print_manifest(m: &Manifest) {
-    println!("capture manifest, state '{}'", m.state);
-    if !m.description.is_empty() {
-        println!("  {}", m.description);
-    }
-    println!("  device:      '{}' ({:?})", m.device.name, m.device_source);
-    println!("  cameras:     {}", m.device.cameras.len());
-    println!("  LEDs:        {}", m.device.leds.len());
-    println!(
-        "  rotations:   {} ({:?} deg)",
-        m.n_rotations(),
-        m.turntable_angles_deg
-    );
-    println!("  images:      {}", m.n_images());
-    let sizes: std::collections::BTreeSet<[u32; 2]> =
-        m.device.cameras.iter().map(|c| c.image_size).collect();
-    println!("  image sizes: {sizes:?}");
-    println!(
-        "  sample:      {} x {} mm, {} x {} texels",
-        m.sample.size_mm[0], m.sample.size_mm[1], m.sample.resolution[0], m.sample.resolution[1]
-    );
-    if let Some(s) = m.sensor.saturation {
-        println!("  saturation:  {s}");
-    }
-    if let Some(h) = &m.height_map {
-        println!("  height map:  {}", h.describe());
-    }
-    for (k, v) in &m.provenance {
-        println!("  {k}: {v}");
-    }
-}
-
-fn print_config(c: &MaterialConfig) {
-    let s = &c.synthetic;
-    println!("material config '{}' (synthetic)", c.name);
-    if !c.description.is_empty() {
-        println!("  {}", c.description);
-    }
-    for st in &s.states {
-        println!(
-            "  state '{}': {:?}, brush angle {} deg, lean {} deg",
-            st.name, st.kind, st.brush_angle_deg, st.lean_deg
-        );
-    }
-    println!(
-        "  sample: {:?} mm, {:?} texels",
-        s.sample.size_mm, s.sample.resolution
-    );
-    println!(
-        "  capture: device '{}', {} steps, images {:?}, {}x{} supersampling",
-        s.capture.device,
-        s.capture
-            .turntable_steps
-            .map_or("device default".into(), |n| n.to_string()),
-        s.capture.image_size,
-        s.capture.supersampling,
-        s.capture.supersampling
-    );
-}
-
-fn check(manifest_path: &Path) -> Result<()> {
-    let manifest = Manifest::load(manifest_path)?;
-    let bar = progress(manifest.n_images(), "check");
-    let report = validate_images(&manifest, || bar.inc(1));
-    bar.finish_and_clear();
-    print!("{report}");
-    if !report.is_usable() {
-        bail!(
-            "capture '{}' has missing, unreadable or wrongly sized images",
-            manifest_path.display()
-        );
-    }
-    Ok(())
-}
-
-/// Peak resident memory of this process in MB, where the OS tells (Linux).
 /// `usage: wall_seconds=.. cpu_seconds=.. peak_rss_mb=..` of this process. CPU time is
 /// utime + stime from /proc/self/stat, in USER_HZ ticks, which Linux fixes at 100 for /proc.
 fn usage_line(start: Instant) -> String {
@@ -847,6 +612,7 @@ fn usage_line(start: Instant) -> String {
     )
 }
 
+/// Peak resident memory of this process in MB, where the OS tells (Linux).
 fn peak_rss_mb() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
@@ -877,283 +643,4 @@ fn parse_size(text: &str) -> Result<u64> {
         ),
     };
     Ok((number * scale) as u64)
-}
-
-fn resample_floor(
-    manifest_path: &Path,
-    grid: &str,
-    method: btf_resample::Interpolation,
-) -> Result<()> {
-    let manifest = Manifest::load(manifest_path)?;
-    if !truth::is_synthetic(&manifest) {
-        bail!(
-            "'{}' is not a synthetic capture: the floor needs the analytic truth",
-            manifest_path.display()
-        );
-    }
-    let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
-    println!(
-        "angular interpolation alone ({}), the model's values at the texel centres:",
-        method.describe()
-    );
-    let mut bench = String::from("bench:");
-    for (what, prefix, variant) in [
-        (
-            "at the capture's directions",
-            "floor_capture",
-            truth::FloorVariant::Capture,
-        ),
-        (
-            "with a camera at every target view (LED spacing alone)",
-            "floor_led_spacing",
-            truth::FloorVariant::CameraAtEveryView,
-        ),
-        (
-            "with a LED at every target light (view spacing alone)",
-            "floor_view_spacing",
-            truth::FloorVariant::LedAtEveryLight,
-        ),
-    ] {
-        let start = Instant::now();
-        let e = truth::angular_floor(&manifest, &grid, method, variant)?;
-        bench += &e.report(what, prefix);
-        println!("    ({:.1} s)", start.elapsed().as_secs_f64());
-    }
-    println!("{bench}");
-    Ok(())
-}
-
-/// The resampling method's flags, shared by `btf resample` and `btf resample-floor`.
-#[derive(clap::Args, Debug)]
-struct InterpolationArgs {
-    /// View blending: `aligned` (half-vector aligned, the default) or `separable`
-    /// (measured views blended at the target light, the first release's scheme).
-    #[arg(long, default_value = "aligned")]
-    interpolation: String,
-    /// Blend the reciprocal estimate in (`on`, the default) or not (`off`, for a
-    /// material that is not reciprocal); `on` also prints the reciprocity residual.
-    #[arg(long, default_value = "on")]
-    reciprocity: String,
-    /// The quantity blended: `fr` (rho / cos theta_light, the default), `rho`, `log`
-    /// (ln(f_r + 1e-5)) or `model11` (colour model 11 channels of f_r).
-    #[arg(long, default_value = "fr")]
-    quantity: String,
-}
-
-impl InterpolationArgs {
-    fn parse(&self) -> Result<btf_resample::Interpolation> {
-        parse_interpolation(&self.interpolation, &self.reciprocity, &self.quantity)
-    }
-}
-
-/// The resampling method from the `--interpolation`, `--reciprocity` and `--quantity` flags.
-fn parse_interpolation(
-    view_blend: &str,
-    reciprocity: &str,
-    quantity: &str,
-) -> Result<btf_resample::Interpolation> {
-    let names = |all: &[&str]| all.join(", ");
-    let method = btf_resample::Interpolation {
-        view_blend: btf_resample::ViewBlend::parse(view_blend).with_context(|| {
-            format!(
-                "--interpolation '{view_blend}': expected one of {}",
-                names(&btf_resample::ViewBlend::ALL.map(|v| v.name()))
-            )
-        })?,
-        reciprocity: match reciprocity {
-            "on" => true,
-            "off" => false,
-            other => bail!("--reciprocity '{other}': expected on or off"),
-        },
-        quantity: btf_resample::Quantity::parse(quantity).with_context(|| {
-            format!(
-                "--quantity '{quantity}': expected one of {}",
-                names(&btf_resample::Quantity::ALL.map(|v| v.name()))
-            )
-        })?,
-    };
-    method
-        .check()
-        .map_err(|e| anyhow::anyhow!("--interpolation {view_blend} --quantity {quantity}: {e}"))?;
-    Ok(method)
-}
-
-/// A hook for tests that must kill a stage at a known point: when `BTF_PAUSE_AT` names
-/// `point`, touch the file `BTF_PAUSE_MARKER` and wait to be killed. (A kill after a sleep
-/// can land before the stage started or after it finished.)
-fn pause_if_asked(point: &str) {
-    if std::env::var("BTF_PAUSE_AT").ok().as_deref() != Some(point) {
-        return;
-    }
-    if let Ok(marker) = std::env::var("BTF_PAUSE_MARKER") {
-        let _ = std::fs::write(marker, point);
-    }
-    loop {
-        std::thread::sleep(std::time::Duration::from_secs(1));
-    }
-}
-
-fn resample(
-    manifest_path: &Path,
-    out: &Path,
-    grid: &str,
-    budget: &str,
-    skip_missing: bool,
-    ignore_height_map: bool,
-    interpolation: btf_resample::Interpolation,
-    error_texels: Option<usize>,
-) -> Result<()> {
-    let manifest = Manifest::load(manifest_path)?;
-    if ignore_height_map && manifest.height_map.is_none() {
-        bail!(
-            "--ignore-height-map: '{}' has no [height_map]; the sample is flat already",
-            manifest_path.display()
-        );
-    }
-    let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
-    let opts = btf_resample::Options {
-        grid,
-        memory_budget: parse_size(budget)?,
-        skip_missing,
-        interpolation,
-        ignore_height_map,
-    };
-    let n_texels = manifest.sample.resolution[0] as u64 * manifest.sample.resolution[1] as u64;
-    let (_, passes) = btf_resample::plan_tiles(&manifest, &opts)?;
-    let bar = progress(manifest.n_images() * passes, "resample");
-    let start = Instant::now();
-    // The bar follows the image reads, which dominate; the per-texel interpolation of a
-    // tile follows its reads and is short.
-    // A test hook: stop half-way through the first pass (see `pause_if_asked`).
-    let images_done = std::sync::atomic::AtomicUsize::new(0);
-    let half = manifest.n_images() / 2;
-    let on_image = || {
-        bar.inc(1);
-        if images_done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1 == half {
-            pause_if_asked(&format!("resample.{}.half", manifest.state));
-        }
-    };
-    let report = btf_resample::resample(&manifest, out, &opts, &on_image, &|| {})?;
-    bar.finish_and_clear();
-    let secs = start.elapsed().as_secs_f64();
-    let c = &report.header.coverage;
-    let pct = |x: u64, of: u64| 100.0 * x as f64 / of.max(1) as f64;
-    println!(
-        "resampled '{}' ({} texels, grid {} x {}) into {}",
-        manifest.state,
-        n_texels,
-        report.header.n_dirs(),
-        report.header.n_dirs(),
-        out.display()
-    );
-    println!(
-        "  {} passes of {} texels, {} images read in {secs:.2} s: {:.0} images/s, {:.3e} texel-samples/s",
-        report.passes,
-        report.tile_texels,
-        report.images_read,
-        report.images_read as f64 / secs,
-        c.samples as f64 / secs
-    );
-    println!(
-        "  samples: {} in all; masked {:.2} % non-finite, {:.2} % saturated, {:.2} % outside, {:.2} % edge, {:.2} % skipped, {:.2} % occluded",
-        c.samples,
-        pct(c.masked_non_finite, c.samples),
-        pct(c.masked_saturated, c.samples),
-        pct(c.masked_outside, c.samples),
-        pct(c.masked_edge, c.samples),
-        pct(c.masked_skipped, c.samples),
-        pct(c.masked_occluded, c.samples)
-    );
-    if let Some(s) = &manifest.height_map {
-        println!(
-            "  height map {}: {}",
-            s.describe(),
-            if ignore_height_map {
-                "ignored, resampled as a flat sample"
-            } else {
-                "texels projected through it, in their tilted local frames"
-            }
-        );
-    }
-    println!(
-        "  targets: {} in all; {:.2} % measured, {:.2} % partial, {:.2} % nearest-filled, {:.2} % empty",
-        c.targets,
-        pct(c.measured, c.targets),
-        pct(c.partial, c.targets),
-        pct(c.filled_nearest, c.targets),
-        pct(c.empty, c.targets)
-    );
-    println!("  interpolation: {}", interpolation.describe());
-    for s in &report.skipped {
-        println!("  skipped: {}", s.display());
-    }
-    let mut reciprocity_fields = String::new();
-    if let Some((total, per_texel)) = &report.reciprocity {
-        let mut values: Vec<f64> = per_texel.iter().flatten().copied().collect();
-        values.sort_by(f64::total_cmp);
-        match total.relative() {
-            Some(overall) => {
-                let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
-                let worst = per_texel
-                    .iter()
-                    .enumerate()
-                    .filter_map(|(t, r)| r.map(|r| (t, r)))
-                    .max_by(|a, b| a.1.total_cmp(&b.1))
-                    .map(|(t, _)| t)
-                    .unwrap_or(0);
-                let w = manifest.sample.resolution[0] as usize;
-                println!(
-                    "  reciprocity residual (forward against reciprocal estimate where both are dense, {} targets): \
-                     {overall:.4} overall; per texel median {:.4}, 95th percentile {:.4}, worst {:.4} at texel ({}, {})",
-                    total.n,
-                    at(0.5),
-                    at(0.95),
-                    at(1.0),
-                    worst % w,
-                    worst / w
-                );
-                reciprocity_fields = format!(
-                    " reciprocity_residual={overall:.5} reciprocity_residual_p95={:.5}",
-                    at(0.95)
-                );
-            }
-            None => println!(
-                "  reciprocity residual: no target where both estimates are dense (too few measured views)"
-            ),
-        }
-    }
-    let rss = peak_rss_mb();
-    if let Some(mb) = rss {
-        println!(
-            "  peak RSS {mb:.0} MiB (budget {:.0} MiB, planned {:.0} MiB with headroom for the process)",
-            opts.memory_budget as f64 / 1048576.0,
-            report.planned_bytes as f64 / 1048576.0
-        );
-    }
-    let mut bench = format!(
-        "bench: state={} images={} seconds={secs:.3} images_per_s={:.1} texel_samples_per_s={:.4e} peak_rss_mb={:.1} passes={} masked_occluded={}",
-        manifest.state,
-        report.images_read,
-        report.images_read as f64 / secs,
-        c.samples as f64 / secs,
-        rss.unwrap_or(f64::NAN),
-        report.passes,
-        c.masked_occluded
-    );
-    bench += &reciprocity_fields;
-    if truth::is_synthetic(&manifest) {
-        let store = btf_resample::StoreReader::open(out)?;
-        let grid = store.header().angular_grid()?;
-        let truth = truth::truth_rgb(&manifest, &grid)?;
-        let e = truth::rel_error(
-            &grid,
-            manifest.sample.resolution,
-            &*truth::store_rgb(&store),
-            &*truth,
-            error_texels,
-        )?;
-        bench += &e.report("against the analytic truth", "rel_rmse");
-    }
-    println!("{bench}");
-    Ok(())
 }

@@ -1,0 +1,287 @@
+//! `btf resample` and `btf resample-floor`: one state's capture onto the angular grid, with
+//! its error against the truth for synthetic captures, and where that error comes from.
+
+use crate::{parse_size, peak_rss_mb, progress, truth};
+use anyhow::{Context, Result, bail};
+use btf_capture::Manifest;
+use std::path::Path;
+use std::time::Instant;
+
+pub(crate) fn resample_floor(
+    manifest_path: &Path,
+    grid: &str,
+    method: btf_resample::Interpolation,
+) -> Result<()> {
+    let manifest = Manifest::load(manifest_path)?;
+    if !truth::is_synthetic(&manifest) {
+        bail!(
+            "'{}' is not a synthetic capture: the floor needs the analytic truth",
+            manifest_path.display()
+        );
+    }
+    let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
+    println!(
+        "angular interpolation alone ({}), the model's values at the texel centres:",
+        method.describe()
+    );
+    let mut bench = String::from("bench:");
+    for (what, prefix, variant) in [
+        (
+            "at the capture's directions",
+            "floor_capture",
+            truth::FloorVariant::Capture,
+        ),
+        (
+            "with a camera at every target view (LED spacing alone)",
+            "floor_led_spacing",
+            truth::FloorVariant::CameraAtEveryView,
+        ),
+        (
+            "with a LED at every target light (view spacing alone)",
+            "floor_view_spacing",
+            truth::FloorVariant::LedAtEveryLight,
+        ),
+    ] {
+        let start = Instant::now();
+        let e = truth::angular_floor(&manifest, &grid, method, variant)?;
+        bench += &e.report(what, prefix);
+        println!("    ({:.1} s)", start.elapsed().as_secs_f64());
+    }
+    println!("{bench}");
+    Ok(())
+}
+
+/// The resampling method's flags, shared by `btf resample` and `btf resample-floor`.
+#[derive(clap::Args, Debug)]
+pub(crate) struct InterpolationArgs {
+    /// View blending: `aligned` (half-vector aligned, the default) or `separable`
+    /// (measured views blended at the target light, the first release's scheme).
+    #[arg(long, default_value = "aligned", value_parser = btf_resample::ViewBlend::ALL.map(|v| v.name()))]
+    interpolation: String,
+    /// Blend the reciprocal estimate in (`on`, the default) or not (`off`, for a
+    /// material that is not reciprocal); `on` also prints the reciprocity residual.
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    reciprocity: String,
+    /// The quantity blended: `fr` (rho / cos theta_light, the default), `rho`, `log`
+    /// (ln(f_r + 1e-5)) or `model11` (colour model 11 channels of f_r).
+    #[arg(long, default_value = "fr", value_parser = btf_resample::Quantity::ALL.map(|v| v.name()))]
+    quantity: String,
+}
+
+impl InterpolationArgs {
+    pub(crate) fn parse(&self) -> Result<btf_resample::Interpolation> {
+        parse_interpolation(&self.interpolation, &self.reciprocity, &self.quantity)
+    }
+}
+
+/// The resampling method from the `--interpolation`, `--reciprocity` and `--quantity` flags.
+fn parse_interpolation(
+    view_blend: &str,
+    reciprocity: &str,
+    quantity: &str,
+) -> Result<btf_resample::Interpolation> {
+    let names = |all: &[&str]| all.join(", ");
+    let method = btf_resample::Interpolation {
+        view_blend: btf_resample::ViewBlend::parse(view_blend).with_context(|| {
+            format!(
+                "--interpolation '{view_blend}': expected one of {}",
+                names(&btf_resample::ViewBlend::ALL.map(|v| v.name()))
+            )
+        })?,
+        reciprocity: match reciprocity {
+            "on" => true,
+            "off" => false,
+            other => bail!("--reciprocity '{other}': expected on or off"),
+        },
+        quantity: btf_resample::Quantity::parse(quantity).with_context(|| {
+            format!(
+                "--quantity '{quantity}': expected one of {}",
+                names(&btf_resample::Quantity::ALL.map(|v| v.name()))
+            )
+        })?,
+    };
+    method
+        .check()
+        .map_err(|e| anyhow::anyhow!("--interpolation {view_blend} --quantity {quantity}: {e}"))?;
+    Ok(method)
+}
+
+/// A hook for tests that must kill a stage at a known point: when `BTF_PAUSE_AT` names
+/// `point`, touch the file `BTF_PAUSE_MARKER` and wait to be killed. (A kill after a sleep
+/// can land before the stage started or after it finished.)
+fn pause_if_asked(point: &str) {
+    if std::env::var("BTF_PAUSE_AT").ok().as_deref() != Some(point) {
+        return;
+    }
+    if let Ok(marker) = std::env::var("BTF_PAUSE_MARKER") {
+        let _ = std::fs::write(marker, point);
+    }
+    loop {
+        std::thread::sleep(std::time::Duration::from_secs(1));
+    }
+}
+
+pub(crate) fn resample(
+    manifest_path: &Path,
+    out: &Path,
+    grid: &str,
+    budget: &str,
+    skip_missing: bool,
+    ignore_height_map: bool,
+    interpolation: btf_resample::Interpolation,
+    error_texels: Option<usize>,
+) -> Result<()> {
+    let manifest = Manifest::load(manifest_path)?;
+    if ignore_height_map && manifest.height_map.is_none() {
+        bail!(
+            "--ignore-height-map: '{}' has no [height_map]; the sample is flat already",
+            manifest_path.display()
+        );
+    }
+    let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
+    let opts = btf_resample::Options {
+        grid,
+        memory_budget: parse_size(budget)?,
+        skip_missing,
+        interpolation,
+        ignore_height_map,
+    };
+    let n_texels = manifest.sample.resolution[0] as u64 * manifest.sample.resolution[1] as u64;
+    let (_, passes) = btf_resample::plan_tiles(&manifest, &opts)?;
+    let bar = progress(manifest.n_images() * passes, "resample");
+    let start = Instant::now();
+    // The bar follows the image reads, which dominate; the per-texel interpolation of a
+    // tile follows its reads and is short.
+    // A test hook: stop half-way through the first pass (see `pause_if_asked`).
+    let images_done = std::sync::atomic::AtomicUsize::new(0);
+    let half = manifest.n_images() / 2;
+    let on_image = || {
+        bar.inc(1);
+        if images_done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1 == half {
+            pause_if_asked(&format!("resample.{}.half", manifest.state));
+        }
+    };
+    let report = btf_resample::resample(&manifest, out, &opts, &on_image, &|| {})?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let c = &report.header.coverage;
+    let pct = |x: u64, of: u64| 100.0 * x as f64 / of.max(1) as f64;
+    println!(
+        "resampled '{}' ({} texels, grid {} x {}) into {}",
+        manifest.state,
+        n_texels,
+        report.header.n_dirs(),
+        report.header.n_dirs(),
+        out.display()
+    );
+    println!(
+        "  {} passes of {} texels, {} images read in {secs:.2} s: {:.0} images/s, {:.3e} texel-samples/s",
+        report.passes,
+        report.tile_texels,
+        report.images_read,
+        report.images_read as f64 / secs,
+        c.samples as f64 / secs
+    );
+    println!(
+        "  samples: {} in all; masked {:.2} % non-finite, {:.2} % saturated, {:.2} % outside, {:.2} % edge, {:.2} % skipped, {:.2} % occluded",
+        c.samples,
+        pct(c.masked_non_finite, c.samples),
+        pct(c.masked_saturated, c.samples),
+        pct(c.masked_outside, c.samples),
+        pct(c.masked_edge, c.samples),
+        pct(c.masked_skipped, c.samples),
+        pct(c.masked_occluded, c.samples)
+    );
+    if let Some(s) = &manifest.height_map {
+        println!(
+            "  height map {}: {}",
+            s.describe(),
+            if ignore_height_map {
+                "ignored, resampled as a flat sample"
+            } else {
+                "texels projected through it, in their tilted local frames"
+            }
+        );
+    }
+    println!(
+        "  targets: {} in all; {:.2} % measured, {:.2} % partial, {:.2} % nearest-filled, {:.2} % empty",
+        c.targets,
+        pct(c.measured, c.targets),
+        pct(c.partial, c.targets),
+        pct(c.filled_nearest, c.targets),
+        pct(c.empty, c.targets)
+    );
+    println!("  interpolation: {}", interpolation.describe());
+    for s in &report.skipped {
+        println!("  skipped: {}", s.display());
+    }
+    let mut reciprocity_fields = String::new();
+    if let Some((total, per_texel)) = &report.reciprocity {
+        let mut values: Vec<f64> = per_texel.iter().flatten().copied().collect();
+        values.sort_by(f64::total_cmp);
+        match total.relative() {
+            Some(overall) => {
+                let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
+                let worst = per_texel
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(t, r)| r.map(|r| (t, r)))
+                    .max_by(|a, b| a.1.total_cmp(&b.1))
+                    .map(|(t, _)| t)
+                    .unwrap_or(0);
+                let w = manifest.sample.resolution[0] as usize;
+                println!(
+                    "  reciprocity residual (forward against reciprocal estimate where both are dense, {} targets): \
+                     {overall:.4} overall; per texel median {:.4}, 95th percentile {:.4}, worst {:.4} at texel ({}, {})",
+                    total.n,
+                    at(0.5),
+                    at(0.95),
+                    at(1.0),
+                    worst % w,
+                    worst / w
+                );
+                reciprocity_fields = format!(
+                    " reciprocity_residual={overall:.5} reciprocity_residual_p95={:.5}",
+                    at(0.95)
+                );
+            }
+            None => println!(
+                "  reciprocity residual: no target where both estimates are dense (too few measured views)"
+            ),
+        }
+    }
+    let rss = peak_rss_mb();
+    if let Some(mb) = rss {
+        println!(
+            "  peak RSS {mb:.0} MiB (budget {:.0} MiB, planned {:.0} MiB with headroom for the process)",
+            opts.memory_budget as f64 / 1048576.0,
+            report.planned_bytes as f64 / 1048576.0
+        );
+    }
+    let mut bench = format!(
+        "bench: state={} images={} seconds={secs:.3} images_per_s={:.1} texel_samples_per_s={:.4e} peak_rss_mb={:.1} passes={} masked_occluded={}",
+        manifest.state,
+        report.images_read,
+        report.images_read as f64 / secs,
+        c.samples as f64 / secs,
+        rss.unwrap_or(f64::NAN),
+        report.passes,
+        c.masked_occluded
+    );
+    bench += &reciprocity_fields;
+    if truth::is_synthetic(&manifest) {
+        let store = btf_resample::StoreReader::open(out)?;
+        let grid = store.header().angular_grid()?;
+        let truth = truth::truth_rgb(&manifest, &grid)?;
+        let e = truth::rel_error(
+            &grid,
+            manifest.sample.resolution,
+            &*truth::store_rgb(&store),
+            &*truth,
+            error_texels,
+        )?;
+        bench += &e.report("against the analytic truth", "rel_rmse");
+    }
+    println!("{bench}");
+    Ok(())
+}
