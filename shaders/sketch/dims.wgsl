@@ -1,4 +1,4 @@
-// Products over the store for the randomized SVD (btf-dfmf-gpu), in f32.
+// Products over the store for the randomized SVD (btf-compress-gpu), in f32.
 //
 // Matrices are column-major views into storage buffers: element (i, j) of a view lies at
 // `off + i * rs + j * cs`, so one kernel serves A Omega, A^T Q, A W and Q^T A on the tile as

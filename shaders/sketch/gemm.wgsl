@@ -1,4 +1,4 @@
-// The tiled f32 GEMM of btf-dfmf-gpu; prefixed with dims.wgsl.
+// The tiled f32 GEMM of btf-compress-gpu; prefixed with dims.wgsl.
 
 @group(0) @binding(0) var<uniform> d: Dims;
 @group(0) @binding(1) var<storage, read> a: array<f32>;

@@ -1,4 +1,4 @@
-// The residual of the last pass (btf-dfmf-gpu), column by column:
+// The residual of the last pass (btf-compress-gpu), column by column:
 // out[j] = sum_r (A[r, j] - (Q B)[r, j])^2, measured directly rather than as a difference of
 // energies, which f32 would spoil. Prefixed with dims.wgsl.
 

@@ -72,9 +72,9 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
     ("btf-synth", &["btf-core", "btf-capture"]),
     // Stage crates never depend on each other sideways, nor on the ground truth.
     ("btf-resample", &["btf-core", "btf-capture"]),
-    ("btf-dfmf", &["btf-core"]),
-    // The GPU products only multiply: the compressor's algebra stays in btf-dfmf.
-    ("btf-dfmf-gpu", &["btf-dfmf"]),
+    ("btf-compress", &["btf-core"]),
+    // The GPU products only multiply: the compressor's algebra stays in btf-compress.
+    ("btf-compress-gpu", &["btf-compress"]),
     ("btf-merge", &["btf-core"]),
     ("btf-render", &["btf-core", "btf-merge"]),
     // Only the binary ties the stages and the ground truth together.
@@ -87,8 +87,8 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
             "btf-resample",
             "btf-merge",
             "btf-render",
-            "btf-dfmf",
-            "btf-dfmf-gpu",
+            "btf-compress",
+            "btf-compress-gpu",
         ],
     ),
 ];

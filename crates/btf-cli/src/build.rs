@@ -568,7 +568,7 @@ impl Versions {
     pub const CURRENT: Self = Self {
         synth: btf_synth::ALGORITHM_VERSION,
         resample: btf_resample::ALGORITHM_VERSION,
-        compress: btf_dfmf::ALGORITHM_VERSION,
+        compress: btf_compress::ALGORITHM_VERSION,
         merge: btf_merge::ALGORITHM_VERSION,
         render: btf_render::ALGORITHM_VERSION,
     };

@@ -1,12 +1,12 @@
 //! `btf compress`, `btf decode`, `btf import-ubo` and `btf info` on DFMF files: the glue
-//! between the resampled store, the compressor (btf-dfmf) and the DFMF format (btf-core).
+//! between the resampled store, the compressor (btf-compress) and the DFMF format (btf-core).
 
 use crate::truth;
 use anyhow::{Context, Result, bail};
+use btf_compress::{ColumnSource, Components, Method, Precision, Settings};
 use btf_core::dfmf::{Channel, Dfmf, Meta, Scalar};
 use btf_core::dir::Spherical;
 use btf_core::interp::DirectionTriangulation;
-use btf_dfmf::{ColumnSource, Components, Method, Precision, Settings};
 use btf_resample::StoreReader;
 use std::path::Path;
 use std::time::Instant;
@@ -108,13 +108,15 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
     };
     let start = Instant::now();
     let mut gpu = if a.gpu {
-        Some(btf_dfmf_gpu::GpuProducts::new()?)
+        Some(btf_compress_gpu::GpuProducts::new()?)
     } else {
         None
     };
-    let accelerator = gpu.as_mut().map(|g| g as &mut dyn btf_dfmf::Accelerator);
+    let accelerator = gpu
+        .as_mut()
+        .map(|g| g as &mut dyn btf_compress::Accelerator);
     let factors =
-        btf_dfmf::compress_with(&StoreColumns(&store), &settings, accelerator, &|pass| {
+        btf_compress::compress_with(&StoreColumns(&store), &settings, accelerator, &|pass| {
             eprint!("\r  pass {pass} done")
         })?;
     eprintln!();
@@ -216,7 +218,7 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
         println!(
             "  note: {} redone with f64 products: the f32 error was below {:.0e}, which f32 cannot resolve",
             redone.join(", "),
-            btf_dfmf::F32_FLOOR
+            btf_compress::F32_FLOOR
         );
     }
     if let Some(name) = &factors.accelerator {

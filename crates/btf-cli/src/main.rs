@@ -399,8 +399,8 @@ fn run(cli: Cli) -> Result<()> {
             error_texels,
         } => {
             let components = match max_rel_error {
-                Some(e) => btf_dfmf::Components::MaxRelError(e),
-                None => btf_dfmf::Components::Fixed(dfmf_cmd::parse_components(&components)?),
+                Some(e) => btf_compress::Components::MaxRelError(e),
+                None => btf_compress::Components::Fixed(dfmf_cmd::parse_components(&components)?),
             };
             let fused = match passes.as_str() {
                 "fused" => true,
@@ -408,18 +408,18 @@ fn run(cli: Cli) -> Result<()> {
                 other => bail!("--passes '{other}': expected fused or separate"),
             };
             let method = match method.as_str() {
-                "randomized" => btf_dfmf::Method::Randomized {
+                "randomized" => btf_compress::Method::Randomized {
                     power_iterations,
                     oversampling,
                     fused,
                 },
-                "single-pass" => btf_dfmf::Method::SinglePass,
-                "exact" => btf_dfmf::Method::Exact,
+                "single-pass" => btf_compress::Method::SinglePass,
+                "exact" => btf_compress::Method::Exact,
                 other => bail!("--method '{other}': expected randomized, single-pass or exact"),
             };
             let precision = match precision.as_str() {
-                "f32" => btf_dfmf::Precision::F32,
-                "f64" => btf_dfmf::Precision::F64,
+                "f32" => btf_compress::Precision::F32,
+                "f64" => btf_compress::Precision::F64,
                 other => bail!("--precision '{other}': expected f32 or f64"),
             };
             let error_texels = match verify.as_str() {

@@ -2,7 +2,7 @@
 //! (NaN, +Inf), saturation, noise, near-black regions and fine variation
 //! (`velvet-extreme`), and a nearly rank-1 material (`velvet-constant`) asked for far more
 //! components than it has (exact rank deficiency is tested on the SVD itself, in
-//! crates/btf-dfmf/tests/stability.rs). No output may hold a non-finite value; the report counts what was masked.
+//! crates/btf-compress/tests/stability.rs). No output may hold a non-finite value; the report counts what was masked.
 
 mod common;
 

@@ -28,7 +28,7 @@ fn current(stage: &str) -> u32 {
     match stage {
         "synth" => btf_synth::ALGORITHM_VERSION,
         "resample" => btf_resample::ALGORITHM_VERSION,
-        "compress" => btf_dfmf::ALGORITHM_VERSION,
+        "compress" => btf_compress::ALGORITHM_VERSION,
         "merge" => btf_merge::ALGORITHM_VERSION,
         "render" => btf_render::ALGORITHM_VERSION,
         other => unreachable!("{other}"),

@@ -1,7 +1,7 @@
-//! The products over the store of btf-dfmf's randomized SVD on a GPU, as wgpu compute
+//! The products over the store of btf-compress's randomized SVD on a GPU, as wgpu compute
 //! shaders in f32 (`shaders/sketch/`): `A Omega`, `A (A^T Q)` and `Q^T A` with the residual
 //! `||A - Q B||^2`, tile by tile, with the sketch sums kept on the device between tiles. The
-//! small QR and SVD stay on the CPU in f64 (btf-dfmf); this crate only implements its
+//! small QR and SVD stay on the CPU in f64 (btf-compress); this crate only implements its
 //! [`Accelerator`].
 //!
 //! One tiled GEMM kernel (16 x 16 blocks through workgroup memory) serves every product: its
@@ -9,7 +9,7 @@
 //! channel is read in place. Runs on any wgpu adapter, Mesa's software Vulkan driver included
 //! (where the tests compare it with the CPU path).
 
-use btf_dfmf::{AcceleratedPass, Accelerator, ProjectedTile};
+use btf_compress::{AcceleratedPass, Accelerator, ProjectedTile};
 use faer::Mat;
 use wgpu::util::DeviceExt;
 
@@ -127,7 +127,7 @@ impl GpuProducts {
         })?;
         let info = adapter.get_info();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("btf-dfmf-gpu"),
+            label: Some("btf-compress-gpu"),
             required_limits: adapter.limits(),
             ..Default::default()
         }))

@@ -2,8 +2,10 @@
 //! same errors, to stated tolerances. Runs on Mesa's software Vulkan driver in CI (lavapipe);
 //! `BTF_SKIP_GPU=1` skips it where no driver can be installed, and says so.
 
-use btf_dfmf::{ColumnSource, Components, Method, Precision, Settings, compress, compress_with};
-use btf_dfmf_gpu::GpuProducts;
+use btf_compress::{
+    ColumnSource, Components, Method, Precision, Settings, compress, compress_with,
+};
+use btf_compress_gpu::GpuProducts;
 
 /// A source whose channel c is `sum_j s_j f_j g_j^T` with smooth orthogonal-ish bases and a
 /// power-law spectrum scaled per channel, plus a little deterministic noise.
@@ -152,7 +154,7 @@ fn the_gpu_refuses_other_methods_and_falls_back_below_the_f32_floor() {
     };
     let f = compress_with(&src, &settings, Some(&mut gpu), &|_| {}).unwrap();
     for (c, ch) in f.channels.iter().enumerate() {
-        if ch.rel_error < btf_dfmf::F32_FLOOR {
+        if ch.rel_error < btf_compress::F32_FLOOR {
             assert_eq!(f.precision[c], Precision::F64, "channel {c}");
         }
     }

@@ -1,7 +1,7 @@
 //! Where a compression run's time goes, on an in-memory source of store shape (22 801 rows):
-//! `cargo run --release -p btf-dfmf --example profile_passes -- COLS`.
+//! `cargo run --release -p btf-compress --example profile_passes -- COLS`.
 
-use btf_dfmf::{ColumnSource, Components, Method, Precision, Settings, compress};
+use btf_compress::{ColumnSource, Components, Method, Precision, Settings, compress};
 use std::time::Instant;
 
 struct Memory {

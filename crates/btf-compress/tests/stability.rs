@@ -14,7 +14,7 @@
 //!   relative (plus 1.5e-8 absolute for randomized, whose estimate subtracts energies);
 //! - no factor is ever NaN or infinite, and components beyond the rank carry nothing.
 
-use btf_dfmf::{
+use btf_compress::{
     ColumnSource, Components, ERROR_SKETCH, F32_FLOOR, Method, Precision, Settings, compress,
 };
 use faer::Mat;
