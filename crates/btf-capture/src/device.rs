@@ -209,12 +209,11 @@ pub mod dome2 {
             let offset = if ring_idx % 2 == 1 { 0.5 } else { 0.0 };
             for k in 0..n {
                 let phi = (360.0 * (k as f64 + offset) / n as f64).to_radians();
-                let theta = theta_deg.to_radians();
-                let dir = DVec3::new(
-                    theta.sin() * phi.cos(),
-                    theta.sin() * phi.sin(),
-                    theta.cos(),
-                );
+                let dir = btf_core::Spherical {
+                    theta_rad: theta_deg.to_radians(),
+                    phi_rad: phi,
+                }
+                .to_dir();
                 let led_idx = leds.len() as f64;
                 let spread = |c: f64| 1.0 + 0.03 * (led_idx * 0.7 + c * 2.1).sin();
                 leds.push(Led {

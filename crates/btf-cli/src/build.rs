@@ -80,7 +80,7 @@ pub struct BuildSettings {
 }
 
 fn default_components() -> [usize; 3] {
-    [50, 8, 8]
+    btf_compress::DEFAULT_COMPONENTS
 }
 fn default_interpolation() -> String {
     "aligned".into()
@@ -97,13 +97,13 @@ fn default_method() -> String {
 // The same defaults as `btf compress` (README, "Compression": q = 1 with p = 20 reaches
 // 1.01x the optimal error in 3 passes).
 fn default_power_iterations() -> usize {
-    1
+    btf_compress::DEFAULT_POWER_ITERATIONS
 }
 fn default_oversampling() -> usize {
-    20
+    btf_compress::DEFAULT_OVERSAMPLING
 }
 fn default_seed() -> u64 {
-    1
+    btf_compress::DEFAULT_SEED
 }
 fn default_grid() -> String {
     "ubo151".into()
@@ -1296,6 +1296,11 @@ mod tests {
     fn default_settings_are_the_papers() {
         let s = BuildSettings::default();
         assert_eq!(s.components, [50, 8, 8]);
+        // `btf compress --components` defaults to the same text the library's default is.
+        assert_eq!(
+            crate::dfmf_cmd::parse_components("50,8,8").unwrap(),
+            btf_compress::DEFAULT_COMPONENTS
+        );
         assert_eq!(s.method, "randomized");
         assert_eq!(s.grid, "ubo151");
     }

@@ -122,10 +122,10 @@ enum Command {
         method: String,
         /// Power iterations of the randomized method (one, with 20 extra columns, is within
         /// 1.02x of the optimal error in 3 passes: README, "Compression").
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = btf_compress::DEFAULT_POWER_ITERATIONS)]
         power_iterations: usize,
         /// Extra sketch columns of the randomized method.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = btf_compress::DEFAULT_OVERSAMPLING)]
         oversampling: usize,
         /// Randomized power iterations in one read each (fused, the default) or two
         /// (separate, re-orthonormalised in between).
@@ -144,7 +144,7 @@ enum Command {
         #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
         device: String,
         /// Seed of the random sketch.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = btf_compress::DEFAULT_SEED)]
         seed: u64,
         /// First time one plain read of the store, and report compression time against it.
         #[arg(long)]

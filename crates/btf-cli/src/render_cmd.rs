@@ -221,16 +221,14 @@ fn write_image(image: &btf_render::cpu::Image, exposure: f32, out: &Path) -> Res
 
 /// Relative RMSE and the largest absolute difference between two images.
 pub fn difference(a: &btf_render::cpu::Image, b: &btf_render::cpu::Image) -> (f64, f64) {
-    let (mut e, mut n, mut max) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut rel, mut max) = (btf_core::metrics::RelL2::default(), 0.0f64);
     for (p, q) in a.pixels.iter().zip(&b.pixels) {
         for c in 0..3 {
-            let d = (p[c] - q[c]) as f64;
-            e += d * d;
-            n += (q[c] as f64).powi(2);
-            max = max.max(d.abs());
+            rel.add(p[c] as f64, q[c] as f64);
+            max = max.max((p[c] - q[c]).abs() as f64);
         }
     }
-    ((e / n.max(f64::MIN_POSITIVE)).sqrt(), max)
+    (rel.value(), max)
 }
 
 /// Renders and writes the frame (or the animation).

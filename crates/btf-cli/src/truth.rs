@@ -173,7 +173,7 @@ pub fn rel_error(
                 .fold([0.0; 2], |t, c| [t[0] + c[0], t[1] + c[1]])
         })
         .collect();
-    let ratio = |e: f64, n: f64| if e == 0.0 { 0.0 } else { (e / n).sqrt() };
+    let ratio = |err2: f64, ref2: f64| btf_core::metrics::RelL2 { err2, ref2 }.value();
     let rel = |pick: &dyn Fn(usize, usize) -> bool| {
         let (mut e, mut n) = (0.0, 0.0);
         for vr in 0..n_rings {

@@ -88,11 +88,20 @@ impl Method {
     /// The default randomized settings: q = 1, p = 20, fused passes (3 passes; within
     /// 1.02x of the optimal error on the benchmark states, README "Compression").
     pub const DEFAULT_RANDOMIZED: Method = Method::Randomized {
-        power_iterations: 1,
-        oversampling: 20,
+        power_iterations: DEFAULT_POWER_ITERATIONS,
+        oversampling: DEFAULT_OVERSAMPLING,
         fused: true,
     };
 }
+
+/// Power iterations of the default randomized method (`btf compress`, `[build]`).
+pub const DEFAULT_POWER_ITERATIONS: usize = 1;
+/// Extra sketch columns of the default randomized method.
+pub const DEFAULT_OVERSAMPLING: usize = 20;
+/// Components kept per channel by default: the paper's 50 for Y and 8 for U and V.
+pub const DEFAULT_COMPONENTS: [usize; 3] = [50, 8, 8];
+/// Seed of the random sketch by default.
+pub const DEFAULT_SEED: u64 = 1;
 
 /// The scalar of the products over the store.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -191,8 +200,8 @@ impl Default for Settings {
     fn default() -> Self {
         Self {
             method: Method::DEFAULT_RANDOMIZED,
-            components: Components::Fixed([50, 8, 8]),
-            seed: 1,
+            components: Components::Fixed(DEFAULT_COMPONENTS),
+            seed: DEFAULT_SEED,
             tile_cols: 256,
             precision: Precision::F64,
         }

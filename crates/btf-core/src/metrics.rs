@@ -28,16 +28,43 @@ pub fn rel_l2(approx: &[f64], reference: &[f64]) -> f64 {
         reference.len(),
         "metric inputs differ in length"
     );
-    let diff: f64 = approx
-        .iter()
-        .zip(reference)
-        .map(|(a, b)| (a - b) * (a - b))
-        .sum();
-    let norm: f64 = reference.iter().map(|b| b * b).sum();
-    if diff == 0.0 {
-        0.0
-    } else {
-        (diff / norm).sqrt()
+    rel_l2_pairs(approx.iter().copied().zip(reference.iter().copied()))
+}
+
+/// [`rel_l2`] over (approximation, reference) pairs, for data that is not one slice (RGB
+/// triples, images, texels decoded one at a time). This is the "relative RMSE" every stage
+/// reports: the mean over values cancels in the ratio.
+pub fn rel_l2_pairs(pairs: impl IntoIterator<Item = (f64, f64)>) -> f64 {
+    let mut sum = RelL2::default();
+    for (a, b) in pairs {
+        sum.add(a, b);
+    }
+    sum.value()
+}
+
+/// The running sums of [`rel_l2`]: squared error and squared reference.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RelL2 {
+    /// Sum of (approximation - reference)^2.
+    pub err2: f64,
+    /// Sum of reference^2.
+    pub ref2: f64,
+}
+
+impl RelL2 {
+    /// Adds one (approximation, reference) pair.
+    pub fn add(&mut self, approx: f64, reference: f64) {
+        self.err2 += (approx - reference) * (approx - reference);
+        self.ref2 += reference * reference;
+    }
+
+    /// `sqrt(err2 / ref2)`; 0 when the error is zero, infinite when only the reference is.
+    pub fn value(&self) -> f64 {
+        if self.err2 == 0.0 {
+            0.0
+        } else {
+            (self.err2 / self.ref2).sqrt()
+        }
     }
 }
 

@@ -10,15 +10,7 @@ use crate::lookup::Symmetry;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Initial or brushed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum StateKind {
-    /// The sample before any stroke; exactly one per material.
-    Initial,
-    /// After a stroke at the state's brush angle.
-    Brushed,
-}
+pub use btf_core::state::StateKind;
 
 /// One state of the description.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -57,11 +57,7 @@ pub fn studio(width: usize, height: usize) -> Vec<[f32; 3]> {
         let theta = (y as f32 + 0.5) / height as f32 * PI;
         for x in 0..width {
             let phi = (x as f32 + 0.5) / width as f32 * 2.0 * PI;
-            let d = Vec3::new(
-                theta.sin() * phi.cos(),
-                theta.sin() * phi.sin(),
-                theta.cos(),
-            );
+            let d = direction(theta, phi);
             let mut c = if d.z >= 0.0 {
                 // Sky: brighter and bluer towards the zenith.
                 Vec3::new(0.25, 0.28, 0.33) + d.z * Vec3::new(0.10, 0.14, 0.22)
@@ -179,11 +175,7 @@ pub fn lights_from_pixels(
                 let theta = (y as f32 + 0.5) / h as f32 * PI;
                 for x in r.x0..r.x1 {
                     let phi = (x as f32 + 0.5) / w as f32 * 2.0 * PI;
-                    let d = Vec3::new(
-                        theta.sin() * phi.cos(),
-                        theta.sin() * phi.sin(),
-                        theta.cos(),
-                    );
+                    let d = direction(theta, phi);
                     let [cr, cg, cb] = px[y * w + x];
                     let l = Vec3::new(clean(cr), clean(cg), clean(cb)) * d_omega(y);
                     rgb += l;
@@ -197,6 +189,16 @@ pub fn lights_from_pixels(
             }
         })
         .collect())
+}
+
+/// The direction of (theta from +z, phi from +x towards +y) in the map's equirectangular
+/// layout, in f32 as the shader reads the map (btf_core's `Spherical::to_dir` is the f64 one).
+fn direction(theta: f32, phi: f32) -> Vec3 {
+    Vec3::new(
+        theta.sin() * phi.cos(),
+        theta.sin() * phi.sin(),
+        theta.cos(),
+    )
 }
 
 #[cfg(test)]

@@ -629,14 +629,12 @@ mod tests {
     }
 
     fn rel_rmse(got: &[[f64; 3]], want: &[[f64; 3]]) -> f64 {
-        let (mut e, mut n) = (0.0, 0.0);
-        for (g, w) in got.iter().zip(want) {
-            for c in 0..3 {
-                e += (g[c] - w[c]).powi(2);
-                n += w[c].powi(2);
-            }
-        }
-        (e / n).sqrt()
+        btf_core::metrics::rel_l2_pairs(
+            got.iter()
+                .flatten()
+                .copied()
+                .zip(want.iter().flatten().copied()),
+        )
     }
 
     fn lambert(_view: DVec3, light: DVec3) -> [f64; 3] {

@@ -87,15 +87,7 @@ pub struct MaterialParams {
     pub sheen_tint: f64,
 }
 
-/// Whether a state is the initial (unbrushed) one or a brushed one.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum StateKind {
-    /// Fibres as the sample comes, upright with a slight lean.
-    Initial,
-    /// Fibres brushed flat in one direction.
-    Brushed,
-}
+pub use btf_core::state::StateKind;
 
 /// One fibre state.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -74,14 +74,12 @@ pub fn flip(a: &btf_render::cpu::Image, b: &btf_render::cpu::Image, exposure: f3
 /// Relative RMSE of `a` against `b`.
 #[allow(dead_code)]
 pub fn rel_rmse(a: &btf_render::cpu::Image, b: &btf_render::cpu::Image) -> f64 {
-    let (mut e, mut n) = (0.0f64, 0.0f64);
-    for (p, q) in a.pixels.iter().zip(&b.pixels) {
-        for c in 0..3 {
-            e += ((p[c] - q[c]) as f64).powi(2);
-            n += (q[c] as f64).powi(2);
-        }
-    }
-    (e / n).sqrt()
+    btf_core::metrics::rel_l2_pairs(
+        a.pixels
+            .iter()
+            .zip(&b.pixels)
+            .flat_map(|(p, q)| (0..3).map(move |c| (p[c] as f64, q[c] as f64))),
+    )
 }
 
 /// True (and says so) where `BTF_SKIP_GPU` asks to skip the GPU tests.
