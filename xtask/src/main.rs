@@ -80,6 +80,9 @@ Commands:
         This text.
 ";
 
+#[path = "../../crates/btf-cli/src/bench_line.rs"]
+mod bench_line;
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
@@ -823,18 +826,7 @@ fn synth_along(config: &Path, cap: &Path) -> Result<String, String> {
 
 /// The key=value pairs of the `bench:` line of a btf run.
 fn bench_fields(stdout: &str) -> Vec<(String, String)> {
-    stdout
-        .lines()
-        .find(|l| l.starts_with("bench:"))
-        .map(|l| {
-            l.split_whitespace()
-                .filter_map(|kv| {
-                    kv.split_once('=')
-                        .map(|(k, v)| (k.to_owned(), v.to_owned()))
-                })
-                .collect()
-        })
-        .unwrap_or_default()
+    bench_line::parse(stdout).into_iter().collect()
 }
 
 /// The interpolation methods of the resampling ablation: (label, btf resample flags). The

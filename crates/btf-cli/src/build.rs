@@ -249,26 +249,6 @@ fn cpu_and_rss(bench: &BTreeMap<String, String>) -> (f64, f64, f64) {
     )
 }
 
-/// Parses `bench:` and `usage:` lines into one map (`usage_` prefixed).
-fn parse_bench(stdout: &str) -> BTreeMap<String, String> {
-    let mut map = BTreeMap::new();
-    for line in stdout.lines() {
-        let (prefix, rest) = if let Some(r) = line.strip_prefix("bench:") {
-            ("", r)
-        } else if let Some(r) = line.strip_prefix("usage:") {
-            ("usage_", r)
-        } else {
-            continue;
-        };
-        for kv in rest.split_whitespace() {
-            if let Some((k, v)) = kv.split_once('=') {
-                map.insert(format!("{prefix}{k}"), v.to_owned());
-            }
-        }
-    }
-    map
-}
-
 struct Runner<'a> {
     out: &'a Path,
     force: bool,
@@ -455,7 +435,7 @@ fn execute(exe: &Path, out: &Path, jobs: Option<usize>, stage: &Stage) -> Result
             log_path.display()
         );
     }
-    let bench = parse_bench(&stdout);
+    let bench = crate::bench_line::parse(&stdout);
     let (wall, cpu, rss) = cpu_and_rss(&bench);
     let mut outputs = Vec::new();
     for p in &stage.outputs {
@@ -1162,7 +1142,7 @@ mod tests {
 
     #[test]
     fn bench_and_usage_lines_are_parsed() {
-        let m = parse_bench("x\nbench: a=1 b=two\nusage: cpu_seconds=0.5\n");
+        let m = crate::bench_line::parse("x\nbench: a=1 b=two\nusage: cpu_seconds=0.5\n");
         assert_eq!(m["a"], "1");
         assert_eq!(m["b"], "two");
         assert_eq!(m["usage_cpu_seconds"], "0.5");

@@ -8,6 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::time::Instant;
 
+mod bench_line;
 mod build;
 mod build_report;
 mod dfmf_cmd;

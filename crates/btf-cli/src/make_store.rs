@@ -60,7 +60,7 @@ pub fn make_store(out: &Path, resolution: [u32; 2]) -> Result<()> {
         resolution,
         size_mm: [resolution[0] as f64 / 10.0, resolution[1] as f64 / 10.0],
         colour_model: 11,
-        colour_eps: 1e-5,
+        colour_eps: btf_core::colour::MODEL11_EPS,
         value_type: "f32le".into(),
         coverage_offset: 0,
         data_offset: 0,

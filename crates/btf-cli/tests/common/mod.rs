@@ -25,19 +25,16 @@ pub fn text(out: &Output) -> String {
     )
 }
 
+#[path = "../../src/bench_line.rs"]
+mod bench_line;
+
 /// The value of `key=` on the `bench:` line that `btf resample` and `btf compress` print.
 #[allow(dead_code)] // not every test binary reads bench lines
 pub fn bench_value(out: &Output, key: &str) -> String {
     let t = text(out);
-    let line = t
-        .lines()
-        .find(|l| l.starts_with("bench:"))
-        .unwrap_or_else(|| panic!("no bench line in:\n{t}"));
-    let prefix = format!("{key}=");
-    line.split_whitespace()
-        .find_map(|kv| kv.strip_prefix(&prefix))
-        .unwrap_or_else(|| panic!("no {key} in {line}"))
-        .to_owned()
+    bench_line::parse(&t)
+        .remove(key)
+        .unwrap_or_else(|| panic!("no {key} on a bench line in:\n{t}"))
 }
 
 /// Synthesizes one state of the default config at 16 x 16 texels (where these tests' bounds
