@@ -99,7 +99,7 @@ fn is_finite(x: f32) -> bool {
 }
 
 // Wraps an angle into (-pi, pi].
-fn wrap_angle(a: f32) -> f32 {
+fn wrap_pi(a: f32) -> f32 {
     let t = a - 2.0 * PI * floor((a + PI) / (2.0 * PI));
     if t <= -PI {
         return t + 2.0 * PI;
@@ -130,7 +130,7 @@ fn select_state(du: f32, dv: f32) -> vec2<f32> {
     for (var i = 0u; i < n; i++) {
         let b = brushed_angle(i);
         var candidates = 1u;
-        if symmetry == 1u && abs(abs(wrap_angle(b)) - 0.5 * PI) <= PERPENDICULAR_TOLERANCE {
+        if symmetry == 1u && abs(abs(wrap_pi(b)) - 0.5 * PI) <= PERPENDICULAR_TOLERANCE {
             candidates = 2u;
         }
         for (var k = 0u; k < candidates; k++) {
@@ -138,7 +138,7 @@ fn select_state(du: f32, dv: f32) -> vec2<f32> {
             if k == 1u {
                 c = b + PI;
             }
-            let d = wrap_angle(beta - c);
+            let d = wrap_pi(beta - c);
             if abs(d) < best_distance {
                 best_distance = abs(d);
                 best = vec2<f32>(f32(i), d);

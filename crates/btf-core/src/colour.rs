@@ -22,13 +22,16 @@ pub fn rgb_to_yuv([r, g, b]: [f64; 3]) -> [f64; 3] {
     ]
 }
 
+/// The coefficients of the Bonn decoders' YUV -> RGB: R = Y + a V, G = Y - b U - c V,
+/// B = Y + d U, as [a, b, c, d]. Each is exactly representable to the same f32 whether
+/// rounded from its decimal or from this f64 (tested), so the renderer's f32 decode and the
+/// shader's literals agree with it bit for bit.
+pub const YUV_TO_RGB: [f64; 4] = [1.13983, 0.39465, 0.5806, 2.03211];
+
 /// Analog BT.601 YUV to linear RGB, with the coefficients of the Bonn decoders.
 pub fn yuv_to_rgb([y, u, v]: [f64; 3]) -> [f64; 3] {
-    [
-        y + 1.13983 * v,
-        y - 0.39465 * u - 0.5806 * v,
-        y + 2.03211 * u,
-    ]
+    let [a, b, c, d] = YUV_TO_RGB;
+    [y + a * v, y - b * u - c * v, y + d * u]
 }
 
 /// Linear RGB to colour model 11 channels (Ylog, U/Y, V/Y); negative components count as 0.
@@ -54,6 +57,16 @@ mod tests {
 
     fn max_abs_diff(a: [f64; 3], b: [f64; 3]) -> f64 {
         (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_f32_decoders_coefficients_are_these_rounded() {
+        // shade.rs and shaders/render.wgsl write them as f32 literals.
+        assert_eq!(
+            YUV_TO_RGB.map(|x| x as f32),
+            [1.13983f32, 0.39465, 0.5806, 2.03211]
+        );
+        assert_eq!(MODEL11_EPS as f32, 1e-5f32);
     }
 
     #[test]

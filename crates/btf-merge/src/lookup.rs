@@ -80,7 +80,7 @@ impl Selection {
 }
 
 /// Wraps an angle into (-pi, pi].
-pub fn wrap_angle(a: f32) -> f32 {
+pub fn wrap_pi(a: f32) -> f32 {
     let t = a - 2.0 * PI * ((a + PI) / (2.0 * PI)).floor();
     // t lies in [-pi, pi) up to rounding; move the lower end to the upper one.
     if t <= -PI { t + 2.0 * PI } else { t }
@@ -110,13 +110,13 @@ impl StateTable {
         for (i, &b) in self.brushed.iter().enumerate() {
             let mut candidates = [b, f32::NAN];
             if self.symmetry == Symmetry::PerpendicularReversal
-                && (wrap_angle(b).abs() - 0.5 * PI).abs() <= PERPENDICULAR_TOLERANCE
+                && (wrap_pi(b).abs() - 0.5 * PI).abs() <= PERPENDICULAR_TOLERANCE
             {
                 // The reversed perpendicular stroke looks the same: the state also sits there.
                 candidates[1] = b + PI;
             }
             for c in candidates.into_iter().filter(|c| !c.is_nan()) {
-                let d = wrap_angle(beta - c);
+                let d = wrap_pi(beta - c);
                 // Strictly smaller: ties keep the state listed first.
                 if d.abs() < best_distance {
                     best_distance = d.abs();
@@ -153,15 +153,15 @@ mod tests {
     }
 
     #[test]
-    fn wrap_angle_lands_in_half_open_interval() {
+    fn wrap_pi_lands_in_half_open_interval() {
         for k in -5..=5 {
             for a in [-PI, -1.0, 0.0, 1.0, PI] {
-                let w = wrap_angle(a + 2.0 * PI * k as f32);
+                let w = wrap_pi(a + 2.0 * PI * k as f32);
                 assert!(w > -PI && w <= PI, "{a} {k} -> {w}");
                 assert!((w.cos() - a.cos()).abs() < 1e-4 && (w.sin() - a.sin()).abs() < 1e-4);
             }
         }
-        assert_eq!(wrap_angle(-PI), PI);
+        assert_eq!(wrap_pi(-PI), PI);
     }
 
     #[test]
@@ -175,13 +175,13 @@ mod tests {
                 let s = table.select(du, dv, Selection::FIRST);
                 let b = table.brushed[s.brushed as usize];
                 // The selected state is the nearest one in angle...
-                let own = wrap_angle(deg(relative) - b).abs();
+                let own = wrap_pi(deg(relative) - b).abs();
                 for &other in &table.brushed {
-                    assert!(own <= wrap_angle(deg(relative) - other).abs() + 1e-5);
+                    assert!(own <= wrap_pi(deg(relative) - other).abs() + 1e-5);
                 }
                 // ...and state angle plus rotation is the stroke's angle.
                 assert!(
-                    wrap_angle(b + s.rotation - deg(relative)).abs() < 1e-4,
+                    wrap_pi(b + s.rotation - deg(relative)).abs() < 1e-4,
                     "{relative}"
                 );
                 // States at 0, 90 and 180 leave at most 45 deg to turn on the upper half and
@@ -242,7 +242,7 @@ mod tests {
             let s = table.select(du, dv, Selection::FIRST);
             assert_eq!(s.brushed, 0);
             assert!(
-                wrap_angle(deg(30.0) + s.rotation - deg(a)).abs() < 1e-4,
+                wrap_pi(deg(30.0) + s.rotation - deg(a)).abs() < 1e-4,
                 "{a} {s:?}"
             );
         }

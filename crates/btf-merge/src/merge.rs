@@ -3,7 +3,7 @@
 
 use crate::description::{MaterialDescription, StateKind};
 use crate::format::{self, Header, LOOKUP_RESOLUTION, MaterialError, StateHeader, Tensor};
-use crate::lookup::{Selection, StateTable, Symmetry, wrap_angle};
+use crate::lookup::{Selection, StateTable, Symmetry, wrap_pi};
 use btf_core::Spherical;
 use btf_core::dfmf::Dfmf;
 use btf_core::interp::DirectionTriangulation;
@@ -242,7 +242,7 @@ pub fn merge(
         if let (Some(nap), Some(dominant)) =
             (spec.nap_direction_deg, description.dominant_direction_deg)
         {
-            let off = wrap_angle((nap - dominant).to_radians() as f32).to_degrees();
+            let off = wrap_pi((nap - dominant).to_radians() as f32).to_degrees();
             if off.abs() > 0.5 {
                 return Err(MergeError::State {
                     path: input.path.clone(),

@@ -52,7 +52,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::OnceLock;
 
 /// The eps of colour model 11.
-const EPS: f32 = 1e-5;
+const EPS: f32 = btf_core::colour::MODEL11_EPS as f32;
 
 /// Lights the shader's uniform holds (`scene::MAX_LIGHTS`).
 const MAX_LIGHTS: usize = crate::scene::MAX_LIGHTS;
@@ -670,11 +670,10 @@ impl Evaluator {
         if self.colour_model == 11 {
             let e = c[0].exp();
             let (y, u, v) = (e - EPS, c[1] * e, c[2] * e);
-            Vec3::new(
-                y + 1.13983 * v,
-                y - 0.39465 * u - 0.5806 * v,
-                y + 2.03211 * u,
-            )
+            // btf_core::colour's coefficients in f32 (the same values as the shader's
+            // literals: tested there).
+            let [a, b, cv, d] = btf_core::colour::YUV_TO_RGB.map(|x| x as f32);
+            Vec3::new(y + a * v, y - b * u - cv * v, y + d * u)
         } else {
             Vec3::new(c[0], c[1], c[2])
         }
