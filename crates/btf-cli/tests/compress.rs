@@ -56,7 +56,9 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     let vs_truth = bench_value(&out, "rel_rmse_vs_truth")
         .parse::<f64>()
         .unwrap();
-    assert!(vs_truth < 0.45, "{vs_truth}");
+    // Measured 0.217 (the resampling error of this capture is 0.218: compression adds
+    // nothing measurable); the bound leaves 10 %.
+    assert!(vs_truth < 0.24, "{vs_truth}");
 
     // The same state in f64 with separate passes (the first release's products), single-pass
     // and, where a driver exists, on the GPU: the same file error to a stated tolerance.

@@ -57,7 +57,8 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
         "baseline {base:.4}, default {overall:.4}"
     );
     let residual: f64 = bench_value(&out, "reciprocity_residual").parse().unwrap();
-    assert!(residual < 0.1, "reciprocity residual {residual}");
+    // Measured 0.038 on this noise-free capture (interpolation error only); 30 % margin.
+    assert!(residual < 0.05, "reciprocity residual {residual}");
     let view_rings = bench_value(&out, "rel_rmse_view_rings");
     let zenith: f64 = view_rings
         .split(',')
