@@ -1189,21 +1189,17 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let keys = |edit: &str, v: Versions| keys(dir.path(), edit, v);
         let v = Versions::CURRENT;
+        let bump = |f: fn(&mut Versions)| {
+            let mut b = v;
+            f(&mut b);
+            b
+        };
         let base = keys("", v);
         assert_eq!(base, keys("", v), "planning is deterministic");
         let count =
             |ids: &[String], prefix: &str| ids.iter().filter(|i| i.starts_with(prefix)).count();
         // A new resampling algorithm: every resample, compress, merge and preview stage.
-        let resample = changed(
-            &base,
-            &keys(
-                "",
-                Versions {
-                    resample: v.resample + 1,
-                    ..v
-                },
-            ),
-        );
+        let resample = changed(&base, &keys("", bump(|b| b.resample += 1)));
         assert_eq!(count(&resample, "synth."), 0, "{resample:?}");
         assert_eq!(count(&resample, "resample."), 3, "{resample:?}");
         assert_eq!(count(&resample, "compress."), 3, "{resample:?}");
@@ -1211,34 +1207,10 @@ mod tests {
         assert!(count(&resample, "preview.") > 3, "{resample:?}");
         // Each stage's version reaches its own stage.
         for (bumped, prefix) in [
-            (
-                Versions {
-                    synth: v.synth + 1,
-                    ..v
-                },
-                "synth.",
-            ),
-            (
-                Versions {
-                    compress: v.compress + 1,
-                    ..v
-                },
-                "compress.",
-            ),
-            (
-                Versions {
-                    merge: v.merge + 1,
-                    ..v
-                },
-                "merge",
-            ),
-            (
-                Versions {
-                    render: v.render + 1,
-                    ..v
-                },
-                "preview.",
-            ),
+            (bump(|b| b.synth += 1), "synth."),
+            (bump(|b| b.compress += 1), "compress."),
+            (bump(|b| b.merge += 1), "merge"),
+            (bump(|b| b.render += 1), "preview."),
         ] {
             let ids = changed(&base, &keys("", bumped));
             assert!(count(&ids, prefix) > 0, "{prefix}: {ids:?}");
@@ -1247,16 +1219,7 @@ mod tests {
             }
         }
         // A new renderer reruns no stage before the previews.
-        let render = changed(
-            &base,
-            &keys(
-                "",
-                Versions {
-                    render: v.render + 1,
-                    ..v
-                },
-            ),
-        );
+        let render = changed(&base, &keys("", bump(|b| b.render += 1)));
         assert!(
             render.iter().all(|i| i.starts_with("preview.")),
             "{render:?}"
