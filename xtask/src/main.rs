@@ -186,21 +186,25 @@ fn ensure_software_vulkan() -> Result<(), String> {
     ))
 }
 
+/// `btf compress` flags of the first release's passes (q = 2, p = 10, f64, separate), the
+/// baseline of both compression benchmarks.
+const FIRST_RELEASE_FLAGS: &[&str] = &[
+    "--power-iterations",
+    "2",
+    "--oversampling",
+    "10",
+    "--precision",
+    "f64",
+    "--passes",
+    "separate",
+];
+
 /// The compression variants `cargo xtask bench compress` times, with `btf compress` flags,
 /// and whether `--quick` keeps them.
 const COMPRESS_VARIANTS: [(&str, &[&str], bool); 6] = [
     (
         "q=2 p=10 f64 separate (the first release's passes)",
-        &[
-            "--power-iterations",
-            "2",
-            "--oversampling",
-            "10",
-            "--precision",
-            "f64",
-            "--passes",
-            "separate",
-        ],
+        FIRST_RELEASE_FLAGS,
         false,
     ),
     (
@@ -1267,19 +1271,7 @@ fn report_compress() -> Result<(), String> {
             "randomized q=2 p=10",
             &["--power-iterations", "2", "--oversampling", "10"],
         ),
-        (
-            "q=2 p=10 f64 separate (first release)",
-            &[
-                "--power-iterations",
-                "2",
-                "--oversampling",
-                "10",
-                "--precision",
-                "f64",
-                "--passes",
-                "separate",
-            ],
-        ),
+        ("q=2 p=10 f64 separate (first release)", FIRST_RELEASE_FLAGS),
         ("single-pass", &["--method", "single-pass"]),
     ];
     let mut rows: Vec<Vec<String>> = Vec::new();

@@ -261,6 +261,16 @@ struct Runner<'a> {
 }
 
 impl Runner<'_> {
+    /// "ran K of N stages in T s: ...", the build's summary line.
+    fn ran_line(&self, n_stages: usize, start: Instant) -> String {
+        format!(
+            "ran {} of {n_stages} stages in {:.1} s: {}",
+            self.ran.len(),
+            start.elapsed().as_secs_f64(),
+            self.ran.join(", ")
+        )
+    }
+
     fn record_path(&self, id: &str) -> PathBuf {
         self.out.join(".build").join(format!("{id}.toml"))
     }
@@ -632,13 +642,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     let parallel = a.parallel.unwrap_or_else(default_parallel);
     runner.run_all(stages, parallel)?;
     if !whole {
-        println!(
-            "ran {} of {} stages in {:.1} s: {}",
-            runner.ran.len(),
-            ids.len(),
-            start.elapsed().as_secs_f64(),
-            runner.ran.join(", ")
-        );
+        println!("{}", runner.ran_line(ids.len(), start));
         println!(
             "built the states {:?}: {}; run without --state to merge them",
             a.states,
@@ -680,13 +684,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
             start.elapsed().as_secs_f64()
         );
     } else {
-        println!(
-            "ran {} of {} stages in {:.1} s: {}",
-            runner.ran.len(),
-            ids.len(),
-            start.elapsed().as_secs_f64(),
-            runner.ran.join(", ")
-        );
+        println!("{}", runner.ran_line(ids.len(), start));
     }
     println!("material: {}", material.display());
     println!("previews: {}", out.join("previews").display());

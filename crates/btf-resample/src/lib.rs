@@ -28,4 +28,4 @@ pub use resample::{
     texel_geometry, texel_surface_of,
 };
 pub use store::{Coverage, StoreHeader, StoreReader, StoreWriter};
-pub use surface::TexelSurface;
+pub use surface::{Relief, TexelSurface};

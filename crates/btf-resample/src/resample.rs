@@ -31,7 +31,7 @@
 
 use crate::interpolate::{Interpolation, Residual, TexelCapture, interpolate_texel};
 use crate::store::{Coverage, StoreError, StoreHeader, StoreWriter};
-use crate::surface::{TexelSurface, height_map_in_use, texel_surface};
+use crate::surface::{Relief, TexelSurface, height_map_in_use, texel_surface};
 use btf_capture::{ExrError, Manifest, read_rgb};
 use btf_core::colour::{MODEL11_EPS, encode_model11};
 use btf_core::grid::AngularGrid;
@@ -163,8 +163,8 @@ impl Rig {
 
 impl Rig {
     /// The surface of the texel centred at `centre`, through `map` when there is one.
-    fn surface(&self, centre: DVec3, map: Option<&btf_capture::HeightMap>) -> TexelSurface {
-        texel_surface(centre, map, &self.cam_centres_s, &self.led_pos_s)
+    fn surface(&self, centre: DVec3, relief: Option<Relief>) -> TexelSurface {
+        texel_surface(centre, relief, &self.cam_centres_s, &self.led_pos_s)
     }
 
     /// The measured directions as the texel with surface `s` sees them, in its frame; LEDs
@@ -406,12 +406,12 @@ pub fn resample(
     let values_per_texel = 3 * n_dirs * n_dirs;
     let mut samples = vec![[f32::NAN; 3]; refs.len() * tile_texels];
     let mut values = vec![0.0f32; values_per_texel * tile_texels];
+    let relief = height_map_in_use(manifest, opts.ignore_height_map);
     for tile_start in (0..n_texels).step_by(tile_texels) {
         let tile_len = tile_texels.min(n_texels - tile_start);
-        let map = height_map_in_use(manifest, opts.ignore_height_map);
         let surfaces: Vec<TexelSurface> = (tile_start..tile_start + tile_len)
             .into_par_iter()
-            .map(|t| rig.surface(texel_centre(manifest, t), map))
+            .map(|t| rig.surface(texel_centre(manifest, t), relief))
             .collect();
         let samples = &mut samples[..refs.len() * tile_len];
         samples.fill([f32::NAN; 3]);

@@ -32,17 +32,37 @@ pub struct TexelSurface {
 /// cell), so they do not hide anything.
 const OCCLUSION_TOLERANCE_CELLS: f64 = 0.1;
 
+/// A height map to project through, with its highest sample, where every visibility march
+/// can stop (found once per run, not once per texel).
+#[derive(Clone, Copy, Debug)]
+pub struct Relief<'a> {
+    /// The map.
+    pub map: &'a HeightMap,
+    /// Its highest sample, mm.
+    pub top_mm: f64,
+}
+
+impl<'a> Relief<'a> {
+    /// The map with its highest sample.
+    pub fn new(map: &'a HeightMap) -> Self {
+        Self {
+            map,
+            top_mm: map.max_height_mm(),
+        }
+    }
+}
+
 /// The surface of the texel at sample-plane position (x, y) (its centre on z = 0), with
-/// `cameras` and `leds` the device positions per rotation in the sample frame; `map` is the
-/// height map to project through, `None` for the flat sample.
+/// `cameras` and `leds` the device positions per rotation in the sample frame; `relief` is
+/// the height map to project through, `None` for the flat sample.
 pub fn texel_surface(
     centre: DVec3,
-    map: Option<&HeightMap>,
+    relief: Option<Relief>,
     cameras: &[Vec<DVec3>],
     leds: &[Vec<DVec3>],
 ) -> TexelSurface {
     let all = |sets: &[Vec<DVec3>]| vec![true; sets.iter().map(Vec::len).sum()];
-    let Some(map) = map else {
+    let Some(Relief { map, top_mm }) = relief else {
         return TexelSurface {
             point: centre,
             frame: Frame::IDENTITY,
@@ -53,9 +73,8 @@ pub fn texel_surface(
     let point = DVec3::new(centre.x, centre.y, map.height_mm(centre.x, centre.y));
     let frame = Frame::from_normal_tangent(map.normal(centre.x, centre.y), DVec3::X)
         .expect("a height map's normal has a positive z, so it is never along +x");
-    let top = map.max_height_mm();
     let sees = |target: &DVec3| {
-        (*target - point).dot(frame.normal) > 0.0 && !hidden_by_relief(map, point, *target, top)
+        (*target - point).dot(frame.normal) > 0.0 && !hidden_by_relief(map, point, *target, top_mm)
     };
     TexelSurface {
         point,
@@ -75,7 +94,8 @@ pub fn hidden_by_relief(map: &HeightMap, p: DVec3, target: DVec3, top: f64) -> b
         // map is flat there, and a device is never below its sample.
         return true;
     }
-    let cell = map.spacing_mm()[0].min(map.spacing_mm()[1]);
+    let [sx, sy] = map.spacing_mm();
+    let cell = sx.min(sy);
     let tolerance = OCCLUSION_TOLERANCE_CELLS * cell;
     let t_end = ((top - p.z) / dir.z).min(d.length());
     let step = 0.5 * cell / dir.truncate().length().max(1e-12);
@@ -95,8 +115,11 @@ pub fn hidden_by_relief(map: &HeightMap, p: DVec3, target: DVec3, top: f64) -> b
 
 /// The height map a run projects through: the manifest's, unless `ignore` asks for the flat
 /// sample.
-pub fn height_map_in_use(m: &Manifest, ignore: bool) -> Option<&HeightMap> {
-    m.height_map.as_ref().filter(|_| !ignore).map(|s| &s.map)
+pub fn height_map_in_use(m: &Manifest, ignore: bool) -> Option<Relief<'_>> {
+    m.height_map
+        .as_ref()
+        .filter(|_| !ignore)
+        .map(|s| Relief::new(&s.map))
 }
 
 #[cfg(test)]
@@ -142,7 +165,7 @@ mod tests {
         let centre = DVec3::new(1.25, -3.75, 0.0);
         let cams = vec![vec![DVec3::new(100.0, 20.0, 300.0)]];
         let leds = vec![vec![DVec3::new(-300.0, 0.0, 50.0)]];
-        let s = texel_surface(centre, Some(&flat), &cams, &leds);
+        let s = texel_surface(centre, Some(Relief::new(&flat)), &cams, &leds);
         assert_eq!(s, texel_surface(centre, None, &cams, &leds));
     }
 }
