@@ -7,13 +7,13 @@ use btf_compress::{ColumnSource, Components, Method, Precision, Settings};
 use btf_core::dfmf::{Channel, Dfmf, Meta, Scalar};
 use btf_core::dir::Spherical;
 use btf_core::interp::DirectionTriangulation;
-use btf_resample::StoreReader;
+use btf_resample::StoreSet;
 use std::path::Path;
 use std::time::Instant;
 
 /// The store as the compressor's column source: texels are columns, and the store's
 /// texel-major layout (channel, then angle) is exactly the layout the compressor asks for.
-struct StoreColumns<'a>(&'a StoreReader);
+struct StoreColumns<'a>(&'a StoreSet);
 
 impl ColumnSource for StoreColumns<'_> {
     fn n_rows(&self) -> usize {
@@ -48,8 +48,8 @@ pub const VERIFY_TEXELS: usize = 1024;
 
 /// Options of `btf compress`.
 pub struct CompressArgs<'a> {
-    /// The resampled store.
-    pub input: &'a Path,
+    /// The resampled store, or every band of one state.
+    pub inputs: &'a [std::path::PathBuf],
     /// The DFMF file to write.
     pub out: &'a Path,
     /// Fixed components per channel, or an error target.
@@ -74,7 +74,7 @@ pub struct CompressArgs<'a> {
 const TILE_COLS: usize = 256;
 
 /// Reads every texel of the store once, as the compressor's passes do; returns seconds.
-fn read_once(store: &StoreReader) -> Result<f64> {
+fn read_once(store: &StoreSet) -> Result<f64> {
     let h = store.header();
     let start = Instant::now();
     let tile = TILE_COLS.min(h.n_texels());
@@ -92,7 +92,7 @@ fn read_once(store: &StoreReader) -> Result<f64> {
 
 /// Compresses a store into a DFMF file and reports its errors.
 pub fn compress(a: &CompressArgs) -> Result<()> {
-    let store = StoreReader::open(a.input)?;
+    let store = StoreSet::open(a.inputs)?;
     let h = store.header().clone();
     let settings = Settings {
         method: a.method,

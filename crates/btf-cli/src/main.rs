@@ -23,7 +23,7 @@ mod synth_cmd;
 mod truth;
 
 use info_cmd::{check, info};
-use resample_cmd::{InterpolationArgs, resample, resample_floor};
+use resample_cmd::{InterpolationArgs, resample_floor};
 use synth_cmd::{SynthOverrides, synth};
 
 #[derive(Parser)]
@@ -89,6 +89,19 @@ enum Command {
         /// this many texels instead of all.
         #[arg(long)]
         error_texels: Option<usize>,
+        /// How to read the images when the budget needs several texel tiles: tiles (every
+        /// image once per tile), buckets (every image once, samples bucketed per tile on
+        /// the scratch disk) or auto (the cheaper by the printed cost model).
+        #[arg(long, default_value = "auto", value_parser = ["auto", "tiles", "buckets"])]
+        read: String,
+        /// Folder of the bucket file (default: the output's folder); its space need is
+        /// printed before the run.
+        #[arg(long)]
+        scratch: Option<PathBuf>,
+        /// Only the texel rows START..END (end exclusive): a partial store, one machine's
+        /// share of the state; `btf compress` takes all the bands of a state together.
+        #[arg(long, value_name = "START..END")]
+        texels: Option<String>,
     },
     /// Where the resampling error of a synthetic capture comes from: the interpolation fed
     /// with the analytic model at the texel centres (no pixel footprint), at the capture's
@@ -105,8 +118,10 @@ enum Command {
     },
     /// Compress a resampled store into a Bonn DFMF file (per-channel truncated SVD).
     Compress {
-        /// The resampled store.
-        store: PathBuf,
+        /// The resampled store, or every band of one state (partial stores written with
+        /// `btf resample --texels`), compressed as one matrix.
+        #[arg(required = true, num_args = 1..)]
+        stores: Vec<PathBuf>,
         /// The DFMF file to write (conventionally STATE.btf).
         #[arg(long)]
         out: PathBuf,
@@ -368,23 +383,29 @@ fn run(cli: Cli) -> Result<()> {
             ignore_height_map,
             method,
             error_texels,
-        } => resample(
-            &manifest,
-            &out,
-            &grid,
-            &memory_budget,
+            read,
+            scratch,
+            texels,
+        } => resample_cmd::resample(&resample_cmd::ResampleArgs {
+            manifest: &manifest,
+            out: &out,
+            grid: &grid,
+            budget: &memory_budget,
             skip_missing,
             ignore_height_map,
-            method.parse()?,
+            interpolation: method.parse()?,
             error_texels,
-        ),
+            read: btf_resample::ReadMethod::parse(&read),
+            scratch: scratch.as_deref(),
+            texel_rows: texels.as_deref().map(parse_rows).transpose()?,
+        }),
         Command::ResampleFloor {
             manifest,
             grid,
             method,
         } => resample_floor(&manifest, &grid, method.parse()?),
         Command::Compress {
-            store,
+            stores,
             out,
             components,
             max_rel_error,
@@ -437,7 +458,7 @@ fn run(cli: Cli) -> Result<()> {
                 other => bail!("--device '{other}': expected cpu or gpu"),
             };
             dfmf_cmd::compress(&dfmf_cmd::CompressArgs {
-                input: &store,
+                inputs: &stores,
                 out: &out,
                 components,
                 method,
@@ -622,6 +643,19 @@ fn peak_rss_mb() -> Option<f64> {
 }
 
 /// Parses a size such as `4GiB`, `512MiB`, `64KiB`, `2GB` or a plain number of bytes.
+/// Parsed `--texels START..END` (texel rows, end exclusive).
+fn parse_rows(text: &str) -> Result<[u32; 2]> {
+    let parsed = text
+        .split_once("..")
+        .and_then(|(a, b)| Some([a.trim().parse().ok()?, b.trim().parse().ok()?]));
+    match parsed {
+        Some([a, b]) if a < b => Ok([a, b]),
+        _ => {
+            bail!("--texels '{text}': expected texel rows START..END with START < END, like 0..128")
+        }
+    }
+}
+
 fn parse_size(text: &str) -> Result<u64> {
     let t = text.trim();
     let split = t

@@ -58,6 +58,7 @@ pub fn make_store(out: &Path, resolution: [u32; 2]) -> Result<()> {
             .map(|d| [d.theta_deg(), d.phi_deg()])
             .collect(),
         resolution,
+        texel_rows: None,
         size_mm: [resolution[0] as f64 / 10.0, resolution[1] as f64 / 10.0],
         colour_model: 11,
         colour_eps: btf_core::colour::MODEL11_EPS,

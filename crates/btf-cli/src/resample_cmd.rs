@@ -121,16 +121,34 @@ fn pause_if_asked(point: &str) {
     }
 }
 
-pub(crate) fn resample(
-    manifest_path: &Path,
-    out: &Path,
-    grid: &str,
-    budget: &str,
-    skip_missing: bool,
-    ignore_height_map: bool,
-    interpolation: btf_resample::Interpolation,
-    error_texels: Option<usize>,
-) -> Result<()> {
+/// What `btf resample` was asked to do.
+pub(crate) struct ResampleArgs<'a> {
+    pub manifest: &'a Path,
+    pub out: &'a Path,
+    pub grid: &'a str,
+    pub budget: &'a str,
+    pub skip_missing: bool,
+    pub ignore_height_map: bool,
+    pub interpolation: btf_resample::Interpolation,
+    pub error_texels: Option<usize>,
+    /// `None`: chosen by the cost model.
+    pub read: Option<btf_resample::ReadMethod>,
+    pub scratch: Option<&'a Path>,
+    pub texel_rows: Option<[u32; 2]>,
+}
+
+pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
+    let &ResampleArgs {
+        manifest: manifest_path,
+        out,
+        grid,
+        budget,
+        skip_missing,
+        ignore_height_map,
+        interpolation,
+        error_texels,
+        ..
+    } = a;
     let manifest = Manifest::load(manifest_path)?;
     if ignore_height_map && manifest.height_map.is_none() {
         bail!(
@@ -145,9 +163,27 @@ pub(crate) fn resample(
         skip_missing,
         interpolation,
         ignore_height_map,
+        read: a.read,
+        scratch: a.scratch.map(Path::to_owned),
+        texel_rows: a.texel_rows,
     };
-    let n_texels = manifest.sample.resolution[0] as u64 * manifest.sample.resolution[1] as u64;
-    let (_, passes) = btf_resample::plan_tiles(&manifest, &opts)?;
+    if let Some(dir) = a.scratch
+        && !dir.is_dir()
+    {
+        bail!("--scratch '{}': not a folder", dir.display());
+    }
+    // Missing images first (the plan measures decoding on the images that exist).
+    if !skip_missing && let Some(r) = manifest.image_refs().iter().find(|r| !r.path.is_file()) {
+        bail!(btf_resample::ResampleError::Image(
+            btf_capture::ExrError::Missing {
+                path: r.path.clone()
+            }
+        ));
+    }
+    let plan = btf_resample::plan_run(&manifest, out, &opts)?;
+    print!("{}", plan.describe());
+    let n_texels = plan.texels.len();
+    let passes = plan.passes();
     let bar = progress(manifest.n_images() * passes, "resample");
     let start = Instant::now();
     // The bar follows the image reads, which dominate; the per-texel interpolation of a
@@ -161,23 +197,40 @@ pub(crate) fn resample(
             pause_if_asked(&format!("resample.{}.half", manifest.state));
         }
     };
-    let report = btf_resample::resample(&manifest, out, &opts, &on_image, &|| {})?;
+    let report = btf_resample::resample_planned(&manifest, out, &opts, plan, &on_image, &|| {})?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let c = &report.header.coverage;
     let pct = |x: u64, of: u64| 100.0 * x as f64 / of.max(1) as f64;
+    let rows = report.header.rows();
     println!(
-        "resampled '{}' ({} texels, grid {} x {}) into {}",
+        "resampled '{}' ({} texels{}, grid {} x {}) into {}",
         manifest.state,
         n_texels,
+        if report.header.is_whole() {
+            String::new()
+        } else {
+            format!(
+                ", rows {}..{} of {}: a partial store",
+                rows.start, rows.end, report.header.resolution[1]
+            )
+        },
         report.header.n_dirs(),
         report.header.n_dirs(),
         out.display()
     );
+    let p = &report.plan;
     println!(
-        "  {} passes of {} texels, {} images read in {secs:.2} s: {:.0} images/s, {:.3e} texel-samples/s",
-        report.passes,
-        report.tile_texels,
+        "  {} by {}: passes over the images {}, {} tiles of {} texels, {} images read in {secs:.2} s: {:.0} images/s, {:.3e} texel-samples/s",
+        p.method.name(),
+        if a.read.is_some() {
+            "request"
+        } else {
+            "the cost model"
+        },
+        p.passes(),
+        p.tiles,
+        p.tile_texels,
         report.images_read,
         report.images_read as f64 / secs,
         c.samples as f64 / secs
@@ -255,22 +308,32 @@ pub(crate) fn resample(
         println!(
             "  peak RSS {mb:.0} MiB (budget {:.0} MiB, planned {:.0} MiB with headroom for the process)",
             opts.memory_budget as f64 / 1048576.0,
-            report.planned_bytes as f64 / 1048576.0
+            report.plan.peak_bytes as f64 / 1048576.0
         );
     }
     let mut bench = format!(
-        "bench: state={} images={} seconds={secs:.3} images_per_s={:.1} texel_samples_per_s={:.4e} peak_rss_mb={:.1} passes={} masked_occluded={}",
+        "bench: state={} images={} seconds={secs:.3} images_per_s={:.1} texel_samples_per_s={:.4e} peak_rss_mb={:.1} passes={} tiles={} read={} bytes_read={} scratch_bytes={} planned_peak_bytes={} estimated_read_seconds={:.3} masked_occluded={}",
         manifest.state,
         report.images_read,
         report.images_read as f64 / secs,
         c.samples as f64 / secs,
         rss.unwrap_or(f64::NAN),
-        report.passes,
+        p.passes(),
+        p.tiles,
+        p.method.name(),
+        p.bytes_read_of(p.method),
+        p.scratch_bytes(),
+        p.peak_bytes,
+        p.estimate_seconds_of(p.method).unwrap_or(f64::NAN),
         c.masked_occluded
     );
     bench += &reciprocity_fields;
-    if truth::is_synthetic(&manifest) {
-        let store = btf_resample::StoreReader::open(out)?;
+    if truth::is_synthetic(&manifest) && !report.header.is_whole() {
+        println!(
+            "  error against the truth: computed by `btf compress` over all the bands (a band alone is not the state)"
+        );
+    } else if truth::is_synthetic(&manifest) {
+        let store = btf_resample::StoreSet::open(&[out.to_owned()])?;
         let grid = store.header().angular_grid()?;
         let truth = truth::truth_rgb(&manifest, &grid)?;
         let e = truth::rel_error(

@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use btf_capture::Manifest;
 use btf_core::AngularGrid;
 use btf_core::colour::decode_model11;
-use btf_resample::StoreReader;
+use btf_resample::StoreSet;
 use btf_synth::MaterialConfig;
 use rayon::prelude::*;
 
@@ -68,7 +68,7 @@ pub fn truth_rgb<'a>(m: &'a Manifest, grid: &AngularGrid) -> Result<Box<TexelRgb
 }
 
 /// A resampled store's values, decoded from colour model 11.
-pub fn store_rgb(store: &StoreReader) -> Box<TexelRgb<'_>> {
+pub fn store_rgb(store: &StoreSet) -> Box<TexelRgb<'_>> {
     Box::new(move |t| {
         let h = store.header();
         let n_angles = h.n_angles();
@@ -227,7 +227,7 @@ pub fn ratio_interval(sample: &[[f64; 2]], of: usize) -> (f64, f64) {
 }
 
 /// The manifest a store was resampled from, if its provenance names one that exists.
-pub fn source_manifest(store: &StoreReader) -> Result<Option<Manifest>> {
+pub fn source_manifest(store: &StoreSet) -> Result<Option<Manifest>> {
     let Some(path) = store.header().provenance.get("resampled_from") else {
         return Ok(None);
     };

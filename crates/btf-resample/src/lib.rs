@@ -3,7 +3,9 @@
 //! in texel ranges ([`store`]); the resampling itself, with its masking and fill rules and
 //! its memory budget, is in [`resample`], and the angular interpolation of one texel, a pure
 //! function of directions and samples with its methods, in [`interpolate`]; a texel's
-//! surface point, frame and visibility through the capture's height map in [`surface`].
+//! surface point, frame and visibility through the capture's height map in [`surface`];
+//! how a run reads the images (tiles or one read into buckets on a scratch disk), chosen
+//! and printed before it starts, in [`plan`] and [`scratch`].
 //!
 //! It depends on btf-core and btf-capture only: it knows nothing of the synthetic material
 //! (errors against the truth are computed by the caller), of compression or of rendering.
@@ -16,16 +18,19 @@
 pub const ALGORITHM_VERSION: u32 = 1;
 
 pub mod interpolate;
+pub mod plan;
 pub mod resample;
+pub mod scratch;
 pub mod store;
 pub mod surface;
 
 pub use interpolate::{
     Interpolation, Quantity, Residual, TexelCapture, ViewBlend, interpolate_texel,
 };
+pub use plan::{ReadMethod, RunPlan, plan_run};
 pub use resample::{
-    Options, Report, ResampleError, TexelGeometry, plan_tiles, resample, texel_centre,
+    Options, Report, ResampleError, TexelGeometry, resample, resample_planned, texel_centre,
     texel_geometry, texel_surface_of,
 };
-pub use store::{Coverage, StoreHeader, StoreReader, StoreWriter};
+pub use store::{Coverage, StoreHeader, StoreReader, StoreSet, StoreWriter};
 pub use surface::{Relief, TexelSurface};

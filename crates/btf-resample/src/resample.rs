@@ -26,10 +26,16 @@
 //! (counted as empty). Everything is counted in the store's coverage.
 //!
 //! Memory stays under the budget whatever the capture size: texels are processed in tiles
-//! sized so that a tile's samples (texels x images x RGB f32) plus its output fit, and
-//! every pass streams all images once. A capture that fits the budget is read once.
+//! sized so that a tile's samples (texels x images x RGB f32) plus its output fit. The
+//! samples of a tile come either from a pass over every image (the tiles method) or from
+//! the bucket file that one pass over every image wrote on the scratch disk (the buckets
+//! method); [`crate::plan`] chooses and prints which before the run. Both give the same
+//! store, bit for bit. A run may cover a band of texel rows only (a partial store, for
+//! one state on several machines).
 
 use crate::interpolate::{Interpolation, Residual, TexelCapture, interpolate_texel};
+use crate::plan::{ReadMethod, RunPlan, plan_run};
+use crate::scratch::Buckets;
 use crate::store::{Coverage, StoreError, StoreHeader, StoreWriter};
 use crate::surface::{Relief, TexelSurface, height_map_in_use, texel_surface};
 use btf_capture::{ExrError, Manifest, read_rgb};
@@ -37,7 +43,9 @@ use btf_core::colour::{MODEL11_EPS, encode_model11};
 use btf_core::grid::AngularGrid;
 use glam::{DMat3, DVec2, DVec3};
 use rayon::prelude::*;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Settings of a resampling run.
@@ -54,6 +62,28 @@ pub struct Options {
     /// Resample as if the sample were flat, even when the manifest has a height map (to
     /// compare the two on one capture).
     pub ignore_height_map: bool,
+    /// How to read the images; `None` lets the cost model choose ([`crate::plan`]).
+    pub read: Option<ReadMethod>,
+    /// Folder of the bucket file (default: the output's folder).
+    pub scratch: Option<PathBuf>,
+    /// Only these texel rows, `[start, end)`: a partial store (`None`: every row).
+    pub texel_rows: Option<[u32; 2]>,
+}
+
+impl Options {
+    /// The defaults of `btf resample` on `grid` with a memory budget.
+    pub fn new(grid: AngularGrid, memory_budget: u64) -> Self {
+        Self {
+            grid,
+            memory_budget,
+            skip_missing: false,
+            interpolation: Interpolation::default(),
+            ignore_height_map: false,
+            read: None,
+            scratch: None,
+            texel_rows: None,
+        }
+    }
 }
 
 /// What a run did.
@@ -61,16 +91,12 @@ pub struct Options {
 pub struct Report {
     /// The written store's header, with its coverage counts.
     pub header: StoreHeader,
-    /// Texels per tile.
-    pub tile_texels: usize,
-    /// Passes over the images (one per tile).
-    pub passes: usize,
+    /// The plan the run followed.
+    pub plan: RunPlan,
     /// Images read, over all passes.
     pub images_read: u64,
     /// Images skipped as missing or unreadable.
     pub skipped: Vec<PathBuf>,
-    /// The planned peak of the buffers the budget covers, bytes.
-    pub planned_bytes: u64,
     /// With reciprocity on: the disagreement of the forward and reciprocal estimates where
     /// both are dense, over the whole state and per texel (relative RMS, `None` for a texel
     /// without dense targets).
@@ -116,6 +142,34 @@ pub enum ResampleError {
     /// The interpolation method is not a valid combination.
     #[error("interpolation: {0}")]
     Method(String),
+    /// The texel rows asked for are not rows of the sample.
+    #[error("--texels {0}")]
+    Rows(String),
+    /// The scratch folder cannot hold the bucket file.
+    #[error(
+        "scratch folder '{}': {cause}: the bucket file needs {needed} bytes there{}; free space, \
+         choose another folder with --scratch DIR, or read in tiles with --read tiles",
+        dir.display(),
+        free.map_or(String::new(), |f| format!(" and {f} are free"))
+    )]
+    ScratchFull {
+        /// The folder.
+        dir: PathBuf,
+        /// Bytes the bucket file needs.
+        needed: u64,
+        /// Bytes free there, if known.
+        free: Option<u64>,
+        /// What happened.
+        cause: String,
+    },
+    /// The bucket file could not be written or read for another reason.
+    #[error("bucket file '{}': {source}", path.display())]
+    Scratch {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
 }
 
 /// Per-rotation geometry shared by all texels: rotation matrices, cameras and LEDs in the
@@ -269,8 +323,20 @@ pub fn project_sample_point(
     m.device.cameras[camera].project(to_world * p_s)
 }
 
-/// Bytes the budget must cover per texel of a tile, and once for the whole run.
-fn budget_terms(m: &Manifest, n_dirs: usize, budget: u64) -> (u64, u64) {
+/// What the budget must cover: per texel of a tile, once for the whole run, and the peak of
+/// the buckets method's distribution pass.
+pub(crate) struct Phases {
+    pub per_texel: u64,
+    pub fixed: u64,
+    pub distribute: u64,
+}
+
+/// Texels whose surfaces the distribution pass computes at once (then keeps only their
+/// points and visibility bits).
+const SURFACE_CHUNK: usize = 1024;
+
+/// The budget's terms for `n_texels` texels (the run's band) on a grid of `n_dirs`.
+pub(crate) fn budget_phases(m: &Manifest, n_dirs: usize, n_texels: usize, budget: u64) -> Phases {
     let n_images = m.n_images() as u64;
     let values = 3 * (n_dirs * n_dirs) as u64;
     // Samples, output, coverage fractions, and the surface with its visibility flags.
@@ -297,12 +363,20 @@ fn budget_terms(m: &Manifest, n_dirs: usize, budget: u64) -> (u64, u64) {
         + n_images / n_views.max(1) * n_views * 32
         + n_angles * 56
         + values * 4 * 2;
-    (
+    let texels = n_texels as u64;
+    let fixed = threads * per_worker + texels * 16 + process_headroom(budget);
+    // The distribution pass: per worker one decoded image and one image's samples of every
+    // texel; every texel's point and visibility bits; one chunk of full surfaces.
+    let bits = visibility.div_ceil(64) * 8;
+    let distribute = threads * (largest_image + texels * 12)
+        + texels * (24 + bits + 16)
+        + SURFACE_CHUNK as u64 * (visibility + 160)
+        + process_headroom(budget);
+    Phases {
         per_texel,
-        threads * per_worker
-            + (m.sample.resolution[0] as u64 * m.sample.resolution[1] as u64) * 16
-            + process_headroom(budget),
-    )
+        fixed,
+        distribute,
+    }
 }
 
 /// What the process needs besides the planned buffers (code, stacks, allocator slack),
@@ -311,21 +385,8 @@ fn process_headroom(budget: u64) -> u64 {
     (budget / 16).max(12 << 20)
 }
 
-/// The tiling a run will use: (texels per tile, passes over the images).
-pub fn plan_tiles(manifest: &Manifest, opts: &Options) -> Result<(usize, usize), ResampleError> {
-    let n_texels = manifest.sample.resolution[0] as usize * manifest.sample.resolution[1] as usize;
-    let (per_texel, fixed) = budget_terms(manifest, opts.grid.len(), opts.memory_budget);
-    if opts.memory_budget < fixed + per_texel {
-        return Err(ResampleError::Budget {
-            budget: opts.memory_budget,
-            needed: fixed + per_texel,
-        });
-    }
-    let tile_texels = (((opts.memory_budget - fixed) / per_texel) as usize).clamp(1, n_texels);
-    Ok((tile_texels, n_texels.div_ceil(tile_texels)))
-}
-
-/// Resamples the capture of `manifest` into a store at `out`.
+/// Resamples the capture of `manifest` into a store at `out`, by the plan [`plan_run`]
+/// makes.
 pub fn resample(
     manifest: &Manifest,
     out: &Path,
@@ -333,21 +394,122 @@ pub fn resample(
     on_image: &(dyn Fn() + Sync),
     on_texel: &(dyn Fn() + Sync),
 ) -> Result<Report, ResampleError> {
+    check_images(manifest, opts)?;
+    let plan = plan_run(manifest, out, opts)?;
+    resample_planned(manifest, out, opts, plan, on_image, on_texel)
+}
+
+/// Fails on the first missing image unless `skip_missing`.
+fn check_images(manifest: &Manifest, opts: &Options) -> Result<(), ResampleError> {
+    match manifest.image_refs().iter().find(|r| !r.path.is_file()) {
+        Some(r) if !opts.skip_missing => Err(ResampleError::Image(ExrError::Missing {
+            path: r.path.clone(),
+        })),
+        _ => Ok(()),
+    }
+}
+
+/// The points and visibility bits of a run of texels: all the distribution pass keeps of
+/// their surfaces (the full surfaces of a tile are recomputed when it is interpolated).
+struct SamplePoints {
+    points: Vec<DVec3>,
+    bits: Vec<u64>,
+    words: usize,
+    n_views: usize,
+}
+
+impl SamplePoints {
+    fn new(n_views: usize, n_lights: usize, capacity: usize) -> Self {
+        let words = (n_views + n_lights).div_ceil(64);
+        Self {
+            points: Vec::with_capacity(capacity),
+            bits: Vec::with_capacity(capacity * words),
+            words,
+            n_views,
+        }
+    }
+
+    fn of(surfaces: &[TexelSurface]) -> Self {
+        let (n_views, n_lights) = surfaces
+            .first()
+            .map_or((0, 0), |s| (s.view_visible.len(), s.led_visible.len()));
+        let mut p = Self::new(n_views, n_lights, surfaces.len());
+        surfaces.iter().for_each(|s| p.push(s));
+        p
+    }
+
+    fn push(&mut self, s: &TexelSurface) {
+        self.points.push(s.point);
+        let start = self.bits.len();
+        self.bits.resize(start + self.words, 0);
+        let flags = s.view_visible.iter().chain(&s.led_visible);
+        for (i, _) in flags.enumerate().filter(|(_, v)| **v) {
+            self.bits[start + i / 64] |= 1 << (i % 64);
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    fn visible(&self, t: usize, view: usize, light: usize) -> bool {
+        let bit = |i: usize| self.bits[t * self.words + i / 64] >> (i % 64) & 1 == 1;
+        bit(view) && bit(self.n_views + light)
+    }
+}
+
+/// The running totals of a run's interpolated tiles.
+#[derive(Default)]
+struct Totals {
+    coverage: Coverage,
+    per_texel_cov: Vec<[f32; 4]>,
+    residual: Residual,
+    per_texel_residual: Vec<Option<f64>>,
+}
+
+/// Reads one image for `points`, masking its column when it is missing or unreadable and
+/// `skip_missing` is on.
+fn sample_or_skip(
+    manifest: &Manifest,
+    rig: &Rig,
+    r: &btf_capture::ImageRef,
+    points: &SamplePoints,
+    column: &mut [[f32; 3]],
+    skip_missing: bool,
+    skipped: &Mutex<Vec<PathBuf>>,
+) -> Result<Coverage, ResampleError> {
+    match sample_image(manifest, rig, r, points, column) {
+        Ok(c) => Ok(c),
+        Err(e) if skip_missing && matches!(e, ResampleError::Image(_)) => {
+            // A failed read may have written part of the column: mask it all.
+            column.fill([f32::NAN; 3]);
+            skipped.lock().unwrap().push(r.path.clone());
+            Ok(Coverage {
+                samples: column.len() as u64,
+                masked_skipped: column.len() as u64,
+                ..Default::default()
+            })
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// Resamples by a plan from [`plan_run`] (which a caller may print first).
+pub fn resample_planned(
+    manifest: &Manifest,
+    out: &Path,
+    opts: &Options,
+    plan: RunPlan,
+    on_image: &(dyn Fn() + Sync),
+    on_texel: &(dyn Fn() + Sync),
+) -> Result<Report, ResampleError> {
     opts.interpolation.check().map_err(ResampleError::Method)?;
+    check_images(manifest, opts)?;
     let grid_dirs = opts.grid.unit_vectors();
     let n_dirs = grid_dirs.len();
-    let n_texels = manifest.sample.resolution[0] as usize * manifest.sample.resolution[1] as usize;
-    let (per_texel, fixed) = budget_terms(manifest, n_dirs, opts.memory_budget);
-    let (tile_texels, passes) = plan_tiles(manifest, opts)?;
-
+    let texels = plan.texels.clone();
+    let tile_texels = plan.tile_texels;
     let refs = manifest.image_refs();
-    if !opts.skip_missing
-        && let Some(r) = refs.iter().find(|r| !r.path.is_file())
-    {
-        return Err(ResampleError::Image(ExrError::Missing {
-            path: r.path.clone(),
-        }));
-    }
     let rig = Rig::new(manifest);
     let header = StoreHeader {
         format: "btf-resampled".into(),
@@ -361,6 +523,7 @@ pub fn resample(
             .map(|d| [d.theta_deg(), d.phi_deg()])
             .collect(),
         resolution: manifest.sample.resolution,
+        texel_rows: opts.texel_rows,
         size_mm: manifest.sample.size_mm,
         colour_model: 11,
         colour_eps: MODEL11_EPS,
@@ -394,51 +557,107 @@ pub fn resample(
         coverage: Coverage::default(),
     };
     let mut writer = StoreWriter::create(out, header)?;
-    let mut coverage = Coverage::default();
-    let mut per_texel_cov = Vec::with_capacity(n_texels);
-    let mut residual = Residual::default();
-    let mut per_texel_residual = Vec::with_capacity(n_texels);
-    let skipped = std::sync::Mutex::new(Vec::new());
+    let mut totals = Totals::default();
+    let skipped = Mutex::new(Vec::new());
     let images_read = AtomicU64::new(0);
+    let relief = height_map_in_use(manifest, opts.ignore_height_map);
+    let tiles: Vec<Range<usize>> = texels
+        .clone()
+        .step_by(tile_texels)
+        .map(|s| s..(s + tile_texels).min(texels.end))
+        .collect();
+    let surfaces_of = |tile: Range<usize>| -> Vec<TexelSurface> {
+        tile.into_par_iter()
+            .map(|t| rig.surface(texel_centre(manifest, t), relief))
+            .collect()
+    };
 
-    // Both tile buffers are allocated once and reused by every pass: reallocating them per
-    // pass lets the allocator's heap grow past the budget.
+    // The buckets method: every image once, its column of samples split into the tiles'
+    // regions of the bucket file.
+    let buckets = match plan.method {
+        ReadMethod::Tiles => None,
+        ReadMethod::Buckets => {
+            let dir = &plan
+                .scratch
+                .as_ref()
+                .expect("a buckets plan has scratch")
+                .dir;
+            let lens: Vec<usize> = tiles.iter().map(Range::len).collect();
+            let buckets = Buckets::create(dir, out, &lens, refs.len())?;
+            let n_views = n_views_of(manifest);
+            let n_lights = manifest.n_rotations() * manifest.device.leds.len();
+            let mut points = SamplePoints::new(n_views, n_lights, texels.len());
+            for start in texels.clone().step_by(SURFACE_CHUNK) {
+                let chunk = surfaces_of(start..(start + SURFACE_CHUNK).min(texels.end));
+                chunk.iter().for_each(|s| points.push(s));
+            }
+            let counts: Vec<Coverage> = refs
+                .par_iter()
+                .enumerate()
+                .map_init(
+                    || vec![[f32::NAN; 3]; points.len()],
+                    |column, (i, r)| {
+                        column.fill([f32::NAN; 3]);
+                        let c = sample_or_skip(
+                            manifest,
+                            &rig,
+                            r,
+                            &points,
+                            column,
+                            opts.skip_missing,
+                            &skipped,
+                        )?;
+                        for (k, tile) in tiles.iter().enumerate() {
+                            let local = tile.start - texels.start..tile.end - texels.start;
+                            buckets.write(k, i, &column[local])?;
+                        }
+                        images_read.fetch_add(1, Ordering::Relaxed);
+                        on_image();
+                        Ok(c)
+                    },
+                )
+                .collect::<Result<_, ResampleError>>()?;
+            counts.iter().for_each(|c| totals.coverage.add(c));
+            Some(buckets)
+        }
+    };
+
+    // Both tile buffers are allocated once (after the distribution pass, whose buffers are
+    // gone) and reused by every tile: reallocating them per tile lets the allocator's heap
+    // grow past the budget.
     let values_per_texel = 3 * n_dirs * n_dirs;
     let mut samples = vec![[f32::NAN; 3]; refs.len() * tile_texels];
     let mut values = vec![0.0f32; values_per_texel * tile_texels];
-    let relief = height_map_in_use(manifest, opts.ignore_height_map);
-    for tile_start in (0..n_texels).step_by(tile_texels) {
-        let tile_len = tile_texels.min(n_texels - tile_start);
-        let surfaces: Vec<TexelSurface> = (tile_start..tile_start + tile_len)
-            .into_par_iter()
-            .map(|t| rig.surface(texel_centre(manifest, t), relief))
-            .collect();
+    for (k, tile) in tiles.iter().enumerate() {
+        let tile_len = tile.len();
+        let surfaces = surfaces_of(tile.clone());
         let samples = &mut samples[..refs.len() * tile_len];
-        samples.fill([f32::NAN; 3]);
-        let masks: Vec<Coverage> = refs
-            .par_iter()
-            .zip(samples.par_chunks_mut(tile_len))
-            .map(|(r, chunk)| {
-                let result = sample_image(manifest, &rig, r, &surfaces, chunk);
-                images_read.fetch_add(1, Ordering::Relaxed);
-                on_image();
-                match result {
-                    Ok(c) => Ok(c),
-                    Err(e) if opts.skip_missing && matches!(e, ResampleError::Image(_)) => {
-                        // A failed read may have written part of the column: mask it all.
-                        chunk.fill([f32::NAN; 3]);
-                        skipped.lock().unwrap().push(r.path.clone());
-                        Ok(Coverage {
-                            samples: tile_len as u64,
-                            masked_skipped: tile_len as u64,
-                            ..Default::default()
-                        })
-                    }
-                    Err(e) => Err(e),
-                }
-            })
-            .collect::<Result<_, _>>()?;
-        masks.iter().for_each(|c| coverage.add(c));
+        match &buckets {
+            Some(b) => b.read(k, samples)?,
+            None => {
+                samples.fill([f32::NAN; 3]);
+                let points = SamplePoints::of(&surfaces);
+                let counts: Vec<Coverage> = refs
+                    .par_iter()
+                    .zip(samples.par_chunks_mut(tile_len))
+                    .map(|(r, chunk)| {
+                        let c = sample_or_skip(
+                            manifest,
+                            &rig,
+                            r,
+                            &points,
+                            chunk,
+                            opts.skip_missing,
+                            &skipped,
+                        );
+                        images_read.fetch_add(1, Ordering::Relaxed);
+                        on_image();
+                        c
+                    })
+                    .collect::<Result<_, _>>()?;
+                counts.iter().for_each(|c| totals.coverage.add(c));
+            }
+        }
 
         // Texels are independent; each worker interpolates one texel at a time.
         let samples = &*samples;
@@ -467,28 +686,32 @@ pub fn resample(
             .collect::<Result<_, _>>()?;
         writer.write_texels(values)?;
         for o in outputs {
-            per_texel_cov.push(o.fractions);
-            coverage.add(&o.coverage);
-            residual.add(&o.residual);
-            per_texel_residual.push(o.residual.relative());
+            totals.per_texel_cov.push(o.fractions);
+            totals.coverage.add(&o.coverage);
+            totals.residual.add(&o.residual);
+            totals.per_texel_residual.push(o.residual.relative());
         }
     }
-    let header = writer.finish(coverage, &per_texel_cov)?;
+    drop(buckets);
+    let header = writer.finish(totals.coverage, &totals.per_texel_cov)?;
     let mut skipped = skipped.into_inner().unwrap();
     skipped.sort();
     skipped.dedup();
     Ok(Report {
         header,
-        tile_texels,
-        passes,
+        plan,
         images_read: images_read.into_inner(),
         skipped,
-        planned_bytes: fixed + per_texel * tile_texels as u64,
         reciprocity: opts
             .interpolation
             .reciprocity
-            .then_some((residual, per_texel_residual)),
+            .then_some((totals.residual, totals.per_texel_residual)),
     })
+}
+
+/// Measured views (rotations x cameras).
+fn n_views_of(m: &Manifest) -> usize {
+    m.n_rotations() * m.device.cameras.len()
 }
 
 /// The samples of one texel: column `t` of an image-major tile buffer.
@@ -510,7 +733,7 @@ fn sample_image(
     m: &Manifest,
     rig: &Rig,
     r: &btf_capture::ImageRef,
-    surfaces: &[TexelSurface],
+    points: &SamplePoints,
     out: &mut [[f32; 3]],
 ) -> Result<Coverage, ResampleError> {
     let image = read_rgb(&r.path).map_err(ResampleError::Image)?;
@@ -548,17 +771,16 @@ fn sample_image(
         q.x.abs() <= half[0] && q.y.abs() <= half[1]
     };
     let mut cov = Coverage {
-        samples: surfaces.len() as u64,
+        samples: points.len() as u64,
         ..Default::default()
     };
     let view = r.rotation as usize * m.device.cameras.len() + r.camera as usize;
     let light = r.rotation as usize * m.device.leds.len() + r.led as usize;
-    for (s, slot) in surfaces.iter().zip(out.iter_mut()) {
-        if !(s.view_visible[view] && s.led_visible[light]) {
+    for (t, (p_s, slot)) in points.points.iter().zip(out.iter_mut()).enumerate() {
+        if !points.visible(t, view, light) {
             cov.masked_occluded += 1;
             continue;
         }
-        let p_s = &s.point;
         let p_w = *rot * *p_s;
         let Some(px) = project_sample_point(m, r.rotation as usize, r.camera as usize, *p_s) else {
             cov.masked_outside += 1;
@@ -732,11 +954,8 @@ mod tests {
         let m = manifest(4, "[0.0]");
         let dir = tempfile::tempdir().unwrap();
         let opts = Options {
-            grid: AngularGrid::ubo151(),
-            memory_budget: 1000,
             skip_missing: true,
-            interpolation: Interpolation::default(),
-            ignore_height_map: false,
+            ..Options::new(AngularGrid::ubo151(), 1000)
         };
         let err = resample(&m, &dir.path().join("x.resampled"), &opts, &|| {}, &|| {}).unwrap_err();
         assert!(

@@ -16,6 +16,10 @@
 //! A "tile" is any run of consecutive texels: texel `t` starts at
 //! `data_offset + t * 3 * n_angles * 4`, so a reader seeks straight to it. Every size is
 //! checked against the file length before anything is allocated.
+//!
+//! A partial store holds a band of texel rows (`texel_rows = [start, end]` in its header:
+//! one machine's share of a state); [`StoreSet`] reads the bands of one state as the whole
+//! store they make together.
 
 use btf_core::dir::Spherical;
 use btf_core::grid::AngularGrid;
@@ -23,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom, Write};
+use std::ops::Range;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
@@ -99,8 +104,11 @@ pub struct StoreHeader {
     pub grid: String,
     /// The grid's directions, [theta, phi] in degrees; the same grid serves views and lights.
     pub grid_directions_deg: Vec<[f64; 2]>,
-    /// Texel resolution [W, H].
+    /// Texel resolution [W, H] of the whole sample.
     pub resolution: [u32; 2],
+    /// The rows `[start, end)` a partial store holds (absent: every row).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub texel_rows: Option<[u32; 2]>,
     /// Sample size in mm.
     pub size_mm: [f64; 2],
     /// Colour model of the values (11: ln(Y + eps), U / (Y + eps), V / (Y + eps)).
@@ -120,9 +128,22 @@ pub struct StoreHeader {
 }
 
 impl StoreHeader {
-    /// Number of texels.
+    /// Number of texels in the store (those of its rows).
     pub fn n_texels(&self) -> usize {
-        self.resolution[0] as usize * self.resolution[1] as usize
+        self.resolution[0] as usize * self.rows().len()
+    }
+
+    /// The texel rows the store holds.
+    pub fn rows(&self) -> Range<u32> {
+        match self.texel_rows {
+            Some([a, b]) => a..b,
+            None => 0..self.resolution[1],
+        }
+    }
+
+    /// Whether the store holds every row of the sample.
+    pub fn is_whole(&self) -> bool {
+        self.rows() == (0..self.resolution[1])
     }
 
     /// Number of grid directions (views = lights).
@@ -363,6 +384,17 @@ impl StoreReader {
                 ),
             ));
         }
+        if let Some([a, b]) = header.texel_rows
+            && !(a < b && b <= header.resolution[1])
+        {
+            return Err(invalid(
+                "texel_rows",
+                format!(
+                    "[{a}, {b}]: expected start < end <= {} (the sample's rows)",
+                    header.resolution[1]
+                ),
+            ));
+        }
         if header.value_type != "f32le" || header.colour_model != 11 {
             return Err(invalid(
                 "value_type",
@@ -444,6 +476,154 @@ impl StoreReader {
     }
 }
 
+/// The bands of one state read as one store: texel `t` of the set is texel `t` of the
+/// whole sample, read from the band that holds it. A single whole store is a set of one.
+pub struct StoreSet {
+    parts: Vec<StoreReader>,
+    header: StoreHeader,
+}
+
+impl StoreSet {
+    /// Opens the stores at `paths` (in any order) and checks that they are bands of one
+    /// state that tile its rows without gaps or overlaps.
+    pub fn open(paths: &[PathBuf]) -> Result<Self, StoreError> {
+        let mut parts = paths
+            .iter()
+            .map(|p| StoreReader::open(p))
+            .collect::<Result<Vec<_>, _>>()?;
+        let Some(first) = parts.first() else {
+            return Err(StoreError::Invalid {
+                path: PathBuf::new(),
+                field: "stores".into(),
+                message: "no store given".into(),
+            });
+        };
+        let invalid = |r: &StoreReader, field: &str, message: String| StoreError::Invalid {
+            path: r.path.clone(),
+            field: field.into(),
+            message,
+        };
+        let reference = first.header.clone();
+        let fields = |h: &StoreHeader| {
+            (
+                h.state.clone(),
+                h.grid.clone(),
+                h.grid_directions_deg.clone(),
+                h.resolution,
+                h.size_mm,
+                h.colour_eps.to_bits(),
+                h.provenance.get("resampled_from").cloned(),
+                h.provenance.get("interpolation").cloned(),
+            )
+        };
+        for r in &parts[1..] {
+            if fields(&r.header) != fields(&reference) {
+                return Err(invalid(
+                    r,
+                    "state",
+                    format!(
+                        "is not a band of the same state as '{}' (state, grid, resolution, size,                          colour eps, source manifest and interpolation must all agree)",
+                        first.path.display()
+                    ),
+                ));
+            }
+        }
+        parts.sort_by_key(|r| r.header.rows().start);
+        let mut next = 0;
+        for r in &parts {
+            let rows = r.header.rows();
+            if rows.start != next {
+                return Err(invalid(
+                    r,
+                    "texel_rows",
+                    format!(
+                        "rows {}..{} where rows from {next} were expected: the stores must tile                          rows 0..{} without gaps or overlaps",
+                        rows.start, rows.end, reference.resolution[1]
+                    ),
+                ));
+            }
+            next = rows.end;
+        }
+        if next != reference.resolution[1] {
+            let last = parts.last().expect("at least one");
+            return Err(invalid(
+                last,
+                "texel_rows",
+                format!(
+                    "the stores end at row {next}; the sample has {} rows: give every band",
+                    reference.resolution[1]
+                ),
+            ));
+        }
+        let mut header = reference;
+        header.texel_rows = None;
+        header.coverage = Coverage::default();
+        for r in &parts {
+            header.coverage.add(&r.header.coverage);
+        }
+        if parts.len() > 1 {
+            let bands: Vec<String> = parts
+                .iter()
+                .map(|r| {
+                    let rows = r.header.rows();
+                    format!(
+                        "rows {}..{} from '{}'",
+                        rows.start,
+                        rows.end,
+                        r.path.display()
+                    )
+                })
+                .collect();
+            header.provenance.insert("bands".into(), bands.join(", "));
+        }
+        Ok(Self { parts, header })
+    }
+
+    /// The header of the whole store (coverage summed over the bands).
+    pub fn header(&self) -> &StoreHeader {
+        &self.header
+    }
+
+    /// The stores, in row order.
+    pub fn parts(&self) -> &[StoreReader] {
+        &self.parts
+    }
+
+    /// Reads `out.len() / values_per_texel` texels starting at texel `first`, across bands.
+    pub fn read_texels(&self, first: usize, out: &mut [f32]) -> Result<(), StoreError> {
+        let per = self.header.values_per_texel();
+        let w = self.header.resolution[0] as usize;
+        let mut texel = first;
+        let mut out = out;
+        for part in &self.parts {
+            let rows = part.header.rows();
+            let (start, end) = (rows.start as usize * w, rows.end as usize * w);
+            if out.is_empty() {
+                break;
+            }
+            if texel >= end {
+                continue;
+            }
+            let n = (end - texel).min(out.len() / per);
+            let (head, rest) = out.split_at_mut(n * per);
+            part.read_texels(texel - start, head)?;
+            out = rest;
+            texel += n;
+        }
+        assert!(out.is_empty(), "texel range inside the store");
+        Ok(())
+    }
+
+    /// Per-texel coverage fractions of the whole store.
+    pub fn coverage(&self) -> Result<Vec<[f32; 4]>, StoreError> {
+        let mut all = Vec::with_capacity(self.header.n_texels());
+        for p in &self.parts {
+            all.extend(p.coverage()?);
+        }
+        Ok(all)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -476,6 +656,7 @@ mod tests {
                 .map(|d| [d.theta_deg(), d.phi_deg()])
                 .collect(),
             resolution: [3, 2],
+            texel_rows: None,
             size_mm: [3.0, 2.0],
             colour_model: 11,
             colour_eps: 1e-5,
@@ -513,6 +694,52 @@ mod tests {
         assert_eq!(out, values[3 * per..5 * per]);
         assert_eq!(r.coverage().unwrap(), fractions);
         assert_eq!(r.header().data_offset % ALIGN, 0);
+    }
+
+    #[test]
+    fn bands_read_as_the_whole_store_and_incomplete_sets_are_named_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let per = 3 * 16;
+        let values: Vec<f32> = (0..6 * per).map(|i| i as f32).collect();
+        let write = |name: &str, rows: Option<[u32; 2]>, texels: std::ops::Range<usize>| {
+            let path = dir.path().join(name);
+            let mut h = header();
+            h.texel_rows = rows;
+            let mut w = StoreWriter::create(&path, h).unwrap();
+            w.write_texels(&values[texels.start * per..texels.end * per])
+                .unwrap();
+            let cov = Coverage {
+                targets: 16 * texels.len() as u64,
+                ..Default::default()
+            };
+            w.finish(cov, &vec![[1.0, 0.0, 0.0, 0.0]; texels.len()])
+                .unwrap();
+            path
+        };
+        let whole = write("whole.resampled", None, 0..6);
+        let top = write("top.resampled", Some([0, 1]), 0..3);
+        let bottom = write("bottom.resampled", Some([1, 2]), 3..6);
+        let set = StoreSet::open(&[bottom.clone(), top.clone()]).unwrap();
+        let one = StoreSet::open(std::slice::from_ref(&whole)).unwrap();
+        assert_eq!(set.header().coverage, one.header().coverage);
+        assert_eq!(set.header().n_texels(), 6);
+        let mut out = vec![0.0; 4 * per];
+        set.read_texels(1, &mut out).unwrap();
+        assert_eq!(out, values[per..5 * per], "a read across the band boundary");
+        assert_eq!(set.coverage().unwrap().len(), 6);
+        let e = StoreSet::open(std::slice::from_ref(&top))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("texel_rows") && e.contains("give every band"),
+            "{e}"
+        );
+        let e = StoreSet::open(&[top.clone(), whole.clone()])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("texel_rows") && e.contains("overlaps"), "{e}");
     }
 
     #[test]

@@ -1,0 +1,397 @@
+//! The plan of a resampling run, chosen and printed before it starts: how the images are
+//! read, how many times, what goes to the scratch disk, the peak memory, and how long the
+//! reading should take from a measured decode rate.
+//!
+//! Two ways to read a capture whose samples do not fit the memory budget:
+//! - **tiles** (the first release's method): texels in tiles that fit the budget, every
+//!   image decoded once per tile. Bytes read and decode time grow with the number of tiles,
+//!   which grows with texels x images / budget: a real state (52 272 images, 900 x 400
+//!   texels) at 16 GiB is 14 passes over hundreds of GB of EXR.
+//! - **buckets**: every image decoded once, its samples written to the bucket file on the
+//!   scratch disk, region by tile ([`crate::scratch`]); then each tile is interpolated from
+//!   its region. Reading costs one decode of the capture plus one write and one read of
+//!   12 bytes per texel and image.
+//!
+//! Partial decoding (only the scan-line blocks a tile's footprints touch) was not built:
+//! at oblique views and rotated turntable positions a band of texels maps to a slanted
+//! strip that touches most blocks of the image, and the buckets already bring any budget
+//! down to one decode.
+//!
+//! `auto` (the default) takes tiles when one tile holds the band (one read, no scratch), and
+//! otherwise the cheaper by the estimate: tiles x decode time against one decode plus the
+//! bucket file written and read at the scratch disk's measured write rate; buckets when no
+//! image could be decoded to measure.
+
+use crate::resample::{Options, ResampleError, budget_phases};
+use crate::scratch::{SAMPLE_BYTES, free_bytes, measure_write_rate};
+use btf_capture::{Manifest, read_rgb};
+use rayon::prelude::*;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// How a run reads the images.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ReadMethod {
+    /// Every image once per texel tile.
+    Tiles,
+    /// Every image once, samples bucketed per tile on the scratch disk.
+    Buckets,
+}
+
+impl ReadMethod {
+    /// Every method.
+    pub const ALL: [Self; 2] = [Self::Tiles, Self::Buckets];
+
+    /// The method's name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Tiles => "tiles",
+            Self::Buckets => "buckets",
+        }
+    }
+
+    /// The method of a name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == name)
+    }
+}
+
+/// A measured decode rate.
+#[derive(Clone, Copy, Debug)]
+pub struct DecodeRate {
+    /// Images decoded for the measurement (in parallel, as the run does).
+    pub images: usize,
+    /// Their wall time, seconds.
+    pub seconds: f64,
+    /// Their bytes on disk.
+    pub bytes: u64,
+}
+
+impl DecodeRate {
+    /// Images per second.
+    pub fn images_per_s(&self) -> f64 {
+        self.images as f64 / self.seconds.max(1e-9)
+    }
+}
+
+/// The scratch side of a plan.
+#[derive(Clone, Debug)]
+pub struct ScratchPlan {
+    /// The folder.
+    pub dir: PathBuf,
+    /// The bucket file's size, bytes.
+    pub bytes: u64,
+    /// Bytes free there when planned.
+    pub free: Option<u64>,
+    /// Its measured sequential write rate, bytes per second.
+    pub write_rate: Option<f64>,
+}
+
+/// What a run will do, before it does it.
+#[derive(Clone, Debug)]
+pub struct RunPlan {
+    /// The texels resampled (all, or a band of rows).
+    pub texels: Range<usize>,
+    /// Texels per tile.
+    pub tile_texels: usize,
+    /// Tiles.
+    pub tiles: usize,
+    /// The method chosen.
+    pub method: ReadMethod,
+    /// Why it was chosen.
+    pub reason: String,
+    /// Images in the capture.
+    pub n_images: usize,
+    /// The images' bytes on disk (one read), of those that exist.
+    pub image_bytes: u64,
+    /// The scratch disk and the bucket file (considered whenever there is more than one
+    /// tile; used by the buckets method).
+    pub scratch: Option<ScratchPlan>,
+    /// The planned peak of the buffers the budget covers, with the process headroom, bytes.
+    pub peak_bytes: u64,
+    /// The measured decode rate (`None` when no image could be read).
+    pub decode: Option<DecodeRate>,
+}
+
+impl RunPlan {
+    /// Passes over the images of `method`.
+    pub fn passes_of(&self, method: ReadMethod) -> usize {
+        match method {
+            ReadMethod::Tiles => self.tiles,
+            ReadMethod::Buckets => 1,
+        }
+    }
+
+    /// Passes over the images of the chosen method.
+    pub fn passes(&self) -> usize {
+        self.passes_of(self.method)
+    }
+
+    /// Bytes read by `method`: its passes over the images, and the bucket file read back.
+    pub fn bytes_read_of(&self, method: ReadMethod) -> u64 {
+        self.passes_of(method) as u64 * self.image_bytes
+            + match method {
+                ReadMethod::Tiles => 0,
+                ReadMethod::Buckets => self.scratch_bytes(),
+            }
+    }
+
+    /// Bytes of the bucket file (0 for tiles).
+    pub fn scratch_bytes(&self) -> u64 {
+        match self.method {
+            ReadMethod::Tiles => 0,
+            ReadMethod::Buckets => self.scratch.as_ref().map_or(0, |s| s.bytes),
+        }
+    }
+
+    /// Seconds to decode every image once, from the measured rate.
+    pub fn decode_seconds(&self) -> Option<f64> {
+        self.decode.map(|d| self.n_images as f64 / d.images_per_s())
+    }
+
+    /// The estimated reading time of `method`: its decodes, and for buckets the file
+    /// written and read back at the measured write rate. Interpolation is not included
+    /// (it is the same for both methods).
+    pub fn estimate_seconds_of(&self, method: ReadMethod) -> Option<f64> {
+        let decode = self.decode_seconds()? * self.passes_of(method) as f64;
+        match method {
+            ReadMethod::Tiles => Some(decode),
+            ReadMethod::Buckets => {
+                let s = self.scratch.as_ref()?;
+                Some(decode + 2.0 * s.bytes as f64 / s.write_rate?)
+            }
+        }
+    }
+
+    /// The plan as printed before a run, one item per line.
+    pub fn describe(&self) -> String {
+        let gb = |b: u64| format!("{:.3} GB", b as f64 / 1e9);
+        let mut t = format!(
+            "plan: {} texels in {} tiles of {}; read by {} ({}).\n",
+            self.texels.len(),
+            self.tiles,
+            self.tile_texels,
+            self.method.name(),
+            self.reason
+        );
+        t += &format!(
+            "  passes over the {} images: {}; bytes read {} ({} of images per pass)\n",
+            self.n_images,
+            self.passes(),
+            gb(self.bytes_read_of(self.method)),
+            gb(self.image_bytes)
+        );
+        match (&self.scratch, self.method) {
+            (Some(s), ReadMethod::Buckets) => {
+                t += &format!(
+                    "  scratch: {} of bucket file in '{}' ({} free)\n",
+                    gb(s.bytes),
+                    s.dir.display(),
+                    s.free.map_or("unknown".into(), gb)
+                )
+            }
+            _ => t += "  scratch: none\n",
+        }
+        t += &format!("  peak memory: {} (planned)\n", gb(self.peak_bytes));
+        match self.decode {
+            Some(d) => {
+                t += &format!(
+                    "  decode measured on {} images: {:.1} images/s, {:.0} MB/s of EXR\n",
+                    d.images,
+                    d.images_per_s(),
+                    d.bytes as f64 / d.seconds.max(1e-9) / 1e6
+                );
+                for m in ReadMethod::ALL {
+                    if let Some(e) = self.estimate_seconds_of(m) {
+                        t += &format!(
+                            "  estimated reading time by {}: {e:.1} s{}\n",
+                            m.name(),
+                            if m == self.method { " (chosen)" } else { "" }
+                        );
+                    }
+                }
+                if let Some(rate) = self.scratch.as_ref().and_then(|s| s.write_rate) {
+                    t += &format!(
+                        "  (scratch writes measured at {:.0} MB/s; interpolation not included)\n",
+                        rate / 1e6
+                    );
+                }
+            }
+            None => t += "  decode rate: no image could be read to measure it\n",
+        }
+        t
+    }
+}
+
+/// The texels of the run: the whole sample, or the rows `opts.texel_rows`.
+pub fn texel_range(m: &Manifest, opts: &Options) -> Result<Range<usize>, ResampleError> {
+    let [w, h] = m.sample.resolution;
+    match opts.texel_rows {
+        None => Ok(0..w as usize * h as usize),
+        Some([a, b]) if a < b && b <= h => Ok(a as usize * w as usize..b as usize * w as usize),
+        Some([a, b]) => Err(ResampleError::Rows(format!(
+            "{a}..{b}: expected START..END with START < END <= {h} (the sample's rows)"
+        ))),
+    }
+}
+
+/// Decodes images spread over the capture, in parallel as the run does, in rounds of two
+/// per thread until a quarter of a second or 64 rounds have passed, and times them.
+fn measure_decode(m: &Manifest) -> Option<DecodeRate> {
+    let refs = m.image_refs();
+    let batch = 2 * rayon::current_num_threads();
+    if refs.is_empty() {
+        return None;
+    }
+    // A stride through the table that visits every rotation, camera and LED.
+    let stride = (refs.len() / (64 * batch)).max(1) | 1;
+    let mut next = 0usize;
+    let (mut images, mut bytes, mut tried) = (0usize, 0u64, 0usize);
+    let start = Instant::now();
+    while start.elapsed().as_secs_f64() < 0.25 && tried < 64 * batch && tried < refs.len() {
+        let picked: Vec<&PathBuf> = (0..batch)
+            .map(|_| {
+                next = (next + stride) % refs.len();
+                &refs[next].path
+            })
+            .collect();
+        tried += batch;
+        let read: Vec<u64> = picked
+            .par_iter()
+            .filter_map(|p| {
+                read_rgb(p).ok()?;
+                std::fs::metadata(p).ok().map(|md| md.len())
+            })
+            .collect();
+        images += read.len();
+        bytes += read.iter().sum::<u64>();
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    (images > 0).then(|| DecodeRate {
+        images,
+        // Failed reads took time too: charge the rate only for the share that decoded.
+        seconds: seconds * images as f64 / tried as f64,
+        bytes,
+    })
+}
+
+/// Plans the run of `opts` writing `out`: tiling, method, scratch, peak memory and the
+/// decode rate. Measures (a few image decodes, a 32 MiB write on the scratch disk when the
+/// buckets are a candidate) but writes nothing that stays.
+pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, ResampleError> {
+    let texels = texel_range(m, opts)?;
+    let n_texels = texels.len();
+    let phases = budget_phases(m, opts.grid.len(), n_texels, opts.memory_budget);
+    if opts.memory_budget < phases.fixed + phases.per_texel {
+        return Err(ResampleError::Budget {
+            budget: opts.memory_budget,
+            needed: phases.fixed + phases.per_texel,
+        });
+    }
+    let tile_texels =
+        (((opts.memory_budget - phases.fixed) / phases.per_texel) as usize).clamp(1, n_texels);
+    let tiles = n_texels.div_ceil(tile_texels);
+    let refs = m.image_refs();
+    let image_bytes = refs
+        .iter()
+        .filter_map(|r| std::fs::metadata(&r.path).ok())
+        .map(|md| md.len())
+        .sum();
+    let decode = measure_decode(m);
+    let tiled_peak = phases.fixed + phases.per_texel * tile_texels as u64;
+    let bucket_peak = tiled_peak.max(phases.distribute);
+    let mut plan = RunPlan {
+        texels,
+        tile_texels,
+        tiles,
+        method: ReadMethod::Tiles,
+        reason: String::new(),
+        n_images: refs.len(),
+        image_bytes,
+        scratch: None,
+        peak_bytes: tiled_peak,
+        decode,
+    };
+    if tiles > 1 || opts.read == Some(ReadMethod::Buckets) {
+        let dir = match &opts.scratch {
+            Some(d) => d.clone(),
+            None => out
+                .parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .unwrap_or(Path::new("."))
+                .to_owned(),
+        };
+        if !dir.is_dir() {
+            return Err(ResampleError::ScratchFull {
+                dir,
+                needed: 0,
+                free: None,
+                cause: "it is not a folder".into(),
+            });
+        }
+        plan.scratch = Some(ScratchPlan {
+            bytes: n_texels as u64 * refs.len() as u64 * SAMPLE_BYTES,
+            free: free_bytes(&dir),
+            write_rate: measure_write_rate(&dir),
+            dir,
+        });
+    }
+    let scratch_fits = plan
+        .scratch
+        .as_ref()
+        .is_some_and(|s| s.free.is_none_or(|f| f >= s.bytes));
+    let over_budget = bucket_peak > opts.memory_budget;
+    (plan.method, plan.reason) = match opts.read {
+        Some(ReadMethod::Tiles) => (ReadMethod::Tiles, "as asked".into()),
+        Some(ReadMethod::Buckets) => (ReadMethod::Buckets, "as asked".into()),
+        None if tiles == 1 => (
+            ReadMethod::Tiles,
+            "one tile holds every texel: one read, no scratch".into(),
+        ),
+        None if !scratch_fits => (
+            ReadMethod::Tiles,
+            "the scratch folder has too little free space for the bucket file".into(),
+        ),
+        None if over_budget => (
+            ReadMethod::Tiles,
+            "the bucket pass's buffers exceed the memory budget".into(),
+        ),
+        None => match (
+            plan.estimate_seconds_of(ReadMethod::Tiles),
+            plan.estimate_seconds_of(ReadMethod::Buckets),
+        ) {
+            (Some(t), Some(b)) if t <= b => (
+                ReadMethod::Tiles,
+                format!("cheaper by the estimate: {t:.1} s against {b:.1} s"),
+            ),
+            (Some(t), Some(b)) => (
+                ReadMethod::Buckets,
+                format!("cheaper by the estimate: {b:.1} s against {t:.1} s"),
+            ),
+            _ => (
+                ReadMethod::Buckets,
+                format!("{tiles} tiles would read every image {tiles} times"),
+            ),
+        },
+    };
+    if plan.method == ReadMethod::Buckets {
+        let s = plan.scratch.as_ref().expect("planned with the buckets");
+        if let Some(free) = s.free.filter(|&f| f < s.bytes) {
+            return Err(ResampleError::ScratchFull {
+                dir: s.dir.clone(),
+                needed: s.bytes,
+                free: Some(free),
+                cause: "not enough free space before the run".into(),
+            });
+        }
+        if over_budget {
+            return Err(ResampleError::Budget {
+                budget: opts.memory_budget,
+                needed: bucket_peak,
+            });
+        }
+        plan.peak_bytes = bucket_peak;
+    }
+    Ok(plan)
+}
