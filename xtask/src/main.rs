@@ -10,12 +10,14 @@ cargo xtask <command>
 
 Commands:
   build-material <config.toml> [--out DIR] [--jobs N] [--parallel N] [--memory-budget SIZE] [--force]
-                 [--state NAME]...
+                 [--state NAME]... [--texels START..END]
         The whole pipeline for one material (the README's main job): per state
         synthesize (synthetic configs) -> resample -> compress; then merge, previews,
         a component sweep and a report (default output: out/<name>/). Cached: a rerun
         does only what changed settings need. With --state, build only those states'
         DFMF files (one job per state); a later run without --state merges them.
+        With one --state and --texels, resample only those texel rows of it (one job
+        per band); a later run without --texels compresses every band together.
   synth-capture <config.toml> [--out DIR] [--state NAME]...
         Synthesize the DOME II capture of a material config's analytic material
         (default output: out/<config name>/capture), check every image, and write a
@@ -610,6 +612,7 @@ fn build_material(args: &[String]) -> Result<(), String> {
             "--memory-budget" => build.extend([arg.clone(), value("a size")?]),
             "--parallel" => build.extend([arg.clone(), value("a number")?]),
             "--state" => build.extend([arg.clone(), value("a state name")?]),
+            "--texels" => build.extend([arg.clone(), value("texel rows START..END")?]),
             "--force" => build.push(arg.clone()),
             flag if flag.starts_with('-') => {
                 return Err(format!("unknown option '{flag}'\n\n{HELP}"));

@@ -132,6 +132,9 @@ pub struct BuildArgs<'a> {
     pub out: &'a Path,
     /// Only these states' per-state stages (for job arrays); all stages when empty.
     pub states: &'a [String],
+    /// With one state: only its resampling, of these texel rows `[start, end)` (a partial
+    /// store, for one job per band); a later run finds every band and compresses them.
+    pub texel_rows: Option<[u32; 2]>,
     /// Memory budget override.
     pub memory_budget: Option<&'a str>,
     /// Ignore every record and rerun everything.
@@ -482,20 +485,90 @@ fn dependencies(stages: &mut [Stage], initial: &str) {
     };
     stages.sort_by_key(|st| rank(&st.id));
     let ids: Vec<String> = stages.iter().map(|st| st.id.clone()).collect();
+    // A state's resampling is one stage, or one per band (`resample.NAME.rows-A-B`).
+    let resampling = |name: &str| -> Vec<String> {
+        let band = format!("resample.{name}.rows-");
+        ids.iter()
+            .filter(|i| **i == format!("resample.{name}") || i.starts_with(&band))
+            .cloned()
+            .collect()
+    };
     for st in stages.iter_mut() {
         let (kind, name) = st.id.split_once('.').unwrap_or((st.id.as_str(), ""));
         st.deps = match kind {
-            "resample" => vec![format!("synth.{name}")],
-            "compress" => vec![format!("resample.{name}")],
+            "resample" => {
+                let state = name.split_once(".rows-").map_or(name, |(n, _)| n);
+                vec![format!("synth.{state}")]
+            }
+            "compress" => resampling(name),
             "merge" => ids
                 .iter()
                 .filter(|i| i.starts_with("compress."))
                 .cloned()
                 .collect(),
-            "sweep" => vec![format!("resample.{initial}")],
+            "sweep" => resampling(initial),
             "preview" => vec!["merge".to_string()],
             _ => Vec::new(),
         };
+    }
+}
+
+/// The resampling of texel rows `rows` of state `name` (`build --state NAME --texels A..B`):
+/// the whole state's resample arguments `args` (whose `--out` is replaced) with the band.
+fn band_stage(out: &Path, name: &str, rkey: &str, args: &[String], [a, b]: [u32; 2]) -> Stage {
+    let store = out.join(format!("{name}.rows-{a}-{b}.resampled"));
+    let mut args = args.to_vec();
+    if let Some(i) = args.iter().position(|x| x == "--out") {
+        args[i + 1] = s(&store);
+    }
+    args.extend(["--texels".into(), format!("{a}..{b}")]);
+    Stage {
+        id: format!("resample.{name}.rows-{a}-{b}"),
+        key: hash(&format!("band|{rkey}|{a}..{b}")),
+        args,
+        outputs: vec![store],
+        deps: Vec::new(),
+    }
+}
+
+/// The band stages of state `name` whose records are up to date for the resample key
+/// `rkey` and which together cover every row, in row order; empty when there are none or
+/// they leave a gap. The bands' rows and the sample's height are read from the stores.
+fn complete_bands(out: &Path, name: &str, rkey: &str, args: &[String]) -> Vec<Stage> {
+    let prefix = format!("resample.{name}.rows-");
+    let Ok(entries) = std::fs::read_dir(out.join(".build")) else {
+        return Vec::new();
+    };
+    let mut bands: Vec<(std::ops::Range<u32>, u32, Stage)> = entries
+        .flatten()
+        .filter_map(|e| {
+            let file = e.file_name().to_string_lossy().into_owned();
+            let rows = file.strip_prefix(&prefix)?.strip_suffix(".toml")?;
+            let (a, b) = rows.split_once('-')?;
+            let stage = band_stage(out, name, rkey, args, [a.parse().ok()?, b.parse().ok()?]);
+            let record: Record = toml::from_str(&std::fs::read_to_string(e.path()).ok()?).ok()?;
+            let intact = record.key == stage.key
+                && record.outputs.len() == 1
+                && std::fs::metadata(&stage.outputs[0])
+                    .is_ok_and(|m| m.len() == record.outputs[0].1);
+            let header = btf_resample::StoreReader::open(&stage.outputs[0])
+                .ok()?
+                .header()
+                .clone();
+            intact.then(|| (header.rows(), header.resolution[1], stage))
+        })
+        .collect();
+    bands.sort_by_key(|(rows, _, _)| rows.start);
+    let mut next = 0;
+    for (rows, _, _) in &bands {
+        if rows.start != next {
+            return Vec::new();
+        }
+        next = rows.end;
+    }
+    match bands.first() {
+        Some((_, height, _)) if next == *height => bands.into_iter().map(|(_, _, st)| st).collect(),
+        _ => Vec::new(),
     }
 }
 
@@ -643,6 +716,15 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     runner.run_all(stages, parallel)?;
     if !whole {
         println!("{}", runner.ran_line(ids.len(), start));
+        if let Some([r0, r1]) = a.texel_rows {
+            println!(
+                "resampled rows {r0}..{r1} of '{}' into {}; once every band is done, a run \
+                 without --texels compresses them together (and one without --state merges)",
+                a.states[0],
+                s(&out.join(format!("{}.rows-{r0}-{r1}.resampled", a.states[0])))
+            );
+            return Ok(());
+        }
         println!(
             "built the states {:?}: {}; run without --state to merge them",
             a.states,
@@ -732,6 +814,12 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
                     .collect::<Vec<_>>()
             );
         }
+    }
+    if a.texel_rows.is_some() && a.states.len() != 1 {
+        bail!(
+            "--texels resamples a band of one state: give exactly one --state with it (got {})",
+            a.states.len()
+        );
     }
     let out = a.out;
     let budget = a
@@ -831,7 +919,6 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
             settings.quantity,
             settings.error_texels
         ));
-        resample_keys.insert(st.name.clone(), (rkey.clone(), store.clone()));
         let mut args = vec![
             "resample".into(),
             s(&manifest),
@@ -852,20 +939,45 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
         if let Some(n) = settings.error_texels {
             args.extend(["--error-texels".into(), n.to_string()]);
         }
-        if selected(&st.name) {
-            stages.push(Stage {
-                id: format!("resample.{}", st.name),
-                key: rkey.clone(),
-                args,
-                outputs: vec![store.clone()],
-                deps: Vec::new(),
-            });
+        if let Some(rows) = a.texel_rows {
+            // One band of the (single) selected state: its resampling only.
+            if selected(&st.name) {
+                stages.push(band_stage(out, &st.name, &rkey, &args, rows));
+            }
+            continue;
         }
-        let mut args = vec!["compress".into(), s(&store), "--out".into(), s(&dfmf)];
+        // Bands resampled by earlier `--texels` runs stand in for the whole store when they
+        // cover every row.
+        let bands = if selected(&st.name) {
+            complete_bands(out, &st.name, &rkey, &args)
+        } else {
+            Vec::new()
+        };
+        let stores: Vec<PathBuf> = if bands.is_empty() {
+            if selected(&st.name) {
+                stages.push(Stage {
+                    id: format!("resample.{}", st.name),
+                    key: rkey.clone(),
+                    args,
+                    outputs: vec![store.clone()],
+                    deps: Vec::new(),
+                });
+            }
+            vec![store]
+        } else {
+            let paths = bands.iter().map(|b| b.outputs[0].clone()).collect();
+            stages.extend(bands);
+            paths
+        };
+        resample_keys.insert(st.name.clone(), (rkey.clone(), stores.clone()));
+        let n_inputs = stores.len();
+        let mut args = vec!["compress".into()];
+        args.extend(stores.iter().map(|p| s(p)));
+        args.extend(["--out".into(), s(&dfmf)]);
         args.extend(compress_flags(&settings, None));
         let ckey = hash(&format!(
             "compress|v{v_compress}|{rkey}|{}",
-            args[4..].join(" ")
+            args[3 + n_inputs..].join(" ")
         ));
         if selected(&st.name) {
             stages.push(Stage {
@@ -989,17 +1101,17 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
         }
         // The sweep: error against run time over components, on the initial state's store.
         let initial = &description.states[description.initial()].name;
-        if let Some((rkey, store)) = resample_keys.get(initial) {
+        if let Some((rkey, stores)) = resample_keys.get(initial) {
             for &k in &settings.sweep {
                 let file = out.join("sweep").join(format!("{initial}-k{k}.btf"));
-                let mut args = vec!["compress".into(), s(store), "--out".into(), s(&file)];
+                let mut args = vec!["compress".into()];
+                args.extend(stores.iter().map(|p| s(p)));
+                args.extend(["--out".into(), s(&file)]);
                 args.extend(compress_flags(&settings, Some(k)));
+                let flags = args[3 + stores.len()..].join(" ");
                 stages.push(Stage {
                     id: format!("sweep.k{k}"),
-                    key: hash(&format!(
-                        "sweep|v{v_compress}|{rkey}|{}",
-                        args[4..].join(" ")
-                    )),
+                    key: hash(&format!("sweep|v{v_compress}|{rkey}|{flags}")),
                     args,
                     outputs: vec![file],
                     deps: Vec::new(),
@@ -1161,6 +1273,7 @@ mod tests {
             config: &config,
             out: &out,
             states: &[],
+            texel_rows: None,
             memory_budget: None,
             force: false,
             jobs: None,

@@ -151,8 +151,7 @@ pub fn write(i: &Inputs) -> Result<()> {
             dfmf_bytes as f64 / 1e6,
             fmt(ratio, 0) + "x"
         )?;
-        let store = i.out.join(format!("{}.resampled", st.name));
-        let coverage = btf_resample::StoreReader::open(&store)
+        let coverage = btf_resample::StoreSet::open(&state_stores(i.out, &st.name))
             .ok()
             .map(|s| s.header().coverage.clone());
         if let Some(cv) = &coverage {
@@ -385,4 +384,28 @@ fn dir_size(dir: &Path) -> u64 {
             Err(_) => 0,
         })
         .sum()
+}
+
+/// The resampled store of state `name` in `out`, or its bands (`NAME.rows-A-B.resampled`)
+/// when it was resampled in bands.
+fn state_stores(out: &std::path::Path, name: &str) -> Vec<std::path::PathBuf> {
+    let whole = out.join(format!("{name}.resampled"));
+    if whole.is_file() {
+        return vec![whole];
+    }
+    let prefix = format!("{name}.rows-");
+    std::fs::read_dir(out)
+        .map(|entries| {
+            entries
+                .flatten()
+                .map(|e| e.path())
+                .filter(|p| {
+                    p.file_name().is_some_and(|n| {
+                        let n = n.to_string_lossy();
+                        n.starts_with(&prefix) && n.ends_with(".resampled")
+                    })
+                })
+                .collect()
+        })
+        .unwrap_or_default()
 }

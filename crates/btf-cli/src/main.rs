@@ -183,6 +183,11 @@ enum Command {
         /// without --state merges the finished ones.
         #[arg(long = "state")]
         states: Vec<String>,
+        /// With one --state: resample only these texel rows START..END of it (a partial
+        /// store; one job per band); a later run without --texels finds every band and
+        /// compresses them together.
+        #[arg(long, value_name = "START..END", requires = "states")]
+        texels: Option<String>,
         /// Memory budget of resample and compress, for example 4GiB.
         #[arg(long)]
         memory_budget: Option<String>,
@@ -473,6 +478,7 @@ fn run(cli: Cli) -> Result<()> {
             config,
             out,
             states,
+            texels,
             memory_budget,
             force,
             parallel,
@@ -488,6 +494,7 @@ fn run(cli: Cli) -> Result<()> {
                 config: &config,
                 out: &out,
                 states: &states,
+                texel_rows: texels.as_deref().map(parse_rows).transpose()?,
                 memory_budget: memory_budget.as_deref(),
                 force,
                 jobs: cli.jobs,
