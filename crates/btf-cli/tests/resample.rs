@@ -250,12 +250,19 @@ fn memory_budget_holds_on_a_capture_larger_than_the_budget_and_tiles_change_noth
         t.replace("resolution = [16, 16]", "resolution = [32, 32]")
     });
     let small = dir.path().join("small.resampled");
-    let out = resample(&manifest, &small, &["--memory-budget", "48MiB"]);
+    // The tiles method (every image once per tile); the buckets method's budget and store
+    // are tested in tests/lab_scale.rs.
+    let out = resample(
+        &manifest,
+        &small,
+        &["--memory-budget", "48MiB", "--read", "tiles"],
+    );
     assert!(out.status.success(), "{}", text(&out));
     let passes: usize = bench_value(&out, "passes").parse().unwrap();
     let rss: f64 = bench_value(&out, "peak_rss_mb").parse().unwrap();
     println!("{}", text(&out));
     assert!(passes >= 6, "{passes} passes");
+    assert_eq!(bench_value(&out, "tiles"), passes.to_string());
     // The budget covers the whole process: the planned buffers plus a headroom for code,
     // stacks and allocator slack.
     assert!(rss < 48.0, "peak RSS {rss} MiB over a 48 MiB budget");

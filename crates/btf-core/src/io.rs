@@ -15,6 +15,40 @@ pub fn temp_path_for(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.partial-{}", std::process::id()))
 }
 
+/// Removes the temporaries of `path` that killed processes left (`.NAME.partial-PID` whose
+/// process no longer runs, by `/proc`), so a rerun starts clean; a running writer's file is
+/// left alone. Returns how many were removed.
+pub fn remove_dead_temporaries(path: &Path) -> usize {
+    let Some(dir) = path.parent().map(|d| {
+        if d.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            d
+        }
+    }) else {
+        return 0;
+    };
+    let prefix = format!(
+        ".{}.partial-",
+        path.file_name()
+            .map(|n| n.to_string_lossy())
+            .unwrap_or_default()
+    );
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    entries
+        .flatten()
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.strip_prefix(&prefix)
+                .and_then(|pid| pid.parse::<u32>().ok())
+                .is_some_and(|pid| !Path::new(&format!("/proc/{pid}")).exists())
+        })
+        .filter(|e| std::fs::remove_file(e.path()).is_ok())
+        .count()
+}
+
 /// Writes `path` through `write` into a temporary file, then renames it into place.
 ///
 /// On any error the temporary file is removed and `path` is left as it was.

@@ -556,6 +556,9 @@ pub fn resample_planned(
         },
         coverage: Coverage::default(),
     };
+    // A killed run's half-written store (under its temporary name) goes before this one
+    // starts, as its bucket file does.
+    btf_core::io::remove_dead_temporaries(out);
     let mut writer = StoreWriter::create(out, header)?;
     let mut totals = Totals::default();
     let skipped = Mutex::new(Vec::new());

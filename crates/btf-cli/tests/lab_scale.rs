@@ -1,0 +1,292 @@
+//! Lab scale (README, "Resampling at lab scale"): the one-read bucket path gives the tiled
+//! path's store bit for bit, a scratch disk that is too small or fills up is a named error
+//! that leaves nothing behind, a killed run's rerun starts clean, and a state resampled in
+//! three bands of texel rows compresses (alone and through `btf build`) to the same DFMF
+//! file as the whole state.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+mod common;
+use common::{bench_value, btf, resample, synth, text};
+
+/// Every entry of `dir`, names only, sorted.
+fn listing(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
+#[test]
+fn buckets_give_the_tiled_store_bit_for_bit_and_the_plan_is_printed_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = synth(dir.path(), "along", |t| t);
+    let scratch = dir.path().join("scratch");
+    std::fs::create_dir(&scratch).unwrap();
+    // 16 x 16 texels x 8712 images: 27 MB of samples; a 26 MiB budget holds tiles of a few
+    // dozen texels, so the tiles method reads every image once per tile.
+    let budget = ["--memory-budget", "26MiB"];
+    let tiled = dir.path().join("tiled.resampled");
+    let out = resample(
+        &manifest,
+        &tiled,
+        &[&budget[..], &["--read", "tiles"]].concat(),
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let tiles: usize = bench_value(&out, "tiles").parse().unwrap();
+    assert!(tiles >= 4, "{tiles} tiles");
+    assert_eq!(bench_value(&out, "passes"), tiles.to_string());
+
+    // The default (auto) picks the buckets by the cost model and prints the plan before it
+    // starts.
+    let bucketed = dir.path().join("bucketed.resampled");
+    let scratch_arg = scratch.to_str().unwrap();
+    let out = resample(
+        &manifest,
+        &bucketed,
+        &[&budget[..], &["--scratch", scratch_arg]].concat(),
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let t = text(&out);
+    assert_eq!(bench_value(&out, "read"), "buckets", "{t}");
+    assert_eq!(bench_value(&out, "passes"), "1");
+    assert_eq!(bench_value(&out, "tiles"), tiles.to_string());
+    let plan_at = t.find("plan: ").expect("the plan is printed");
+    assert!(plan_at < t.find("resampled 'along'").unwrap(), "{t}");
+    for line in [
+        "passes over the 8712 images: 1",
+        "scratch: ",
+        scratch_arg,
+        "peak memory: ",
+        "decode measured on ",
+        "estimated reading time by tiles",
+        "estimated reading time by buckets",
+    ] {
+        assert!(t.contains(line), "no '{line}' in:\n{t}");
+    }
+    // 12 bytes per texel and image.
+    assert_eq!(
+        bench_value(&out, "scratch_bytes"),
+        (256 * 8712 * 12).to_string()
+    );
+    let rss: f64 = bench_value(&out, "peak_rss_mb").parse().unwrap();
+    assert!(rss < 26.0, "peak RSS {rss} MiB over a 26 MiB budget");
+    assert_eq!(
+        std::fs::read(&tiled).unwrap(),
+        std::fs::read(&bucketed).unwrap(),
+        "the bucket path changed the store"
+    );
+    assert!(listing(&scratch).is_empty(), "{:?}", listing(&scratch));
+}
+
+#[test]
+fn a_scratch_disk_too_small_or_filling_up_is_a_named_error_that_leaves_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = synth(dir.path(), "along", |t| t);
+    let scratch = dir.path().join("scratch");
+    let out_dir = dir.path().join("out");
+    std::fs::create_dir(&scratch).unwrap();
+    std::fs::create_dir(&out_dir).unwrap();
+    let store = out_dir.join("along.resampled");
+    let args = |m: &Path| -> Vec<String> {
+        [
+            "resample",
+            m.to_str().unwrap(),
+            "--out",
+            store.to_str().unwrap(),
+            "--read",
+            "buckets",
+            "--scratch",
+            scratch.to_str().unwrap(),
+        ]
+        .map(str::to_owned)
+        .to_vec()
+    };
+
+    // Too small before the run: the same images claimed for 4096 x 4096 texels need 1.75 PB
+    // of bucket file, more than any disk here has free.
+    let big = dir.path().join("cap/along/big.toml");
+    let text_m = std::fs::read_to_string(&manifest).unwrap();
+    assert!(text_m.contains("resolution = [16, 16]"));
+    std::fs::write(
+        &big,
+        text_m.replace("resolution = [16, 16]", "resolution = [4096, 4096]"),
+    )
+    .unwrap();
+    let needed = (4096u64 * 4096 * 8712 * 12).to_string();
+    let out = btf(&args(&big).iter().map(String::as_str).collect::<Vec<_>>());
+    let t = text(&out);
+    assert!(!out.status.success(), "{t}");
+    assert!(
+        t.contains(&format!("scratch folder '{}'", scratch.display()))
+            && t.contains(&format!("needs {needed} bytes"))
+            && t.contains("are free"),
+        "{t}"
+    );
+    assert!(listing(&scratch).is_empty() && listing(&out_dir).is_empty());
+
+    // Filling up mid-run: files may not grow past 8 MiB (`ulimit -f`, with SIGXFSZ ignored
+    // so that the write fails with EFBIG as a full disk fails with ENOSPC); the 27 MB bucket
+    // file reaches that after about a third of the images.
+    let cmd = format!(
+        "trap '' XFSZ; ulimit -f 8192; exec {} {}",
+        env!("CARGO_BIN_EXE_btf"),
+        args(&manifest).join(" ")
+    );
+    let out = Command::new("bash").args(["-c", &cmd]).output().unwrap();
+    let t = text(&out);
+    assert!(!out.status.success(), "{t}");
+    assert!(
+        t.contains(&format!("scratch folder '{}'", scratch.display()))
+            && t.contains(&format!("needs {} bytes", 256 * 8712 * 12))
+            && t.contains("--scratch DIR"),
+        "{t}"
+    );
+    assert!(listing(&scratch).is_empty(), "{:?}", listing(&scratch));
+    assert!(listing(&out_dir).is_empty(), "{:?}", listing(&out_dir));
+}
+
+#[test]
+fn a_killed_bucket_run_is_rerun_from_a_clean_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = synth(dir.path(), "along", |t| t);
+    let scratch = dir.path().join("scratch");
+    let out_dir = dir.path().join("out");
+    std::fs::create_dir(&scratch).unwrap();
+    std::fs::create_dir(&out_dir).unwrap();
+    let store = out_dir.join("along.resampled");
+    let marker = dir.path().join("paused");
+    let args = [
+        "resample",
+        manifest.to_str().unwrap(),
+        "--out",
+        store.to_str().unwrap(),
+        "--read",
+        "buckets",
+        "--scratch",
+        scratch.to_str().unwrap(),
+    ];
+    let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
+        .args(args)
+        .env("BTF_PAUSE_AT", "resample.along.half")
+        .env("BTF_PAUSE_MARKER", &marker)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !marker.exists() {
+        assert!(start.elapsed().as_secs() < 300, "the run never paused");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    // Half-way through the one read: the bucket file and the store's temporary exist.
+    assert_eq!(listing(&scratch), [".along.resampled.buckets"]);
+    assert_eq!(listing(&out_dir).len(), 1);
+    child.kill().unwrap();
+    child.wait().unwrap();
+
+    let out = btf(&args);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(listing(&scratch).is_empty(), "{:?}", listing(&scratch));
+    assert_eq!(listing(&out_dir), ["along.resampled"]);
+    let tiled = dir.path().join("tiled.resampled");
+    let out = resample(&manifest, &tiled, &["--read", "tiles"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(
+        std::fs::read(&tiled).unwrap(),
+        std::fs::read(&store).unwrap()
+    );
+}
+
+#[test]
+fn three_bands_compress_to_the_whole_state_by_hand_and_through_the_build() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = synth(dir.path(), "along", |t| t);
+    let whole = dir.path().join("whole.resampled");
+    let out = resample(&manifest, &whole, &[]);
+    assert!(out.status.success(), "{}", text(&out));
+    let bands: Vec<PathBuf> = ["0..5", "5..11", "11..16"]
+        .iter()
+        .map(|rows| {
+            let path = dir.path().join(format!("band{rows}.resampled"));
+            let out = resample(&manifest, &path, &["--texels", rows]);
+            assert!(out.status.success(), "{}", text(&out));
+            assert!(text(&out).contains("a partial store"), "{}", text(&out));
+            path
+        })
+        .collect();
+    let compress = |inputs: &[&Path], out_file: &Path| {
+        let mut args = vec!["compress"];
+        args.extend(inputs.iter().map(|p| p.to_str().unwrap()));
+        args.extend(["--out", out_file.to_str().unwrap()]);
+        btf(&args)
+    };
+    let whole_btf = dir.path().join("whole.btf");
+    let out = compress(&[&whole], &whole_btf);
+    assert!(out.status.success(), "{}", text(&out));
+    // Given in any order; the set reads as one matrix, so the seeded randomized method sees
+    // the same products and the files agree to the byte (within its tolerance would do).
+    let bands_btf = dir.path().join("bands.btf");
+    let out = compress(&[&bands[2], &bands[0], &bands[1]], &bands_btf);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(
+        std::fs::read(&whole_btf).unwrap(),
+        std::fs::read(&bands_btf).unwrap(),
+        "three bands compressed to another file than the whole state"
+    );
+    // A missing band is named.
+    let out = compress(&[&bands[0], &bands[2]], &dir.path().join("x.btf"));
+    let t = text(&out);
+    assert!(
+        !out.status.success() && t.contains("texel_rows") && t.contains("rows 11..16"),
+        "{t}"
+    );
+    assert!(!dir.path().join("x.btf").exists());
+
+    // The build: three band jobs, then one run that compresses them together.
+    let config = dir.path().join("config.toml");
+    let build_out = dir.path().join("build");
+    let build = |extra: &[&str]| {
+        let mut args = vec![
+            "build",
+            config.to_str().unwrap(),
+            "--out",
+            build_out.to_str().unwrap(),
+            "--state",
+            "along",
+        ];
+        args.extend_from_slice(extra);
+        btf(&args)
+    };
+    for rows in ["0..5", "5..11", "11..16"] {
+        let out = build(&["--texels", rows]);
+        assert!(out.status.success(), "{}", text(&out));
+        assert!(
+            text(&out).contains("once every band is done"),
+            "{}",
+            text(&out)
+        );
+    }
+    assert!(!build_out.join("along.btf").exists());
+    let out = build(&[]);
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    assert!(
+        t.contains("ran 1 of 5 stages") && t.contains(": compress.along"),
+        "{t}"
+    );
+    assert!(
+        !build_out.join("along.resampled").exists(),
+        "the whole state was resampled"
+    );
+    assert_eq!(
+        std::fs::read(build_out.join("along.btf")).unwrap(),
+        std::fs::read(&whole_btf).unwrap()
+    );
+    let out = build(&["--texels", "0..5", "--state", "upright"]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("exactly one --state"), "{}", text(&out));
+}
