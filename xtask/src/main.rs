@@ -22,6 +22,13 @@ Commands:
         Synthesize the DOME II capture of a material config's analytic material
         (default output: out/<config name>/capture), check every image, and write a
         PNG contact sheet per state (out/<config name>/preview-<state>.png).
+  bench resample --scale
+        Lab scale: the 'along' state with realistic images (4 turntable steps x 11 x 198 =
+        8712 images of 384 x 384, half ZIP; 32 x 32 texels) resampled at budgets whose
+        tile counts are a real state's (52 272 images, 900 x 400 texels) at 16 to 1 GiB:
+        tiles against buckets, passes, bytes read, scratch bytes, wall time against one
+        plain read of the images (btf check), peak RSS, and whether the store is the same;
+        writes target/bench-resample-scale/report.md and .csv (about 15 minutes).
   bench resample --relief
         The default material on a sample with relief (waves of 1 and 2 mm) against the
         flat sample: error per view ring through the height map and with the flat
@@ -718,6 +725,7 @@ fn bench(args: &[String]) -> Result<(), String> {
     match args.first().map(String::as_str) {
         Some("synth") => {}
         Some("resample") if args.iter().any(|a| a == "--relief") => return bench_relief(),
+        Some("resample") if args.iter().any(|a| a == "--scale") => return bench_scale(),
         Some("resample") => return bench_resample(args.iter().any(|a| a == "--full")),
         Some("compress") => return bench_compress(&args[1..]),
         Some("render") => {
@@ -1101,6 +1109,214 @@ fn bench_resample(full: bool) -> Result<(), String> {
         dir.join("report.md").display()
     );
     Ok(())
+}
+
+/// `bench resample --scale`: see HELP. The tile counts are those `btf resample`'s cost model
+/// plans for a real DOME II state (52 272 images of 2048 x 2048, 900 x 400 texels, 16
+/// threads; README, "Resampling at lab scale") at 16, 8, 4 and 2 GiB, and one texel per
+/// tile standing in for 1 GiB (about 3000 tiles there, more than this capture's 1024
+/// texels). The tiles method runs at up to 22 tiles (22 passes over 8712 images); beyond,
+/// its time is the measured per-pass time times the passes, marked as an estimate.
+fn bench_scale() -> Result<(), String> {
+    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    let dir = root().join("target/bench-resample-scale");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let need = 2_000_000_000u64;
+    if free_bytes(&dir).is_some_and(|f| f < need) {
+        return Err(format!(
+            "'{}': the benchmark capture and stores need about {need} bytes free",
+            dir.display()
+        ));
+    }
+    let text = std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
+        .map_err(|e| e.to_string())?;
+    let edited = [
+        ("resolution = [64, 64]", "resolution = [32, 32]"),
+        ("image_size = [48, 48]", "image_size = [384, 384]"),
+        ("supersampling = 2", "supersampling = 1"),
+        // 4 turntable steps, as the default has.
+        ("turntable_steps = 4", "turntable_steps = 4"),
+    ]
+    .iter()
+    .try_fold(text, |t, (from, to)| {
+        t.contains(from)
+            .then(|| t.replace(from, to))
+            .ok_or(format!("velvet-default.toml: expected `{from}`"))
+    })?;
+    let config = dir.join("scale.toml");
+    std::fs::write(&config, edited).map_err(|e| e.to_string())?;
+    let s = |p: &Path| p.display().to_string();
+    let cap = dir.join("capture");
+    let start = std::time::Instant::now();
+    println!("synthesizing 8712 images of 384 x 384 (a few minutes)...");
+    synth_along(&config, &cap)?;
+    let synth_secs = start.elapsed().as_secs_f64();
+    let manifest = cap.join("along/manifest.toml");
+    let image_bytes: u64 = walk_bytes(&cap.join("along"));
+    // One plain read of every image, the floor: the faster of two (both from the page
+    // cache, as every later read here is).
+    let mut read_secs = f64::INFINITY;
+    for _ in 0..2 {
+        let t = std::time::Instant::now();
+        btf_output(&["check".into(), s(&manifest)])?;
+        read_secs = read_secs.min(t.elapsed().as_secs_f64());
+    }
+    println!(
+        "capture: {:.2} GB in {synth_secs:.0} s; one read (btf check): {read_secs:.2} s",
+        image_bytes as f64 / 1e9
+    );
+    // Budgets that give each tile count (the cost model of btf-resample's plan: a tile's
+    // samples and output per texel, and a fixed part per worker thread).
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()) as u64;
+    let n_images = 8712u64;
+    let (n_texels, values) = (1024u64, 3 * 151 * 151u64);
+    let per_texel = n_images * 12 + values * 4 + 16 + 4 * (11 + 198) + 160;
+    let per_worker = 384 * 384 * 12 + 44 * 151 * 48 + n_images * 32 + 151 * 151 * 56 + values * 8;
+    let budget_for = |tiles: u64| {
+        let tile = n_texels.div_ceil(tiles);
+        let base = threads * per_worker + n_texels * 16 + per_texel * tile + per_texel / 2;
+        let with_headroom = (base + (12 << 20)).max(base * 16 / 15 + 1);
+        with_headroom.to_string()
+    };
+    let cases: [(&str, u64, bool); 7] = [
+        ("whole state in memory", 1, true),
+        ("4 tiles", 4, true),
+        ("16 GiB (22 tiles)", 22, true),
+        ("8 GiB (46 tiles)", 46, false),
+        ("4 GiB (105 tiles)", 105, false),
+        ("2 GiB (293 tiles)", 293, false),
+        ("1 GiB (one texel per tile)", 1024, false),
+    ];
+    let reference = dir.join("reference.resampled");
+    let mut rows = Vec::new();
+    let mut per_pass = f64::NAN;
+    for (label, tiles, run_tiles) in cases {
+        for method in ["tiles", "buckets"] {
+            if method == "buckets" && tiles == 1 {
+                continue; // one tile: nothing to bucket (auto reads in one pass)
+            }
+            let store = dir.join(format!("{method}-{tiles}.resampled"));
+            let budget = budget_for(tiles);
+            let fields = if method == "tiles" && !run_tiles {
+                None
+            } else {
+                println!("== {label}: {method} (budget {budget} bytes)");
+                let t = std::time::Instant::now();
+                let out = btf_output(&[
+                    "resample".into(),
+                    s(&manifest),
+                    "--out".into(),
+                    s(&store),
+                    "--memory-budget".into(),
+                    budget.clone(),
+                    "--read".into(),
+                    method.into(),
+                    "--scratch".into(),
+                    s(&dir),
+                ])?;
+                Some((bench_fields(&out), t.elapsed().as_secs_f64()))
+            };
+            let get = |f: &[(String, String)], k: &str| {
+                f.iter()
+                    .find(|(key, _)| key == k)
+                    .map(|(_, v)| v.clone())
+                    .unwrap_or_default()
+            };
+            let gb = |v: String| {
+                v.parse::<f64>()
+                    .map_or("-".into(), |b| format!("{:.2}", b / 1e9))
+            };
+            let row = match &fields {
+                Some((f, wall)) => {
+                    let same = if tiles == 1 {
+                        std::fs::rename(&store, &reference).map_err(|e| e.to_string())?;
+                        "reference".to_owned()
+                    } else {
+                        let same = std::fs::read(&store).map_err(|e| e.to_string())?
+                            == std::fs::read(&reference).map_err(|e| e.to_string())?;
+                        let _ = std::fs::remove_file(&store);
+                        if same { "yes" } else { "NO" }.to_owned()
+                    };
+                    if method == "tiles" {
+                        per_pass = wall / get(f, "passes").parse::<f64>().unwrap_or(1.0);
+                    }
+                    vec![
+                        label.to_owned(),
+                        method.to_owned(),
+                        get(f, "tiles"),
+                        get(f, "passes"),
+                        gb(get(f, "bytes_read")),
+                        gb(get(f, "scratch_bytes")),
+                        format!("{wall:.1}"),
+                        format!("{:.2}", wall / read_secs),
+                        get(f, "peak_rss_mb"),
+                        same,
+                    ]
+                }
+                None => {
+                    let est = per_pass * tiles as f64;
+                    vec![
+                        label.to_owned(),
+                        "tiles (not run)".to_owned(),
+                        tiles.to_string(),
+                        tiles.to_string(),
+                        format!("{:.2}", (tiles * image_bytes) as f64 / 1e9),
+                        "0.00".to_owned(),
+                        format!("~{est:.0} (est.)"),
+                        format!("~{:.1} (est.)", est / read_secs),
+                        "-".to_owned(),
+                        "-".to_owned(),
+                    ]
+                }
+            };
+            println!("  {}", row.join(" | "));
+            rows.push(row);
+        }
+    }
+    let md = write_table(
+        &dir,
+        &[
+            "budget (real state)",
+            "read",
+            "tiles",
+            "passes",
+            "GB read",
+            "scratch GB",
+            "wall s",
+            "x one read",
+            "peak RSS MiB",
+            "same store",
+        ],
+        &rows,
+    )?;
+    let _ = std::fs::remove_dir_all(&cap);
+    let _ = std::fs::remove_file(&reference);
+    println!(
+        "
+one read of the {:.2} GB capture (btf check): {read_secs:.2} s; synthesis {synth_secs:.0} s
+
+{md}
+written: {}",
+        image_bytes as f64 / 1e9,
+        dir.join("report.md").display()
+    );
+    Ok(())
+}
+
+/// Bytes of the files under `dir`, recursively.
+fn walk_bytes(dir: &Path) -> u64 {
+    std::fs::read_dir(dir)
+        .map(|entries| {
+            entries
+                .flatten()
+                .map(|e| match e.file_type() {
+                    Ok(t) if t.is_dir() => walk_bytes(&e.path()),
+                    _ => e.metadata().map_or(0, |m| m.len()),
+                })
+                .sum()
+        })
+        .unwrap_or(0)
 }
 
 /// `bench resample --relief`: the default material on a sample with relief (waves of 1 and

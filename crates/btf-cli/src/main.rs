@@ -102,6 +102,10 @@ enum Command {
         /// share of the state; `btf compress` takes all the bands of a state together.
         #[arg(long, value_name = "START..END")]
         texels: Option<String>,
+        /// Print the plan (passes, bytes read, scratch, peak memory, estimated time) and
+        /// stop before reading for the run.
+        #[arg(long)]
+        plan_only: bool,
     },
     /// Where the resampling error of a synthetic capture comes from: the interpolation fed
     /// with the analytic model at the texel centres (no pixel footprint), at the capture's
@@ -391,6 +395,7 @@ fn run(cli: Cli) -> Result<()> {
             read,
             scratch,
             texels,
+            plan_only,
         } => resample_cmd::resample(&resample_cmd::ResampleArgs {
             manifest: &manifest,
             out: &out,
@@ -403,6 +408,7 @@ fn run(cli: Cli) -> Result<()> {
             read: btf_resample::ReadMethod::parse(&read),
             scratch: scratch.as_deref(),
             texel_rows: texels.as_deref().map(parse_rows).transpose()?,
+            plan_only,
         }),
         Command::ResampleFloor {
             manifest,

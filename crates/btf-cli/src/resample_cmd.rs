@@ -135,6 +135,8 @@ pub(crate) struct ResampleArgs<'a> {
     pub read: Option<btf_resample::ReadMethod>,
     pub scratch: Option<&'a Path>,
     pub texel_rows: Option<[u32; 2]>,
+    /// Print the plan and stop.
+    pub plan_only: bool,
 }
 
 pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
@@ -182,6 +184,18 @@ pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
     }
     let plan = btf_resample::plan_run(&manifest, out, &opts)?;
     print!("{}", plan.describe());
+    if a.plan_only {
+        println!(
+            "bench: tiles={} passes={} read={} bytes_read={} scratch_bytes={} planned_peak_bytes={}",
+            plan.tiles,
+            plan.passes(),
+            plan.method.name(),
+            plan.bytes_read_of(plan.method),
+            plan.scratch_bytes(),
+            plan.peak_bytes
+        );
+        return Ok(());
+    }
     let n_texels = plan.texels.len();
     let passes = plan.passes();
     let bar = progress(manifest.n_images() * passes, "resample");
