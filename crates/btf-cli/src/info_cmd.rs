@@ -77,8 +77,21 @@ pub(crate) fn info(file: &Path) -> Result<()> {
                 h.n_dirs()
             );
             println!(
-                "  texels:      {} x {} ({} x {} mm)",
-                h.resolution[0], h.resolution[1], h.size_mm[0], h.size_mm[1]
+                "  texels:      {} x {} ({} x {} mm){}",
+                h.resolution[0],
+                h.resolution[1],
+                h.size_mm[0],
+                h.size_mm[1],
+                if h.is_whole() {
+                    String::new()
+                } else {
+                    format!(
+                        "; a partial store of rows {}..{} ({} texels): compress it with the state's other bands",
+                        h.rows().start,
+                        h.rows().end,
+                        h.n_texels()
+                    )
+                }
             );
             println!(
                 "  values:      colour model {}, {}, {} per texel",

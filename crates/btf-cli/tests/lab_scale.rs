@@ -20,6 +20,48 @@ fn listing(dir: &Path) -> Vec<String> {
     names
 }
 
+/// A bucket run's folders: the default capture's `along` state, an empty scratch folder and
+/// an empty output folder, and the `btf resample` arguments that read `manifest` by buckets
+/// into `out/along.resampled`.
+struct BucketRun {
+    manifest: PathBuf,
+    scratch: PathBuf,
+    out_dir: PathBuf,
+    store: PathBuf,
+}
+
+impl BucketRun {
+    fn new(dir: &Path) -> Self {
+        let manifest = synth(dir, "along", |t| t);
+        let scratch = dir.join("scratch");
+        let out_dir = dir.join("out");
+        std::fs::create_dir(&scratch).unwrap();
+        std::fs::create_dir(&out_dir).unwrap();
+        let store = out_dir.join("along.resampled");
+        Self {
+            manifest,
+            scratch,
+            out_dir,
+            store,
+        }
+    }
+
+    fn args(&self, manifest: &Path) -> Vec<String> {
+        [
+            "resample",
+            manifest.to_str().unwrap(),
+            "--out",
+            self.store.to_str().unwrap(),
+            "--read",
+            "buckets",
+            "--scratch",
+            self.scratch.to_str().unwrap(),
+        ]
+        .map(str::to_owned)
+        .to_vec()
+    }
+}
+
 #[test]
 fn buckets_give_the_tiled_store_bit_for_bit_and_the_plan_is_printed_first() {
     let dir = tempfile::tempdir().unwrap();
@@ -85,31 +127,14 @@ fn buckets_give_the_tiled_store_bit_for_bit_and_the_plan_is_printed_first() {
 #[test]
 fn a_scratch_disk_too_small_or_filling_up_is_a_named_error_that_leaves_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let manifest = synth(dir.path(), "along", |t| t);
-    let scratch = dir.path().join("scratch");
-    let out_dir = dir.path().join("out");
-    std::fs::create_dir(&scratch).unwrap();
-    std::fs::create_dir(&out_dir).unwrap();
-    let store = out_dir.join("along.resampled");
-    let args = |m: &Path| -> Vec<String> {
-        [
-            "resample",
-            m.to_str().unwrap(),
-            "--out",
-            store.to_str().unwrap(),
-            "--read",
-            "buckets",
-            "--scratch",
-            scratch.to_str().unwrap(),
-        ]
-        .map(str::to_owned)
-        .to_vec()
-    };
+    let run = BucketRun::new(dir.path());
+    let (manifest, scratch, out_dir) = (&run.manifest, &run.scratch, &run.out_dir);
+    let args = |m: &Path| run.args(m);
 
     // Too small before the run: the same images claimed for 4096 x 4096 texels need 1.75 PB
     // of bucket file, more than any disk here has free.
     let big = dir.path().join("cap/along/big.toml");
-    let text_m = std::fs::read_to_string(&manifest).unwrap();
+    let text_m = std::fs::read_to_string(manifest).unwrap();
     assert!(text_m.contains("resolution = [16, 16]"));
     std::fs::write(
         &big,
@@ -126,7 +151,7 @@ fn a_scratch_disk_too_small_or_filling_up_is_a_named_error_that_leaves_nothing()
             && t.contains("are free"),
         "{t}"
     );
-    assert!(listing(&scratch).is_empty() && listing(&out_dir).is_empty());
+    assert!(listing(scratch).is_empty() && listing(out_dir).is_empty());
 
     // Filling up mid-run: files may not grow past 8 MiB (`ulimit -f`, with SIGXFSZ ignored
     // so that the write fails with EFBIG as a full disk fails with ENOSPC); the 27 MB bucket
@@ -134,7 +159,7 @@ fn a_scratch_disk_too_small_or_filling_up_is_a_named_error_that_leaves_nothing()
     let cmd = format!(
         "trap '' XFSZ; ulimit -f 8192; exec {} {}",
         env!("CARGO_BIN_EXE_btf"),
-        args(&manifest).join(" ")
+        args(manifest).join(" ")
     );
     let out = Command::new("bash").args(["-c", &cmd]).output().unwrap();
     let t = text(&out);
@@ -145,32 +170,21 @@ fn a_scratch_disk_too_small_or_filling_up_is_a_named_error_that_leaves_nothing()
             && t.contains("--scratch DIR"),
         "{t}"
     );
-    assert!(listing(&scratch).is_empty(), "{:?}", listing(&scratch));
-    assert!(listing(&out_dir).is_empty(), "{:?}", listing(&out_dir));
+    assert!(listing(scratch).is_empty(), "{:?}", listing(scratch));
+    assert!(listing(out_dir).is_empty(), "{:?}", listing(out_dir));
 }
 
 #[test]
 fn a_killed_bucket_run_is_rerun_from_a_clean_start() {
     let dir = tempfile::tempdir().unwrap();
-    let manifest = synth(dir.path(), "along", |t| t);
-    let scratch = dir.path().join("scratch");
-    let out_dir = dir.path().join("out");
-    std::fs::create_dir(&scratch).unwrap();
-    std::fs::create_dir(&out_dir).unwrap();
-    let store = out_dir.join("along.resampled");
+    let run = BucketRun::new(dir.path());
+    let (manifest, scratch, out_dir, store) =
+        (&run.manifest, &run.scratch, &run.out_dir, &run.store);
     let marker = dir.path().join("paused");
-    let args = [
-        "resample",
-        manifest.to_str().unwrap(),
-        "--out",
-        store.to_str().unwrap(),
-        "--read",
-        "buckets",
-        "--scratch",
-        scratch.to_str().unwrap(),
-    ];
+    let owned = run.args(manifest);
+    let args: Vec<&str> = owned.iter().map(String::as_str).collect();
     let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
-        .args(args)
+        .args(&args)
         .env("BTF_PAUSE_AT", "resample.along.half")
         .env("BTF_PAUSE_MARKER", &marker)
         .stdout(std::process::Stdio::null())
@@ -183,21 +197,21 @@ fn a_killed_bucket_run_is_rerun_from_a_clean_start() {
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     // Half-way through the one read: the bucket file and the store's temporary exist.
-    assert_eq!(listing(&scratch), [".along.resampled.buckets"]);
-    assert_eq!(listing(&out_dir).len(), 1);
+    assert_eq!(listing(scratch), [".along.resampled.buckets"]);
+    assert_eq!(listing(out_dir).len(), 1);
     child.kill().unwrap();
     child.wait().unwrap();
 
     let out = btf(&args);
     assert!(out.status.success(), "{}", text(&out));
-    assert!(listing(&scratch).is_empty(), "{:?}", listing(&scratch));
-    assert_eq!(listing(&out_dir), ["along.resampled"]);
+    assert!(listing(scratch).is_empty(), "{:?}", listing(scratch));
+    assert_eq!(listing(out_dir), ["along.resampled"]);
     let tiled = dir.path().join("tiled.resampled");
-    let out = resample(&manifest, &tiled, &["--read", "tiles"]);
+    let out = resample(manifest, &tiled, &["--read", "tiles"]);
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(
         std::fs::read(&tiled).unwrap(),
-        std::fs::read(&store).unwrap()
+        std::fs::read(store).unwrap()
     );
 }
 

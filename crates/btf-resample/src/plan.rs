@@ -191,7 +191,15 @@ impl RunPlan {
                     s.free.map_or("unknown".into(), gb)
                 )
             }
-            _ => t += "  scratch: none\n",
+            (Some(s), ReadMethod::Tiles) => {
+                t += &format!(
+                    "  scratch: none (buckets would need {} in '{}', {} free)\n",
+                    gb(s.bytes),
+                    s.dir.display(),
+                    s.free.map_or("unknown".into(), gb)
+                )
+            }
+            (None, _) => t += "  scratch: none\n",
         }
         t += &format!("  peak memory: {} (planned)\n", gb(self.peak_bytes));
         match self.decode {
