@@ -98,6 +98,11 @@ enum Command {
         /// printed before the run.
         #[arg(long)]
         scratch: Option<PathBuf>,
+        /// The most the bucket file may take in the scratch folder, for example 200GB
+        /// (default: its free space); when the whole file does not fit, tiles are bucketed
+        /// in groups that do, one read of the images per group.
+        #[arg(long)]
+        scratch_limit: Option<String>,
         /// Only the texel rows START..END (end exclusive): a partial store, one machine's
         /// share of the state; `btf compress` takes all the bands of a state together.
         #[arg(long, value_name = "START..END")]
@@ -394,6 +399,7 @@ fn run(cli: Cli) -> Result<()> {
             error_texels,
             read,
             scratch,
+            scratch_limit,
             texels,
             plan_only,
         } => resample_cmd::resample(&resample_cmd::ResampleArgs {
@@ -407,6 +413,10 @@ fn run(cli: Cli) -> Result<()> {
             error_texels,
             read: btf_resample::ReadMethod::parse(&read),
             scratch: scratch.as_deref(),
+            scratch_limit: scratch_limit
+                .as_deref()
+                .map(|t| parse_size("--scratch-limit", t))
+                .transpose()?,
             texel_rows: texels.as_deref().map(parse_rows).transpose()?,
             plan_only,
         }),
@@ -669,7 +679,8 @@ fn parse_rows(text: &str) -> Result<[u32; 2]> {
     }
 }
 
-fn parse_size(text: &str) -> Result<u64> {
+/// Parsed size `text` of the flag `flag` (4GiB, 512MiB, 200GB, 1000000).
+fn parse_size(flag: &str, text: &str) -> Result<u64> {
     let t = text.trim();
     let split = t
         .find(|c: char| !(c.is_ascii_digit() || c == '.'))
@@ -677,7 +688,7 @@ fn parse_size(text: &str) -> Result<u64> {
     let (number, unit) = t.split_at(split);
     let number: f64 = number
         .parse()
-        .with_context(|| format!("--memory-budget '{text}': expected a size like 4GiB"))?;
+        .with_context(|| format!("{flag} '{text}': expected a size like 4GiB"))?;
     let scale = match unit.trim() {
         "" | "B" => 1.0,
         "KiB" => 1024.0,
@@ -687,7 +698,7 @@ fn parse_size(text: &str) -> Result<u64> {
         "MB" => 1e6,
         "GB" => 1e9,
         other => bail!(
-            "--memory-budget '{text}': unknown unit '{other}', expected B, KiB, MiB, GiB, KB, MB or GB"
+            "{flag} '{text}': unknown unit '{other}', expected B, KiB, MiB, GiB, KB, MB or GB"
         ),
     };
     Ok((number * scale) as u64)

@@ -134,6 +134,7 @@ pub(crate) struct ResampleArgs<'a> {
     /// `None`: chosen by the cost model.
     pub read: Option<btf_resample::ReadMethod>,
     pub scratch: Option<&'a Path>,
+    pub scratch_limit: Option<u64>,
     pub texel_rows: Option<[u32; 2]>,
     /// Print the plan and stop.
     pub plan_only: bool,
@@ -161,12 +162,13 @@ pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
     let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
     let opts = btf_resample::Options {
         grid,
-        memory_budget: parse_size(budget)?,
+        memory_budget: parse_size("--memory-budget", budget)?,
         skip_missing,
         interpolation,
         ignore_height_map,
         read: a.read,
         scratch: a.scratch.map(Path::to_owned),
+        scratch_limit: a.scratch_limit,
         texel_rows: a.texel_rows,
     };
     if let Some(dir) = a.scratch

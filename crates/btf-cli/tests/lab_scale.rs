@@ -122,6 +122,31 @@ fn buckets_give_the_tiled_store_bit_for_bit_and_the_plan_is_printed_first() {
         "the bucket path changed the store"
     );
     assert!(listing(&scratch).is_empty(), "{:?}", listing(&scratch));
+
+    // A scratch limit below the whole file: the tiles are bucketed in groups, one read of
+    // the images per group, and the store is still the same.
+    let grouped = dir.path().join("grouped.resampled");
+    let out = resample(
+        &manifest,
+        &grouped,
+        &[
+            &budget[..],
+            &["--scratch", scratch_arg, "--scratch-limit", "8MB"],
+        ]
+        .concat(),
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let passes: usize = bench_value(&out, "passes").parse().unwrap();
+    assert!(
+        passes > 1 && passes < tiles,
+        "{passes} reads for {tiles} tiles"
+    );
+    assert!(text(&out).contains(" groups of "), "{}", text(&out));
+    assert_eq!(
+        std::fs::read(&tiled).unwrap(),
+        std::fs::read(&grouped).unwrap()
+    );
+    assert!(listing(&scratch).is_empty(), "{:?}", listing(&scratch));
 }
 
 #[test]
@@ -131,8 +156,9 @@ fn a_scratch_disk_too_small_or_filling_up_is_a_named_error_that_leaves_nothing()
     let (manifest, scratch, out_dir) = (&run.manifest, &run.scratch, &run.out_dir);
     let args = |m: &Path| run.args(m);
 
-    // Too small before the run: the same images claimed for 4096 x 4096 texels need 1.75 PB
-    // of bucket file, more than any disk here has free.
+    // Too small before the run: the same images claimed for 4096 x 4096 texels, with a
+    // budget that holds them in one tile, need 1.75 PB of bucket file for that tile, more
+    // than any disk here has free (planning allocates nothing).
     let big = dir.path().join("cap/along/big.toml");
     let text_m = std::fs::read_to_string(manifest).unwrap();
     assert!(text_m.contains("resolution = [16, 16]"));
@@ -142,13 +168,25 @@ fn a_scratch_disk_too_small_or_filling_up_is_a_named_error_that_leaves_nothing()
     )
     .unwrap();
     let needed = (4096u64 * 4096 * 8712 * 12).to_string();
-    let out = btf(&args(&big).iter().map(String::as_str).collect::<Vec<_>>());
+    let mut big_args = args(&big);
+    big_args.extend(["--memory-budget".into(), "100000GB".into()]);
+    let out = btf(&big_args.iter().map(String::as_str).collect::<Vec<_>>());
     let t = text(&out);
     assert!(!out.status.success(), "{t}");
     assert!(
         t.contains(&format!("scratch folder '{}'", scratch.display()))
             && t.contains(&format!("needs {needed} bytes"))
             && t.contains("are free"),
+        "{t}"
+    );
+    assert!(listing(scratch).is_empty() && listing(out_dir).is_empty());
+    // A limit below one tile's samples is the same error, before the run.
+    let mut limited = args(manifest);
+    limited.extend(["--scratch-limit".into(), "1MB".into()]);
+    let out = btf(&limited.iter().map(String::as_str).collect::<Vec<_>>());
+    let t = text(&out);
+    assert!(
+        !out.status.success() && t.contains("within --scratch-limit 1000000 bytes"),
         "{t}"
     );
     assert!(listing(scratch).is_empty() && listing(out_dir).is_empty());

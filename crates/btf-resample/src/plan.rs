@@ -17,10 +17,14 @@
 //! strip that touches most blocks of the image, and the buckets already bring any budget
 //! down to one decode.
 //!
+//! When the scratch disk (its free space, or `--scratch-limit`) cannot hold the whole bucket
+//! file, the tiles are bucketed in groups that fit, one read of the images per group: a
+//! real state's 226 GB of samples on 60 GB of scratch is 4 reads instead of 22 tiles' 22.
+//!
 //! `auto` (the default) takes tiles when one tile holds the band (one read, no scratch), and
-//! otherwise the cheaper by the estimate: tiles x decode time against one decode plus the
-//! bucket file written and read at the scratch disk's measured write rate; buckets when no
-//! image could be decoded to measure.
+//! otherwise the cheaper by the estimate: tiles x decode time against groups x decode time
+//! plus the bucket file written and read at the scratch disk's measured write rate; buckets
+//! when no image could be decoded to measure.
 
 use crate::resample::{Options, ResampleError, budget_phases};
 use crate::scratch::{SAMPLE_BYTES, free_bytes, measure_write_rate};
@@ -80,10 +84,18 @@ impl DecodeRate {
 pub struct ScratchPlan {
     /// The folder.
     pub dir: PathBuf,
-    /// The bucket file's size, bytes.
+    /// The samples of every tile: bytes written to (and read from) bucket files in all.
     pub bytes: u64,
+    /// The largest bucket file at once (one group of tiles), bytes.
+    pub peak_bytes: u64,
+    /// Tiles bucketed per read of the images.
+    pub group_tiles: usize,
+    /// Groups, hence reads of the images.
+    pub groups: usize,
     /// Bytes free there when planned.
     pub free: Option<u64>,
+    /// The most the run may put there: the free space, or `--scratch-limit` when lower.
+    pub limit: Option<u64>,
     /// Its measured sequential write rate, bytes per second.
     pub write_rate: Option<f64>,
 }
@@ -119,7 +131,7 @@ impl RunPlan {
     pub fn passes_of(&self, method: ReadMethod) -> usize {
         match method {
             ReadMethod::Tiles => self.tiles,
-            ReadMethod::Buckets => 1,
+            ReadMethod::Buckets => self.scratch.as_ref().map_or(1, |s| s.groups),
         }
     }
 
@@ -137,7 +149,7 @@ impl RunPlan {
             }
     }
 
-    /// Bytes of the bucket file (0 for tiles).
+    /// Bytes written to bucket files in all (0 for tiles).
     pub fn scratch_bytes(&self) -> u64 {
         match self.method {
             ReadMethod::Tiles => 0,
@@ -185,11 +197,24 @@ impl RunPlan {
         match (&self.scratch, self.method) {
             (Some(s), ReadMethod::Buckets) => {
                 t += &format!(
-                    "  scratch: {} of bucket file in '{}' ({} free)\n",
-                    gb(s.bytes),
+                    "  scratch: {} of bucket file in '{}' ({} free{})",
+                    gb(s.peak_bytes),
                     s.dir.display(),
-                    s.free.map_or("unknown".into(), gb)
-                )
+                    s.free.map_or("unknown".into(), gb),
+                    match s.limit {
+                        Some(l) if s.free.is_none_or(|f| l < f) => format!(", limit {}", gb(l)),
+                        _ => String::new(),
+                    }
+                );
+                if s.groups > 1 {
+                    t += &format!(
+                        "; {} groups of {} tiles, {} written and read in all",
+                        s.groups,
+                        s.group_tiles,
+                        gb(s.bytes)
+                    );
+                }
+                t += "\n";
             }
             (Some(s), ReadMethod::Tiles) => {
                 t += &format!(
@@ -338,17 +363,27 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
                 cause: "it is not a folder".into(),
             });
         }
+        let per_texel = refs.len() as u64 * SAMPLE_BYTES;
+        let free = free_bytes(&dir);
+        let limit = match (free, opts.scratch_limit) {
+            (Some(f), Some(l)) => Some(f.min(l)),
+            (f, l) => f.or(l),
+        };
+        let tile_bytes = tile_texels as u64 * per_texel;
+        let group_tiles = limit.map_or(tiles, |l| ((l / tile_bytes.max(1)) as usize).min(tiles));
         plan.scratch = Some(ScratchPlan {
-            bytes: n_texels as u64 * refs.len() as u64 * SAMPLE_BYTES,
-            free: free_bytes(&dir),
+            bytes: n_texels as u64 * per_texel,
+            peak_bytes: (group_tiles.max(1) * tile_texels).min(n_texels) as u64 * per_texel,
+            groups: tiles.div_ceil(group_tiles.max(1)),
+            group_tiles,
+            free,
+            limit,
             write_rate: measure_write_rate(&dir),
             dir,
         });
     }
-    let scratch_fits = plan
-        .scratch
-        .as_ref()
-        .is_some_and(|s| s.free.is_none_or(|f| f >= s.bytes));
+    // The scratch must hold one tile's samples at least.
+    let scratch_fits = plan.scratch.as_ref().is_some_and(|s| s.group_tiles > 0);
     let over_budget = bucket_peak > opts.memory_budget;
     (plan.method, plan.reason) = match opts.read {
         Some(ReadMethod::Tiles) => (ReadMethod::Tiles, "as asked".into()),
@@ -359,7 +394,7 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
         ),
         None if !scratch_fits => (
             ReadMethod::Tiles,
-            "the scratch folder has too little free space for the bucket file".into(),
+            "the scratch folder cannot hold one tile's samples".into(),
         ),
         None if over_budget => (
             ReadMethod::Tiles,
@@ -379,18 +414,28 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
             ),
             _ => (
                 ReadMethod::Buckets,
-                format!("{tiles} tiles would read every image {tiles} times"),
+                format!(
+                    "{tiles} tiles would read every image {tiles} times, the buckets {}",
+                    plan.passes_of(ReadMethod::Buckets)
+                ),
             ),
         },
     };
     if plan.method == ReadMethod::Buckets {
         let s = plan.scratch.as_ref().expect("planned with the buckets");
-        if let Some(free) = s.free.filter(|&f| f < s.bytes) {
+        if s.group_tiles == 0 {
             return Err(ResampleError::ScratchFull {
                 dir: s.dir.clone(),
-                needed: s.bytes,
-                free: Some(free),
-                cause: "not enough free space before the run".into(),
+                needed: tile_texels as u64 * refs.len() as u64 * SAMPLE_BYTES,
+                free: s.free,
+                cause: format!(
+                    "not enough room before the run{} for one tile's samples (a smaller \
+                     --memory-budget makes smaller tiles)",
+                    match opts.scratch_limit {
+                        Some(l) => format!(" within --scratch-limit {l} bytes"),
+                        None => String::new(),
+                    }
+                ),
             });
         }
         if over_budget {

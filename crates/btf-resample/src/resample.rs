@@ -66,6 +66,8 @@ pub struct Options {
     pub read: Option<ReadMethod>,
     /// Folder of the bucket file (default: the output's folder).
     pub scratch: Option<PathBuf>,
+    /// The most the bucket file may take there (default: the free space).
+    pub scratch_limit: Option<u64>,
     /// Only these texel rows, `[start, end)`: a partial store (`None`: every row).
     pub texel_rows: Option<[u32; 2]>,
 }
@@ -81,6 +83,7 @@ impl Options {
             ignore_height_map: false,
             read: None,
             scratch: None,
+            scratch_limit: None,
             texel_rows: None,
         }
     }
@@ -148,7 +151,9 @@ pub enum ResampleError {
     /// The scratch folder cannot hold the bucket file.
     #[error(
         "scratch folder '{}': {cause}: the bucket file needs {needed} bytes there{}; free space, \
-         choose another folder with --scratch DIR, or read in tiles with --read tiles",
+         choose another folder with --scratch DIR, set --scratch-limit to what the disk can \
+         spare (tiles are then bucketed in groups that fit, one read of the images per group), \
+         or read in tiles with --read tiles",
         dir.display(),
         free.map_or(String::new(), |f| format!(" and {f} are free"))
     )]
@@ -575,127 +580,110 @@ pub fn resample_planned(
             .collect()
     };
 
-    // The buckets method: every image once, its column of samples split into the tiles'
-    // regions of the bucket file.
-    let buckets = match plan.method {
-        ReadMethod::Tiles => None,
-        ReadMethod::Buckets => {
-            let dir = &plan
-                .scratch
-                .as_ref()
-                .expect("a buckets plan has scratch")
-                .dir;
-            let lens: Vec<usize> = tiles.iter().map(Range::len).collect();
-            let buckets = Buckets::create(dir, out, &lens, refs.len())?;
-            let n_views = n_views_of(manifest);
-            let n_lights = manifest.n_rotations() * manifest.device.leds.len();
-            let mut points = SamplePoints::new(n_views, n_lights, texels.len());
-            for start in texels.clone().step_by(SURFACE_CHUNK) {
-                let chunk = surfaces_of(start..(start + SURFACE_CHUNK).min(texels.end));
-                chunk.iter().for_each(|s| points.push(s));
-            }
-            let counts: Vec<Coverage> = refs
-                .par_iter()
-                .enumerate()
-                .map_init(
-                    || vec![[f32::NAN; 3]; points.len()],
-                    |column, (i, r)| {
-                        column.fill([f32::NAN; 3]);
-                        let c = sample_or_skip(
-                            manifest,
-                            &rig,
-                            r,
-                            &points,
-                            column,
-                            opts.skip_missing,
-                            &skipped,
-                        )?;
-                        for (k, tile) in tiles.iter().enumerate() {
-                            let local = tile.start - texels.start..tile.end - texels.start;
-                            buckets.write(k, i, &column[local])?;
-                        }
-                        images_read.fetch_add(1, Ordering::Relaxed);
-                        on_image();
-                        Ok(c)
-                    },
-                )
-                .collect::<Result<_, ResampleError>>()?;
-            counts.iter().for_each(|c| totals.coverage.add(c));
-            Some(buckets)
-        }
+    // Tiles in groups: the tiles method reads every image for each tile (one group of all
+    // the tiles); the buckets method reads every image once per group, its column of
+    // samples split into the regions of the group's tiles in the bucket file, and then
+    // interpolates the group's tiles from it.
+    let group_tiles = match plan.method {
+        ReadMethod::Tiles => tiles.len(),
+        ReadMethod::Buckets => plan.scratch.as_ref().map_or(tiles.len(), |s| s.group_tiles),
     };
-
-    // Both tile buffers are allocated once (after the distribution pass, whose buffers are
-    // gone) and reused by every tile: reallocating them per tile lets the allocator's heap
-    // grow past the budget.
+    // The tile buffers are reused by every tile of a group, and allocated after the
+    // group's distribution pass, whose buffers are gone by then (reallocating them per
+    // tile let the allocator's heap grow past the budget; per group, they are few and
+    // large enough to be mapped and returned whole).
     let values_per_texel = 3 * n_dirs * n_dirs;
-    let mut samples = vec![[f32::NAN; 3]; refs.len() * tile_texels];
-    let mut values = vec![0.0f32; values_per_texel * tile_texels];
-    for (k, tile) in tiles.iter().enumerate() {
-        let tile_len = tile.len();
-        let surfaces = surfaces_of(tile.clone());
-        let samples = &mut samples[..refs.len() * tile_len];
-        match &buckets {
-            Some(b) => b.read(k, samples)?,
-            None => {
-                samples.fill([f32::NAN; 3]);
-                let points = SamplePoints::of(&surfaces);
-                let counts: Vec<Coverage> = refs
-                    .par_iter()
-                    .zip(samples.par_chunks_mut(tile_len))
-                    .map(|(r, chunk)| {
-                        let c = sample_or_skip(
-                            manifest,
-                            &rig,
-                            r,
-                            &points,
-                            chunk,
-                            opts.skip_missing,
-                            &skipped,
-                        );
-                        images_read.fetch_add(1, Ordering::Relaxed);
-                        on_image();
-                        c
-                    })
-                    .collect::<Result<_, _>>()?;
-                counts.iter().for_each(|c| totals.coverage.add(c));
-            }
-        }
-
-        // Texels are independent; each worker interpolates one texel at a time.
-        let samples = &*samples;
-        let values = &mut values[..values_per_texel * tile_len];
-        let outputs: Vec<TexelOutput> = values
-            .par_chunks_mut(values_per_texel)
-            .enumerate()
-            .map(|(t, out)| {
-                let texel = TexelSamples {
-                    samples,
-                    tile_len,
-                    t,
-                };
-                let result = resample_texel(
+    for group in tiles.chunks(group_tiles.max(1)) {
+        let buckets = match plan.method {
+            ReadMethod::Tiles => None,
+            ReadMethod::Buckets => Some(distribute(
+                &Distribution {
                     manifest,
-                    &rig,
-                    &surfaces[t],
-                    &grid_dirs,
-                    opts.interpolation,
-                    &texel,
-                    out,
-                );
-                on_texel();
-                result
-            })
-            .collect::<Result<_, _>>()?;
-        writer.write_texels(values)?;
-        for o in outputs {
-            totals.per_texel_cov.push(o.fractions);
-            totals.coverage.add(&o.coverage);
-            totals.residual.add(&o.residual);
-            totals.per_texel_residual.push(o.residual.relative());
+                    rig: &rig,
+                    refs: &refs,
+                    tiles: group,
+                    surfaces_of: &surfaces_of,
+                    skip_missing: opts.skip_missing,
+                    skipped: &skipped,
+                    images_read: &images_read,
+                    on_image,
+                },
+                &plan
+                    .scratch
+                    .as_ref()
+                    .expect("a buckets plan has scratch")
+                    .dir,
+                out,
+                &mut totals.coverage,
+            )?),
+        };
+        let mut samples = vec![[f32::NAN; 3]; refs.len() * tile_texels];
+        let mut values = vec![0.0f32; values_per_texel * tile_texels];
+        for (k, tile) in group.iter().enumerate() {
+            let tile_len = tile.len();
+            let surfaces = surfaces_of(tile.clone());
+            let samples = &mut samples[..refs.len() * tile_len];
+            match &buckets {
+                Some(b) => b.read(k, samples)?,
+                None => {
+                    samples.fill([f32::NAN; 3]);
+                    let points = SamplePoints::of(&surfaces);
+                    let counts: Vec<Coverage> = refs
+                        .par_iter()
+                        .zip(samples.par_chunks_mut(tile_len))
+                        .map(|(r, chunk)| {
+                            let c = sample_or_skip(
+                                manifest,
+                                &rig,
+                                r,
+                                &points,
+                                chunk,
+                                opts.skip_missing,
+                                &skipped,
+                            );
+                            images_read.fetch_add(1, Ordering::Relaxed);
+                            on_image();
+                            c
+                        })
+                        .collect::<Result<_, _>>()?;
+                    counts.iter().for_each(|c| totals.coverage.add(c));
+                }
+            }
+
+            // Texels are independent; each worker interpolates one texel at a time.
+            let samples = &*samples;
+            let values = &mut values[..values_per_texel * tile_len];
+            let outputs: Vec<TexelOutput> = values
+                .par_chunks_mut(values_per_texel)
+                .enumerate()
+                .map(|(t, out)| {
+                    let texel = TexelSamples {
+                        samples,
+                        tile_len,
+                        t,
+                    };
+                    let result = resample_texel(
+                        manifest,
+                        &rig,
+                        &surfaces[t],
+                        &grid_dirs,
+                        opts.interpolation,
+                        &texel,
+                        out,
+                    );
+                    on_texel();
+                    result
+                })
+                .collect::<Result<_, _>>()?;
+            writer.write_texels(values)?;
+            for o in outputs {
+                totals.per_texel_cov.push(o.fractions);
+                totals.coverage.add(&o.coverage);
+                totals.residual.add(&o.residual);
+                totals.per_texel_residual.push(o.residual.relative());
+            }
         }
     }
-    drop(buckets);
     let header = writer.finish(totals.coverage, &totals.per_texel_cov)?;
     let mut skipped = skipped.into_inner().unwrap();
     skipped.sort();
@@ -710,6 +698,69 @@ pub fn resample_planned(
             .reciprocity
             .then_some((totals.residual, totals.per_texel_residual)),
     })
+}
+
+/// What the distribution pass of one group of tiles reads and reports to.
+struct Distribution<'a> {
+    manifest: &'a Manifest,
+    rig: &'a Rig,
+    refs: &'a [btf_capture::ImageRef],
+    /// The group's tiles (consecutive).
+    tiles: &'a [Range<usize>],
+    surfaces_of: &'a (dyn Fn(Range<usize>) -> Vec<TexelSurface> + Sync),
+    skip_missing: bool,
+    skipped: &'a Mutex<Vec<PathBuf>>,
+    images_read: &'a AtomicU64,
+    on_image: &'a (dyn Fn() + Sync),
+}
+
+/// Reads every image once and writes its samples of the group's texels into the tiles'
+/// regions of a new bucket file in `dir`; adds the masking counts to `coverage`.
+fn distribute(
+    d: &Distribution,
+    dir: &Path,
+    out: &Path,
+    coverage: &mut Coverage,
+) -> Result<Buckets, ResampleError> {
+    let texels = d.tiles[0].start..d.tiles[d.tiles.len() - 1].end;
+    let lens: Vec<usize> = d.tiles.iter().map(Range::len).collect();
+    let buckets = Buckets::create(dir, out, &lens, d.refs.len())?;
+    let n_views = n_views_of(d.manifest);
+    let n_lights = d.manifest.n_rotations() * d.manifest.device.leds.len();
+    let mut points = SamplePoints::new(n_views, n_lights, texels.len());
+    for start in texels.clone().step_by(SURFACE_CHUNK) {
+        let chunk = (d.surfaces_of)(start..(start + SURFACE_CHUNK).min(texels.end));
+        chunk.iter().for_each(|s| points.push(s));
+    }
+    let counts: Vec<Coverage> = d
+        .refs
+        .par_iter()
+        .enumerate()
+        .map_init(
+            || vec![[f32::NAN; 3]; points.len()],
+            |column, (i, r)| {
+                column.fill([f32::NAN; 3]);
+                let c = sample_or_skip(
+                    d.manifest,
+                    d.rig,
+                    r,
+                    &points,
+                    column,
+                    d.skip_missing,
+                    d.skipped,
+                )?;
+                for (k, tile) in d.tiles.iter().enumerate() {
+                    let local = tile.start - texels.start..tile.end - texels.start;
+                    buckets.write(k, i, &column[local])?;
+                }
+                d.images_read.fetch_add(1, Ordering::Relaxed);
+                (d.on_image)();
+                Ok(c)
+            },
+        )
+        .collect::<Result<_, ResampleError>>()?;
+    counts.iter().for_each(|c| coverage.add(c));
+    Ok(buckets)
 }
 
 /// Measured views (rotations x cameras).

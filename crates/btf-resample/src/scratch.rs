@@ -10,8 +10,9 @@
 //! limit of open files allows.
 //!
 //! The file is `<scratch>/.<output name>.buckets`: a new run for the same output removes a
-//! killed run's file and starts clean, and the file is removed when the run ends, whether
-//! it succeeded or failed. Samples are f32 (12 bytes per texel and image), so the store is
+//! killed run's file and starts clean, and the file is removed when its group of tiles is
+//! interpolated (a scratch disk too small for every tile holds one group at a time,
+//! [`crate::plan`]) or the run fails. Samples are f32 (12 bytes per texel and image), so the store is
 //! bit for bit that of the tiled path.
 
 use crate::resample::ResampleError;
