@@ -64,6 +64,14 @@ pub struct BuildSettings {
     /// Memory budget of resample and compress (`--memory-budget` overrides it).
     #[serde(default)]
     pub memory_budget: Option<String>,
+    /// Scratch folder of resampling's bucket file (`btf resample --scratch`; default the
+    /// output folder), relative to the config's folder. Not part of any key: it changes
+    /// where samples wait, never the store.
+    #[serde(default)]
+    pub scratch: Option<String>,
+    /// The most the bucket file may take there (`btf resample --scratch-limit`).
+    #[serde(default)]
+    pub scratch_limit: Option<String>,
     /// Errors against the truth and the uncompressed data over a seeded subset of this many
     /// texels (`--error-texels` of resample and compress); all texels when absent.
     #[serde(default)]
@@ -938,6 +946,13 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
         }
         if let Some(n) = settings.error_texels {
             args.extend(["--error-texels".into(), n.to_string()]);
+        }
+        if let Some(dir) = &settings.scratch {
+            let dir = a.config.parent().unwrap_or(Path::new(".")).join(dir);
+            args.extend(["--scratch".into(), s(&dir)]);
+        }
+        if let Some(l) = &settings.scratch_limit {
+            args.extend(["--scratch-limit".into(), l.clone()]);
         }
         if let Some(rows) = a.texel_rows {
             // One band of the (single) selected state: its resampling only.
