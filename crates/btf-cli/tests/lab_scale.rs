@@ -95,7 +95,12 @@ fn buckets_give_the_tiled_store_bit_for_bit_and_the_plan_is_printed_first() {
     let t = text(&out);
     assert_eq!(bench_value(&out, "read"), "buckets", "{t}");
     assert_eq!(bench_value(&out, "passes"), "1");
-    assert_eq!(bench_value(&out, "tiles"), tiles.to_string());
+    // Tiles of the buckets method may be larger (they need no decoded image per worker).
+    let bucket_tiles: usize = bench_value(&out, "tiles").parse().unwrap();
+    assert!(
+        bucket_tiles > 1 && bucket_tiles <= tiles,
+        "{bucket_tiles} of {tiles}"
+    );
     let plan_at = t.find("plan: ").expect("the plan is printed");
     assert!(plan_at < t.find("resampled 'along'").unwrap(), "{t}");
     for line in [

@@ -218,6 +218,20 @@ fn a_ridge_hides_the_texels_behind_it_from_grazing_cameras_and_they_are_masked_a
     let store = StoreReader::open(&store_path).unwrap();
     assert_eq!(store.header().coverage.masked_occluded, expected);
     assert_eq!(bench_value(&out, "masked_occluded"), expected.to_string());
+
+    // Read once into buckets at a budget of many tiles (the distribution pass keeps the
+    // visibility bits of a capture with relief): the same store, to the byte.
+    let bucketed = dir.path().join("bucketed.resampled");
+    let out = resample(
+        &manifest,
+        &bucketed,
+        &["--memory-budget", "20MiB", "--read", "buckets"],
+    );
+    assert!(bench_value(&out, "tiles").parse::<usize>().unwrap() > 1);
+    assert_eq!(
+        std::fs::read(&store_path).unwrap(),
+        std::fs::read(&bucketed).unwrap()
+    );
 }
 
 #[test]

@@ -105,10 +105,13 @@ pub struct ScratchPlan {
 pub struct RunPlan {
     /// The texels resampled (all, or a band of rows).
     pub texels: Range<usize>,
-    /// Texels per tile.
+    /// Texels per tile of the chosen method (the buckets method's tiles can be larger: they
+    /// need no decoded image per worker).
     pub tile_texels: usize,
-    /// Tiles.
+    /// Tiles of the chosen method.
     pub tiles: usize,
+    /// Tiles (and passes over the images) of the tiles method.
+    pub tiled_tiles: usize,
     /// The method chosen.
     pub method: ReadMethod,
     /// Why it was chosen.
@@ -130,7 +133,7 @@ impl RunPlan {
     /// Passes over the images of `method`.
     pub fn passes_of(&self, method: ReadMethod) -> usize {
         match method {
-            ReadMethod::Tiles => self.tiles,
+            ReadMethod::Tiles => self.tiled_tiles,
             ReadMethod::Buckets => self.scratch.as_ref().map_or(1, |s| s.groups),
         }
     }
@@ -315,7 +318,7 @@ fn measure_decode(m: &Manifest) -> Option<DecodeRate> {
 pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, ResampleError> {
     let texels = texel_range(m, opts)?;
     let n_texels = texels.len();
-    let phases = budget_phases(m, opts.grid.len(), n_texels, opts.memory_budget);
+    let phases = budget_phases(m, opts, n_texels);
     if opts.memory_budget < phases.fixed + phases.per_texel {
         return Err(ResampleError::Budget {
             budget: opts.memory_budget,
@@ -325,6 +328,10 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
     let tile_texels =
         (((opts.memory_budget - phases.fixed) / phases.per_texel) as usize).clamp(1, n_texels);
     let tiles = n_texels.div_ceil(tile_texels);
+    let bucket_fixed = phases.fixed - phases.decode_buffers;
+    let bucket_tile =
+        (((opts.memory_budget - bucket_fixed) / phases.per_texel) as usize).clamp(1, n_texels);
+    let bucket_tiles = n_texels.div_ceil(bucket_tile);
     let refs = m.image_refs();
     let image_bytes = refs
         .iter()
@@ -333,11 +340,12 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
         .sum();
     let decode = measure_decode(m);
     let tiled_peak = phases.fixed + phases.per_texel * tile_texels as u64;
-    let bucket_peak = tiled_peak.max(phases.distribute);
+    let bucket_peak = (bucket_fixed + phases.per_texel * bucket_tile as u64).max(phases.distribute);
     let mut plan = RunPlan {
         texels,
         tile_texels,
         tiles,
+        tiled_tiles: tiles,
         method: ReadMethod::Tiles,
         reason: String::new(),
         n_images: refs.len(),
@@ -369,12 +377,14 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
             (Some(f), Some(l)) => Some(f.min(l)),
             (f, l) => f.or(l),
         };
-        let tile_bytes = tile_texels as u64 * per_texel;
-        let group_tiles = limit.map_or(tiles, |l| ((l / tile_bytes.max(1)) as usize).min(tiles));
+        let tile_bytes = bucket_tile as u64 * per_texel;
+        let group_tiles = limit.map_or(bucket_tiles, |l| {
+            ((l / tile_bytes.max(1)) as usize).min(bucket_tiles)
+        });
         plan.scratch = Some(ScratchPlan {
             bytes: n_texels as u64 * per_texel,
-            peak_bytes: (group_tiles.max(1) * tile_texels).min(n_texels) as u64 * per_texel,
-            groups: tiles.div_ceil(group_tiles.max(1)),
+            peak_bytes: (group_tiles.max(1) * bucket_tile).min(n_texels) as u64 * per_texel,
+            groups: bucket_tiles.div_ceil(group_tiles.max(1)),
             group_tiles,
             free,
             limit,
@@ -426,7 +436,7 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
         if s.group_tiles == 0 {
             return Err(ResampleError::ScratchFull {
                 dir: s.dir.clone(),
-                needed: tile_texels as u64 * refs.len() as u64 * SAMPLE_BYTES,
+                needed: bucket_tile as u64 * refs.len() as u64 * SAMPLE_BYTES,
                 free: s.free,
                 cause: format!(
                     "not enough room before the run{} for one tile's samples (a smaller \
@@ -445,6 +455,8 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
             });
         }
         plan.peak_bytes = bucket_peak;
+        plan.tile_texels = bucket_tile;
+        plan.tiles = bucket_tiles;
     }
     Ok(plan)
 }

@@ -334,6 +334,9 @@ pub(crate) struct Phases {
     pub per_texel: u64,
     pub fixed: u64,
     pub distribute: u64,
+    /// The part of `fixed` that holds decoded images (one per worker): the buckets method's
+    /// tiles do not need it, their samples come from the bucket file.
+    pub decode_buffers: u64,
 }
 
 /// Texels whose surfaces the distribution pass computes at once (then keeps only their
@@ -341,7 +344,8 @@ pub(crate) struct Phases {
 const SURFACE_CHUNK: usize = 1024;
 
 /// The budget's terms for `n_texels` texels (the run's band) on a grid of `n_dirs`.
-pub(crate) fn budget_phases(m: &Manifest, n_dirs: usize, n_texels: usize, budget: u64) -> Phases {
+pub(crate) fn budget_phases(m: &Manifest, opts: &Options, n_texels: usize) -> Phases {
+    let (n_dirs, budget) = (opts.grid.len(), opts.memory_budget);
     let n_images = m.n_images() as u64;
     let values = 3 * (n_dirs * n_dirs) as u64;
     // Samples, output, coverage fractions, and the surface with its visibility flags.
@@ -371,8 +375,14 @@ pub(crate) fn budget_phases(m: &Manifest, n_dirs: usize, n_texels: usize, budget
     let texels = n_texels as u64;
     let fixed = threads * per_worker + texels * 16 + process_headroom(budget);
     // The distribution pass: per worker one decoded image and one image's samples of every
-    // texel; every texel's point and visibility bits; one chunk of full surfaces.
-    let bits = visibility.div_ceil(64) * 8;
+    // texel; every texel's point and visibility bits (with a height map); one chunk of full
+    // surfaces.
+    let relief = height_map_in_use(m, opts.ignore_height_map).is_some();
+    let bits = if relief {
+        visibility.div_ceil(64) * 8
+    } else {
+        0
+    };
     let distribute = threads * (largest_image + texels * 12)
         + texels * (24 + bits + 16)
         + SURFACE_CHUNK as u64 * (visibility + 160)
@@ -381,6 +391,7 @@ pub(crate) fn budget_phases(m: &Manifest, n_dirs: usize, n_texels: usize, budget
         per_texel,
         fixed,
         distribute,
+        decode_buffers: threads * largest_image,
     }
 }
 
@@ -415,7 +426,9 @@ fn check_images(manifest: &Manifest, opts: &Options) -> Result<(), ResampleError
 }
 
 /// The points and visibility bits of a run of texels: all the distribution pass keeps of
-/// their surfaces (the full surfaces of a tile are recomputed when it is interpolated).
+/// their surfaces (the full surfaces of a tile are recomputed when it is interpolated). A
+/// flat sample sees every camera and LED, so it keeps no bits (`words == 0`): a real
+/// state's 5016 flags per texel would be 230 MB at 900 x 400 texels.
 struct SamplePoints {
     points: Vec<DVec3>,
     bits: Vec<u64>,
@@ -424,8 +437,12 @@ struct SamplePoints {
 }
 
 impl SamplePoints {
-    fn new(n_views: usize, n_lights: usize, capacity: usize) -> Self {
-        let words = (n_views + n_lights).div_ceil(64);
+    fn new(n_views: usize, n_lights: usize, capacity: usize, with_bits: bool) -> Self {
+        let words = if with_bits {
+            (n_views + n_lights).div_ceil(64)
+        } else {
+            0
+        };
         Self {
             points: Vec::with_capacity(capacity),
             bits: Vec::with_capacity(capacity * words),
@@ -438,13 +455,20 @@ impl SamplePoints {
         let (n_views, n_lights) = surfaces
             .first()
             .map_or((0, 0), |s| (s.view_visible.len(), s.led_visible.len()));
-        let mut p = Self::new(n_views, n_lights, surfaces.len());
+        let hidden = surfaces
+            .iter()
+            .any(|s| s.view_visible.iter().chain(&s.led_visible).any(|v| !v));
+        let mut p = Self::new(n_views, n_lights, surfaces.len(), hidden);
         surfaces.iter().for_each(|s| p.push(s));
         p
     }
 
     fn push(&mut self, s: &TexelSurface) {
         self.points.push(s.point);
+        if self.words == 0 {
+            debug_assert!(s.view_visible.iter().chain(&s.led_visible).all(|v| *v));
+            return;
+        }
         let start = self.bits.len();
         self.bits.resize(start + self.words, 0);
         let flags = s.view_visible.iter().chain(&s.led_visible);
@@ -458,7 +482,10 @@ impl SamplePoints {
     }
 
     fn visible(&self, t: usize, view: usize, light: usize) -> bool {
-        let bit = |i: usize| self.bits[t * self.words + i / 64] >> (i % 64) & 1 == 1;
+        if self.words == 0 {
+            return true;
+        }
+        let bit = |i: usize| (self.bits[t * self.words + i / 64] >> (i % 64)) & 1 == 1;
         bit(view) && bit(self.n_views + light)
     }
 }
@@ -603,6 +630,7 @@ pub fn resample_planned(
                     refs: &refs,
                     tiles: group,
                     surfaces_of: &surfaces_of,
+                    relief: relief.is_some(),
                     skip_missing: opts.skip_missing,
                     skipped: &skipped,
                     images_read: &images_read,
@@ -708,6 +736,8 @@ struct Distribution<'a> {
     /// The group's tiles (consecutive).
     tiles: &'a [Range<usize>],
     surfaces_of: &'a (dyn Fn(Range<usize>) -> Vec<TexelSurface> + Sync),
+    /// Projected through a height map (visibility bits needed).
+    relief: bool,
     skip_missing: bool,
     skipped: &'a Mutex<Vec<PathBuf>>,
     images_read: &'a AtomicU64,
@@ -727,7 +757,7 @@ fn distribute(
     let buckets = Buckets::create(dir, out, &lens, d.refs.len())?;
     let n_views = n_views_of(d.manifest);
     let n_lights = d.manifest.n_rotations() * d.manifest.device.leds.len();
-    let mut points = SamplePoints::new(n_views, n_lights, texels.len());
+    let mut points = SamplePoints::new(n_views, n_lights, texels.len(), d.relief);
     for start in texels.clone().step_by(SURFACE_CHUNK) {
         let chunk = (d.surfaces_of)(start..(start + SURFACE_CHUNK).min(texels.end));
         chunk.iter().for_each(|s| points.push(s));
