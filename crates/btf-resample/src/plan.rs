@@ -19,7 +19,8 @@
 //!
 //! When the scratch disk (its free space, or `--scratch-limit`) cannot hold the whole bucket
 //! file, the tiles are bucketed in groups that fit, one read of the images per group: a
-//! real state's 226 GB of samples on 60 GB of scratch is 4 reads instead of 22 tiles' 22.
+//! real state's 226 GB of samples on 60 GB of scratch is 5 reads instead of the tiles
+//! method's 22.
 //!
 //! `auto` (the default) takes tiles when one tile holds the band (one read, no scratch), and
 //! otherwise the cheaper by the estimate: tiles x decode time against groups x decode time
