@@ -566,18 +566,33 @@ fn complete_bands(out: &Path, name: &str, rkey: &str, args: &[String]) -> Vec<St
             intact.then(|| (header.rows(), header.resolution[1], stage))
         })
         .collect();
-    bands.sort_by_key(|(rows, _, _)| rows.start);
-    let mut next = 0;
-    for (rows, _, _) in &bands {
-        if rows.start != next {
-            return Vec::new();
-        }
-        next = rows.end;
+    bands.sort_by_key(|(rows, _, _)| (rows.start, rows.end));
+    let Some(height) = bands.first().map(|(_, h, _)| *h) else {
+        return Vec::new();
+    };
+    let rows: Vec<std::ops::Range<u32>> = bands.iter().map(|(r, _, _)| r.clone()).collect();
+    let Some(chain) = covering_chain(&rows, 0, height) else {
+        return Vec::new();
+    };
+    let mut bands: Vec<Option<Stage>> = bands.into_iter().map(|(_, _, st)| Some(st)).collect();
+    chain.into_iter().filter_map(|i| bands[i].take()).collect()
+}
+
+/// Indices into `rows` (sorted by start) of bands that tile `from..height` end to end, if
+/// any do: bands left from an earlier split into other rows may lie beside the current
+/// ones, so the search backtracks rather than taking the first band at each start.
+fn covering_chain(rows: &[std::ops::Range<u32>], from: u32, height: u32) -> Option<Vec<usize>> {
+    if from == height {
+        return Some(Vec::new());
     }
-    match bands.first() {
-        Some((_, height, _)) if next == *height => bands.into_iter().map(|(_, _, st)| st).collect(),
-        _ => Vec::new(),
-    }
+    rows.iter()
+        .enumerate()
+        .filter(|(_, r)| r.start == from && r.end <= height)
+        .find_map(|(i, r)| {
+            let mut rest = covering_chain(rows, r.end, height)?;
+            rest.insert(0, i);
+            Some(rest)
+        })
 }
 
 /// Removes what a killed earlier run of this stage left under temporary names (every output
@@ -1359,6 +1374,16 @@ mod tests {
             ),
         );
         assert_eq!(count(&relief, "synth."), 3, "{relief:?}");
+    }
+
+    #[test]
+    fn bands_from_two_splits_still_cover_the_rows() {
+        // Sorted by start: an old split into 0..8 and 8..12 beside a new 0..5, 5..11, 11..16;
+        // the old one is incomplete (no 12..16), the new one covers.
+        let rows = [0..5, 0..8, 5..11, 8..12, 11..16];
+        assert_eq!(covering_chain(&rows, 0, 16), Some(vec![0, 2, 4]));
+        assert_eq!(covering_chain(&rows, 0, 12), Some(vec![1, 3]));
+        assert_eq!(covering_chain(&rows[1..4], 0, 16), None);
     }
 
     #[test]
