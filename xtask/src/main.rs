@@ -28,7 +28,7 @@ Commands:
         tile counts are a real state's (52 272 images, 900 x 400 texels) at 16 to 1 GiB:
         tiles against buckets, passes, bytes read, scratch bytes, wall time against one
         plain read of the images (btf check), peak RSS, and whether the store is the same;
-        writes target/bench-resample-scale/report.md and .csv (about 15 minutes).
+        writes target/bench-resample-scale/report.md and .csv (about 10 minutes on 2 cores).
   bench resample --relief
         The default material on a sample with relief (waves of 1 and 2 mm) against the
         flat sample: error per view ring through the height map and with the flat
