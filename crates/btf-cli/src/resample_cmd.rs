@@ -171,19 +171,6 @@ pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
         scratch_limit: a.scratch_limit,
         texel_rows: a.texel_rows,
     };
-    if let Some(dir) = a.scratch
-        && !dir.is_dir()
-    {
-        bail!("--scratch '{}': not a folder", dir.display());
-    }
-    // Missing images first (the plan measures decoding on the images that exist).
-    if !skip_missing && let Some(r) = manifest.image_refs().iter().find(|r| !r.path.is_file()) {
-        bail!(btf_resample::ResampleError::Image(
-            btf_capture::ExrError::Missing {
-                path: r.path.clone()
-            }
-        ));
-    }
     let plan = btf_resample::plan_run(&manifest, out, &opts)?;
     print!("{}", plan.describe());
     if a.plan_only {

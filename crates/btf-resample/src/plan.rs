@@ -29,7 +29,7 @@
 
 use crate::resample::{Options, ResampleError, budget_phases};
 use crate::scratch::{SAMPLE_BYTES, free_bytes, measure_write_rate};
-use btf_capture::{Manifest, read_rgb};
+use btf_capture::{ExrError, Manifest, read_rgb};
 use rayon::prelude::*;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
@@ -314,10 +314,28 @@ fn measure_decode(m: &Manifest) -> Option<DecodeRate> {
 }
 
 /// Plans the run of `opts` writing `out`: tiling, method, scratch, peak memory and the
-/// decode rate. Measures (a few image decodes, a 32 MiB write on the scratch disk when the
+/// decode rate. Fails on the first missing image unless `skip_missing`, and on a
+/// `--scratch` that is not a folder, before measuring anything. Measures (a few image decodes, a 32 MiB write on the scratch disk when the
 /// buckets are a candidate) but writes nothing that stays.
 pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, ResampleError> {
     let texels = texel_range(m, opts)?;
+    if let Some(dir) = opts.scratch.as_ref().filter(|d| !d.is_dir()) {
+        return Err(ResampleError::ScratchDir(dir.clone()));
+    }
+    // One pass over the image files: their sizes, and the first missing one.
+    let refs = m.image_refs();
+    let mut image_bytes = 0u64;
+    for r in &refs {
+        match std::fs::metadata(&r.path) {
+            Ok(md) if md.is_file() => image_bytes += md.len(),
+            _ if opts.skip_missing => {}
+            _ => {
+                return Err(ResampleError::Image(ExrError::Missing {
+                    path: r.path.clone(),
+                }));
+            }
+        }
+    }
     let n_texels = texels.len();
     let phases = budget_phases(m, opts, n_texels);
     if opts.memory_budget < phases.fixed + phases.per_texel {
@@ -333,12 +351,6 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
     let bucket_tile =
         (((opts.memory_budget - bucket_fixed) / phases.per_texel) as usize).clamp(1, n_texels);
     let bucket_tiles = n_texels.div_ceil(bucket_tile);
-    let refs = m.image_refs();
-    let image_bytes = refs
-        .iter()
-        .filter_map(|r| std::fs::metadata(&r.path).ok())
-        .map(|md| md.len())
-        .sum();
     let decode = measure_decode(m);
     let tiled_peak = phases.fixed + phases.per_texel * tile_texels as u64;
     let bucket_peak = (bucket_fixed + phases.per_texel * bucket_tile as u64).max(phases.distribute);
@@ -365,12 +377,7 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
                 .to_owned(),
         };
         if !dir.is_dir() {
-            return Err(ResampleError::ScratchFull {
-                dir,
-                needed: 0,
-                free: None,
-                cause: "it is not a folder".into(),
-            });
+            return Err(ResampleError::ScratchDir(dir));
         }
         let per_texel = refs.len() as u64 * SAMPLE_BYTES;
         let free = free_bytes(&dir);

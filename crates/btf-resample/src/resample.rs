@@ -148,6 +148,9 @@ pub enum ResampleError {
     /// The texel rows asked for are not rows of the sample.
     #[error("--texels {0}")]
     Rows(String),
+    /// `--scratch` does not name a folder.
+    #[error("--scratch '{}': not a folder", .0.display())]
+    ScratchDir(PathBuf),
     /// The scratch folder cannot hold the bucket file.
     #[error(
         "scratch folder '{}': {cause}: the bucket file needs {needed} bytes there{}; free space, \
@@ -410,19 +413,8 @@ pub fn resample(
     on_image: &(dyn Fn() + Sync),
     on_texel: &(dyn Fn() + Sync),
 ) -> Result<Report, ResampleError> {
-    check_images(manifest, opts)?;
     let plan = plan_run(manifest, out, opts)?;
     resample_planned(manifest, out, opts, plan, on_image, on_texel)
-}
-
-/// Fails on the first missing image unless `skip_missing`.
-fn check_images(manifest: &Manifest, opts: &Options) -> Result<(), ResampleError> {
-    match manifest.image_refs().iter().find(|r| !r.path.is_file()) {
-        Some(r) if !opts.skip_missing => Err(ResampleError::Image(ExrError::Missing {
-            path: r.path.clone(),
-        })),
-        _ => Ok(()),
-    }
 }
 
 /// The points and visibility bits of a run of texels: all the distribution pass keeps of
@@ -536,7 +528,6 @@ pub fn resample_planned(
     on_texel: &(dyn Fn() + Sync),
 ) -> Result<Report, ResampleError> {
     opts.interpolation.check().map_err(ResampleError::Method)?;
-    check_images(manifest, opts)?;
     let grid_dirs = opts.grid.unit_vectors();
     let n_dirs = grid_dirs.len();
     let texels = plan.texels.clone();
