@@ -271,6 +271,26 @@ struct Runner<'a> {
     done: usize,
 }
 
+/// Where the record of stage `id` is kept in the output folder `out`.
+fn record_path(out: &Path, id: &str) -> PathBuf {
+    out.join(".build").join(format!("{id}.toml"))
+}
+
+/// The record of `stage` in `out` if it is up to date: the same key, and every output there
+/// with its recorded size.
+fn valid_record(out: &Path, stage: &Stage) -> Option<Record> {
+    let text = std::fs::read_to_string(record_path(out, &stage.id)).ok()?;
+    let r: Record = toml::from_str(&text).ok()?;
+    let outputs_intact = r.outputs.len() == stage.outputs.len()
+        && r.outputs
+            .iter()
+            .zip(&stage.outputs)
+            .all(|((p, size), want)| {
+                *p == s(want) && std::fs::metadata(want).is_ok_and(|m| m.len() == *size)
+            });
+    (r.key == stage.key && outputs_intact).then_some(r)
+}
+
 impl Runner<'_> {
     /// "ran K of N stages in T s: ...", the build's summary line.
     fn ran_line(&self, n_stages: usize, start: Instant) -> String {
@@ -283,20 +303,11 @@ impl Runner<'_> {
     }
 
     fn record_path(&self, id: &str) -> PathBuf {
-        self.out.join(".build").join(format!("{id}.toml"))
+        record_path(self.out, id)
     }
 
     fn valid_record(&self, stage: &Stage) -> Option<Record> {
-        let text = std::fs::read_to_string(self.record_path(&stage.id)).ok()?;
-        let r: Record = toml::from_str(&text).ok()?;
-        let outputs_intact = r.outputs.len() == stage.outputs.len()
-            && r.outputs
-                .iter()
-                .zip(&stage.outputs)
-                .all(|((p, size), want)| {
-                    *p == s(want) && std::fs::metadata(want).is_ok_and(|m| m.len() == *size)
-                });
-        (r.key == stage.key && outputs_intact).then_some(r)
+        valid_record(self.out, stage)
     }
 
     fn line(&self, text: &str) {
@@ -554,16 +565,10 @@ fn complete_bands(out: &Path, name: &str, rkey: &str, args: &[String]) -> Vec<St
             let rows = file.strip_prefix(&prefix)?.strip_suffix(".toml")?;
             let (a, b) = rows.split_once('-')?;
             let stage = band_stage(out, name, rkey, args, [a.parse().ok()?, b.parse().ok()?]);
-            let record: Record = toml::from_str(&std::fs::read_to_string(e.path()).ok()?).ok()?;
-            let intact = record.key == stage.key
-                && record.outputs.len() == 1
-                && std::fs::metadata(&stage.outputs[0])
-                    .is_ok_and(|m| m.len() == record.outputs[0].1);
-            let header = btf_resample::StoreReader::open(&stage.outputs[0])
-                .ok()?
-                .header()
-                .clone();
-            intact.then(|| (header.rows(), header.resolution[1], stage))
+            valid_record(out, &stage)?;
+            let store = btf_resample::StoreReader::open(&stage.outputs[0]).ok()?;
+            let h = store.header();
+            Some((h.rows(), h.resolution[1], stage))
         })
         .collect();
     bands.sort_by_key(|(rows, _, _)| (rows.start, rows.end));
