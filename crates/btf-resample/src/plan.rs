@@ -149,7 +149,7 @@ impl RunPlan {
         self.passes_of(method) as u64 * self.image_bytes
             + match method {
                 ReadMethod::Tiles => 0,
-                ReadMethod::Buckets => self.scratch_bytes(),
+                ReadMethod::Buckets => self.scratch.as_ref().map_or(0, |s| s.bytes),
             }
     }
 
