@@ -275,8 +275,7 @@ pub fn texel_range(m: &Manifest, opts: &Options) -> Result<Range<usize>, Resampl
 
 /// Decodes images spread over the capture, in parallel as the run does, in rounds of two
 /// per thread until a quarter of a second or 64 rounds have passed, and times them.
-fn measure_decode(m: &Manifest) -> Option<DecodeRate> {
-    let refs = m.image_refs();
+fn measure_decode(refs: &[btf_capture::ImageRef]) -> Option<DecodeRate> {
     let batch = 2 * rayon::current_num_threads();
     if refs.is_empty() {
         return None;
@@ -351,7 +350,7 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
     let bucket_tile =
         (((opts.memory_budget - bucket_fixed) / phases.per_texel) as usize).clamp(1, n_texels);
     let bucket_tiles = n_texels.div_ceil(bucket_tile);
-    let decode = measure_decode(m);
+    let decode = measure_decode(&refs);
     let tiled_peak = phases.fixed + phases.per_texel * tile_texels as u64;
     let bucket_peak = (bucket_fixed + phases.per_texel * bucket_tile as u64).max(phases.distribute);
     let mut plan = RunPlan {
