@@ -85,6 +85,13 @@ Commands:
         The quick tier while working: every crate's unit tests and the tidy checks in the
         dev profile, with debug assertions and overflow checks on. .ci/run runs the full
         gate.
+  web [MATERIAL] [--scene SCENE] [--port N] [--bind ADDR] [--out DIR]
+        The browser viewer (web/: WebGPU, drawing with shaders/render.wgsl itself) on
+        http://127.0.0.1:8080/ with MATERIAL (default: the default material,
+        out/velvet-default/velvet-default.material, built first if missing) and SCENE
+        (default: configs/scenes/velvet-plane.toml), the material served with HTTP range
+        requests for progressive loading. --out DIR writes the static site instead.
+        The page needs no build step; runs `btf web`.
   help
         This text.
 ";
@@ -100,6 +107,7 @@ fn main() -> ExitCode {
         Some("bench") => bench(&args[1..]),
         Some("report") if args.get(1).map(String::as_str) == Some("compress") => report_compress(),
         Some("fuzz") => fuzz(&args[1..]),
+        Some("web") => web(&args[1..]),
         Some("test") if args.get(1).map(String::as_str) == Some("--fast") => {
             // The quick tier: every crate's unit tests and the tidy checks in the dev
             // profile, where debug assertions and overflow checks are on (the release gate
@@ -112,6 +120,7 @@ fn main() -> ExitCode {
         }
         Some("test") => ensure_software_vulkan().and_then(|()| {
             quiet_mesa();
+            ensure_web_tools()?;
             cargo(&["test", "--workspace", "--release"], &args[1..])
         }),
         Some("help" | "--help" | "-h") | None => {
@@ -193,6 +202,108 @@ fn ensure_software_vulkan() -> Result<(), String> {
          server (Xvfb), which are missing: run `sudo sh -c '{install}'`, or set BTF_SKIP_GPU=1 \
          to skip the GPU and viewer tests"
     ))
+}
+
+/// The web viewer's tests drive Debian's Chromium with playwright-core (web/package.json,
+/// pinned in web/package-lock.json). Install Chromium (as root, with apt-get) and run
+/// `npm ci` in web/ where they are missing, or say exactly what to do; with `BTF_SKIP_WEB=1`
+/// the web viewer tests skip and say so.
+fn ensure_web_tools() -> Result<(), String> {
+    if std::env::var_os("BTF_SKIP_WEB").is_some() {
+        return Ok(());
+    }
+    let chromium = Path::new("/usr/bin/chromium");
+    let runs = |cmd: &str| {
+        Command::new(cmd)
+            .arg("--version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    let root_user = Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
+    let mut missing = Vec::new();
+    if !chromium.exists() {
+        missing.push("chromium");
+    }
+    if !runs("node") || !runs("npm") {
+        missing.extend(["nodejs", "npm"]);
+    }
+    if !missing.is_empty() {
+        let install = format!(
+            "apt-get update && apt-get install -y --no-install-recommends {}",
+            missing.join(" ")
+        );
+        if root_user && Path::new("/usr/bin/apt-get").exists() {
+            println!("installing what the web viewer tests need: {install}");
+            let _ = Command::new("sh")
+                .args([
+                    "-c",
+                    &format!("DEBIAN_FRONTEND=noninteractive {install} -qq"),
+                ])
+                .status();
+        }
+        if !chromium.exists() || !runs("node") || !runs("npm") {
+            return Err(format!(
+                "the web viewer tests need Debian's chromium, Node.js and npm, which are                  missing: run `sudo sh -c '{install}'`, or set BTF_SKIP_WEB=1 to skip them"
+            ));
+        }
+    }
+    let web = root().join("web");
+    if !web
+        .join("node_modules/playwright-core/package.json")
+        .exists()
+    {
+        println!(
+            "installing the web viewer's test tools: npm ci in web/ (playwright-core, pinned)"
+        );
+        let ok = Command::new("npm")
+            .args(["ci", "--no-audit", "--no-fund", "--loglevel=error"])
+            .current_dir(&web)
+            .status()
+            .is_ok_and(|s| s.success());
+        if !ok {
+            return Err(
+                "`npm ci` in web/ failed (it fetches playwright-core from the npm registry):                  run it by hand to see why, or set BTF_SKIP_WEB=1 to skip the web viewer tests"
+                    .into(),
+            );
+        }
+    }
+    Ok(())
+}
+
+/// `cargo xtask web [MATERIAL] [btf web flags]`: the default material (built first when
+/// missing) unless one is named, served by `btf web`.
+fn web(args: &[String]) -> Result<(), String> {
+    let (material, rest) = match args.first() {
+        Some(a) if !a.starts_with('-') => (absolute(a), &args[1..]),
+        _ => {
+            let default = root().join("out/velvet-default/velvet-default.material");
+            if !default.exists() {
+                println!(
+                    "{} is missing: building the default material first",
+                    default.display()
+                );
+                build_material(&[root()
+                    .join("configs/materials/velvet-default.toml")
+                    .display()
+                    .to_string()])?;
+            }
+            (default.display().to_string(), args)
+        }
+    };
+    let mut btf_args = vec!["web".to_owned(), material];
+    let mut it = rest.iter();
+    while let Some(a) = it.next() {
+        btf_args.push(a.clone());
+        if matches!(a.as_str(), "--scene" | "--out") {
+            btf_args.push(absolute(
+                it.next().ok_or_else(|| format!("{a} needs a path"))?,
+            ));
+        }
+    }
+    btf(&btf_args)
 }
 
 /// `btf compress` flags of the first release's passes (q = 2, p = 10, f64, separate), the

@@ -21,6 +21,7 @@ mod render_cmd;
 mod resample_cmd;
 mod synth_cmd;
 mod truth;
+mod web_cmd;
 
 use info_cmd::{check, info};
 use resample_cmd::{InterpolationArgs, resample_floor};
@@ -245,6 +246,25 @@ enum Command {
         /// With --frames: write the last frame as PNG.
         #[arg(long)]
         screenshot: Option<PathBuf>,
+    },
+    /// Serve the browser viewer (web/: WebGPU, the renderer's own shader) with a material
+    /// and a scene on 127.0.0.1, or write it out as a static site (--out).
+    Web {
+        /// The material to show.
+        material: PathBuf,
+        /// The scene (camera, lights, mesh, strokes); configs/scenes/velvet-plane.toml
+        /// (embedded) by default.
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        /// Address to listen on.
+        #[arg(long, default_value = "127.0.0.1")]
+        bind: String,
+        /// Port (0: any free one, printed).
+        #[arg(long, default_value_t = 8080)]
+        port: u16,
+        /// Write the page, the scene and the material into this folder instead of serving.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Benchmark input: a resampled store of any size with a known spectrum (the optimal
     /// compression error is printed), for compression at UBO2014 and paper scale.
@@ -557,6 +577,19 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Web {
+            material,
+            scene,
+            bind,
+            port,
+            out,
+        } => web_cmd::web(&web_cmd::WebArgs {
+            material: &material,
+            scene: scene.as_deref(),
+            bind: &bind,
+            port,
+            out: out.as_deref(),
+        }),
         Command::MakeStore { resolution, out } => {
             let (w, h) = resolution
                 .split_once('x')

@@ -251,7 +251,14 @@ impl Scene {
             path: path.to_owned(),
             source,
         })?;
-        let scene: Scene = toml::from_str(&text).map_err(|e| SceneError::Parse {
+        Self::parse(&text, path)
+    }
+
+    /// Parses and checks the text of a scene; `path` names it in errors, and its folder is
+    /// where the material, meshes and environment maps are looked up (an embedded scene
+    /// passes a path in the folder it stands for).
+    pub fn parse(text: &str, path: &Path) -> Result<LoadedScene, SceneError> {
+        let scene: Scene = toml::from_str(text).map_err(|e| SceneError::Parse {
             path: path.to_owned(),
             message: e.to_string(),
         })?;

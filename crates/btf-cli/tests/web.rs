@@ -1,0 +1,444 @@
+//! The browser viewer (`web/`, served by `btf web`) in a real headless Chromium, WebGPU on its
+//! SwiftShader adapter, driven by `web/test/drive.mjs` (playwright-core): a stroke painted
+//! with synthetic mouse events must look like `btf render` of the same scene on the CPU
+//! reference (FLIP), the frame after the first progressive chunk like `btf render` with
+//! those components, undo must restore the unbrushed frame, the downloaded direction texture
+//! must be the stroke's, and truncated or hostile files and a browser without WebGPU must
+//! give a message. The page's logic also runs alone in node (`web/test/unit.test.mjs`).
+//!
+//! Needs Debian's `chromium`, node and `npm ci` in web/ (`cargo xtask test` installs them);
+//! `BTF_SKIP_WEB=1` skips these tests and says so. `BTF_WEB_MATERIAL=PATH` runs the browser
+//! test on another material (the default one, say) instead of the small test material.
+
+mod common;
+
+use common::{btf, root, text};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+/// Largest mean FLIP between the page's screenshot and the CPU reference. Measured on this
+/// machine (README, "The web viewer"): 0.0015 to 0.004 for the frames below; the page paints
+/// its stroke from mouse positions, which may move the stroke's ends by a fraction of a texel.
+const MAX_FLIP: f32 = 0.01;
+
+fn skip() -> bool {
+    if std::env::var_os("BTF_SKIP_WEB").is_some() {
+        eprintln!("note: BTF_SKIP_WEB is set: the web viewer tests are skipped");
+        return true;
+    }
+    false
+}
+
+fn node() -> PathBuf {
+    let node = std::env::var_os("BTF_NODE").map_or_else(|| PathBuf::from("node"), PathBuf::from);
+    let ok = Command::new(&node)
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    assert!(
+        ok,
+        "the web viewer tests need Node.js ('{}' does not run): install nodejs, or set \
+         BTF_SKIP_WEB=1",
+        node.display()
+    );
+    node
+}
+
+#[test]
+fn the_page_logic_passes_in_node() {
+    if skip() {
+        return;
+    }
+    let out = Command::new(node())
+        .args(["--test", "test/unit.test.mjs"])
+        .current_dir(root().join("web"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+}
+
+/// `btf web` on a free port, killed when dropped.
+struct Server {
+    child: Child,
+    url: String,
+}
+
+impl Server {
+    fn start(material: &Path, scene: &Path) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
+            .args(["web", material.to_str().unwrap(), "--port", "0", "--scene"])
+            .arg(scene)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let url = line
+            .split_whitespace()
+            .find(|w| w.starts_with("http://"))
+            .unwrap_or_else(|| panic!("btf web printed no address: '{line}'"))
+            .to_string();
+        Self { child, url }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn flip(a: &Path, b: &Path) -> f32 {
+    let a = image::open(a).unwrap().to_rgb8();
+    let b = image::open(b).unwrap().to_rgb8();
+    assert_eq!(a.dimensions(), b.dimensions());
+    let fa = nv_flip::FlipImageRgb8::with_data(a.width(), a.height(), a.as_raw());
+    let fb = nv_flip::FlipImageRgb8::with_data(b.width(), b.height(), b.as_raw());
+    let err = nv_flip::flip(fa, fb, nv_flip::DEFAULT_PIXELS_PER_DEGREE);
+    nv_flip::FlipPool::from_image(&err).mean()
+}
+
+fn render(scene: &Path, out: &Path, extra: &[&str]) {
+    let mut args = vec![
+        "render",
+        scene.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = btf(&args);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+/// Tensor name -> absolute byte range in a safetensors file.
+fn tensor_ranges(path: &Path) -> Vec<(String, u64, u64)> {
+    let bytes = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let mut out = Vec::new();
+    for (name, t) in header.as_object().unwrap() {
+        if name == "__metadata__" {
+            continue;
+        }
+        let o = &t["data_offsets"];
+        out.push((
+            name.clone(),
+            8 + n as u64 + o[0].as_u64().unwrap(),
+            8 + n as u64 + o[1].as_u64().unwrap(),
+        ));
+    }
+    out
+}
+
+const SCENE: &str = r#"resolution = [320, 240]
+exposure = 2.0
+background = [0.02, 0.02, 0.025]
+direction_resolution = [256, 256]
+[mesh]
+kind = "plane"
+size = 2.0
+[camera]
+position = [0.0, -2.2, 2.2]
+target = [0.0, 0.0, 0.0]
+up = [0.0, 0.0, 1.0]
+fov_deg = 40.0
+[[lights]]
+kind = "directional"
+direction = [-0.4, -0.6, 1.0]
+irradiance = [1.0, 1.0, 1.0]
+[[lights]]
+kind = "directional"
+direction = [0.0, 1.0, 0.5]
+irradiance = [0.8, 0.8, 0.8]
+[[strokes]]
+points = [[0.1, 0.5], [0.9, 0.5]]
+radius = 0.15
+softness = 0.5
+"#;
+
+#[test]
+fn the_page_draws_brushes_and_refines_like_btf_render() {
+    if skip() {
+        return;
+    }
+    let node = node();
+    let chromium = std::env::var_os("BTF_CHROMIUM")
+        .map_or_else(|| PathBuf::from("/usr/bin/chromium"), PathBuf::from);
+    assert!(
+        chromium.exists(),
+        "the web viewer test needs Debian's chromium at '{}' (apt-get install chromium; \
+         `cargo xtask test` installs it), or set BTF_SKIP_WEB=1",
+        chromium.display()
+    );
+    assert!(
+        root().join("web/node_modules/playwright-core").exists(),
+        "the web viewer test needs playwright-core: run `npm ci` in web/ (`cargo xtask test` \
+         does), or set BTF_SKIP_WEB=1"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let material = match std::env::var_os("BTF_WEB_MATERIAL") {
+        Some(p) => PathBuf::from(p),
+        None => btf_render::testing::write_material(
+            d,
+            "none",
+            &[("along", 0.0), ("against", 180.0)],
+            32,
+            32,
+            [16, 4, 4],
+        ),
+    };
+    let scene_at = |name: &str, extra: &str| {
+        let p = d.join(name);
+        std::fs::write(
+            &p,
+            format!("material = \"{}\"\n{extra}{SCENE}", material.display()),
+        )
+        .unwrap();
+        p
+    };
+    let scene = scene_at("scene.toml", "");
+    let first_scene = scene_at("first.toml", "components = [4, 1, 1]\n");
+    let p = |n: &str| d.join(n);
+    render(&scene, &p("full.png"), &[]);
+    render(&scene, &p("bare.png"), &["--no-strokes"]);
+    render(&first_scene, &p("first.png"), &["--no-strokes"]);
+
+    // Hostile copies: cut in the middle of the tensors, and a header length of 2^40.
+    let bytes = std::fs::read(&material).unwrap();
+    let truncated = p("truncated.material");
+    std::fs::write(&truncated, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let hostile = p("hostile.material");
+    let mut h = bytes.clone();
+    h[..8].copy_from_slice(&(1u64 << 40).to_le_bytes());
+    std::fs::write(&hostile, &h).unwrap();
+
+    if let Some(to) = std::env::var_os("BTF_WEB_KEEP") {
+        let _ = std::fs::create_dir_all(&to);
+        let _ = std::fs::copy(&material, Path::new(&to).join("test.material"));
+        let _ = std::fs::copy(&scene, Path::new(&to).join("scene.toml"));
+    }
+    let good = Server::start(&material, &scene);
+    let cut = Server::start(&truncated, &scene);
+    let bad = Server::start(&hostile, &scene);
+
+    // The scene's stroke in canvas pixels (uv -> the plane's point -> the camera).
+    let view = btf_render::cpu::View::new(
+        glam::Vec3::new(0.0, -2.2, 2.2),
+        glam::Vec3::ZERO,
+        glam::Vec3::Z,
+        40.0,
+        320,
+        240,
+    );
+    let pixel = |u: f32, v: f32| {
+        let world = glam::Vec3::new((u - 0.5) * 2.0, (v - 0.5) * 2.0, 0.0);
+        let ndc = view.view_proj.project_point3(world);
+        [(ndc.x + 1.0) * 0.5 * 320.0, (1.0 - ndc.y) * 0.5 * 240.0]
+    };
+    let s = |n: &str| p(n).to_str().unwrap().to_string();
+    let job = serde_json::json!({
+        "chromium": chromium,
+        "runs": [
+            {"name": "brushed", "actions": [
+                {"goto": format!("{}?strokes=0", good.url)},
+                {"wait": "ready", "ms": 240000},
+                {"shot": s("bare-web.png")},
+                {"drag": [pixel(0.1, 0.5), pixel(0.9, 0.5)], "steps": 24},
+                {"shot": s("full-web.png")},
+                {"download": s("directions.exr")},
+                {"report": s("brushed.json")},
+                {"key": "z"},
+                {"shot": s("undone-web.png")},
+                {"report": s("undone.json")},
+            ]},
+            {"name": "first chunk", "actions": [
+                {"goto": format!("{}?strokes=0&steps=1", good.url)},
+                {"wait": "ready", "ms": 240000},
+                {"shot": s("first-web.png")},
+                {"report": s("first.json")},
+            ]},
+            {"name": "truncated", "actions": [
+                {"goto": cut.url.clone()}, {"wait": "error", "ms": 60000}, {"report": s("truncated.json")},
+            ]},
+            {"name": "hostile", "actions": [
+                {"goto": bad.url.clone()}, {"wait": "error", "ms": 60000}, {"report": s("hostile.json")},
+            ]},
+            {"name": "no WebGPU", "webgpu": false, "actions": [
+                {"goto": good.url.clone()}, {"wait": "error", "ms": 60000}, {"report": s("fallback.json")},
+            ]},
+        ],
+    });
+    std::fs::write(p("job.json"), serde_json::to_vec_pretty(&job).unwrap()).unwrap();
+    let out = Command::new(&node)
+        .arg(root().join("web/test/drive.mjs"))
+        .arg(p("job.json"))
+        .current_dir(root().join("web"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "the browser run failed:\n{}",
+        text(&out)
+    );
+    let report = |n: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(p(n)).unwrap()).unwrap()
+    };
+
+    // Frames against the CPU reference.
+    let keep = |name: &str| {
+        if let Some(to) = std::env::var_os("BTF_WEB_KEEP") {
+            let _ = std::fs::create_dir_all(&to);
+            let _ = std::fs::copy(p(name), Path::new(&to).join(name));
+        }
+    };
+    for n in [
+        "full.png",
+        "bare.png",
+        "first.png",
+        "full-web.png",
+        "bare-web.png",
+        "undone-web.png",
+        "first-web.png",
+    ] {
+        keep(n);
+    }
+    let pairs = [
+        ("bare-web.png", "bare.png"),
+        ("full-web.png", "full.png"),
+        ("undone-web.png", "bare.png"),
+        ("first-web.png", "first.png"),
+    ];
+    let mut figures = String::new();
+    for (web, reference) in pairs {
+        let f = flip(&p(web), &p(reference));
+        figures += &format!("{web} vs {reference}: FLIP {f:.5}\n");
+        assert!(
+            f < MAX_FLIP,
+            "{web} against {reference}: FLIP {f} (bound {MAX_FLIP})"
+        );
+    }
+    // The comparisons can tell: the stroke and the missing components both show.
+    let stroke = flip(&p("full.png"), &p("bare.png"));
+    let components = flip(&p("first.png"), &p("bare.png"));
+    figures += &format!("stroke {stroke:.5}, components 4/1/1 vs all {components:.5}\n");
+    println!("{figures}");
+    assert!(stroke > 3.0 * MAX_FLIP, "the stroke must show: {figures}");
+    assert!(
+        flip(&p("first-web.png"), &p("bare.png")) > flip(&p("first-web.png"), &p("first.png")),
+        "the first chunk's frame must be nearer 4/1/1 than everything: {figures}"
+    );
+
+    // Progressive loading: after the first chunk exactly 4/1/1 is in use, and the bytes
+    // fetched after the header are the lookup tables and layer 0 of every channel.
+    let first = report("first.json");
+    assert_eq!(first["viewer"]["step"], 0, "{first}");
+    assert_eq!(first["viewer"]["components"], serde_json::json!([4, 1, 1]));
+    let ranges = tensor_ranges(&material);
+    let header = btf_merge::format::MaterialFile::open(&material)
+        .unwrap()
+        .header()
+        .clone();
+    let wanted: Vec<(u64, u64)> = ranges
+        .iter()
+        .filter_map(|(name, a, b)| {
+            if name.starts_with("lookup.") {
+                Some((*a, *b))
+            } else if name.ends_with(".textures") || name.ends_with(".abrdfs") {
+                // Layer 0 of [L, ...]: the first 1 / L of the tensor.
+                let (state, rest) = name.split_once(".c")?;
+                let c: usize = rest[..1].parse().ok()?;
+                let s = header.states.iter().find(|s| s.name == state)?;
+                let layers = s.components[c].div_ceil(4) as u64;
+                Some((*a, *a + (b - a) / layers))
+            } else {
+                None
+            }
+        })
+        .collect();
+    let requests: Vec<(u64, u64)> = first["viewer"]["requests"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r[0].as_u64().unwrap(), r[1].as_u64().unwrap()))
+        .collect();
+    let head = requests[0].1;
+    let covered = |x: u64| requests.iter().any(|&(a, b)| a <= x && x < b);
+    for &(a, b) in &wanted {
+        assert!(
+            covered(a) && covered(b - 1),
+            "the first chunk lacks bytes {a}..{b}"
+        );
+    }
+    for &(a, b) in &requests[1..] {
+        let inside = wanted.iter().any(|&(wa, wb)| wa <= a && b <= wb)
+            || wanted
+                .iter()
+                .filter(|&&(wa, wb)| wa < b && a < wb)
+                .map(|&(wa, wb)| wb.min(b) - wa.max(a))
+                .sum::<u64>()
+                == b - a;
+        assert!(
+            inside,
+            "the first chunk fetched bytes {a}..{b}, outside layer 0 and the tables"
+        );
+    }
+    let file_len = std::fs::metadata(&material).unwrap().len();
+    let fetched: u64 = requests.iter().map(|(a, b)| b - a).sum();
+    println!("first chunk: {fetched} bytes of {file_len} (head {head})");
+
+    let brushed = report("brushed.json");
+    let last = brushed["viewer"]["steps"]
+        .as_array()
+        .unwrap()
+        .last()
+        .cloned();
+    assert_eq!(brushed["viewer"]["components"], last.unwrap(), "{brushed}");
+    assert!(brushed["painted"].as_u64().unwrap() > 1000, "{brushed}");
+    assert_eq!(report("undone.json")["painted"], 0);
+
+    // The downloaded direction texture is the viewer's EXR and holds the scene's stroke.
+    let got = btf_render::brush::DirectionTexture::load_exr(&p("directions.exr"), 256, 256)
+        .unwrap_or_else(|e| panic!("the downloaded texture does not load: {e}"));
+    let mut want = btf_render::brush::DirectionTexture::new(256, 256);
+    want.paint(&btf_render::brush::Stroke {
+        points: vec![[0.1, 0.5], [0.9, 0.5]],
+        radius: 0.15,
+        softness: 0.5,
+    });
+    let worst = got
+        .texels
+        .iter()
+        .zip(&want.texels)
+        .map(|(a, b)| (a[2] - b[2]).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 0.05, "strength differs by up to {worst}");
+    let along = got
+        .texels
+        .iter()
+        .filter(|t| t[2] > 0.0)
+        .all(|t| t[0] > 0.999 && t[1].abs() < 0.01);
+    assert!(along, "every brushed texel points along +u");
+
+    // Bad files and no WebGPU: a message on the page, not a blank canvas.
+    for (name, words) in [
+        ("truncated.json", "is truncated"),
+        ("hostile.json", "header length"),
+        ("fallback.json", "WebGPU"),
+    ] {
+        let r = report(name);
+        let message = r["message"].as_str().unwrap_or("");
+        assert!(
+            r["messageShown"] == true && message.contains(words),
+            "{name}: expected a message with '{words}', got {r}"
+        );
+        println!("{name}: {message}");
+    }
+}

@@ -1,0 +1,432 @@
+// Reading a `.material` file (docs/material-format.md) in the browser: the safetensors
+// header, its checks, the plan of progressive byte ranges, and the layers as btf-render
+// uploads them (crates/btf-render/src/gpu.rs and shade.rs: lanes past k zeroed, the mip chain
+// rounded to half floats level by level, each layer's mean summed in f64). No DOM and no GPU
+// here, so node runs the same code in the tests (web/test/unit.test.mjs).
+
+/** A material that cannot be shown, with a message naming the file and the field. */
+export class MaterialError extends Error {}
+
+const MAX_HEADER = 100_000_000;
+const DTYPE_BYTES = { F16: 2, F32: 4, U32: 4 };
+const NAME = /^[A-Za-z0-9_-]+$/;
+
+const f32 = new Float32Array(1);
+const u32 = new Uint32Array(f32.buffer);
+
+/** The f32 value of half-float bits. */
+export function fromHalf(h) {
+  const sign = h & 0x8000 ? -1 : 1;
+  const e = (h >> 10) & 0x1f;
+  const m = h & 0x3ff;
+  if (e === 0) return sign * m * 2 ** -24;
+  if (e === 31) return m ? NaN : sign * Infinity;
+  return sign * (1 + m / 1024) * 2 ** (e - 15);
+}
+
+/** Half-float bits of `x` (as an f32), rounded to nearest even like half::f16::from_f32. */
+export function toHalf(x) {
+  f32[0] = x;
+  const b = u32[0];
+  const sign = (b >>> 16) & 0x8000;
+  const exp = (b >>> 23) & 0xff;
+  let mant = b & 0x7fffff;
+  if (exp === 0xff) return sign | 0x7c00 | (mant ? 0x200 : 0);
+  const e = exp - 112;
+  if (e >= 31) return sign | 0x7c00;
+  if (e <= 0) {
+    if (e < -10) return sign;
+    mant |= 0x800000;
+    const shift = 14 - e;
+    let h = mant >>> shift;
+    const rem = mant & ((1 << shift) - 1);
+    const half = 1 << (shift - 1);
+    if (rem > half || (rem === half && h & 1)) h++;
+    return sign | h;
+  }
+  let h = (e << 10) | (mant >>> 13);
+  const rem = mant & 0x1fff;
+  if (rem > 0x1000 || (rem === 0x1000 && h & 1)) h++;
+  return sign | h;
+}
+
+/** The header length (bytes after the first 8) from the file's first 8 bytes. */
+export function headerLength(first8, fileLength, file) {
+  if (fileLength < 8 || first8.byteLength < 8) {
+    throw new MaterialError(
+      `'${file}' is ${fileLength} bytes: too short for a material (an 8-byte header length, ` +
+        `a JSON header and the tensors)`,
+    );
+  }
+  const v = new DataView(first8.buffer, first8.byteOffset, 8);
+  const lo = v.getUint32(0, true);
+  const hi = v.getUint32(4, true);
+  const n = hi * 2 ** 32 + lo;
+  if (hi !== 0 || n > MAX_HEADER || n < 2) {
+    throw new MaterialError(
+      `'${file}': header length ${n} bytes, expected 2 to ${MAX_HEADER} (is this a .material file?)`,
+    );
+  }
+  if (8 + n > fileLength) {
+    throw new MaterialError(
+      `'${file}' is truncated: its header needs ${8 + n} bytes, the file has ${fileLength}`,
+    );
+  }
+  return n;
+}
+
+function field(file, name, message) {
+  return new MaterialError(`'${file}': field \`${name}\`: ${message}`);
+}
+
+function positiveInt(file, obj, name, max = 2 ** 31) {
+  const v = obj[name];
+  if (!Number.isInteger(v) || v <= 0 || v > max) {
+    throw field(file, name, `${JSON.stringify(v)}, expected an integer in 1..=${max}`);
+  }
+  return v;
+}
+
+/**
+ * Parses and checks the header (`json`: the N bytes after the first 8) of a material file of
+ * `fileLength` bytes: every tensor contiguous and inside the file, the metadata a viewer
+ * needs, and the dtype and shape of every tensor it reads. Returns
+ * `{ header, tensors: Map(name -> {dtype, shape, start, end}), dataStart, fileLength }`,
+ * offsets absolute in the file.
+ */
+export function parseHeader(json, headerLen, fileLength, file) {
+  let top;
+  try {
+    top = JSON.parse(new TextDecoder("utf-8", { fatal: true }).decode(json));
+  } catch (e) {
+    throw new MaterialError(`'${file}': the header is not valid JSON (${e.message})`);
+  }
+  if (top === null || typeof top !== "object" || Array.isArray(top)) {
+    throw new MaterialError(`'${file}': the header is not a JSON object`);
+  }
+  const dataStart = 8 + headerLen;
+  const tensors = new Map();
+  for (const [name, t] of Object.entries(top)) {
+    if (name === "__metadata__") continue;
+    const ok =
+      t &&
+      typeof t === "object" &&
+      DTYPE_BYTES[t.dtype] &&
+      Array.isArray(t.shape) &&
+      t.shape.every((d) => Number.isInteger(d) && d >= 0) &&
+      Array.isArray(t.data_offsets) &&
+      t.data_offsets.length === 2 &&
+      t.data_offsets.every((d) => Number.isSafeInteger(d) && d >= 0);
+    if (!ok) {
+      throw field(file, name, "expected {dtype: F16|F32|U32, shape: [...], data_offsets: [a, b]}");
+    }
+    const [a, b] = t.data_offsets;
+    const bytes = t.shape.reduce((p, d) => p * d, 1) * DTYPE_BYTES[t.dtype];
+    if (b < a || b - a !== bytes) {
+      throw field(file, `${name}.data_offsets`, `[${a}, ${b}] hold ${b - a} bytes, ${t.dtype} ${JSON.stringify(t.shape)} needs ${bytes}`);
+    }
+    tensors.set(name, { dtype: t.dtype, shape: t.shape, start: dataStart + a, end: dataStart + b });
+  }
+  // Contiguous from the end of the header to the end of the file (safetensors' own rule).
+  const sorted = [...tensors.entries()].sort((x, y) => x[1].start - y[1].start || x[1].end - y[1].end);
+  let at = dataStart;
+  for (const [name, t] of sorted) {
+    if (t.start !== at) {
+      throw field(file, `${name}.data_offsets`, `starts at byte ${t.start - dataStart} of the data, expected ${at - dataStart} (tensors must be contiguous)`);
+    }
+    at = t.end;
+  }
+  if (at > fileLength) {
+    throw new MaterialError(`'${file}' is truncated: its tensors end at byte ${at}, the file has ${fileLength}`);
+  }
+  if (at !== fileLength) {
+    throw new MaterialError(`'${file}': ${fileLength - at} bytes after the last tensor (expected none)`);
+  }
+  const metaText = top.__metadata__?.["btf-material"];
+  if (typeof metaText !== "string") {
+    throw field(file, "__metadata__.btf-material", "missing: this safetensors file is not a btf material");
+  }
+  let h;
+  try {
+    h = JSON.parse(metaText);
+  } catch (e) {
+    throw field(file, "__metadata__.btf-material", `not valid JSON (${e.message})`);
+  }
+  if (h === null || typeof h !== "object") throw field(file, "__metadata__.btf-material", "not an object");
+  if (h.format !== "btf-material") throw field(file, "format", `${JSON.stringify(h.format)}, expected "btf-material"`);
+  if (h.version !== 1) throw field(file, "version", `${JSON.stringify(h.version)}, expected 1 (this viewer reads version 1)`);
+  const width = positiveInt(file, h, "width", 65536);
+  const height = positiveInt(file, h, "height", 65536);
+  const nViews = positiveInt(file, h, "n_views", 65536);
+  const nLights = positiveInt(file, h, "n_lights", 65536);
+  const lut = positiveInt(file, h, "lookup_resolution", 8192);
+  if (h.colour_model !== 0 && h.colour_model !== 11) throw field(file, "colour_model", `${JSON.stringify(h.colour_model)}, expected 0 or 11`);
+  if (h.cosine_flag !== 0 && h.cosine_flag !== 1) throw field(file, "cosine_flag", `${JSON.stringify(h.cosine_flag)}, expected 0 or 1`);
+  const symmetry = { none: 0, "perpendicular-reversal": 1, isotropic: 2 }[h.symmetry];
+  if (symmetry === undefined) throw field(file, "symmetry", `${JSON.stringify(h.symmetry)}, expected none, perpendicular-reversal or isotropic`);
+  const dominant = h.dominant_direction_deg;
+  if (dominant !== null && !(typeof dominant === "number" && Number.isFinite(dominant))) {
+    throw field(file, "dominant_direction_deg", `${JSON.stringify(dominant)}, expected degrees or null`);
+  }
+  if (!Array.isArray(h.states) || h.states.length === 0) throw field(file, "states", "expected a non-empty list");
+  const states = h.states.map((s, i) => {
+    const f = (n) => `states[${i}].${n}`;
+    if (!s || typeof s.name !== "string" || !NAME.test(s.name)) throw field(file, f("name"), `${JSON.stringify(s?.name)}, expected ASCII letters, digits, - and _`);
+    if (s.kind !== "initial" && s.kind !== "brushed") throw field(file, f("kind"), `${JSON.stringify(s.kind)}, expected initial or brushed`);
+    if (s.kind === "brushed" && !(typeof s.brush_angle_deg === "number" && Number.isFinite(s.brush_angle_deg))) {
+      throw field(file, f("brush_angle_deg"), `${JSON.stringify(s.brush_angle_deg)}, expected degrees`);
+    }
+    if (!Array.isArray(s.components) || s.components.length !== 3 || !s.components.every((k) => Number.isInteger(k) && k > 0 && k <= 4096)) {
+      throw field(file, f("components"), `${JSON.stringify(s.components)}, expected three counts in 1..=4096`);
+    }
+    if (!Array.isArray(s.dtypes) || s.dtypes.length !== 3 || !s.dtypes.every((d) => d === "F16" || d === "F32")) {
+      throw field(file, f("dtypes"), `${JSON.stringify(s.dtypes)}, expected three of F16, F32`);
+    }
+    return { name: s.name, kind: s.kind, angleDeg: s.brush_angle_deg ?? 0, components: s.components, dtypes: s.dtypes };
+  });
+  if (states.filter((s) => s.kind === "initial").length !== 1) throw field(file, "states", "expected exactly one state of kind initial");
+  const expect = (name, dtype, shape) => {
+    const t = tensors.get(name);
+    if (!t) throw field(file, name, "missing tensor");
+    if (t.dtype !== dtype || JSON.stringify(t.shape) !== JSON.stringify(shape)) {
+      throw field(file, name, `${t.dtype} ${JSON.stringify(t.shape)}, expected ${dtype} ${JSON.stringify(shape)}`);
+    }
+    return t;
+  };
+  for (const s of states) {
+    for (let c = 0; c < 3; c++) {
+      const layers = Math.ceil(s.components[c] / 4);
+      expect(`${s.name}.c${c}.textures`, s.dtypes[c], [layers, height, width, 4]);
+      expect(`${s.name}.c${c}.abrdfs`, s.dtypes[c], [layers, nViews, nLights, 4]);
+    }
+  }
+  for (const which of ["views", "lights"]) {
+    expect(`lookup.${which}.indices`, "U32", [lut, lut, 4]);
+    expect(`lookup.${which}.weights`, "F32", [lut, lut, 4]);
+  }
+  return {
+    file,
+    fileLength,
+    dataStart,
+    tensors,
+    header: { name: h.name ?? "", width, height, nViews, nLights, lut, colourModel: h.colour_model, cosine: h.cosine_flag, symmetry, dominant, states },
+  };
+}
+
+/** The loaded states: the initial one first, then the brushed ones in file order (at most 8). */
+export function loadedStates(m) {
+  const s = m.header.states;
+  return [s.find((x) => x.kind === "initial"), ...s.filter((x) => x.kind === "brushed")].slice(0, 9);
+}
+
+/** Components per channel the loaded states share (the fewest any has). */
+export function sharedComponents(m) {
+  const states = loadedStates(m);
+  return [0, 1, 2].map((c) => Math.min(...states.map((s) => s.components[c])));
+}
+
+/**
+ * The progressive steps: components per channel, the viewer's presets 4/1/1, 8/2/2, 16/4/4
+ * and then everything (each capped by what the material has; repeats dropped). Components are
+ * ordered by singular value, so each step is a prefix of the next.
+ */
+export function progressiveSteps(m, limit = null) {
+  const k = sharedComponents(m);
+  const cap = limit ? k.map((x, c) => Math.min(x, limit[c])) : k;
+  const steps = [];
+  for (const p of [[4, 1, 1], [8, 2, 2], [16, 4, 4], cap]) {
+    const s = p.map((x, c) => Math.min(x, cap[c]));
+    const last = steps[steps.length - 1];
+    if (!last || s.some((x, c) => x !== last[c])) steps.push(s);
+  }
+  return steps;
+}
+
+/** Layers (of 4 components) holding `components`. */
+export function layersOf(components) {
+  return components.map((k) => Math.ceil(k / 4));
+}
+
+/**
+ * Byte ranges a step needs beyond those of the steps before it: the lookup tables (first
+ * step), then for every loaded state and channel the eigen-texture and eigen-ABRDF layers not
+ * yet fetched. Each is `{key, start, end}`; a layer is one contiguous range of its tensor.
+ */
+export function stepRanges(m, step, previous) {
+  const out = [];
+  if (!previous) {
+    for (const n of ["lookup.views.indices", "lookup.views.weights", "lookup.lights.indices", "lookup.lights.weights"]) {
+      const t = m.tensors.get(n);
+      out.push({ key: n, start: t.start, end: t.end });
+    }
+  }
+  const have = previous ? layersOf(previous) : [0, 0, 0];
+  const need = layersOf(step);
+  for (const s of loadedStates(m)) {
+    for (let c = 0; c < 3; c++) {
+      for (const part of ["textures", "abrdfs"]) {
+        const t = m.tensors.get(`${s.name}.c${c}.${part}`);
+        const per = (t.end - t.start) / t.shape[0];
+        for (let l = have[c]; l < need[c]; l++) {
+          out.push({ key: `${s.name}.c${c}.${part}.${l}`, start: t.start + l * per, end: t.start + (l + 1) * per });
+        }
+      }
+    }
+  }
+  return out;
+}
+
+/** Ranges merged where they touch, so that a step takes few requests. */
+export function coalesce(ranges) {
+  const sorted = [...ranges].sort((a, b) => a.start - b.start);
+  const out = [];
+  for (const r of sorted) {
+    const last = out[out.length - 1];
+    if (last && last.end === r.start) {
+      last.end = r.end;
+      last.parts.push(r);
+    } else {
+      out.push({ start: r.start, end: r.end, parts: [r] });
+    }
+  }
+  return out;
+}
+
+/** Values of one fetched layer (or table) as f32, with NaN and infinity refused by name. */
+export function decodeValues(bytes, dtype, what, file) {
+  const n = bytes.byteLength / DTYPE_BYTES[dtype];
+  const out = new Float32Array(n);
+  const v = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+  for (let i = 0; i < n; i++) {
+    const x = dtype === "F16" ? fromHalf(v.getUint16(2 * i, true)) : v.getFloat32(4 * i, true);
+    if (!Number.isFinite(x)) {
+      throw new MaterialError(`'${file}': ${what} holds ${x} at value ${i} (expected finite numbers)`);
+    }
+    out[i] = x;
+  }
+  return out;
+}
+
+/** The lookup tables, with indices checked against the grid. */
+export function decodeLookups(m, bytes) {
+  const out = {};
+  for (const [which, n] of [["views", m.header.nViews], ["lights", m.header.nLights]]) {
+    const ib = bytes.get(`lookup.${which}.indices`);
+    const indices = new Uint32Array(ib.byteLength / 4);
+    const v = new DataView(ib.buffer, ib.byteOffset, ib.byteLength);
+    for (let i = 0; i < indices.length; i++) {
+      indices[i] = v.getUint32(4 * i, true);
+      if (i % 4 !== 3 && indices[i] >= n) {
+        throw field(m.file, `lookup.${which}.indices`, `index ${indices[i]} at value ${i}, the grid has ${n} directions`);
+      }
+    }
+    const weights = decodeValues(bytes.get(`lookup.${which}.weights`), "F32", `lookup.${which}.weights`, m.file);
+    if (weights.some((w) => w < -1e-3 || w > 1 + 1e-3)) {
+      throw field(m.file, `lookup.${which}.weights`, "a weight outside [0, 1]");
+    }
+    out[which] = { indices, weights };
+  }
+  return out;
+}
+
+/** Mip levels of a width x height texture (halving, rounded down, to 1 x 1): shade.rs mip_levels. */
+export function mipLevels(w, h) {
+  return 32 - Math.clz32(Math.max(w, h, 1));
+}
+
+/** Size of mip level `l`. */
+export function levelSize(w, h, l) {
+  return [Math.max(w >> l, 1), Math.max(h >> l, 1)];
+}
+
+/**
+ * Levels 1.. of the box-filtered mip chain of one layer (shade.rs mip_chain, the same f32
+ * operations in the same order; with `half`, each level rounded to half floats before the
+ * next is built). Returns an array of Float32Array, level 0 first (the input).
+ */
+export function mipChain(level0, w, h, levels, half) {
+  const out = [level0];
+  let prev = level0;
+  const quarter = Math.fround(0.25);
+  for (let l = 1; l < levels; l++) {
+    const [pw, ph] = levelSize(w, h, l - 1);
+    const [lw, lh] = levelSize(w, h, l);
+    const next = new Float32Array(lw * lh * 4);
+    for (let y = 0; y < lh; y++) {
+      for (let x = 0; x < lw; x++) {
+        for (let j = 0; j < 4; j++) {
+          let acc = 0;
+          for (const [dx, dy] of [[0, 0], [1, 0], [0, 1], [1, 1]]) {
+            const sx = Math.min(2 * x + dx, pw - 1);
+            const sy = Math.min(2 * y + dy, ph - 1);
+            acc = Math.fround(acc + Math.fround(quarter * prev[(sy * pw + sx) * 4 + j]));
+          }
+          next[(y * lw + x) * 4 + j] = half ? fromHalf(toHalf(acc)) : acc;
+        }
+      }
+    }
+    out.push(next);
+    prev = next;
+  }
+  return out;
+}
+
+/** The mean of one layer's level 0 (f64 sums, then f32): shade.rs layer_mean. */
+export function layerMean(values) {
+  const acc = [0, 0, 0, 0];
+  const n = values.length / 4;
+  for (let i = 0; i < n; i++) for (let j = 0; j < 4; j++) acc[j] += values[4 * i + j];
+  return acc.map((a) => Math.fround(a / Math.max(n, 1)));
+}
+
+/** Zeroes lanes past component `k` in layer `layer` (values: [items][4]). */
+export function zeroLanes(values, layer, k) {
+  const from = k - 4 * layer;
+  if (from >= 4) return values;
+  const out = new Float32Array(values);
+  for (let i = 0; i < out.length; i += 4) for (let j = Math.max(from, 0); j < 4; j++) out[i + j] = 0;
+  return out;
+}
+
+/**
+ * What the GPU gets for `components` (per channel) of the loaded states, from the fetched
+ * layers (`values`: key -> Float32Array): one texture array of eigen-textures with `levels`
+ * mip levels and one of eigen-ABRDFs, layers of each state's channels contiguous, the first
+ * layer of each in `layerBase`, and the layer means. As gpu.rs with_device does.
+ */
+export function uploadPlan(m, values, components, levels) {
+  const { width, height } = m.header;
+  const states = loadedStates(m);
+  const half = states.every((s) => s.dtypes.every((d) => d === "F16"));
+  const layers = layersOf(components);
+  const textures = [];
+  const abrdfs = [];
+  const means = [];
+  const layerBase = [];
+  for (const s of states) {
+    const base = [];
+    for (let c = 0; c < 3; c++) {
+      base.push(textures.length);
+      for (let l = 0; l < layers[c]; l++) {
+        const t = zeroLanes(values.get(`${s.name}.c${c}.textures.${l}`), l, components[c]);
+        means.push(layerMean(t));
+        textures.push(mipChain(t, width, height, levels, half));
+        abrdfs.push(zeroLanes(values.get(`${s.name}.c${c}.abrdfs.${l}`), l, components[c]));
+      }
+    }
+    layerBase.push(base);
+  }
+  return { half, layers, textures, abrdfs, means, layerBase };
+}
+
+/** The state table as the shader reads it (btf-merge merge.rs state_table, f32 radians). */
+export function stateTable(m) {
+  const rad = (d) => Math.fround(Math.fround(d) * Math.fround(Math.fround(Math.PI) / 180));
+  const brushed = loadedStates(m).slice(1);
+  return {
+    dominant: m.header.dominant === null ? 0 : rad(m.header.dominant),
+    hasDominant: m.header.dominant === null ? 0 : 1,
+    symmetry: m.header.symmetry,
+    angles: brushed.map((s) => rad(s.angleDeg)),
+  };
+}
