@@ -26,6 +26,7 @@ const status = {
   error: null,
   adapter: null,
   rangeSupport: null,
+  stepMs: [],
 };
 window.btfViewer = status;
 
@@ -410,6 +411,31 @@ async function main() {
     device.queue.writeBuffer(globals, 0, b);
   }
 
+  /** Records the frame (material pass, present pass) and submits it. */
+  function drawFrame() {
+    writeGlobals(currentView());
+    const enc = device.createCommandEncoder();
+    const bg = scene.background;
+    const pass = enc.beginRenderPass({
+      colorAttachments: [{ view: frame.createView(), loadOp: "clear", storeOp: "store", clearValue: { r: bg[0], g: bg[1], b: bg[2], a: 1 } }],
+      depthStencilAttachment: { view: depth.createView(), depthLoadOp: "clear", depthClearValue: 1, depthStoreOp: "store" },
+    });
+    pass.setPipeline(gpu.pipeline);
+    pass.setBindGroup(0, gpu.bindGroup);
+    pass.setVertexBuffer(0, vertexBuffer);
+    pass.setIndexBuffer(indexBuffer, "uint32");
+    pass.drawIndexed(mesh.indices.length);
+    pass.end();
+    const present = enc.beginRenderPass({
+      colorAttachments: [{ view: context.getCurrentTexture().createView(), loadOp: "clear", storeOp: "store", clearValue: { r: 0, g: 0, b: 0, a: 1 } }],
+    });
+    present.setPipeline(presentPipeline);
+    present.setBindGroup(0, presentBind);
+    present.draw(3);
+    present.end();
+    device.queue.submit([enc.finish()]);
+  }
+
   const currentView = () => new View(orbit.eye(), scene.camera.target, scene.camera.up, scene.camera.fov_deg, W, H);
   let pending = false;
   function redraw() {
@@ -418,30 +444,15 @@ async function main() {
     requestAnimationFrame(() => {
       pending = false;
       if (!gpu || status.phase === "error") return;
-      writeGlobals(currentView());
-      const enc = device.createCommandEncoder();
-      const bg = scene.background;
-      const pass = enc.beginRenderPass({
-        colorAttachments: [{ view: frame.createView(), loadOp: "clear", storeOp: "store", clearValue: { r: bg[0], g: bg[1], b: bg[2], a: 1 } }],
-        depthStencilAttachment: { view: depth.createView(), depthLoadOp: "clear", depthClearValue: 1, depthStoreOp: "store" },
-      });
-      pass.setPipeline(gpu.pipeline);
-      pass.setBindGroup(0, gpu.bindGroup);
-      pass.setVertexBuffer(0, vertexBuffer);
-      pass.setIndexBuffer(indexBuffer, "uint32");
-      pass.drawIndexed(mesh.indices.length);
-      pass.end();
-      const present = enc.beginRenderPass({
-        colorAttachments: [{ view: context.getCurrentTexture().createView(), loadOp: "clear", storeOp: "store", clearValue: { r: 0, g: 0, b: 0, a: 1 } }],
-      });
-      present.setPipeline(presentPipeline);
-      present.setBindGroup(0, presentBind);
-      present.draw(3);
-      present.end();
-      device.queue.submit([enc.finish()]);
+      drawFrame();
       const n = ++status.frames;
+      const step = status.step;
       device.queue.onSubmittedWorkDone().then(
-        () => (status.framesDone = Math.max(status.framesDone, n)),
+        () => {
+          status.framesDone = Math.max(status.framesDone, n);
+          // When each progressive step's first frame was done, in ms since the page opened.
+          if (step >= 0 && status.stepMs[step] === undefined) status.stepMs[step] = Math.round(performance.now());
+        },
         (e) => fail(`the GPU did not finish a frame: ${e.message}`),
       );
     });
@@ -580,6 +591,15 @@ async function main() {
     redraw();
   }, { passive: false });
   status.painted = () => directions.painted();
+  // Milliseconds per frame over `n` frames drawn back to back, each waited for on the GPU.
+  status.timeFrames = async (n) => {
+    const t0 = performance.now();
+    for (let i = 0; i < n; i++) {
+      drawFrame();
+      await device.queue.onSubmittedWorkDone();
+    }
+    return (performance.now() - t0) / n;
+  };
   // No frame waiting to be drawn and every submitted one finished on the GPU.
   status.idle = () => !pending && status.framesDone >= status.frames && status.frames > 0;
   status.directionTexel = (x, y) => Array.from(directions.texels.subarray(4 * (y * DW + x), 4 * (y * DW + x) + 4));

@@ -7,7 +7,8 @@
 //   {key: "z"}                       press a key
 //   {shot: PATH}                     once the GPU is idle, a screenshot of the canvas (PNG)
 //   {download: PATH}                 click "Download direction texture" and save the file
-//   {report: PATH}                   window.btfViewer and the message shown, as JSON
+//   {report: PATH, timeFrames: N}    window.btfViewer and the message shown, as JSON (with
+//                                    timeFrames, the mean of N frames drawn back to back)
 // A run with `webgpu: false` starts Chromium without WebGPU (the fallback message).
 // `crates/btf-cli/tests/web.rs` writes the jobs and checks what comes back.
 
@@ -97,6 +98,7 @@ for (const run of job.runs) {
           messageShown: getComputedStyle(document.getElementById("message")).display !== "none",
           progress: document.getElementById("progress-text").textContent,
         }));
+        if (a.timeFrames) report.msPerFrame = await page.evaluate((n) => window.btfViewer.timeFrames(n), a.timeFrames);
         report.console = log;
         writeFileSync(a.report, JSON.stringify(report, null, 1));
       }

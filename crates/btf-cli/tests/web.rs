@@ -7,8 +7,9 @@
 //! give a message. The page's logic also runs alone in node (`web/test/unit.test.mjs`).
 //!
 //! Needs Debian's `chromium`, node and `npm ci` in web/ (`cargo xtask test` installs them);
-//! `BTF_SKIP_WEB=1` skips these tests and says so. `BTF_WEB_MATERIAL=PATH` runs the browser
-//! test on another material (the default one, say) instead of the small test material.
+//! `BTF_SKIP_WEB=1` skips these tests and says so. The material is the default one, built by
+//! the pipeline at 16 x 16 texels; `BTF_WEB_MATERIAL=PATH` runs the browser test on another
+//! (the main job's 64 x 64 output, say), `BTF_WEB_KEEP=DIR` keeps the frames and reports.
 
 mod common;
 
@@ -186,14 +187,29 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
     let d = dir.path();
     let material = match std::env::var_os("BTF_WEB_MATERIAL") {
         Some(p) => PathBuf::from(p),
-        None => btf_render::testing::write_material(
-            d,
-            "none",
-            &[("along", 0.0), ("against", 180.0)],
-            32,
-            32,
-            [16, 4, 4],
-        ),
+        None => {
+            // The default material, built by the pipeline (`btf build` of the embedded
+            // config) at 16 x 16 texels instead of 64 x 64: about 80 s on 2 cores.
+            let default =
+                std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
+                    .unwrap();
+            assert!(default.contains("resolution = [64, 64]"));
+            let config = d.join("velvet-default.toml");
+            std::fs::write(
+                &config,
+                default.replace("resolution = [64, 64]", "resolution = [16, 16]"),
+            )
+            .unwrap();
+            let out = d.join("build");
+            let o = btf(&[
+                "build",
+                config.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ]);
+            assert!(o.status.success(), "{}", text(&o));
+            out.join("velvet-default.material")
+        }
     };
     let scene_at = |name: &str, extra: &str| {
         let p = d.join(name);
@@ -254,7 +270,7 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
                 {"drag": [pixel(0.1, 0.5), pixel(0.9, 0.5)], "steps": 24},
                 {"shot": s("full-web.png")},
                 {"download": s("directions.exr")},
-                {"report": s("brushed.json")},
+                {"report": s("brushed.json"), "timeFrames": 5},
                 {"key": "z"},
                 {"shot": s("undone-web.png")},
                 {"report": s("undone.json")},
@@ -402,6 +418,13 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         .cloned();
     assert_eq!(brushed["viewer"]["components"], last.unwrap(), "{brushed}");
     assert!(brushed["painted"].as_u64().unwrap() > 1000, "{brushed}");
+    println!(
+        "adapter {}; steps {} done at {} ms; {:.1} ms per frame at 320 x 240",
+        brushed["viewer"]["adapter"],
+        brushed["viewer"]["steps"],
+        brushed["viewer"]["stepMs"],
+        brushed["msPerFrame"].as_f64().unwrap_or(f64::NAN)
+    );
     assert_eq!(report("undone.json")["painted"], 0);
 
     // The downloaded direction texture is the viewer's EXR and holds the scene's stroke.
