@@ -94,6 +94,51 @@ impl Drop for Server {
     }
 }
 
+/// Python's `http.server` on a folder: a static server that answers every request whole
+/// (it ignores `Range`).
+struct PlainServer {
+    child: Child,
+    url: String,
+}
+
+impl PlainServer {
+    fn start(dir: &Path) -> Self {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let child = Command::new("python3")
+            .args([
+                "-m",
+                "http.server",
+                &port.to_string(),
+                "--bind",
+                "127.0.0.1",
+            ])
+            .current_dir(dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("python3 runs Python's http.server for the static-site check");
+        let url = format!("http://127.0.0.1:{port}/");
+        for _ in 0..100 {
+            if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        Self { child, url }
+    }
+}
+
+impl Drop for PlainServer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 fn flip(a: &Path, b: &Path) -> f32 {
     let a = image::open(a).unwrap().to_rgb8();
     let b = image::open(b).unwrap().to_rgb8();
@@ -241,6 +286,18 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         let _ = std::fs::copy(&material, Path::new(&to).join("test.material"));
         let _ = std::fs::copy(&scene, Path::new(&to).join("scene.toml"));
     }
+    // The static site (`btf web --out`) behind a server that ignores ranges (Python's).
+    let site = p("site");
+    let o = btf(&[
+        "web",
+        material.to_str().unwrap(),
+        "--scene",
+        scene.to_str().unwrap(),
+        "--out",
+        site.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let plain = PlainServer::start(&site);
     let good = Server::start(&material, &scene);
     let cut = Server::start(&truncated, &scene);
     let bad = Server::start(&hostile, &scene);
@@ -280,6 +337,12 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
                 {"wait": "ready", "ms": 240000},
                 {"shot": s("first-web.png")},
                 {"report": s("first.json")},
+            ]},
+            {"name": "static site without ranges", "actions": [
+                {"goto": format!("{}?strokes=0", plain.url)},
+                {"wait": "ready", "ms": 240000},
+                {"shot": s("static-web.png")},
+                {"report": s("static.json")},
             ]},
             {"name": "truncated", "actions": [
                 {"goto": cut.url.clone()}, {"wait": "error", "ms": 60000}, {"report": s("truncated.json")},
@@ -331,6 +394,7 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         ("full-web.png", "full.png"),
         ("undone-web.png", "bare.png"),
         ("first-web.png", "first.png"),
+        ("static-web.png", "bare.png"),
     ];
     let mut figures = String::new();
     for (web, reference) in pairs {
@@ -449,6 +513,22 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         .filter(|t| t[2] > 0.0)
         .all(|t| t[0] > 0.999 && t[1].abs() < 0.01);
     assert!(along, "every brushed texel points along +u");
+
+    // A server without range support: the whole file in one answer, every step still drawn.
+    let st = report("static.json");
+    assert_eq!(st["viewer"]["rangeSupport"], false, "{st}");
+    assert_eq!(
+        st["viewer"]["requests"].as_array().unwrap().len(),
+        1,
+        "{st}"
+    );
+    assert!(
+        st["progress"]
+            .as_str()
+            .unwrap()
+            .contains("ignores range requests"),
+        "{st}"
+    );
 
     // Bad files and no WebGPU: a message on the page, not a blank canvas.
     for (name, words) in [
