@@ -292,19 +292,28 @@ export function coalesce(ranges) {
   return out;
 }
 
-/** Values of one fetched layer (or table) as f32, with NaN and infinity refused by name. */
-export function decodeValues(bytes, dtype, what, file) {
+/** Values of fetched bytes (a layer or a table) as f32. */
+export function decodeValues(bytes, dtype) {
   const n = bytes.byteLength / DTYPE_BYTES[dtype];
   const out = new Float32Array(n);
   const v = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+  if (dtype === "F16") for (let i = 0; i < n; i++) out[i] = fromHalf(v.getUint16(2 * i, true));
+  else for (let i = 0; i < n; i++) out[i] = v.getFloat32(4 * i, true);
+  return out;
+}
+
+/** Refuses NaN and infinity in fetched bytes by name (a bit test, no conversion). */
+export function checkFinite(bytes, dtype, what, file) {
+  const v = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+  const half = dtype === "F16";
+  const n = bytes.byteLength / (half ? 2 : 4);
   for (let i = 0; i < n; i++) {
-    const x = dtype === "F16" ? fromHalf(v.getUint16(2 * i, true)) : v.getFloat32(4 * i, true);
-    if (!Number.isFinite(x)) {
+    const bad = half ? (v.getUint16(2 * i, true) & 0x7c00) === 0x7c00 : (v.getUint32(4 * i, true) & 0x7f800000) === 0x7f800000;
+    if (bad) {
+      const x = half ? fromHalf(v.getUint16(2 * i, true)) : v.getFloat32(4 * i, true);
       throw new MaterialError(`'${file}': ${what} holds ${x} at value ${i} (expected finite numbers)`);
     }
-    out[i] = x;
   }
-  return out;
 }
 
 /** The lookup tables, with indices checked against the grid. */
@@ -320,7 +329,8 @@ export function decodeLookups(m, bytes) {
         throw field(m.file, `lookup.${which}.indices`, `index ${indices[i]} at value ${i}, the grid has ${n} directions`);
       }
     }
-    const weights = decodeValues(bytes.get(`lookup.${which}.weights`), "F32", `lookup.${which}.weights`, m.file);
+    checkFinite(bytes.get(`lookup.${which}.weights`), "F32", `lookup.${which}.weights`, m.file);
+    const weights = decodeValues(bytes.get(`lookup.${which}.weights`), "F32");
     if (weights.some((w) => w < -1e-3 || w > 1 + 1e-3)) {
       throw field(m.file, `lookup.${which}.weights`, "a weight outside [0, 1]");
     }
@@ -390,33 +400,51 @@ export function zeroLanes(values, layer, k) {
 
 /**
  * What the GPU gets for `components` (per channel) of the loaded states, from the fetched
- * layers (`values`: key -> Float32Array): one texture array of eigen-textures with `levels`
- * mip levels and one of eigen-ABRDFs, layers of each state's channels contiguous, the first
- * layer of each in `layerBase`, and the layer means. As gpu.rs with_device does.
+ * layers (`raw`: key -> bytes as in the file): one texture array of eigen-textures with
+ * `levels` mip levels and one of eigen-ABRDFs, layers of each state's channels contiguous,
+ * the first layer of each in `layerBase`, and the layer means; half floats where every
+ * channel is F16 (uploaded as they are), else f32. As gpu.rs with_device does. Each layer is
+ * prepared once per count of lanes in use and kept in `cache`, so a refinement step prepares
+ * only its new layers and the one whose lanes it fills.
  */
-export function uploadPlan(m, values, components, levels) {
-  const { width, height } = m.header;
+export function uploadPlan(m, raw, components, levels, cache = new Map()) {
+  const { width, height, nViews, nLights } = m.header;
   const states = loadedStates(m);
   const half = states.every((s) => s.dtypes.every((d) => d === "F16"));
   const layers = layersOf(components);
-  const textures = [];
-  const abrdfs = [];
-  const means = [];
+  const entries = [];
   const layerBase = [];
+  const encode = (v) => {
+    if (!half) return v;
+    const out = new Uint16Array(v.length);
+    for (let i = 0; i < v.length; i++) out[i] = toHalf(v[i]);
+    return out;
+  };
   for (const s of states) {
     const base = [];
     for (let c = 0; c < 3; c++) {
-      base.push(textures.length);
+      base.push(entries.length);
       for (let l = 0; l < layers[c]; l++) {
-        const t = zeroLanes(values.get(`${s.name}.c${c}.textures.${l}`), l, components[c]);
-        means.push(layerMean(t));
-        textures.push(mipChain(t, width, height, levels, half));
-        abrdfs.push(zeroLanes(values.get(`${s.name}.c${c}.abrdfs.${l}`), l, components[c]));
+        const lanes = Math.min(4, components[c] - 4 * l);
+        const key = `${s.name}.c${c}.${l}.${lanes}.${levels}`;
+        let e = cache.get(key);
+        if (!e) {
+          const dtype = s.dtypes[c];
+          const t = zeroLanes(decodeValues(raw.get(`${s.name}.c${c}.textures.${l}`), dtype), l, components[c]);
+          const a = zeroLanes(decodeValues(raw.get(`${s.name}.c${c}.abrdfs.${l}`), dtype), l, components[c]);
+          e = {
+            mean: layerMean(t),
+            levels: mipChain(t, width, height, levels, half).map(encode),
+            abrdf: encode(a),
+          };
+          cache.set(key, e);
+        }
+        entries.push(e);
       }
     }
     layerBase.push(base);
   }
-  return { half, layers, textures, abrdfs, means, layerBase };
+  return { half, layers, entries, layerBase, sizes: { width, height, nViews, nLights } };
 }
 
 /** The state table as the shader reads it (btf-merge merge.rs state_table, f32 radians). */

@@ -315,6 +315,7 @@ async function main() {
   const table = M.stateTable(m);
   const lights = scene.lights.map((l) => ({ ...l }));
   const values = new Map();
+  const layerCache = new Map();
   let gpu = null; // { pipeline, bindGroup, textures, components }
 
   function makeTexture2d(label, format, w, ht, data, bytesPerTexel) {
@@ -326,26 +327,21 @@ async function main() {
 
   /** Builds the textures, bind group and pipeline for `components` from the fetched layers. */
   function upload(components) {
-    const plan = M.uploadPlan(m, values, components, levels);
+    const plan = M.uploadPlan(m, values, components, levels, layerCache);
     const format = plan.half ? "rgba16float" : "rgba32float";
     const texelBytes = plan.half ? 8 : 16;
-    const encode = (v) => {
-      if (!plan.half) return v;
-      const out = new Uint16Array(v.length);
-      for (let i = 0; i < v.length; i++) out[i] = M.toHalf(v[i]);
-      return out;
-    };
-    const n = plan.textures.length;
+    const n = plan.entries.length;
     const textures = device.createTexture({ label: "eigen-textures", size: [h.width, h.height, n], mipLevelCount: levels, format, usage: GPUTextureUsage.TEXTURE_BINDING | GPUTextureUsage.COPY_DST });
     const abrdfs = device.createTexture({ label: "eigen-abrdfs", size: [h.nLights, h.nViews, n], format, usage: GPUTextureUsage.TEXTURE_BINDING | GPUTextureUsage.COPY_DST });
-    plan.textures.forEach((chain, layer) => {
-      chain.forEach((lv, l) => {
+    plan.entries.forEach((e, layer) => {
+      e.levels.forEach((lv, l) => {
         const [lw, lh] = M.levelSize(h.width, h.height, l);
-        device.queue.writeTexture({ texture: textures, mipLevel: l, origin: [0, 0, layer] }, encode(lv), { bytesPerRow: lw * texelBytes, rowsPerImage: lh }, [lw, lh, 1]);
+        device.queue.writeTexture({ texture: textures, mipLevel: l, origin: [0, 0, layer] }, lv, { bytesPerRow: lw * texelBytes, rowsPerImage: lh }, [lw, lh, 1]);
       });
-      device.queue.writeTexture({ texture: abrdfs, origin: [0, 0, layer] }, encode(plan.abrdfs[layer]), { bytesPerRow: h.nLights * texelBytes, rowsPerImage: h.nViews }, [h.nLights, h.nViews, 1]);
+      device.queue.writeTexture({ texture: abrdfs, origin: [0, 0, layer] }, e.abrdf, { bytesPerRow: h.nLights * texelBytes, rowsPerImage: h.nViews }, [h.nLights, h.nViews, 1]);
     });
-    const means = makeTexture2d("layer means", "rgba32float", n, 1, new Float32Array(plan.means.flat()), 16);
+    status.uploadedBytes = plan.entries.reduce((a, e) => a + e.abrdf.byteLength + e.levels.reduce((b, x) => b + x.byteLength, 0), 0);
+    const means = makeTexture2d("layer means", "rgba32float", n, 1, new Float32Array(plan.entries.flatMap((e) => e.mean)), 16);
     const bindGroup = device.createBindGroup({
       layout,
       entries: [
@@ -617,12 +613,11 @@ async function main() {
           const bytes = await remote.read(r.start, r.end);
           for (const p of r.parts) {
             const part = bytes.subarray(p.start - r.start, p.end - r.start);
-            if (p.key.startsWith("lookup.")) {
-              values.set(p.key, part);
-            } else {
+            if (!p.key.startsWith("lookup.")) {
               const tensor = p.key.replace(/\.\d+$/, "");
-              values.set(p.key, M.decodeValues(part, m.tensors.get(tensor).dtype, `${tensor} layer ${p.key.split(".").pop()}`, materialUrl));
+              M.checkFinite(part, m.tensors.get(tensor).dtype, `${tensor} layer ${p.key.split(".").pop()}`, materialUrl);
             }
+            values.set(p.key, part);
           }
         }
       };

@@ -113,7 +113,9 @@ test("hostile and truncated files give messages that name the file and the field
   bad(material({ edit: (t, meta) => (meta.states[0].name = "../x") }).file, /states\[0\]\.name/);
   // Values: NaN in a layer, an index past the grid.
   const nan = new Uint8Array([0x00, 0x7e, 0, 0]);
-  assert.throws(() => M.decodeValues(nan, "F16", "initial.c0.textures layer 0", "m.material"), /initial\.c0\.textures layer 0 holds NaN/);
+  assert.throws(() => M.checkFinite(nan, "F16", "initial.c0.textures layer 0", "m.material"), /initial\.c0\.textures layer 0 holds NaN at value 0/);
+  assert.throws(() => M.checkFinite(new Uint8Array([0, 0, 0x80, 0xff]), "F32", "t", "m.material"), /t holds -Infinity at value 0/);
+  M.checkFinite(new Uint8Array([0xff, 0x7b, 0, 0]), "F16", "t", "m.material"); // 65504 and 0 are finite
   const { file: f2 } = material();
   const m = parse(f2);
   const bytes = new Map();
