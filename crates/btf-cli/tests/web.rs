@@ -59,6 +59,88 @@ fn the_page_logic_passes_in_node() {
     assert!(out.status.success(), "{}", text(&out));
 }
 
+/// One raw HTTP/1.1 request to `url`'s host; returns the status line, headers and body.
+fn http(url: &str, request: &str) -> (String, Vec<u8>) {
+    use std::io::{Read, Write};
+    let host = url.trim_start_matches("http://").trim_end_matches('/');
+    let mut s = std::net::TcpStream::connect(host).unwrap();
+    s.write_all(request.as_bytes()).unwrap();
+    let mut all = Vec::new();
+    s.read_to_end(&mut all).unwrap();
+    let split = all.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    (
+        String::from_utf8_lossy(&all[..split]).to_string(),
+        all[split + 4..].to_vec(),
+    )
+}
+
+#[test]
+fn btf_web_answers_range_requests() {
+    let dir = tempfile::tempdir().unwrap();
+    let material = dir.path().join("m.material");
+    let bytes: Vec<u8> = (0..1000u32).map(|i| (i * 7 % 251) as u8).collect();
+    std::fs::write(&material, &bytes).unwrap();
+    let scene = dir.path().join("scene.toml");
+    std::fs::write(&scene, format!("material = \"m.material\"\n{SCENE}")).unwrap();
+    let server = Server::start(&material, &scene);
+    let get = |path: &str, extra: &str| {
+        http(
+            &server.url,
+            &format!("GET {path} HTTP/1.1\r\nHost: x\r\n{extra}\r\n"),
+        )
+    };
+    let (h, body) = get("/m.material", "Range: bytes=10-19\r\n");
+    assert!(h.starts_with("HTTP/1.1 206"), "{h}");
+    assert!(h.contains("Content-Range: bytes 10-19/1000"), "{h}");
+    assert_eq!(body, &bytes[10..20]);
+    let (h, body) = get("/m.material", "Range: bytes=-5\r\n");
+    assert!(h.contains("Content-Range: bytes 995-999/1000"), "{h}");
+    assert_eq!(body, &bytes[995..]);
+    let (h, body) = get("/m.material", "");
+    assert!(
+        h.starts_with("HTTP/1.1 200") && h.contains("Accept-Ranges: bytes"),
+        "{h}"
+    );
+    assert_eq!(body, bytes);
+    // Several ranges: the whole file (RFC 9110 allows it); past the end: 416.
+    let (h, body) = get("/m.material", "Range: bytes=0-1,5-6\r\n");
+    assert!(h.starts_with("HTTP/1.1 200") && body.len() == 1000, "{h}");
+    let (h, _) = get("/m.material", "Range: bytes=1000-\r\n");
+    assert!(
+        h.starts_with("HTTP/1.1 416") && h.contains("bytes */1000"),
+        "{h}"
+    );
+    let (h, body) = http(&server.url, "HEAD /m.material HTTP/1.1\r\nHost: x\r\n\r\n");
+    assert!(h.contains("Content-Length: 1000") && body.is_empty(), "{h}");
+    // The page, both shaders (render.wgsl exactly as in shaders/), the scene and the mesh.
+    let (h, body) = get("/", "");
+    assert!(h.starts_with("HTTP/1.1 200") && String::from_utf8_lossy(&body).contains("viewer.js"));
+    let (_, body) = get("/render.wgsl", "");
+    assert_eq!(
+        body,
+        std::fs::read(root().join("shaders/render.wgsl")).unwrap()
+    );
+    let (_, body) = get("/scene.json", "");
+    let json: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(json["material"], "m.material");
+    assert_eq!(json["lights"].as_array().unwrap().len(), 2);
+    let (_, mesh) = get("/mesh.bin", "");
+    let n = json["mesh"]["vertices"].as_u64().unwrap() * 44
+        + json["mesh"]["indices"].as_u64().unwrap() * 4;
+    assert_eq!(mesh.len() as u64, n);
+    let (h, _) = get("/../Cargo.toml", "");
+    assert!(h.starts_with("HTTP/1.1 404"), "{h}");
+    let (h, _) = http(&server.url, "POST / HTTP/1.1\r\nHost: x\r\n\r\n");
+    assert!(h.starts_with("HTTP/1.1 405"), "{h}");
+    // A material that is not there is named before anything is served.
+    let o = btf(&["web", "missing.material", "--port", "0"]);
+    assert!(
+        !o.status.success() && text(&o).contains("missing.material"),
+        "{}",
+        text(&o)
+    );
+}
+
 /// `btf web` on a free port, killed when dropped.
 struct Server {
     child: Child,
