@@ -3,8 +3,10 @@
 // itself (served unmodified by `btf web`) into an RGBA16F frame and shows it with
 // shaders/present.wgsl, and brushes the painted direction texture with the mouse.
 //
-// URL parameters: `scene` (default scene.json), `steps` (stop after that many progressive
-// steps; the tests use 1), `strokes=0` (leave the scene's scripted strokes unpainted).
+// URL parameters: `scene` (default scene.json), `material` (default: the scene's), `steps`
+// (stop after that many progressive steps; the tests use 1), `strokes=0` (leave the scene's
+// scripted strokes unpainted), `whole=1` (not progressive: the whole file in one request, then
+// every component; the benchmark's baseline).
 // `window.btfViewer` reports the state for scripts (phase, step, components, bytes, frames).
 
 import * as M from "./material.js";
@@ -27,6 +29,7 @@ const status = {
   adapter: null,
   rangeSupport: null,
   stepMs: [],
+  stepBytes: [],
 };
 window.btfViewer = status;
 
@@ -103,7 +106,17 @@ class Remote {
     this.whole = null;
   }
 
-  async open() {
+  async open(whole) {
+    if (whole) {
+      // Not progressive (the benchmark's baseline): the whole file in one request.
+      status.requests.push([0, null]);
+      this.whole = (await fetchBytes(this.url, null, (n) => {
+        status.bytes += n;
+        progress();
+      })).body;
+      this.length = this.whole.length;
+      return this.whole;
+    }
     const first = await fetchBytes(this.url, [0, 65536], (n) => (status.bytes += n));
     status.requests.push([0, 65536]);
     if (first.status === 200) {
@@ -209,7 +222,7 @@ async function main() {
   const remote = new Remote(materialUrl);
   let m;
   try {
-    const first = await remote.open();
+    const first = await remote.open(params.get("whole") === "1");
     const n = M.headerLength(first.subarray(0, 8), remote.length, materialUrl);
     const json = 8 + n <= first.length ? first.subarray(8, 8 + n) : await remote.read(8, 8 + n);
     m = M.parseHeader(json, n, remote.length, materialUrl);
@@ -229,7 +242,8 @@ async function main() {
     }
   }
   const states = M.loadedStates(m);
-  const steps = M.progressiveSteps(m, scene.components);
+  const progressive = M.progressiveSteps(m, scene.components);
+  const steps = params.get("whole") === "1" ? progressive.slice(-1) : progressive;
   const layerTotal = (c) => states.length * M.layersOf(c).reduce((a, b) => a + b, 0);
   if (layerTotal(steps[steps.length - 1]) > limits.maxTextureArrayLayers) {
     return fail(`the material needs ${layerTotal(steps[steps.length - 1])} texture layers; this adapter holds ${limits.maxTextureArrayLayers}`);
@@ -237,7 +251,7 @@ async function main() {
   const stepCount = Math.min(steps.length, Number(params.get("steps") ?? steps.length) || steps.length);
   status.steps = steps.slice(0, stepCount);
   const plans = status.steps.map((s, i) => M.coalesce(M.stepRanges(m, s, i ? steps[i - 1] : null)));
-  status.totalBytes = status.bytes + plans.flat().reduce((a, r) => a + r.end - r.start, 0);
+  status.totalBytes = remote.whole ? remote.length : status.bytes + plans.flat().reduce((a, r) => a + r.end - r.start, 0);
 
   // GPU objects that do not depend on the components.
   const module = device.createShaderModule({ label: "render.wgsl", code: shaderText });
@@ -631,6 +645,7 @@ async function main() {
         };
       }
       status.step = i;
+      status.stepBytes[i] = status.bytes;
       if (follow) upload(c);
       offerComponents(c);
       progress(`step ${i + 1} of ${steps.length}: drawing components ${c.join(" / ")} of ${total.join(" / ")}`);

@@ -62,6 +62,12 @@ Commands:
         and while painting, one light and eight, at 1280 x 720 and 1920 x 1080, on the GPU
         (Mesa's software driver without one) and the CPU reference in the same run; texture
         bytes fetched per fragment (target/bench-render/report.md).
+  bench web
+        The browser viewer in headless Chromium (WebGPU on SwiftShader) loading a
+        paper-sized material (900 x 400 texels, 50/8/8, three states) progressively
+        against the whole file at once, on loopback and at 50 Mbit/s (DevTools' network
+        emulation): first frame, bytes before it, all components, frame time
+        (target/bench-web/report.md; a few minutes).
   bench synth [config.toml]
         Time the synthesis of one state of a config (default: the embedded default
         material) on one worker and on all cores, and print images/s, the parallel
@@ -271,6 +277,100 @@ fn ensure_web_tools() -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// `cargo xtask bench web`: the browser viewer loading a paper-sized material (900 x 400
+/// texels, 50/8/8, three states: bench_render's) progressively against the whole file at
+/// once, on loopback and at 50 Mbit/s, in headless Chromium on SwiftShader
+/// (web/test/bench.mjs writes target/bench-web/report.md).
+fn bench_web() -> Result<(), String> {
+    ensure_web_tools()?;
+    let out = root().join("target/bench-web");
+    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    cargo(
+        &[
+            "run",
+            "--release",
+            "--quiet",
+            "-p",
+            "btf-render",
+            "--example",
+            "bench_render",
+            "--",
+            "--material-only",
+            "--out",
+        ],
+        &[out.display().to_string()],
+    )?;
+    let material = out.join("test.material");
+    let scene = out.join("scene.toml");
+    let plane = std::fs::read_to_string(root().join("configs/scenes/velvet-plane.toml"))
+        .map_err(|e| e.to_string())?;
+    let text: String = plane
+        .lines()
+        .map(|l| {
+            if l.starts_with("material =") {
+                format!("material = \"{}\"", material.display())
+            } else if l.starts_with("resolution =") {
+                "resolution = [640, 480]".to_owned()
+            } else {
+                l.to_owned()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(&scene, text).map_err(|e| e.to_string())?;
+    let mut server = Command::new(root().join("target/release/btf"))
+        .args([
+            "web",
+            &material.display().to_string(),
+            "--port",
+            "0",
+            "--scene",
+        ])
+        .arg(&scene)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("cannot start btf web: {e}"))?;
+    let mut line = String::new();
+    let read = std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(server.stdout.take().expect("piped")),
+        &mut line,
+    );
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://"))
+        .map(str::to_owned);
+    let result = match (read, url) {
+        (Ok(_), Some(url)) => {
+            let job = format!(
+                "{{\"chromium\": \"/usr/bin/chromium\", \"url\": \"{url}\", \"out\": \"{}\", \"frames\": 3, \"runs\": [\
+                 {{\"name\": \"whole file\", \"query\": \"?whole=1&strokes=0\"}},\
+                 {{\"name\": \"progressive\", \"query\": \"?strokes=0\"}},\
+                 {{\"name\": \"whole file\", \"query\": \"?whole=1&strokes=0\", \"mbit\": 50}},\
+                 {{\"name\": \"progressive\", \"query\": \"?strokes=0\", \"mbit\": 50}}]}}",
+                out.join("report.json").display()
+            );
+            let job_path = out.join("job.json");
+            std::fs::write(&job_path, job).map_err(|e| e.to_string())?;
+            let ok = Command::new("node")
+                .arg(root().join("web/test/bench.mjs"))
+                .arg(&job_path)
+                .current_dir(root().join("web"))
+                .status()
+                .is_ok_and(|s| s.success());
+            if ok {
+                println!("wrote {}", out.join("report.md").display());
+                Ok(())
+            } else {
+                Err("the browser benchmark failed (its output is above)".into())
+            }
+        }
+        _ => Err(format!("btf web printed no address: '{line}'")),
+    };
+    let _ = server.kill();
+    let _ = server.wait();
+    result
 }
 
 /// `cargo xtask web [MATERIAL] [btf web flags]`: the default material (built first when
@@ -839,6 +939,7 @@ fn bench(args: &[String]) -> Result<(), String> {
         Some("resample") if args.iter().any(|a| a == "--scale") => return bench_scale(),
         Some("resample") => return bench_resample(args.iter().any(|a| a == "--full")),
         Some("compress") => return bench_compress(&args[1..]),
+        Some("web") => return bench_web(),
         Some("render") => {
             ensure_software_vulkan()?;
             quiet_mesa();
@@ -859,7 +960,7 @@ fn bench(args: &[String]) -> Result<(), String> {
         }
         other => {
             return Err(format!(
-                "unknown benchmark {other:?}; available: synth, resample, compress, render\n\n{HELP}"
+                "unknown benchmark {other:?}; available: synth, resample, compress, render, web\n\n{HELP}"
             ));
         }
     }

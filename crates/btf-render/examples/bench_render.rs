@@ -6,7 +6,10 @@
 //! shader (`READS_ONCE`); and the CPU reference on the same frame, measured in the same run,
 //! as the baseline the GPU figures are a ratio to.
 //!
-//! usage: bench_render [--quick] [--out DIR]
+//! usage: bench_render [--quick] [--out DIR] [--material-only]
+//!
+//! `--material-only` writes the material (DIR/test.material) and stops: `cargo xtask bench
+//! web` loads it in the browser viewer.
 
 use btf_render::Prepared;
 use btf_render::brush::Stroke;
@@ -49,6 +52,9 @@ fn main() {
         std::fs::metadata(&material).unwrap().len() as f64 / 1e6,
         t.elapsed().as_secs_f64()
     );
+    if args.iter().any(|a| a == "--material-only") {
+        return;
+    }
     let small = if quick { [320, 180] } else { [1280, 720] };
     let mut cases = Vec::new();
     // Every sampling and both loop orders at the smaller size; the defaults at the larger.
