@@ -241,6 +241,10 @@ async function main() {
       return fail(`the ${what} are ${w} x ${ht} texels; this browser's WebGPU adapter holds at most ${limits.maxTextureDimension2D} x ${limits.maxTextureDimension2D}`);
     }
   }
+  const brushedCount = h.states.filter((x) => x.kind === "brushed").length;
+  if (brushedCount > 8) {
+    return fail(`'${materialUrl}' has ${brushedCount} brushed states; the shader holds 8 (as btf-render)`);
+  }
   const states = M.loadedStates(m);
   const progressive = M.progressiveSteps(m, scene.components);
   const steps = params.get("whole") === "1" ? progressive.slice(-1) : progressive;

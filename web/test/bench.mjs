@@ -5,25 +5,12 @@
 // with {chromium, url, out, runs: [{name, query, mbit}], frames}; writes `out` as JSON.
 
 import { readFileSync, writeFileSync } from "node:fs";
-import { chromium } from "playwright-core";
+import { launch } from "./chromium.mjs";
 
 const job = JSON.parse(readFileSync(process.argv[2], "utf8"));
-const args = [
-  "--no-sandbox",
-  "--no-first-run",
-  "--disable-background-networking",
-  "--disable-component-update",
-  "--disable-sync",
-  "--disable-quic",
-  "--enable-unsafe-webgpu",
-  "--use-webgpu-adapter=swiftshader",
-  "--use-vulkan=swiftshader",
-  "--enable-features=Vulkan",
-  "--use-angle=swiftshader",
-];
 const results = [];
 for (const run of job.runs) {
-  const browser = await chromium.launch({ executablePath: job.chromium, headless: true, args });
+  const browser = await launch(job.chromium);
   try {
     const page = await browser.newPage({ viewport: { width: 1800, height: 1100 } });
     if (run.mbit) {

@@ -4,6 +4,9 @@
 //   {goto: URL}                      open the page
 //   {wait: "ready" | "error", ms}    wait for window.btfViewer.phase
 //   {drag: [[x, y], ...], steps}     left-button drag through canvas pixels (synthetic mouse events)
+//   {orbit: [dx, dy]}                right-button drag by canvas pixels (the orbit)
+//   {select: [SELECTOR, VALUE]}      choose an option (the components in use)
+//   {set: [SELECTOR, VALUE]}         move a slider (the first light)
 //   {key: "z"}                       press a key
 //   {shot: PATH}                     once the GPU is idle, a screenshot of the canvas (PNG)
 //   {download: PATH}                 click "Download direction texture" and save the file
@@ -13,28 +16,9 @@
 // `crates/btf-cli/tests/web.rs` writes the jobs and checks what comes back.
 
 import { readFileSync, writeFileSync } from "node:fs";
-import { chromium } from "playwright-core";
+import { launch } from "./chromium.mjs";
 
 const job = JSON.parse(readFileSync(process.argv[2], "utf8"));
-const base = [
-  "--no-sandbox",
-  "--no-first-run",
-  "--disable-background-networking",
-  "--disable-component-update",
-  "--disable-sync",
-  "--disable-quic",
-];
-// WebGPU on SwiftShader, and the canvas's swap chain through SwiftShader's Vulkan and ANGLE:
-// without the last three, Chromium 148 headless cannot make the canvas's shared image
-// ("Could not find SharedImageBackingFactory ... WebgpuSwapChainTexture") and destroys the
-// device at the first getCurrentTexture().
-const webgpu = [
-  "--enable-unsafe-webgpu",
-  "--use-webgpu-adapter=swiftshader",
-  "--use-vulkan=swiftshader",
-  "--enable-features=Vulkan",
-  "--use-angle=swiftshader",
-];
 
 /** Waits for `fn` on the page; on a timeout, says what the page was doing. */
 async function until(page, run, what, fn, arg, ms, log) {
@@ -47,11 +31,7 @@ async function until(page, run, what, fn, arg, ms, log) {
 }
 
 for (const run of job.runs) {
-  const browser = await chromium.launch({
-    executablePath: job.chromium,
-    headless: true,
-    args: [...base, ...(run.webgpu === false ? ["--disable-gpu"] : webgpu)],
-  });
+  const browser = await launch(job.chromium, run.webgpu !== false);
   try {
     const page = await browser.newPage({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1, acceptDownloads: true });
     const log = [];
@@ -80,6 +60,23 @@ for (const run of job.runs) {
           for (let k = 1; k <= n; k++) await page.mouse.move(...at([x0 + ((x1 - x0) * k) / n, y0 + ((y1 - y0) * k) / n]));
         }
         await page.mouse.up();
+      } else if (a.orbit) {
+        // A right-button drag by (dx, dy) canvas pixels from the canvas's centre.
+        const box = await page.locator("#canvas").boundingBox();
+        const [cx, cy] = [box.x + box.width / 2, box.y + box.height / 2];
+        await page.mouse.move(cx, cy);
+        await page.mouse.down({ button: "right" });
+        await page.mouse.move(cx + a.orbit[0], cy + a.orbit[1], { steps: 10 });
+        await page.mouse.up({ button: "right" });
+      } else if (a.select) {
+        await page.selectOption(a.select[0], a.select[1]);
+      } else if (a.set) {
+        // A slider moved: its value set and its input event fired, as a drag of it would.
+        await page.evaluate(([sel, v]) => {
+          const el = document.querySelector(sel);
+          el.value = v;
+          el.dispatchEvent(new Event("input"));
+        }, a.set);
       } else if (a.key) {
         await page.keyboard.press(a.key);
       } else if (a.shot) {

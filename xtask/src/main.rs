@@ -185,12 +185,8 @@ fn ensure_software_vulkan() -> Result<(), String> {
     if std::env::var_os("BTF_SKIP_GPU").is_some() || (has_driver("lvp_icd") && has_xvfb) {
         return Ok(());
     }
-    let root = Command::new("id")
-        .arg("-u")
-        .output()
-        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
     let install = "apt-get update && apt-get install -y libvulkan1 mesa-vulkan-drivers xvfb xauth";
-    if root && Path::new("/usr/bin/apt-get").exists() {
+    if is_root() && Path::new("/usr/bin/apt-get").exists() {
         println!("installing Mesa's software Vulkan driver for the GPU tests: {install}");
         let ok = Command::new("sh")
             .args([
@@ -210,6 +206,25 @@ fn ensure_software_vulkan() -> Result<(), String> {
     ))
 }
 
+/// Whether this runs as root (who may install system packages).
+fn is_root() -> bool {
+    Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+}
+
+/// `cargo run` of the renderer's benchmark example (`crates/btf-render/examples/bench_render.rs`).
+const BENCH_RENDER: &[&str] = &[
+    "run",
+    "--release",
+    "--quiet",
+    "-p",
+    "btf-render",
+    "--example",
+    "bench_render",
+];
+
 /// The web viewer's tests drive Debian's Chromium with playwright-core (web/package.json,
 /// pinned in web/package-lock.json). Install Chromium (as root, with apt-get) and run
 /// `npm ci` in web/ where they are missing, or say exactly what to do; with `BTF_SKIP_WEB=1`
@@ -225,10 +240,6 @@ fn ensure_web_tools() -> Result<(), String> {
             .output()
             .is_ok_and(|o| o.status.success())
     };
-    let root_user = Command::new("id")
-        .arg("-u")
-        .output()
-        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
     let mut missing = Vec::new();
     if !chromium.exists() {
         missing.push("chromium");
@@ -241,7 +252,7 @@ fn ensure_web_tools() -> Result<(), String> {
             "apt-get update && apt-get install -y --no-install-recommends {}",
             missing.join(" ")
         );
-        if root_user && Path::new("/usr/bin/apt-get").exists() {
+        if is_root() && Path::new("/usr/bin/apt-get").exists() {
             println!("installing what the web viewer tests need: {install}");
             let _ = Command::new("sh")
                 .args([
@@ -288,19 +299,13 @@ fn bench_web() -> Result<(), String> {
     let out = root().join("target/bench-web");
     cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
     cargo(
+        BENCH_RENDER,
         &[
-            "run",
-            "--release",
-            "--quiet",
-            "-p",
-            "btf-render",
-            "--example",
-            "bench_render",
-            "--",
-            "--material-only",
-            "--out",
+            "--".to_owned(),
+            "--material-only".to_owned(),
+            "--out".to_owned(),
+            out.display().to_string(),
         ],
-        &[out.display().to_string()],
     )?;
     let material = out.join("test.material");
     let scene = out.join("scene.toml");
@@ -945,18 +950,7 @@ fn bench(args: &[String]) -> Result<(), String> {
             quiet_mesa();
             let mut extra = vec!["--".to_owned()];
             extra.extend(args[1..].iter().cloned());
-            return cargo(
-                &[
-                    "run",
-                    "--release",
-                    "--quiet",
-                    "-p",
-                    "btf-render",
-                    "--example",
-                    "bench_render",
-                ],
-                &extra,
-            );
+            return cargo(BENCH_RENDER, &extra);
         }
         other => {
             return Err(format!(

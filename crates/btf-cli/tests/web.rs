@@ -8,7 +8,7 @@
 //!
 //! Needs Debian's `chromium`, node and `npm ci` in web/ (`cargo xtask test` installs them);
 //! `BTF_SKIP_WEB=1` skips these tests and says so. The material is the default one, built by
-//! the pipeline at 16 x 16 texels; `BTF_WEB_MATERIAL=PATH` runs the browser test on another
+//! the pipeline at 16 x 16 texels from one turntable step; `BTF_WEB_MATERIAL=PATH` runs the browser test on another
 //! (the main job's 64 x 64 output, say), `BTF_WEB_KEEP=DIR` keeps the frames and reports.
 
 mod common;
@@ -18,9 +18,9 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
-/// Largest mean FLIP between the page's screenshot and the CPU reference. Measured on this
-/// machine (README, "The web viewer"): 0.0015 to 0.004 for the frames below; the page paints
-/// its stroke from mouse positions, which may move the stroke's ends by a fraction of a texel.
+/// Largest mean FLIP between the page's screenshot and the CPU reference (the GPU tests'
+/// bound). Measured here (README, "The web viewer"): 0.0005 to 0.0008 for every frame below;
+/// what remains is the RGBA16F frame and the mouse-painted stroke's ends.
 const MAX_FLIP: f32 = 0.01;
 
 fn skip() -> bool {
@@ -316,17 +316,14 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         Some(p) => PathBuf::from(p),
         None => {
             // The default material, built by the pipeline (`btf build` of the embedded
-            // config) at 16 x 16 texels instead of 64 x 64: about 80 s on 2 cores.
-            let default =
-                std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
-                    .unwrap();
-            assert!(default.contains("resolution = [64, 64]"));
-            let config = d.join("velvet-default.toml");
-            std::fs::write(
-                &config,
-                default.replace("resolution = [64, 64]", "resolution = [16, 16]"),
-            )
-            .unwrap();
+            // config) at 16 x 16 texels instead of 64 x 64 and from one turntable step
+            // instead of 4: about 40 s on 2 cores (synthesis is most of it). The viewer is
+            // compared with `btf render` of the same material, so its fidelity to the
+            // sample does not matter here.
+            let config = common::default_at_16(d, "velvet-default.toml", |t| {
+                assert!(t.contains("turntable_steps = 4"));
+                t.replace("turntable_steps = 4", "turntable_steps = 1")
+            });
             let out = d.join("build");
             let o = btf(&[
                 "build",
@@ -348,11 +345,47 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         p
     };
     let scene = scene_at("scene.toml", "");
+    // The first light moved to azimuth 30, elevation 60 degrees (the page's sliders), then the
+    // camera orbited by 60 pixels (0.01 radian of azimuth per pixel, as viewer.rs's orbit).
+    let (az, el) = (30f64.to_radians(), 60f64.to_radians());
+    let light = format!(
+        "direction = [{}, {}, {}]",
+        el.cos() * az.cos(),
+        el.cos() * az.sin(),
+        el.sin()
+    );
+    let lit_text = SCENE.replacen("direction = [-0.4, -0.6, 1.0]", &light, 1);
+    let (distance, elevation) = (2.2f64.hypot(2.2), std::f64::consts::FRAC_PI_4);
+    let azimuth = -std::f64::consts::FRAC_PI_2 - 60.0 * 0.01;
+    let eye = format!(
+        "position = [{}, {}, {}]",
+        distance * elevation.cos() * azimuth.cos(),
+        distance * elevation.cos() * azimuth.sin(),
+        distance * elevation.sin()
+    );
+    let orbit_text = lit_text.replacen("position = [0.0, -2.2, 2.2]", &eye, 1);
+    let write_scene = |name: &str, body: &str| {
+        let p = d.join(name);
+        std::fs::write(&p, format!("material = \"{}\"\n{body}", material.display())).unwrap();
+        p
+    };
+    let lit = write_scene("lit.toml", &lit_text);
+    let orbited = write_scene("orbit.toml", &orbit_text);
     let first_scene = scene_at("first.toml", "components = [4, 1, 1]\n");
     let p = |n: &str| d.join(n);
     render(&scene, &p("full.png"), &[]);
     render(&scene, &p("bare.png"), &["--no-strokes"]);
     render(&first_scene, &p("first.png"), &["--no-strokes"]);
+    render(&lit, &p("lit.png"), &["--no-strokes"]);
+    render(&orbited, &p("orbit.png"), &["--no-strokes"]);
+    let header = btf_merge::format::MaterialFile::open(&material)
+        .unwrap()
+        .header()
+        .clone();
+    let k: Vec<u32> = (0..3)
+        .map(|c| header.states.iter().map(|s| s.components[c]).min().unwrap())
+        .collect();
+    let all_components = format!("[{},{},{}]", k[0], k[1], k[2]);
 
     // Hostile copies: cut in the middle of the tensors, and a header length of 2^40.
     let bytes = std::fs::read(&material).unwrap();
@@ -413,6 +446,14 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
                 {"key": "z"},
                 {"shot": s("undone-web.png")},
                 {"report": s("undone.json")},
+                {"select": ["#components", "[4,1,1]"]},
+                {"shot": s("chosen-web.png")},
+                {"select": ["#components", all_components]},
+                {"set": ["#light-azimuth", "30"]},
+                {"set": ["#light-elevation", "60"]},
+                {"shot": s("light-web.png")},
+                {"orbit": [60, 0]},
+                {"shot": s("orbit-web.png")},
             ]},
             {"name": "first chunk", "actions": [
                 {"goto": format!("{}?strokes=0&steps=1", good.url)},
@@ -468,6 +509,11 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         "bare-web.png",
         "undone-web.png",
         "first-web.png",
+        "chosen-web.png",
+        "light-web.png",
+        "orbit-web.png",
+        "lit.png",
+        "orbit.png",
     ] {
         keep(n);
     }
@@ -477,6 +523,9 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         ("undone-web.png", "bare.png"),
         ("first-web.png", "first.png"),
         ("static-web.png", "bare.png"),
+        ("chosen-web.png", "first.png"),
+        ("light-web.png", "lit.png"),
+        ("orbit-web.png", "orbit.png"),
     ];
     let mut figures = String::new();
     for (web, reference) in pairs {
@@ -493,6 +542,13 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
     figures += &format!("stroke {stroke:.5}, components 4/1/1 vs all {components:.5}\n");
     println!("{figures}");
     assert!(stroke > 3.0 * MAX_FLIP, "the stroke must show: {figures}");
+    let moved_light = flip(&p("lit.png"), &p("bare.png"));
+    let moved_eye = flip(&p("orbit.png"), &p("lit.png"));
+    println!("moving the light {moved_light:.5}, orbiting {moved_eye:.5}");
+    assert!(
+        moved_light > 3.0 * MAX_FLIP && moved_eye > 3.0 * MAX_FLIP,
+        "the light and the orbit must show: {moved_light} {moved_eye}"
+    );
     assert!(
         flip(&p("first-web.png"), &p("bare.png")) > flip(&p("first-web.png"), &p("first.png")),
         "the first chunk's frame must be nearer 4/1/1 than everything: {figures}"
@@ -504,10 +560,6 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
     assert_eq!(first["viewer"]["step"], 0, "{first}");
     assert_eq!(first["viewer"]["components"], serde_json::json!([4, 1, 1]));
     let ranges = tensor_ranges(&material);
-    let header = btf_merge::format::MaterialFile::open(&material)
-        .unwrap()
-        .header()
-        .clone();
     let wanted: Vec<(u64, u64)> = ranges
         .iter()
         .filter_map(|(name, a, b)| {

@@ -37,16 +37,28 @@ pub fn bench_value(out: &Output, key: &str) -> String {
         .unwrap_or_else(|| panic!("no {key} on a bench line in:\n{t}"))
 }
 
+/// The default config at 16 x 16 texels instead of 64 x 64, changed by `edit`, written as
+/// `dir/name`.
+#[allow(dead_code)] // not every test binary uses the default config
+pub fn default_at_16(dir: &Path, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
+    let default =
+        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
+    assert!(default.contains("resolution = [64, 64]"));
+    let config = dir.join(name);
+    std::fs::write(
+        &config,
+        edit(default.replace("resolution = [64, 64]", "resolution = [16, 16]")),
+    )
+    .unwrap();
+    config
+}
+
 /// Synthesizes one state of the default config at 16 x 16 texels (where these tests' bounds
 /// were measured; the default's 64 x 64 takes 16 times as long), changed by `edit`, into
 /// `dir`; returns the state's manifest.
 #[allow(dead_code)] // not every test binary synthesizes
 pub fn synth(dir: &Path, state: &str, edit: impl Fn(String) -> String) -> PathBuf {
-    let default = std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
-        .unwrap()
-        .replace("resolution = [64, 64]", "resolution = [16, 16]");
-    let config = dir.join("config.toml");
-    std::fs::write(&config, edit(default)).unwrap();
+    let config = default_at_16(dir, "config.toml", edit);
     let cap = dir.join("cap");
     let out = btf(&[
         "synth",
