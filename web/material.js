@@ -408,7 +408,7 @@ export function zeroLanes(values, layer, k) {
  * only its new layers and the one whose lanes it fills.
  */
 export function uploadPlan(m, raw, components, levels, cache = new Map()) {
-  const { width, height, nViews, nLights } = m.header;
+  const { width, height } = m.header;
   const states = loadedStates(m);
   const half = states.every((s) => s.dtypes.every((d) => d === "F16"));
   const layers = layersOf(components);
@@ -444,7 +444,7 @@ export function uploadPlan(m, raw, components, levels, cache = new Map()) {
     }
     layerBase.push(base);
   }
-  return { half, layers, entries, layerBase, sizes: { width, height, nViews, nLights } };
+  return { half, layers, entries, layerBase };
 }
 
 /** The state table as the shader reads it (btf-merge merge.rs state_table, f32 radians). */

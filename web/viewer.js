@@ -358,7 +358,6 @@ async function main() {
       });
       device.queue.writeTexture({ texture: abrdfs, origin: [0, 0, layer] }, e.abrdf, { bytesPerRow: h.nLights * texelBytes, rowsPerImage: h.nViews }, [h.nLights, h.nViews, 1]);
     });
-    status.uploadedBytes = plan.entries.reduce((a, e) => a + e.abrdf.byteLength + e.levels.reduce((b, x) => b + x.byteLength, 0), 0);
     const means = makeTexture2d("layer means", "rgba32float", n, 1, new Float32Array(plan.entries.flatMap((e) => e.mean)), 16);
     const bindGroup = device.createBindGroup({
       layout,
@@ -616,7 +615,6 @@ async function main() {
   };
   // No frame waiting to be drawn and every submitted one finished on the GPU.
   status.idle = () => !pending && status.framesDone >= status.frames && status.frames > 0;
-  status.directionTexel = (x, y) => Array.from(directions.texels.subarray(4 * (y * DW + x), 4 * (y * DW + x) + 4));
 
   // Progressive loading: each step's layers, then a frame with exactly its components.
   status.phase = "loading";
