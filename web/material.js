@@ -8,7 +8,10 @@
 export class MaterialError extends Error {}
 
 const MAX_HEADER = 100_000_000;
-const DTYPE_BYTES = { F16: 2, F32: 4, U32: 4 };
+// Maps, not plain objects: a name from the file such as "constructor" or "__proto__" must
+// not find an inherited property.
+const DTYPE_BYTES = new Map([["F16", 2], ["F32", 4], ["U32", 4]]);
+const SYMMETRY = new Map([["none", 0], ["perpendicular-reversal", 1], ["isotropic", 2]]);
 const NAME = /^[A-Za-z0-9_-]+$/;
 
 const f32 = new Float32Array(1);
@@ -111,7 +114,7 @@ export function parseHeader(json, headerLen, fileLength, file) {
     const ok =
       t &&
       typeof t === "object" &&
-      DTYPE_BYTES[t.dtype] &&
+      DTYPE_BYTES.get(t.dtype) &&
       Array.isArray(t.shape) &&
       t.shape.every((d) => Number.isInteger(d) && d >= 0) &&
       Array.isArray(t.data_offsets) &&
@@ -121,7 +124,7 @@ export function parseHeader(json, headerLen, fileLength, file) {
       throw field(file, name, "expected {dtype: F16|F32|U32, shape: [...], data_offsets: [a, b]}");
     }
     const [a, b] = t.data_offsets;
-    const bytes = t.shape.reduce((p, d) => p * d, 1) * DTYPE_BYTES[t.dtype];
+    const bytes = t.shape.reduce((p, d) => p * d, 1) * DTYPE_BYTES.get(t.dtype);
     if (b < a || b - a !== bytes) {
       throw field(file, `${name}.data_offsets`, `[${a}, ${b}] hold ${b - a} bytes, ${t.dtype} ${JSON.stringify(t.shape)} needs ${bytes}`);
     }
@@ -162,7 +165,7 @@ export function parseHeader(json, headerLen, fileLength, file) {
   const lut = positiveInt(file, h, "lookup_resolution", 8192);
   if (h.colour_model !== 0 && h.colour_model !== 11) throw field(file, "colour_model", `${JSON.stringify(h.colour_model)}, expected 0 or 11`);
   if (h.cosine_flag !== 0 && h.cosine_flag !== 1) throw field(file, "cosine_flag", `${JSON.stringify(h.cosine_flag)}, expected 0 or 1`);
-  const symmetry = { none: 0, "perpendicular-reversal": 1, isotropic: 2 }[h.symmetry];
+  const symmetry = typeof h.symmetry === "string" ? SYMMETRY.get(h.symmetry) : undefined;
   if (symmetry === undefined) throw field(file, "symmetry", `${JSON.stringify(h.symmetry)}, expected none, perpendicular-reversal or isotropic`);
   const dominant = h.dominant_direction_deg;
   if (dominant !== null && !(typeof dominant === "number" && Number.isFinite(dominant))) {
@@ -294,7 +297,7 @@ export function coalesce(ranges) {
 
 /** Values of fetched bytes (a layer or a table) as f32. */
 export function decodeValues(bytes, dtype) {
-  const n = bytes.byteLength / DTYPE_BYTES[dtype];
+  const n = bytes.byteLength / DTYPE_BYTES.get(dtype);
   const out = new Float32Array(n);
   const v = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
   if (dtype === "F16") for (let i = 0; i < n; i++) out[i] = fromHalf(v.getUint16(2 * i, true));

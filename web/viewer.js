@@ -51,8 +51,29 @@ window.addEventListener("unhandledrejection", (e) => {
   if (status.phase !== "error") fail(`unexpected error: ${e.reason?.message ?? e.reason}`);
 });
 
-/** fetch with a timeout that restarts whenever bytes arrive (a stalled server never hangs the page). */
-async function fetchBytes(url, range, onBytes) {
+/** The most bytes any one answer may bring: the scene and mesh are small, a material fits a browser's memory. */
+const LIMIT_SCENE = 16 << 20;
+const LIMIT_MESH = 1 << 30;
+const LIMIT_MATERIAL = 4 * 2 ** 30;
+/** Tries of a request the server answered 503 (busy), waiting its Retry-After (at most 5 s) between them. */
+const BUSY_TRIES = 8;
+
+/**
+ * fetch with a timeout that restarts whenever bytes arrive (a stalled server never hangs the
+ * page), a cap of `limit` bytes on the body (a hostile or wrong server cannot fill the tab's
+ * memory), retries while the server answers 503, and `ifRange` sent as If-Range.
+ */
+async function fetchBytes(url, range, onBytes, limit, ifRange) {
+  for (let tries = 1; ; tries++) {
+    const r = await fetchOnce(url, range, onBytes, limit, ifRange);
+    if (r.status !== 503) return r;
+    if (tries >= BUSY_TRIES) throw new M.MaterialError(`'${url}': the server was busy (503) ${tries} times in a row, gave up`);
+    const wait = Math.min(Math.max(Number(r.retryAfter) || 1, 0.1), 5);
+    await new Promise((done) => setTimeout(done, wait * 1000));
+  }
+}
+
+async function fetchOnce(url, range, onBytes, limit, ifRange) {
   const ctl = new AbortController();
   let timer = setTimeout(() => ctl.abort(), FETCH_TIMEOUT_MS);
   const kick = () => {
@@ -61,11 +82,22 @@ async function fetchBytes(url, range, onBytes) {
   };
   try {
     const headers = range ? { Range: `bytes=${range[0]}-${range[1] - 1}` } : {};
+    if (range && ifRange) headers["If-Range"] = ifRange;
     const res = await fetch(url, { headers, signal: ctl.signal, cache: "no-store" });
+    if (res.status === 503) {
+      await res.body?.cancel();
+      return { status: 503, retryAfter: res.headers.get("Retry-After") };
+    }
     if (!(res.status === 200 || res.status === 206)) {
       throw new M.MaterialError(`'${url}': the server answered ${res.status} ${res.statusText}${range ? ` to a request for bytes ${range[0]}-${range[1] - 1}` : ""}`);
     }
     const length = Number(res.headers.get("Content-Length") ?? NaN);
+    // A 206 brings the range asked for; a 200 the whole resource, which may be no longer than `limit`.
+    const most = res.status === 206 ? range[1] - range[0] : limit;
+    if (Number.isFinite(length) && length > most) {
+      await res.body?.cancel();
+      throw new M.MaterialError(`'${url}': the server announced ${length} bytes, more than the ${most} this page accepts here`);
+    }
     const reader = res.body.getReader();
     const chunks = [];
     let got = 0;
@@ -76,8 +108,9 @@ async function fetchBytes(url, range, onBytes) {
       chunks.push(value);
       got += value.length;
       onBytes?.(value.length);
-      if (range && res.status === 206 && got > range[1] - range[0]) {
-        throw new M.MaterialError(`'${url}': the server sent more than the ${range[1] - range[0]} bytes asked for`);
+      if (got > most || (Number.isFinite(length) && got > length)) {
+        await reader.cancel();
+        throw new M.MaterialError(`'${url}': the server sent more than the ${Math.min(most, Number.isFinite(length) ? length : most)} bytes it may`);
       }
     }
     if (Number.isFinite(length) && got !== length) {
@@ -89,7 +122,7 @@ async function fetchBytes(url, range, onBytes) {
       body.set(c, at);
       at += c.length;
     }
-    return { status: res.status, body, contentRange: res.headers.get("Content-Range") };
+    return { status: res.status, body, contentRange: res.headers.get("Content-Range"), etag: res.headers.get("ETag") };
   } catch (e) {
     if (e.name === "AbortError") throw new M.MaterialError(`'${url}': no bytes for ${FETCH_TIMEOUT_MS / 1000} s, gave up`);
     if (e instanceof M.MaterialError) throw e;
@@ -113,11 +146,13 @@ class Remote {
       this.whole = (await fetchBytes(this.url, null, (n) => {
         status.bytes += n;
         progress();
-      })).body;
+      }, LIMIT_MATERIAL)).body;
       this.length = this.whole.length;
       return this.whole;
     }
-    const first = await fetchBytes(this.url, [0, 65536], (n) => (status.bytes += n));
+    const first = await fetchBytes(this.url, [0, 65536], (n) => (status.bytes += n), LIMIT_MATERIAL);
+    // The version every later range must come from (btf web sends a strong ETag).
+    this.etag = first.etag;
     status.requests.push([0, 65536]);
     if (first.status === 200) {
       // The server ignored the range: it sent the whole file. Everything is here; the steps
@@ -144,8 +179,16 @@ class Remote {
     const r = await fetchBytes(this.url, [start, end], (n) => {
       status.bytes += n;
       progress();
-    });
-    if (r.status === 200) return r.body.subarray(start, end);
+    }, LIMIT_MATERIAL, this.etag);
+    if (this.etag && r.etag !== this.etag) {
+      throw new M.MaterialError(`'${this.url}': the material changed on the server while the page loaded it (ETag ${this.etag}, now ${r.etag}); reload the page`);
+    }
+    if (r.status === 200) {
+      if (r.body.length !== this.length) {
+        throw new M.MaterialError(`'${this.url}': the server sent the whole file of ${r.body.length} bytes, not the ${this.length} it had`);
+      }
+      return r.body.subarray(start, end);
+    }
     if (r.body.length !== end - start) {
       throw new M.MaterialError(`'${this.url}': asked for bytes ${start}-${end - 1}, got ${r.body.length} bytes`);
     }
@@ -201,14 +244,14 @@ async function main() {
   device.onuncapturederror = (e) => fail(`WebGPU error: ${e.error.message}`);
 
   const sceneUrl = params.get("scene") ?? "scene.json";
-  const text = async (url) => new TextDecoder().decode((await fetchBytes(url)).body);
+  const text = async (url) => new TextDecoder().decode((await fetchBytes(url, null, null, LIMIT_SCENE)).body);
   let scene;
   try {
     scene = JSON.parse(await text(sceneUrl));
   } catch (e) {
     return fail(`the scene '${sceneUrl}' cannot be read: ${e.message}`);
   }
-  const meshBytes = (await fetchBytes(params.get("mesh") ?? "mesh.bin")).body;
+  const meshBytes = (await fetchBytes(params.get("mesh") ?? "mesh.bin", null, null, LIMIT_MESH)).body;
   const nv = scene.mesh.vertices;
   const ni = scene.mesh.indices;
   if (meshBytes.length !== nv * 44 + ni * 4) return fail(`mesh.bin is ${meshBytes.length} bytes, the scene says ${nv} vertices and ${ni} indices`);

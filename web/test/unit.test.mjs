@@ -111,6 +111,11 @@ test("hostile and truncated files give messages that name the file and the field
   bad(material({ edit: (t, meta) => (meta.width = 5) }).file, /initial\.c0\.abrdfs|initial\.c0\.textures/);
   bad(material({ edit: (t, meta) => (meta.states[1].kind = "initial") }).file, /exactly one state of kind initial/);
   bad(material({ edit: (t, meta) => (meta.states[0].name = "../x") }).file, /states\[0\]\.name/);
+  // Names that a plain object would find on its prototype.
+  for (const name of ["constructor", "__proto__", "toString", "hasOwnProperty"]) {
+    bad(material({ edit: (t, meta) => (meta.symmetry = name) }).file, /field `symmetry`/);
+    bad(material({ edit: (t) => (t["grid.views"].dtype = name) }).file, /grid\.views/);
+  }
   // Values: NaN in a layer, an index past the grid.
   const nan = new Uint8Array([0x00, 0x7e, 0, 0]);
   assert.throws(() => M.checkFinite(nan, "F16", "initial.c0.textures layer 0", "m.material"), /initial\.c0\.textures layer 0 holds NaN at value 0/);

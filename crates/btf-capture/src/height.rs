@@ -205,7 +205,10 @@ impl HeightMap {
             .extension()
             .and_then(|e| e.to_str())
             .map(str::to_ascii_lowercase);
-        let (size, heights) = match kind.as_deref() {
+        // Each reader compares the file's header (size, channels, sample type) with this
+        // entry before it decodes anything, so a hostile map is refused in bounded memory.
+        let size = [res[0] as usize, res[1] as usize];
+        let heights = match kind.as_deref() {
             Some("exr") => {
                 if file.png_range_mm.is_some() {
                     return err(
@@ -213,7 +216,7 @@ impl HeightMap {
                         "is for 16-bit PNG maps only; an EXR map holds millimetres".into(),
                     );
                 }
-                read_exr_heights(&path).map_err(|m| ("height_map.path".to_owned(), m))?
+                read_exr_heights(&path, res)?
             }
             Some("png") => {
                 let Some([lo, hi]) = file.png_range_mm else {
@@ -230,7 +233,7 @@ impl HeightMap {
                         format!("[{lo}, {hi}] must be two finite heights in mm, low < high"),
                     );
                 }
-                read_png_heights(&path, lo, hi).map_err(|m| ("height_map.path".to_owned(), m))?
+                read_png_heights(&path, res, lo, hi)?
             }
             _ => {
                 return err(
@@ -243,17 +246,6 @@ impl HeightMap {
                 );
             }
         };
-        if size != [res[0] as usize, res[1] as usize] {
-            return err(
-                "resolution",
-                format!(
-                    "{res:?}, but '{}' is {} x {} samples",
-                    path.display(),
-                    size[0],
-                    size[1]
-                ),
-            );
-        }
         if let Some((k, h)) = heights
             .iter()
             .enumerate()
@@ -307,16 +299,49 @@ impl HeightMap {
     }
 }
 
-/// ([W, H], heights) of an EXR height map: its only channel, or the first of Z, Y, R.
-fn read_exr_heights(path: &Path) -> Result<([usize; 2], Vec<f32>), String> {
+/// The error for a map whose size is not the manifest's `resolution`.
+fn wrong_size(path: &Path, res: [u32; 2], w: usize, h: usize) -> (String, String) {
+    (
+        "height_map.resolution".into(),
+        format!("{res:?}, but '{}' is {w} x {h} samples", path.display()),
+    )
+}
+
+/// The error for a map file that cannot be used, naming it.
+fn bad_file(message: String) -> (String, String) {
+    ("height_map.path".into(), message)
+}
+
+/// The most channels a height-map EXR may have: a map has one, an RGB(A) image a few.
+pub const MAX_EXR_CHANNELS: usize = 16;
+
+/// The heights of an EXR height map of `res` samples: its only channel, or the first of Z,
+/// Y, R, half or float. The header is checked against `res` and the chosen channel before
+/// any pixel is decoded, and only that channel is kept.
+fn read_exr_heights(path: &Path, res: [u32; 2]) -> Result<Vec<f32>, (String, String)> {
+    use exr::prelude::*;
     if !path.is_file() {
-        return Err(format!("'{}' does not exist", path.display()));
+        return Err(bad_file(format!("'{}' does not exist", path.display())));
     }
-    check_header(path).map_err(|e| e.to_string())?;
-    let image = exr::prelude::read_first_flat_layer_from_file(path)
-        .map_err(|e| format!("'{}' is not a readable EXR image: {e}", path.display()))?;
-    let layer = &image.layer_data;
-    let list = &layer.channel_data.list;
+    check_header(path).map_err(|e| bad_file(e.to_string()))?;
+    let meta = exr::meta::MetaData::read_from_file(path, false)
+        .map_err(|e| bad_file(format!("'{}' is not a readable EXR image: {e}", path.display())))?;
+    let Some(header) = meta.headers.first() else {
+        return Err(bad_file(format!("'{}' has no image in it", path.display())));
+    };
+    let (w, h) = (header.layer_size.width(), header.layer_size.height());
+    if [w, h] != [res[0] as usize, res[1] as usize] {
+        return Err(wrong_size(path, res, w, h));
+    }
+    let list = &header.channels.list;
+    if list.len() > MAX_EXR_CHANNELS {
+        return Err(bad_file(format!(
+            "'{}' has {} channels: expected one channel, or one named Z, Y or R among at most \
+             {MAX_EXR_CHANNELS}",
+            path.display(),
+            list.len()
+        )));
+    }
     let channel = if list.len() == 1 {
         &list[0]
     } else {
@@ -325,42 +350,90 @@ fn read_exr_heights(path: &Path) -> Result<([usize; 2], Vec<f32>), String> {
             .find_map(|name| list.iter().find(|c| c.name.to_string() == *name))
             .ok_or_else(|| {
                 let names: Vec<String> = list.iter().map(|c| c.name.to_string()).collect();
-                format!(
+                bad_file(format!(
                     "'{}' has channels {names:?}: expected one channel, or one named Z, Y or R",
                     path.display()
-                )
+                ))
             })?
     };
-    Ok((
-        [layer.size.width(), layer.size.height()],
-        channel.sample_data.values_as_f32().collect(),
-    ))
+    if !matches!(channel.sample_type, SampleType::F16 | SampleType::F32)
+        || channel.sampling != Vec2(1, 1)
+    {
+        return Err(bad_file(format!(
+            "'{}': channel {} is {:?} sampled every {:?}: expected half or float heights at \
+             every pixel",
+            path.display(),
+            channel.name,
+            channel.sample_type,
+            channel.sampling
+        )));
+    }
+    let name = channel.name.clone();
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .specific_channels()
+        .required(name)
+        .collect_pixels(
+            move |size: Vec2<usize>, _| (size.width(), vec![0f32; size.area()]),
+            |(w, px): &mut (usize, Vec<f32>), pos: Vec2<usize>, (z,): (f32,)| {
+                px[pos.y() * *w + pos.x()] = z;
+            },
+        )
+        .first_valid_layer()
+        .all_attributes()
+        .non_parallel()
+        .from_file(path)
+        .map_err(|e| bad_file(format!("'{}' is not a readable EXR image: {e}", path.display())))?;
+    let layer = image.layer_data;
+    if [layer.size.width(), layer.size.height()] != [w, h] {
+        return Err(wrong_size(path, res, layer.size.width(), layer.size.height()));
+    }
+    Ok(layer.channel_data.pixels.1)
 }
 
-/// ([W, H], heights) of a 16-bit greyscale PNG height map, 0..65535 mapped to lo..hi.
-fn read_png_heights(path: &Path, lo: f64, hi: f64) -> Result<([usize; 2], Vec<f32>), String> {
+/// The heights of a 16-bit greyscale PNG height map of `res` samples, 0..65535 mapped to
+/// lo..hi. The header's size and colour type are checked before the pixels are decoded.
+fn read_png_heights(
+    path: &Path,
+    res: [u32; 2],
+    lo: f64,
+    hi: f64,
+) -> Result<Vec<f32>, (String, String)> {
+    use image::ImageDecoder;
     if !path.is_file() {
-        return Err(format!("'{}' does not exist", path.display()));
+        return Err(bad_file(format!("'{}' does not exist", path.display())));
     }
-    let image = image::ImageReader::open(path)
+    let decoder = image::ImageReader::open(path)
         .and_then(|r| r.with_guessed_format())
-        .map_err(|e| format!("cannot read '{}': {e}", path.display()))?
-        .decode()
-        .map_err(|e| format!("'{}' is not a readable PNG image: {e}", path.display()))?;
+        .map_err(|e| bad_file(format!("cannot read '{}': {e}", path.display())))?
+        .into_decoder()
+        .map_err(|e| bad_file(format!("'{}' is not a readable PNG image: {e}", path.display())))?;
+    let (w, h) = decoder.dimensions();
+    if [w, h] != res {
+        return Err(wrong_size(path, res, w as usize, h as usize));
+    }
+    if decoder.color_type() != image::ColorType::L16 {
+        return Err(bad_file(format!(
+            "'{}' is {:?}: expected a 16-bit greyscale PNG",
+            path.display(),
+            decoder.color_type()
+        )));
+    }
+    let image = image::DynamicImage::from_decoder(decoder)
+        .map_err(|e| bad_file(format!("'{}' is not a readable PNG image: {e}", path.display())))?;
     let image::DynamicImage::ImageLuma16(grey) = image else {
-        return Err(format!(
+        return Err(bad_file(format!(
             "'{}' is {:?}: expected a 16-bit greyscale PNG",
             path.display(),
             image.color()
-        ));
+        )));
     };
     let scale = (hi - lo) / 65535.0;
-    Ok((
-        [grey.width() as usize, grey.height() as usize],
-        grey.pixels()
-            .map(|p| (lo + p.0[0] as f64 * scale) as f32)
-            .collect(),
-    ))
+    Ok(grey
+        .pixels()
+        .map(|p| (lo + p.0[0] as f64 * scale) as f32)
+        .collect())
 }
 
 #[cfg(test)]

@@ -447,7 +447,18 @@ fn execute(exe: &Path, out: &Path, jobs: Option<usize>, stage: &Stage) -> Result
     }
     cmd.args(&stage.args).env("BTF_REPORT_USAGE", "1");
     let start = Instant::now();
-    let output = cmd.output().context("cannot start the stage")?;
+    let child = cmd
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .context("cannot start the stage")?;
+    // A SIGINT or SIGTERM to the build is passed on to the stage, which cleans up.
+    let pid = child.id();
+    crate::signals::track_child(pid);
+    let output = child.wait_with_output();
+    crate::signals::untrack_child(pid);
+    let output = output.context("cannot wait for the stage")?;
     let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
     let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
     btf_core::io::write_bytes_atomically(
@@ -601,39 +612,22 @@ fn covering_chain(rows: &[std::ops::Range<u32>], from: u32, height: u32) -> Opti
 }
 
 /// Removes what a killed earlier run of this stage left under temporary names (every output
-/// is written as `.NAME.partial-PID` and renamed when complete). Only this stage's own
-/// outputs are touched, so jobs building other states in the same folder are safe.
+/// is written as `.NAME.partial-HOST-PID-RANDOM` and renamed when complete). Only this
+/// stage's own outputs are touched, and of those only temporaries whose writer's lock nobody
+/// holds ([`btf_core::io::remove_if_dead`]), so jobs building other states in the same
+/// folder, on this host or another, are safe.
 fn remove_stale_temporaries(stage: &Stage) {
-    fn sweep(dir: &Path, matches: &dyn Fn(&str) -> bool, recurse: bool) {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            return;
-        };
-        for e in entries.flatten() {
-            let name = e.file_name().to_string_lossy().into_owned();
-            let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
-            if is_dir && recurse {
-                sweep(&e.path(), matches, true);
-            } else if !is_dir && matches(&name) {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    }
     for out in &stage.outputs {
-        let Some(dir) = out.parent() else { continue };
-        let file = out
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
         if stage.id.starts_with("synth.") {
             // A capture folder: every image and the manifest.
-            sweep(
+            let Some(dir) = out.parent() else { continue };
+            btf_core::io::remove_dead_temporaries_in(
                 dir,
                 &|n: &str| n.starts_with('.') && n.contains(".partial-"),
                 true,
             );
         } else {
-            let prefix = format!(".{file}.partial-");
-            sweep(dir, &|n: &str| n.starts_with(&prefix), false);
+            btf_core::io::remove_dead_temporaries(out);
         }
     }
 }

@@ -12,6 +12,7 @@ mod bench_line;
 mod build;
 mod build_report;
 mod dfmf_cmd;
+mod http_head;
 mod info_cmd;
 mod make_store;
 mod merge_cmd;
@@ -19,6 +20,7 @@ mod plot;
 mod preview;
 mod render_cmd;
 mod resample_cmd;
+mod signals;
 mod synth_cmd;
 mod truth;
 mod web_cmd;
@@ -370,6 +372,7 @@ fn main() -> std::process::ExitCode {
     // Errors are printed as one chain of causes, never with a backtrace: they are
     // messages for lab staff, not bug reports.
     let start = Instant::now();
+    signals::install();
     let result = run(Cli::parse());
     if std::env::var_os("BTF_REPORT_USAGE").is_some() {
         // For `btf build`, which runs every stage as a child and reports what each cost.

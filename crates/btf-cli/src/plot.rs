@@ -267,12 +267,7 @@ pub fn plot(
         black,
     );
     c.text(8, (TOP - 20) as i64, y_label, false, black);
-    let tmp = btf_core::io::temp_path_for(out);
-    c.img
-        .save_with_format(&tmp, image::ImageFormat::Png)
-        .with_context(|| format!("cannot write '{}'", out.display()))?;
-    std::fs::rename(&tmp, out).with_context(|| format!("cannot write '{}'", out.display()))?;
-    Ok(())
+    crate::preview::save_png(&c.img, out)
 }
 
 /// Plots columns of a CSV file (as the report commands write): one series per distinct

@@ -76,11 +76,17 @@ pub fn write_png_exposed(
     let bytes = srgb8_exposed(linear, exposure);
     let png = image::RgbImage::from_raw(width as u32, height as u32, bytes)
         .context("image buffer size")?;
-    let tmp = btf_core::io::temp_path_for(out);
-    png.save_with_format(&tmp, image::ImageFormat::Png)
-        .with_context(|| format!("cannot write '{}'", out.display()))?;
-    std::fs::rename(&tmp, out).with_context(|| format!("cannot write '{}'", out.display()))?;
-    Ok(())
+    save_png(&png, out)
+}
+
+/// Writes `image` as a PNG at `out` through the crash-safe writer.
+pub fn save_png(image: &image::RgbImage, out: &Path) -> Result<()> {
+    btf_core::io::write_atomically(out, |w| {
+        image
+            .write_to(w, image::ImageFormat::Png)
+            .map_err(std::io::Error::other)
+    })
+    .with_context(|| format!("cannot write '{}'", out.display()))
 }
 
 /// 8-bit sRGB of linear RGB times `exposure` (non-finite values white).

@@ -8,17 +8,44 @@
 //! strokes, sampling, exposure) and `mesh.bin` (the mesh's vertices as `btf render` uploads
 //! them, then its indices). The material is served as it is, with HTTP range requests
 //! (`Range: bytes=A-B` answered `206 Partial Content`), which the page uses to fetch its
-//! components progressively. The server is a small one on std's `TcpListener` (one thread
-//! per connection, `Connection: close`): it serves a handful of files to one browser, and
-//! no HTTP crate is needed for that.
+//! components progressively.
+//!
+//! The server is a small one on std's `TcpListener`, hardened for one browser on the same
+//! machine rather than for the open internet (see "What `btf web` is safe for" in the
+//! README): it serves a fixed list of files, so an HTTP crate would bring more surface than
+//! it takes away. Its limits: at most [`MAX_CONNECTIONS`] connections, each on a thread with
+//! a small stack, and when all are taken the one that has waited longest for its request
+//! head is closed for the newcomer (a slow or idle client can never lock a browser out);
+//! one deadline for the whole request head; heads over 16 KiB answered 431, non-UTF-8 or
+//! malformed ones 400; on a loopback address only loopback `Host`s (DNS rebinding); the
+//! material opened once at start and served from that handle with an `ETag`, so a file
+//! rebuilt mid-session never mixes two versions in one page.
 
 use anyhow::{Context, Result, bail};
 use btf_render::scene::{LoadedScene, Scene};
-use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
-use std::net::{TcpListener, TcpStream};
+use crate::http_head::{HEAD_LIMIT, Head, HeadError, Range, head_end, parse_head, parse_range};
+use std::collections::VecDeque;
+use std::fs::File;
+use std::io::{Read, Write};
+use std::net::{Shutdown, TcpListener, TcpStream};
+use std::os::unix::fs::{FileExt, MetadataExt};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The most connections served at once (each a thread with a [`STACK_BYTES`] stack).
+pub const MAX_CONNECTIONS: usize = 64;
+
+/// Each connection thread's stack: it reads a head of at most 16 KiB and copies the material
+/// through a 64 KiB buffer on the heap.
+const STACK_BYTES: usize = 256 << 10;
+
+/// The time a client has to send its whole request head.
+const HEAD_DEADLINE: Duration = Duration::from_secs(10);
+
+/// The time one write of the answer may block (a client that stops reading is dropped).
+const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// The page's files, embedded: (URL path, content type, text).
 const PAGE: [(&str, &str, &str); 7] = [
@@ -80,45 +107,197 @@ struct Site {
     material: (String, PathBuf),
 }
 
+/// The material as served: opened once, so every answer comes from the same version of it.
+struct Served {
+    file: File,
+    len: u64,
+    /// A strong validator of this version: device, inode, length and modification time.
+    etag: String,
+}
+
+impl Served {
+    fn open(path: &Path) -> Result<Self> {
+        let file = File::open(path)
+            .with_context(|| format!("cannot read the material '{}'", path.display()))?;
+        let m = file.metadata()?;
+        Ok(Self {
+            len: m.len(),
+            etag: format!(
+                "\"{:x}-{:x}-{:x}-{:x}.{:x}\"",
+                m.dev(),
+                m.ino(),
+                m.len(),
+                m.mtime(),
+                m.mtime_nsec()
+            ),
+            file,
+        })
+    }
+}
+
+/// What the connection threads share.
+struct Shared {
+    site: Site,
+    material: Served,
+    /// Refuse `Host`s other than loopback ones (the server listens on loopback).
+    loopback_only: bool,
+    /// Connections being served now.
+    active: AtomicUsize,
+    /// Connections still reading their request head, oldest first, with their ids: the
+    /// first to be closed when every slot is taken.
+    waiting: Mutex<VecDeque<(u64, TcpStream)>>,
+    next_id: AtomicU64,
+}
+
+impl Shared {
+    fn waiting(&self) -> std::sync::MutexGuard<'_, VecDeque<(u64, TcpStream)>> {
+        self.waiting.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// A taken connection slot, given back when the connection ends.
+struct Slot<'a> {
+    shared: &'a Shared,
+    id: u64,
+}
+
+impl Drop for Slot<'_> {
+    fn drop(&mut self) {
+        self.shared.waiting().retain(|(id, _)| *id != self.id);
+        self.shared.active.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
 /// `btf web`.
 pub fn web(a: &WebArgs) -> Result<()> {
     let site = build_site(a.material, a.scene)?;
     if let Some(dir) = a.out {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create '{}'", dir.display()))?;
-        for (name, _, bytes) in &site.files {
-            let path = dir.join(name);
-            btf_core::io::write_atomically(&path, |f| f.write_all(bytes))
-                .with_context(|| format!("cannot write '{}'", path.display()))?;
-        }
-        let to = dir.join(&site.material.0);
-        std::fs::copy(&site.material.1, &to)
-            .with_context(|| format!("cannot copy the material to '{}'", to.display()))?;
-        println!(
-            "wrote the viewer, the scene and the material to '{}': serve that folder with any \
-             static server that answers HTTP range requests (206 Partial Content)",
-            dir.display()
-        );
-        return Ok(());
+        return write_site(&site, dir);
     }
     let listener = TcpListener::bind((a.bind, a.port))
         .with_context(|| format!("cannot listen on {}:{}", a.bind, a.port))?;
     let addr = listener.local_addr()?;
+    let loopback_only = addr.ip().is_loopback();
+    let shared = Arc::new(Shared {
+        material: Served::open(&site.material.1)?,
+        site,
+        loopback_only,
+        active: AtomicUsize::new(0),
+        waiting: Mutex::new(VecDeque::new()),
+        next_id: AtomicU64::new(0),
+    });
     println!(
         "serving '{}' at http://{addr}/ (Ctrl-C stops)",
-        site.material.1.display()
+        shared.site.material.1.display()
     );
+    if !loopback_only {
+        eprintln!(
+            "warning: listening on {addr}, not on loopback: anyone who can reach this machine \
+             on port {} can read the material and the scene; there is no authentication and \
+             no encryption",
+            addr.port()
+        );
+    }
     std::io::stdout().flush()?;
-    let site = Arc::new(site);
     for stream in listener.incoming() {
-        let Ok(stream) = stream else { continue };
-        let site = site.clone();
-        std::thread::spawn(move || {
-            // A broken connection is the browser's business, not the server's.
-            let _ = serve(stream, &site);
-        });
+        let Ok(stream) = stream else {
+            // Out of file descriptors, or a connection reset before it was accepted: let
+            // others end, then go on.
+            std::thread::sleep(Duration::from_millis(10));
+            continue;
+        };
+        accept(&shared, stream);
     }
     Ok(())
+}
+
+/// Writes the static site into `dir`: every file through the crash-safe writer, the material
+/// copied unless `dir` already holds it (copying a file onto itself would empty it).
+fn write_site(site: &Site, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create '{}'", dir.display()))?;
+    for (name, _, bytes) in &site.files {
+        let path = dir.join(name);
+        btf_core::io::write_atomically(&path, |f| f.write_all(bytes))
+            .with_context(|| format!("cannot write '{}'", path.display()))?;
+    }
+    let to = dir.join(&site.material.0);
+    let copied = btf_core::io::copy_atomically(&site.material.1, &to)
+        .with_context(|| format!("cannot copy the material to '{}'", to.display()))?;
+    if !copied {
+        println!(
+            "'{}' is the material itself: left as it is",
+            to.display()
+        );
+    }
+    println!(
+        "wrote the viewer, the scene and the material to '{}': serve that folder with any \
+         static server that answers HTTP range requests (206 Partial Content)",
+        dir.display()
+    );
+    Ok(())
+}
+
+/// Takes a connection slot for `stream` (closing the connection that has waited longest
+/// for its head when all are taken) and serves it on a thread of its own; answers 503 when
+/// no slot can be had or no thread started.
+fn accept(shared: &Arc<Shared>, stream: TcpStream) {
+    if shared.active.load(Ordering::SeqCst) >= MAX_CONNECTIONS {
+        // Close the oldest that is still sending its head; its thread ends at once.
+        if let Some((_, oldest)) = shared.waiting().pop_front() {
+            let _ = oldest.shutdown(Shutdown::Both);
+        }
+        let waited = Instant::now();
+        while shared.active.load(Ordering::SeqCst) >= MAX_CONNECTIONS
+            && waited.elapsed() < Duration::from_millis(100)
+        {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    if shared.active.fetch_add(1, Ordering::SeqCst) >= MAX_CONNECTIONS {
+        shared.active.fetch_sub(1, Ordering::SeqCst);
+        return busy(stream);
+    }
+    let id = shared.next_id.fetch_add(1, Ordering::SeqCst);
+    match stream.try_clone() {
+        Ok(clone) => shared.waiting().push_back((id, clone)),
+        Err(_) => {
+            shared.active.fetch_sub(1, Ordering::SeqCst);
+            return busy(stream);
+        }
+    }
+    let for_thread = shared.clone();
+    // If the thread cannot start (out of memory or threads), the closure and the stream
+    // in it are dropped: give the slot back and tell the client.
+    let spare = stream.try_clone();
+    let started = std::thread::Builder::new()
+        .name("btf-web".into())
+        .stack_size(STACK_BYTES)
+        .spawn(move || {
+            let slot = Slot {
+                shared: &for_thread,
+                id,
+            };
+            // A broken connection is the browser's business, not the server's.
+            let _ = serve(stream, &slot);
+        });
+    if started.is_err() {
+        shared.waiting().retain(|(i, _)| *i != id);
+        shared.active.fetch_sub(1, Ordering::SeqCst);
+        if let Ok(s) = spare {
+            busy(s);
+        }
+    }
+}
+
+/// 503 with a hint to retry, written without blocking the accepting thread for long.
+fn busy(stream: TcpStream) {
+    let _ = stream.set_write_timeout(Some(Duration::from_millis(200)));
+    let mut s = &stream;
+    let _ = s.write_all(
+        b"HTTP/1.1 503 Service Unavailable\r\nRetry-After: 1\r\nContent-Type: text/plain\r\n\
+          Content-Length: 20\r\nConnection: close\r\n\r\ntoo many connections",
+    );
+    let _ = stream.shutdown(Shutdown::Write);
 }
 
 /// Loads the scene (its `material` replaced by `material`) and makes the site's files.
@@ -142,6 +321,8 @@ fn build_site(material: &Path, scene: Option<&Path>) -> Result<Site> {
         .filter(|n| {
             n.bytes()
                 .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
+                && !PAGE.iter().any(|(page, _, _)| page == n)
+                && !["scene.json", "mesh.bin"].contains(n)
         })
         .map_or_else(|| "material.material".to_string(), str::to_string);
     let sampling = |filter| match filter {
@@ -207,123 +388,160 @@ fn build_site(material: &Path, scene: Option<&Path>) -> Result<Site> {
     })
 }
 
-/// A byte range of a resource of `len` bytes asked for by a `Range` header.
-#[derive(Debug, PartialEq, Eq)]
-enum Range {
-    /// The whole resource (no header, or one this server does not split, such as several
-    /// ranges: RFC 9110 lets a server answer those with the whole resource).
-    Whole,
-    /// Bytes `start..end` (end exclusive).
-    Part(u64, u64),
-    /// Nothing of it can be served (416).
-    Unsatisfiable,
+/// How reading a request head ended, other than with a head.
+enum NoHead {
+    /// The client closed, or was closed for a newcomer: nothing to answer.
+    Gone,
+    /// The deadline passed (408).
+    Late,
+    /// Too long (431).
+    TooLarge,
 }
 
-/// Parses `bytes=A-B`, `bytes=A-` and `bytes=-N` against a resource of `len` bytes.
-fn parse_range(header: Option<&str>, len: u64) -> Range {
-    let Some(spec) = header.and_then(|h| h.trim().strip_prefix("bytes=")) else {
-        return Range::Whole;
-    };
-    if spec.contains(',') {
-        return Range::Whole;
-    }
-    let Some((a, b)) = spec.split_once('-') else {
-        return Range::Unsatisfiable;
-    };
-    let (a, b) = (a.trim(), b.trim());
-    let parsed = if a.is_empty() {
-        // The last N bytes.
-        b.parse::<u64>()
-            .ok()
-            .filter(|&n| n > 0)
-            .map(|n| (len.saturating_sub(n), len))
-    } else {
-        a.parse::<u64>().ok().and_then(|start| {
-            if b.is_empty() {
-                Some((start, len))
-            } else {
-                b.parse::<u64>()
-                    .ok()
-                    .filter(|&end| end >= start)
-                    .map(|end| (start, end.saturating_add(1).min(len)))
+/// Reads a request head from `stream` within [`HEAD_DEADLINE`] in all (however slowly the
+/// bytes come), at most [`HEAD_LIMIT`] bytes of it.
+fn read_head(stream: &TcpStream) -> Result<Vec<u8>, NoHead> {
+    let deadline = Instant::now() + HEAD_DEADLINE;
+    let mut buf = Vec::with_capacity(1024);
+    let mut chunk = [0u8; 2048];
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(NoHead::Late);
+        }
+        stream.set_read_timeout(Some(left)).map_err(|_| NoHead::Gone)?;
+        let n = match (&mut &*stream).read(&mut chunk) {
+            Ok(0) => return Err(NoHead::Gone),
+            Ok(n) => n,
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                return Err(NoHead::Late);
             }
-        })
-    };
-    match parsed {
-        Some((start, end)) if start < len && start < end => Range::Part(start, end),
-        _ => Range::Unsatisfiable,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(_) => return Err(NoHead::Gone),
+        };
+        // Look for the end only where it can have arrived (3 bytes back for a split CRLFCRLF).
+        let from = buf.len().saturating_sub(3);
+        buf.extend_from_slice(&chunk[..n]);
+        if let Some(end) = head_end(&buf[from..]) {
+            buf.truncate(from + end);
+            return if buf.len() > HEAD_LIMIT {
+                Err(NoHead::TooLarge)
+            } else {
+                Ok(buf)
+            };
+        }
+        if buf.len() > HEAD_LIMIT {
+            return Err(NoHead::TooLarge);
+        }
     }
 }
 
 /// Answers one request on `stream`.
-fn serve(stream: TcpStream, site: &Site) -> std::io::Result<()> {
-    stream.set_read_timeout(Some(Duration::from_secs(10)))?;
-    stream.set_write_timeout(Some(Duration::from_secs(60)))?;
-    let mut reader = BufReader::new(stream.try_clone()?).take(16 * 1024);
-    let mut request = String::new();
-    reader.read_line(&mut request)?;
-    let mut range = None;
-    loop {
-        let mut line = String::new();
-        if reader.read_line(&mut line)? == 0 || line.trim().is_empty() {
-            break;
+fn serve(stream: TcpStream, slot: &Slot) -> std::io::Result<()> {
+    let shared = slot.shared;
+    stream.set_write_timeout(Some(WRITE_TIMEOUT))?;
+    let head = read_head(&stream);
+    // Past its head a connection is no longer the first to go for a newcomer.
+    shared.waiting().retain(|(id, _)| *id != slot.id);
+    let mut out = std::io::BufWriter::new(&stream);
+    let head = match head {
+        Ok(bytes) => parse_head(&bytes),
+        Err(NoHead::Gone) => return Ok(()),
+        Err(NoHead::Late) => {
+            return status(&mut out, "408 Request Timeout", "the request head came too slowly\n", false);
         }
-        if let Some((k, v)) = line.split_once(':')
-            && k.trim().eq_ignore_ascii_case("range")
-        {
-            range = Some(v.trim().to_string());
-        }
+        Err(NoHead::TooLarge) => Err(HeadError::TooLarge),
+    };
+    let head = match head {
+        Ok(head) => head,
+        Err(e) => return status(&mut out, e.status(), &e.message(), false),
+    };
+    let is_head = head.method == "HEAD";
+    match answer(&head, shared, &mut out, is_head) {
+        Ok(result) => result,
+        Err(e) => status(&mut out, e.status(), &e.message(), is_head),
+    }?;
+    drop(out);
+    let _ = stream.shutdown(Shutdown::Write);
+    Ok(())
+}
+
+/// Answers a parsed request; `Err` is a bad request, answered by the caller.
+fn answer(
+    head: &Head,
+    shared: &Shared,
+    out: &mut impl Write,
+    is_head: bool,
+) -> Result<std::io::Result<()>, HeadError> {
+    let host = head.field("host")?;
+    let range = head.field("range")?;
+    let if_range = head.field("if-range")?;
+    if head.method != "GET" && !is_head {
+        return Ok(status(out, "405 Method Not Allowed", "GET and HEAD only\n", false));
     }
-    let mut out = std::io::BufWriter::new(stream);
-    let mut parts = request.split_whitespace();
-    let (method, target) = (parts.next().unwrap_or(""), parts.next().unwrap_or("/"));
-    let head = method == "HEAD";
-    if method != "GET" && !head {
-        return status(&mut out, "405 Method Not Allowed", "GET and HEAD only\n");
+    if shared.loopback_only && !host.is_some_and(crate::http_head::is_loopback_host) {
+        return Ok(status(
+            out,
+            "403 Forbidden",
+            "this server answers only requests for localhost or a loopback address\n",
+            is_head,
+        ));
     }
-    let path = target.split(['?', '#']).next().unwrap_or("/");
-    let path = path.trim_start_matches('/');
+    let path = head.path();
     let path = if path.is_empty() { "index.html" } else { path };
+    let site = &shared.site;
     if path == site.material.0 {
-        return serve_file(&mut out, &site.material.1, range.as_deref(), head);
+        // A Range is honoured only for the version it was asked against.
+        let range = match if_range {
+            Some(tag) if tag != shared.material.etag => None,
+            _ => range,
+        };
+        return Ok(serve_material(out, &shared.material, range, is_head));
     }
     let Some((_, kind, bytes)) = site.files.iter().find(|(n, _, _)| n == path) else {
-        return status(&mut out, "404 Not Found", "no such file\n");
+        return Ok(status(out, "404 Not Found", "no such file\n", is_head));
     };
+    Ok((|| {
+        write!(
+            out,
+            "HTTP/1.1 200 OK\r\nContent-Type: {kind}\r\nContent-Length: {}\r\n\
+             Cache-Control: no-cache\r\nConnection: close\r\n\r\n",
+            bytes.len()
+        )?;
+        if !is_head {
+            out.write_all(bytes)?;
+        }
+        out.flush()
+    })())
+}
+
+/// A short plain-text answer; for HEAD, the same head with no body.
+fn status(out: &mut impl Write, code: &str, body: &str, is_head: bool) -> std::io::Result<()> {
     write!(
         out,
-        "HTTP/1.1 200 OK\r\nContent-Type: {kind}\r\nContent-Length: {}\r\n\
-         Cache-Control: no-cache\r\nConnection: close\r\n\r\n",
-        bytes.len()
+        "HTTP/1.1 {code}\r\nContent-Type: text/plain\r\nContent-Length: {}\r\n{}\
+         Connection: close\r\n\r\n",
+        body.len(),
+        if code.starts_with("405") {
+            "Allow: GET, HEAD\r\n"
+        } else {
+            ""
+        }
     )?;
-    if !head {
-        out.write_all(bytes)?;
+    if !is_head {
+        out.write_all(body.as_bytes())?;
     }
     out.flush()
 }
 
-fn status(out: &mut impl Write, code: &str, body: &str) -> std::io::Result<()> {
-    write!(
-        out,
-        "HTTP/1.1 {code}\r\nContent-Type: text/plain\r\nContent-Length: {}\r\n\
-         Connection: close\r\n\r\n{body}",
-        body.len()
-    )?;
-    out.flush()
-}
-
-/// The material, whole or one range of it, read from disk per request (a rebuilt material
-/// is served as it is now).
-fn serve_file(
+/// The material, whole or one range of it, from the handle opened at start.
+fn serve_material(
     out: &mut impl Write,
-    path: &Path,
+    m: &Served,
     range: Option<&str>,
-    head: bool,
+    is_head: bool,
 ) -> std::io::Result<()> {
-    let Ok(mut file) = std::fs::File::open(path) else {
-        return status(out, "404 Not Found", "the material cannot be read\n");
-    };
-    let len = file.metadata()?.len();
+    let len = m.len;
     let (code, start, end) = match parse_range(range, len) {
         Range::Whole => ("200 OK", 0, len),
         Range::Part(a, b) => ("206 Partial Content", a, b),
@@ -331,7 +549,8 @@ fn serve_file(
             write!(
                 out,
                 "HTTP/1.1 416 Range Not Satisfiable\r\nContent-Range: bytes */{len}\r\n\
-                 Content-Length: 0\r\nConnection: close\r\n\r\n"
+                 ETag: {}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
+                m.etag
             )?;
             return out.flush();
         }
@@ -339,36 +558,23 @@ fn serve_file(
     write!(
         out,
         "HTTP/1.1 {code}\r\nContent-Type: application/octet-stream\r\nAccept-Ranges: bytes\r\n\
-         Content-Length: {}\r\nCache-Control: no-cache\r\nConnection: close\r\n",
+         ETag: {}\r\nContent-Length: {}\r\nCache-Control: no-cache\r\nConnection: close\r\n",
+        m.etag,
         end - start
     )?;
     if code.starts_with("206") {
         write!(out, "Content-Range: bytes {start}-{}/{len}\r\n", end - 1)?;
     }
     write!(out, "\r\n")?;
-    if !head {
-        file.seek(SeekFrom::Start(start))?;
-        std::io::copy(&mut (&mut file).take(end - start), out)?;
+    if !is_head {
+        let mut buf = vec![0u8; 64 << 10];
+        let mut at = start;
+        while at < end {
+            let n = ((end - at) as usize).min(buf.len());
+            m.file.read_exact_at(&mut buf[..n], at)?;
+            out.write_all(&buf[..n])?;
+            at += n as u64;
+        }
     }
     out.flush()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ranges_parse_as_rfc_9110_says() {
-        assert_eq!(parse_range(None, 100), Range::Whole);
-        assert_eq!(parse_range(Some("bytes=0-9"), 100), Range::Part(0, 10));
-        assert_eq!(parse_range(Some("bytes=90-"), 100), Range::Part(90, 100));
-        assert_eq!(parse_range(Some("bytes=-10"), 100), Range::Part(90, 100));
-        assert_eq!(parse_range(Some("bytes=95-200"), 100), Range::Part(95, 100));
-        assert_eq!(parse_range(Some("bytes=0-1,5-6"), 100), Range::Whole);
-        assert_eq!(parse_range(Some("bytes=100-"), 100), Range::Unsatisfiable);
-        assert_eq!(parse_range(Some("bytes=9-3"), 100), Range::Unsatisfiable);
-        assert_eq!(parse_range(Some("bytes=x-3"), 100), Range::Unsatisfiable);
-        assert_eq!(parse_range(Some("bytes=-0"), 100), Range::Unsatisfiable);
-        assert_eq!(parse_range(Some("items=0-3"), 100), Range::Whole);
-    }
 }

@@ -240,7 +240,11 @@ fn a_killed_bucket_run_is_rerun_from_a_clean_start() {
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     // Half-way through the one read: the bucket file and the store's temporary exist.
-    assert_eq!(listing(scratch), [".along.resampled.buckets"]);
+    let held = listing(scratch);
+    assert!(
+        held.len() == 1 && held[0].starts_with(".along.resampled.buckets-"),
+        "{held:?}"
+    );
     assert_eq!(listing(out_dir).len(), 1);
     child.kill().unwrap();
     child.wait().unwrap();

@@ -224,14 +224,19 @@ impl DirectionTexture {
     /// Saves the painted texture as a float RGBA EXR (R, G = direction, B = strength), row 0
     /// at v = 0; written to a temporary name and renamed.
     pub fn save_exr(&self, path: &Path) -> Result<(), String> {
-        let tmp = btf_core::io::temp_path_for(path);
+        use exr::prelude::*;
         let w = self.width as usize;
-        exr::prelude::write_rgba_file(&tmp, w, self.height as usize, |x, y| {
-            let t = self.texels[y * w + x];
+        let channels = SpecificChannels::rgba(|pos: Vec2<usize>| {
+            let t = self.texels[pos.y() * w + pos.x()];
             (t[0], t[1], t[2], 1.0f32)
-        })
-        .map_err(|e| format!("cannot write '{}': {e}", path.display()))?;
-        std::fs::rename(&tmp, path).map_err(|e| format!("cannot write '{}': {e}", path.display()))
+        });
+        let result: std::result::Result<(), exr::error::Error> =
+            btf_core::io::write_atomically(path, |out| {
+                Image::from_channels((w, self.height as usize), channels)
+                    .write()
+                    .to_buffered(out)
+            });
+        result.map_err(|e| format!("cannot write '{}': {e}", path.display()))
     }
 
     /// Loads a texture saved by [`DirectionTexture::save_exr`]; it must have the scene's size.

@@ -9,8 +9,10 @@
 //! per tile: a real state at a small budget has hundreds of tiles, more than a default
 //! limit of open files allows.
 //!
-//! The file is `<scratch>/.<output name>.buckets`: a new run for the same output removes a
-//! killed run's file and starts clean, and the file is removed when its group of tiles is
+//! The file is `<scratch>/.<output name>.buckets-HOST-PID-RANDOM`, created new (never
+//! through a planted link) and locked for the run's life: a new run for the same output
+//! removes a killed run's file (one whose lock nobody holds, on any host sharing the
+//! scratch folder) and starts clean, and the file is removed when its group of tiles is
 //! interpolated (a scratch disk too small for every tile holds one group at a time,
 //! [`crate::plan`]) or the run fails. Samples are f32 (12 bytes per texel and image), so the store is
 //! bit for bit that of the tiled path.
@@ -29,18 +31,28 @@ pub(crate) struct Buckets {
     path: PathBuf,
     dir: PathBuf,
     file: File,
+    /// Locked while this run lives; removes the file when dropped.
+    _tmp: btf_core::io::Temporary,
     /// Byte offset of each tile's region, and the tile's texel count.
     regions: Vec<(u64, usize)>,
     needed: u64,
 }
 
-/// The bucket file's path for the store `out` in the folder `scratch`.
-pub fn bucket_path(scratch: &Path, out: &Path) -> PathBuf {
+/// The start of the bucket files' names for the store `out`: `.<output name>.buckets-`,
+/// then the writer's host, PID and random letters.
+pub fn bucket_prefix(out: &Path) -> String {
     let name = out
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "store".into());
-    scratch.join(format!(".{name}.buckets"))
+    format!(".{name}.buckets")
+}
+
+/// Removes the bucket files for `out` in `scratch` that killed runs left (on any host:
+/// those whose lock nobody holds, see [`btf_core::io::remove_if_dead`]). Returns how many.
+pub fn remove_dead_buckets(scratch: &Path, out: &Path) -> usize {
+    let prefix = bucket_prefix(out);
+    btf_core::io::remove_dead_temporaries_in(scratch, &|n: &str| n.starts_with(&prefix), false)
 }
 
 /// Bytes free to an unprivileged writer in `dir`, if the file system says.
@@ -66,32 +78,25 @@ impl Buckets {
         tile_lens: &[usize],
         n_images: usize,
     ) -> Result<Self, ResampleError> {
-        let path = bucket_path(scratch, out);
         let mut regions = Vec::with_capacity(tile_lens.len());
         let mut offset = 0u64;
         for &len in tile_lens {
             regions.push((offset, len));
             offset += len as u64 * n_images as u64 * SAMPLE_BYTES;
         }
-        let io = |source| ResampleError::Scratch {
-            path: path.clone(),
-            source,
-        };
-        match std::fs::remove_file(&path) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => return Err(io(e)),
-        }
-        let file = File::options()
-            .read(true)
-            .write(true)
-            .create_new(true)
-            .open(&path)
-            .map_err(io)?;
+        remove_dead_buckets(scratch, out);
+        let prefix = format!("{}-", bucket_prefix(out));
+        let (tmp, file) = btf_core::io::Temporary::in_dir(scratch, &prefix).map_err(|source| {
+            ResampleError::Scratch {
+                path: scratch.join(format!("{prefix}*")),
+                source,
+            }
+        })?;
         Ok(Self {
             dir: scratch.to_owned(),
-            path,
+            path: tmp.path().to_owned(),
             file,
+            _tmp: tmp,
             regions,
             needed: offset,
         })
@@ -141,20 +146,13 @@ impl Buckets {
     }
 }
 
-impl Drop for Buckets {
-    fn drop(&mut self) {
-        // Success or failure, the samples are not a result: never leave them behind.
-        let _ = std::fs::remove_file(&self.path);
-    }
-}
-
 /// Measures how fast `dir` takes sequential writes: 32 MiB written and synced, bytes per
 /// second (`None` when the test file cannot be written).
 pub fn measure_write_rate(dir: &Path) -> Option<f64> {
     const BYTES: usize = 32 << 20;
-    let path = dir.join(format!(".btf-scratch-probe-{}", std::process::id()));
     let result = (|| -> std::io::Result<f64> {
-        let mut file = File::create(&path)?;
+        // A locked temporary of an unpredictable name, removed when it drops.
+        let (_tmp, mut file) = btf_core::io::Temporary::in_dir(dir, ".btf-scratch-probe-")?;
         let chunk = vec![0x5au8; 1 << 20];
         let start = std::time::Instant::now();
         for _ in 0..BYTES / chunk.len() {
@@ -163,7 +161,6 @@ pub fn measure_write_rate(dir: &Path) -> Option<f64> {
         file.sync_data()?;
         Ok(BYTES as f64 / start.elapsed().as_secs_f64().max(1e-6))
     })();
-    let _ = std::fs::remove_file(&path);
     result.ok()
 }
 
@@ -175,9 +172,14 @@ mod tests {
     fn regions_hold_each_tile_image_major_and_the_file_goes_with_the_run() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("s.resampled");
-        // A stale file of a killed run is replaced.
-        std::fs::write(bucket_path(dir.path(), &out), b"stale").unwrap();
+        // A stale file of a killed run (the old fixed name, and a new one of another host
+        // whose lock nobody holds) is removed.
+        std::fs::write(dir.path().join(".s.resampled.buckets"), b"stale").unwrap();
+        std::fs::write(dir.path().join(".s.resampled.buckets-far-7-abcdefghij"), b"stale").unwrap();
         let b = Buckets::create(dir.path(), &out, &[3, 2], 4).unwrap();
+        // A second run for the same output while this one lives leaves its file alone.
+        assert_eq!(remove_dead_buckets(dir.path(), &out), 0);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
         for image in 0..4 {
             let v = |t: usize| [image as f32, t as f32, -1.0];
             b.write(0, image, &[v(0), v(1), v(2)]).unwrap();

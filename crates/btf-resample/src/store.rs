@@ -203,7 +203,8 @@ fn round_up(x: u64) -> u64 {
 /// only in [`StoreWriter::finish`].
 pub struct StoreWriter {
     path: PathBuf,
-    tmp: PathBuf,
+    /// The locked temporary the store is written to; removed on drop unless renamed.
+    tmp: Option<btf_core::io::Temporary>,
     file: Option<std::io::BufWriter<File>>,
     header: StoreHeader,
     texels_written: usize,
@@ -238,14 +239,13 @@ impl StoreWriter {
         let reserved = toml::to_string(&widest).expect("a header serializes").len() as u64;
         header.coverage_offset = round_up(16 + reserved);
         header.data_offset = round_up(header.coverage_offset + 16 * header.n_texels() as u64);
-        let tmp = btf_core::io::temp_path_for(path);
-        let file = File::create(&tmp).map_err(io)?;
+        let (tmp, file) = btf_core::io::Temporary::for_target(path).map_err(io)?;
         let mut file = std::io::BufWriter::with_capacity(1 << 20, file);
         let zeros = vec![0u8; header.data_offset as usize];
         file.write_all(&zeros).map_err(io)?;
         Ok(Self {
             path: path.to_owned(),
-            tmp,
+            tmp: Some(tmp),
             file: Some(file),
             header,
             texels_written: 0,
@@ -265,7 +265,7 @@ impl StoreWriter {
                 .iter()
                 .for_each(|v| bytes.extend_from_slice(&v.to_le_bytes()));
             file.write_all(&bytes).map_err(|source| StoreError::Io {
-                path: self.tmp.clone(),
+                path: self.path.clone(),
                 source,
             })?;
         }
@@ -285,9 +285,9 @@ impl StoreWriter {
             "every texel written"
         );
         assert_eq!(per_texel.len(), self.header.n_texels());
-        let tmp = self.tmp.clone();
+        let target = self.path.clone();
         let io = |source| StoreError::Io {
-            path: tmp.clone(),
+            path: target.clone(),
             source,
         };
         self.header.coverage = coverage;
@@ -311,20 +311,12 @@ impl StoreWriter {
         file.write_all_at(&cov, self.header.coverage_offset)
             .map_err(io)?;
         file.sync_data().map_err(io)?;
+        // Renamed while the handle (and its lock) is still open; a failure removes the
+        // half-written file as the temporary drops, so it is never mistaken for a result.
+        let tmp = self.tmp.take().expect("open until finish");
+        tmp.persist(&self.path).map_err(io)?;
         drop(file);
-        std::fs::rename(&self.tmp, &self.path).map_err(|source| StoreError::Io {
-            path: self.path.clone(),
-            source,
-        })?;
         Ok(self.header.clone())
-    }
-}
-
-impl Drop for StoreWriter {
-    fn drop(&mut self) {
-        // After a successful finish the temporary name no longer exists; after a failure
-        // this removes the half-written file so it can never be mistaken for a result.
-        let _ = std::fs::remove_file(&self.tmp);
     }
 }
 

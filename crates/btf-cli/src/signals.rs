@@ -1,0 +1,87 @@
+//! SIGINT and SIGTERM: a stopped `btf` removes what it had not finished writing (the bucket
+//! file of resampling can be hundreds of GB at lab scale, the partial store as large) and
+//! says what it removed, instead of leaving it for a rerun to find. A `btf build` passes
+//! the signal on to the stage it runs as a child and waits for it to clean up too.
+
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// The stage processes `btf build` runs now, by PID.
+static CHILDREN: Mutex<Vec<u32>> = Mutex::new(Vec::new());
+
+fn children() -> std::sync::MutexGuard<'static, Vec<u32>> {
+    CHILDREN.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Notes a child process that a signal must be passed on to.
+pub fn track_child(pid: u32) {
+    children().push(pid);
+}
+
+/// Forgets a child process once it has been waited for.
+pub fn untrack_child(pid: u32) {
+    children().retain(|&p| p != pid);
+}
+
+/// Starts the thread that handles SIGINT and SIGTERM for the whole process. Without it the
+/// default action (exit at once) applies, as before.
+pub fn install() {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let Ok(mut signals) = signal_hook::iterator::Signals::new([SIGINT, SIGTERM]) else {
+        return;
+    };
+    let spawned = std::thread::Builder::new()
+        .name("btf-signals".into())
+        .spawn(move || {
+            if let Some(sig) = signals.forever().next() {
+                stop(sig);
+            }
+        });
+    // Without the thread the default action applies, which is no worse than before.
+    drop(spawned);
+}
+
+/// Passes `sig` on to the children, waits (a bounded time) for them to exit, removes this
+/// process's unfinished files, reports them and exits with 128 + the signal's number.
+fn stop(sig: i32) -> ! {
+    let name = if sig == signal_hook::consts::SIGINT {
+        "SIGINT"
+    } else {
+        "SIGTERM"
+    };
+    let signal = if sig == signal_hook::consts::SIGINT {
+        rustix::process::Signal::INT
+    } else {
+        rustix::process::Signal::TERM
+    };
+    let pids = children().clone();
+    for &pid in &pids {
+        if let Some(pid) = rustix::process::Pid::from_raw(pid as i32) {
+            let _ = rustix::process::kill_process(pid, signal);
+        }
+    }
+    // The thread that waits on each child forgets it once it has exited.
+    let waited = Instant::now();
+    while !children().is_empty() && waited.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let removed = btf_core::io::abandon_live_temporaries();
+    let mut report = format!("btf: stopped by {name}");
+    if !pids.is_empty() {
+        report += &format!(" (passed on to {} stage process(es))", pids.len());
+    }
+    if removed.is_empty() {
+        report += "; no unfinished file of this process was left to remove";
+    } else {
+        report += "; removed the unfinished files:";
+        for (path, len) in &removed {
+            report += &format!(
+                "\n  {} ({:.1} MB)",
+                path.display(),
+                *len as f64 / 1e6
+            );
+        }
+    }
+    eprintln!("{report}");
+    std::process::exit(128 + sig);
+}
