@@ -86,7 +86,7 @@ fn btf_web_answers_range_requests() {
     let get = |path: &str, extra: &str| {
         http(
             &server.url,
-            &format!("GET {path} HTTP/1.1\r\nHost: x\r\n{extra}\r\n"),
+            &format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{extra}\r\n"),
         )
     };
     let (h, body) = get("/m.material", "Range: bytes=10-19\r\n");
@@ -110,7 +110,7 @@ fn btf_web_answers_range_requests() {
         h.starts_with("HTTP/1.1 416") && h.contains("bytes */1000"),
         "{h}"
     );
-    let (h, body) = http(&server.url, "HEAD /m.material HTTP/1.1\r\nHost: x\r\n\r\n");
+    let (h, body) = http(&server.url, "HEAD /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n");
     assert!(h.contains("Content-Length: 1000") && body.is_empty(), "{h}");
     // The page, both shaders (render.wgsl exactly as in shaders/), the scene and the mesh.
     let (h, body) = get("/", "");
@@ -130,7 +130,7 @@ fn btf_web_answers_range_requests() {
     assert_eq!(mesh.len() as u64, n);
     let (h, _) = get("/../Cargo.toml", "");
     assert!(h.starts_with("HTTP/1.1 404"), "{h}");
-    let (h, _) = http(&server.url, "POST / HTTP/1.1\r\nHost: x\r\n\r\n");
+    let (h, _) = http(&server.url, "POST / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n");
     assert!(h.starts_with("HTTP/1.1 405"), "{h}");
     // A material that is not there is named before anything is served.
     let o = btf(&["web", "missing.material", "--port", "0"]);
