@@ -44,6 +44,14 @@ const STACK_BYTES: usize = 256 << 10;
 /// The time a client has to send its whole request head.
 const HEAD_DEADLINE: Duration = Duration::from_secs(10);
 
+/// [`HEAD_DEADLINE`], or `BTF_WEB_HEAD_DEADLINE_MS` where set (the tests' slow senders).
+fn head_deadline() -> Duration {
+    std::env::var("BTF_WEB_HEAD_DEADLINE_MS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .map_or(HEAD_DEADLINE, Duration::from_millis)
+}
+
 /// The time one write of the answer may block (a client that stops reading is dropped).
 const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -141,6 +149,8 @@ struct Shared {
     material: Served,
     /// Refuse `Host`s other than loopback ones (the server listens on loopback).
     loopback_only: bool,
+    /// The time a client has to send its request head.
+    head_deadline: Duration,
     /// Connections being served now.
     active: AtomicUsize,
     /// Connections still reading their request head, oldest first, with their ids: the
@@ -182,6 +192,7 @@ pub fn web(a: &WebArgs) -> Result<()> {
         material: Served::open(&site.material.1)?,
         site,
         loopback_only,
+        head_deadline: head_deadline(),
         active: AtomicUsize::new(0),
         waiting: Mutex::new(VecDeque::new()),
         next_id: AtomicU64::new(0),
@@ -398,10 +409,10 @@ enum NoHead {
     TooLarge,
 }
 
-/// Reads a request head from `stream` within [`HEAD_DEADLINE`] in all (however slowly the
-/// bytes come), at most [`HEAD_LIMIT`] bytes of it.
-fn read_head(stream: &TcpStream) -> Result<Vec<u8>, NoHead> {
-    let deadline = Instant::now() + HEAD_DEADLINE;
+/// Reads a request head from `stream` within `deadline` in all (however slowly the bytes
+/// come), at most [`HEAD_LIMIT`] bytes of it.
+fn read_head(stream: &TcpStream, deadline: Duration) -> Result<Vec<u8>, NoHead> {
+    let deadline = Instant::now() + deadline;
     let mut buf = Vec::with_capacity(1024);
     let mut chunk = [0u8; 2048];
     loop {
@@ -440,7 +451,7 @@ fn read_head(stream: &TcpStream) -> Result<Vec<u8>, NoHead> {
 fn serve(stream: TcpStream, slot: &Slot) -> std::io::Result<()> {
     let shared = slot.shared;
     stream.set_write_timeout(Some(WRITE_TIMEOUT))?;
-    let head = read_head(&stream);
+    let head = read_head(&stream, shared.head_deadline);
     // Past its head a connection is no longer the first to go for a newcomer.
     shared.waiting().retain(|(id, _)| *id != slot.id);
     let mut out = std::io::BufWriter::new(&stream);
