@@ -6,6 +6,8 @@ import test from "node:test";
 import assert from "node:assert/strict";
 import * as M from "../material.js";
 import { DirectionTexture } from "../brush.js";
+import { fetchBytes } from "../fetch.js";
+import http from "node:http";
 
 /** A material file in memory: `states` of [K_Y, K_U, K_V] components, F16, W x H texels. */
 function material({ w = 4, h = 2, nv = 3, nl = 5, r = 2, states = [["initial", "initial", [6, 1, 1]], ["along", "brushed", [6, 2, 1]]], edit } = {}) {
@@ -159,4 +161,51 @@ test("the brush paints a soft stroke, undo restores it, and the EXR has its layo
   t.undo();
   assert.equal(t.painted(), 0);
   assert.equal(t.undo(), null);
+});
+
+test("reads are capped, retried while the server is busy, and sent with If-Range", async () => {
+  const seen = [];
+  let busy = 2;
+  const server = http.createServer((req, res) => {
+    seen.push([req.url, req.headers["if-range"]]);
+    if (req.url === "/announced") {
+      res.writeHead(200, { "Content-Length": 5000 });
+      res.end(Buffer.alloc(5000));
+    } else if (req.url === "/streamed") {
+      // No length: the cap must stop it while it streams.
+      res.writeHead(200);
+      for (let i = 0; i < 10; i++) res.write(Buffer.alloc(1000));
+      res.end();
+    } else if (req.url === "/overlong-range") {
+      res.writeHead(206, { "Content-Range": "bytes 0-9/100" });
+      res.end(Buffer.alloc(50));
+    } else if (req.url === "/busy") {
+      if (busy-- > 0) {
+        res.writeHead(503, { "Retry-After": "0.1", "Content-Length": 4 });
+        res.end("busy");
+      } else {
+        res.writeHead(206, { "Content-Range": "bytes 0-3/10", "Content-Length": 4, ETag: '"v1"' });
+        res.end(Buffer.from([1, 2, 3, 4]));
+      }
+    } else {
+      res.writeHead(404);
+      res.end();
+    }
+  });
+  await new Promise((done) => server.listen(0, "127.0.0.1", done));
+  const url = (p) => `http://127.0.0.1:${server.address().port}${p}`;
+  try {
+    await assert.rejects(fetchBytes(url("/announced"), null, null, 1000), /announced 5000 bytes, more than the 1000/);
+    await assert.rejects(fetchBytes(url("/streamed"), null, null, 1000), /sent more than the 1000 bytes/);
+    await assert.rejects(fetchBytes(url("/overlong-range"), [0, 10], null, 1 << 20), /sent more than the 10 bytes/);
+    const r = await fetchBytes(url("/busy"), [0, 4], null, 1 << 20, '"v1"');
+    assert.equal(r.status, 206);
+    assert.deepEqual([...r.body], [1, 2, 3, 4]);
+    assert.equal(r.etag, '"v1"');
+    const busyTries = seen.filter(([u]) => u === "/busy");
+    assert.equal(busyTries.length, 3);
+    assert.ok(busyTries.every(([, tag]) => tag === '"v1"'));
+  } finally {
+    server.close();
+  }
 });

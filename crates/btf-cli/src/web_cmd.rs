@@ -56,7 +56,7 @@ fn head_deadline() -> Duration {
 const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// The page's files, embedded: (URL path, content type, text).
-const PAGE: [(&str, &str, &str); 7] = [
+const PAGE: [(&str, &str, &str); 8] = [
     (
         "index.html",
         "text/html; charset=utf-8",
@@ -71,6 +71,11 @@ const PAGE: [(&str, &str, &str); 7] = [
         "material.js",
         "text/javascript",
         include_str!("../../../web/material.js"),
+    ),
+    (
+        "fetch.js",
+        "text/javascript",
+        include_str!("../../../web/fetch.js"),
     ),
     (
         "brush.js",

@@ -194,7 +194,7 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
         .env("BTF_PAUSE_AT", "resample.along.half")
         .env("BTF_PAUSE_MARKER", &marker)
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(Stdio::piped())
         .process_group(0)
         .spawn()
         .unwrap();
@@ -213,6 +213,51 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
             .contains("along.resampled.partial-")
     });
     assert!(partial, "no partial store while paused");
+    // Stopped by SIGTERM, sent to the build alone: it passes the signal on to the stage,
+    // which removes its partial store; the build says so and exits 128 + 15.
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    assert!(status.unwrap().success());
+    let stopped = child.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&stopped.stderr).into_owned();
+    assert_eq!(stopped.status.code(), Some(143), "{said}");
+    assert!(said.contains("stopped by SIGTERM (passed on to 1 stage"), "{said}");
+    let partials = |dir: &Path| -> Vec<String> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.contains(".partial-") || n.contains(".buckets"))
+            .collect()
+    };
+    assert!(partials(&b).is_empty(), "{:?}", partials(&b));
+    // Then again to the same point, and killed outright.
+    std::fs::remove_file(&marker).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
+        .args([
+            "build",
+            cfg.to_str().unwrap(),
+            "--out",
+            b.to_str().unwrap(),
+            "--parallel",
+            "1",
+        ])
+        .env("BTF_PAUSE_AT", "resample.along.half")
+        .env("BTF_PAUSE_MARKER", &marker)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .process_group(0)
+        .spawn()
+        .unwrap();
+    let waited = std::time::Instant::now();
+    while !marker.exists() {
+        assert!(
+            waited.elapsed().as_secs() < 600 && child.try_wait().unwrap().is_none(),
+            "the resumed build never reached resample.along half-way"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
     // Kill build and stage together.
     let pgid = child.id().to_string();
     let status = Command::new("kill")

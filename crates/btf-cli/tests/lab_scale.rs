@@ -263,6 +263,54 @@ fn a_killed_bucket_run_is_rerun_from_a_clean_start() {
 }
 
 #[test]
+fn a_bucket_run_stopped_by_sigterm_or_sigint_removes_its_files_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = BucketRun::new(dir.path());
+    let owned = run.args(&run.manifest);
+    for signal in ["TERM", "INT"] {
+        let marker = dir.path().join(format!("paused-{signal}"));
+        let child = Command::new(env!("CARGO_BIN_EXE_btf"))
+            .args(&owned)
+            .env("BTF_PAUSE_AT", "resample.along.half")
+            .env("BTF_PAUSE_MARKER", &marker)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let start = std::time::Instant::now();
+        while !marker.exists() {
+            assert!(start.elapsed().as_secs() < 300, "the run never paused");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        let bucket = listing(&run.scratch);
+        let partial = listing(&run.out_dir);
+        assert!(bucket.len() == 1 && partial.len() == 1, "{bucket:?} {partial:?}");
+        let sent = Command::new("kill")
+            .args([format!("-{signal}"), child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let out = child.wait_with_output().unwrap();
+        let said = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert_eq!(
+            out.status.code(),
+            Some(if signal == "TERM" { 143 } else { 130 }),
+            "{said}"
+        );
+        // Both removed at once (no rerun needed), and named with their sizes.
+        assert!(listing(&run.scratch).is_empty(), "{:?}", listing(&run.scratch));
+        assert!(listing(&run.out_dir).is_empty(), "{:?}", listing(&run.out_dir));
+        assert!(
+            said.contains(&format!("stopped by SIG{signal}"))
+                && said.contains(&bucket[0])
+                && said.contains(&partial[0])
+                && said.contains(" MB)"),
+            "{said}"
+        );
+    }
+}
+
+#[test]
 fn three_bands_compress_to_the_whole_state_by_hand_and_through_the_build() {
     let dir = tempfile::tempdir().unwrap();
     let manifest = synth(dir.path(), "along", |t| t);
