@@ -5,6 +5,11 @@
 
 use std::path::{Path, PathBuf};
 
+/// `btf web`'s request-head parser, the very file the binary compiles.
+#[path = "../../crates/btf-cli/src/http_head.rs"]
+#[allow(dead_code)]
+mod http_head;
+
 /// A per-process scratch file for readers that take a path.
 fn scratch(name: &str, data: &[u8]) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("btf-fuzz-{}", std::process::id()));
@@ -67,8 +72,48 @@ pub fn config(data: &[u8]) {
     if let Ok(text) = std::str::from_utf8(data) {
         let _ = btf_synth::MaterialConfig::parse(text, Path::new("c.toml"));
         let _ = btf_merge::MaterialDescription::parse(text, Path::new("c.toml"));
-        let path = scratch("s.toml", data);
-        let _ = btf_render::scene::Scene::load(&path);
+    }
+}
+
+/// The scene file: parsed and checked, then its mesh and lights made as `btf render` and
+/// `btf web` make them (files it names are looked up beside it, in the scratch folder).
+pub fn scene(data: &[u8]) {
+    let path = scratch("s.toml", data);
+    if let Ok(loaded) = btf_render::scene::Scene::load(&path) {
+        let _ = loaded.mesh();
+        let _ = loaded.lights();
+    }
+}
+
+/// A height map, EXR and PNG, read against a manifest entry of 64 x 64 samples: the header
+/// is checked before anything is decoded.
+pub fn height_map(data: &[u8]) {
+    for ext in ["exr", "png"] {
+        let name = format!("h.{ext}");
+        let path = scratch(&name, data);
+        let entry = btf_capture::HeightMapFile {
+            path: name,
+            extent_mm: [30.0, 20.0],
+            resolution: [64, 64],
+            png_range_mm: (ext == "png").then_some([-2.0, 2.0]),
+        };
+        let _ = btf_capture::HeightMap::load(&entry, path.parent().unwrap_or(Path::new(".")), [30.0, 20.0]);
+    }
+}
+
+/// An HTTP request head as `btf web` reads it: parsed, then every field the server uses
+/// looked up and the range taken against a material of 1 MB.
+pub fn http_head(data: &[u8]) {
+    let end = http_head::head_end(data).unwrap_or(data.len());
+    if let Ok(head) = http_head::parse_head(&data[..end.min(data.len())]) {
+        let _ = head.path();
+        if let Ok(Some(host)) = head.field("host") {
+            let _ = http_head::is_loopback_host(host);
+        }
+        if let Ok(range) = head.field("range") {
+            let _ = http_head::parse_range(range, 1 << 20);
+        }
+        let _ = head.field("if-range");
     }
 }
 
@@ -76,4 +121,9 @@ pub fn config(data: &[u8]) {
 pub fn exr(data: &[u8]) {
     let path = scratch("i.exr", data);
     let _ = btf_capture::read_rgb(&path);
+}
+
+/// Whether `data` parses as a request head (for the seed check).
+pub fn parses_as_http(data: &[u8]) -> bool {
+    http_head::parse_head(data).is_ok()
 }

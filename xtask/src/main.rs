@@ -686,7 +686,16 @@ fn bench_compress(args: &[String]) -> Result<(), String> {
     result
 }
 
-const FUZZ_TARGETS: [&str; 5] = ["dfmf", "material", "manifest", "config", "exr"];
+const FUZZ_TARGETS: [&str; 8] = [
+    "dfmf",
+    "material",
+    "manifest",
+    "config",
+    "exr",
+    "scene",
+    "height_map",
+    "http_head",
+];
 
 fn fuzz(args: &[String]) -> Result<(), String> {
     let mut seconds = 60u32;

@@ -374,6 +374,13 @@ fn main() -> std::process::ExitCode {
     let start = Instant::now();
     signals::install();
     let result = run(Cli::parse());
+    if signals::stopping() {
+        // The signal handler ends the process (with 128 + the signal) once it has cleaned
+        // up; what the interrupted work returned is not the story.
+        loop {
+            std::thread::park();
+        }
+    }
     if std::env::var_os("BTF_REPORT_USAGE").is_some() {
         // For `btf build`, which runs every stage as a child and reports what each cost.
         println!("{}", usage_line(start));

@@ -4,10 +4,33 @@
 //! the signal on to the stage it runs as a child and waits for it to clean up too.
 
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::{Duration, Instant};
 
 /// The stage processes `btf build` runs now, by PID.
 static CHILDREN: Mutex<Vec<u32>> = Mutex::new(Vec::new());
+
+/// The signal being handled (0: none): from then on the handler decides how the process
+/// ends, and a stage started meanwhile gets the signal at once.
+static STOPPING: AtomicI32 = AtomicI32::new(0);
+
+/// Whether a signal is being handled. The main thread, done with its work (which usually
+/// failed because its stage was stopped), then waits for the handler to exit the process
+/// with the signal's status instead of reporting that failure.
+pub fn stopping() -> bool {
+    STOPPING.load(Ordering::SeqCst) != 0
+}
+
+fn pass_on(pid: u32, sig: i32) {
+    let signal = if sig == signal_hook::consts::SIGINT {
+        rustix::process::Signal::INT
+    } else {
+        rustix::process::Signal::TERM
+    };
+    if let Some(pid) = rustix::process::Pid::from_raw(pid as i32) {
+        let _ = rustix::process::kill_process(pid, signal);
+    }
+}
 
 fn children() -> std::sync::MutexGuard<'static, Vec<u32>> {
     CHILDREN.lock().unwrap_or_else(|e| e.into_inner())
@@ -15,7 +38,12 @@ fn children() -> std::sync::MutexGuard<'static, Vec<u32>> {
 
 /// Notes a child process that a signal must be passed on to.
 pub fn track_child(pid: u32) {
-    children().push(pid);
+    let mut list = children();
+    list.push(pid);
+    let sig = STOPPING.load(Ordering::SeqCst);
+    if sig != 0 {
+        pass_on(pid, sig);
+    }
 }
 
 /// Forgets a child process once it has been waited for.
@@ -49,16 +77,13 @@ fn stop(sig: i32) -> ! {
     } else {
         "SIGTERM"
     };
-    let signal = if sig == signal_hook::consts::SIGINT {
-        rustix::process::Signal::INT
-    } else {
-        rustix::process::Signal::TERM
+    let pids = {
+        let list = children();
+        STOPPING.store(sig, Ordering::SeqCst);
+        list.clone()
     };
-    let pids = children().clone();
     for &pid in &pids {
-        if let Some(pid) = rustix::process::Pid::from_raw(pid as i32) {
-            let _ = rustix::process::kill_process(pid, signal);
-        }
+        pass_on(pid, sig);
     }
     // The thread that waits on each child forgets it once it has exited.
     let waited = Instant::now();

@@ -29,6 +29,9 @@ fn every_corpus_input_is_refused_or_read_never_a_panic() {
         ("manifest", entry::manifest),
         ("config", entry::config),
         ("exr", entry::exr),
+        ("scene", entry::scene),
+        ("height_map", entry::height_map),
+        ("http_head", entry::http_head),
     ] {
         let inputs = inputs(target);
         assert!(!inputs.is_empty(), "no corpus for {target}");
@@ -61,5 +64,22 @@ fn the_seeds_are_valid_inputs() {
         .load(&btf_merge::Subset::default())
         .unwrap();
     btf_capture::read_rgb(&root.join("exr/tiny.exr")).unwrap();
-    btf_render::scene::Scene::load(&root.join("config/velvet-plane.toml")).unwrap();
+    btf_render::scene::Scene::load(&root.join("scene/velvet-plane.toml")).unwrap();
+    let map = btf_capture::HeightMapFile {
+        path: "tiny.exr".into(),
+        extent_mm: [30.0, 20.0],
+        resolution: [64, 64],
+        png_range_mm: None,
+    };
+    let exr = btf_capture::HeightMap::load(&map, &root.join("height_map"), [30.0, 20.0]).unwrap();
+    let png = btf_capture::HeightMapFile {
+        path: "tiny.png".into(),
+        png_range_mm: Some([-2.0, 2.0]),
+        ..map
+    };
+    let png = btf_capture::HeightMap::load(&png, &root.join("height_map"), [30.0, 20.0]).unwrap();
+    // The same heights, to the PNG's 16 bits.
+    assert!(exr.heights_mm.iter().zip(&png.heights_mm).all(|(a, b)| (a - b).abs() < 1e-4));
+    let head = std::fs::read(root.join("http_head/range.txt")).unwrap();
+    assert!(entry::parses_as_http(&head));
 }

@@ -269,6 +269,37 @@ pub fn copy_atomically(from: &Path, to: &Path) -> std::io::Result<bool> {
     Ok(true)
 }
 
+/// Reads the text file `path`, refusing what is not a regular file (a FIFO or `/dev/zero`
+/// named as a scene or a mesh would block or never end) and files over `max_bytes`, before
+/// reading more than that.
+pub fn read_text_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file",
+        ));
+    }
+    let too_long = || {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("longer than the {max_bytes} bytes read from such a file"),
+        )
+    };
+    if meta.len() > max_bytes {
+        return Err(too_long());
+    }
+    let mut text = String::new();
+    File::open(path)?
+        .take(max_bytes + 1)
+        .read_to_string(&mut text)?;
+    if text.len() as u64 > max_bytes {
+        return Err(too_long());
+    }
+    Ok(text)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -342,6 +373,17 @@ mod tests {
         assert!(victim.exists());
         drop(live_tmp);
         assert_eq!(partials(dir.path()), vec![".s.resampled.partial-link".to_string()]);
+    }
+
+    #[test]
+    fn capped_reads_refuse_devices_and_long_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("s.toml");
+        std::fs::write(&f, "a = 1\n").unwrap();
+        assert_eq!(read_text_capped(&f, 6).unwrap(), "a = 1\n");
+        assert!(read_text_capped(&f, 5).unwrap_err().to_string().contains("longer than the 5"));
+        assert!(read_text_capped(Path::new("/dev/zero"), 1 << 20).is_err());
+        assert!(read_text_capped(dir.path(), 1 << 20).is_err());
     }
 
     #[test]

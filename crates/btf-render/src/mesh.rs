@@ -29,6 +29,9 @@ pub struct MeshError {
     pub message: String,
 }
 
+/// The longest OBJ file read: a mesh of a few million triangles.
+pub const MAX_OBJ_BYTES: u64 = 512 << 20;
+
 impl Mesh {
     /// A grid of `n x n` quads over parameters (s, t) in [0, 1]^2, placed by `place`
     /// (position and normal), with texture coordinates `uv_scale * (s, t)`.
@@ -112,14 +115,15 @@ impl Mesh {
         })
     }
 
-    /// Reads a Wavefront OBJ file with positions, texture coordinates and (optionally)
+    /// Reads a Wavefront OBJ file (a regular file of at most [`MAX_OBJ_BYTES`]) with positions, texture coordinates and (optionally)
     /// normals; polygons are fanned into triangles, tangents come from the uvs.
     pub fn obj(path: &Path, uv_scale: f32) -> Result<Self, MeshError> {
         let err = |message: String| MeshError {
             path: path.display().to_string(),
             message,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let text =
+            btf_core::io::read_text_capped(path, MAX_OBJ_BYTES).map_err(|e| err(e.to_string()))?;
         let (mut v, mut vt, mut vn) = (Vec::new(), Vec::new(), Vec::new());
         let mut m = Mesh::default();
         let mut keys = std::collections::HashMap::new();

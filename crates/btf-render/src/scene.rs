@@ -244,10 +244,13 @@ pub struct LoadedScene {
     pub material: PathBuf,
 }
 
+/// The longest scene file read (a scene with a thousand strokes is well under 1 MiB).
+pub const MAX_SCENE_BYTES: u64 = 4 << 20;
+
 impl Scene {
     /// Reads and checks a scene.
     pub fn load(path: &Path) -> Result<LoadedScene, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+        let text = btf_core::io::read_text_capped(path, MAX_SCENE_BYTES).map_err(|source| SceneError::Io {
             path: path.to_owned(),
             source,
         })?;
