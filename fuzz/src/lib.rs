@@ -97,7 +97,11 @@ pub fn height_map(data: &[u8]) {
             resolution: [64, 64],
             png_range_mm: (ext == "png").then_some([-2.0, 2.0]),
         };
-        let _ = btf_capture::HeightMap::load(&entry, path.parent().unwrap_or(Path::new(".")), [30.0, 20.0]);
+        let _ = btf_capture::HeightMap::load(
+            &entry,
+            path.parent().unwrap_or(Path::new(".")),
+            [30.0, 20.0],
+        );
     }
 }
 

@@ -324,8 +324,12 @@ fn read_exr_heights(path: &Path, res: [u32; 2]) -> Result<Vec<f32>, (String, Str
         return Err(bad_file(format!("'{}' does not exist", path.display())));
     }
     check_header(path).map_err(|e| bad_file(e.to_string()))?;
-    let meta = exr::meta::MetaData::read_from_file(path, false)
-        .map_err(|e| bad_file(format!("'{}' is not a readable EXR image: {e}", path.display())))?;
+    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| {
+        bad_file(format!(
+            "'{}' is not a readable EXR image: {e}",
+            path.display()
+        ))
+    })?;
     let Some(header) = meta.headers.first() else {
         return Err(bad_file(format!("'{}' has no image in it", path.display())));
     };
@@ -384,10 +388,20 @@ fn read_exr_heights(path: &Path, res: [u32; 2]) -> Result<Vec<f32>, (String, Str
         .all_attributes()
         .non_parallel()
         .from_file(path)
-        .map_err(|e| bad_file(format!("'{}' is not a readable EXR image: {e}", path.display())))?;
+        .map_err(|e| {
+            bad_file(format!(
+                "'{}' is not a readable EXR image: {e}",
+                path.display()
+            ))
+        })?;
     let layer = image.layer_data;
     if [layer.size.width(), layer.size.height()] != [w, h] {
-        return Err(wrong_size(path, res, layer.size.width(), layer.size.height()));
+        return Err(wrong_size(
+            path,
+            res,
+            layer.size.width(),
+            layer.size.height(),
+        ));
     }
     Ok(layer.channel_data.pixels.1)
 }
@@ -408,7 +422,12 @@ fn read_png_heights(
         .and_then(|r| r.with_guessed_format())
         .map_err(|e| bad_file(format!("cannot read '{}': {e}", path.display())))?
         .into_decoder()
-        .map_err(|e| bad_file(format!("'{}' is not a readable PNG image: {e}", path.display())))?;
+        .map_err(|e| {
+            bad_file(format!(
+                "'{}' is not a readable PNG image: {e}",
+                path.display()
+            ))
+        })?;
     let (w, h) = decoder.dimensions();
     if [w, h] != res {
         return Err(wrong_size(path, res, w as usize, h as usize));
@@ -420,8 +439,12 @@ fn read_png_heights(
             decoder.color_type()
         )));
     }
-    let image = image::DynamicImage::from_decoder(decoder)
-        .map_err(|e| bad_file(format!("'{}' is not a readable PNG image: {e}", path.display())))?;
+    let image = image::DynamicImage::from_decoder(decoder).map_err(|e| {
+        bad_file(format!(
+            "'{}' is not a readable PNG image: {e}",
+            path.display()
+        ))
+    })?;
     let image::DynamicImage::ImageLuma16(grey) = image else {
         return Err(bad_file(format!(
             "'{}' is {:?}: expected a 16-bit greyscale PNG",

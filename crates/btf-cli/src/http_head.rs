@@ -71,16 +71,24 @@ pub fn parse_head(bytes: &[u8]) -> Result<Head, HeadError> {
     let (Some(method), Some(target), Some(version), None) =
         (parts.next(), parts.next(), parts.next(), parts.next())
     else {
-        return Err(HeadError::Malformed("the request line is not METHOD TARGET VERSION"));
+        return Err(HeadError::Malformed(
+            "the request line is not METHOD TARGET VERSION",
+        ));
     };
     if method.is_empty() || !method.bytes().all(|b| b.is_ascii_uppercase()) {
-        return Err(HeadError::Malformed("the method is not a token of capital letters"));
+        return Err(HeadError::Malformed(
+            "the method is not a token of capital letters",
+        ));
     }
     if !target.starts_with('/') || target.bytes().any(|b| b.is_ascii_control()) {
-        return Err(HeadError::Malformed("the target is not a path starting with /"));
+        return Err(HeadError::Malformed(
+            "the target is not a path starting with /",
+        ));
     }
     if !matches!(version, "HTTP/1.0" | "HTTP/1.1") {
-        return Err(HeadError::Malformed("the version is not HTTP/1.0 or HTTP/1.1"));
+        return Err(HeadError::Malformed(
+            "the version is not HTTP/1.0 or HTTP/1.1",
+        ));
     }
     let mut fields = Vec::new();
     for line in lines {
@@ -90,9 +98,14 @@ pub fn parse_head(bytes: &[u8]) -> Result<Head, HeadError> {
         let Some((name, value)) = line.split_once(':') else {
             return Err(HeadError::Malformed("a header line has no ':'"));
         };
-        if name.is_empty() || name.bytes().any(|b| b.is_ascii_whitespace() || b.is_ascii_control())
+        if name.is_empty()
+            || name
+                .bytes()
+                .any(|b| b.is_ascii_whitespace() || b.is_ascii_control())
         {
-            return Err(HeadError::Malformed("a header name is empty or holds white space"));
+            return Err(HeadError::Malformed(
+                "a header name is empty or holds white space",
+            ));
         }
         if fields.len() == MAX_FIELDS {
             return Err(HeadError::TooLarge);
@@ -116,7 +129,9 @@ impl Head {
             .map(|(_, v)| v.as_str());
         let first = found.next();
         if found.next().is_some() {
-            return Err(HeadError::Malformed("a header field that must be single is repeated"));
+            return Err(HeadError::Malformed(
+                "a header field that must be single is repeated",
+            ));
         }
         Ok(first)
     }
@@ -233,12 +248,17 @@ mod tests {
 
     #[test]
     fn heads_parse_and_bad_ones_name_their_status() {
-        let h = parse_head(b"GET /m.material?x HTTP/1.1\r\nHost: 127.0.0.1:8080\r\nRange:  bytes=0-9 \r\n\r\n")
-            .unwrap();
+        let h = parse_head(
+            b"GET /m.material?x HTTP/1.1\r\nHost: 127.0.0.1:8080\r\nRange:  bytes=0-9 \r\n\r\n",
+        )
+        .unwrap();
         assert_eq!((h.method.as_str(), h.path()), ("GET", "m.material"));
         assert_eq!(h.field("range").unwrap(), Some("bytes=0-9"));
         assert_eq!(h.field("HOST").unwrap(), Some("127.0.0.1:8080"));
-        assert_eq!(parse_head(b"GET / HTTP/1.1\r\nX: \xff\r\n\r\n"), Err(HeadError::NotUtf8));
+        assert_eq!(
+            parse_head(b"GET / HTTP/1.1\r\nX: \xff\r\n\r\n"),
+            Err(HeadError::NotUtf8)
+        );
         assert_eq!(
             parse_head(&vec![b'a'; HEAD_LIMIT + 1]),
             Err(HeadError::TooLarge)
@@ -262,10 +282,30 @@ mod tests {
 
     #[test]
     fn only_loopback_hosts_pass_the_loopback_check() {
-        for ok in ["127.0.0.1", "127.0.0.1:8080", "localhost", "LOCALHOST:1", "[::1]", "[::1]:80", "127.1.2.3:9"] {
+        for ok in [
+            "127.0.0.1",
+            "127.0.0.1:8080",
+            "localhost",
+            "LOCALHOST:1",
+            "[::1]",
+            "[::1]:80",
+            "127.1.2.3:9",
+        ] {
             assert!(is_loopback_host(ok), "{ok}");
         }
-        for bad in ["", "evil.example", "evil.example:8080", "10.0.0.1", "127.0.0.1.evil.example", "[::1", "[::1]80", "localhost:", "localhost:99999", "[::2]:80", "127.0.0.1:x"] {
+        for bad in [
+            "",
+            "evil.example",
+            "evil.example:8080",
+            "10.0.0.1",
+            "127.0.0.1.evil.example",
+            "[::1",
+            "[::1]80",
+            "localhost:",
+            "localhost:99999",
+            "[::2]:80",
+            "127.0.0.1:x",
+        ] {
             assert!(!is_loopback_host(bad), "{bad}");
         }
     }

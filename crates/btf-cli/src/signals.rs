@@ -100,11 +100,7 @@ fn stop(sig: i32) -> ! {
     } else {
         report += "; removed the unfinished files:";
         for (path, len) in &removed {
-            report += &format!(
-                "\n  {} ({:.1} MB)",
-                path.display(),
-                *len as f64 / 1e6
-            );
+            report += &format!("\n  {} ({:.1} MB)", path.display(), *len as f64 / 1e6);
         }
     }
     eprintln!("{report}");

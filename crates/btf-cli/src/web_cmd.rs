@@ -21,9 +21,9 @@
 //! material opened once at start and served from that handle with an `ETag`, so a file
 //! rebuilt mid-session never mixes two versions in one page.
 
+use crate::http_head::{HEAD_LIMIT, Head, HeadError, Range, head_end, parse_head, parse_range};
 use anyhow::{Context, Result, bail};
 use btf_render::scene::{LoadedScene, Scene};
-use crate::http_head::{HEAD_LIMIT, Head, HeadError, Range, head_end, parse_head, parse_range};
 use std::collections::VecDeque;
 use std::fs::File;
 use std::io::{Read, Write};
@@ -240,10 +240,7 @@ fn write_site(site: &Site, dir: &Path) -> Result<()> {
     let copied = btf_core::io::copy_atomically(&site.material.1, &to)
         .with_context(|| format!("cannot copy the material to '{}'", to.display()))?;
     if !copied {
-        println!(
-            "'{}' is the material itself: left as it is",
-            to.display()
-        );
+        println!("'{}' is the material itself: left as it is", to.display());
     }
     println!(
         "wrote the viewer, the scene and the material to '{}': serve that folder with any \
@@ -425,11 +422,18 @@ fn read_head(stream: &TcpStream, deadline: Duration) -> Result<Vec<u8>, NoHead> 
         if left.is_zero() {
             return Err(NoHead::Late);
         }
-        stream.set_read_timeout(Some(left)).map_err(|_| NoHead::Gone)?;
+        stream
+            .set_read_timeout(Some(left))
+            .map_err(|_| NoHead::Gone)?;
         let n = match (&mut &*stream).read(&mut chunk) {
             Ok(0) => return Err(NoHead::Gone),
             Ok(n) => n,
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
                 return Err(NoHead::Late);
             }
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
@@ -464,7 +468,12 @@ fn serve(stream: TcpStream, slot: &Slot) -> std::io::Result<()> {
         Ok(bytes) => parse_head(&bytes),
         Err(NoHead::Gone) => return Ok(()),
         Err(NoHead::Late) => {
-            return status(&mut out, "408 Request Timeout", "the request head came too slowly\n", false);
+            return status(
+                &mut out,
+                "408 Request Timeout",
+                "the request head came too slowly\n",
+                false,
+            );
         }
         Err(NoHead::TooLarge) => Err(HeadError::TooLarge),
     };
@@ -493,7 +502,12 @@ fn answer(
     let range = head.field("range")?;
     let if_range = head.field("if-range")?;
     if head.method != "GET" && !is_head {
-        return Ok(status(out, "405 Method Not Allowed", "GET and HEAD only\n", false));
+        return Ok(status(
+            out,
+            "405 Method Not Allowed",
+            "GET and HEAD only\n",
+            false,
+        ));
     }
     if shared.loopback_only && !host.is_some_and(crate::http_head::is_loopback_host) {
         return Ok(status(

@@ -222,7 +222,10 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     let stopped = child.wait_with_output().unwrap();
     let said = String::from_utf8_lossy(&stopped.stderr).into_owned();
     assert_eq!(stopped.status.code(), Some(143), "{said}");
-    assert!(said.contains("stopped by SIGTERM (passed on to 1 stage"), "{said}");
+    assert!(
+        said.contains("stopped by SIGTERM (passed on to 1 stage"),
+        "{said}"
+    );
     let partials = |dir: &Path| -> Vec<String> {
         std::fs::read_dir(dir)
             .unwrap()

@@ -79,7 +79,12 @@ fn the_seeds_are_valid_inputs() {
     };
     let png = btf_capture::HeightMap::load(&png, &root.join("height_map"), [30.0, 20.0]).unwrap();
     // The same heights, to the PNG's 16 bits.
-    assert!(exr.heights_mm.iter().zip(&png.heights_mm).all(|(a, b)| (a - b).abs() < 1e-4));
+    assert!(
+        exr.heights_mm
+            .iter()
+            .zip(&png.heights_mm)
+            .all(|(a, b)| (a - b).abs() < 1e-4)
+    );
     let head = std::fs::read(root.join("http_head/range.txt")).unwrap();
     assert!(entry::parses_as_http(&head));
 }

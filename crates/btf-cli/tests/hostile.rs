@@ -36,7 +36,11 @@ fn material(dir: &Path, len: usize) -> (std::path::PathBuf, Vec<u8>) {
         .collect();
     let path = dir.join("m.material");
     std::fs::write(&path, &bytes).unwrap();
-    std::fs::write(dir.join("scene.toml"), format!("material = \"m.material\"\n{SCENE}")).unwrap();
+    std::fs::write(
+        dir.join("scene.toml"),
+        format!("material = \"m.material\"\n{SCENE}"),
+    )
+    .unwrap();
     (path, bytes)
 }
 
@@ -49,7 +53,16 @@ struct Server {
 impl Server {
     fn start(dir: &Path, bind: &str, head_deadline_ms: u64) -> Self {
         let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
-            .args(["web", "m.material", "--scene", "scene.toml", "--port", "0", "--bind", bind])
+            .args([
+                "web",
+                "m.material",
+                "--scene",
+                "scene.toml",
+                "--port",
+                "0",
+                "--bind",
+                bind,
+            ])
             .current_dir(dir)
             .env("BTF_WEB_HEAD_DEADLINE_MS", head_deadline_ms.to_string())
             .stdout(Stdio::piped())
@@ -149,7 +162,11 @@ fn web_out_into_the_materials_own_folder_keeps_the_material() {
         ]);
         assert!(o.status.success(), "{}", text(&o));
         assert!(text(&o).contains("is the material itself"), "{}", text(&o));
-        assert_eq!(std::fs::read(&m).unwrap(), bytes, "the material was changed");
+        assert_eq!(
+            std::fs::read(&m).unwrap(),
+            bytes,
+            "the material was changed"
+        );
     }
     // Into another folder it is copied whole, and nothing is left under a temporary name.
     let site = dir.path().join("site");
@@ -172,17 +189,30 @@ fn the_web_server_answers_hostile_requests_and_serves_one_version() {
     let port = server.port();
 
     // HEAD of a missing file: a head, no body.
-    let (h, body) = http(port, format!("HEAD /nothing HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n").as_bytes());
-    assert!(h.starts_with("HTTP/1.1 404") && body.is_empty(), "{h} / {} bytes", body.len());
+    let (h, body) = http(
+        port,
+        format!("HEAD /nothing HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n").as_bytes(),
+    );
+    assert!(
+        h.starts_with("HTTP/1.1 404") && body.is_empty(),
+        "{h} / {} bytes",
+        body.len()
+    );
     // DNS rebinding: a page of another site sends its own Host; none at all is refused too.
     let (h, body) = get(port, "/m.material", "");
     assert!(h.starts_with("HTTP/1.1 200") && body == bytes, "{h}");
-    let (h, body) = http(port, b"GET /m.material HTTP/1.1\r\nHost: evil.example:80\r\n\r\n");
+    let (h, body) = http(
+        port,
+        b"GET /m.material HTTP/1.1\r\nHost: evil.example:80\r\n\r\n",
+    );
     assert!(h.starts_with("HTTP/1.1 403") && body.len() < 200, "{h}");
     let (h, _) = http(port, b"GET /scene.json HTTP/1.1\r\n\r\n");
     assert!(h.starts_with("HTTP/1.1 403"), "{h}");
     for host in ["localhost", "[::1]:1", "127.0.0.1"] {
-        let (h, _) = http(port, format!("GET / HTTP/1.1\r\nHost: {host}\r\n\r\n").as_bytes());
+        let (h, _) = http(
+            port,
+            format!("GET / HTTP/1.1\r\nHost: {host}\r\n\r\n").as_bytes(),
+        );
         assert!(h.starts_with("HTTP/1.1 200"), "{host}: {h}");
     }
     // A head over 16 KiB, with its Range after the cut: 431, not a cut head served.
@@ -194,9 +224,19 @@ fn the_web_server_answers_hostile_requests_and_serves_one_version() {
     let (h, _) = http(port, &big);
     assert!(h.starts_with("HTTP/1.1 431"), "{h}");
     // Bytes that are not UTF-8, and heads that are not HTTP: 400 with a reason.
-    let (h, body) = http(port, b"GET /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\nX: \xff\xfe\r\n\r\n");
-    assert!(h.starts_with("HTTP/1.1 400") && String::from_utf8_lossy(&body).contains("UTF-8"), "{h}");
-    for bad in [&b"\x16\x03\x01\x02\x00\r\n\r\n"[..], b"GET\r\n\r\n", b"GET / HTTP/9\r\n\r\n"] {
+    let (h, body) = http(
+        port,
+        b"GET /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\nX: \xff\xfe\r\n\r\n",
+    );
+    assert!(
+        h.starts_with("HTTP/1.1 400") && String::from_utf8_lossy(&body).contains("UTF-8"),
+        "{h}"
+    );
+    for bad in [
+        &b"\x16\x03\x01\x02\x00\r\n\r\n"[..],
+        b"GET\r\n\r\n",
+        b"GET / HTTP/9\r\n\r\n",
+    ] {
         let (h, _) = http(port, bad);
         assert!(h.starts_with("HTTP/1.1 400"), "{bad:?}: {h}");
     }
@@ -206,7 +246,10 @@ fn the_web_server_answers_hostile_requests_and_serves_one_version() {
     s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
     s.set_nonblocking(false).unwrap();
     let mut answered = String::new();
-    for b in b"GET /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\n".iter().take(30) {
+    for b in b"GET /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+        .iter()
+        .take(30)
+    {
         if s.write_all(&[*b]).is_err() {
             break;
         }
@@ -223,9 +266,17 @@ fn the_web_server_answers_hostile_requests_and_serves_one_version() {
     // one's the range.
     let (h, _) = get(port, "/m.material", "Range: bytes=0-9\r\n");
     let tag = etag(&h);
-    let (h, body) = get(port, "/m.material", &format!("Range: bytes=0-9\r\nIf-Range: {tag}\r\n"));
+    let (h, body) = get(
+        port,
+        "/m.material",
+        &format!("Range: bytes=0-9\r\nIf-Range: {tag}\r\n"),
+    );
     assert!(h.starts_with("HTTP/1.1 206") && body == bytes[..10], "{h}");
-    let (h, body) = get(port, "/m.material", "Range: bytes=0-9\r\nIf-Range: \"other\"\r\n");
+    let (h, body) = get(
+        port,
+        "/m.material",
+        "Range: bytes=0-9\r\nIf-Range: \"other\"\r\n",
+    );
     assert!(h.starts_with("HTTP/1.1 200") && body == bytes, "{h}");
     // The material rebuilt mid-session (renamed over, as every writer here does): the server
     // goes on serving the version it opened, under the same tag.
@@ -233,7 +284,10 @@ fn the_web_server_answers_hostile_requests_and_serves_one_version() {
     std::fs::write(&rebuilt, vec![0u8; 50_000]).unwrap();
     std::fs::rename(&rebuilt, &m).unwrap();
     let (h, body) = get(port, "/m.material", "Range: bytes=90000-90009\r\n");
-    assert!(h.starts_with("HTTP/1.1 206") && body == bytes[90_000..90_010], "{h}");
+    assert!(
+        h.starts_with("HTTP/1.1 206") && body == bytes[90_000..90_010],
+        "{h}"
+    );
     assert_eq!(etag(&h), tag);
     assert!(server.alive());
 }
@@ -249,8 +303,17 @@ fn listening_beyond_loopback_says_so() {
     let _ = server.child.kill();
     let _ = server.child.wait();
     let mut err = String::new();
-    server.child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-    assert!(err.contains("warning: listening on 0.0.0.0") && err.contains("no authentication"), "{err}");
+    server
+        .child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(
+        err.contains("warning: listening on 0.0.0.0") && err.contains("no authentication"),
+        "{err}"
+    );
 }
 
 /// The most threads the server may run: MAX_CONNECTIONS (64) connection threads, the
@@ -276,7 +339,10 @@ fn btf_web_under_load_stays_up_bounded_and_serves_correct_bytes() {
             while !done.load(std::sync::atomic::Ordering::SeqCst) && Instant::now() < stop_at {
                 if let Ok(status) = std::fs::read_to_string(format!("/proc/{pid}/status")) {
                     for l in status.lines() {
-                        let v = |p: &str| l.strip_prefix(p).and_then(|v| v.split_whitespace().next()?.parse::<u64>().ok());
+                        let v = |p: &str| {
+                            l.strip_prefix(p)
+                                .and_then(|v| v.split_whitespace().next()?.parse::<u64>().ok())
+                        };
                         if let Some(t) = v("Threads:") {
                             most_threads = most_threads.max(t as usize);
                         }
@@ -308,7 +374,10 @@ fn btf_web_under_load_stays_up_bounded_and_serves_correct_bytes() {
                         0 => {
                             let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
                             s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-                            for b in b"GET /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\n".iter().take(12) {
+                            for b in b"GET /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                                .iter()
+                                .take(12)
+                            {
                                 if s.write_all(&[*b]).is_err() {
                                     break;
                                 }
@@ -317,12 +386,20 @@ fn btf_web_under_load_stays_up_bounded_and_serves_correct_bytes() {
                             read_answer(&mut s)
                         }
                         1 => {
-                            let mut r = b"GET /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\nX: ".to_vec();
+                            let mut r =
+                                b"GET /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\nX: ".to_vec();
                             r.extend(std::iter::repeat_n(b'a', 40 << 10));
                             http(port, &r)
                         }
                         _ => {
-                            let range = ["bytes=zz-", "bytes=-", "bytes=9-2", "bytes=99999999999999999999-", "bytes=0-1,,,", "bytes=--5"][n % 6];
+                            let range = [
+                                "bytes=zz-",
+                                "bytes=-",
+                                "bytes=9-2",
+                                "bytes=99999999999999999999-",
+                                "bytes=0-1,,,",
+                                "bytes=--5",
+                            ][n % 6];
                             get(port, "/m.material", &format!("Range: {range}\r\n"))
                         }
                     };
@@ -340,8 +417,15 @@ fn btf_web_under_load_stays_up_bounded_and_serves_correct_bytes() {
         let end = start + 65_536;
         let began = Instant::now();
         let body = loop {
-            assert!(Instant::now() < stop_at, "the normal client got no answer in time");
-            let (h, body) = get(port, "/m.material", &format!("Range: bytes={start}-{}\r\n", end - 1));
+            assert!(
+                Instant::now() < stop_at,
+                "the normal client got no answer in time"
+            );
+            let (h, body) = get(
+                port,
+                "/m.material",
+                &format!("Range: bytes={start}-{}\r\n", end - 1),
+            );
             if h.starts_with("HTTP/1.1 206") {
                 break body;
             }
@@ -353,7 +437,10 @@ fn btf_web_under_load_stays_up_bounded_and_serves_correct_bytes() {
         slowest = slowest.max(began.elapsed());
         reads += 1;
     }
-    let answers: Vec<String> = hostile.into_iter().flat_map(|t| t.join().unwrap()).collect();
+    let answers: Vec<String> = hostile
+        .into_iter()
+        .flat_map(|t| t.join().unwrap())
+        .collect();
     done.store(true, std::sync::atomic::Ordering::SeqCst);
     let (most_threads, most_rss) = sampler.join().unwrap();
     drop(idle);
@@ -389,7 +476,14 @@ fn manifest_with_map(dir: &Path, table: &str) -> std::path::PathBuf {
     std::fs::copy(lab.join("device.toml"), dir.join("device.toml")).unwrap();
     let text = std::fs::read_to_string(lab.join("manifest.toml")).unwrap();
     let path = dir.join("manifest.toml");
-    std::fs::write(&path, text.replace("[provenance]", &format!("[height_map]\n{table}\n\n[provenance]"))).unwrap();
+    std::fs::write(
+        &path,
+        text.replace(
+            "[provenance]",
+            &format!("[height_map]\n{table}\n\n[provenance]"),
+        ),
+    )
+    .unwrap();
     path
 }
 
@@ -402,7 +496,10 @@ fn check(manifest: &Path) -> (String, f64) {
         .unwrap();
     let t = text(&out);
     assert!(!out.status.success(), "{t}");
-    assert!(!t.contains("panicked") && !t.contains("memory allocation"), "{t}");
+    assert!(
+        !t.contains("panicked") && !t.contains("memory allocation"),
+        "{t}"
+    );
     let rss = t
         .split("peak_rss_mb=")
         .nth(1)
@@ -429,13 +526,23 @@ fn hostile_height_maps_are_refused_from_their_header_in_bounded_memory() {
         .with_channel("G")
         .with_channel("Z")
         .with_pixel_fn(|_| (zero, zero, zero, zero, zero, zero, zero, zero));
-    Image::from_layer(Layer::new((8191, 8191), LayerAttributes::default(), Encoding::SMALL_LOSSLESS, channels))
-        .write()
-        .to_file(d.join("wide.exr"))
-        .unwrap();
+    Image::from_layer(Layer::new(
+        (8191, 8191),
+        LayerAttributes::default(),
+        Encoding::SMALL_LOSSLESS,
+        channels,
+    ))
+    .write()
+    .to_file(d.join("wide.exr"))
+    .unwrap();
     // 600 channels of 64 x 64 (the manifest's size): a small file, far more than a map.
     let list: Vec<AnyChannel<FlatSamples>> = (0..600)
-        .map(|i| AnyChannel::new(format!("c{i:03}").as_str(), FlatSamples::F16(vec![zero; 64 * 64])))
+        .map(|i| {
+            AnyChannel::new(
+                format!("c{i:03}").as_str(),
+                FlatSamples::F16(vec![zero; 64 * 64]),
+            )
+        })
         .collect();
     Image::from_channels((64, 64), AnyChannels::sort(list.into()))
         .write()
@@ -466,17 +573,36 @@ fn hostile_height_maps_are_refused_from_their_header_in_bounded_memory() {
     std::fs::copy(lab.join("device.toml"), base.join("device.toml")).unwrap();
     std::fs::copy(lab.join("manifest.toml"), base.join("manifest.toml")).unwrap();
     let (_, baseline) = check(&base.join("manifest.toml"));
-    let mut report = format!("height maps refused (btf check, peak RSS; without a map {baseline:.1} MB):");
+    let mut report =
+        format!("height maps refused (btf check, peak RSS; without a map {baseline:.1} MB):");
     for (name, table, field, says) in [
-        ("wide.exr", "path = \"wide.exr\"\nextent_mm = [30.0, 20.0]\nresolution = [64, 64]", "height_map.resolution", "8191 x 8191"),
-        ("many.exr", "path = \"many.exr\"\nextent_mm = [30.0, 20.0]\nresolution = [64, 64]", "height_map.path", "600 channels"),
-        ("huge.png", "path = \"huge.png\"\nextent_mm = [30.0, 20.0]\nresolution = [64, 64]\npng_range_mm = [-2.0, 2.0]", "height_map.resolution", "16000 x 16000"),
+        (
+            "wide.exr",
+            "path = \"wide.exr\"\nextent_mm = [30.0, 20.0]\nresolution = [64, 64]",
+            "height_map.resolution",
+            "8191 x 8191",
+        ),
+        (
+            "many.exr",
+            "path = \"many.exr\"\nextent_mm = [30.0, 20.0]\nresolution = [64, 64]",
+            "height_map.path",
+            "600 channels",
+        ),
+        (
+            "huge.png",
+            "path = \"huge.png\"\nextent_mm = [30.0, 20.0]\nresolution = [64, 64]\npng_range_mm = [-2.0, 2.0]",
+            "height_map.resolution",
+            "16000 x 16000",
+        ),
     ] {
         let sub = d.join(name.replace('.', "-"));
         std::fs::create_dir_all(&sub).unwrap();
         std::fs::rename(d.join(name), sub.join(name)).unwrap();
         let (t, rss) = check(&manifest_with_map(&sub, table));
-        assert!(t.contains(&format!("`{field}`")) && t.contains(says) && t.contains(name), "{t}");
+        assert!(
+            t.contains(&format!("`{field}`")) && t.contains(says) && t.contains(name),
+            "{t}"
+        );
         report += &format!(" {name} {rss:.1} MB;");
         assert!(rss < 64.0, "{name}: {rss} MB to refuse");
     }

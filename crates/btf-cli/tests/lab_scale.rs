@@ -284,7 +284,10 @@ fn a_bucket_run_stopped_by_sigterm_or_sigint_removes_its_files_and_says_so() {
         }
         let bucket = listing(&run.scratch);
         let partial = listing(&run.out_dir);
-        assert!(bucket.len() == 1 && partial.len() == 1, "{bucket:?} {partial:?}");
+        assert!(
+            bucket.len() == 1 && partial.len() == 1,
+            "{bucket:?} {partial:?}"
+        );
         let sent = Command::new("kill")
             .args([format!("-{signal}"), child.id().to_string()])
             .status()
@@ -298,8 +301,16 @@ fn a_bucket_run_stopped_by_sigterm_or_sigint_removes_its_files_and_says_so() {
             "{said}"
         );
         // Both removed at once (no rerun needed), and named with their sizes.
-        assert!(listing(&run.scratch).is_empty(), "{:?}", listing(&run.scratch));
-        assert!(listing(&run.out_dir).is_empty(), "{:?}", listing(&run.out_dir));
+        assert!(
+            listing(&run.scratch).is_empty(),
+            "{:?}",
+            listing(&run.scratch)
+        );
+        assert!(
+            listing(&run.out_dir).is_empty(),
+            "{:?}",
+            listing(&run.out_dir)
+        );
         assert!(
             said.contains(&format!("stopped by SIG{signal}"))
                 && said.contains(&bucket[0])

@@ -110,7 +110,10 @@ fn btf_web_answers_range_requests() {
         h.starts_with("HTTP/1.1 416") && h.contains("bytes */1000"),
         "{h}"
     );
-    let (h, body) = http(&server.url, "HEAD /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n");
+    let (h, body) = http(
+        &server.url,
+        "HEAD /m.material HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n",
+    );
     assert!(h.contains("Content-Length: 1000") && body.is_empty(), "{h}");
     // The page, both shaders (render.wgsl exactly as in shaders/), the scene and the mesh.
     let (h, body) = get("/", "");

@@ -117,7 +117,9 @@ impl Temporary {
 
     /// Where the temporary is now.
     pub fn path(&self) -> &Path {
-        self.path.as_deref().expect("a temporary has a path until persisted")
+        self.path
+            .as_deref()
+            .expect("a temporary has a path until persisted")
     }
 
     /// Renames the temporary to `target` (in the same folder, so the rename is atomic). The
@@ -198,7 +200,11 @@ pub fn remove_if_dead(path: &Path) -> bool {
 /// Removes the temporaries in `dir` whose names `matches` accepts and that nobody writes
 /// any more ([`remove_if_dead`]); with `recurse`, in every folder below too. Returns how
 /// many were removed.
-pub fn remove_dead_temporaries_in(dir: &Path, matches: &dyn Fn(&str) -> bool, recurse: bool) -> usize {
+pub fn remove_dead_temporaries_in(
+    dir: &Path,
+    matches: &dyn Fn(&str) -> bool,
+    recurse: bool,
+) -> usize {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return 0;
     };
@@ -336,13 +342,24 @@ mod tests {
         std::fs::write(&victim, b"precious").unwrap();
         // The names the old code used: `.NAME.partial-PID`, for this process and others.
         for pid in [std::process::id(), 1, 2, 3] {
-            std::os::unix::fs::symlink(&victim, dir.path().join(format!(".m.material.partial-{pid}")))
-                .unwrap();
+            std::os::unix::fs::symlink(
+                &victim,
+                dir.path().join(format!(".m.material.partial-{pid}")),
+            )
+            .unwrap();
         }
         let (tmp, _file) = Temporary::for_target(&target).unwrap();
-        let name = tmp.path().file_name().unwrap().to_string_lossy().into_owned();
+        let name = tmp
+            .path()
+            .file_name()
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
         assert!(name.starts_with(".m.material.partial-"), "{name}");
-        assert!(name.contains(&format!("-{}-", std::process::id())), "{name}");
+        assert!(
+            name.contains(&format!("-{}-", std::process::id())),
+            "{name}"
+        );
         let mode = std::fs::metadata(tmp.path()).unwrap().permissions().mode();
         assert_eq!(mode & 0o777, 0o600, "private until renamed");
         drop(tmp);
@@ -359,8 +376,12 @@ mod tests {
         let (live_tmp, _f) = Temporary::for_target(&target).unwrap();
         // A dead one: an old-style name whose PID runs here (this very process), and a
         // new-style name of another host, neither locked.
-        let dead_here = dir.path().join(format!(".s.resampled.partial-{}", std::process::id()));
-        let dead_there = dir.path().join(".s.resampled.partial-otherhost-1-abcdefghij");
+        let dead_here = dir
+            .path()
+            .join(format!(".s.resampled.partial-{}", std::process::id()));
+        let dead_there = dir
+            .path()
+            .join(".s.resampled.partial-otherhost-1-abcdefghij");
         std::fs::write(&dead_here, b"x").unwrap();
         std::fs::write(&dead_there, b"x").unwrap();
         // A link is never a temporary to remove, nor what it points to.
@@ -372,7 +393,10 @@ mod tests {
         assert!(!dead_here.exists() && !dead_there.exists());
         assert!(victim.exists());
         drop(live_tmp);
-        assert_eq!(partials(dir.path()), vec![".s.resampled.partial-link".to_string()]);
+        assert_eq!(
+            partials(dir.path()),
+            vec![".s.resampled.partial-link".to_string()]
+        );
     }
 
     #[test]
@@ -381,7 +405,12 @@ mod tests {
         let f = dir.path().join("s.toml");
         std::fs::write(&f, "a = 1\n").unwrap();
         assert_eq!(read_text_capped(&f, 6).unwrap(), "a = 1\n");
-        assert!(read_text_capped(&f, 5).unwrap_err().to_string().contains("longer than the 5"));
+        assert!(
+            read_text_capped(&f, 5)
+                .unwrap_err()
+                .to_string()
+                .contains("longer than the 5")
+        );
         assert!(read_text_capped(Path::new("/dev/zero"), 1 << 20).is_err());
         assert!(read_text_capped(dir.path(), 1 << 20).is_err());
     }
@@ -407,12 +436,20 @@ mod tests {
         if std::env::var_os("BTF_IO_ABANDON_CHILD").is_none() {
             let dir = tempfile::tempdir().unwrap();
             let status = std::process::Command::new(std::env::current_exe().unwrap())
-                .args(["--exact", "io::tests::abandoning_removes_every_live_temporary", "--nocapture"])
+                .args([
+                    "--exact",
+                    "io::tests::abandoning_removes_every_live_temporary",
+                    "--nocapture",
+                ])
                 .env("BTF_IO_ABANDON_CHILD", dir.path())
                 .status()
                 .unwrap();
             assert!(status.success());
-            assert!(partials(dir.path()).is_empty(), "{:?}", partials(dir.path()));
+            assert!(
+                partials(dir.path()).is_empty(),
+                "{:?}",
+                partials(dir.path())
+            );
             assert!(dir.path().join("kept.txt").exists());
             return;
         }

@@ -250,9 +250,11 @@ pub const MAX_SCENE_BYTES: u64 = 4 << 20;
 impl Scene {
     /// Reads and checks a scene.
     pub fn load(path: &Path) -> Result<LoadedScene, SceneError> {
-        let text = btf_core::io::read_text_capped(path, MAX_SCENE_BYTES).map_err(|source| SceneError::Io {
-            path: path.to_owned(),
-            source,
+        let text = btf_core::io::read_text_capped(path, MAX_SCENE_BYTES).map_err(|source| {
+            SceneError::Io {
+                path: path.to_owned(),
+                source,
+            }
         })?;
         Self::parse(&text, path)
     }

@@ -175,7 +175,11 @@ mod tests {
         // A stale file of a killed run (the old fixed name, and a new one of another host
         // whose lock nobody holds) is removed.
         std::fs::write(dir.path().join(".s.resampled.buckets"), b"stale").unwrap();
-        std::fs::write(dir.path().join(".s.resampled.buckets-far-7-abcdefghij"), b"stale").unwrap();
+        std::fs::write(
+            dir.path().join(".s.resampled.buckets-far-7-abcdefghij"),
+            b"stale",
+        )
+        .unwrap();
         let b = Buckets::create(dir.path(), &out, &[3, 2], 4).unwrap();
         // A second run for the same output while this one lives leaves its file alone.
         assert_eq!(remove_dead_buckets(dir.path(), &out), 0);
