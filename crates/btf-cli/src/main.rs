@@ -258,7 +258,9 @@ enum Command {
         /// (embedded) by default.
         #[arg(long)]
         scene: Option<PathBuf>,
-        /// Address to listen on.
+        /// Address to listen on. On loopback (the default) only requests for a loopback
+        /// host are answered; any other address serves anyone who can reach it, with no
+        /// authentication (a warning says so).
         #[arg(long, default_value = "127.0.0.1")]
         bind: String,
         /// Port (0: any free one, printed).

@@ -181,31 +181,36 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     let b = dir.path().join("b");
     let marker = dir.path().join("paused");
     // One stage at a time, so that the stages before the killed one are known to be done.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
-        .args([
-            "build",
-            cfg.to_str().unwrap(),
-            "--out",
-            b.to_str().unwrap(),
-            "--parallel",
-            "1",
-        ])
-        // The resampler of `along` stops half-way through its images and waits.
-        .env("BTF_PAUSE_AT", "resample.along.half")
-        .env("BTF_PAUSE_MARKER", &marker)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .process_group(0)
-        .spawn()
-        .unwrap();
-    let waited = std::time::Instant::now();
-    while !marker.exists() {
-        assert!(
-            waited.elapsed().as_secs() < 600 && child.try_wait().unwrap().is_none(),
-            "the build never reached resample.along half-way"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
+    // The resampler of `along` stops half-way through its images and waits.
+    let paused_build = || {
+        let _ = std::fs::remove_file(&marker);
+        let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
+            .args([
+                "build",
+                cfg.to_str().unwrap(),
+                "--out",
+                b.to_str().unwrap(),
+                "--parallel",
+                "1",
+            ])
+            .env("BTF_PAUSE_AT", "resample.along.half")
+            .env("BTF_PAUSE_MARKER", &marker)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .process_group(0)
+            .spawn()
+            .unwrap();
+        let waited = std::time::Instant::now();
+        while !marker.exists() {
+            assert!(
+                waited.elapsed().as_secs() < 600 && child.try_wait().unwrap().is_none(),
+                "the build never reached resample.along half-way"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        child
+    };
+    let child = paused_build();
     // Mid-stage for certain: its output is a partial file.
     let partial = std::fs::read_dir(&b).unwrap().flatten().any(|e| {
         e.file_name()
@@ -236,31 +241,7 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     };
     assert!(partials(&b).is_empty(), "{:?}", partials(&b));
     // Then again to the same point, and killed outright.
-    std::fs::remove_file(&marker).unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
-        .args([
-            "build",
-            cfg.to_str().unwrap(),
-            "--out",
-            b.to_str().unwrap(),
-            "--parallel",
-            "1",
-        ])
-        .env("BTF_PAUSE_AT", "resample.along.half")
-        .env("BTF_PAUSE_MARKER", &marker)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .process_group(0)
-        .spawn()
-        .unwrap();
-    let waited = std::time::Instant::now();
-    while !marker.exists() {
-        assert!(
-            waited.elapsed().as_secs() < 600 && child.try_wait().unwrap().is_none(),
-            "the resumed build never reached resample.along half-way"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
+    let mut child = paused_build();
     // Kill build and stage together.
     let pgid = child.id().to_string();
     let status = Command::new("kill")

@@ -20,6 +20,25 @@ fn listing(dir: &Path) -> Vec<String> {
     names
 }
 
+/// Starts `btf ARGS` with the resampler set to stop half-way through its images
+/// (`BTF_PAUSE_AT`), stderr piped, and returns once it has stopped there.
+fn paused(args: &[String], marker: &Path) -> std::process::Child {
+    let child = Command::new(env!("CARGO_BIN_EXE_btf"))
+        .args(args)
+        .env("BTF_PAUSE_AT", "resample.along.half")
+        .env("BTF_PAUSE_MARKER", marker)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !marker.exists() {
+        assert!(start.elapsed().as_secs() < 300, "the run never paused");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child
+}
+
 /// A bucket run's folders: the default capture's `along` state, an empty scratch folder and
 /// an empty output folder, and the `btf resample` arguments that read `manifest` by buckets
 /// into `out/along.resampled`.
@@ -226,19 +245,7 @@ fn a_killed_bucket_run_is_rerun_from_a_clean_start() {
     let marker = dir.path().join("paused");
     let owned = run.args(manifest);
     let args: Vec<&str> = owned.iter().map(String::as_str).collect();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
-        .args(&args)
-        .env("BTF_PAUSE_AT", "resample.along.half")
-        .env("BTF_PAUSE_MARKER", &marker)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let start = std::time::Instant::now();
-    while !marker.exists() {
-        assert!(start.elapsed().as_secs() < 300, "the run never paused");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
+    let mut child = paused(&owned, &marker);
     // Half-way through the one read: the bucket file and the store's temporary exist.
     let held = listing(scratch);
     assert!(
@@ -269,19 +276,7 @@ fn a_bucket_run_stopped_by_sigterm_or_sigint_removes_its_files_and_says_so() {
     let owned = run.args(&run.manifest);
     for signal in ["TERM", "INT"] {
         let marker = dir.path().join(format!("paused-{signal}"));
-        let child = Command::new(env!("CARGO_BIN_EXE_btf"))
-            .args(&owned)
-            .env("BTF_PAUSE_AT", "resample.along.half")
-            .env("BTF_PAUSE_MARKER", &marker)
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        let start = std::time::Instant::now();
-        while !marker.exists() {
-            assert!(start.elapsed().as_secs() < 300, "the run never paused");
-            std::thread::sleep(std::time::Duration::from_millis(50));
-        }
+        let child = paused(&owned, &marker);
         let bucket = listing(&run.scratch);
         let partial = listing(&run.out_dir);
         assert!(

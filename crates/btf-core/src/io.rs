@@ -94,7 +94,10 @@ impl Temporary {
                 .prefix(&prefix)
                 .rand_bytes(10)
                 .tempfile_in(dir)?;
-            rustix::fs::flock(named.as_file(), FlockOperation::LockExclusive)?;
+            // A file system without locks (some FUSE ones) refuses flock: the temporary is
+            // then written unlocked, and no sweep there can lock it either, so none removes
+            // it (safe, and a rerun's own temporary is a new name).
+            let _ = rustix::fs::flock(named.as_file(), FlockOperation::LockExclusive);
             if named.as_file().metadata()?.nlink() == 0 {
                 continue;
             }
