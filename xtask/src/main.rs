@@ -1328,7 +1328,7 @@ fn bench_resample(full: bool) -> Result<(), String> {
 
 /// `bench resample --scale`: see HELP. The tile counts are those `btf resample`'s cost model
 /// plans for a real DOME II state (52 272 images of 2048 x 2048, 900 x 400 texels, 16
-/// threads; README, "Resampling at lab scale") at 16, 8, 4 and 2 GiB, and one texel per
+/// threads; docs/resampling.md, "Resampling at lab scale") at 16, 8, 4 and 2 GiB, and one texel per
 /// tile standing in for 1 GiB (about 3000 tiles there, more than this capture's 1024
 /// texels). The tiles method runs at up to 22 tiles (22 passes over 8712 images); beyond,
 /// its time is the measured per-pass time times the passes, marked as an estimate.

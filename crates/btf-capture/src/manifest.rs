@@ -1,5 +1,5 @@
 //! The capture manifest: one TOML file per fibre state that says what was measured and
-//! which image file holds which (rotation, camera, LED). The README documents it field by
+//! which image file holds which (rotation, camera, LED). docs/capture-manifest.md documents it field by
 //! field so that a lab's own capture software can write one.
 //!
 //! Parsing is strict: unknown fields are errors, and every semantic check names the field

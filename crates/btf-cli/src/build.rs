@@ -102,7 +102,7 @@ fn default_quantity() -> String {
 fn default_method() -> String {
     "randomized".into()
 }
-// The same defaults as `btf compress` (README, "Compression": q = 1 with p = 20 reaches
+// The same defaults as `btf compress` (docs/compression.md: q = 1 with p = 20 reaches
 // 1.01x the optimal error in 3 passes).
 fn default_power_iterations() -> usize {
     btf_compress::DEFAULT_POWER_ITERATIONS

@@ -149,7 +149,7 @@ enum Command {
         #[arg(long, default_value = "randomized", value_parser = ["randomized", "single-pass", "exact"])]
         method: String,
         /// Power iterations of the randomized method (one, with 20 extra columns, is within
-        /// 1.02x of the optimal error in 3 passes: README, "Compression").
+        /// 1.02x of the optimal error in 3 passes: docs/compression.md).
         #[arg(long, default_value_t = btf_compress::DEFAULT_POWER_ITERATIONS)]
         power_iterations: usize,
         /// Extra sketch columns of the randomized method.

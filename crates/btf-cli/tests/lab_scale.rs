@@ -1,4 +1,4 @@
-//! Lab scale (README, "Resampling at lab scale"): the one-read bucket path gives the tiled
+//! Lab scale (docs/resampling.md, "Resampling at lab scale"): the one-read bucket path gives the tiled
 //! path's store bit for bit, a scratch disk that is too small or fills up is a named error
 //! that leaves nothing behind, a killed run's rerun starts clean, and a state resampled in
 //! three bands of texel rows compresses (alone and through `btf build`) to the same DFMF

@@ -125,7 +125,7 @@ fn relief_is_recovered_through_the_height_map_and_the_flat_assumption_is_worse()
     );
     // Measured on these captures (2 turntable steps): flat sample 0.373, relief through the
     // map 0.382 (1.02x), relief as flat 0.495 (1.30x the map's), at the 75 degree views 0.443
-    // through the map and 0.545 as flat (1.23x); the README's relief table has the same
+    // through the map and 0.545 as flat (1.23x); the relief table of docs/benchmarks.md has the same
     // comparison at the default 4 steps. Bounds: relief through the map within 10 % of the
     // flat sample; the flat assumption at least 1.2x worse overall and 1.15x at 75 degrees.
     assert!(map_e < 1.10 * flat_e, "{map_e} against {flat_e}");

@@ -23,7 +23,7 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
     // f_r, with the reciprocal estimate) measures 0.218 (the separable baseline 0.377); the
     // angular interpolation alone, fed with the model at the texel centres, costs 0.194, and
     // clumps smaller than the pixel footprint add the rest (0.11 at the zenith view, where a
-    // camera measures directly; README, "Resampling"). The bounds leave 10 % headroom.
+    // camera measures directly; docs/benchmarks.md, "Resampling: error against run time"). The bounds leave 10 % headroom.
     let overall: f64 = bench_value(&out, "rel_rmse").parse().unwrap();
     assert!(overall < 0.24, "relative RMSE {overall}");
     // The material is a crop of a larger physical sample (margin 4 mm): edge texels keep

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 /// Largest mean FLIP between the page's screenshot and the CPU reference (the GPU tests'
-/// bound). Measured here (README, "The web viewer"): 0.0005 to 0.0008 for every frame below;
+/// bound). Measured here (docs/web-viewer.md): 0.0005 to 0.0008 for every frame below;
 /// what remains is the RGBA16F frame and the mouse-painted stroke's ends.
 const MAX_FLIP: f32 = 0.01;
 

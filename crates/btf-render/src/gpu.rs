@@ -132,7 +132,7 @@ pub fn open_device(
 
 /// The shader's loop order for `lights` lights: the texture reads once with the lights
 /// inside (`READS_ONCE`) from two lights on. Measured on lavapipe at 1280 x 720, 50/8/8
-/// (README, "Rendering"): with 8 lights reading once is 1.8x (nearest) to 3.7x (seamless)
+/// (docs/benchmarks.md, "Rendering"): with 8 lights reading once is 1.8x (nearest) to 3.7x (seamless)
 /// faster; with 1 light the per-light order is 1.2x to 1.7x faster (no private arrays).
 pub fn reads_once_for(lights: usize) -> bool {
     lights > 1

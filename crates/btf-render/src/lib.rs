@@ -48,7 +48,7 @@ pub enum Backend {
     Cpu,
     /// A hardware GPU when there is one, else the CPU reference (a software driver such as
     /// lavapipe is 2 to 5 times slower than the CPU reference on the same cores: see the
-    /// README's rendering figures).
+    /// the rendering figures of docs/benchmarks.md).
     Auto,
 }
 

@@ -38,7 +38,7 @@
 //!   [`Residual`] reports how far the two estimates disagree where both are dense.
 //! * **The interpolated quantity** ([`Quantity`]): `rho` as measured (it contains
 //!   `cos(theta_l)`), `f_r = rho / cos(theta_l)`, `ln(f_r + 1e-5)` per channel, or the colour
-//!   model 11 channels of `f_r`. Linear `f_r` measures best (README, "Resampling"): `rho`
+//!   model 11 channels of `f_r`. Linear `f_r` measures best (docs/benchmarks.md, "Resampling: error against run time"): `rho`
 //!   carries the cosine, which a barycentric blend of a half-vector-aligned light does not
 //!   follow, and the logarithmic quantities bend the blend of a narrow lobe towards its
 //!   darker neighbour (a blend in log space is a geometric mean, which under-estimates a
