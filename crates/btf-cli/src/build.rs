@@ -132,6 +132,108 @@ impl Default for BuildSettings {
     }
 }
 
+impl BuildSettings {
+    /// Checks every field as the stage that takes it will, so that a typo fails when the
+    /// config is read, naming the field, not in a child process after synthesis has run.
+    pub fn check(&self, config: &Path) -> Result<()> {
+        let field = |name: &str, message: String| {
+            anyhow::anyhow!("'{}': field `build.{name}`: {message}", config.display())
+        };
+        let names = |all: &[&str]| all.join(", ");
+        if !["randomized", "exact"].contains(&self.method.as_str()) {
+            return Err(field(
+                "method",
+                format!("'{}', expected randomized or exact", self.method),
+            ));
+        }
+        if let Err(e) = btf_core::grid::AngularGrid::by_name(&self.grid) {
+            return Err(field("grid", format!("'{}': {e}", self.grid)));
+        }
+        let view_blend = btf_resample::ViewBlend::parse(&self.interpolation).ok_or_else(|| {
+            field(
+                "interpolation",
+                format!(
+                    "'{}', expected one of {}",
+                    self.interpolation,
+                    names(&btf_resample::ViewBlend::ALL.map(|v| v.name()))
+                ),
+            )
+        })?;
+        let reciprocity = match self.reciprocity.as_str() {
+            "on" => true,
+            "off" => false,
+            other => {
+                return Err(field(
+                    "reciprocity",
+                    format!("'{other}', expected on or off"),
+                ));
+            }
+        };
+        let quantity = btf_resample::Quantity::parse(&self.quantity).ok_or_else(|| {
+            field(
+                "quantity",
+                format!(
+                    "'{}', expected one of {}",
+                    self.quantity,
+                    names(&btf_resample::Quantity::ALL.map(|v| v.name()))
+                ),
+            )
+        })?;
+        btf_resample::Interpolation {
+            view_blend,
+            reciprocity,
+            quantity,
+        }
+        .check()
+        .map_err(|e| {
+            field(
+                "quantity",
+                format!(
+                    "'{}' with interpolation '{}': {e}",
+                    self.quantity, self.interpolation
+                ),
+            )
+        })?;
+        if self.components.contains(&0) {
+            return Err(field(
+                "components",
+                format!("{:?}, expected at least 1 per channel", self.components),
+            ));
+        }
+        if let Some(e) = self.max_rel_error
+            && !(e > 0.0 && e < 1.0)
+        {
+            return Err(field(
+                "max_rel_error",
+                format!("{e}, expected between 0 and 1"),
+            ));
+        }
+        if let Some(k) = self.sweep.iter().find(|&&k| k == 0) {
+            return Err(field(
+                "sweep",
+                format!("{k} components, expected at least 1"),
+            ));
+        }
+        for (name, size) in [
+            ("memory_budget", &self.memory_budget),
+            ("scratch_limit", &self.scratch_limit),
+        ] {
+            if let Some(text) = size {
+                crate::parse_size(&format!("field `build.{name}`"), text)
+                    .map_err(|e| anyhow::anyhow!("'{}': {e}", config.display()))?;
+            }
+        }
+        for (name, text) in [
+            ("preview_view", &self.preview_view),
+            ("preview_light", &self.preview_light),
+        ] {
+            crate::dfmf_cmd::parse_direction(text, &format!("field `build.{name}`"))
+                .map_err(|e| anyhow::anyhow!("'{}': {e}", config.display()))?;
+        }
+        Ok(())
+    }
+}
+
 /// What `btf build` was asked to do.
 pub struct BuildArgs<'a> {
     /// The material config.
@@ -813,13 +915,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
         })?,
         None => BuildSettings::default(),
     };
-    if !["randomized", "exact"].contains(&settings.method.as_str()) {
-        bail!(
-            "'{}': field `build.method`: '{}', expected randomized or exact",
-            a.config.display(),
-            settings.method
-        );
-    }
+    settings.check(a.config)?;
     let synthetic = match description.synthetic {
         Some(_) => Some(MaterialConfig::parse(&text, a.config)?),
         None => None,
@@ -1270,6 +1366,75 @@ fn compress_flags(settings: &BuildSettings, sweep_k: Option<usize>) -> Vec<Strin
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_build_setting_is_checked_when_the_config_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../configs/materials/velvet-default.toml"),
+        )
+        .unwrap();
+        assert!(text.contains("\n[build]\n"));
+        for (line, says) in [
+            (
+                "interpolation = \"aligend\"",
+                "`build.interpolation`: 'aligend', expected one of",
+            ),
+            (
+                "reciprocity = \"yes\"",
+                "`build.reciprocity`: 'yes', expected on or off",
+            ),
+            ("quantity = \"lin\"", "`build.quantity`: 'lin'"),
+            ("grid = \"ubo81\"", "`build.grid`: 'ubo81'"),
+            ("method = \"svd\"", "`build.method`: 'svd'"),
+            ("components = [50, 0, 8]", "`build.components`"),
+            ("max_rel_error = 1.5", "`build.max_rel_error`"),
+            ("sweep = [4, 0]", "`build.sweep`"),
+            (
+                "memory_budget = \"lots\"",
+                "field `build.memory_budget` 'lots'",
+            ),
+            (
+                "scratch_limit = \"12 parsecs\"",
+                "field `build.scratch_limit`",
+            ),
+            ("preview_view = \"north\"", "field `build.preview_view`"),
+        ] {
+            let config = dir.path().join("m.toml");
+            let key = line.split(" = ").next().unwrap();
+            // The setting replaced where the config has it, else added to its [build] table.
+            let edited: String = if text.lines().any(|l| l.starts_with(&format!("{key} = "))) {
+                text.lines()
+                    .map(|l| {
+                        if l.starts_with(&format!("{key} = ")) {
+                            line
+                        } else {
+                            l
+                        }
+                    })
+                    .collect::<Vec<_>>()
+                    .join("\n")
+            } else {
+                text.replacen("\n[build]\n", &format!("\n[build]\n{line}\n"), 1)
+            };
+            std::fs::write(&config, edited).unwrap();
+            let out = dir.path().join("out");
+            let args = BuildArgs {
+                config: &config,
+                out: &out,
+                states: &[],
+                texel_rows: None,
+                memory_budget: None,
+                force: false,
+                jobs: None,
+                parallel: None,
+            };
+            let e = format!("{:#}", plan(&args, Versions::CURRENT).err().expect(line));
+            assert!(e.contains(says) && e.contains("m.toml"), "{line}: {e}");
+            assert!(!out.exists());
+        }
+    }
 
     #[test]
     fn hash_changes_with_any_byte_and_is_stable() {
