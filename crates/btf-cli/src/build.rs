@@ -37,7 +37,7 @@ pub struct BuildSettings {
     /// Instead of fixed components: the relative Frobenius error to reach per channel.
     #[serde(default)]
     pub max_rel_error: Option<f64>,
-    /// `randomized` or `exact`.
+    /// `randomized`, `single-pass` or `exact` (`btf compress --method`).
     #[serde(default = "default_method")]
     pub method: String,
     /// Power iterations of the randomized SVD.
@@ -140,10 +140,12 @@ impl BuildSettings {
             anyhow::anyhow!("'{}': field `build.{name}`: {message}", config.display())
         };
         let names = |all: &[&str]| all.join(", ");
-        if !["randomized", "exact"].contains(&self.method.as_str()) {
+        // The methods `btf compress --method` takes (docs/building.md lists single-pass too,
+        // which this check used to refuse).
+        if !["randomized", "single-pass", "exact"].contains(&self.method.as_str()) {
             return Err(field(
                 "method",
-                format!("'{}', expected randomized or exact", self.method),
+                format!("'{}', expected randomized, single-pass or exact", self.method),
             ));
         }
         if let Err(e) = btf_core::grid::AngularGrid::by_name(&self.grid) {
