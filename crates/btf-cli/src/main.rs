@@ -10,7 +10,6 @@ use std::time::Instant;
 
 mod bench_line;
 mod build;
-mod build_report;
 mod dfmf_cmd;
 mod http_head;
 mod info_cmd;

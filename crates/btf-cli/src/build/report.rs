@@ -2,7 +2,7 @@
 //! records (what each stage cost and printed), the resampled stores' coverage counts and the
 //! merged material's singular values.
 
-use crate::build::BuildSettings;
+use super::settings::BuildSettings;
 use crate::plot::{Series, plot};
 use anyhow::{Context, Result};
 use btf_merge::format::MaterialFile;
@@ -23,7 +23,7 @@ pub struct Inputs<'a> {
     /// The merged material.
     pub material: &'a Path,
     /// Stage records by id.
-    pub records: &'a BTreeMap<String, crate::build::Record>,
+    pub records: &'a BTreeMap<String, super::stage::Record>,
     /// Stage ids in run order.
     pub order: &'a [String],
     /// Seconds this build took, start to report (stages run side by side, so less than the
@@ -37,7 +37,7 @@ pub struct Inputs<'a> {
 /// file size.
 type Point = (usize, Option<f64>, Option<f64>, Option<f64>, u64);
 
-fn num(r: &crate::build::Record, key: &str) -> Option<f64> {
+fn num(r: &super::stage::Record, key: &str) -> Option<f64> {
     r.bench.get(key).and_then(|v| v.parse().ok())
 }
 
@@ -238,7 +238,7 @@ pub fn write(i: &Inputs) -> Result<()> {
          and the cushion's strokes being painted ({} frames at 12 per second, `previews/stroke.png`, \
          an animated PNG):\n\n![cushion](previews/render-cushion.png)\n\n\
          ![sphere](previews/render-sphere.png)\n\n![stroke](previews/stroke.png)\n",
-        crate::build::ANIMATION_FRAMES
+        super::plan::ANIMATION_FRAMES
     )?;
     for name in ["render-cushion", "render-sphere", "stroke"] {
         if let Some(r) = i.records.get(&format!("preview.{name}")) {

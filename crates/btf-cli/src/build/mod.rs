@@ -1,0 +1,352 @@
+//! `btf build` (what `cargo xtask build-material` runs): the whole pipeline for one material
+//! config, stage by stage, with caching, crash safety and a report.
+//!
+//! Stages: per state `synth` (synthetic configs only), `resample`, `compress`; then `merge`,
+//! `preview` (each state's decoded texture), `sweep` (error against run time over component
+//! counts on the initial state) and `report`. Each stage runs as a child process of this
+//! binary (`btf <stage command>`), so a stage is exactly what a person could run by hand, its
+//! memory is its own, and killing it kills nothing else.
+//!
+//! Caching: a stage's key hashes its settings and the keys of the stages it reads, so a change
+//! invalidates exactly the stages downstream of it (component counts rerun compress, merge,
+//! preview, sweep-free report...). When a stage completes, `DIR/.build/<stage>.toml` records the
+//! key, its outputs with their sizes and what the run cost. Before a stage runs, its record is
+//! removed; every output is written to a temporary name and renamed when complete (all `btf`
+//! commands do). A run killed at any point therefore leaves, per stage, either a complete
+//! output with its record or no record, and the next run resumes at the first stage without
+//! a valid record. Settings that cannot change an output (the memory budget: tiling never
+//! changes a value) are not part of any key.
+
+mod plan;
+mod report;
+mod runner;
+mod settings;
+mod stage;
+
+pub use plan::{BuildArgs, Plan, Versions, plan};
+
+use anyhow::{Context, Result};
+use plan::*;
+use runner::*;
+use stage::*;
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::time::Instant;
+
+/// Two stages at a time where there are two cores: no stage keeps both busy all the time
+/// (EXR encoding, file reads and the SVD's small factorizations are serial), so a second one
+/// fills the gaps (the default build: about 25 % less wall time on 2 cores).
+fn default_parallel() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get().min(2))
+}
+
+/// Runs the build.
+pub fn build(a: &BuildArgs) -> Result<()> {
+    let start = Instant::now();
+    std::fs::create_dir_all(a.out)
+        .with_context(|| format!("cannot create '{}'", a.out.display()))?;
+    let Plan {
+        description,
+        settings,
+        mut stages,
+        scene_files,
+        studio,
+        material,
+        whole,
+    } = plan(a, Versions::CURRENT)?;
+    let out = a.out;
+    if let Some(studio) = &studio {
+        std::fs::create_dir_all(out.join("scenes"))?;
+        btf_render::envmap::write_studio(studio, STUDIO_SIZE[0], STUDIO_SIZE[1])
+            .map_err(anyhow::Error::msg)?;
+    }
+    for (path, text) in &scene_files {
+        btf_core::io::write_bytes_atomically(path, text.as_bytes())?;
+    }
+    std::fs::create_dir_all(out.join("sweep"))?;
+    std::fs::create_dir_all(out.join("previews"))?;
+    let mut runner = Runner {
+        out,
+        force: a.force,
+        jobs: a.jobs,
+        tty: std::io::stderr().is_terminal(),
+        ran: Vec::new(),
+        records: BTreeMap::new(),
+        total: stages.len() + usize::from(whole),
+        done: 0,
+    };
+    println!(
+        "building '{}' from '{}' into '{}': {} stages",
+        description.name,
+        a.config.display(),
+        out.display(),
+        runner.total
+    );
+    dependencies(&mut stages, &description.states[description.initial()].name);
+    let ids: Vec<String> = stages.iter().map(|st| st.id.clone()).collect();
+    let parallel = a.parallel.unwrap_or_else(default_parallel);
+    runner.run_all(stages, parallel)?;
+    if !whole {
+        println!("{}", runner.ran_line(ids.len(), start));
+        if let Some([r0, r1]) = a.texel_rows {
+            println!(
+                "resampled rows {r0}..{r1} of '{}' into {}; once every band is done, a run \
+                 without --texels compresses them together (and one without --state merges)",
+                a.states[0],
+                s(&out.join(format!("{}.rows-{r0}-{r1}.resampled", a.states[0])))
+            );
+            return Ok(());
+        }
+        println!(
+            "built the states {:?}: {}; run without --state to merge them",
+            a.states,
+            a.states
+                .iter()
+                .map(|n| s(&out.join(format!("{n}.btf"))))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        return Ok(());
+    }
+    let report = out.join("report.md");
+    runner.done += 1;
+    let report_fresh = runner.ran.is_empty() && !a.force && report.exists();
+    if report_fresh {
+        runner.line(&format!(
+            "[{}/{}] {:<18} up to date",
+            runner.done, runner.total, "report"
+        ));
+    } else {
+        report::write(&report::Inputs {
+            out,
+            description: &description,
+            settings: &settings,
+            material: &material,
+            records: &runner.records,
+            order: &ids,
+            elapsed: start.elapsed().as_secs_f64(),
+            parallel,
+        })?;
+        runner.line(&format!(
+            "[{}/{}] {:<18} written",
+            runner.done, runner.total, "report"
+        ));
+    }
+    if runner.ran.is_empty() {
+        println!(
+            "nothing to do: every stage is up to date ({:.1} s)",
+            start.elapsed().as_secs_f64()
+        );
+    } else {
+        println!("{}", runner.ran_line(ids.len(), start));
+    }
+    println!("material: {}", material.display());
+    println!("previews: {}", out.join("previews").display());
+    println!("report:   {}", report.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::plan::*;
+    use super::settings::BuildSettings;
+    use super::stage::*;
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn every_build_setting_is_checked_when_the_config_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../configs/materials/velvet-default.toml"),
+        )
+        .unwrap();
+        assert!(text.contains("\n[build]\n"));
+        for (line, says) in [
+            (
+                "interpolation = \"aligend\"",
+                "`build.interpolation`: 'aligend', expected one of",
+            ),
+            (
+                "reciprocity = \"yes\"",
+                "`build.reciprocity`: 'yes', expected on or off",
+            ),
+            ("quantity = \"lin\"", "`build.quantity`: 'lin'"),
+            ("grid = \"ubo81\"", "`build.grid`: 'ubo81'"),
+            ("method = \"svd\"", "`build.method`: 'svd'"),
+            ("components = [50, 0, 8]", "`build.components`"),
+            ("max_rel_error = 1.5", "`build.max_rel_error`"),
+            ("sweep = [4, 0]", "`build.sweep`"),
+            (
+                "memory_budget = \"lots\"",
+                "field `build.memory_budget` 'lots'",
+            ),
+            (
+                "scratch_limit = \"12 parsecs\"",
+                "field `build.scratch_limit`",
+            ),
+            ("preview_view = \"north\"", "field `build.preview_view`"),
+        ] {
+            let config = dir.path().join("m.toml");
+            let key = line.split(" = ").next().unwrap();
+            // The setting replaced where the config has it, else added to its [build] table.
+            let edited: String = if text.lines().any(|l| l.starts_with(&format!("{key} = "))) {
+                text.lines()
+                    .map(|l| {
+                        if l.starts_with(&format!("{key} = ")) {
+                            line
+                        } else {
+                            l
+                        }
+                    })
+                    .collect::<Vec<_>>()
+                    .join("\n")
+            } else {
+                text.replacen("\n[build]\n", &format!("\n[build]\n{line}\n"), 1)
+            };
+            std::fs::write(&config, edited).unwrap();
+            let out = dir.path().join("out");
+            let args = BuildArgs {
+                config: &config,
+                out: &out,
+                states: &[],
+                texel_rows: None,
+                memory_budget: None,
+                force: false,
+                jobs: None,
+                parallel: None,
+            };
+            let e = format!("{:#}", plan(&args, Versions::CURRENT).err().expect(line));
+            assert!(e.contains(says) && e.contains("m.toml"), "{line}: {e}");
+            assert!(!out.exists());
+        }
+    }
+
+    #[test]
+    fn hash_changes_with_any_byte_and_is_stable() {
+        assert_eq!(hash("abc"), hash("abc"));
+        assert_ne!(hash("abc"), hash("abd"));
+        assert_ne!(hash(""), hash(" "));
+        assert_eq!(hash("").len(), 32);
+    }
+
+    #[test]
+    fn bench_and_usage_lines_are_parsed() {
+        let m = crate::bench_line::parse("x\nbench: a=1 b=two\nusage: cpu_seconds=0.5\n");
+        assert_eq!(m["a"], "1");
+        assert_eq!(m["b"], "two");
+        assert_eq!(m["usage_cpu_seconds"], "0.5");
+    }
+
+    /// Plans the default config (with `edit` appended) into a scratch folder; returns the
+    /// stage keys by id.
+    fn keys(dir: &Path, edit: &str, versions: Versions) -> BTreeMap<String, String> {
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../configs/materials/velvet-default.toml"),
+        )
+        .unwrap();
+        let config = dir.join("m.toml");
+        std::fs::write(&config, format!("{text}\n{edit}")).unwrap();
+        let out = dir.join("out");
+        let args = BuildArgs {
+            config: &config,
+            out: &out,
+            states: &[],
+            texel_rows: None,
+            memory_budget: None,
+            force: false,
+            jobs: None,
+            parallel: None,
+        };
+        let plan = plan(&args, versions).unwrap();
+        assert!(!out.exists(), "planning wrote to the output folder");
+        assert!(plan.whole && plan.studio.is_some() && !plan.scene_files.is_empty());
+        plan.keys().into_iter().collect()
+    }
+
+    /// The stages a change reruns: those whose key changed.
+    fn changed(a: &BTreeMap<String, String>, b: &BTreeMap<String, String>) -> Vec<String> {
+        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+        a.iter()
+            .filter(|(id, k)| b[*id] != **k)
+            .map(|(id, _)| id.clone())
+            .collect()
+    }
+
+    #[test]
+    fn a_code_version_or_setting_reruns_its_stage_and_everything_downstream_only() {
+        // One folder for every plan: paths are part of the keys.
+        let dir = tempfile::tempdir().unwrap();
+        let keys = |edit: &str, v: Versions| keys(dir.path(), edit, v);
+        let v = Versions::CURRENT;
+        let bump = |f: fn(&mut Versions)| {
+            let mut b = v;
+            f(&mut b);
+            b
+        };
+        let base = keys("", v);
+        assert_eq!(base, keys("", v), "planning is deterministic");
+        let count =
+            |ids: &[String], prefix: &str| ids.iter().filter(|i| i.starts_with(prefix)).count();
+        // A new resampling algorithm: every resample, compress, merge and preview stage.
+        let resample = changed(&base, &keys("", bump(|b| b.resample += 1)));
+        assert_eq!(count(&resample, "synth."), 0, "{resample:?}");
+        assert_eq!(count(&resample, "resample."), 3, "{resample:?}");
+        assert_eq!(count(&resample, "compress."), 3, "{resample:?}");
+        assert!(resample.contains(&"merge".to_owned()));
+        assert!(count(&resample, "preview.") > 3, "{resample:?}");
+        // Each stage's version reaches its own stage.
+        for (bumped, prefix) in [
+            (bump(|b| b.synth += 1), "synth."),
+            (bump(|b| b.compress += 1), "compress."),
+            (bump(|b| b.merge += 1), "merge"),
+            (bump(|b| b.render += 1), "preview."),
+        ] {
+            let ids = changed(&base, &keys("", bumped));
+            assert!(count(&ids, prefix) > 0, "{prefix}: {ids:?}");
+            if prefix != "synth." {
+                assert_eq!(count(&ids, "resample."), 0, "{prefix}: {ids:?}");
+            }
+        }
+        // A new renderer reruns no stage before the previews.
+        let render = changed(&base, &keys("", bump(|b| b.render += 1)));
+        assert!(
+            render.iter().all(|i| i.starts_with("preview.")),
+            "{render:?}"
+        );
+        // The relief of the synthetic sample is part of the capture.
+        let relief = changed(
+            &base,
+            &keys(
+                "[synthetic.relief]\nshape = \"ridge\"\namplitude_mm = 1.0\nscale_mm = 3.0",
+                v,
+            ),
+        );
+        assert_eq!(count(&relief, "synth."), 3, "{relief:?}");
+    }
+
+    #[test]
+    fn bands_from_two_splits_still_cover_the_rows() {
+        // Sorted by start: an old split into 0..8 and 8..12 beside a new 0..5, 5..11, 11..16;
+        // the old one is incomplete (no 12..16), the new one covers.
+        let rows = [0..5, 0..8, 5..11, 8..12, 11..16];
+        assert_eq!(covering_chain(&rows, 0, 16), Some(vec![0, 2, 4]));
+        assert_eq!(covering_chain(&rows, 0, 12), Some(vec![1, 3]));
+        assert_eq!(covering_chain(&rows[1..4], 0, 16), None);
+    }
+
+    #[test]
+    fn default_settings_are_the_papers() {
+        let s = BuildSettings::default();
+        assert_eq!(s.components, [50, 8, 8]);
+        // `btf compress --components` defaults to the same text the library's default is.
+        assert_eq!(
+            crate::dfmf_cmd::parse_components("50,8,8").unwrap(),
+            btf_compress::DEFAULT_COMPONENTS
+        );
+        assert_eq!(s.method, "randomized");
+        assert_eq!(s.grid, "ubo151");
+    }
+}

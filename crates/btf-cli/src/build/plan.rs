@@ -1,0 +1,711 @@
+//! Planning: every stage of a build with its key, from the config and the arguments, before
+//! anything runs (a pure function that writes nothing). A key hashes the stage's settings,
+//! its code's `ALGORITHM_VERSION` and the keys of the stages it reads.
+
+use super::settings::*;
+use super::stage::*;
+use anyhow::{Context, Result, bail};
+use btf_merge::MaterialDescription;
+use btf_synth::MaterialConfig;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// What `btf build` was asked to do.
+pub struct BuildArgs<'a> {
+    /// The material config.
+    pub config: &'a Path,
+    /// Output folder.
+    pub out: &'a Path,
+    /// Only these states' per-state stages (for job arrays); all stages when empty.
+    pub states: &'a [String],
+    /// With one state: only its resampling, of these texel rows `[start, end)` (a partial
+    /// store, for one job per band); a later run finds every band and compresses them.
+    pub texel_rows: Option<[u32; 2]>,
+    /// Memory budget override.
+    pub memory_budget: Option<&'a str>,
+    /// Ignore every record and rerun everything.
+    pub force: bool,
+    /// Worker threads per stage.
+    pub jobs: Option<usize>,
+    /// Stages run at once (default: 2, or 1 on one core).
+    pub parallel: Option<usize>,
+}
+
+/// A fingerprint of a real capture: its manifest's text and every image's size and mtime.
+pub(crate) fn capture_fingerprint(manifest: &Path) -> Result<String> {
+    let m = btf_capture::Manifest::load(manifest)?;
+    let mut text = std::fs::read_to_string(manifest)?;
+    for r in m.image_refs() {
+        let meta = std::fs::metadata(&r.path).with_context(|| {
+            format!(
+                "capture '{}': image '{}'",
+                manifest.display(),
+                r.path.display()
+            )
+        })?;
+        let mtime = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
+        text.push_str(&format!("\n{}:{}:{mtime}", r.path.display(), meta.len()));
+    }
+    // The height map's content (it is loaded and checked with the manifest).
+    if let Some(h) = &m.height_map {
+        let bytes: Vec<u8> = h
+            .map
+            .heights_mm
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        text.push_str(&format!(
+            "\nheight_map:{}:{}",
+            h.describe(),
+            hash_bytes(&bytes)
+        ));
+    }
+    Ok(hash(&text))
+}
+
+/// What each stage reads from: a state's resample its synth, its compress its resample, the
+/// merge every compress, the sweep the initial state's resample, previews the merge. Also
+/// puts the stages in the order the runner prefers among ready ones: every synthesis first,
+/// then resampling, then compression (the longest chains start first, so that two slots stay
+/// busy to the end), the rest as planned.
+pub(crate) fn dependencies(stages: &mut [Stage], initial: &str) {
+    let rank = |id: &str| match id.split_once('.').map_or(id, |(k, _)| k) {
+        "synth" => 0,
+        "resample" => 1,
+        "compress" => 2,
+        _ => 3,
+    };
+    stages.sort_by_key(|st| rank(&st.id));
+    let ids: Vec<String> = stages.iter().map(|st| st.id.clone()).collect();
+    // A state's resampling is one stage, or one per band (`resample.NAME.rows-A-B`).
+    let resampling = |name: &str| -> Vec<String> {
+        let band = format!("resample.{name}.rows-");
+        ids.iter()
+            .filter(|i| **i == format!("resample.{name}") || i.starts_with(&band))
+            .cloned()
+            .collect()
+    };
+    for st in stages.iter_mut() {
+        let (kind, name) = st.id.split_once('.').unwrap_or((st.id.as_str(), ""));
+        st.deps = match kind {
+            "resample" => {
+                let state = name.split_once(".rows-").map_or(name, |(n, _)| n);
+                vec![format!("synth.{state}")]
+            }
+            "compress" => resampling(name),
+            "merge" => ids
+                .iter()
+                .filter(|i| i.starts_with("compress."))
+                .cloned()
+                .collect(),
+            "sweep" => resampling(initial),
+            "preview" => vec!["merge".to_string()],
+            _ => Vec::new(),
+        };
+    }
+}
+
+/// The resampling of texel rows `rows` of state `name` (`build --state NAME --texels A..B`):
+/// the whole state's resample arguments `args` (whose `--out` is replaced) with the band.
+pub(crate) fn band_stage(
+    out: &Path,
+    name: &str,
+    rkey: &str,
+    args: &[String],
+    [a, b]: [u32; 2],
+) -> Stage {
+    let store = out.join(format!("{name}.rows-{a}-{b}.resampled"));
+    let mut args = args.to_vec();
+    if let Some(i) = args.iter().position(|x| x == "--out") {
+        args[i + 1] = s(&store);
+    }
+    args.extend(["--texels".into(), format!("{a}..{b}")]);
+    Stage {
+        id: format!("resample.{name}.rows-{a}-{b}"),
+        key: hash(&format!("band|{rkey}|{a}..{b}")),
+        args,
+        outputs: vec![store],
+        deps: Vec::new(),
+    }
+}
+
+/// The band stages of state `name` whose records are up to date for the resample key
+/// `rkey` and which together cover every row, in row order; empty when there are none or
+/// they leave a gap. The bands' rows and the sample's height are read from the stores.
+pub(crate) fn complete_bands(out: &Path, name: &str, rkey: &str, args: &[String]) -> Vec<Stage> {
+    let prefix = format!("resample.{name}.rows-");
+    let Ok(entries) = std::fs::read_dir(out.join(".build")) else {
+        return Vec::new();
+    };
+    let mut bands: Vec<(std::ops::Range<u32>, u32, Stage)> = entries
+        .flatten()
+        .filter_map(|e| {
+            let file = e.file_name().to_string_lossy().into_owned();
+            let rows = file.strip_prefix(&prefix)?.strip_suffix(".toml")?;
+            let (a, b) = rows.split_once('-')?;
+            let stage = band_stage(out, name, rkey, args, [a.parse().ok()?, b.parse().ok()?]);
+            valid_record(out, &stage)?;
+            let store = btf_resample::StoreReader::open(&stage.outputs[0]).ok()?;
+            let h = store.header();
+            Some((h.rows(), h.resolution[1], stage))
+        })
+        .collect();
+    bands.sort_by_key(|(rows, _, _)| (rows.start, rows.end));
+    let Some(height) = bands.first().map(|(_, h, _)| *h) else {
+        return Vec::new();
+    };
+    let rows: Vec<std::ops::Range<u32>> = bands.iter().map(|(r, _, _)| r.clone()).collect();
+    let Some(chain) = covering_chain(&rows, 0, height) else {
+        return Vec::new();
+    };
+    let mut bands: Vec<Option<Stage>> = bands.into_iter().map(|(_, _, st)| Some(st)).collect();
+    chain.into_iter().filter_map(|i| bands[i].take()).collect()
+}
+
+/// Indices into `rows` (sorted by start) of bands that tile `from..height` end to end, if
+/// any do: bands left from an earlier split into other rows may lie beside the current
+/// ones, so the search backtracks rather than taking the first band at each start.
+pub(crate) fn covering_chain(
+    rows: &[std::ops::Range<u32>],
+    from: u32,
+    height: u32,
+) -> Option<Vec<usize>> {
+    if from == height {
+        return Some(Vec::new());
+    }
+    rows.iter()
+        .enumerate()
+        .filter(|(_, r)| r.start == from && r.end <= height)
+        .find_map(|(i, r)| {
+            let mut rest = covering_chain(rows, r.end, height)?;
+            rest.insert(0, i);
+            Some(rest)
+        })
+}
+
+/// The algorithm version of each stage's code, part of every key (see
+/// `btf_synth::ALGORITHM_VERSION` and its siblings).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Versions {
+    /// Synthesis.
+    pub synth: u32,
+    /// Resampling.
+    pub resample: u32,
+    /// Compression (and the sweep).
+    pub compress: u32,
+    /// Merging.
+    pub merge: u32,
+    /// Decoded and rendered previews.
+    pub render: u32,
+}
+
+impl Versions {
+    /// The versions of the code in this binary.
+    pub const CURRENT: Self = Self {
+        synth: btf_synth::ALGORITHM_VERSION,
+        resample: btf_resample::ALGORITHM_VERSION,
+        compress: btf_compress::ALGORITHM_VERSION,
+        merge: btf_merge::ALGORITHM_VERSION,
+        render: btf_render::ALGORITHM_VERSION,
+    };
+}
+
+/// What a build will do: every stage with its key and arguments, and the scene files the
+/// render stages read (written by [`build`] before it runs anything). Planning reads the
+/// configs and, for real captures, the files' sizes and times, and writes nothing.
+pub struct Plan {
+    /// The material description.
+    pub description: MaterialDescription,
+    /// The `[build]` settings.
+    pub settings: BuildSettings,
+    /// The stages, in planning order.
+    pub(crate) stages: Vec<Stage>,
+    /// Scene files (path, text) for the render stages.
+    pub scene_files: Vec<(PathBuf, String)>,
+    /// Where the studio environment map goes, when render stages need it.
+    pub studio: Option<PathBuf>,
+    /// The material file the merge writes.
+    pub material: PathBuf,
+    /// Whether every state is built (and merged), not only `--state` ones.
+    pub whole: bool,
+}
+
+impl Plan {
+    /// (stage id, key) of every stage, in planning order.
+    #[cfg(test)]
+    pub(crate) fn keys(&self) -> Vec<(String, String)> {
+        self.stages
+            .iter()
+            .map(|s| (s.id.clone(), s.key.clone()))
+            .collect()
+    }
+}
+
+/// Plans the build of `a` with the stage code `versions`: every stage's key is a hash of its
+/// settings, of its code's version and of the keys of the stages it reads, so a change to
+/// any of them reruns that stage and everything downstream, and nothing else.
+pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
+    let text = std::fs::read_to_string(a.config)
+        .with_context(|| format!("cannot read '{}'", a.config.display()))?;
+    let description = MaterialDescription::parse(&text, a.config)?;
+    let settings: BuildSettings = match &description.build {
+        Some(t) => t.clone().try_into().map_err(|e: toml::de::Error| {
+            anyhow::anyhow!(
+                "'{}': table [build]: {}",
+                a.config.display(),
+                e.to_string().trim().replace('\n', " ")
+            )
+        })?,
+        None => BuildSettings::default(),
+    };
+    settings.check(a.config)?;
+    let synthetic = match description.synthetic {
+        Some(_) => Some(MaterialConfig::parse(&text, a.config)?),
+        None => None,
+    };
+    for name in a.states {
+        if !description.states.iter().any(|s| &s.name == name) {
+            bail!(
+                "--state {name}: '{}' has the states {:?}",
+                a.config.display(),
+                description
+                    .states
+                    .iter()
+                    .map(|s| &s.name)
+                    .collect::<Vec<_>>()
+            );
+        }
+    }
+    if a.texel_rows.is_some() && a.states.len() != 1 {
+        bail!(
+            "--texels resamples a band of one state: give exactly one --state with it (got {})",
+            a.states.len()
+        );
+    }
+    let out = a.out;
+    let budget = a
+        .memory_budget
+        .map(str::to_owned)
+        .or(settings.memory_budget.clone());
+    let Versions {
+        synth: v_synth,
+        resample: v_resample,
+        compress: v_compress,
+        merge: v_merge,
+        render: v_render,
+    } = versions;
+
+    // Plan every stage (and its key) before running any.
+    let mut stages = Vec::new();
+    let mut scene_files = Vec::new();
+    let mut studio_path = None;
+    let mut compress_keys = Vec::new();
+    let mut resample_keys = BTreeMap::new();
+    let selected = |name: &str| a.states.is_empty() || a.states.iter().any(|s| s == name);
+    for (i, st) in description.states.iter().enumerate() {
+        let dfmf = out.join(format!("{}.btf", st.name));
+        // A state given as a finished DFMF file needs no stage.
+        if st.dfmf.is_some() {
+            let path = btf_merge::merge::state_path(&description, a.config, out, i);
+            let meta = std::fs::metadata(&path).with_context(|| {
+                format!(
+                    "'{}': field `states[{i}].dfmf`: cannot read '{}'",
+                    a.config.display(),
+                    path.display()
+                )
+            })?;
+            compress_keys.push(hash(&format!("given|{}|{}", s(&path), meta.len())));
+            continue;
+        }
+        let (manifest, upstream) = match (&synthetic, &st.manifest) {
+            (Some(cfg), _) => {
+                let state = cfg
+                    .synthetic
+                    .states
+                    .iter()
+                    .find(|x| x.name == st.name)
+                    .with_context(|| {
+                        format!(
+                            "'{}': state '{}' is not among synthetic.states",
+                            a.config.display(),
+                            st.name
+                        )
+                    })?;
+                let key = hash(&format!(
+                    "synth|v{v_synth}|{}|{}|{}|{}|{:?}",
+                    toml::to_string(&cfg.synthetic.material)?,
+                    toml::to_string(&cfg.synthetic.sample)?,
+                    toml::to_string(&cfg.synthetic.capture)?,
+                    toml::to_string(state)?,
+                    cfg.synthetic.relief
+                ));
+                let capture = out.join("capture");
+                let manifest = capture.join(&st.name).join("manifest.toml");
+                if selected(&st.name) {
+                    stages.push(Stage {
+                        id: format!("synth.{}", st.name),
+                        key: key.clone(),
+                        args: vec![
+                            "synth".into(),
+                            s(a.config),
+                            "--out".into(),
+                            s(&capture),
+                            "--state".into(),
+                            st.name.clone(),
+                        ],
+                        outputs: vec![manifest.clone()],
+                        deps: Vec::new(),
+                    });
+                }
+                (manifest, key)
+            }
+            (None, Some(m)) => {
+                let manifest = a.config.parent().unwrap_or(Path::new(".")).join(m);
+                let key = capture_fingerprint(&manifest)?;
+                (manifest, key)
+            }
+            (None, None) => bail!(
+                "'{}': field `states[{i}].manifest`: state '{}' needs a capture manifest (or a \
+                 `dfmf` file, or the config a [synthetic] section)",
+                a.config.display(),
+                st.name
+            ),
+        };
+        let store = out.join(format!("{}.resampled", st.name));
+        let rkey = hash(&format!(
+            "resample|v{v_resample}|{upstream}|{}|{}|{}|{}|{:?}",
+            settings.grid,
+            settings.interpolation,
+            settings.reciprocity,
+            settings.quantity,
+            settings.error_texels
+        ));
+        let mut args = vec![
+            "resample".into(),
+            s(&manifest),
+            "--out".into(),
+            s(&store),
+            "--grid".into(),
+            settings.grid.clone(),
+            "--interpolation".into(),
+            settings.interpolation.clone(),
+            "--reciprocity".into(),
+            settings.reciprocity.clone(),
+            "--quantity".into(),
+            settings.quantity.clone(),
+        ];
+        if let Some(b) = &budget {
+            args.extend(["--memory-budget".into(), b.clone()]);
+        }
+        if let Some(n) = settings.error_texels {
+            args.extend(["--error-texels".into(), n.to_string()]);
+        }
+        if let Some(dir) = &settings.scratch {
+            let dir = a.config.parent().unwrap_or(Path::new(".")).join(dir);
+            args.extend(["--scratch".into(), s(&dir)]);
+        }
+        if let Some(l) = &settings.scratch_limit {
+            args.extend(["--scratch-limit".into(), l.clone()]);
+        }
+        if let Some(rows) = a.texel_rows {
+            // One band of the (single) selected state: its resampling only.
+            if selected(&st.name) {
+                stages.push(band_stage(out, &st.name, &rkey, &args, rows));
+            }
+            continue;
+        }
+        // Bands resampled by earlier `--texels` runs stand in for the whole store when they
+        // cover every row.
+        let bands = if selected(&st.name) {
+            complete_bands(out, &st.name, &rkey, &args)
+        } else {
+            Vec::new()
+        };
+        let stores: Vec<PathBuf> = if bands.is_empty() {
+            if selected(&st.name) {
+                stages.push(Stage {
+                    id: format!("resample.{}", st.name),
+                    key: rkey.clone(),
+                    args,
+                    outputs: vec![store.clone()],
+                    deps: Vec::new(),
+                });
+            }
+            vec![store]
+        } else {
+            let paths = bands.iter().map(|b| b.outputs[0].clone()).collect();
+            stages.extend(bands);
+            paths
+        };
+        resample_keys.insert(st.name.clone(), (rkey.clone(), stores.clone()));
+        let n_inputs = stores.len();
+        let mut args = vec!["compress".into()];
+        args.extend(stores.iter().map(|p| s(p)));
+        args.extend(["--out".into(), s(&dfmf)]);
+        args.extend(compress_flags(&settings, None));
+        let ckey = hash(&format!(
+            "compress|v{v_compress}|{rkey}|{}",
+            args[3 + n_inputs..].join(" ")
+        ));
+        if selected(&st.name) {
+            stages.push(Stage {
+                id: format!("compress.{}", st.name),
+                key: ckey.clone(),
+                args,
+                outputs: vec![dfmf],
+                deps: Vec::new(),
+            });
+        }
+        compress_keys.push(ckey);
+    }
+    let material = out.join(format!("{}.material", description.name));
+    let whole = a.states.is_empty();
+    if whole {
+        let mkey = hash(&format!(
+            "merge|v{v_merge}|{:?}|{}|{}|{}",
+            description.states,
+            description
+                .dominant_direction_deg
+                .map_or("none".into(), |d| d.to_string()),
+            description.symmetry().name(),
+            compress_keys.join("|")
+        ));
+        stages.push(Stage {
+            id: "merge".into(),
+            key: mkey.clone(),
+            args: vec![
+                "merge".into(),
+                s(a.config),
+                "--inputs".into(),
+                s(out),
+                "--out".into(),
+                s(&material),
+            ],
+            outputs: vec![material.clone()],
+            deps: Vec::new(),
+        });
+        for st in &description.states {
+            let png = out.join("previews").join(format!("{}.png", st.name));
+            stages.push(Stage {
+                id: format!("preview.{}", st.name),
+                key: hash(&format!(
+                    "preview|v{v_render}|{mkey}|{}|{}|{}",
+                    st.name, settings.preview_view, settings.preview_light
+                )),
+                args: vec![
+                    "decode".into(),
+                    s(&material),
+                    "--state".into(),
+                    st.name.clone(),
+                    "--view".into(),
+                    settings.preview_view.clone(),
+                    "--light".into(),
+                    settings.preview_light.clone(),
+                    "--interpolate".into(),
+                    "--out".into(),
+                    s(&png),
+                ],
+                outputs: vec![png],
+                deps: Vec::new(),
+            });
+        }
+        // Rendered previews: the plane scene without a stroke, with one along the dominant
+        // direction and one across it (and, for a synthetic material, the same rendered from
+        // the analytic model, for the error of the final image); the cushion and the sphere
+        // under the studio environment map with brushed patterns; and an animation of the
+        // cushion's strokes being painted. On a hardware GPU where there is one, else the CPU.
+        let scenes = out.join("scenes");
+        let studio = scenes.join("studio.exr");
+        studio_path = Some(studio.clone());
+        // (name, scene text, extra `btf render` flags, rendered from the truth too)
+        let mut renders: Vec<(&str, String, Vec<String>, bool)> = Vec::new();
+        for (name, stroke) in [
+            ("render-initial", None),
+            ("render-along", Some([[0.1, 0.5], [0.9, 0.5]])),
+            ("render-across", Some([[0.5, 0.1], [0.5, 0.9]])),
+        ] {
+            let scene = preview_scene(&material, stroke)?;
+            renders.push((name, scene, Vec::new(), synthetic.is_some()));
+        }
+        let cushion = include_str!("../../../../configs/scenes/velvet-cushion.toml");
+        let sphere = include_str!("../../../../configs/scenes/velvet-sphere.toml");
+        for (name, text, animate) in [
+            ("render-cushion", cushion, None),
+            ("render-sphere", sphere, None),
+            ("stroke", cushion, Some(ANIMATION_FRAMES)),
+        ] {
+            let scene = default_scene(text, &material, &studio, animate.map(|_| ANIMATION_SIZE))?;
+            let extra = animate.map_or_else(Vec::new, |n| vec!["--animate".into(), n.to_string()]);
+            renders.push((name, scene, extra, false));
+        }
+        for (name, scene, extra, truth) in renders {
+            let scene_path = scenes.join(format!("{name}.toml"));
+            let png = out.join("previews").join(format!("{name}.png"));
+            let mut args = vec![
+                "render".into(),
+                s(&scene_path),
+                "--out".into(),
+                s(&png),
+                "--backend".into(),
+                "auto".into(),
+            ];
+            args.extend(extra);
+            let mut outputs = vec![png];
+            if truth {
+                args.extend(["--truth".into(), s(a.config)]);
+                outputs.push(out.join("previews").join(format!("{name}-truth.png")));
+            }
+            scene_files.push((scene_path, scene.clone()));
+            stages.push(Stage {
+                id: format!("preview.{name}"),
+                key: hash(&format!(
+                    "render|v{v_render}|{mkey}|{scene}|studio {STUDIO_SIZE:?}|{}",
+                    args.join(" ")
+                )),
+                args,
+                outputs,
+                deps: Vec::new(),
+            });
+        }
+        // The sweep: error against run time over components, on the initial state's store.
+        let initial = &description.states[description.initial()].name;
+        if let Some((rkey, stores)) = resample_keys.get(initial) {
+            for &k in &settings.sweep {
+                let file = out.join("sweep").join(format!("{initial}-k{k}.btf"));
+                let mut args = vec!["compress".into()];
+                args.extend(stores.iter().map(|p| s(p)));
+                args.extend(["--out".into(), s(&file)]);
+                args.extend(compress_flags(&settings, Some(k)));
+                let flags = args[3 + stores.len()..].join(" ");
+                stages.push(Stage {
+                    id: format!("sweep.k{k}"),
+                    key: hash(&format!("sweep|v{v_compress}|{rkey}|{flags}")),
+                    args,
+                    outputs: vec![file],
+                    deps: Vec::new(),
+                });
+            }
+        }
+    }
+    Ok(Plan {
+        description,
+        settings,
+        stages,
+        scene_files,
+        studio: studio_path,
+        material,
+        whole,
+    })
+}
+
+/// The default scene (`configs/scenes/velvet-plane.toml`) pointed at `material`, with one
+/// stroke (or none).
+pub(crate) fn preview_scene(material: &Path, stroke: Option<[[f64; 2]; 2]>) -> Result<String> {
+    let mut scene: toml::Table = include_str!("../../../../configs/scenes/velvet-plane.toml")
+        .parse()
+        .context("the default scene parses")?;
+    let absolute = std::path::absolute(material)?;
+    scene.insert("material".into(), toml::Value::String(s(&absolute)));
+    let strokes: Vec<toml::Value> = stroke
+        .into_iter()
+        .map(|pts| {
+            let mut t = toml::Table::new();
+            t.insert(
+                "points".into(),
+                toml::Value::Array(
+                    pts.iter()
+                        .map(|p| {
+                            toml::Value::Array(p.iter().map(|&x| toml::Value::Float(x)).collect())
+                        })
+                        .collect(),
+                ),
+            );
+            t.insert("radius".into(), toml::Value::Float(0.15));
+            t.insert("softness".into(), toml::Value::Float(0.5));
+            toml::Value::Table(t)
+        })
+        .collect();
+    scene.insert("strokes".into(), toml::Value::Array(strokes));
+    Ok(toml::to_string(&scene)?)
+}
+
+/// Pixels of the studio environment map the default scenes are lit by.
+pub(crate) const STUDIO_SIZE: [usize; 2] = [512, 256];
+/// Frames of the stroke animation (12 per second).
+pub const ANIMATION_FRAMES: u32 = 24;
+/// Pixels of the stroke animation.
+pub const ANIMATION_SIZE: [u32; 2] = [400, 300];
+
+/// A default scene (`configs/scenes/*.toml`) pointed at `material` and the studio map, at
+/// another resolution if asked.
+pub(crate) fn default_scene(
+    text: &str,
+    material: &Path,
+    studio: &Path,
+    resolution: Option<[u32; 2]>,
+) -> Result<String> {
+    let mut scene: toml::Table = text.parse().context("a default scene parses")?;
+    scene.insert(
+        "material".into(),
+        toml::Value::String(s(&std::path::absolute(material)?)),
+    );
+    if let Some([w, h]) = resolution {
+        scene.insert(
+            "resolution".into(),
+            toml::Value::Array(vec![
+                toml::Value::Integer(w.into()),
+                toml::Value::Integer(h.into()),
+            ]),
+        );
+    }
+    let studio = s(&std::path::absolute(studio)?);
+    if let Some(toml::Value::Array(lights)) = scene.get_mut("lights") {
+        for l in lights {
+            if let Some(t) = l.as_table_mut()
+                && t.get("kind").and_then(|k| k.as_str()) == Some("environment")
+            {
+                t.insert("path".into(), toml::Value::String(studio.clone()));
+            }
+        }
+    }
+    Ok(toml::to_string(&scene)?)
+}
+
+/// The compress flags for the settings, or for a sweep point of `k` Y components.
+pub(crate) fn compress_flags(settings: &BuildSettings, sweep_k: Option<usize>) -> Vec<String> {
+    let mut args = Vec::new();
+    match (sweep_k, settings.max_rel_error) {
+        (Some(k), _) => {
+            args.extend([
+                "--components".into(),
+                format!("{k},{},{}", k.min(8), k.min(8)),
+            ]);
+        }
+        (None, Some(e)) => args.extend(["--max-rel-error".into(), e.to_string()]),
+        (None, None) => {
+            let [y, u, v] = settings.components;
+            args.extend(["--components".into(), format!("{y},{u},{v}")]);
+        }
+    }
+    args.extend([
+        "--method".into(),
+        settings.method.clone(),
+        "--power-iterations".into(),
+        settings.power_iterations.to_string(),
+        "--oversampling".into(),
+        settings.oversampling.to_string(),
+        "--seed".into(),
+        settings.seed.to_string(),
+    ]);
+    match settings.error_texels {
+        Some(n) => args.extend(["--error-texels".into(), n.to_string()]),
+        // No subset asked for: every texel, as in the other stages (compress alone would
+        // sample 1024).
+        None => args.extend(["--verify".into(), "full".into()]),
+    }
+    args
+}

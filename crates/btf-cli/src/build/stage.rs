@@ -1,0 +1,91 @@
+//! A stage of the build (one `btf` command with its key, outputs and dependencies) and its
+//! record in `DIR/.build/<stage>.toml`: the key it ran with, its outputs' sizes and what it
+//! cost; the cache key hash.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The record of a completed stage (`DIR/.build/<stage>.toml`).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Record {
+    /// The stage's key when it ran.
+    pub key: String,
+    /// Its outputs and their sizes in bytes.
+    pub outputs: Vec<(String, u64)>,
+    /// Wall time of the stage process.
+    pub wall_seconds: f64,
+    /// CPU time (user + system) of the stage process.
+    pub cpu_seconds: f64,
+    /// Peak resident memory of the stage process.
+    pub peak_rss_mb: f64,
+    /// Its `bench:` fields (and `usage_` ones).
+    pub bench: BTreeMap<String, String>,
+}
+
+/// 64-bit FNV-1a: a cache key only has to change when its input does (not resist an
+/// attacker), and this needs no dependency. Two rounds with different offsets give 128 bits.
+pub(crate) fn hash(text: &str) -> String {
+    hash_bytes(text.as_bytes())
+}
+
+/// [`hash`] of raw bytes.
+pub(crate) fn hash_bytes(bytes: &[u8]) -> String {
+    let round = |offset: u64| {
+        bytes.iter().fold(offset, |h, &b| {
+            (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+        })
+    };
+    format!(
+        "{:016x}{:016x}",
+        round(0xcbf2_9ce4_8422_2325),
+        round(0x6c62_272e_07bb_0142)
+    )
+}
+
+pub(crate) struct Stage {
+    pub(crate) id: String,
+    pub(crate) key: String,
+    pub(crate) args: Vec<String>,
+    pub(crate) outputs: Vec<PathBuf>,
+    /// Stages whose outputs this one reads (filled by [`dependencies`]).
+    pub(crate) deps: Vec<String>,
+}
+
+pub(crate) fn s(p: &Path) -> String {
+    p.to_string_lossy().into_owned()
+}
+
+pub(crate) fn cpu_and_rss(bench: &BTreeMap<String, String>) -> (f64, f64, f64) {
+    let f = |k: &str| {
+        bench
+            .get(k)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(f64::NAN)
+    };
+    (
+        f("usage_wall_seconds"),
+        f("usage_cpu_seconds"),
+        f("usage_peak_rss_mb"),
+    )
+}
+
+/// Where the record of stage `id` is kept in the output folder `out`.
+pub(crate) fn record_path(out: &Path, id: &str) -> PathBuf {
+    out.join(".build").join(format!("{id}.toml"))
+}
+
+/// The record of `stage` in `out` if it is up to date: the same key, and every output there
+/// with its recorded size.
+pub(crate) fn valid_record(out: &Path, stage: &Stage) -> Option<Record> {
+    let text = std::fs::read_to_string(record_path(out, &stage.id)).ok()?;
+    let r: Record = toml::from_str(&text).ok()?;
+    let outputs_intact = r.outputs.len() == stage.outputs.len()
+        && r.outputs
+            .iter()
+            .zip(&stage.outputs)
+            .all(|((p, size), want)| {
+                *p == s(want) && std::fs::metadata(want).is_ok_and(|m| m.len() == *size)
+            });
+    (r.key == stage.key && outputs_intact).then_some(r)
+}
