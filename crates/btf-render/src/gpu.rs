@@ -5,7 +5,7 @@
 use crate::brush::{DirectionTexture, Rect};
 use crate::cpu::{Image, View};
 use crate::mesh::Mesh;
-use crate::scene::MAX_LIGHTS;
+use crate::shade::MAX_LIGHTS;
 use crate::shade::{Evaluator, Filter, ShadeLight, Tiling};
 use btf_merge::Symmetry;
 use btf_merge::format::Material;

@@ -200,7 +200,7 @@ fn direction_resolution() -> [u32; 2] {
 }
 
 /// The most lights a scene may have (the shader's uniform holds this many).
-pub const MAX_LIGHTS: usize = 16;
+pub use crate::shade::MAX_LIGHTS;
 
 /// Why a scene could not be used.
 #[derive(Debug, thiserror::Error)]

@@ -54,8 +54,8 @@ use std::sync::OnceLock;
 /// The eps of colour model 11.
 const EPS: f32 = btf_core::colour::MODEL11_EPS as f32;
 
-/// Lights the shader's uniform holds (`scene::MAX_LIGHTS`).
-const MAX_LIGHTS: usize = crate::scene::MAX_LIGHTS;
+/// The most lights a scene may have: the shader's uniform holds this many.
+pub const MAX_LIGHTS: usize = 16;
 
 /// Cells of the seamless-tiling triangle grid per patch (Heitz and Neyret's 2 sqrt 3: each
 /// blended copy covers about a third of the patch, so its structure survives).

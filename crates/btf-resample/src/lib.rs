@@ -18,6 +18,7 @@
 pub const ALGORITHM_VERSION: u32 = 1;
 
 pub mod interpolate;
+pub mod options;
 pub mod plan;
 pub mod resample;
 pub mod scratch;
@@ -27,10 +28,11 @@ pub mod surface;
 pub use interpolate::{
     Interpolation, Quantity, Residual, TexelCapture, ViewBlend, interpolate_texel,
 };
-pub use plan::{ReadMethod, RunPlan, plan_run};
+pub use options::{Options, ReadMethod, ResampleError};
+pub use plan::{RunPlan, plan_run};
 pub use resample::{
-    Options, Report, ResampleError, TexelGeometry, resample, resample_planned, texel_centre,
-    texel_geometry, texel_surface_of,
+    Report, TexelGeometry, resample, resample_planned, texel_centre, texel_geometry,
+    texel_surface_of,
 };
 pub use store::{Coverage, StoreHeader, StoreReader, StoreSet, StoreWriter};
 pub use surface::{Relief, TexelSurface};

@@ -27,40 +27,14 @@
 //! plus the bucket file written and read at the scratch disk's measured write rate; buckets
 //! when no image could be decoded to measure.
 
-use crate::resample::{Options, ResampleError, budget_phases};
+use crate::options::{Options, ReadMethod, ResampleError};
 use crate::scratch::{SAMPLE_BYTES, free_bytes, measure_write_rate};
+use crate::surface::height_map_in_use;
 use btf_capture::{ExrError, Manifest, read_rgb};
 use rayon::prelude::*;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// How a run reads the images.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ReadMethod {
-    /// Every image once per texel tile.
-    Tiles,
-    /// Every image once, samples bucketed per tile on the scratch disk.
-    Buckets,
-}
-
-impl ReadMethod {
-    /// Every method.
-    pub const ALL: [Self; 2] = [Self::Tiles, Self::Buckets];
-
-    /// The method's name on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Tiles => "tiles",
-            Self::Buckets => "buckets",
-        }
-    }
-
-    /// The method of a name.
-    pub fn parse(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|m| m.name() == name)
-    }
-}
 
 /// A measured decode rate.
 #[derive(Clone, Copy, Debug)]
@@ -466,4 +440,77 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
         plan.tiles = bucket_tiles;
     }
     Ok(plan)
+}
+
+/// What the budget must cover: per texel of a tile, once for the whole run, and the peak of
+/// the buckets method's distribution pass.
+pub(crate) struct Phases {
+    pub per_texel: u64,
+    pub fixed: u64,
+    pub distribute: u64,
+    /// The part of `fixed` that holds decoded images (one per worker): the buckets method's
+    /// tiles do not need it, their samples come from the bucket file.
+    pub decode_buffers: u64,
+}
+
+/// Texels whose surfaces the distribution pass computes at once (then keeps only their
+/// points and visibility bits).
+pub(crate) const SURFACE_CHUNK: usize = 1024;
+
+/// The budget's terms for `n_texels` texels (the run's band) on a grid of `n_dirs`.
+pub(crate) fn budget_phases(m: &Manifest, opts: &Options, n_texels: usize) -> Phases {
+    let (n_dirs, budget) = (opts.grid.len(), opts.memory_budget);
+    let n_images = m.n_images() as u64;
+    let values = 3 * (n_dirs * n_dirs) as u64;
+    // Samples, output, coverage fractions, and the surface with its visibility flags.
+    let n_rot = m.n_rotations() as u64;
+    let visibility = n_rot * (m.device.cameras.len() + m.device.leds.len()) as u64;
+    let per_texel = n_images * 12 + values * 4 + 16 + visibility + 160;
+    let threads = rayon::current_num_threads() as u64;
+    let largest_image = m
+        .device
+        .cameras
+        .iter()
+        .map(|c| c.image_size[0] as u64 * c.image_size[1] as u64)
+        .max()
+        .unwrap_or(0)
+        * 12;
+    let n_views = (m.n_rotations() * m.device.cameras.len()) as u64;
+    // Per worker: one decoded image, and one texel's interpolation: light blends of every
+    // measured view at the target lights (48 bytes each), the samples in the blended
+    // quantity (32 each), the f64 output with its copy for the reciprocal blend and its
+    // error proxies (56 per target), and the store-layout output.
+    let n_angles = (n_dirs * n_dirs) as u64;
+    let per_worker = largest_image
+        + n_views * n_dirs as u64 * 48
+        + n_images / n_views.max(1) * n_views * 32
+        + n_angles * 56
+        + values * 4 * 2;
+    let texels = n_texels as u64;
+    let fixed = threads * per_worker + texels * 16 + process_headroom(budget);
+    // The distribution pass: per worker one decoded image and one image's samples of every
+    // texel; every texel's point and visibility bits (with a height map); one chunk of full
+    // surfaces.
+    let relief = height_map_in_use(m, opts.ignore_height_map).is_some();
+    let bits = if relief {
+        visibility.div_ceil(64) * 8
+    } else {
+        0
+    };
+    let distribute = threads * (largest_image + texels * 12)
+        + texels * (24 + bits + 16)
+        + SURFACE_CHUNK as u64 * (visibility + 160)
+        + process_headroom(budget);
+    Phases {
+        per_texel,
+        fixed,
+        distribute,
+        decode_buffers: threads * largest_image,
+    }
+}
+
+/// What the process needs besides the planned buffers (code, stacks, allocator slack),
+/// kept out of the budget so that peak RSS, not only the buffers, stays under it.
+fn process_headroom(budget: u64) -> u64 {
+    (budget / 16).max(12 << 20)
 }

@@ -34,60 +34,19 @@
 //! one state on several machines).
 
 use crate::interpolate::{Interpolation, Residual, TexelCapture, interpolate_texel};
-use crate::plan::{ReadMethod, RunPlan, plan_run};
+use crate::options::{Options, ReadMethod, ResampleError};
+use crate::plan::{RunPlan, SURFACE_CHUNK, plan_run};
 use crate::scratch::Buckets;
-use crate::store::{Coverage, StoreError, StoreHeader, StoreWriter};
+use crate::store::{Coverage, StoreHeader, StoreWriter};
 use crate::surface::{Relief, TexelSurface, height_map_in_use, texel_surface};
-use btf_capture::{ExrError, Manifest, read_rgb};
+use btf_capture::{Manifest, read_rgb};
 use btf_core::colour::{MODEL11_EPS, encode_model11};
-use btf_core::grid::AngularGrid;
 use glam::{DMat3, DVec2, DVec3};
 use rayon::prelude::*;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
-
-/// Settings of a resampling run.
-#[derive(Clone, Debug)]
-pub struct Options {
-    /// Target grid for views and lights.
-    pub grid: AngularGrid,
-    /// Memory budget in bytes for samples, images in flight and output tiles.
-    pub memory_budget: u64,
-    /// Skip missing or unreadable images (their samples are masked) instead of failing.
-    pub skip_missing: bool,
-    /// The angular interpolation method.
-    pub interpolation: Interpolation,
-    /// Resample as if the sample were flat, even when the manifest has a height map (to
-    /// compare the two on one capture).
-    pub ignore_height_map: bool,
-    /// How to read the images; `None` lets the cost model choose ([`crate::plan`]).
-    pub read: Option<ReadMethod>,
-    /// Folder of the bucket file (default: the output's folder).
-    pub scratch: Option<PathBuf>,
-    /// The most the bucket file may take there (default: the free space).
-    pub scratch_limit: Option<u64>,
-    /// Only these texel rows, `[start, end)`: a partial store (`None`: every row).
-    pub texel_rows: Option<[u32; 2]>,
-}
-
-impl Options {
-    /// The defaults of `btf resample` on `grid` with a memory budget.
-    pub fn new(grid: AngularGrid, memory_budget: u64) -> Self {
-        Self {
-            grid,
-            memory_budget,
-            skip_missing: false,
-            interpolation: Interpolation::default(),
-            ignore_height_map: false,
-            read: None,
-            scratch: None,
-            scratch_limit: None,
-            texel_rows: None,
-        }
-    }
-}
 
 /// What a run did.
 #[derive(Clone, Debug)]
@@ -104,80 +63,6 @@ pub struct Report {
     /// both are dense, over the whole state and per texel (relative RMS, `None` for a texel
     /// without dense targets).
     pub reciprocity: Option<(Residual, Vec<Option<f64>>)>,
-}
-
-/// Why a run failed.
-#[derive(Debug, thiserror::Error)]
-pub enum ResampleError {
-    /// An image is missing or unreadable (and `skip_missing` is off).
-    #[error("{0} (rerun with --skip-missing to mask it and go on)")]
-    Image(#[source] ExrError),
-    /// An image has the wrong size.
-    #[error("image '{path}' is {found_w}x{found_h}, the manifest says {want_w}x{want_h}")]
-    WrongSize {
-        /// The image.
-        path: PathBuf,
-        /// Found width.
-        found_w: usize,
-        /// Found height.
-        found_h: usize,
-        /// Camera width.
-        want_w: u32,
-        /// Camera height.
-        want_h: u32,
-    },
-    /// The budget cannot hold even one texel.
-    #[error(
-        "a memory budget of {budget} bytes cannot hold one texel: at least {needed} bytes are needed"
-    )]
-    Budget {
-        /// The budget.
-        budget: u64,
-        /// The smallest workable budget.
-        needed: u64,
-    },
-    /// Writing the store failed.
-    #[error(transparent)]
-    Store(#[from] StoreError),
-    /// The grid contains coinciding directions.
-    #[error("angular grid: {0}")]
-    Grid(String),
-    /// The interpolation method is not a valid combination.
-    #[error("interpolation: {0}")]
-    Method(String),
-    /// The texel rows asked for are not rows of the sample.
-    #[error("--texels {0}")]
-    Rows(String),
-    /// `--scratch` does not name a folder.
-    #[error("--scratch '{}': not a folder", .0.display())]
-    ScratchDir(PathBuf),
-    /// The scratch folder cannot hold the bucket file.
-    #[error(
-        "scratch folder '{}': {cause}: the bucket file needs {needed} bytes there{}; free space, \
-         choose another folder with --scratch DIR, set --scratch-limit to what the disk can \
-         spare (tiles are then bucketed in groups that fit, one read of the images per group), \
-         or read in tiles with --read tiles",
-        dir.display(),
-        free.map_or(String::new(), |f| format!(" and {f} are free"))
-    )]
-    ScratchFull {
-        /// The folder.
-        dir: PathBuf,
-        /// Bytes the bucket file needs.
-        needed: u64,
-        /// Bytes free there, if known.
-        free: Option<u64>,
-        /// What happened.
-        cause: String,
-    },
-    /// The bucket file could not be written or read for another reason.
-    #[error("bucket file '{}': {source}", path.display())]
-    Scratch {
-        /// The file.
-        path: PathBuf,
-        /// What the OS said.
-        source: std::io::Error,
-    },
 }
 
 /// Per-rotation geometry shared by all texels: rotation matrices, cameras and LEDs in the
@@ -329,79 +214,6 @@ pub fn project_sample_point(
         .turntable
         .sample_to_world(m.turntable_angles_deg[rotation]);
     m.device.cameras[camera].project(to_world * p_s)
-}
-
-/// What the budget must cover: per texel of a tile, once for the whole run, and the peak of
-/// the buckets method's distribution pass.
-pub(crate) struct Phases {
-    pub per_texel: u64,
-    pub fixed: u64,
-    pub distribute: u64,
-    /// The part of `fixed` that holds decoded images (one per worker): the buckets method's
-    /// tiles do not need it, their samples come from the bucket file.
-    pub decode_buffers: u64,
-}
-
-/// Texels whose surfaces the distribution pass computes at once (then keeps only their
-/// points and visibility bits).
-const SURFACE_CHUNK: usize = 1024;
-
-/// The budget's terms for `n_texels` texels (the run's band) on a grid of `n_dirs`.
-pub(crate) fn budget_phases(m: &Manifest, opts: &Options, n_texels: usize) -> Phases {
-    let (n_dirs, budget) = (opts.grid.len(), opts.memory_budget);
-    let n_images = m.n_images() as u64;
-    let values = 3 * (n_dirs * n_dirs) as u64;
-    // Samples, output, coverage fractions, and the surface with its visibility flags.
-    let n_rot = m.n_rotations() as u64;
-    let visibility = n_rot * (m.device.cameras.len() + m.device.leds.len()) as u64;
-    let per_texel = n_images * 12 + values * 4 + 16 + visibility + 160;
-    let threads = rayon::current_num_threads() as u64;
-    let largest_image = m
-        .device
-        .cameras
-        .iter()
-        .map(|c| c.image_size[0] as u64 * c.image_size[1] as u64)
-        .max()
-        .unwrap_or(0)
-        * 12;
-    let n_views = (m.n_rotations() * m.device.cameras.len()) as u64;
-    // Per worker: one decoded image, and one texel's interpolation: light blends of every
-    // measured view at the target lights (48 bytes each), the samples in the blended
-    // quantity (32 each), the f64 output with its copy for the reciprocal blend and its
-    // error proxies (56 per target), and the store-layout output.
-    let n_angles = (n_dirs * n_dirs) as u64;
-    let per_worker = largest_image
-        + n_views * n_dirs as u64 * 48
-        + n_images / n_views.max(1) * n_views * 32
-        + n_angles * 56
-        + values * 4 * 2;
-    let texels = n_texels as u64;
-    let fixed = threads * per_worker + texels * 16 + process_headroom(budget);
-    // The distribution pass: per worker one decoded image and one image's samples of every
-    // texel; every texel's point and visibility bits (with a height map); one chunk of full
-    // surfaces.
-    let relief = height_map_in_use(m, opts.ignore_height_map).is_some();
-    let bits = if relief {
-        visibility.div_ceil(64) * 8
-    } else {
-        0
-    };
-    let distribute = threads * (largest_image + texels * 12)
-        + texels * (24 + bits + 16)
-        + SURFACE_CHUNK as u64 * (visibility + 160)
-        + process_headroom(budget);
-    Phases {
-        per_texel,
-        fixed,
-        distribute,
-        decode_buffers: threads * largest_image,
-    }
-}
-
-/// What the process needs besides the planned buffers (code, stacks, allocator slack),
-/// kept out of the budget so that peak RSS, not only the buffers, stays under it.
-fn process_headroom(budget: u64) -> u64 {
-    (budget / 16).max(12 << 20)
 }
 
 /// Resamples the capture of `manifest` into a store at `out`, by the plan [`plan_run`]
@@ -984,6 +796,7 @@ struct TexelOutput {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use btf_core::grid::AngularGrid;
     use std::path::Path;
 
     fn manifest(resolution: u32, angles: &str) -> Manifest {

@@ -14,10 +14,10 @@
 //! removes a killed run's file (one whose lock nobody holds, on any host sharing the
 //! scratch folder) and starts clean, and the file is removed when its group of tiles is
 //! interpolated (a scratch disk too small for every tile holds one group at a time,
-//! [`crate::plan`]) or the run fails. Samples are f32 (12 bytes per texel and image), so the store is
+//! `plan.rs`) or the run fails. Samples are f32 (12 bytes per texel and image), so the store is
 //! bit for bit that of the tiled path.
 
-use crate::resample::ResampleError;
+use crate::options::ResampleError;
 use std::fs::File;
 use std::io::Write;
 use std::os::unix::fs::FileExt;
