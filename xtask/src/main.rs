@@ -297,7 +297,7 @@ fn ensure_web_tools() -> Result<(), String> {
 fn bench_web() -> Result<(), String> {
     ensure_web_tools()?;
     let out = root().join("target/bench-web");
-    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    build_btf()?;
     cargo(
         BENCH_RENDER,
         &[
@@ -531,7 +531,7 @@ fn bench_compress(args: &[String]) -> Result<(), String> {
             ));
         }
     }
-    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    build_btf()?;
     let store = given
         .clone()
         .unwrap_or_else(|| dir.join(format!("bench-{resolution}.resampled")));
@@ -807,7 +807,21 @@ thread_local! {
     static EXTRA_ENV: std::cell::RefCell<Vec<(String, String)>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
+/// Builds `btf` in release mode. The first time (no binary yet) cargo shows its progress
+/// and a line says how long it takes; afterwards it is quiet (a rebuild takes seconds).
+fn build_btf() -> Result<(), String> {
+    if root().join("target/release/btf").is_file() {
+        return cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[]);
+    }
+    eprintln!(
+        "compiling btf in release mode: the first compile takes 10 to 15 minutes on 2 cores \
+         (later runs take seconds)"
+    );
+    cargo(&["build", "--release", "-p", "btf-cli"], &[])
+}
+
 fn btf(args: &[String]) -> Result<(), String> {
+    build_btf()?;
     cargo(
         &["run", "--release", "--quiet", "-p", "btf-cli", "--"],
         args,
@@ -972,7 +986,7 @@ fn bench(args: &[String]) -> Result<(), String> {
         .map(PathBuf::from)
         .unwrap_or_else(|| root().join("configs/materials/velvet-default.toml"));
     // Build first so that compilation is not timed.
-    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    build_btf()?;
     let exe = root().join("target/release/btf");
     let out_dir = root().join("target/bench-synth");
     let mut times = Vec::new();
@@ -1086,7 +1100,7 @@ fn resample_flags(flags: [&str; 3]) -> Vec<String> {
 }
 
 fn bench_resample(full: bool) -> Result<(), String> {
-    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    build_btf()?;
     let dir = root().join("target/bench-resample");
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
     let config = |name: &str| {
@@ -1333,7 +1347,7 @@ fn bench_resample(full: bool) -> Result<(), String> {
 /// texels). The tiles method runs at up to 22 tiles (22 passes over 8712 images); beyond,
 /// its time is the measured per-pass time times the passes, marked as an estimate.
 fn bench_scale() -> Result<(), String> {
-    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    build_btf()?;
     let dir = root().join("target/bench-resample-scale");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
@@ -1540,7 +1554,7 @@ fn walk_bytes(dir: &Path) -> u64 {
 /// of samples the relief hides, and what projecting through the map costs in run time
 /// (timed at 64 x 64 texels on the same images, against the flat assumption).
 fn bench_relief() -> Result<(), String> {
-    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    build_btf()?;
     let dir = root().join("target/bench-relief");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
@@ -1680,7 +1694,7 @@ fn default_at_16(dir: &Path) -> Result<PathBuf, String> {
 }
 
 fn report_compress() -> Result<(), String> {
-    cargo(&["build", "--release", "--quiet", "-p", "btf-cli"], &[])?;
+    build_btf()?;
     let dir = root().join("target/report-compress");
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
     let cap = dir.join("capture");
