@@ -1,0 +1,592 @@
+//! `cargo xtask bench resample` (error against run time, `--scale` at lab scale) and the
+//! relief benchmark.
+
+use super::common::*;
+use crate::run::*;
+use std::path::Path;
+
+/// The interpolation methods of the resampling ablation: (label, btf resample flags). The
+/// first is the first release's scheme, the baseline every row's time is compared with.
+pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 3]); 7] = [
+    ("separable (baseline)", ["separable", "off", "rho"]),
+    ("f_r alone", ["separable", "off", "fr"]),
+    ("aligned + f_r", ["aligned", "off", "fr"]),
+    ("reciprocity alone", ["separable", "on", "rho"]),
+    (
+        "all: aligned + reciprocity + f_r (default)",
+        ["aligned", "on", "fr"],
+    ),
+    ("all, on log f_r", ["aligned", "on", "log"]),
+    ("all, on model-11 channels", ["aligned", "on", "model11"]),
+];
+
+pub(crate) fn resample_flags(flags: [&str; 3]) -> Vec<String> {
+    vec![
+        "--interpolation".into(),
+        flags[0].into(),
+        "--reciprocity".into(),
+        flags[1].into(),
+        "--quantity".into(),
+        flags[2].into(),
+    ]
+}
+
+pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
+    build_btf()?;
+    let dir = root().join("target/bench-resample");
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let config = |name: &str| {
+        if name == "velvet-default" {
+            return default_at_16(&dir).map(|p| p.display().to_string());
+        }
+        Ok(root()
+            .join(format!("configs/materials/{name}.toml"))
+            .display()
+            .to_string())
+    };
+    let field = |fields: &[(String, String)], k: &str| {
+        fields
+            .iter()
+            .find(|(key, _)| key == k)
+            .map(|(_, v)| v.clone())
+            .unwrap_or_default()
+    };
+    // "theta:value,..." -> the values, in ring order.
+    let rings = |v: &str| -> Vec<(String, String)> {
+        v.split(',')
+            .filter_map(|r| r.split_once(':'))
+            .map(|(t, e)| (t.to_owned(), e.to_owned()))
+            .collect()
+    };
+    let mut rows = Vec::new();
+    let mut ring_rows = Vec::new();
+    let mut floor_rows = Vec::new();
+    // (material, steps, relative noise, absolute noise, every method or the default only)
+    let mut captures: Vec<(&str, u32, f64, f64, bool)> = Vec::new();
+    for material in ["velvet-default", "velvet-shiny"] {
+        for steps in [4, 12, 24] {
+            captures.push((material, steps, 0.0, 0.0, true));
+        }
+    }
+    captures.push(("velvet-default", 4, 0.02, 1e-4, false));
+    if full {
+        captures.push(("dome2-full", 12, 0.0, 0.0, false));
+    }
+    for &(material, steps, rel, abs, all_methods) in &captures {
+        let cap = dir.join("capture");
+        let _ = std::fs::remove_dir_all(&cap);
+        let capture_label = if rel > 0.0 {
+            format!(
+                "{material}, {steps} steps, noise {} % + {abs:e}",
+                rel * 100.0
+            )
+        } else {
+            format!("{material}, {steps} steps")
+        };
+        println!("== {capture_label}");
+        let s = |p: &Path| p.display().to_string();
+        btf_output(&[
+            "synth".into(),
+            config(material)?,
+            "--out".into(),
+            s(&cap),
+            "--state".into(),
+            "along".into(),
+            "--turntable-steps".into(),
+            steps.to_string(),
+            "--noise-relative".into(),
+            rel.to_string(),
+            "--noise-absolute".into(),
+            abs.to_string(),
+        ])?;
+        let manifest = s(&cap.join("along/manifest.toml"));
+        let store = dir.join("along.resampled");
+        let methods: Vec<_> = if all_methods {
+            RESAMPLE_METHODS.to_vec()
+        } else {
+            vec![RESAMPLE_METHODS[4]]
+        };
+        let mut baseline_per_image = None;
+        for (label, flags) in methods {
+            let mut args = vec![
+                "resample".into(),
+                manifest.clone(),
+                "--out".into(),
+                s(&store),
+            ];
+            args.extend(resample_flags(flags));
+            let out = btf_output(&args)?;
+            let fields = bench_fields(&out);
+            let get = |k: &str| field(&fields, k);
+            let (images, secs) = (
+                get("images").parse::<f64>().unwrap_or(f64::NAN),
+                get("seconds").parse::<f64>().unwrap_or(f64::NAN),
+            );
+            let per_image = secs / images;
+            if label.contains("baseline") {
+                baseline_per_image = Some(per_image);
+            }
+            let (views, lights) = (
+                rings(&get("rel_rmse_view_rings")),
+                rings(&get("rel_rmse_light_rings")),
+            );
+            let overall = get("rel_rmse").parse::<f64>().unwrap_or(f64::NAN);
+            let worst_view = views
+                .iter()
+                .filter_map(|(_, e)| e.parse::<f64>().ok())
+                .fold(0.0, f64::max);
+            let pick = |v: &[(String, String)], theta: &str| {
+                v.iter()
+                    .find(|(t, _)| t == theta)
+                    .map(|(_, e)| e.clone())
+                    .unwrap_or_default()
+            };
+            println!(
+                "  {label}: rel RMSE {overall:.4}, {secs:.2} s, reciprocity residual {}",
+                get("reciprocity_residual")
+            );
+            rows.push(vec![
+                material.to_owned(),
+                capture_label.clone(),
+                label.to_owned(),
+                format!("{images}"),
+                format!("{secs:.2}"),
+                baseline_per_image
+                    .map(|b| format!("{:.2}", per_image / b))
+                    .unwrap_or_default(),
+                get("rel_rmse"),
+                get("rel_rmse_interior"),
+                get("rel_rmse_edge"),
+                pick(&views, "0"),
+                pick(&views, "45"),
+                pick(&views, "75"),
+                format!("{:.2}", worst_view / overall),
+                pick(&lights, "0"),
+                pick(&lights, "45"),
+                pick(&lights, "75"),
+                get("reciprocity_residual"),
+            ]);
+            let mut ring_row = vec![capture_label.clone(), label.to_owned()];
+            ring_row.extend(views.iter().map(|(_, e)| e.clone()));
+            ring_row.extend(lights.iter().map(|(_, e)| e.clone()));
+            ring_rows.push(ring_row);
+        }
+        if rel == 0.0 {
+            // Where the default method's error comes from.
+            let total = rows
+                .iter()
+                .rev()
+                .find(|r| r[1] == capture_label && r[2].contains("(default)"))
+                .map(|r| r[6].clone())
+                .unwrap_or_default();
+            let out = btf_output(&["resample-floor".into(), manifest.clone()])?;
+            let fields = bench_fields(&out);
+            let get = |k: &str| field(&fields, k);
+            let (t, a) = (
+                total.parse::<f64>().unwrap_or(f64::NAN),
+                get("floor_capture").parse::<f64>().unwrap_or(f64::NAN),
+            );
+            floor_rows.push(vec![
+                capture_label.clone(),
+                total,
+                get("floor_capture"),
+                format!("{:.4}", (t * t - a * a).max(0.0).sqrt()),
+                get("floor_led_spacing"),
+                get("floor_view_spacing"),
+            ]);
+        }
+        let _ = std::fs::remove_dir_all(&cap);
+        let _ = std::fs::remove_file(&store);
+    }
+    let header = [
+        "material",
+        "capture",
+        "method",
+        "images",
+        "resample s",
+        "time per image vs baseline",
+        "rel RMSE",
+        "central",
+        "edge",
+        "view 0 deg",
+        "view 45 deg",
+        "view 75 deg",
+        "worst view ring / overall",
+        "light 0 deg",
+        "light 45 deg",
+        "light 75 deg",
+        "reciprocity residual",
+    ];
+    let md = write_table(&dir, &header, &rows)?;
+    let floor_header = [
+        "capture",
+        "rel RMSE (default method)",
+        "angular alone (model at texel centres)",
+        "pixel footprint (in quadrature)",
+        "LED spacing alone",
+        "view spacing alone",
+    ];
+    let floor_md = write_named_table(&dir, "floor", &floor_header, &floor_rows)?;
+    // Per view and light ring, for the CSV only (the rings of the UBO151 grid).
+    let thetas = [
+        "0", "11", "23.5", "30", "37.5", "45", "52.5", "60", "67.5", "75",
+    ];
+    let mut ring_header = vec!["capture".to_owned(), "method".to_owned()];
+    ring_header.extend(thetas.iter().map(|t| format!("view {t}")));
+    ring_header.extend(thetas.iter().map(|t| format!("light {t}")));
+    let ring_header: Vec<&str> = ring_header.iter().map(String::as_str).collect();
+    write_named_table(&dir, "rings", &ring_header, &ring_rows)?;
+    // Error against run time, one line per method (its points are the capture densities).
+    for material in ["velvet-default", "velvet-shiny"] {
+        let mut csv = String::from("method,resample_seconds,rel_rmse\n");
+        for r in rows
+            .iter()
+            .filter(|r| r[0] == material && !r[1].contains("noise"))
+        {
+            csv += &format!("{},{},{}\n", r[2].replace(',', ";"), r[4], r[6]);
+        }
+        let csv_path = dir.join(format!("plot-{material}.csv"));
+        std::fs::write(&csv_path, csv).map_err(|e| e.to_string())?;
+        btf_output(&[
+            "plot".into(),
+            csv_path.display().to_string(),
+            "--x".into(),
+            "resample_seconds".into(),
+            "--y".into(),
+            "rel_rmse".into(),
+            "--series".into(),
+            "method".into(),
+            "--log-y".into(),
+            "--title".into(),
+            format!("{material} along: error against run time (4, 12, 24 steps)"),
+            "--out".into(),
+            dir.join(format!("error-vs-time-{material}.png"))
+                .display()
+                .to_string(),
+        ])?;
+    }
+    println!(
+        "\n{md}\n{floor_md}\nwritten: {} (and floor.md, rings.csv, error-vs-time-*.png)",
+        dir.join("report.md").display()
+    );
+    Ok(())
+}
+
+/// `bench resample --scale`: see HELP. The tile counts are those `btf resample`'s cost model
+/// plans for a real DOME II state (52 272 images of 2048 x 2048, 900 x 400 texels, 16
+/// threads; docs/resampling.md, "Resampling at lab scale") at 16, 8, 4 and 2 GiB, and one texel per
+/// tile standing in for 1 GiB (about 3000 tiles there, more than this capture's 1024
+/// texels). The tiles method runs at up to 22 tiles (22 passes over 8712 images); beyond,
+/// its time is the measured per-pass time times the passes, marked as an estimate.
+pub(crate) fn bench_scale() -> Result<(), String> {
+    build_btf()?;
+    let dir = root().join("target/bench-resample-scale");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let need = 2_000_000_000u64;
+    if free_bytes(&dir).is_some_and(|f| f < need) {
+        return Err(format!(
+            "'{}': the benchmark capture and stores need about {need} bytes free",
+            dir.display()
+        ));
+    }
+    let text = std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
+        .map_err(|e| e.to_string())?;
+    let edited = [
+        ("resolution = [64, 64]", "resolution = [32, 32]"),
+        ("image_size = [48, 48]", "image_size = [384, 384]"),
+        ("supersampling = 2", "supersampling = 1"),
+        // 4 turntable steps, as the default has.
+        ("turntable_steps = 4", "turntable_steps = 4"),
+    ]
+    .iter()
+    .try_fold(text, |t, (from, to)| {
+        t.contains(from)
+            .then(|| t.replace(from, to))
+            .ok_or(format!("velvet-default.toml: expected `{from}`"))
+    })?;
+    let config = dir.join("scale.toml");
+    std::fs::write(&config, edited).map_err(|e| e.to_string())?;
+    let s = |p: &Path| p.display().to_string();
+    let cap = dir.join("capture");
+    let start = std::time::Instant::now();
+    println!("synthesizing 8712 images of 384 x 384 (a few minutes)...");
+    synth_along(&config, &cap)?;
+    let synth_secs = start.elapsed().as_secs_f64();
+    let manifest = cap.join("along/manifest.toml");
+    let image_bytes: u64 = walk_bytes(&cap.join("along"));
+    // One plain read of every image, the floor: the faster of two (both from the page
+    // cache, as every later read here is).
+    let mut read_secs = f64::INFINITY;
+    for _ in 0..2 {
+        let t = std::time::Instant::now();
+        btf_output(&["check".into(), s(&manifest)])?;
+        read_secs = read_secs.min(t.elapsed().as_secs_f64());
+    }
+    println!(
+        "capture: {:.2} GB in {synth_secs:.0} s; one read (btf check): {read_secs:.2} s",
+        image_bytes as f64 / 1e9
+    );
+    // Budgets that give each tile count (the cost model of btf-resample's plan: a tile's
+    // samples and output per texel, and a fixed part per worker thread).
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()) as u64;
+    let n_images = 8712u64;
+    let (n_texels, values) = (1024u64, 3 * 151 * 151u64);
+    let per_texel = n_images * 12 + values * 4 + 16 + 4 * (11 + 198) + 160;
+    let per_worker = 384 * 384 * 12 + 44 * 151 * 48 + n_images * 32 + 151 * 151 * 56 + values * 8;
+    let budget_for = |tiles: u64| {
+        let tile = n_texels.div_ceil(tiles);
+        let base = threads * per_worker + n_texels * 16 + per_texel * tile + per_texel / 2;
+        let with_headroom = (base + (12 << 20)).max(base * 16 / 15 + 1);
+        with_headroom.to_string()
+    };
+    let cases: [(&str, u64, bool); 7] = [
+        ("whole state in memory", 1, true),
+        ("4 tiles", 4, true),
+        ("16 GiB (22 tiles)", 22, true),
+        ("8 GiB (46 tiles)", 46, false),
+        ("4 GiB (105 tiles)", 105, false),
+        ("2 GiB (293 tiles)", 293, false),
+        ("1 GiB (one texel per tile)", 1024, false),
+    ];
+    let reference = dir.join("reference.resampled");
+    let mut rows = Vec::new();
+    let mut per_pass = f64::NAN;
+    for (label, tiles, run_tiles) in cases {
+        for method in ["tiles", "buckets"] {
+            if method == "buckets" && tiles == 1 {
+                continue; // one tile: nothing to bucket (auto reads in one pass)
+            }
+            let store = dir.join(format!("{method}-{tiles}.resampled"));
+            let budget = budget_for(tiles);
+            let fields = if method == "tiles" && !run_tiles {
+                None
+            } else {
+                println!("== {label}: {method} (budget {budget} bytes)");
+                let t = std::time::Instant::now();
+                let out = btf_output(&[
+                    "resample".into(),
+                    s(&manifest),
+                    "--out".into(),
+                    s(&store),
+                    "--memory-budget".into(),
+                    budget.clone(),
+                    "--read".into(),
+                    method.into(),
+                    "--scratch".into(),
+                    s(&dir),
+                ])?;
+                Some((bench_fields(&out), t.elapsed().as_secs_f64()))
+            };
+            let get = |f: &[(String, String)], k: &str| {
+                f.iter()
+                    .find(|(key, _)| key == k)
+                    .map(|(_, v)| v.clone())
+                    .unwrap_or_default()
+            };
+            let gb = |v: String| {
+                v.parse::<f64>()
+                    .map_or("-".into(), |b| format!("{:.2}", b / 1e9))
+            };
+            let row = match &fields {
+                Some((f, wall)) => {
+                    let same = if tiles == 1 {
+                        std::fs::rename(&store, &reference).map_err(|e| e.to_string())?;
+                        "reference".to_owned()
+                    } else {
+                        let same = std::fs::read(&store).map_err(|e| e.to_string())?
+                            == std::fs::read(&reference).map_err(|e| e.to_string())?;
+                        let _ = std::fs::remove_file(&store);
+                        if same { "yes" } else { "NO" }.to_owned()
+                    };
+                    if method == "tiles" {
+                        per_pass = wall / get(f, "passes").parse::<f64>().unwrap_or(1.0);
+                    }
+                    vec![
+                        label.to_owned(),
+                        method.to_owned(),
+                        get(f, "tiles"),
+                        get(f, "passes"),
+                        gb(get(f, "bytes_read")),
+                        gb(get(f, "scratch_bytes")),
+                        format!("{wall:.1}"),
+                        format!("{:.2}", wall / read_secs),
+                        get(f, "peak_rss_mb"),
+                        same,
+                    ]
+                }
+                None => {
+                    let est = per_pass * tiles as f64;
+                    vec![
+                        label.to_owned(),
+                        "tiles (not run)".to_owned(),
+                        tiles.to_string(),
+                        tiles.to_string(),
+                        format!("{:.2}", (tiles * image_bytes) as f64 / 1e9),
+                        "0.00".to_owned(),
+                        format!("~{est:.0} (est.)"),
+                        format!("~{:.1} (est.)", est / read_secs),
+                        "-".to_owned(),
+                        "-".to_owned(),
+                    ]
+                }
+            };
+            println!("  {}", row.join(" | "));
+            rows.push(row);
+        }
+    }
+    let md = write_table(
+        &dir,
+        &[
+            "budget (real state)",
+            "read",
+            "tiles",
+            "passes",
+            "GB read",
+            "scratch GB",
+            "wall s",
+            "x one read",
+            "peak RSS MiB",
+            "same store",
+        ],
+        &rows,
+    )?;
+    let _ = std::fs::remove_dir_all(&cap);
+    let _ = std::fs::remove_file(&reference);
+    println!(
+        "
+one read of the {:.2} GB capture (btf check): {read_secs:.2} s; synthesis {synth_secs:.0} s
+
+{md}
+written: {}",
+        image_bytes as f64 / 1e9,
+        dir.join("report.md").display()
+    );
+    Ok(())
+}
+
+/// `bench resample --relief`: the default material on a sample with relief (waves of 1 and
+/// 2 mm amplitude) against the same material flat: the error against the truth per view
+/// ring with the height map and with the flat assumption (`--ignore-height-map`), the share
+/// of samples the relief hides, and what projecting through the map costs in run time
+/// (timed at 64 x 64 texels on the same images, against the flat assumption).
+pub(crate) fn bench_relief() -> Result<(), String> {
+    build_btf()?;
+    let dir = root().join("target/bench-relief");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let flat_config = default_at_16(&dir)?;
+    let flat_text = std::fs::read_to_string(&flat_config).map_err(|e| e.to_string())?;
+    let s = |p: &Path| p.display().to_string();
+    let thetas = [
+        "0", "11", "23.5", "30", "37.5", "45", "52.5", "60", "67.5", "75",
+    ];
+    let mut rows = Vec::new();
+    for amplitude in [0.0, 1.0, 2.0] {
+        let label = if amplitude == 0.0 {
+            "flat sample".to_owned()
+        } else {
+            format!("waves, amplitude {amplitude} mm, scale 10 mm")
+        };
+        println!("== {label}");
+        let config = dir.join(format!("relief-{amplitude}.toml"));
+        let text = if amplitude == 0.0 {
+            flat_text.clone()
+        } else {
+            flat_text.replace(
+                "[synthetic.capture]",
+                &format!(
+                    "[synthetic.relief]\nshape = \"waves\"\namplitude_mm = {amplitude}\nscale_mm = 10.0\n\n[synthetic.capture]"
+                ),
+            )
+        };
+        std::fs::write(&config, text).map_err(|e| e.to_string())?;
+        let cap = dir.join(format!("capture-{amplitude}"));
+        let start = std::time::Instant::now();
+        synth_along(&config, &cap)?;
+        let synth_secs = start.elapsed().as_secs_f64();
+        let manifest = cap.join("along/manifest.toml");
+        // The same images as a 64 x 64 material, for the run time.
+        let manifest_64 = cap.join("along/manifest-64.toml");
+        let m_text = std::fs::read_to_string(&manifest).map_err(|e| e.to_string())?;
+        std::fs::write(
+            &manifest_64,
+            m_text.replace("resolution = [16, 16]", "resolution = [64, 64]"),
+        )
+        .map_err(|e| e.to_string())?;
+        let variants: &[(&str, &[&str])] = if amplitude == 0.0 {
+            &[("flat, no height map", &[])]
+        } else {
+            &[
+                ("through the height map", &[]),
+                ("flat assumption", &["--ignore-height-map"]),
+            ]
+        };
+        for (method, flags) in variants {
+            let run = |m: &Path, extra: &[&str]| -> Result<Vec<(String, String)>, String> {
+                let mut args = vec![
+                    "resample".into(),
+                    s(m),
+                    "--out".into(),
+                    s(&dir.join("along.resampled")),
+                ];
+                args.extend(flags.iter().chain(extra).map(|f| f.to_string()));
+                Ok(bench_fields(&btf_output(&args)?))
+            };
+            let small = run(&manifest, &[])?;
+            let big = run(&manifest_64, &["--error-texels", "256"])?;
+            let get = |f: &[(String, String)], k: &str| {
+                f.iter()
+                    .find(|(key, _)| key == k)
+                    .map(|(_, v)| v.clone())
+                    .unwrap_or_default()
+            };
+            let samples = get(&small, "images").parse::<f64>().unwrap_or(f64::NAN) * 256.0;
+            let occluded = get(&small, "masked_occluded")
+                .parse::<f64>()
+                .unwrap_or(f64::NAN);
+            let rings: Vec<String> = get(&small, "rel_rmse_view_rings")
+                .split(',')
+                .filter_map(|r| r.split_once(':'))
+                .map(|(_, e)| e.to_owned())
+                .collect();
+            println!(
+                "  {method}: rel RMSE {} (64 x 64: {}), 64 x 64 in {} s",
+                get(&small, "rel_rmse"),
+                get(&big, "rel_rmse"),
+                get(&big, "seconds")
+            );
+            let mut row = vec![
+                label.clone(),
+                (*method).to_owned(),
+                format!("{synth_secs:.0}"),
+                get(&small, "rel_rmse"),
+            ];
+            row.extend(rings.iter().cloned());
+            row.extend([
+                format!("{:.2}", 100.0 * occluded / samples),
+                get(&big, "rel_rmse"),
+                get(&big, "seconds"),
+            ]);
+            rows.push(row);
+        }
+        let _ = std::fs::remove_dir_all(&cap);
+        let _ = std::fs::remove_file(dir.join("along.resampled"));
+    }
+    let mut header = vec![
+        "capture".to_owned(),
+        "resampled".to_owned(),
+        "synth s".to_owned(),
+        "rel RMSE 16 x 16".to_owned(),
+    ];
+    header.extend(thetas.iter().map(|t| format!("view {t}")));
+    header.extend([
+        "occluded %".to_owned(),
+        "rel RMSE 64 x 64 (256 texels)".to_owned(),
+        "resample s 64 x 64".to_owned(),
+    ]);
+    let header: Vec<&str> = header.iter().map(String::as_str).collect();
+    let md = write_table(&dir, &header, &rows)?;
+    println!("\n{md}\nwritten: {}", dir.join("report.md").display());
+    Ok(())
+}
