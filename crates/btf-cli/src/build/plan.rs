@@ -286,27 +286,90 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
             a.states.len()
         );
     }
-    let out = a.out;
-    let budget = a
-        .memory_budget
-        .map(str::to_owned)
-        .or(settings.memory_budget.clone());
-    let Versions {
-        synth: v_synth,
-        resample: v_resample,
-        compress: v_compress,
-        merge: v_merge,
-        render: v_render,
-    } = versions;
-
+    let planner = Planner {
+        a,
+        out: a.out,
+        description: &description,
+        settings: &settings,
+        synthetic: synthetic.as_ref(),
+        budget: a
+            .memory_budget
+            .map(str::to_owned)
+            .or(settings.memory_budget.clone()),
+        versions,
+    };
     // Plan every stage (and its key) before running any.
-    let mut stages = Vec::new();
-    let mut scene_files = Vec::new();
-    let mut studio_path = None;
-    let mut compress_keys = Vec::new();
-    let mut resample_keys = BTreeMap::new();
-    let selected = |name: &str| a.states.is_empty() || a.states.iter().any(|s| s == name);
+    let mut p = Planned::default();
     for (i, st) in description.states.iter().enumerate() {
+        planner.state(i, st, &mut p)?;
+    }
+    let material = a.out.join(format!("{}.material", description.name));
+    let whole = a.states.is_empty();
+    if whole {
+        planner.merge_and_previews(&material, &mut p)?;
+        planner.sweep(&mut p);
+    }
+    Ok(Plan {
+        stages: p.stages,
+        scene_files: p.scene_files,
+        studio: p.studio,
+        description,
+        settings,
+        material,
+        whole,
+    })
+}
+
+/// What every part of a plan reads: the arguments, the config and the code's versions.
+struct Planner<'a> {
+    a: &'a BuildArgs<'a>,
+    out: &'a Path,
+    description: &'a MaterialDescription,
+    settings: &'a BuildSettings,
+    synthetic: Option<&'a MaterialConfig>,
+    budget: Option<String>,
+    versions: Versions,
+}
+
+/// What planning collects: the stages, the scene files the renders read, and the keys that
+/// later stages hash in.
+#[derive(Default)]
+struct Planned {
+    stages: Vec<Stage>,
+    scene_files: Vec<(PathBuf, String)>,
+    studio: Option<PathBuf>,
+    /// Every state's compress key (or its given DFMF file's), in order: the merge's input.
+    compress_keys: Vec<String>,
+    /// Each resampled state's key and stores: the sweep's input.
+    resample_keys: BTreeMap<String, (String, Vec<PathBuf>)>,
+}
+
+impl Planner<'_> {
+    /// Whether `name`'s per-state stages are asked for (all, without `--state`).
+    fn selected(&self, name: &str) -> bool {
+        self.a.states.is_empty() || self.a.states.iter().any(|s| s == name)
+    }
+
+    /// State `i`'s stages: resample (or its bands) and compress, after its capture.
+    fn state(
+        &self,
+        i: usize,
+        st: &btf_merge::description::StateSpec,
+        p: &mut Planned,
+    ) -> Result<()> {
+        let (a, out, description, settings, budget) = (
+            self.a,
+            self.out,
+            self.description,
+            self.settings,
+            &self.budget,
+        );
+        let Versions {
+            resample: v_resample,
+            compress: v_compress,
+            ..
+        } = self.versions;
+        let selected = |name: &str| self.selected(name);
         let dfmf = out.join(format!("{}.btf", st.name));
         // A state given as a finished DFMF file needs no stage.
         if st.dfmf.is_some() {
@@ -318,63 +381,11 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
                     path.display()
                 )
             })?;
-            compress_keys.push(hash(&format!("given|{}|{}", s(&path), meta.len())));
-            continue;
+            p.compress_keys
+                .push(hash(&format!("given|{}|{}", s(&path), meta.len())));
+            return Ok(());
         }
-        let (manifest, upstream) = match (&synthetic, &st.manifest) {
-            (Some(cfg), _) => {
-                let state = cfg
-                    .synthetic
-                    .states
-                    .iter()
-                    .find(|x| x.name == st.name)
-                    .with_context(|| {
-                        format!(
-                            "'{}': state '{}' is not among synthetic.states",
-                            a.config.display(),
-                            st.name
-                        )
-                    })?;
-                let key = hash(&format!(
-                    "synth|v{v_synth}|{}|{}|{}|{}|{:?}",
-                    toml::to_string(&cfg.synthetic.material)?,
-                    toml::to_string(&cfg.synthetic.sample)?,
-                    toml::to_string(&cfg.synthetic.capture)?,
-                    toml::to_string(state)?,
-                    cfg.synthetic.relief
-                ));
-                let capture = out.join("capture");
-                let manifest = capture.join(&st.name).join("manifest.toml");
-                if selected(&st.name) {
-                    stages.push(Stage {
-                        id: format!("synth.{}", st.name),
-                        key: key.clone(),
-                        args: vec![
-                            "synth".into(),
-                            s(a.config),
-                            "--out".into(),
-                            s(&capture),
-                            "--state".into(),
-                            st.name.clone(),
-                        ],
-                        outputs: vec![manifest.clone()],
-                        deps: Vec::new(),
-                    });
-                }
-                (manifest, key)
-            }
-            (None, Some(m)) => {
-                let manifest = a.config.parent().unwrap_or(Path::new(".")).join(m);
-                let key = capture_fingerprint(&manifest)?;
-                (manifest, key)
-            }
-            (None, None) => bail!(
-                "'{}': field `states[{i}].manifest`: state '{}' needs a capture manifest (or a \
-                 `dfmf` file, or the config a [synthetic] section)",
-                a.config.display(),
-                st.name
-            ),
-        };
+        let (manifest, upstream) = self.capture_of(i, st, p)?;
         let store = out.join(format!("{}.resampled", st.name));
         let rkey = hash(&format!(
             "resample|v{v_resample}|{upstream}|{}|{}|{}|{}|{:?}",
@@ -414,9 +425,9 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
         if let Some(rows) = a.texel_rows {
             // One band of the (single) selected state: its resampling only.
             if selected(&st.name) {
-                stages.push(band_stage(out, &st.name, &rkey, &args, rows));
+                p.stages.push(band_stage(out, &st.name, &rkey, &args, rows));
             }
-            continue;
+            return Ok(());
         }
         // Bands resampled by earlier `--texels` runs stand in for the whole store when they
         // cover every row.
@@ -427,7 +438,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
         };
         let stores: Vec<PathBuf> = if bands.is_empty() {
             if selected(&st.name) {
-                stages.push(Stage {
+                p.stages.push(Stage {
                     id: format!("resample.{}", st.name),
                     key: rkey.clone(),
                     args,
@@ -438,10 +449,11 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
             vec![store]
         } else {
             let paths = bands.iter().map(|b| b.outputs[0].clone()).collect();
-            stages.extend(bands);
+            p.stages.extend(bands);
             paths
         };
-        resample_keys.insert(st.name.clone(), (rkey.clone(), stores.clone()));
+        p.resample_keys
+            .insert(st.name.clone(), (rkey.clone(), stores.clone()));
         let n_inputs = stores.len();
         let mut args = vec!["compress".into()];
         args.extend(stores.iter().map(|p| s(p)));
@@ -452,7 +464,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
             args[3 + n_inputs..].join(" ")
         ));
         if selected(&st.name) {
-            stages.push(Stage {
+            p.stages.push(Stage {
                 id: format!("compress.{}", st.name),
                 key: ckey.clone(),
                 args,
@@ -460,11 +472,87 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
                 deps: Vec::new(),
             });
         }
-        compress_keys.push(ckey);
+        p.compress_keys.push(ckey);
+        Ok(())
     }
-    let material = out.join(format!("{}.material", description.name));
-    let whole = a.states.is_empty();
-    if whole {
+
+    /// State `i`'s capture manifest and the key of what made it: its synthesis stage (planned
+    /// here) for a synthetic config, else the capture's fingerprint.
+    fn capture_of(
+        &self,
+        i: usize,
+        st: &btf_merge::description::StateSpec,
+        p: &mut Planned,
+    ) -> Result<(PathBuf, String)> {
+        let (a, out, synthetic) = (self.a, self.out, self.synthetic);
+        let v_synth = self.versions.synth;
+        let selected = |name: &str| self.selected(name);
+        Ok(match (&synthetic, &st.manifest) {
+            (Some(cfg), _) => {
+                let state = cfg
+                    .synthetic
+                    .states
+                    .iter()
+                    .find(|x| x.name == st.name)
+                    .with_context(|| {
+                        format!(
+                            "'{}': state '{}' is not among synthetic.states",
+                            a.config.display(),
+                            st.name
+                        )
+                    })?;
+                let key = hash(&format!(
+                    "synth|v{v_synth}|{}|{}|{}|{}|{:?}",
+                    toml::to_string(&cfg.synthetic.material)?,
+                    toml::to_string(&cfg.synthetic.sample)?,
+                    toml::to_string(&cfg.synthetic.capture)?,
+                    toml::to_string(state)?,
+                    cfg.synthetic.relief
+                ));
+                let capture = out.join("capture");
+                let manifest = capture.join(&st.name).join("manifest.toml");
+                if selected(&st.name) {
+                    p.stages.push(Stage {
+                        id: format!("synth.{}", st.name),
+                        key: key.clone(),
+                        args: vec![
+                            "synth".into(),
+                            s(a.config),
+                            "--out".into(),
+                            s(&capture),
+                            "--state".into(),
+                            st.name.clone(),
+                        ],
+                        outputs: vec![manifest.clone()],
+                        deps: Vec::new(),
+                    });
+                }
+                (manifest, key)
+            }
+            (None, Some(m)) => {
+                let manifest = a.config.parent().unwrap_or(Path::new(".")).join(m);
+                let key = capture_fingerprint(&manifest)?;
+                (manifest, key)
+            }
+            (None, None) => bail!(
+                "'{}': field `states[{i}].manifest`: state '{}' needs a capture manifest (or a \
+         `dfmf` file, or the config a [synthetic] section)",
+                a.config.display(),
+                st.name
+            ),
+        })
+    }
+
+    /// The merge, each state's decoded preview and the rendered previews.
+    fn merge_and_previews(&self, material: &Path, p: &mut Planned) -> Result<()> {
+        let (a, out, description, settings) = (self.a, self.out, self.description, self.settings);
+        let Versions {
+            merge: v_merge,
+            render: v_render,
+            ..
+        } = self.versions;
+        let material = material.to_owned();
+        let compress_keys = &p.compress_keys;
         let mkey = hash(&format!(
             "merge|v{v_merge}|{:?}|{}|{}|{}",
             description.states,
@@ -474,7 +562,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
             description.symmetry().name(),
             compress_keys.join("|")
         ));
-        stages.push(Stage {
+        p.stages.push(Stage {
             id: "merge".into(),
             key: mkey.clone(),
             args: vec![
@@ -490,7 +578,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
         });
         for st in &description.states {
             let png = out.join("previews").join(format!("{}.png", st.name));
-            stages.push(Stage {
+            p.stages.push(Stage {
                 id: format!("preview.{}", st.name),
                 key: hash(&format!(
                     "preview|v{v_render}|{mkey}|{}|{}|{}",
@@ -520,7 +608,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
         // cushion's strokes being painted. On a hardware GPU where there is one, else the CPU.
         let scenes = out.join("scenes");
         let studio = scenes.join("studio.exr");
-        studio_path = Some(studio.clone());
+        p.studio = Some(studio.clone());
         // (name, scene text, extra `btf render` flags, rendered from the truth too)
         let mut renders: Vec<(&str, String, Vec<String>, bool)> = Vec::new();
         for (name, stroke) in [
@@ -529,7 +617,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
             ("render-across", Some([[0.5, 0.1], [0.5, 0.9]])),
         ] {
             let scene = preview_scene(&material, stroke)?;
-            renders.push((name, scene, Vec::new(), synthetic.is_some()));
+            renders.push((name, scene, Vec::new(), self.synthetic.is_some()));
         }
         let cushion = include_str!("../../../../configs/scenes/velvet-cushion.toml");
         let sphere = include_str!("../../../../configs/scenes/velvet-sphere.toml");
@@ -559,8 +647,8 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
                 args.extend(["--truth".into(), s(a.config)]);
                 outputs.push(out.join("previews").join(format!("{name}-truth.png")));
             }
-            scene_files.push((scene_path, scene.clone()));
-            stages.push(Stage {
+            p.scene_files.push((scene_path, scene.clone()));
+            p.stages.push(Stage {
                 id: format!("preview.{name}"),
                 key: hash(&format!(
                     "render|v{v_render}|{mkey}|{scene}|studio {STUDIO_SIZE:?}|{}",
@@ -571,9 +659,16 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
                 deps: Vec::new(),
             });
         }
+        Ok(())
+    }
+
+    /// The sweep: error against run time over components, on the initial state's store.
+    fn sweep(&self, p: &mut Planned) {
+        let (out, description, settings) = (self.out, self.description, self.settings);
+        let v_compress = self.versions.compress;
         // The sweep: error against run time over components, on the initial state's store.
         let initial = &description.states[description.initial()].name;
-        if let Some((rkey, stores)) = resample_keys.get(initial) {
+        if let Some((rkey, stores)) = p.resample_keys.get(initial) {
             for &k in &settings.sweep {
                 let file = out.join("sweep").join(format!("{initial}-k{k}.btf"));
                 let mut args = vec!["compress".into()];
@@ -581,7 +676,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
                 args.extend(["--out".into(), s(&file)]);
                 args.extend(compress_flags(&settings, Some(k)));
                 let flags = args[3 + stores.len()..].join(" ");
-                stages.push(Stage {
+                p.stages.push(Stage {
                     id: format!("sweep.k{k}"),
                     key: hash(&format!("sweep|v{v_compress}|{rkey}|{flags}")),
                     args,
@@ -591,15 +686,6 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
             }
         }
     }
-    Ok(Plan {
-        description,
-        settings,
-        stages,
-        scene_files,
-        studio: studio_path,
-        material,
-        whole,
-    })
 }
 
 /// The default scene (`configs/scenes/velvet-plane.toml`) pointed at `material`, with one
