@@ -46,6 +46,7 @@ fn fmt(x: Option<f64>, digits: usize) -> String {
 }
 
 /// Writes the report files.
+/// Writes the report files.
 pub fn write(i: &Inputs) -> Result<()> {
     let mut md = String::new();
     let d = i.description;
@@ -66,8 +67,35 @@ pub fn write(i: &Inputs) -> Result<()> {
         i.settings.seed,
         i.settings.grid
     )?;
+    let stages = stages_section(i, &mut md)?;
+    let states = states_section(i, &mut md)?;
+    let mut file = MaterialFile::open(i.material)?;
+    let m = file.load(&Subset::default())?;
+    let (material_bytes, raw_half) = material_section(i, &m, &mut md)?;
+    let plots = singular_value_section(i, &m, &mut md)?;
+    let sweep = sweep_section(i, &mut md)?;
+    let report = json!({
+        "material": d.name,
+        "settings": serde_json::to_value(i.settings)?,
+        "stages": stages,
+        "states": states,
+        "material_file": { "path": i.material.display().to_string(), "bytes": material_bytes,
+            "upload_bytes": m.upload_bytes(), "raw_half_rgb_bytes": raw_half },
+        "sweep": sweep.iter().map(|p| json!({"k_y": p.0, "seconds": p.1,
+            "rel_rmse_vs_resampled": p.2, "rel_rmse_vs_truth": p.3, "bytes": p.4})).collect::<Vec<_>>(),
+        "plots": plots,
+    });
+    btf_core::io::write_bytes_atomically(
+        &i.out.join("report.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    btf_core::io::write_bytes_atomically(&i.out.join("report.md"), md.as_bytes())
+        .with_context(|| format!("cannot write '{}'", i.out.join("report.md").display()))?;
+    Ok(())
+}
 
-    // Stages.
+/// The stages' table: wall and CPU time, peak memory and output size of each; their JSON.
+fn stages_section(i: &Inputs, md: &mut String) -> Result<Vec<Value>> {
     writeln!(md, "## Stages\n")?;
     writeln!(
         md,
@@ -107,8 +135,12 @@ pub fn write(i: &Inputs) -> Result<()> {
          their figures).\n",
         i.elapsed, i.parallel
     )?;
+    Ok(stages)
+}
 
-    // Per state: errors, coverage, sizes.
+/// Per state: errors, coverage, sizes; their JSON.
+fn states_section(i: &Inputs, md: &mut String) -> Result<Vec<Value>> {
+    let d = i.description;
     writeln!(md, "## States\n")?;
     writeln!(
         md,
@@ -186,10 +218,13 @@ pub fn write(i: &Inputs) -> Result<()> {
         "\n### Masked and filled samples\n\n| state | samples | NaN/Inf | saturated | outside/edge | \
          skipped | targets | partial | nearest-filled | empty |\n|---|---|---|---|---|---|---|---|---|---|\n{coverage_rows}"
     )?;
+    Ok(states)
+}
 
-    // The material.
-    let mut file = MaterialFile::open(i.material)?;
-    let m = file.load(&Subset::default())?;
+/// The material: its size on disk and on the GPU against the raw data, and each state's
+/// decoded preview. Returns (file bytes, raw half-float bytes).
+fn material_section(i: &Inputs, m: &btf_merge::Material, md: &mut String) -> Result<(u64, u64)> {
+    let d = i.description;
     let material_bytes = std::fs::metadata(i.material)?.len();
     let rows = (m.header.n_views * m.header.n_lights) as u64;
     let texels = m.header.width as u64 * m.header.height as u64;
@@ -251,8 +286,16 @@ pub fn write(i: &Inputs) -> Result<()> {
         }
     }
     writeln!(md)?;
+    Ok((material_bytes, raw_half))
+}
 
-    // Singular-value decay.
+/// The singular-value decay of every channel, one plot per channel over the states; the
+/// plots' file names.
+fn singular_value_section(
+    i: &Inputs,
+    m: &btf_merge::Material,
+    md: &mut String,
+) -> Result<Vec<String>> {
     let mut plots = Vec::new();
     for (c, name) in m.header.channel_names.iter().enumerate() {
         let series: Vec<Series> = m
@@ -286,8 +329,11 @@ pub fn write(i: &Inputs) -> Result<()> {
     for p in &plots {
         writeln!(md, "![{p}]({p})")?;
     }
+    Ok(plots)
+}
 
-    // Sweep.
+/// The component sweep: error against run time, its CSV and plot; its points.
+fn sweep_section(i: &Inputs, md: &mut String) -> Result<Vec<Point>> {
     let mut sweep = Vec::new();
     let mut csv = String::from("k_y,seconds,rel_rmse_vs_resampled,rel_rmse_vs_truth,bytes\n");
     for &k in &i.settings.sweep {
@@ -351,25 +397,7 @@ pub fn write(i: &Inputs) -> Result<()> {
         }
         writeln!(md, "\n![sweep](sweep.png)")?;
     }
-
-    let report = json!({
-        "material": d.name,
-        "settings": serde_json::to_value(i.settings)?,
-        "stages": stages,
-        "states": states,
-        "material_file": { "path": i.material.display().to_string(), "bytes": material_bytes,
-            "upload_bytes": m.upload_bytes(), "raw_half_rgb_bytes": raw_half },
-        "sweep": sweep.iter().map(|p| json!({"k_y": p.0, "seconds": p.1,
-            "rel_rmse_vs_resampled": p.2, "rel_rmse_vs_truth": p.3, "bytes": p.4})).collect::<Vec<_>>(),
-        "plots": plots,
-    });
-    btf_core::io::write_bytes_atomically(
-        &i.out.join("report.json"),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
-    btf_core::io::write_bytes_atomically(&i.out.join("report.md"), md.as_bytes())
-        .with_context(|| format!("cannot write '{}'", i.out.join("report.md").display()))?;
-    Ok(())
+    Ok(sweep)
 }
 
 fn dir_size(dir: &Path) -> u64 {
