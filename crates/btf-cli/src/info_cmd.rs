@@ -1,7 +1,7 @@
 //! `btf info` (a summary of any file the pipeline reads or writes) and `btf check` (every
 //! image of a capture in one pass).
 
-use crate::{dfmf_cmd, merge_cmd, progress};
+use crate::{compress_cmd, merge_cmd, progress};
 use anyhow::{Context, Result, bail};
 use btf_capture::{Manifest, read_rgb, validate_images};
 use btf_synth::MaterialConfig;
@@ -64,7 +64,7 @@ pub(crate) fn info(file: &Path) -> Result<()> {
                 );
             }
         }
-        "btf" => dfmf_cmd::info(file, false)?,
+        "btf" => compress_cmd::info(file, false)?,
         "material" => merge_cmd::info(file)?,
         "resampled" => {
             let store = btf_resample::StoreReader::open(file)?;

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 mod bench_line;
 mod build;
-mod dfmf_cmd;
+mod compress_cmd;
 mod http_head;
 mod info_cmd;
 mod make_store;
@@ -474,7 +474,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let components = match max_rel_error {
                 Some(e) => btf_compress::Components::MaxRelError(e),
-                None => btf_compress::Components::Fixed(dfmf_cmd::parse_components(&components)?),
+                None => btf_compress::Components::Fixed(compress_cmd::parse_components(&components)?),
             };
             let fused = match passes.as_str() {
                 "fused" => true,
@@ -497,7 +497,7 @@ fn run(cli: Cli) -> Result<()> {
                 other => bail!("--precision '{other}': expected f32 or f64"),
             };
             let error_texels = match verify.as_str() {
-                "sampled" => Some(error_texels.unwrap_or(dfmf_cmd::VERIFY_TEXELS)),
+                "sampled" => Some(error_texels.unwrap_or(compress_cmd::VERIFY_TEXELS)),
                 "full" if error_texels.is_some() => {
                     bail!("--verify full checks every texel: leave out --error-texels")
                 }
@@ -509,7 +509,7 @@ fn run(cli: Cli) -> Result<()> {
                 "gpu" => true,
                 other => bail!("--device '{other}': expected cpu or gpu"),
             };
-            dfmf_cmd::compress(&dfmf_cmd::CompressArgs {
+            compress_cmd::compress(&compress_cmd::CompressArgs {
                 inputs: &stores,
                 out: &out,
                 components,
@@ -624,12 +624,12 @@ fn run(cli: Cli) -> Result<()> {
             interpolate,
             out,
         } => {
-            let view = dfmf_cmd::parse_direction(&view, "--view")?;
-            let light = dfmf_cmd::parse_direction(&light, "--light")?;
-            dfmf_cmd::decode(&file, state.as_deref(), view, light, interpolate, &out)
+            let view = compress_cmd::parse_direction(&view, "--view")?;
+            let light = compress_cmd::parse_direction(&light, "--light")?;
+            compress_cmd::decode(&file, state.as_deref(), view, light, interpolate, &out)
         }
         Command::ImportUbo { file, out } => {
-            dfmf_cmd::info(&file, true)?;
+            compress_cmd::info(&file, true)?;
             match out {
                 Some(out) => merge_cmd::import_ubo(&file, &out),
                 None => Ok(()),

@@ -343,7 +343,7 @@ mod tests {
         assert_eq!(s.components, [50, 8, 8]);
         // `btf compress --components` defaults to the same text the library's default is.
         assert_eq!(
-            crate::dfmf_cmd::parse_components("50,8,8").unwrap(),
+            crate::compress_cmd::parse_components("50,8,8").unwrap(),
             btf_compress::DEFAULT_COMPONENTS
         );
         assert_eq!(s.method, "randomized");

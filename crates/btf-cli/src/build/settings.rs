@@ -210,7 +210,7 @@ impl BuildSettings {
             ("preview_view", &self.preview_view),
             ("preview_light", &self.preview_light),
         ] {
-            crate::dfmf_cmd::parse_direction(text, &format!("field `build.{name}`"))
+            crate::compress_cmd::parse_direction(text, &format!("field `build.{name}`"))
                 .map_err(|e| anyhow::anyhow!("'{}': {e}", config.display()))?;
         }
         Ok(())
