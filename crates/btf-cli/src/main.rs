@@ -147,8 +147,8 @@ enum Command {
         /// (dense, for small problems).
         #[arg(long, default_value = "randomized", value_parser = ["randomized", "single-pass", "exact"])]
         method: String,
-        /// Power iterations of the randomized method (one, with 20 extra columns, is within
-        /// 1.02x of the optimal error in 3 passes: docs/compression.md).
+        /// Power iterations of the randomized method (one, with 20 extra columns, reaches
+        /// 1.013x the optimal error in 3 passes: docs/benchmarks.md, "Compression").
         #[arg(long, default_value_t = btf_compress::DEFAULT_POWER_ITERATIONS)]
         power_iterations: usize,
         /// Extra sketch columns of the randomized method.
@@ -474,7 +474,9 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let components = match max_rel_error {
                 Some(e) => btf_compress::Components::MaxRelError(e),
-                None => btf_compress::Components::Fixed(compress_cmd::parse_components(&components)?),
+                None => {
+                    btf_compress::Components::Fixed(compress_cmd::parse_components(&components)?)
+                }
             };
             let fused = match passes.as_str() {
                 "fused" => true,

@@ -85,8 +85,8 @@ pub enum Method {
 }
 
 impl Method {
-    /// The default randomized settings: q = 1, p = 20, fused passes (3 passes; within
-    /// 1.02x of the optimal error on the benchmark states, docs/compression.md).
+    /// The default randomized settings: q = 1, p = 20, fused passes (3 passes; 1.013x
+    /// the optimal error on the benchmark state: docs/benchmarks.md, "Compression").
     pub const DEFAULT_RANDOMIZED: Method = Method::Randomized {
         power_iterations: DEFAULT_POWER_ITERATIONS,
         oversampling: DEFAULT_OVERSAMPLING,

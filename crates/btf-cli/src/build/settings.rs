@@ -80,8 +80,8 @@ pub(crate) fn default_quantity() -> String {
 pub(crate) fn default_method() -> String {
     "randomized".into()
 }
-// The same defaults as `btf compress` (docs/compression.md: q = 1 with p = 20 reaches
-// 1.01x the optimal error in 3 passes).
+// The same defaults as `btf compress` (q = 1 with p = 20 reaches 1.013x the optimal error
+// in 3 passes: docs/benchmarks.md, "Compression").
 pub(crate) fn default_power_iterations() -> usize {
     btf_compress::DEFAULT_POWER_ITERATIONS
 }
