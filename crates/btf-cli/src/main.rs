@@ -148,7 +148,7 @@ enum Command {
         #[arg(long, default_value = "randomized", value_parser = ["randomized", "single-pass", "exact"])]
         method: String,
         /// Power iterations of the randomized method (one, with 20 extra columns, reaches
-        /// 1.013x the optimal error in 3 passes: docs/benchmarks.md, "Compression").
+        /// 1.013x the optimal error in 3 passes: docs/benchmarks.md, "Compression: error against run time").
         #[arg(long, default_value_t = btf_compress::DEFAULT_POWER_ITERATIONS)]
         power_iterations: usize,
         /// Extra sketch columns of the randomized method.

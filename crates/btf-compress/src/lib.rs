@@ -86,7 +86,7 @@ pub enum Method {
 
 impl Method {
     /// The default randomized settings: q = 1, p = 20, fused passes (3 passes; 1.013x
-    /// the optimal error on the benchmark state: docs/benchmarks.md, "Compression").
+    /// the optimal error on the benchmark state: docs/benchmarks.md, "Compression: error against run time").
     pub const DEFAULT_RANDOMIZED: Method = Method::Randomized {
         power_iterations: DEFAULT_POWER_ITERATIONS,
         oversampling: DEFAULT_OVERSAMPLING,

@@ -81,7 +81,7 @@ pub(crate) fn default_method() -> String {
     "randomized".into()
 }
 // The same defaults as `btf compress` (q = 1 with p = 20 reaches 1.013x the optimal error
-// in 3 passes: docs/benchmarks.md, "Compression").
+// in 3 passes: docs/benchmarks.md, "Compression: error against run time").
 pub(crate) fn default_power_iterations() -> usize {
     btf_compress::DEFAULT_POWER_ITERATIONS
 }
