@@ -158,35 +158,7 @@ pub struct ImageRef {
 }
 
 /// Why a manifest could not be used.
-#[derive(Debug, thiserror::Error)]
-pub enum ManifestError {
-    /// The file could not be read.
-    #[error("cannot read '{path}': {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What the OS said.
-        source: std::io::Error,
-    },
-    /// The TOML is malformed, a field is missing or has the wrong type, or is unknown.
-    #[error("'{path}' is not a valid capture manifest: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message, with the field and line.
-        message: String,
-    },
-    /// A field parsed but its value is unusable.
-    #[error("'{path}': field `{field}`: {message}")]
-    Field {
-        /// The file.
-        path: PathBuf,
-        /// The field, as a TOML path.
-        field: String,
-        /// What is wrong and what was expected.
-        message: String,
-    },
-}
+pub type ManifestError = btf_core::toml_file::FileError;
 
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -226,10 +198,7 @@ struct RawImages {
 impl Manifest {
     /// Reads, parses and checks a manifest file.
     pub fn load(path: &Path) -> Result<Self, ManifestError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ManifestError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text = btf_core::toml_file::read(path)?;
         let base_dir = path.parent().unwrap_or(Path::new(".")).to_owned();
         Self::parse(&text, path, &base_dir)
     }
@@ -237,10 +206,7 @@ impl Manifest {
     /// Parses and checks manifest text; `path` is used in messages, `base_dir` to resolve
     /// relative paths.
     pub fn parse(text: &str, path: &Path, base_dir: &Path) -> Result<Self, ManifestError> {
-        let raw: RawManifest = toml::from_str(text).map_err(|e| ManifestError::Parse {
-            path: path.to_owned(),
-            message: e.to_string(),
-        })?;
+        let raw: RawManifest = btf_core::toml_file::parse(text, path, "capture manifest")?;
         let field_err = |field: &str, message: String| ManifestError::Field {
             path: path.to_owned(),
             field: field.to_owned(),
@@ -539,18 +505,12 @@ impl Manifest {
 
 /// Loads a device file or built-in device, with the same checks as an inline device.
 pub fn load_device(path: &Path) -> Result<Device, ManifestError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ManifestError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = btf_core::toml_file::read(path)?;
     parse_device(&text, path)
 }
 
 fn parse_device(text: &str, path: &Path) -> Result<Device, ManifestError> {
-    let device: Device = toml::from_str(text).map_err(|e| ManifestError::Parse {
-        path: path.to_owned(),
-        message: e.to_string(),
-    })?;
+    let device: Device = btf_core::toml_file::parse(text, path, "capture manifest")?;
     check_device(&device).map_err(|(field, message)| ManifestError::Field {
         path: path.to_owned(),
         field,

@@ -17,6 +17,7 @@ pub mod interp;
 pub mod io;
 pub mod metrics;
 pub mod state;
+pub mod toml_file;
 
 pub use dir::{Frame, Spherical};
 pub use grid::AngularGrid;

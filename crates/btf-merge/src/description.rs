@@ -63,35 +63,7 @@ pub struct MaterialDescription {
 }
 
 /// Why a description could not be used.
-#[derive(Debug, thiserror::Error)]
-pub enum DescriptionError {
-    /// The file could not be read.
-    #[error("cannot read '{path}': {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What the OS said.
-        source: std::io::Error,
-    },
-    /// Malformed TOML or a missing, unknown or mistyped field.
-    #[error("'{path}' is not a valid material description: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message.
-        message: String,
-    },
-    /// A field holds a value that cannot work.
-    #[error("'{path}': field `{field}`: {message}")]
-    Field {
-        /// The file.
-        path: PathBuf,
-        /// The field, as a TOML path.
-        field: String,
-        /// What is wrong and what is expected.
-        message: String,
-    },
-}
+pub type DescriptionError = btf_core::toml_file::FileError;
 
 /// A valid name for a material or state.
 pub fn valid_name(name: &str) -> bool {
@@ -114,19 +86,13 @@ struct SyntheticState {
 impl MaterialDescription {
     /// Reads and checks a description.
     pub fn load(path: &Path) -> Result<Self, DescriptionError> {
-        let text = std::fs::read_to_string(path).map_err(|source| DescriptionError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text = btf_core::toml_file::read(path)?;
         Self::parse(&text, path)
     }
 
     /// Parses and checks description text; `path` is for messages.
     pub fn parse(text: &str, path: &Path) -> Result<Self, DescriptionError> {
-        let mut d: Self = toml::from_str(text).map_err(|e| DescriptionError::Parse {
-            path: path.to_owned(),
-            message: e.to_string(),
-        })?;
+        let mut d: Self = btf_core::toml_file::parse(text, path, "material description")?;
         let field = |field: &str, message: String| DescriptionError::Field {
             path: path.to_owned(),
             field: field.to_owned(),

@@ -203,35 +203,7 @@ fn direction_resolution() -> [u32; 2] {
 pub use crate::shade::MAX_LIGHTS;
 
 /// Why a scene could not be used.
-#[derive(Debug, thiserror::Error)]
-pub enum SceneError {
-    /// Unreadable file.
-    #[error("cannot read '{path}': {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What the OS said.
-        source: std::io::Error,
-    },
-    /// Malformed TOML or a missing, unknown or mistyped field.
-    #[error("'{path}' is not a valid scene: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message.
-        message: String,
-    },
-    /// A value that cannot work.
-    #[error("'{path}': field `{field}`: {message}")]
-    Field {
-        /// The file.
-        path: PathBuf,
-        /// The field.
-        field: String,
-        /// What is wrong.
-        message: String,
-    },
-}
+pub type SceneError = btf_core::toml_file::FileError;
 
 /// A scene with its paths resolved.
 #[derive(Clone, Debug)]
@@ -263,10 +235,7 @@ impl Scene {
     /// where the material, meshes and environment maps are looked up (an embedded scene
     /// passes a path in the folder it stands for).
     pub fn parse(text: &str, path: &Path) -> Result<LoadedScene, SceneError> {
-        let scene: Scene = toml::from_str(text).map_err(|e| SceneError::Parse {
-            path: path.to_owned(),
-            message: e.to_string(),
-        })?;
+        let scene: Scene = btf_core::toml_file::parse(text, path, "scene")?;
         let field = |f: &str, m: String| SceneError::Field {
             path: path.to_owned(),
             field: f.into(),

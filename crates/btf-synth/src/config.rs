@@ -5,7 +5,7 @@ use crate::material::{FibreMaterial, FibreState, MaterialParams};
 use crate::relief::ReliefSettings;
 use btf_capture::{ExrCompression, PixelType, SamplePlane};
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// A material config with a synthetic section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -99,52 +99,18 @@ pub struct SensorSettings {
 }
 
 /// Why a config could not be used.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("cannot read '{path}': {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What the OS said.
-        source: std::io::Error,
-    },
-    /// Malformed TOML, missing, unknown or mistyped field.
-    #[error("'{path}' is not a valid material config: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message, naming the field and line.
-        message: String,
-    },
-    /// A value is out of range.
-    #[error("'{path}': field `{field}`: {message}")]
-    Field {
-        /// The file.
-        path: PathBuf,
-        /// The field, as a TOML path.
-        field: String,
-        /// What is wrong.
-        message: String,
-    },
-}
+pub type ConfigError = btf_core::toml_file::FileError;
 
 impl MaterialConfig {
     /// Reads and checks a config file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text = btf_core::toml_file::read(path)?;
         Self::parse(&text, path)
     }
 
     /// Parses and checks config text; `path` is for messages.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: path.to_owned(),
-            message: e.to_string(),
-        })?;
+        let config: Self = btf_core::toml_file::parse(text, path, "material config")?;
         config
             .check()
             .map_err(|(field, message)| ConfigError::Field {
