@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{btf, root, text};
+use common::{Edit, btf, root, text};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -15,9 +15,9 @@ fn config(dir: &Path, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
         std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
     assert!(default.contains("sweep = []") && default.contains("resolution = [64, 64]"));
     let text = default
-        .replace("turntable_steps = 4", "turntable_steps = 1")
-        .replace("resolution = [64, 64]", "resolution = [16, 16]")
-        .replace("sweep = []", "sweep = [4]");
+        .edit("turntable_steps = 4", "turntable_steps = 1")
+        .edit("resolution = [64, 64]", "resolution = [16, 16]")
+        .edit("sweep = []", "sweep = [4]");
     let path = dir.join(name);
     std::fs::write(&path, edit(text)).unwrap();
     path
@@ -122,7 +122,7 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     // Component counts: compression, merge and previews; not synthesis, resampling or the
     // sweep (whose components are its own).
     let cfg2 = config(dir.path(), "velvet2.toml", |t| {
-        t.replace("sweep = [4]", "sweep = [4]\ncomponents = [20, 6, 6]")
+        t.edit("sweep = [4]", "sweep = [4]\ncomponents = [20, 6, 6]")
     });
     assert_eq!(
         ran(&build(&cfg2, &a, &[])),
@@ -144,8 +144,8 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     );
     // One state's physics: that state's whole chain, then merge and previews.
     let cfg3 = config(dir.path(), "velvet3.toml", |t| {
-        t.replace("lean_deg = 45.0", "lean_deg = 40.0")
-            .replace("sweep = [4]", "sweep = [4]\ncomponents = [20, 6, 6]")
+        t.edit("lean_deg = 45.0", "lean_deg = 40.0")
+            .edit("sweep = [4]", "sweep = [4]\ncomponents = [20, 6, 6]")
     });
     assert_eq!(
         ran(&build(&cfg3, &a, &[])),
@@ -339,7 +339,7 @@ fn default_outputs_look_right(out: &Path) {
 fn one_state_per_job_then_merge_picks_up_the_finished_ones() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config(dir.path(), "velvet.toml", |t| {
-        t.replace("sweep = [4]", "sweep = []")
+        t.edit("sweep = [4]", "sweep = []")
     });
     let out = dir.path().join("o");
     for state in ["upright", "along", "against"] {
@@ -477,8 +477,15 @@ sweep = []
         btf_capture::Manifest::load(&dir.path().join("lab/along/manifest.toml")).unwrap();
     let image = &manifest.image_refs()[7].path;
     let bytes = std::fs::read(image).unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(20));
     std::fs::write(image, bytes).unwrap();
+    // A new mtime for certain (set, not waited for: a coarse file-system clock could give
+    // the rewrite the old one).
+    std::fs::File::options()
+        .write(true)
+        .open(image)
+        .unwrap()
+        .set_modified(std::time::SystemTime::now() + std::time::Duration::from_secs(5))
+        .unwrap();
     assert_eq!(
         ran(&build(&cfg, &out, &[])),
         sorted(&[
@@ -500,7 +507,7 @@ sweep = []
         &cfg,
         std::fs::read_to_string(&cfg)
             .unwrap()
-            .replace("manifest = \"lab/along/manifest.toml\"\n", ""),
+            .edit("manifest = \"lab/along/manifest.toml\"\n", ""),
     )
     .unwrap();
     let o = btf(&[

@@ -7,14 +7,14 @@ use btf_synth::{MaterialConfig, Plan};
 use std::process::Command;
 
 mod common;
-use common::{btf, root, synth, text};
+use common::{Edit, btf, root, synth, text};
 
 /// The default config with its capture shrunk (1 state, 1 rotation, 8 x 8 pixels) so that
 /// error tests run in a second.
 fn tiny(default: String) -> String {
     default
-        .replace("turntable_steps = 4", "turntable_steps = 1")
-        .replace("image_size = [48, 48]", "image_size = [8, 8]")
+        .edit("turntable_steps = 4", "turntable_steps = 1")
+        .edit("image_size = [48, 48]", "image_size = [8, 8]")
 }
 
 #[test]
@@ -194,20 +194,20 @@ fn broken_configs_give_one_clear_error_naming_the_field() {
     );
     let cases = [
         (
-            good.replace("fibre_roughness = 0.3", "fibre_roughness = 0.0"),
+            good.edit("fibre_roughness = 0.3", "fibre_roughness = 0.0"),
             "synthetic.material.fibre_roughness",
         ),
         (
-            good.replace("lean_deg = 60.0", "lean_deg = 95.0"),
+            good.edit("lean_deg = 60.0", "lean_deg = 95.0"),
             "synthetic.states[1].lean_deg",
         ),
         (
-            good.replace("device = \"dome2\"", "device = \"dome9\""),
+            good.edit("device = \"dome2\"", "device = \"dome9\""),
             "unknown device 'dome9'",
         ),
-        (good.replace("supersampling = 2\n", ""), "supersampling"),
+        (good.edit("supersampling = 2\n", ""), "supersampling"),
         (
-            good.replace("[synthetic.sample]", "[synthetic.sample]\ncolour = 1"),
+            good.edit("[synthetic.sample]", "[synthetic.sample]\ncolour = 1"),
             "colour",
         ),
     ];

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::Output;
 
 mod common;
-use common::{bench_value, btf, root, text};
+use common::{Edit, bench_value, btf, root, text};
 
 fn run(args: &[&str]) -> Output {
     let out = btf(args);
@@ -27,7 +27,7 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
         &config,
         std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
             .unwrap()
-            .replace("resolution = [64, 64]", "resolution = [16, 16]"),
+            .edit("resolution = [64, 64]", "resolution = [16, 16]"),
     )
     .unwrap();
     run(&[

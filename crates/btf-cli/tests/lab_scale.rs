@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
-use common::{bench_value, btf, resample, synth, text};
+use common::{Edit, bench_value, btf, resample, synth, text};
 
 /// Every entry of `dir`, names only, sorted.
 fn listing(dir: &Path) -> Vec<String> {
@@ -89,7 +89,9 @@ fn buckets_give_the_tiled_store_bit_for_bit_and_the_plan_is_printed_first() {
     std::fs::create_dir(&scratch).unwrap();
     // 16 x 16 texels x 8712 images: 27 MB of samples; a 26 MiB budget holds tiles of a few
     // dozen texels, so the tiles method reads every image once per tile.
-    let budget = ["--memory-budget", "26MiB"];
+    // Two workers pinned: the budget holds a tile only at a known thread count (each worker
+    // decodes an image of its own), so the test means the same on a bigger machine.
+    let budget = ["--memory-budget", "26MiB", "--jobs", "2"];
     let tiled = dir.path().join("tiled.resampled");
     let out = resample(
         &manifest,
@@ -188,7 +190,7 @@ fn a_scratch_disk_too_small_or_filling_up_is_a_named_error_that_leaves_nothing()
     assert!(text_m.contains("resolution = [16, 16]"));
     std::fs::write(
         &big,
-        text_m.replace("resolution = [16, 16]", "resolution = [4096, 4096]"),
+        text_m.edit("resolution = [16, 16]", "resolution = [4096, 4096]"),
     )
     .unwrap();
     let needed = (4096u64 * 4096 * 8712 * 12).to_string();

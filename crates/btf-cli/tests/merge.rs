@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{btf, root, text};
+use common::{Edit, btf, root, text};
 use std::path::Path;
 use std::process::Output;
 
@@ -28,8 +28,8 @@ fn default_material_merges_and_each_state_decodes_as_its_dfmf_file() {
     std::fs::write(
         &config,
         default
-            .replace("turntable_steps = 4", "turntable_steps = 1")
-            .replace("resolution = [64, 64]", "resolution = [16, 16]"),
+            .edit("turntable_steps = 4", "turntable_steps = 1")
+            .edit("resolution = [64, 64]", "resolution = [16, 16]"),
     )
     .unwrap();
     run(&["synth", s(&config), "--out", s(&d.join("cap"))]);
@@ -98,7 +98,7 @@ fn default_material_merges_and_each_state_decodes_as_its_dfmf_file() {
         &broken,
         std::fs::read_to_string(&config)
             .unwrap()
-            .replace("symmetry = \"none\"", "symmetry = \"isotropic\""),
+            .edit("symmetry = \"none\"", "symmetry = \"isotropic\""),
     )
     .unwrap();
     let out = btf(&["merge", s(&broken), "--inputs", s(d), "--out", s(&material)]);

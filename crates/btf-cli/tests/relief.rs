@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 mod common;
-use common::{bench_value, btf, synth, text};
+use common::{Edit, bench_value, btf, synth, text};
 
 /// The default material with the test's capture settings and `relief` (a TOML table body,
 /// or empty for a flat sample).
@@ -21,8 +21,8 @@ fn capture(dir: &Path, relief: &str) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     synth(dir, "along", |t| {
         let t = t
-            .replace("turntable_steps = 4", "turntable_steps = 2")
-            .replace("image_size = [48, 48]", "image_size = [32, 32]");
+            .edit("turntable_steps = 4", "turntable_steps = 2")
+            .edit("image_size = [48, 48]", "image_size = [32, 32]");
         if relief.is_empty() {
             t
         } else {
@@ -225,7 +225,14 @@ fn a_ridge_hides_the_texels_behind_it_from_grazing_cameras_and_they_are_masked_a
     let out = resample(
         &manifest,
         &bucketed,
-        &["--memory-budget", "20MiB", "--read", "buckets"],
+        &[
+            "--memory-budget",
+            "20MiB",
+            "--jobs",
+            "2",
+            "--read",
+            "buckets",
+        ],
     );
     assert!(bench_value(&out, "tiles").parse::<usize>().unwrap() > 1);
     assert_eq!(

@@ -6,7 +6,7 @@ use btf_resample::StoreReader;
 use btf_synth::MaterialConfig;
 
 mod common;
-use common::{bench_value, resample, synth, text};
+use common::{Edit, bench_value, resample, synth, text};
 
 #[test]
 fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handedness() {
@@ -74,7 +74,7 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
     // texels leave the sample and are masked, and the edge texels measure worse.
     std::fs::create_dir_all(dir.path().join("bare")).unwrap();
     let bare = synth(&dir.path().join("bare"), "along", |t| {
-        t.replace("margin_mm = 4.0", "margin_mm = 0.0")
+        t.edit("margin_mm = 4.0", "margin_mm = 0.0")
     });
     let bare_out = resample(&bare, &dir.path().join("bare.resampled"), &[]);
     assert!(bare_out.status.success(), "{}", text(&bare_out));
@@ -163,8 +163,8 @@ fn nan_and_saturated_pixels_are_masked_and_counted() {
     let sensor =
         "\n[synthetic.capture.sensor]\nseed = 3\ndead_pixel_fraction = 0.01\nsaturation = 0.01\n";
     let manifest = synth(dir.path(), "upright", |t| {
-        t.replace("turntable_steps = 4", "turntable_steps = 1")
-            .replace("image_size = [48, 48]", "image_size = [24, 24]")
+        t.edit("turntable_steps = 4", "turntable_steps = 1")
+            .edit("image_size = [48, 48]", "image_size = [24, 24]")
             + sensor
     });
     let store_path = dir.path().join("u.resampled");
@@ -198,8 +198,8 @@ fn nan_and_saturated_pixels_are_masked_and_counted() {
 fn missing_images_are_named_errors_unless_skipped() {
     let dir = tempfile::tempdir().unwrap();
     let manifest = synth(dir.path(), "against", |t| {
-        t.replace("turntable_steps = 4", "turntable_steps = 1")
-            .replace("image_size = [48, 48]", "image_size = [16, 16]")
+        t.edit("turntable_steps = 4", "turntable_steps = 1")
+            .edit("image_size = [48, 48]", "image_size = [16, 16]")
     });
     let gone = manifest.parent().unwrap().join("rot00/cam03/led017.exr");
     std::fs::remove_file(&gone).unwrap();
@@ -247,7 +247,7 @@ fn memory_budget_holds_on_a_capture_larger_than_the_budget_and_tiles_change_noth
     // 390 MB; with a 48 MiB budget the resampler must tile and stream the images in passes.
     let dir = tempfile::tempdir().unwrap();
     let manifest = synth(dir.path(), "along", |t| {
-        t.replace("resolution = [16, 16]", "resolution = [32, 32]")
+        t.edit("resolution = [16, 16]", "resolution = [32, 32]")
     });
     let small = dir.path().join("small.resampled");
     // The tiles method (every image once per tile); the buckets method's budget and store
@@ -255,7 +255,7 @@ fn memory_budget_holds_on_a_capture_larger_than_the_budget_and_tiles_change_noth
     let out = resample(
         &manifest,
         &small,
-        &["--memory-budget", "48MiB", "--read", "tiles"],
+        &["--memory-budget", "48MiB", "--jobs", "2", "--read", "tiles"],
     );
     assert!(out.status.success(), "{}", text(&out));
     let passes: usize = bench_value(&out, "passes").parse().unwrap();

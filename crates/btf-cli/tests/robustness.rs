@@ -6,14 +6,14 @@
 
 mod common;
 
-use common::{btf, root, text};
+use common::{Edit, btf, root, text};
 use std::path::Path;
 
 /// Builds a config at one turntable step without the sweep; returns the output folder.
 fn build(dir: &Path, config: &str) -> std::path::PathBuf {
     let text = std::fs::read_to_string(root().join("configs/materials").join(config))
         .unwrap()
-        .replace("turntable_steps = 4", "turntable_steps = 1")
+        .edit("turntable_steps = 4", "turntable_steps = 1")
         + "\n[build]\nsweep = []\n";
     let cfg = dir.join(config);
     std::fs::write(&cfg, text).unwrap();

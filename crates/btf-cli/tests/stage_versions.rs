@@ -8,7 +8,7 @@
 
 mod common;
 
-use common::{btf, root, text};
+use common::{Edit, btf, root, text};
 use std::path::Path;
 
 /// (stage, the version the fingerprint belongs to, fingerprint).
@@ -88,9 +88,9 @@ fn each_stage_output_on_a_fixed_input_matches_the_fingerprint_pinned_with_its_ve
     // The default material, 2 x 2 texels, one turntable step, 8 x 8-pixel images.
     let config = std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
         .unwrap()
-        .replace("resolution = [64, 64]", "resolution = [2, 2]")
-        .replace("turntable_steps = 4", "turntable_steps = 1")
-        .replace("image_size = [48, 48]", "image_size = [8, 8]");
+        .edit("resolution = [64, 64]", "resolution = [2, 2]")
+        .edit("turntable_steps = 4", "turntable_steps = 1")
+        .edit("image_size = [48, 48]", "image_size = [8, 8]");
     std::fs::write(dir.path().join("m.toml"), config).unwrap();
     run(&[
         "synth",
@@ -146,7 +146,7 @@ fn each_stage_output_on_a_fixed_input_matches_the_fingerprint_pinned_with_its_ve
             "material = \"../../out/velvet-default/velvet-default.material\"",
             &format!("material = {:?}", d("tiny.material")),
         )
-        .replace("resolution = [1024, 768]", "resolution = [32, 24]")
+        .edit("resolution = [1024, 768]", "resolution = [32, 24]")
         .replace(
             "direction_resolution = [256, 256]",
             "direction_resolution = [16, 16]",

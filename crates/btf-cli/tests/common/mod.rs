@@ -8,6 +8,23 @@ pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// A checked text edit for the tests' configs: `text` with `from` replaced by `to`, failing
+/// when `from` is not there (a config that lost that line would otherwise be tested
+/// unedited, and the test would pass for the wrong reason).
+#[allow(dead_code)] // not every test binary edits configs
+pub trait Edit {
+    /// `self` with every `from` replaced by `to`; panics when there is none.
+    fn edit(&self, from: &str, to: &str) -> String;
+}
+
+impl<T: AsRef<str> + ?Sized> Edit for T {
+    fn edit(&self, from: &str, to: &str) -> String {
+        let text = self.as_ref();
+        assert!(text.contains(from), "the text to edit has no {from:?}");
+        text.replace(from, to)
+    }
+}
+
 /// Runs the `btf` binary under test.
 pub fn btf(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_btf"))
