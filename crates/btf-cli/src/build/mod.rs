@@ -207,16 +207,7 @@ mod tests {
             };
             std::fs::write(&config, edited).unwrap();
             let out = dir.path().join("out");
-            let args = BuildArgs {
-                config: &config,
-                out: &out,
-                states: &[],
-                texel_rows: None,
-                memory_budget: None,
-                force: false,
-                jobs: None,
-                parallel: None,
-            };
+            let args = whole_build(&config, &out);
             let e = format!("{:#}", plan(&args, Versions::CURRENT).err().expect(line));
             assert!(e.contains(says) && e.contains("m.toml"), "{line}: {e}");
             assert!(!out.exists());
@@ -239,6 +230,20 @@ mod tests {
         assert_eq!(m["usage_cpu_seconds"], "0.5");
     }
 
+    /// The arguments of `btf build CONFIG --out OUT`, every state, defaults otherwise.
+    fn whole_build<'a>(config: &'a Path, out: &'a Path) -> BuildArgs<'a> {
+        BuildArgs {
+            config,
+            out,
+            states: &[],
+            texel_rows: None,
+            memory_budget: None,
+            force: false,
+            jobs: None,
+            parallel: None,
+        }
+    }
+
     /// Plans the default config (with `edit` appended) into a scratch folder; returns the
     /// stage keys by id.
     fn keys(dir: &Path, edit: &str, versions: Versions) -> BTreeMap<String, String> {
@@ -250,16 +255,7 @@ mod tests {
         let config = dir.join("m.toml");
         std::fs::write(&config, format!("{text}\n{edit}")).unwrap();
         let out = dir.join("out");
-        let args = BuildArgs {
-            config: &config,
-            out: &out,
-            states: &[],
-            texel_rows: None,
-            memory_budget: None,
-            force: false,
-            jobs: None,
-            parallel: None,
-        };
+        let args = whole_build(&config, &out);
         let plan = plan(&args, versions).unwrap();
         assert!(!out.exists(), "planning wrote to the output folder");
         assert!(plan.whole && plan.studio.is_some() && !plan.scene_files.is_empty());
