@@ -34,7 +34,6 @@ const status = {
 };
 window.btfViewer = status;
 
-const GLOBALS_BYTES = 880;
 
 function fail(text) {
   status.phase = "error";
@@ -113,6 +112,16 @@ class Remote {
     }
     return r.body;
   }
+}
+
+/** The uniform block's layout as `btf web` wrote it into scene.json (gpu.rs's `globals_layout`). */
+function globalsLayout(scene) {
+  const G = scene.globals;
+  const fields = ["view_proj", "eye", "lights", "angles", "layer_base", "dims", "counts", "table", "dir_dims", "sampling", "dir_scale", "background"];
+  const ok = G && Number.isInteger(G.bytes) && G.bytes > 0 && G.bytes <= 65536 && Number.isInteger(G.light_bytes) && Number.isInteger(G.max_lights)
+    && G.offsets && fields.every((k) => Object.hasOwn(G.offsets, k) && Number.isInteger(G.offsets[k]) && G.offsets[k] % 16 === 0 && G.offsets[k] < G.bytes);
+  if (!ok) throw new M.MaterialError("scene.json has no valid `globals` layout: write it with this version of btf web");
+  return G;
 }
 
 function progress(text) {
@@ -252,7 +261,8 @@ async function main() {
   context.configure({ device, format: canvasFormat, alphaMode: "opaque" });
   const frame = device.createTexture({ size: [W, H], format: "rgba16float", usage: GPUTextureUsage.RENDER_ATTACHMENT | GPUTextureUsage.TEXTURE_BINDING });
   const depth = device.createTexture({ size: [W, H], format: "depth32float", usage: GPUTextureUsage.RENDER_ATTACHMENT });
-  const globals = device.createBuffer({ size: GLOBALS_BYTES, usage: GPUBufferUsage.UNIFORM | GPUBufferUsage.COPY_DST });
+  const G = globalsLayout(scene);
+  const globals = device.createBuffer({ size: G.bytes, usage: GPUBufferUsage.UNIFORM | GPUBufferUsage.COPY_DST });
   const vertexBuffer = device.createBuffer({ size: mesh.vertices.byteLength, usage: GPUBufferUsage.VERTEX | GPUBufferUsage.COPY_DST });
   device.queue.writeBuffer(vertexBuffer, 0, mesh.vertices);
   const indexBuffer = device.createBuffer({ size: Math.max(mesh.indices.byteLength, 4), usage: GPUBufferUsage.INDEX | GPUBufferUsage.COPY_DST });
@@ -365,24 +375,27 @@ async function main() {
   // The uniform block (Globals in render.wgsl; offsets as gpu.rs lays them out).
   const orbit = new Orbit(scene.camera.position, scene.camera.target);
   function writeGlobals(view) {
-    const b = new ArrayBuffer(GLOBALS_BYTES);
+    const b = new ArrayBuffer(G.bytes);
     const f = new Float32Array(b);
     const u = new Uint32Array(b);
-    f.set(view.viewProj, 0);
-    f.set([...view.eye, 1], 16);
-    lights.slice(0, 16).forEach((l, i) => {
-      f.set([...l.vector, l.point ? 1 : 0], 20 + 8 * i);
-      f.set([...l.rgb, 0], 24 + 8 * i);
+    // Offsets in 4-byte words, from gpu.rs's struct (scene.json's `globals`).
+    const at = (field) => G.offsets[field] / 4;
+    f.set(view.viewProj, at("view_proj"));
+    f.set([...view.eye, 1], at("eye"));
+    lights.slice(0, G.max_lights).forEach((l, i) => {
+      const light = at("lights") + (i * G.light_bytes) / 4;
+      f.set([...l.vector, l.point ? 1 : 0], light);
+      f.set([...l.rgb, 0], light + 4);
     });
-    f.set(table.angles.slice(0, 8), 148);
-    gpu.layerBase.forEach((base, s) => u.set([...base, 0], 156 + 4 * s));
-    u.set([h.width, h.height, h.nLights, h.lut], 192);
-    u.set([Math.min(lights.length, 16), table.angles.length, h.colourModel, h.cosine], 196);
-    f.set([table.dominant, table.hasDominant, table.symmetry, 0], 200);
-    u.set([DW, DH, 0, 0], 204);
-    u.set([scene.filter, scene.tiling, levels, 0], 208);
-    f.set([scene.direction_scale[0], scene.direction_scale[1], 0, 0], 212);
-    f.set([...scene.background, 1], 216);
+    f.set(table.angles.slice(0, 8), at("angles"));
+    gpu.layerBase.forEach((base, s) => u.set([...base, 0], at("layer_base") + 4 * s));
+    u.set([h.width, h.height, h.nLights, h.lut], at("dims"));
+    u.set([Math.min(lights.length, G.max_lights), table.angles.length, h.colourModel, h.cosine], at("counts"));
+    f.set([table.dominant, table.hasDominant, table.symmetry, 0], at("table"));
+    u.set([DW, DH, 0, 0], at("dir_dims"));
+    u.set([scene.filter, scene.tiling, levels, 0], at("sampling"));
+    f.set([scene.direction_scale[0], scene.direction_scale[1], 0, 0], at("dir_scale"));
+    f.set([...scene.background, 1], at("background"));
     device.queue.writeBuffer(globals, 0, b);
   }
 

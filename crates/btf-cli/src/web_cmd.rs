@@ -338,13 +338,19 @@ fn build_site(material: &Path, scene: Option<&Path>) -> Result<Site> {
                 && !["scene.json", "mesh.bin"].contains(n)
         })
         .map_or_else(|| "material.material".to_string(), str::to_string);
-    let sampling = |filter| match filter {
-        btf_render::shade::Filter::Nearest => 0,
-        btf_render::shade::Filter::Linear => 1,
-        btf_render::shade::Filter::Mipmap => 2,
-        btf_render::shade::Filter::Anisotropic => 3,
-    };
     let scale = glam::Vec2::ONE / s.mesh.uv_extent();
+    let g = btf_render::gpu::globals_layout();
+    let globals = serde_json::json!({
+        "bytes": g.bytes,
+        "light_bytes": g.light_bytes,
+        "max_lights": g.max_lights,
+        "max_states": g.max_states,
+        "offsets": g
+            .offsets
+            .iter()
+            .map(|(k, v)| (k.to_string(), serde_json::json!(v)))
+            .collect::<serde_json::Map<_, _>>(),
+    });
     let json = serde_json::json!({
         "material": name,
         "scene": loaded.path.display().to_string(),
@@ -352,11 +358,10 @@ fn build_site(material: &Path, scene: Option<&Path>) -> Result<Site> {
         "exposure": s.exposure,
         "background": s.background,
         "direction_resolution": s.direction_resolution,
-        "filter": sampling(s.filter),
-        "tiling": match s.tiling {
-            btf_render::shade::Tiling::Plain => 0,
-            btf_render::shade::Tiling::Seamless => 1,
-        },
+        "filter": s.filter.code(),
+        "tiling": s.tiling.code(),
+        // The uniform block's layout, from gpu.rs's struct: the page writes it with these.
+        "globals": globals,
         "components": s.components,
         "direction_scale": [scale.x, scale.y],
         "camera": {

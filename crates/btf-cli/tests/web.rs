@@ -127,6 +127,19 @@ fn btf_web_answers_range_requests() {
     let json: serde_json::Value = serde_json::from_slice(&body).unwrap();
     assert_eq!(json["material"], "m.material");
     assert_eq!(json["lights"].as_array().unwrap().len(), 2);
+    // The page writes the uniform block with gpu.rs's own layout (tests/shader.rs in
+    // btf-render checks that layout against render.wgsl).
+    let g = btf_render::gpu::globals_layout();
+    assert_eq!(json["globals"]["bytes"], g.bytes);
+    assert_eq!(json["globals"]["light_bytes"], g.light_bytes);
+    assert_eq!(json["globals"]["max_lights"], g.max_lights);
+    assert_eq!(g.offsets.len(), 12);
+    for (field, offset) in &g.offsets {
+        assert_eq!(json["globals"]["offsets"][field], *offset, "{field}");
+    }
+    let loaded = btf_render::scene::Scene::load(&scene).unwrap();
+    assert_eq!(json["filter"], loaded.scene.filter.code());
+    assert_eq!(json["tiling"], loaded.scene.tiling.code());
     let (_, mesh) = get("/mesh.bin", "");
     let n = json["mesh"]["vertices"].as_u64().unwrap() * 44
         + json["mesh"]["indices"].as_u64().unwrap() * 4;

@@ -6,7 +6,7 @@ use crate::brush::{DirectionTexture, Rect};
 use crate::cpu::{Image, View};
 use crate::mesh::Mesh;
 use crate::shade::MAX_LIGHTS;
-use crate::shade::{Evaluator, Filter, ShadeLight, Tiling};
+use crate::shade::{Evaluator, ShadeLight};
 use btf_merge::Symmetry;
 use btf_merge::format::Material;
 use glam::Vec3;
@@ -57,6 +57,47 @@ pub struct Globals {
     pub dir_scale: [f32; 4],
     /// Background.
     pub background: [f32; 4],
+}
+
+/// The layout of [`Globals`] for another host of `render.wgsl` (the web page writes the
+/// same uniform block): its size, one light's size and each field's byte offset, from the
+/// Rust struct itself, so the page never restates them.
+pub struct GlobalsLayout {
+    /// Bytes of the whole block.
+    pub bytes: usize,
+    /// Bytes of one light.
+    pub light_bytes: usize,
+    /// Lights the block holds.
+    pub max_lights: usize,
+    /// Loaded states the block's `layer_base` holds.
+    pub max_states: usize,
+    /// (field, byte offset) in the order of the struct.
+    pub offsets: Vec<(&'static str, usize)>,
+}
+
+/// [`GlobalsLayout`] of this build's [`Globals`].
+pub fn globals_layout() -> GlobalsLayout {
+    use std::mem::{offset_of, size_of};
+    GlobalsLayout {
+        bytes: size_of::<Globals>(),
+        light_bytes: size_of::<GpuLight>(),
+        max_lights: MAX_LIGHTS,
+        max_states: 1 + MAX_BRUSHED,
+        offsets: vec![
+            ("view_proj", offset_of!(Globals, view_proj)),
+            ("eye", offset_of!(Globals, eye)),
+            ("lights", offset_of!(Globals, lights)),
+            ("angles", offset_of!(Globals, angles)),
+            ("layer_base", offset_of!(Globals, layer_base)),
+            ("dims", offset_of!(Globals, dims)),
+            ("counts", offset_of!(Globals, counts)),
+            ("table", offset_of!(Globals, table)),
+            ("dir_dims", offset_of!(Globals, dir_dims)),
+            ("sampling", offset_of!(Globals, sampling)),
+            ("dir_scale", offset_of!(Globals, dir_scale)),
+            ("background", offset_of!(Globals, background)),
+        ],
+    }
 }
 
 /// Why the GPU path failed.
@@ -439,16 +480,8 @@ impl GpuRenderer {
             ],
             dir_dims: [directions.width, directions.height, 0, 0],
             sampling: [
-                match eval.sampling.filter {
-                    Filter::Nearest => 0,
-                    Filter::Linear => 1,
-                    Filter::Mipmap => 2,
-                    Filter::Anisotropic => 3,
-                },
-                match eval.sampling.tiling {
-                    Tiling::Plain => 0,
-                    Tiling::Seamless => 1,
-                },
+                eval.sampling.filter.code(),
+                eval.sampling.tiling.code(),
                 eval.levels,
                 0,
             ],

@@ -94,6 +94,28 @@ pub enum Tiling {
     Seamless,
 }
 
+impl Filter {
+    /// The filter's code in the shader's `Globals.sampling.x` (and the web page's).
+    pub fn code(self) -> u32 {
+        match self {
+            Self::Nearest => 0,
+            Self::Linear => 1,
+            Self::Mipmap => 2,
+            Self::Anisotropic => 3,
+        }
+    }
+}
+
+impl Tiling {
+    /// The tiling's code in the shader's `Globals.sampling.y` (and the web page's).
+    pub fn code(self) -> u32 {
+        match self {
+            Self::Plain => 0,
+            Self::Seamless => 1,
+        }
+    }
+}
+
 /// Texture reads of a render.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Sampling {
