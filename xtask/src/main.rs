@@ -43,6 +43,9 @@ fn main() -> ExitCode {
         }
         Some("test") => ensure_software_vulkan().and_then(|()| {
             quiet_mesa();
+            // The gate installs every tool its tests need, so a missing one fails a test
+            // there; a plain `cargo test` skips those tests with a note instead.
+            child_env("BTF_REQUIRE_TOOLS", std::path::Path::new("1"));
             ensure_web_tools()?;
             cargo(&["test", "--workspace", "--release"], &args[1..])
         }),

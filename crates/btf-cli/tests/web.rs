@@ -31,19 +31,33 @@ fn skip() -> bool {
     false
 }
 
-fn node() -> PathBuf {
+/// A tool these tests need is missing: under `cargo xtask test` (which installs the tools and
+/// sets `BTF_REQUIRE_TOOLS=1`) that fails the test; under a plain `cargo test` the test is
+/// skipped with one line saying how to run it.
+fn missing(what: String) -> bool {
+    if std::env::var_os("BTF_REQUIRE_TOOLS").is_some() {
+        panic!("{what}, or set BTF_SKIP_WEB=1");
+    }
+    eprintln!("note: skipped: {what} (`cargo xtask test` installs it and runs this test)");
+    true
+}
+
+/// Node.js, where it runs; `None` (the test skips or fails, see [`missing`]) where not.
+fn node() -> Option<PathBuf> {
     let node = std::env::var_os("BTF_NODE").map_or_else(|| PathBuf::from("node"), PathBuf::from);
     let ok = Command::new(&node)
         .arg("--version")
         .output()
         .is_ok_and(|o| o.status.success());
-    assert!(
-        ok,
-        "the web viewer tests need Node.js ('{}' does not run): install nodejs, or set \
-         BTF_SKIP_WEB=1",
-        node.display()
-    );
-    node
+    if !ok
+        && missing(format!(
+            "the web viewer tests need Node.js ('{}' does not run): install nodejs",
+            node.display()
+        ))
+    {
+        return None;
+    }
+    Some(node)
 }
 
 #[test]
@@ -51,7 +65,8 @@ fn the_page_logic_passes_in_node() {
     if skip() {
         return;
     }
-    let out = Command::new(node())
+    let Some(node) = node() else { return };
+    let out = Command::new(node)
         .args(["--test", "test/unit.test.mjs"])
         .current_dir(root().join("web"))
         .output()
@@ -312,20 +327,22 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
     if skip() {
         return;
     }
-    let node = node();
+    let Some(node) = node() else { return };
     let chromium = std::env::var_os("BTF_CHROMIUM")
         .map_or_else(|| PathBuf::from("/usr/bin/chromium"), PathBuf::from);
-    assert!(
-        chromium.exists(),
-        "the web viewer test needs Debian's chromium at '{}' (apt-get install chromium; \
-         `cargo xtask test` installs it), or set BTF_SKIP_WEB=1",
-        chromium.display()
-    );
-    assert!(
-        root().join("web/node_modules/playwright-core").exists(),
-        "the web viewer test needs playwright-core: run `npm ci` in web/ (`cargo xtask test` \
-         does), or set BTF_SKIP_WEB=1"
-    );
+    if !chromium.exists()
+        && missing(format!(
+            "the web viewer test needs Debian's chromium at '{}' (apt-get install chromium)",
+            chromium.display()
+        ))
+    {
+        return;
+    }
+    if !root().join("web/node_modules/playwright-core").exists()
+        && missing("the web viewer test needs playwright-core: run `npm ci` in web/".into())
+    {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let material = match std::env::var_os("BTF_WEB_MATERIAL") {
