@@ -391,7 +391,20 @@ mod tests {
         let victim = dir.path().join("victim");
         std::fs::write(&victim, b"precious").unwrap();
         std::os::unix::fs::symlink(&victim, dir.path().join(".s.resampled.partial-link")).unwrap();
+        // Another user's temporary is never removed (only root can make one here).
+        let theirs = dir
+            .path()
+            .join(".s.resampled.partial-otherhost-2-klmnopqrst");
+        let other_user = rustix::process::geteuid().is_root() && {
+            std::fs::write(&theirs, b"x").unwrap();
+            std::os::unix::fs::chown(&theirs, Some(65534), Some(65534)).is_ok()
+        };
         assert_eq!(remove_dead_temporaries(&target), 2);
+        assert!(
+            !other_user || theirs.exists(),
+            "another user's file was removed"
+        );
+        let _ = std::fs::remove_file(&theirs);
         assert!(live_tmp.path().exists(), "a live writer's file stays");
         assert!(!dead_here.exists() && !dead_there.exists());
         assert!(victim.exists());
