@@ -4,8 +4,6 @@
 
 import { MaterialError } from "./material.js";
 
-const M = { MaterialError };
-
 /** A read gives up after this long without a byte. */
 export const FETCH_TIMEOUT_MS = 30_000;
 
@@ -25,7 +23,7 @@ export async function fetchBytes(url, range, onBytes, limit, ifRange) {
   for (let tries = 1; ; tries++) {
     const r = await fetchOnce(url, range, onBytes, limit, ifRange);
     if (r.status !== 503) return r;
-    if (tries >= BUSY_TRIES) throw new M.MaterialError(`'${url}': the server was busy (503) ${tries} times in a row, gave up`);
+    if (tries >= BUSY_TRIES) throw new MaterialError(`'${url}': the server was busy (503) ${tries} times in a row, gave up`);
     const wait = Math.min(Math.max(Number(r.retryAfter) || 1, 0.1), 5);
     await new Promise((done) => setTimeout(done, wait * 1000));
   }
@@ -47,14 +45,14 @@ async function fetchOnce(url, range, onBytes, limit, ifRange) {
       return { status: 503, retryAfter: res.headers.get("Retry-After") };
     }
     if (!(res.status === 200 || res.status === 206)) {
-      throw new M.MaterialError(`'${url}': the server answered ${res.status} ${res.statusText}${range ? ` to a request for bytes ${range[0]}-${range[1] - 1}` : ""}`);
+      throw new MaterialError(`'${url}': the server answered ${res.status} ${res.statusText}${range ? ` to a request for bytes ${range[0]}-${range[1] - 1}` : ""}`);
     }
     const length = Number(res.headers.get("Content-Length") ?? NaN);
     // A 206 brings the range asked for; a 200 the whole resource, which may be no longer than `limit`.
     const most = res.status === 206 ? range[1] - range[0] : limit;
     if (Number.isFinite(length) && length > most) {
       await res.body?.cancel();
-      throw new M.MaterialError(`'${url}': the server announced ${length} bytes, more than the ${most} this page accepts here`);
+      throw new MaterialError(`'${url}': the server announced ${length} bytes, more than the ${most} this page accepts here`);
     }
     const reader = res.body.getReader();
     const chunks = [];
@@ -68,11 +66,11 @@ async function fetchOnce(url, range, onBytes, limit, ifRange) {
       onBytes?.(value.length);
       if (got > most || (Number.isFinite(length) && got > length)) {
         await reader.cancel();
-        throw new M.MaterialError(`'${url}': the server sent more than the ${Math.min(most, Number.isFinite(length) ? length : most)} bytes it may`);
+        throw new MaterialError(`'${url}': the server sent more than the ${Math.min(most, Number.isFinite(length) ? length : most)} bytes it may`);
       }
     }
     if (Number.isFinite(length) && got !== length) {
-      throw new M.MaterialError(`'${url}': the connection ended after ${got} of ${length} bytes`);
+      throw new MaterialError(`'${url}': the connection ended after ${got} of ${length} bytes`);
     }
     const body = new Uint8Array(got);
     let at = 0;
@@ -82,9 +80,9 @@ async function fetchOnce(url, range, onBytes, limit, ifRange) {
     }
     return { status: res.status, body, contentRange: res.headers.get("Content-Range"), etag: res.headers.get("ETag") };
   } catch (e) {
-    if (e.name === "AbortError") throw new M.MaterialError(`'${url}': no bytes for ${FETCH_TIMEOUT_MS / 1000} s, gave up`);
-    if (e instanceof M.MaterialError) throw e;
-    throw new M.MaterialError(`'${url}': ${e.message}`);
+    if (e.name === "AbortError") throw new MaterialError(`'${url}': no bytes for ${FETCH_TIMEOUT_MS / 1000} s, gave up`);
+    if (e instanceof MaterialError) throw e;
+    throw new MaterialError(`'${url}': ${e.message}`);
   } finally {
     clearTimeout(timer);
   }

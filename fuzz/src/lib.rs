@@ -109,7 +109,7 @@ pub fn height_map(data: &[u8]) {
 /// looked up and the range taken against a material of 1 MB.
 pub fn http_head(data: &[u8]) {
     let end = http_head::head_end(data).unwrap_or(data.len());
-    if let Ok(head) = http_head::parse_head(&data[..end.min(data.len())]) {
+    if let Ok(head) = http_head::parse_head(&data[..end]) {
         let _ = head.path();
         if let Ok(Some(host)) = head.field("host") {
             let _ = http_head::is_loopback_host(host);

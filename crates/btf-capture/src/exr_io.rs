@@ -114,7 +114,8 @@ pub const MAX_PIXELS: usize = 1 << 26;
 /// for the pixels: a hostile or corrupt header (found by fuzzing: a data window whose maximum
 /// lies below its minimum) would otherwise ask for petabytes. Compression can shrink a flat
 /// image a thousandfold, so the size is bounded absolutely and against 4096 pixels per byte.
-pub(crate) fn check_header(path: &Path) -> Result<(), ExrError> {
+/// Returns the headers, for a caller that checks more of them.
+pub(crate) fn check_header(path: &Path) -> Result<exr::meta::MetaData, ExrError> {
     let unreadable = |message: String| ExrError::Unreadable {
         path: path.to_owned(),
         message,
@@ -137,7 +138,7 @@ pub(crate) fn check_header(path: &Path) -> Result<(), ExrError> {
             }
         }
     }
-    Ok(())
+    Ok(meta)
 }
 
 /// Reads the R, G and B channels of the first RGB layer of an EXR file as f32.

@@ -323,13 +323,8 @@ fn read_exr_heights(path: &Path, res: [u32; 2]) -> Result<Vec<f32>, (String, Str
     if !path.is_file() {
         return Err(bad_file(format!("'{}' does not exist", path.display())));
     }
-    check_header(path).map_err(|e| bad_file(e.to_string()))?;
-    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| {
-        bad_file(format!(
-            "'{}' is not a readable EXR image: {e}",
-            path.display()
-        ))
-    })?;
+    // The headers, read once and checked for sizes no camera writes.
+    let meta = check_header(path).map_err(|e| bad_file(e.to_string()))?;
     let Some(header) = meta.headers.first() else {
         return Err(bad_file(format!("'{}' has no image in it", path.display())));
     };

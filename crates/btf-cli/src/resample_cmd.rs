@@ -80,29 +80,50 @@ fn parse_interpolation(
     reciprocity: &str,
     quantity: &str,
 ) -> Result<btf_resample::Interpolation> {
+    interpolation_named(view_blend, reciprocity, quantity)
+        .map_err(|(name, message)| anyhow::anyhow!("--{name} {message}"))
+}
+
+/// The resampling method its three settings name (the flags of `btf resample`, the fields
+/// of `[build]`); on a bad one, which setting (`interpolation`, `reciprocity` or
+/// `quantity`) and what is wrong with it.
+pub(crate) fn interpolation_named(
+    view_blend: &str,
+    reciprocity: &str,
+    quantity: &str,
+) -> std::result::Result<btf_resample::Interpolation, (&'static str, String)> {
     let names = |all: &[&str]| all.join(", ");
     let method = btf_resample::Interpolation {
-        view_blend: btf_resample::ViewBlend::parse(view_blend).with_context(|| {
-            format!(
-                "--interpolation '{view_blend}': expected one of {}",
-                names(&btf_resample::ViewBlend::ALL.map(|v| v.name()))
+        view_blend: btf_resample::ViewBlend::parse(view_blend).ok_or_else(|| {
+            (
+                "interpolation",
+                format!(
+                    "'{view_blend}', expected one of {}",
+                    names(&btf_resample::ViewBlend::ALL.map(|v| v.name()))
+                ),
             )
         })?,
         reciprocity: match reciprocity {
             "on" => true,
             "off" => false,
-            other => bail!("--reciprocity '{other}': expected on or off"),
+            other => return Err(("reciprocity", format!("'{other}', expected on or off"))),
         },
-        quantity: btf_resample::Quantity::parse(quantity).with_context(|| {
-            format!(
-                "--quantity '{quantity}': expected one of {}",
-                names(&btf_resample::Quantity::ALL.map(|v| v.name()))
+        quantity: btf_resample::Quantity::parse(quantity).ok_or_else(|| {
+            (
+                "quantity",
+                format!(
+                    "'{quantity}', expected one of {}",
+                    names(&btf_resample::Quantity::ALL.map(|v| v.name()))
+                ),
             )
         })?,
     };
-    method
-        .check()
-        .map_err(|e| anyhow::anyhow!("--interpolation {view_blend} --quantity {quantity}: {e}"))?;
+    method.check().map_err(|e| {
+        (
+            "quantity",
+            format!("'{quantity}' with interpolation '{view_blend}': {e}"),
+        )
+    })?;
     Ok(method)
 }
 

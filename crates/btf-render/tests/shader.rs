@@ -48,20 +48,11 @@ fn rust_and_wgsl_layouts_agree() {
     };
     assert_eq!(*span as usize, size_of::<Globals>());
     assert_eq!(layouter[handle].size as usize, size_of::<Globals>());
-    let rust = [
-        ("view_proj", offset_of!(Globals, view_proj)),
-        ("eye", offset_of!(Globals, eye)),
-        ("lights", offset_of!(Globals, lights)),
-        ("angles", offset_of!(Globals, angles)),
-        ("layer_base", offset_of!(Globals, layer_base)),
-        ("dims", offset_of!(Globals, dims)),
-        ("counts", offset_of!(Globals, counts)),
-        ("table", offset_of!(Globals, table)),
-        ("dir_dims", offset_of!(Globals, dir_dims)),
-        ("sampling", offset_of!(Globals, sampling)),
-        ("dir_scale", offset_of!(Globals, dir_scale)),
-        ("background", offset_of!(Globals, background)),
-    ];
+    // The layout the web page is given (`btf web` writes it into scene.json): the shader's.
+    let layout = btf_render::gpu::globals_layout();
+    assert_eq!(layout.bytes, size_of::<Globals>());
+    assert_eq!(layout.light_bytes, size_of::<GpuLight>());
+    let rust = layout.offsets;
     assert_eq!(members.len(), rust.len());
     for (member, (name, offset)) in members.iter().zip(rust) {
         assert_eq!(member.name.as_deref(), Some(name));

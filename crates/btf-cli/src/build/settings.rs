@@ -117,7 +117,6 @@ impl BuildSettings {
         let field = |name: &str, message: String| {
             anyhow::anyhow!("'{}': field `build.{name}`: {message}", config.display())
         };
-        let names = |all: &[&str]| all.join(", ");
         // The methods `btf compress --method` takes (docs/building.md lists single-pass too,
         // which this check used to refuse).
         if !["randomized", "single-pass", "exact"].contains(&self.method.as_str()) {
@@ -132,51 +131,12 @@ impl BuildSettings {
         if let Err(e) = btf_core::grid::AngularGrid::by_name(&self.grid) {
             return Err(field("grid", format!("'{}': {e}", self.grid)));
         }
-        let view_blend = btf_resample::ViewBlend::parse(&self.interpolation).ok_or_else(|| {
-            field(
-                "interpolation",
-                format!(
-                    "'{}', expected one of {}",
-                    self.interpolation,
-                    names(&btf_resample::ViewBlend::ALL.map(|v| v.name()))
-                ),
-            )
-        })?;
-        let reciprocity = match self.reciprocity.as_str() {
-            "on" => true,
-            "off" => false,
-            other => {
-                return Err(field(
-                    "reciprocity",
-                    format!("'{other}', expected on or off"),
-                ));
-            }
-        };
-        let quantity = btf_resample::Quantity::parse(&self.quantity).ok_or_else(|| {
-            field(
-                "quantity",
-                format!(
-                    "'{}', expected one of {}",
-                    self.quantity,
-                    names(&btf_resample::Quantity::ALL.map(|v| v.name()))
-                ),
-            )
-        })?;
-        btf_resample::Interpolation {
-            view_blend,
-            reciprocity,
-            quantity,
-        }
-        .check()
-        .map_err(|e| {
-            field(
-                "quantity",
-                format!(
-                    "'{}' with interpolation '{}': {e}",
-                    self.quantity, self.interpolation
-                ),
-            )
-        })?;
+        crate::resample_cmd::interpolation_named(
+            &self.interpolation,
+            &self.reciprocity,
+            &self.quantity,
+        )
+        .map_err(|(name, message)| field(name, message))?;
         if self.components.contains(&0) {
             return Err(field(
                 "components",
