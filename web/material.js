@@ -85,9 +85,47 @@ function field(file, name, message) {
 function positiveInt(file, obj, name, max = 2 ** 31) {
   const v = obj[name];
   if (!Number.isInteger(v) || v <= 0 || v > max) {
-    throw field(file, name, `${JSON.stringify(v)}, expected an integer in 1..=${max}`);
+    throw field(file, name, `${JSON.stringify(v)}, expected 1 to ${max}`);
   }
   return v;
+}
+
+/** Largest width x height (btf_core::dfmf::MAX_TEXELS, an 8192 x 8192 texture). */
+const MAX_TEXELS = 2 ** 26;
+
+const isUint = (v, max) => Number.isInteger(v) && v >= 0 && v <= max;
+/** What a field of the header must be, as the Rust reader's types (btf-merge format.rs). */
+const KINDS = {
+  string: [(v) => typeof v === "string", "a string"],
+  u32: [(v) => isUint(v, 0xffffffff), "an integer in 0..=4294967295"],
+  u64: [(v) => isUint(v, Number.MAX_SAFE_INTEGER), "a non-negative integer"],
+  i32: [(v) => Number.isInteger(v) && v >= -(2 ** 31) && v < 2 ** 31, "a 32-bit integer"],
+  number: [(v) => typeof v === "number", "a number"],
+  "number?": [(v) => v === undefined || v === null || typeof v === "number", "a number or null"],
+  strings: [(v) => Array.isArray(v) && v.every((x) => typeof x === "string"), "a list of strings"],
+  u32s: [(v) => Array.isArray(v) && v.every((x) => isUint(x, 0xffffffff)), "a list of integers"],
+  list: [(v) => Array.isArray(v), "a list"],
+  "string map": [(v) => v !== null && typeof v === "object" && !Array.isArray(v) && Object.values(v).every((x) => typeof x === "string"), "an object of strings"],
+};
+/** Header fields, every one required but the dominant direction (Rust: `Header`). */
+const HEADER_FIELDS = {
+  format: "string", version: "u32", name: "string", description: "string", dominant_direction_deg: "number?",
+  symmetry: "string", width: "u32", height: "u32", colour_model: "i32", channel_names: "strings", cosine_flag: "u32",
+  ppmm: "number", n_views: "u32", n_lights: "u32", lookup_resolution: "u32", states: "list", provenance: "string map",
+};
+/** A state's fields, every one required (Rust: `StateHeader`). */
+const STATE_FIELDS = { name: "string", kind: "string", brush_angle_deg: "number", components: "u32s", dtypes: "strings", bytes: "u64", source: "string" };
+
+/** Checks `obj` has exactly the fields of `spec`, each of its kind (`prefix` names them). */
+function checkFields(file, obj, spec, prefix) {
+  if (obj === null || typeof obj !== "object" || Array.isArray(obj)) throw field(file, prefix || "__metadata__.btf-material", "expected an object");
+  for (const key of Object.keys(obj)) {
+    if (!Object.hasOwn(spec, key)) throw field(file, `${prefix}${key}`, "unknown field (this viewer reads btf-material version 1)");
+  }
+  for (const [key, kind] of Object.entries(spec)) {
+    const [ok, what] = KINDS[kind];
+    if (!ok(obj[key])) throw field(file, `${prefix}${key}`, `${JSON.stringify(obj[key]) ?? "missing"}, expected ${what}`);
+  }
 }
 
 /**
@@ -155,11 +193,14 @@ export function parseHeader(json, headerLen, fileLength, file) {
   } catch (e) {
     throw field(file, "__metadata__.btf-material", `not valid JSON (${e.message})`);
   }
-  if (h === null || typeof h !== "object") throw field(file, "__metadata__.btf-material", "not an object");
+  checkFields(file, h, HEADER_FIELDS, "");
   if (h.format !== "btf-material") throw field(file, "format", `${JSON.stringify(h.format)}, expected "btf-material"`);
   if (h.version !== 1) throw field(file, "version", `${JSON.stringify(h.version)}, expected 1 (this viewer reads version 1)`);
-  const width = positiveInt(file, h, "width", 65536);
-  const height = positiveInt(file, h, "height", 65536);
+  const { width, height } = h;
+  if (width === 0 || height === 0 || width * height > MAX_TEXELS) {
+    throw field(file, "width x height", `${width} x ${height} texels, expected 1 to ${MAX_TEXELS} texels in all (8192 x 8192)`);
+  }
+  if (h.channel_names.length !== 3) throw field(file, "channel_names", `${h.channel_names.length} channels, expected 3`);
   const nViews = positiveInt(file, h, "n_views", 65536);
   const nLights = positiveInt(file, h, "n_lights", 65536);
   const lut = positiveInt(file, h, "lookup_resolution", 8192);
@@ -167,25 +208,19 @@ export function parseHeader(json, headerLen, fileLength, file) {
   if (h.cosine_flag !== 0 && h.cosine_flag !== 1) throw field(file, "cosine_flag", `${JSON.stringify(h.cosine_flag)}, expected 0 or 1`);
   const symmetry = typeof h.symmetry === "string" ? SYMMETRY.get(h.symmetry) : undefined;
   if (symmetry === undefined) throw field(file, "symmetry", `${JSON.stringify(h.symmetry)}, expected none, perpendicular-reversal or isotropic`);
-  const dominant = h.dominant_direction_deg;
-  if (dominant !== null && !(typeof dominant === "number" && Number.isFinite(dominant))) {
-    throw field(file, "dominant_direction_deg", `${JSON.stringify(dominant)}, expected degrees or null`);
-  }
-  if (!Array.isArray(h.states) || h.states.length === 0) throw field(file, "states", "expected a non-empty list");
+  const dominant = h.dominant_direction_deg ?? null;
   const states = h.states.map((s, i) => {
     const f = (n) => `states[${i}].${n}`;
-    if (!s || typeof s.name !== "string" || !NAME.test(s.name)) throw field(file, f("name"), `${JSON.stringify(s?.name)}, expected ASCII letters, digits, - and _`);
+    checkFields(file, s, STATE_FIELDS, `states[${i}].`);
+    if (!NAME.test(s.name)) throw field(file, f("name"), `${JSON.stringify(s.name)}, expected ASCII letters, digits, - and _`);
     if (s.kind !== "initial" && s.kind !== "brushed") throw field(file, f("kind"), `${JSON.stringify(s.kind)}, expected initial or brushed`);
-    if (s.kind === "brushed" && !(typeof s.brush_angle_deg === "number" && Number.isFinite(s.brush_angle_deg))) {
-      throw field(file, f("brush_angle_deg"), `${JSON.stringify(s.brush_angle_deg)}, expected degrees`);
-    }
-    if (!Array.isArray(s.components) || s.components.length !== 3 || !s.components.every((k) => Number.isInteger(k) && k > 0 && k <= 4096)) {
+    if (s.components.length !== 3 || !s.components.every((k) => k > 0 && k <= 4096)) {
       throw field(file, f("components"), `${JSON.stringify(s.components)}, expected three counts in 1..=4096`);
     }
-    if (!Array.isArray(s.dtypes) || s.dtypes.length !== 3 || !s.dtypes.every((d) => d === "F16" || d === "F32")) {
+    if (s.dtypes.length !== 3 || !s.dtypes.every((d) => d === "F16" || d === "F32")) {
       throw field(file, f("dtypes"), `${JSON.stringify(s.dtypes)}, expected three of F16, F32`);
     }
-    return { name: s.name, kind: s.kind, angleDeg: s.brush_angle_deg ?? 0, components: s.components, dtypes: s.dtypes };
+    return { name: s.name, kind: s.kind, angleDeg: s.brush_angle_deg, components: s.components, dtypes: s.dtypes };
   });
   if (states.filter((s) => s.kind === "initial").length !== 1) throw field(file, "states", "expected exactly one state of kind initial");
   const expect = (name, dtype, shape) => {
@@ -201,8 +236,11 @@ export function parseHeader(json, headerLen, fileLength, file) {
       const layers = Math.ceil(s.components[c] / 4);
       expect(`${s.name}.c${c}.textures`, s.dtypes[c], [layers, height, width, 4]);
       expect(`${s.name}.c${c}.abrdfs`, s.dtypes[c], [layers, nViews, nLights, 4]);
+      expect(`${s.name}.c${c}.singular_values`, "F32", [s.components[c]]);
     }
   }
+  expect("grid.views", "F32", [nViews, 2]);
+  expect("grid.lights", "F32", [nLights, 2]);
   for (const which of ["views", "lights"]) {
     expect(`lookup.${which}.indices`, "U32", [lut, lut, 4]);
     expect(`lookup.${which}.weights`, "F32", [lut, lut, 4]);

@@ -1,7 +1,7 @@
 //! The fuzz entry points: each feeds arbitrary bytes to one of our readers of hostile input.
 //! A reader may refuse the input with an error; it must never panic, hang or allocate what
 //! the input merely claims. Shared by the cargo-fuzz targets and, over the committed corpus,
-//! by a stable regression test (`crates/btf-cli/tests/fuzz_corpus.rs` includes this file).
+//! by a stable regression test (`crates/btf-cli/tests/it/fuzz_corpus.rs` includes this file).
 
 use std::path::{Path, PathBuf};
 

@@ -13,7 +13,7 @@
 //   {report: PATH, timeFrames: N}    window.btfViewer and the message shown, as JSON (with
 //                                    timeFrames, the mean of N frames drawn back to back)
 // A run with `webgpu: false` starts Chromium without WebGPU (the fallback message).
-// `crates/btf-cli/tests/web.rs` writes the jobs and checks what comes back.
+// `crates/btf-cli/tests/it/web.rs` writes the jobs and checks what comes back.
 
 import { readFileSync, writeFileSync } from "node:fs";
 import { launch } from "./chromium.mjs";

@@ -1,6 +1,6 @@
 // The page's logic in node (no browser, no GPU): the material header and its checks against
 // hostile files, the order and extent of the progressive byte ranges, half floats, the mip
-// chain, the brush and its EXR. `cargo test` runs this file (crates/btf-cli/tests/web.rs).
+// chain, the brush and its EXR. `cargo test` runs this file (crates/btf-cli/tests/it/web.rs).
 
 import test from "node:test";
 import assert from "node:assert/strict";
@@ -28,10 +28,12 @@ function material({ w = 4, h = 2, nv = 3, nl = 5, r = 2, states = [["initial", "
     add(`lookup.${which}.weights`, "F32", [r, r, 4]);
   }
   const size = { F16: 2, F32: 4, U32: 4 };
+  // Every field the Rust writer writes (btf-merge format.rs `Header`), as it writes them.
   const meta = {
-    format: "btf-material", version: 1, name: "t", dominant_direction_deg: 0, symmetry: "none",
-    width: w, height: h, colour_model: 11, cosine_flag: 0, n_views: nv, n_lights: nl, lookup_resolution: r,
-    states: states.map(([name, kind, k]) => ({ name, kind, brush_angle_deg: kind === "brushed" ? 0 : null, components: k, dtypes: ["F16", "F16", "F16"] })),
+    format: "btf-material", version: 1, name: "t", description: "", dominant_direction_deg: 0, symmetry: "none",
+    width: w, height: h, colour_model: 11, channel_names: ["Y", "U", "V"], cosine_flag: 0, ppmm: 1, n_views: nv, n_lights: nl, lookup_resolution: r,
+    states: states.map(([name, kind, k]) => ({ name, kind, brush_angle_deg: 0, components: k, dtypes: ["F16", "F16", "F16"], bytes: 0, source: "" })),
+    provenance: {},
   };
   const top = { __metadata__: { "btf-material": JSON.stringify(meta) } };
   let at = 0;
@@ -113,6 +115,20 @@ test("hostile and truncated files give messages that name the file and the field
   bad(material({ edit: (t, meta) => (meta.width = 5) }).file, /initial\.c0\.abrdfs|initial\.c0\.textures/);
   bad(material({ edit: (t, meta) => (meta.states[1].kind = "initial") }).file, /exactly one state of kind initial/);
   bad(material({ edit: (t, meta) => (meta.states[0].name = "../x") }).file, /states\[0\]\.name/);
+  // As the Rust reader (crates/btf-cli/tests/it/web.rs runs both on the same files).
+  bad(material({ edit: (t, meta) => (meta.states[0].brush_angle_deg = null) }).file, /states\[0\]\.brush_angle_deg/);
+  bad(material({ edit: (t, meta) => (meta.colour_model = 5) }).file, /field `colour_model`/);
+  bad(material({ edit: (t, meta) => (meta.cosine_flag = 2) }).file, /field `cosine_flag`/);
+  bad(material({ edit: (t, meta) => (meta.states[0].dtypes[0] = "U32") }).file, /states\[0\]\.dtypes/);
+  bad(material({ edit: (t, meta) => (meta.extra = 1) }).file, /field `extra`: unknown field/);
+  bad(material({ edit: (t, meta) => delete meta.ppmm }).file, /field `ppmm`: missing/);
+  bad(material({ edit: (t, meta) => (meta.width = 1 << 14) && (meta.height = 1 << 14) }).file, /width x height/);
+  const renamed = (from, to) => (t) => {
+    t[to] = t[from];
+    delete t[from];
+  };
+  bad(material({ edit: renamed("initial.c1.singular_values", "initial.c1.s") }).file, /initial\.c1\.singular_values`: missing tensor/);
+  bad(material({ edit: renamed("grid.lights", "grid.l") }).file, /grid\.lights`: missing tensor/);
   // Names that a plain object would find on its prototype.
   for (const name of ["constructor", "__proto__", "toString", "hasOwnProperty"]) {
     bad(material({ edit: (t, meta) => (meta.symmetry = name) }).file, /field `symmetry`/);

@@ -8,7 +8,7 @@ use btf_core::dfmf::{Channel, Dfmf, Meta, Scalar};
 use btf_core::dir::Spherical;
 use btf_core::interp::DirectionTriangulation;
 use btf_resample::StoreSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The store as the compressor's column source: texels are columns, and the store's
@@ -45,6 +45,116 @@ pub fn parse_components(text: &str) -> Result<[usize; 3]> {
 /// 95 % interval a few per cent wide on the default material, and a fixed cost whatever the
 /// sample's size (a 400 x 400 state decoded in full takes longer than its compression).
 pub const VERIFY_TEXELS: usize = 1024;
+
+/// `btf compress`'s arguments (see `btf compress --help`).
+#[derive(clap::Args)]
+pub(crate) struct CompressCli {
+    /// The resampled store, or every band of one state (partial stores written with
+    /// `btf resample --texels`), compressed as one matrix.
+    #[arg(required = true, num_args = 1..)]
+    stores: Vec<PathBuf>,
+    /// The DFMF file to write (conventionally STATE.btf).
+    #[arg(long)]
+    out: PathBuf,
+    /// Components for Y, U and V (or one count for all).
+    #[arg(long, default_value = "50,8,8", conflicts_with = "max_rel_error")]
+    components: String,
+    /// Instead of fixed counts: the fewest components per channel whose relative
+    /// Frobenius error is at most this.
+    #[arg(long)]
+    max_rel_error: Option<f64>,
+    /// randomized (streamed, the default), single-pass (one read, two sketches) or exact
+    /// (dense, for small problems).
+    #[arg(long, default_value = "randomized", value_parser = ["randomized", "single-pass", "exact"])]
+    method: String,
+    /// Power iterations of the randomized method (one, with 20 extra columns, reaches
+    /// 1.013x the optimal error in 3 passes: docs/benchmarks.md, "Compression: error against run time").
+    #[arg(long, default_value_t = btf_compress::DEFAULT_POWER_ITERATIONS)]
+    power_iterations: usize,
+    /// Extra sketch columns of the randomized method.
+    #[arg(long, default_value_t = btf_compress::DEFAULT_OVERSAMPLING)]
+    oversampling: usize,
+    /// Randomized power iterations in one read each (fused, the default) or two
+    /// (separate, re-orthonormalised in between).
+    #[arg(long, default_value = "fused", value_parser = ["fused", "separate"])]
+    passes: String,
+    /// Scalar of the products over the store: f32 (the default; channels whose error f32
+    /// cannot resolve are redone in f64) or f64.
+    #[arg(long, default_value = "f32", value_parser = ["f32", "f64"])]
+    precision: String,
+    /// The error check after writing: sampled (over --error-texels texels, 1024 if not
+    /// given, with a 95 % confidence interval) or full (every texel).
+    #[arg(long, default_value = "sampled", value_parser = ["sampled", "full"])]
+    verify: String,
+    /// Where the products over the store run: cpu (the default) or gpu (any wgpu
+    /// adapter, f32; randomized method only).
+    #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
+    device: String,
+    /// Seed of the random sketch.
+    #[arg(long, default_value_t = btf_compress::DEFAULT_SEED)]
+    seed: u64,
+    /// First time one plain read of the store, and report compression time against it.
+    #[arg(long)]
+    baseline_read: bool,
+    /// Compute the errors after compressing over a seeded subset of this many texels
+    /// instead of all.
+    #[arg(long)]
+    error_texels: Option<usize>,
+}
+
+impl CompressCli {
+    /// Checks the arguments and compresses.
+    pub(crate) fn run(self) -> Result<()> {
+        let components = match self.max_rel_error {
+            Some(e) => Components::MaxRelError(e),
+            None => Components::Fixed(parse_components(&self.components)?),
+        };
+        let fused = match self.passes.as_str() {
+            "fused" => true,
+            "separate" => false,
+            other => bail!("--passes '{other}': expected fused or separate"),
+        };
+        let method = match self.method.as_str() {
+            "randomized" => Method::Randomized {
+                power_iterations: self.power_iterations,
+                oversampling: self.oversampling,
+                fused,
+            },
+            "single-pass" => Method::SinglePass,
+            "exact" => Method::Exact,
+            other => bail!("--method '{other}': expected randomized, single-pass or exact"),
+        };
+        let precision = match self.precision.as_str() {
+            "f32" => Precision::F32,
+            "f64" => Precision::F64,
+            other => bail!("--precision '{other}': expected f32 or f64"),
+        };
+        let error_texels = match self.verify.as_str() {
+            "sampled" => Some(self.error_texels.unwrap_or(VERIFY_TEXELS)),
+            "full" if self.error_texels.is_some() => {
+                bail!("--verify full checks every texel: leave out --error-texels")
+            }
+            "full" => None,
+            other => bail!("--verify '{other}': expected sampled or full"),
+        };
+        let gpu = match self.device.as_str() {
+            "cpu" => false,
+            "gpu" => true,
+            other => bail!("--device '{other}': expected cpu or gpu"),
+        };
+        compress(&CompressArgs {
+            inputs: &self.stores,
+            out: &self.out,
+            components,
+            method,
+            precision,
+            gpu,
+            seed: self.seed,
+            baseline_read: self.baseline_read,
+            error_texels,
+        })
+    }
+}
 
 /// Options of `btf compress`.
 pub struct CompressArgs<'a> {
@@ -123,48 +233,7 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
     let seconds = start.elapsed().as_secs_f64();
 
     let grid = h.angular_grid()?;
-    let dirs: Vec<[f32; 2]> = grid
-        .directions()
-        .iter()
-        .map(|d| [d.theta_rad as f32, d.phi_rad as f32])
-        .collect();
-    let channels: Vec<Channel> = factors
-        .channels
-        .iter()
-        .map(|c| Channel {
-            k: c.k,
-            rows: h.n_angles(),
-            cols: h.n_texels(),
-            s: c.s.iter().map(|&x| x as f32).collect(),
-            u: c.u.iter().map(|&x| x as f32).collect(),
-            sxv: c.sxv.iter().map(|&x| x as f32).collect(),
-        })
-        .collect();
-    let dfmf = Dfmf {
-        meta: Meta {
-            version: 4,
-            measurement_setup: format!("btf-fibre resampled state '{}'", h.state)
-                .chars()
-                .take(79)
-                .collect(),
-            image_sensor: "see provenance".into(),
-            light_source: "see provenance".into(),
-            ppmm: (h.resolution[0] as f64 / h.size_mm[0]) as f32,
-            rgb_scale: [1.0; 3],
-            cosine_flag: 1,
-            xml: String::new(),
-            channel_names: vec!["Y".into(), "U".into(), "V".into()],
-        },
-        views: dirs.clone(),
-        lights: dirs,
-        width: h.resolution[0],
-        height: h.resolution[1],
-        rotations: Some(Vec::new()),
-        colour_model: 11,
-        colour_mean: [0.0; 3],
-        colour_matrix: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        channels,
-    };
+    let dfmf = dfmf_of(&h, &grid, &factors);
     let scalar = dfmf.scalar_needed();
     if scalar == Scalar::F32 {
         println!(
@@ -180,65 +249,8 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
     // What a user gets: the file read back (half precision included), decoded to RGB.
     let written = Dfmf::parse(&std::fs::read(a.out)?)
         .with_context(|| format!("reading back '{}'", a.out.display()))?;
-    println!(
-        "compressed '{}' ({} texels x {} angles x 3) into {} in {seconds:.2} s, {} passes",
-        h.state,
-        h.n_texels(),
-        h.n_angles(),
-        a.out.display(),
-        factors.passes
-    );
-    let raw_half_bytes = h.n_texels() as f64 * h.n_angles() as f64 * 3.0 * 2.0;
-    println!(
-        "  {:.2} MB ({:?}), {:.0}x smaller than the half-float data",
-        size as f64 / 1e6,
-        scalar,
-        raw_half_bytes / size as f64
-    );
-    let t = factors.timing;
-    println!(
-        "  {}: {:.2} s reading (in a thread of its own), {:.2} s computing, {:.2} s waiting for data",
-        if t.disk_bound() {
-            "disk-bound"
-        } else {
-            "compute-bound"
-        },
-        t.read_seconds,
-        t.compute_seconds(),
-        t.wait_seconds
-    );
     let names = ["Y", "U", "V"];
-    let redone: Vec<&str> = (0..3)
-        .filter(|&c| {
-            (a.precision == Precision::F32 || a.gpu) && factors.precision[c] == Precision::F64
-        })
-        .map(|c| names[c])
-        .collect();
-    if !redone.is_empty() {
-        println!(
-            "  note: {} redone with f64 products: the f32 error was below {:.0e}, which f32 cannot resolve",
-            redone.join(", "),
-            btf_compress::F32_FLOOR
-        );
-    }
-    if let Some(name) = &factors.accelerator {
-        println!("  products on the GPU: {name}");
-    }
-    let precision_name = |p: Precision| if p == Precision::F32 { "f32" } else { "f64" };
-    let mut bench = format!(
-        "bench: state={} seconds={seconds:.3} passes={} bytes={size} read_seconds={:.3} wait_seconds={:.3} compute_seconds={:.3} bound={} precision={}",
-        h.state,
-        factors.passes,
-        t.read_seconds,
-        t.wait_seconds,
-        t.compute_seconds(),
-        if t.disk_bound() { "disk" } else { "compute" },
-        factors.precision.map(precision_name).join(",")
-    ) + if factors.accelerator.is_some() {
-        " device=gpu"
-    } else {
-        " device=cpu"
-    };
+    let mut bench = print_summary(a, &h, &factors, (size, scalar), seconds);
     if let Some(r) = read_seconds {
         println!(
             "  one plain read of the store: {r:.2} s; compression took {:.2}x that",
@@ -290,6 +302,127 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
     }
     println!("{bench}");
     Ok(())
+}
+
+/// The DFMF file of a store's factors: model 11 colour, the store's grid for views and
+/// lights, its texture size and scale.
+fn dfmf_of(
+    h: &btf_resample::StoreHeader,
+    grid: &btf_core::AngularGrid,
+    factors: &btf_compress::Factors,
+) -> Dfmf {
+    let dirs: Vec<[f32; 2]> = grid
+        .directions()
+        .iter()
+        .map(|d| [d.theta_rad as f32, d.phi_rad as f32])
+        .collect();
+    let channels: Vec<Channel> = factors
+        .channels
+        .iter()
+        .map(|c| Channel {
+            k: c.k,
+            rows: h.n_angles(),
+            cols: h.n_texels(),
+            s: c.s.iter().map(|&x| x as f32).collect(),
+            u: c.u.iter().map(|&x| x as f32).collect(),
+            sxv: c.sxv.iter().map(|&x| x as f32).collect(),
+        })
+        .collect();
+    Dfmf {
+        meta: Meta {
+            version: 4,
+            measurement_setup: format!("btf-fibre resampled state '{}'", h.state)
+                .chars()
+                .take(79)
+                .collect(),
+            image_sensor: "see provenance".into(),
+            light_source: "see provenance".into(),
+            ppmm: (h.resolution[0] as f64 / h.size_mm[0]) as f32,
+            rgb_scale: [1.0; 3],
+            cosine_flag: 1,
+            xml: String::new(),
+            channel_names: vec!["Y".into(), "U".into(), "V".into()],
+        },
+        views: dirs.clone(),
+        lights: dirs,
+        width: h.resolution[0],
+        height: h.resolution[1],
+        rotations: Some(Vec::new()),
+        colour_model: 11,
+        colour_mean: [0.0; 3],
+        colour_matrix: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        channels,
+    }
+}
+
+/// What a compression run did, in lines for a person (the file, its size, where the time
+/// went, channels redone in f64, the GPU); returns the start of its `bench:` line.
+fn print_summary(
+    a: &CompressArgs,
+    h: &btf_resample::StoreHeader,
+    factors: &btf_compress::Factors,
+    (size, scalar): (u64, Scalar),
+    seconds: f64,
+) -> String {
+    println!(
+        "compressed '{}' ({} texels x {} angles x 3) into {} in {seconds:.2} s, {} passes",
+        h.state,
+        h.n_texels(),
+        h.n_angles(),
+        a.out.display(),
+        factors.passes
+    );
+    let raw_half_bytes = h.n_texels() as f64 * h.n_angles() as f64 * 3.0 * 2.0;
+    println!(
+        "  {:.2} MB ({:?}), {:.0}x smaller than the half-float data",
+        size as f64 / 1e6,
+        scalar,
+        raw_half_bytes / size as f64
+    );
+    let t = factors.timing;
+    println!(
+        "  {}: {:.2} s reading (in a thread of its own), {:.2} s computing, {:.2} s waiting for data",
+        if t.disk_bound() {
+            "disk-bound"
+        } else {
+            "compute-bound"
+        },
+        t.read_seconds,
+        t.compute_seconds(),
+        t.wait_seconds
+    );
+    let names = ["Y", "U", "V"];
+    let redone: Vec<&str> = (0..3)
+        .filter(|&c| {
+            (a.precision == Precision::F32 || a.gpu) && factors.precision[c] == Precision::F64
+        })
+        .map(|c| names[c])
+        .collect();
+    if !redone.is_empty() {
+        println!(
+            "  note: {} redone with f64 products: the f32 error was below {:.0e}, which f32 cannot resolve",
+            redone.join(", "),
+            btf_compress::F32_FLOOR
+        );
+    }
+    if let Some(name) = &factors.accelerator {
+        println!("  products on the GPU: {name}");
+    }
+    let precision_name = |p: Precision| if p == Precision::F32 { "f32" } else { "f64" };
+    format!(
+        "bench: state={} seconds={seconds:.3} passes={} bytes={size} read_seconds={:.3} wait_seconds={:.3} compute_seconds={:.3} bound={} precision={}",
+        h.state,
+        factors.passes,
+        t.read_seconds,
+        t.wait_seconds,
+        t.compute_seconds(),
+        if t.disk_bound() { "disk" } else { "compute" },
+        factors.precision.map(precision_name).join(",")
+    ) + if factors.accelerator.is_some() {
+        " device=gpu"
+    } else {
+        " device=cpu"
+    }
 }
 
 fn e_vs_truth(

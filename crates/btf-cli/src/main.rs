@@ -65,55 +65,7 @@ enum Command {
         noise_absolute: Option<f64>,
     },
     /// Resample one state's capture onto an angular grid, in colour model 11.
-    Resample {
-        /// The capture manifest.
-        manifest: PathBuf,
-        /// The store to write (conventionally STATE.resampled).
-        #[arg(long)]
-        out: PathBuf,
-        /// Target angular grid for views and lights.
-        #[arg(long, default_value = "ubo151", value_parser = ["ubo151"])]
-        grid: String,
-        /// Memory budget, for example 4GiB, 512MiB or 1000000 (bytes).
-        #[arg(long, default_value = "4GiB")]
-        memory_budget: String,
-        /// Mask missing or unreadable images and go on, instead of failing.
-        #[arg(long)]
-        skip_missing: bool,
-        /// Resample as if the sample were flat, even though the manifest has a height map
-        /// (to compare the two on one capture).
-        #[arg(long)]
-        ignore_height_map: bool,
-        /// The angular interpolation method.
-        #[command(flatten)]
-        method: InterpolationArgs,
-        /// Compute the error against the truth (synthetic captures) over a seeded subset of
-        /// this many texels instead of all.
-        #[arg(long)]
-        error_texels: Option<usize>,
-        /// How to read the images when the budget needs several texel tiles: tiles (every
-        /// image once per tile), buckets (every image once, samples bucketed per tile on
-        /// the scratch disk) or auto (the cheaper by the printed cost model).
-        #[arg(long, default_value = "auto", value_parser = ["auto", "tiles", "buckets"])]
-        read: String,
-        /// Folder of the bucket file (default: the output's folder); its space need is
-        /// printed before the run.
-        #[arg(long)]
-        scratch: Option<PathBuf>,
-        /// The most the bucket file may take in the scratch folder, for example 200GB
-        /// (default: its free space); when the whole file does not fit, tiles are bucketed
-        /// in groups that do, one read of the images per group.
-        #[arg(long)]
-        scratch_limit: Option<String>,
-        /// Only the texel rows START..END (end exclusive): a partial store, one machine's
-        /// share of the state; `btf compress` takes all the bands of a state together.
-        #[arg(long, value_name = "START..END")]
-        texels: Option<String>,
-        /// Print the plan (passes, bytes read, scratch, peak memory, estimated time) and
-        /// stop before reading for the run.
-        #[arg(long)]
-        plan_only: bool,
-    },
+    Resample(resample_cmd::ResampleCli),
     /// Where the resampling error of a synthetic capture comes from: the interpolation fed
     /// with the analytic model at the texel centres (no pixel footprint), at the capture's
     /// directions, with a camera at every target view, and with a LED at every target light.
@@ -128,59 +80,7 @@ enum Command {
         method: InterpolationArgs,
     },
     /// Compress a resampled store into a Bonn DFMF file (per-channel truncated SVD).
-    Compress {
-        /// The resampled store, or every band of one state (partial stores written with
-        /// `btf resample --texels`), compressed as one matrix.
-        #[arg(required = true, num_args = 1..)]
-        stores: Vec<PathBuf>,
-        /// The DFMF file to write (conventionally STATE.btf).
-        #[arg(long)]
-        out: PathBuf,
-        /// Components for Y, U and V (or one count for all).
-        #[arg(long, default_value = "50,8,8", conflicts_with = "max_rel_error")]
-        components: String,
-        /// Instead of fixed counts: the fewest components per channel whose relative
-        /// Frobenius error is at most this.
-        #[arg(long)]
-        max_rel_error: Option<f64>,
-        /// randomized (streamed, the default), single-pass (one read, two sketches) or exact
-        /// (dense, for small problems).
-        #[arg(long, default_value = "randomized", value_parser = ["randomized", "single-pass", "exact"])]
-        method: String,
-        /// Power iterations of the randomized method (one, with 20 extra columns, reaches
-        /// 1.013x the optimal error in 3 passes: docs/benchmarks.md, "Compression: error against run time").
-        #[arg(long, default_value_t = btf_compress::DEFAULT_POWER_ITERATIONS)]
-        power_iterations: usize,
-        /// Extra sketch columns of the randomized method.
-        #[arg(long, default_value_t = btf_compress::DEFAULT_OVERSAMPLING)]
-        oversampling: usize,
-        /// Randomized power iterations in one read each (fused, the default) or two
-        /// (separate, re-orthonormalised in between).
-        #[arg(long, default_value = "fused", value_parser = ["fused", "separate"])]
-        passes: String,
-        /// Scalar of the products over the store: f32 (the default; channels whose error f32
-        /// cannot resolve are redone in f64) or f64.
-        #[arg(long, default_value = "f32", value_parser = ["f32", "f64"])]
-        precision: String,
-        /// The error check after writing: sampled (over --error-texels texels, 1024 if not
-        /// given, with a 95 % confidence interval) or full (every texel).
-        #[arg(long, default_value = "sampled", value_parser = ["sampled", "full"])]
-        verify: String,
-        /// Where the products over the store run: cpu (the default) or gpu (any wgpu
-        /// adapter, f32; randomized method only).
-        #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
-        device: String,
-        /// Seed of the random sketch.
-        #[arg(long, default_value_t = btf_compress::DEFAULT_SEED)]
-        seed: u64,
-        /// First time one plain read of the store, and report compression time against it.
-        #[arg(long)]
-        baseline_read: bool,
-        /// Compute the errors after compressing over a seeded subset of this many texels
-        /// instead of all.
-        #[arg(long)]
-        error_texels: Option<usize>,
-    },
+    Compress(compress_cmd::CompressCli),
     /// Build a material end to end (what `cargo xtask build-material` runs): per state
     /// synthesize (synthetic configs), resample, compress; then merge, previews, a component
     /// sweep and a report. Cached: a rerun does only what its changed settings need.
@@ -419,110 +319,13 @@ fn run(cli: Cli) -> Result<()> {
                 noise_absolute,
             },
         ),
-        Command::Resample {
-            manifest,
-            out,
-            grid,
-            memory_budget,
-            skip_missing,
-            ignore_height_map,
-            method,
-            error_texels,
-            read,
-            scratch,
-            scratch_limit,
-            texels,
-            plan_only,
-        } => resample_cmd::resample(&resample_cmd::ResampleArgs {
-            manifest: &manifest,
-            out: &out,
-            grid: &grid,
-            budget: &memory_budget,
-            skip_missing,
-            ignore_height_map,
-            interpolation: method.parse()?,
-            error_texels,
-            read: btf_resample::ReadMethod::parse(&read),
-            scratch: scratch.as_deref(),
-            scratch_limit: scratch_limit
-                .as_deref()
-                .map(|t| parse_size("--scratch-limit", t))
-                .transpose()?,
-            texel_rows: texels.as_deref().map(parse_rows).transpose()?,
-            plan_only,
-        }),
+        Command::Resample(args) => args.run(),
         Command::ResampleFloor {
             manifest,
             grid,
             method,
         } => resample_floor(&manifest, &grid, method.parse()?),
-        Command::Compress {
-            stores,
-            out,
-            components,
-            max_rel_error,
-            method,
-            power_iterations,
-            oversampling,
-            passes,
-            precision,
-            verify,
-            device,
-            seed,
-            baseline_read,
-            error_texels,
-        } => {
-            let components = match max_rel_error {
-                Some(e) => btf_compress::Components::MaxRelError(e),
-                None => {
-                    btf_compress::Components::Fixed(compress_cmd::parse_components(&components)?)
-                }
-            };
-            let fused = match passes.as_str() {
-                "fused" => true,
-                "separate" => false,
-                other => bail!("--passes '{other}': expected fused or separate"),
-            };
-            let method = match method.as_str() {
-                "randomized" => btf_compress::Method::Randomized {
-                    power_iterations,
-                    oversampling,
-                    fused,
-                },
-                "single-pass" => btf_compress::Method::SinglePass,
-                "exact" => btf_compress::Method::Exact,
-                other => bail!("--method '{other}': expected randomized, single-pass or exact"),
-            };
-            let precision = match precision.as_str() {
-                "f32" => btf_compress::Precision::F32,
-                "f64" => btf_compress::Precision::F64,
-                other => bail!("--precision '{other}': expected f32 or f64"),
-            };
-            let error_texels = match verify.as_str() {
-                "sampled" => Some(error_texels.unwrap_or(compress_cmd::VERIFY_TEXELS)),
-                "full" if error_texels.is_some() => {
-                    bail!("--verify full checks every texel: leave out --error-texels")
-                }
-                "full" => None,
-                other => bail!("--verify '{other}': expected sampled or full"),
-            };
-            let gpu = match device.as_str() {
-                "cpu" => false,
-                "gpu" => true,
-                other => bail!("--device '{other}': expected cpu or gpu"),
-            };
-            compress_cmd::compress(&compress_cmd::CompressArgs {
-                inputs: &stores,
-                out: &out,
-                components,
-                method,
-                precision,
-                gpu,
-                seed,
-                baseline_read,
-                error_texels,
-            })
-        }
+        Command::Compress(args) => args.run(),
         Command::Build {
             config,
             out,
@@ -571,25 +374,7 @@ fn run(cli: Cli) -> Result<()> {
             scene,
             frames,
             screenshot,
-        } => {
-            let exposure = btf_render::scene::Scene::load(&scene)?.scene.exposure;
-            let last = btf_render::viewer::run(btf_render::viewer::ViewerOptions {
-                scene,
-                frames,
-                screenshot: screenshot.clone(),
-            })?;
-            if let (Some(path), Some(img)) = (screenshot, last) {
-                preview::write_png_exposed(
-                    &img.pixels,
-                    img.width as usize,
-                    img.height as usize,
-                    exposure,
-                    &path,
-                )?;
-                println!("wrote {}", path.display());
-            }
-            Ok(())
-        }
+        } => view(scene, frames, screenshot),
         Command::Web {
             material,
             scene,
@@ -603,16 +388,7 @@ fn run(cli: Cli) -> Result<()> {
             port,
             out: out.as_deref(),
         }),
-        Command::MakeStore { resolution, out } => {
-            let (w, h) = resolution
-                .split_once('x')
-                .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
-                .filter(|&(w, h): &(u32, u32)| w > 0 && h > 0)
-                .with_context(|| {
-                    format!("--resolution '{resolution}': expected WxH, e.g. 400x400")
-                })?;
-            make_store::make_store(&out, [w, h])
-        }
+        Command::MakeStore { resolution, out } => make_store::make_store_cmd(&resolution, &out),
         Command::Merge {
             config,
             inputs,
@@ -657,19 +433,48 @@ fn run(cli: Cli) -> Result<()> {
             out,
             rotation,
             leds,
-        } => {
-            let m = btf_capture::Manifest::load(&manifest)?;
-            if rotation as usize >= m.n_rotations() {
-                bail!(
-                    "--rotation {rotation}: the capture has {} rotations",
-                    m.n_rotations()
-                );
-            }
-            preview::contact_sheet(&m, rotation, &leds, &out)?;
-            println!("preview: {}", out.display());
-            Ok(())
-        }
+        } => preview_sheet(&manifest, &out, rotation, &leds),
     }
+}
+
+/// `btf view`: the window, and the last frame as a PNG where asked.
+fn view(scene: PathBuf, frames: Option<u64>, screenshot: Option<PathBuf>) -> Result<()> {
+    let exposure = btf_render::scene::Scene::load(&scene)?.scene.exposure;
+    let last = btf_render::viewer::run(btf_render::viewer::ViewerOptions {
+        scene,
+        frames,
+        screenshot: screenshot.clone(),
+    })?;
+    if let (Some(path), Some(img)) = (screenshot, last) {
+        preview::write_png_exposed(
+            &img.pixels,
+            img.width as usize,
+            img.height as usize,
+            exposure,
+            &path,
+        )?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// `btf preview`: a contact sheet of one rotation's images.
+fn preview_sheet(
+    manifest: &std::path::Path,
+    out: &std::path::Path,
+    rotation: u32,
+    leds: &[u32],
+) -> Result<()> {
+    let m = btf_capture::Manifest::load(manifest)?;
+    if rotation as usize >= m.n_rotations() {
+        bail!(
+            "--rotation {rotation}: the capture has {} rotations",
+            m.n_rotations()
+        );
+    }
+    preview::contact_sheet(&m, rotation, leds, out)?;
+    println!("preview: {}", out.display());
+    Ok(())
 }
 
 fn progress(len: usize, what: &str) -> ProgressBar {
@@ -713,7 +518,7 @@ fn peak_rss_mb() -> Option<f64> {
 
 /// Parses a size such as `4GiB`, `512MiB`, `64KiB`, `2GB` or a plain number of bytes.
 /// Parsed `--texels START..END` (texel rows, end exclusive).
-fn parse_rows(text: &str) -> Result<[u32; 2]> {
+pub(crate) fn parse_rows(text: &str) -> Result<[u32; 2]> {
     let parsed = text
         .split_once("..")
         .and_then(|(a, b)| Some([a.trim().parse().ok()?, b.trim().parse().ok()?]));
@@ -726,7 +531,7 @@ fn parse_rows(text: &str) -> Result<[u32; 2]> {
 }
 
 /// Parsed size `text` of the flag `flag` (4GiB, 512MiB, 200GB, 1000000).
-fn parse_size(flag: &str, text: &str) -> Result<u64> {
+pub(crate) fn parse_size(flag: &str, text: &str) -> Result<u64> {
     let t = text.trim();
     let split = t
         .find(|c: char| !(c.is_ascii_digit() || c == '.'))

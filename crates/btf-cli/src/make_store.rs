@@ -43,6 +43,16 @@ fn basis(j: usize, i: usize, n: usize) -> f64 {
     norm * (PI * (i as f64 + 0.5) * j as f64 / n as f64).cos()
 }
 
+/// `btf make-store --resolution WxH --out STORE`.
+pub fn make_store_cmd(resolution: &str, out: &Path) -> Result<()> {
+    let (w, h) = resolution
+        .split_once('x')
+        .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+        .filter(|&(w, h): &(u32, u32)| w > 0 && h > 0)
+        .with_context(|| format!("--resolution '{resolution}': expected WxH, e.g. 400x400"))?;
+    make_store(out, [w, h])
+}
+
 /// Writes the store.
 pub fn make_store(out: &Path, resolution: [u32; 2]) -> Result<()> {
     let start = Instant::now();

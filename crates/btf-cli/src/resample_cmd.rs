@@ -4,7 +4,7 @@
 use crate::{parse_size, peak_rss_mb, progress, truth};
 use anyhow::{Context, Result, bail};
 use btf_capture::Manifest;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 pub(crate) fn resample_floor(
@@ -92,16 +92,16 @@ pub(crate) fn interpolation_named(
     reciprocity: &str,
     quantity: &str,
 ) -> std::result::Result<btf_resample::Interpolation, (&'static str, String)> {
-    let names = |all: &[&str]| all.join(", ");
+    let unknown = |field, given: &str, all: &[&str]| {
+        (
+            field,
+            format!("'{given}', expected one of {}", all.join(", ")),
+        )
+    };
     let method = btf_resample::Interpolation {
         view_blend: btf_resample::ViewBlend::parse(view_blend).ok_or_else(|| {
-            (
-                "interpolation",
-                format!(
-                    "'{view_blend}', expected one of {}",
-                    names(&btf_resample::ViewBlend::ALL.map(|v| v.name()))
-                ),
-            )
+            let all = btf_resample::ViewBlend::ALL.map(|v| v.name());
+            unknown("interpolation", view_blend, &all)
         })?,
         reciprocity: match reciprocity {
             "on" => true,
@@ -109,12 +109,10 @@ pub(crate) fn interpolation_named(
             other => return Err(("reciprocity", format!("'{other}', expected on or off"))),
         },
         quantity: btf_resample::Quantity::parse(quantity).ok_or_else(|| {
-            (
+            unknown(
                 "quantity",
-                format!(
-                    "'{quantity}', expected one of {}",
-                    names(&btf_resample::Quantity::ALL.map(|v| v.name()))
-                ),
+                quantity,
+                &btf_resample::Quantity::ALL.map(|v| v.name()),
             )
         })?,
     };
@@ -159,6 +157,83 @@ pub(crate) struct ResampleArgs<'a> {
     pub texel_rows: Option<[u32; 2]>,
     /// Print the plan and stop.
     pub plan_only: bool,
+}
+
+/// `btf resample`'s arguments (see `btf resample --help`).
+#[derive(clap::Args)]
+pub(crate) struct ResampleCli {
+    /// The capture manifest.
+    manifest: PathBuf,
+    /// The store to write (conventionally STATE.resampled).
+    #[arg(long)]
+    out: PathBuf,
+    /// Target angular grid for views and lights.
+    #[arg(long, default_value = "ubo151", value_parser = ["ubo151"])]
+    grid: String,
+    /// Memory budget, for example 4GiB, 512MiB or 1000000 (bytes).
+    #[arg(long, default_value = "4GiB")]
+    memory_budget: String,
+    /// Mask missing or unreadable images and go on, instead of failing.
+    #[arg(long)]
+    skip_missing: bool,
+    /// Resample as if the sample were flat, even though the manifest has a height map
+    /// (to compare the two on one capture).
+    #[arg(long)]
+    ignore_height_map: bool,
+    /// The angular interpolation method.
+    #[command(flatten)]
+    method: InterpolationArgs,
+    /// Compute the error against the truth (synthetic captures) over a seeded subset of
+    /// this many texels instead of all.
+    #[arg(long)]
+    error_texels: Option<usize>,
+    /// How to read the images when the budget needs several texel tiles: tiles (every
+    /// image once per tile), buckets (every image once, samples bucketed per tile on
+    /// the scratch disk) or auto (the cheaper by the printed cost model).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "tiles", "buckets"])]
+    read: String,
+    /// Folder of the bucket file (default: the output's folder); its space need is
+    /// printed before the run.
+    #[arg(long)]
+    scratch: Option<PathBuf>,
+    /// The most the bucket file may take in the scratch folder, for example 200GB
+    /// (default: its free space); when the whole file does not fit, tiles are bucketed
+    /// in groups that do, one read of the images per group.
+    #[arg(long)]
+    scratch_limit: Option<String>,
+    /// Only the texel rows START..END (end exclusive): a partial store, one machine's
+    /// share of the state; `btf compress` takes all the bands of a state together.
+    #[arg(long, value_name = "START..END")]
+    texels: Option<String>,
+    /// Print the plan (passes, bytes read, scratch, peak memory, estimated time) and
+    /// stop before reading for the run.
+    #[arg(long)]
+    plan_only: bool,
+}
+
+impl ResampleCli {
+    /// Checks the arguments and resamples.
+    pub(crate) fn run(self) -> Result<()> {
+        resample(&ResampleArgs {
+            manifest: &self.manifest,
+            out: &self.out,
+            grid: &self.grid,
+            budget: &self.memory_budget,
+            skip_missing: self.skip_missing,
+            ignore_height_map: self.ignore_height_map,
+            interpolation: self.method.parse()?,
+            error_texels: self.error_texels,
+            read: btf_resample::ReadMethod::parse(&self.read),
+            scratch: self.scratch.as_deref(),
+            scratch_limit: self
+                .scratch_limit
+                .as_deref()
+                .map(|t| crate::parse_size("--scratch-limit", t))
+                .transpose()?,
+            texel_rows: self.texels.as_deref().map(crate::parse_rows).transpose()?,
+            plan_only: self.plan_only,
+        })
+    }
 }
 
 pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
@@ -224,109 +299,10 @@ pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
     let report = btf_resample::resample_planned(&manifest, out, &opts, plan, &on_image, &|| {})?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
+    print_summary(a, &manifest, &report, n_texels, secs);
+    let reciprocity_fields = reciprocity_summary(&manifest, &report);
     let c = &report.header.coverage;
-    let pct = |x: u64, of: u64| 100.0 * x as f64 / of.max(1) as f64;
-    let rows = report.header.rows();
-    println!(
-        "resampled '{}' ({} texels{}, grid {} x {}) into {}",
-        manifest.state,
-        n_texels,
-        if report.header.is_whole() {
-            String::new()
-        } else {
-            format!(
-                ", rows {}..{} of {}: a partial store",
-                rows.start, rows.end, report.header.resolution[1]
-            )
-        },
-        report.header.n_dirs(),
-        report.header.n_dirs(),
-        out.display()
-    );
     let p = &report.plan;
-    println!(
-        "  {} by {}: passes over the images {}, {} tiles of {} texels, {} images read in {secs:.2} s: {:.0} images/s, {:.3e} texel-samples/s",
-        p.method.name(),
-        if a.read.is_some() {
-            "request"
-        } else {
-            "the cost model"
-        },
-        p.passes(),
-        p.tiles,
-        p.tile_texels,
-        report.images_read,
-        report.images_read as f64 / secs,
-        c.samples as f64 / secs
-    );
-    println!(
-        "  samples: {} in all; masked {:.2} % non-finite, {:.2} % saturated, {:.2} % outside, {:.2} % edge, {:.2} % skipped, {:.2} % occluded",
-        c.samples,
-        pct(c.masked_non_finite, c.samples),
-        pct(c.masked_saturated, c.samples),
-        pct(c.masked_outside, c.samples),
-        pct(c.masked_edge, c.samples),
-        pct(c.masked_skipped, c.samples),
-        pct(c.masked_occluded, c.samples)
-    );
-    if let Some(s) = &manifest.height_map {
-        println!(
-            "  height map {}: {}",
-            s.describe(),
-            if ignore_height_map {
-                "ignored, resampled as a flat sample"
-            } else {
-                "texels projected through it, in their tilted local frames"
-            }
-        );
-    }
-    println!(
-        "  targets: {} in all; {:.2} % measured, {:.2} % partial, {:.2} % nearest-filled, {:.2} % empty",
-        c.targets,
-        pct(c.measured, c.targets),
-        pct(c.partial, c.targets),
-        pct(c.filled_nearest, c.targets),
-        pct(c.empty, c.targets)
-    );
-    println!("  interpolation: {}", interpolation.describe());
-    for s in &report.skipped {
-        println!("  skipped: {}", s.display());
-    }
-    let mut reciprocity_fields = String::new();
-    if let Some((total, per_texel)) = &report.reciprocity {
-        let mut values: Vec<f64> = per_texel.iter().flatten().copied().collect();
-        values.sort_by(f64::total_cmp);
-        match total.relative() {
-            Some(overall) => {
-                let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
-                let worst = per_texel
-                    .iter()
-                    .enumerate()
-                    .filter_map(|(t, r)| r.map(|r| (t, r)))
-                    .max_by(|a, b| a.1.total_cmp(&b.1))
-                    .map(|(t, _)| t)
-                    .unwrap_or(0);
-                let w = manifest.sample.resolution[0] as usize;
-                println!(
-                    "  reciprocity residual (forward against reciprocal estimate where both are dense, {} targets): \
-                     {overall:.4} overall; per texel median {:.4}, 95th percentile {:.4}, worst {:.4} at texel ({}, {})",
-                    total.n,
-                    at(0.5),
-                    at(0.95),
-                    at(1.0),
-                    worst % w,
-                    worst / w
-                );
-                reciprocity_fields = format!(
-                    " reciprocity_residual={overall:.5} reciprocity_residual_p95={:.5}",
-                    at(0.95)
-                );
-            }
-            None => println!(
-                "  reciprocity residual: no target where both estimates are dense (too few measured views)"
-            ),
-        }
-    }
     let rss = peak_rss_mb();
     if let Some(mb) = rss {
         println!(
@@ -371,4 +347,124 @@ pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
     }
     println!("{bench}");
     Ok(())
+}
+
+/// What a resampling run did, in lines for a person: the store, the plan and its speed,
+/// the samples masked, the height map, the targets and the interpolation.
+fn print_summary(
+    a: &ResampleArgs,
+    manifest: &Manifest,
+    report: &btf_resample::Report,
+    n_texels: usize,
+    secs: f64,
+) {
+    let c = &report.header.coverage;
+    let pct = |x: u64, of: u64| 100.0 * x as f64 / of.max(1) as f64;
+    let rows = report.header.rows();
+    println!(
+        "resampled '{}' ({} texels{}, grid {} x {}) into {}",
+        manifest.state,
+        n_texels,
+        if report.header.is_whole() {
+            String::new()
+        } else {
+            format!(
+                ", rows {}..{} of {}: a partial store",
+                rows.start, rows.end, report.header.resolution[1]
+            )
+        },
+        report.header.n_dirs(),
+        report.header.n_dirs(),
+        a.out.display()
+    );
+    let p = &report.plan;
+    println!(
+        "  {} by {}: passes over the images {}, {} tiles of {} texels, {} images read in {secs:.2} s: {:.0} images/s, {:.3e} texel-samples/s",
+        p.method.name(),
+        if a.read.is_some() {
+            "request"
+        } else {
+            "the cost model"
+        },
+        p.passes(),
+        p.tiles,
+        p.tile_texels,
+        report.images_read,
+        report.images_read as f64 / secs,
+        c.samples as f64 / secs
+    );
+    println!(
+        "  samples: {} in all; masked {:.2} % non-finite, {:.2} % saturated, {:.2} % outside, {:.2} % edge, {:.2} % skipped, {:.2} % occluded",
+        c.samples,
+        pct(c.masked_non_finite, c.samples),
+        pct(c.masked_saturated, c.samples),
+        pct(c.masked_outside, c.samples),
+        pct(c.masked_edge, c.samples),
+        pct(c.masked_skipped, c.samples),
+        pct(c.masked_occluded, c.samples)
+    );
+    if let Some(s) = &manifest.height_map {
+        println!(
+            "  height map {}: {}",
+            s.describe(),
+            if a.ignore_height_map {
+                "ignored, resampled as a flat sample"
+            } else {
+                "texels projected through it, in their tilted local frames"
+            }
+        );
+    }
+    println!(
+        "  targets: {} in all; {:.2} % measured, {:.2} % partial, {:.2} % nearest-filled, {:.2} % empty",
+        c.targets,
+        pct(c.measured, c.targets),
+        pct(c.partial, c.targets),
+        pct(c.filled_nearest, c.targets),
+        pct(c.empty, c.targets)
+    );
+    println!("  interpolation: {}", a.interpolation.describe());
+    for s in &report.skipped {
+        println!("  skipped: {}", s.display());
+    }
+}
+
+/// Prints the reciprocity residual of a run (where reciprocity is on) and returns its
+/// `bench:` fields.
+fn reciprocity_summary(manifest: &Manifest, report: &btf_resample::Report) -> String {
+    let mut reciprocity_fields = String::new();
+    if let Some((total, per_texel)) = &report.reciprocity {
+        let mut values: Vec<f64> = per_texel.iter().flatten().copied().collect();
+        values.sort_by(f64::total_cmp);
+        match total.relative() {
+            Some(overall) => {
+                let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
+                let worst = per_texel
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(t, r)| r.map(|r| (t, r)))
+                    .max_by(|a, b| a.1.total_cmp(&b.1))
+                    .map(|(t, _)| t)
+                    .unwrap_or(0);
+                let w = manifest.sample.resolution[0] as usize;
+                println!(
+                    "  reciprocity residual (forward against reciprocal estimate where both are dense, {} targets): \
+                     {overall:.4} overall; per texel median {:.4}, 95th percentile {:.4}, worst {:.4} at texel ({}, {})",
+                    total.n,
+                    at(0.5),
+                    at(0.95),
+                    at(1.0),
+                    worst % w,
+                    worst / w
+                );
+                reciprocity_fields = format!(
+                    " reciprocity_residual={overall:.5} reciprocity_residual_p95={:.5}",
+                    at(0.95)
+                );
+            }
+            None => println!(
+                "  reciprocity residual: no target where both estimates are dense (too few measured views)"
+            ),
+        }
+    }
+    reciprocity_fields
 }

@@ -373,6 +373,9 @@ impl Accelerator for GpuProducts {
                     ch.resid.as_ref().expect("sized"),
                 );
                 let tile_view = view(c * rows, 1, 3 * rows);
+                // Y += A_t X for an n x l matrix X (the sketch, or W of a power iteration).
+                let y_plus =
+                    Dims::product(rows, l, n, true, tile_view, view(0, 1, n), view(0, 1, rows));
                 let groups = |m: usize, n: usize| (m.div_ceil(16) as u32, n.div_ceil(16) as u32);
                 let mut gemm = |u: &wgpu::Buffer,
                                 d: Dims,
@@ -402,16 +405,7 @@ impl Accelerator for GpuProducts {
                             .collect();
                         self.queue.write_buffer(om, 0, bytemuck::cast_slice(&data));
                         // Y += A_t Omega_t.
-                        let d = Dims::product(
-                            rows,
-                            l,
-                            n,
-                            true,
-                            tile_view,
-                            view(0, 1, n),
-                            view(0, 1, rows),
-                        );
-                        gemm(&ch.uniforms[0], d, tile_buf, om, &ch.y);
+                        gemm(&ch.uniforms[0], y_plus, tile_buf, om, &ch.y);
                     }
                     Kind::Power => {
                         // W = A_t^T Q, then Y += A_t W.
@@ -425,16 +419,7 @@ impl Accelerator for GpuProducts {
                             view(0, 1, n),
                         );
                         gemm(&ch.uniforms[0], d, tile_buf, &ch.basis, w);
-                        let d = Dims::product(
-                            rows,
-                            l,
-                            n,
-                            true,
-                            tile_view,
-                            view(0, 1, n),
-                            view(0, 1, rows),
-                        );
-                        gemm(&ch.uniforms[1], d, tile_buf, w, &ch.y);
+                        gemm(&ch.uniforms[1], y_plus, tile_buf, w, &ch.y);
                     }
                     Kind::Project => {
                         // B_t = Q^T A_t (l x n, in w), then the residual per column.

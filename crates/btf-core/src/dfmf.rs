@@ -354,6 +354,72 @@ impl Dfmf {
         } else {
             return err("signature", "expected '!DFMF08FCR' or '!DFMF08FC'".into());
         };
+        let meta = r.meta()?;
+        let (views, lights) = r.directions()?;
+        let width = r.u32("width")?;
+        let height = r.u32("height")?;
+        check_texture_size(width, height)
+            .map_err(|(field, message)| DfmfError { field, message })?;
+        let rotations = if rotations_follow {
+            let n = r.count("rotation count", 36)?;
+            Some(
+                (0..n)
+                    .map(|_| {
+                        Ok(std::array::from_fn(|_| 0.0)).and_then(|mut m: [f32; 9]| {
+                            for x in &mut m {
+                                *x = r.f32("rotation")?;
+                            }
+                            Ok(m)
+                        })
+                    })
+                    .collect::<Result<Vec<_>, DfmfError>>()?,
+            )
+        } else {
+            None
+        };
+        let k_max = r.u32("k_max")? as usize;
+        let colour_model = r.u32("colour model")? as i32;
+        let colour_mean = [
+            r.f32("colour mean")?,
+            r.f32("colour mean")?,
+            r.f32("colour mean")?,
+        ];
+        let mut colour_matrix = [0.0; 9];
+        for x in &mut colour_matrix {
+            *x = r.f32("colour matrix")?;
+        }
+        let (rows, cols) = (views.len() * lights.len(), width as usize * height as usize);
+        let mut channels = Vec::with_capacity(meta.channel_names.len());
+        for i in 0..meta.channel_names.len() {
+            channels.push(r.channel(i, (rows, cols), k_max)?);
+        }
+        if r.remaining() != 0 {
+            return err("end of file", format!("{} trailing bytes", r.remaining()));
+        }
+        Ok(Self {
+            meta,
+            views,
+            lights,
+            width,
+            height,
+            rotations,
+            colour_model,
+            colour_mean,
+            colour_matrix,
+            channels,
+        })
+    }
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    /// The meta block (its size checked against what it holds).
+    fn meta(&mut self) -> Result<Meta, DfmfError> {
+        let r = self;
         let meta_start = r.pos;
         let meta_size = r.u32("meta size")? as usize;
         let version = r.u32("meta version")?;
@@ -408,6 +474,23 @@ impl Dfmf {
                 ),
             );
         }
+        Ok(Meta {
+            version,
+            measurement_setup,
+            image_sensor,
+            light_source,
+            ppmm,
+            rgb_scale,
+            cosine_flag,
+            xml,
+            channel_names,
+        })
+    }
+
+    /// The view list, each view with its light list (which must be the same for every
+    /// view), every direction finite.
+    fn directions(&mut self) -> Result<(Vec<[f32; 2]>, Vec<[f32; 2]>), DfmfError> {
+        let r = self;
         let n_views = r.count("view count", 12)?;
         let mut views = Vec::with_capacity(n_views);
         let mut lights: Vec<[f32; 2]> = Vec::new();
@@ -433,121 +516,65 @@ impl Dfmf {
         {
             return err("directions", format!("{d:?} is not a finite (theta, phi)"));
         }
-        let width = r.u32("width")?;
-        let height = r.u32("height")?;
-        check_texture_size(width, height)
-            .map_err(|(field, message)| DfmfError { field, message })?;
-        let rotations = if rotations_follow {
-            let n = r.count("rotation count", 36)?;
-            Some(
-                (0..n)
-                    .map(|_| {
-                        Ok(std::array::from_fn(|_| 0.0)).and_then(|mut m: [f32; 9]| {
-                            for x in &mut m {
-                                *x = r.f32("rotation")?;
-                            }
-                            Ok(m)
-                        })
-                    })
-                    .collect::<Result<Vec<_>, DfmfError>>()?,
-            )
-        } else {
-            None
+        Ok((views, lights))
+    }
+
+    /// Channel `i`'s block: its scalar, K and shape, checked against the header and against
+    /// the bytes that remain before anything is allocated.
+    fn channel(
+        &mut self,
+        i: usize,
+        (rows, cols): (usize, usize),
+        k_max: usize,
+    ) -> Result<Channel, DfmfError> {
+        let r = self;
+        let f = |n: &str| format!("channel {i} {n}");
+        let size = r.take(&f("scalar size"), 1)?[0];
+        let scalar = match size {
+            2 => Scalar::F16,
+            4 => Scalar::F32,
+            8 => Scalar::F64,
+            other => return err(&f("scalar size"), format!("{other}, expected 2, 4 or 8")),
         };
-        let k_max = r.u32("k_max")? as usize;
-        let colour_model = r.u32("colour model")? as i32;
-        let colour_mean = [
-            r.f32("colour mean")?,
-            r.f32("colour mean")?,
-            r.f32("colour mean")?,
-        ];
-        let mut colour_matrix = [0.0; 9];
-        for x in &mut colour_matrix {
-            *x = r.f32("colour matrix")?;
+        let k = r.u32(&f("K"))? as usize;
+        let c_rows = r.u32(&f("rows"))? as usize;
+        let c_cols = r.u32(&f("cols"))? as usize;
+        if c_rows != rows || c_cols != cols {
+            return err(
+                &f("shape"),
+                format!("{c_rows}x{c_cols}, the header says {rows}x{cols}"),
+            );
         }
-        let (rows, cols) = (n_views * lights.len(), width as usize * height as usize);
-        let mut channels = Vec::with_capacity(channel_names.len());
-        for i in 0..channel_names.len() {
-            let f = |n: &str| format!("channel {i} {n}");
-            let size = r.take(&f("scalar size"), 1)?[0];
-            let scalar = match size {
-                2 => Scalar::F16,
-                4 => Scalar::F32,
-                8 => Scalar::F64,
-                other => return err(&f("scalar size"), format!("{other}, expected 2, 4 or 8")),
-            };
-            let k = r.u32(&f("K"))? as usize;
-            let c_rows = r.u32(&f("rows"))? as usize;
-            let c_cols = r.u32(&f("cols"))? as usize;
-            if c_rows != rows || c_cols != cols {
-                return err(
-                    &f("shape"),
-                    format!("{c_rows}x{c_cols}, the header says {rows}x{cols}"),
-                );
-            }
-            if k > k_max {
-                return err(&f("K"), format!("{k} exceeds k_max {k_max}"));
-            }
-            let n_values = (k as u128) * (1 + rows as u128 + cols as u128);
-            if n_values * scalar.size() as u128 > r.remaining() as u128 {
-                return err(
-                    &f("K"),
-                    format!(
-                        "{k} components of {rows} + {cols} rows need {} bytes, {} remain",
-                        n_values * scalar.size() as u128,
-                        r.remaining()
-                    ),
-                );
-            }
-            let s = r.values(scalar, k);
-            let u = r.values(scalar, rows * k);
-            let sxv = r.values(scalar, cols * k);
-            if let Some(v) = s.iter().chain(&u).chain(&sxv).find(|v| !v.is_finite()) {
-                return err(&f("values"), format!("{v} is not finite"));
-            }
-            channels.push(Channel {
-                k,
-                rows,
-                cols,
-                s,
-                u,
-                sxv,
-            });
+        if k > k_max {
+            return err(&f("K"), format!("{k} exceeds k_max {k_max}"));
         }
-        if r.remaining() != 0 {
-            return err("end of file", format!("{} trailing bytes", r.remaining()));
+        let n_values = (k as u128) * (1 + rows as u128 + cols as u128);
+        if n_values * scalar.size() as u128 > r.remaining() as u128 {
+            return err(
+                &f("K"),
+                format!(
+                    "{k} components of {rows} + {cols} rows need {} bytes, {} remain",
+                    n_values * scalar.size() as u128,
+                    r.remaining()
+                ),
+            );
         }
-        Ok(Self {
-            meta: Meta {
-                version,
-                measurement_setup,
-                image_sensor,
-                light_source,
-                ppmm,
-                rgb_scale,
-                cosine_flag,
-                xml,
-                channel_names,
-            },
-            views,
-            lights,
-            width,
-            height,
-            rotations,
-            colour_model,
-            colour_mean,
-            colour_matrix,
-            channels,
+        let s = r.values(scalar, k);
+        let u = r.values(scalar, rows * k);
+        let sxv = r.values(scalar, cols * k);
+        if let Some(v) = s.iter().chain(&u).chain(&sxv).find(|v| !v.is_finite()) {
+            return err(&f("values"), format!("{v} is not finite"));
+        }
+        Ok(Channel {
+            k,
+            rows,
+            cols,
+            s,
+            u,
+            sxv,
         })
     }
-}
 
-struct Reader<'a> {
-    bytes: &'a [u8],
-    pos: usize,
-}
-
-impl<'a> Reader<'a> {
     fn remaining(&self) -> usize {
         self.bytes.len() - self.pos
     }

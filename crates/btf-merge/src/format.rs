@@ -536,6 +536,34 @@ impl MaterialFile {
         }
         let (w, ht) = (h.width as usize, h.height as usize);
         let r = h.lookup_resolution as usize;
+        // The ranges the web page's reader (web/material.js) holds to; a test runs both
+        // readers over the same files and expects the same answer.
+        for (field, value, max) in [
+            ("n_views", h.n_views, 65536),
+            ("n_lights", h.n_lights, 65536),
+            ("lookup_resolution", h.lookup_resolution, 8192),
+        ] {
+            if !(1..=max).contains(&value) {
+                return invalid(&self.path, field, format!("{value}, expected 1 to {max}"));
+            }
+        }
+        if !matches!(h.colour_model, 0 | 11) {
+            return invalid(
+                &self.path,
+                "colour_model",
+                format!(
+                    "{}, expected 0 (RGB) or 11 (ln Y, U/Y, V/Y)",
+                    h.colour_model
+                ),
+            );
+        }
+        if h.cosine_flag > 1 {
+            return invalid(
+                &self.path,
+                "cosine_flag",
+                format!("{}, expected 0 or 1", h.cosine_flag),
+            );
+        }
         if h.channel_names.len() != 3 {
             return invalid(
                 &self.path,
@@ -561,18 +589,47 @@ impl MaterialFile {
                 format!("{initial} initial states, expected 1"),
             );
         }
-        for s in &h.states {
-            if s.components.len() != 3 {
+        for (i, s) in h.states.iter().enumerate() {
+            let field = |name: &str| format!("states[{i}].{name}");
+            if s.name.is_empty()
+                || !s
+                    .name
+                    .bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+            {
                 return invalid(
                     &self.path,
-                    &format!("states.{}.components", s.name),
-                    format!("{} entries, expected 3", s.components.len()),
+                    &field("name"),
+                    format!("{:?}, expected ASCII letters, digits, - and _", s.name),
                 );
             }
+            if s.components.len() != 3 || !s.components.iter().all(|k| (1..=4096).contains(k)) {
+                return invalid(
+                    &self.path,
+                    &field("components"),
+                    format!("{:?}, expected three counts in 1..=4096", s.components),
+                );
+            }
+            let dtypes: Option<Vec<Dtype>> = s
+                .dtypes
+                .iter()
+                .map(|d| match d.as_str() {
+                    "F16" => Some(Dtype::F16),
+                    "F32" => Some(Dtype::F32),
+                    _ => None,
+                })
+                .collect();
+            let Some(dtypes) = dtypes.filter(|d| d.len() == 3) else {
+                return invalid(
+                    &self.path,
+                    &field("dtypes"),
+                    format!("{:?}, expected three of F16, F32", s.dtypes),
+                );
+            };
             for (c, &k) in s.components.iter().enumerate() {
                 let layers = (k as usize).div_ceil(4);
                 let base = format!("{}.c{c}", s.name);
-                let dt = [Dtype::F16, Dtype::F32];
+                let dt = [dtypes[c]];
                 self.expect(&format!("{base}.textures"), &dt, &[layers, ht, w, 4])?;
                 self.expect(&format!("{base}.abrdfs"), &dt, &[layers, nv, nl, 4])?;
                 self.expect(

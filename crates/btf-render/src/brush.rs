@@ -86,22 +86,9 @@ impl DirectionTexture {
     /// non-finite s as 0), so unbrushed texels do not turn the stroke's direction at its
     /// edge; only the direction of (du, dv) is used, never its length.
     pub fn bilinear(&self, uv: Vec2) -> [f32; 4] {
-        let (w, h) = (self.width, self.height);
-        let f = uv - uv.floor();
-        let p = Vec2::new(f.x * w as f32 - 0.5, f.y * h as f32 - 0.5);
-        let i0 = p.floor();
-        let fr = p - i0;
-        let wrap = |v: i32, n: u32| v.rem_euclid(n as i32) as u32;
-        let (x0, y0) = (wrap(i0.x as i32, w), wrap(i0.y as i32, h));
-        let (x1, y1) = (wrap(i0.x as i32 + 1, w), wrap(i0.y as i32 + 1, h));
-        let at = |x: u32, y: u32| self.texels[(y * w + x) as usize];
         let mut out = [0f32; 4];
-        for (t, k) in [
-            (at(x0, y0), (1.0 - fr.x) * (1.0 - fr.y)),
-            (at(x1, y0), fr.x * (1.0 - fr.y)),
-            (at(x0, y1), (1.0 - fr.x) * fr.y),
-            (at(x1, y1), fr.x * fr.y),
-        ] {
+        for (i, k) in wrapped_bilinear(uv - uv.floor(), self.width, self.height) {
+            let t = self.texels[i as usize];
             let s = if t[2].is_finite() {
                 t[2].clamp(0.0, 1.0)
             } else {
@@ -364,4 +351,22 @@ mod tests {
                 .all(|x| x[2] == 0.0 && x.iter().all(|v| v.is_finite()))
         );
     }
+}
+
+/// The four texels (index `y * width + x`) and weights of a bilinear tap at `f` (in [0, 1)
+/// across the texture) on a texture that wraps around, texel centres at half-integers:
+/// (x0, y0), (x1, y0), (x0, y1), (x1, y1).
+pub(crate) fn wrapped_bilinear(f: Vec2, width: u32, height: u32) -> [(u32, f32); 4] {
+    let p = Vec2::new(f.x * width as f32 - 0.5, f.y * height as f32 - 0.5);
+    let i0 = p.floor();
+    let fr = p - i0;
+    let wrap = |v: i32, n: u32| v.rem_euclid(n as i32) as u32;
+    let (x0, y0) = (wrap(i0.x as i32, width), wrap(i0.y as i32, height));
+    let (x1, y1) = (wrap(i0.x as i32 + 1, width), wrap(i0.y as i32 + 1, height));
+    [
+        (y0 * width + x0, (1.0 - fr.x) * (1.0 - fr.y)),
+        (y0 * width + x1, fr.x * (1.0 - fr.y)),
+        (y1 * width + x0, (1.0 - fr.x) * fr.y),
+        (y1 * width + x1, fr.x * fr.y),
+    ]
 }

@@ -193,6 +193,457 @@ fn padded_row(width: u32) -> u32 {
     (width * 8).div_ceil(256) * 256
 }
 
+/// The material's layers as the renderer uploads them: one texture array of eigen-textures
+/// (with their mip chain) and one of eigen-ABRDFs, every kept layer of every loaded state
+/// and channel in order, in one dtype (half where every layer is half, uploaded as in the
+/// file; else f32), with each layer's mean for the seamless tiling. Pure (no device): the
+/// web page packs the same layers in the same order, and a test compares the two.
+pub struct PackedLayers {
+    /// Whether every layer is uploaded as half floats.
+    pub half: bool,
+    /// First layer of each loaded state's channels.
+    pub layer_base: [[u32; 4]; 1 + MAX_BRUSHED],
+    /// Layers in each array (at least 1: a material with no kept layer uploads one zero layer).
+    pub layers: u32,
+    /// Every layer's mean RGBA (level 0).
+    pub means: Vec<[f32; 4]>,
+    /// The eigen-texture array's bytes, layer-major, each layer with its mip chain.
+    pub texture_bytes: Vec<u8>,
+    /// The eigen-ABRDF array's bytes, layer-major.
+    pub abrdf_bytes: Vec<u8>,
+}
+
+impl PackedLayers {
+    /// Bytes the material takes on the device: both arrays, the means and the lookup tables.
+    fn uploaded_bytes(&self, material: &Material) -> u64 {
+        let lookup = |l: &btf_merge::format::LoadedLookup| 4 * (l.indices.len() + l.weights.len());
+        (self.texture_bytes.len()
+            + 16 * self.means.len()
+            + self.abrdf_bytes.len()
+            + lookup(&material.view_lookup)
+            + lookup(&material.light_lookup)) as u64
+    }
+}
+
+/// Packs `material`'s layers as `eval` keeps them ([`PackedLayers`]): layer by layer, so that
+/// no f32 copy of the whole material is ever held; level 0 as in the file (half floats
+/// exactly), the mip chain built here (shade.rs `mip_chain`).
+pub fn pack_layers(material: &Material, eval: &Evaluator) -> Result<PackedLayers, GpuError> {
+    let n_states = material.states.len();
+    if n_states > 1 + MAX_BRUSHED {
+        return Err(GpuError::Material(format!(
+            "{} brushed states loaded, the shader holds {MAX_BRUSHED}",
+            n_states - 1
+        )));
+    }
+    let half = material
+        .states
+        .iter()
+        .flat_map(|s| &s.channels)
+        .all(|c| c.dtype == btf_merge::format::Dtype::F16);
+    let texels = material.header.width as usize * material.header.height as usize;
+    let rows = material.header.n_views as usize * material.header.n_lights as usize;
+    let push = |dst: &mut Vec<u8>, v: &[[f32; 4]]| {
+        for x in v.iter().flatten() {
+            if half {
+                dst.extend_from_slice(&half::f16::from_f32(*x).to_le_bytes());
+            } else {
+                dst.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+    };
+    let mut packed = PackedLayers {
+        half,
+        layer_base: [[0; 4]; 1 + MAX_BRUSHED],
+        layers: 0,
+        means: Vec::new(),
+        texture_bytes: Vec::new(),
+        abrdf_bytes: Vec::new(),
+    };
+    for (si, s) in material.states.iter().enumerate() {
+        for (c, ch) in s.channels.iter().enumerate() {
+            packed.layer_base[si][c] = packed.layers;
+            let keep = eval.layers[c];
+            packed.layers += keep as u32;
+            for l in 0..keep {
+                let t = eval.texture_layer(ch, l);
+                packed.means.push(crate::shade::layer_mean(&t[..texels]));
+                push(&mut packed.texture_bytes, &t);
+                if half {
+                    let a = &ch.abrdfs[l * rows * 8..(l + 1) * rows * 8];
+                    packed.abrdf_bytes.extend_from_slice(a);
+                } else {
+                    let values = crate::shade::layer_values(ch, &ch.abrdfs, rows, l);
+                    push(&mut packed.abrdf_bytes, &values);
+                }
+            }
+        }
+    }
+    if packed.layers == 0 {
+        let bytes = if half { 8 } else { 16 };
+        packed.texture_bytes = vec![0; eval.layer_stride() * bytes];
+        packed.abrdf_bytes = vec![0; rows * bytes];
+        packed.means.push([0.0; 4]);
+        packed.layers = 1;
+    }
+    Ok(packed)
+}
+
+/// Refuses, by name, sizes the adapter cannot hold, rather than leaving them to wgpu's
+/// validation.
+fn check_limits(
+    limits: &wgpu::Limits,
+    adapter: &str,
+    material: &Material,
+    directions: &DirectionTexture,
+    packed: &PackedLayers,
+) -> Result<(), GpuError> {
+    if packed.layers > limits.max_texture_array_layers {
+        return Err(GpuError::Material(format!(
+            "{} texture layers, the adapter allows {}",
+            packed.layers, limits.max_texture_array_layers
+        )));
+    }
+    let max = limits.max_texture_dimension_2d;
+    let h = &material.header;
+    for (what, w, ht) in [
+        ("eigen-textures", h.width, h.height),
+        ("eigen-ABRDFs (lights x views)", h.n_lights, h.n_views),
+        (
+            "direction lookup tables",
+            h.lookup_resolution,
+            h.lookup_resolution,
+        ),
+        (
+            "painted direction texture",
+            directions.width,
+            directions.height,
+        ),
+    ] {
+        if w > max || ht > max {
+            return Err(GpuError::Material(format!(
+                "the {what} are {w} x {ht} texels; the adapter '{adapter}' holds at most {max} x {max}"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The uniform block's fields that do not change from frame to frame (camera, lights and
+/// background are set per frame).
+pub fn base_globals(
+    material: &Material,
+    eval: &Evaluator,
+    directions: &DirectionTexture,
+    layer_base: [[u32; 4]; 1 + MAX_BRUSHED],
+) -> Globals {
+    let mut angles = [[0f32; 4]; 2];
+    for (i, a) in eval.table.brushed.iter().enumerate().take(MAX_BRUSHED) {
+        angles[i / 4][i % 4] = *a;
+    }
+    let h = &material.header;
+    let symmetry = match eval.table.symmetry {
+        Symmetry::None => 0.0,
+        Symmetry::PerpendicularReversal => 1.0,
+        Symmetry::Isotropic => 2.0,
+    };
+    Globals {
+        view_proj: [[0.0; 4]; 4],
+        eye: [0.0; 4],
+        lights: [GpuLight::default(); MAX_LIGHTS],
+        angles,
+        layer_base,
+        dims: [h.width, h.height, h.n_lights, h.lookup_resolution],
+        counts: [
+            0,
+            eval.table.brushed.len() as u32,
+            h.colour_model as u32,
+            u32::from(eval.cosine_in_values),
+        ],
+        table: [
+            eval.table.dominant.unwrap_or(0.0),
+            if eval.table.dominant.is_some() {
+                1.0
+            } else {
+                0.0
+            },
+            symmetry,
+            0.0,
+        ],
+        dir_dims: [directions.width, directions.height, 0, 0],
+        sampling: [
+            eval.sampling.filter.code(),
+            eval.sampling.tiling.code(),
+            eval.levels,
+            0,
+        ],
+        dir_scale: [eval.direction_scale.x, eval.direction_scale.y, 0.0, 0.0],
+        background: [0.0; 4],
+    }
+}
+
+/// The material's textures on the device, in the order of the shader's bindings 1 to 8.
+struct Textures {
+    eigen_textures: wgpu::Texture,
+    eigen_abrdfs: wgpu::Texture,
+    view_indices: wgpu::Texture,
+    view_weights: wgpu::Texture,
+    light_indices: wgpu::Texture,
+    light_weights: wgpu::Texture,
+    direction: wgpu::Texture,
+    layer_means: wgpu::Texture,
+}
+
+/// A 2D texture (`layers` deep) with `data`, layer-major.
+#[allow(clippy::too_many_arguments)]
+fn texture_with_data(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    label: &str,
+    format: wgpu::TextureFormat,
+    (width, height, layers): (u32, u32, u32),
+    mips: u32,
+    usage: wgpu::TextureUsages,
+    data: &[u8],
+) -> wgpu::Texture {
+    device.create_texture_with_data(
+        queue,
+        &wgpu::TextureDescriptor {
+            label: Some(label),
+            size: wgpu::Extent3d {
+                width,
+                height,
+                depth_or_array_layers: layers,
+            },
+            mip_level_count: mips,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format,
+            usage,
+            view_formats: &[],
+        },
+        wgpu::util::TextureDataOrder::LayerMajor,
+        data,
+    )
+}
+
+/// Uploads the packed layers, the lookup tables, the painted directions and the layer
+/// means; a validation error the adapter still raises comes back as its text, not a panic.
+fn upload_textures(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    material: &Material,
+    eval: &Evaluator,
+    directions: &DirectionTexture,
+    packed: &PackedLayers,
+) -> Result<Textures, String> {
+    let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let sampled = wgpu::TextureUsages::TEXTURE_BINDING;
+    let format = if packed.half {
+        wgpu::TextureFormat::Rgba16Float
+    } else {
+        wgpu::TextureFormat::Rgba32Float
+    };
+    let h = &material.header;
+    let array = |label, w, ht, mips, data: &[u8]| {
+        texture_with_data(
+            device,
+            queue,
+            label,
+            format,
+            (w, ht, packed.layers),
+            mips,
+            sampled,
+            data,
+        )
+    };
+    let r = h.lookup_resolution;
+    let plain = |label, format, data: &[u8], (w, ht), usage| {
+        texture_with_data(device, queue, label, format, (w, ht, 1), 1, usage, data)
+    };
+    let lookup = |label, l: &btf_merge::format::LoadedLookup| {
+        let indices = bytemuck::cast_slice(&l.indices);
+        let weights = bytemuck::cast_slice(&l.weights);
+        (
+            plain(
+                label,
+                wgpu::TextureFormat::Rgba32Uint,
+                indices,
+                (r, r),
+                sampled,
+            ),
+            plain(
+                label,
+                wgpu::TextureFormat::Rgba32Float,
+                weights,
+                (r, r),
+                sampled,
+            ),
+        )
+    };
+    let (view_indices, view_weights) = lookup("view lookup", &material.view_lookup);
+    let (light_indices, light_weights) = lookup("light lookup", &material.light_lookup);
+    let textures = Textures {
+        eigen_textures: array(
+            "eigen-textures",
+            h.width,
+            h.height,
+            eval.levels,
+            &packed.texture_bytes,
+        ),
+        eigen_abrdfs: array(
+            "eigen-abrdfs",
+            h.n_lights,
+            h.n_views,
+            1,
+            &packed.abrdf_bytes,
+        ),
+        view_indices,
+        view_weights,
+        light_indices,
+        light_weights,
+        direction: plain(
+            "directions",
+            wgpu::TextureFormat::Rgba32Float,
+            &directions.to_bytes(),
+            (directions.width, directions.height),
+            sampled | wgpu::TextureUsages::COPY_DST,
+        ),
+        layer_means: plain(
+            "layer means",
+            wgpu::TextureFormat::Rgba32Float,
+            bytemuck::cast_slice(&packed.means),
+            (packed.means.len() as u32, 1),
+            sampled,
+        ),
+    };
+    match pollster::block_on(scope.pop()) {
+        Some(e) => Err(e.to_string()),
+        None => Ok(textures),
+    }
+}
+
+/// The shader's one bind group: the uniform block (0) and the eight textures (1 to 8; the
+/// first two are arrays).
+fn bind_group_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    let tex_entry = |binding, sample_type| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::FRAGMENT,
+        ty: wgpu::BindingType::Texture {
+            sample_type,
+            view_dimension: if binding <= 2 {
+                wgpu::TextureViewDimension::D2Array
+            } else {
+                wgpu::TextureViewDimension::D2
+            },
+            multisampled: false,
+        },
+        count: None,
+    };
+    let float = wgpu::TextureSampleType::Float { filterable: false };
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("material"),
+        entries: &[
+            wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            },
+            tex_entry(1, float),
+            tex_entry(2, float),
+            tex_entry(3, wgpu::TextureSampleType::Uint),
+            tex_entry(4, float),
+            tex_entry(5, wgpu::TextureSampleType::Uint),
+            tex_entry(6, float),
+            tex_entry(7, float),
+            tex_entry(8, float),
+        ],
+    })
+}
+
+fn bind_group(
+    device: &wgpu::Device,
+    layout: &wgpu::BindGroupLayout,
+    globals: &wgpu::Buffer,
+    t: &Textures,
+) -> wgpu::BindGroup {
+    let view = |t: &wgpu::Texture| t.create_view(&wgpu::TextureViewDescriptor::default());
+    let array_view = |t: &wgpu::Texture| {
+        t.create_view(&wgpu::TextureViewDescriptor {
+            dimension: Some(wgpu::TextureViewDimension::D2Array),
+            ..Default::default()
+        })
+    };
+    let views = [
+        array_view(&t.eigen_textures),
+        array_view(&t.eigen_abrdfs),
+        view(&t.view_indices),
+        view(&t.view_weights),
+        view(&t.light_indices),
+        view(&t.light_weights),
+        view(&t.direction),
+        view(&t.layer_means),
+    ];
+    let mut entries = vec![wgpu::BindGroupEntry {
+        binding: 0,
+        resource: globals.as_entire_binding(),
+    }];
+    for (i, v) in views.iter().enumerate() {
+        entries.push(wgpu::BindGroupEntry {
+            binding: 1 + i as u32,
+            resource: wgpu::BindingResource::TextureView(v),
+        });
+    }
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("material"),
+        layout,
+        entries: &entries,
+    })
+}
+
+/// The RGBA16F target (drawn into, copied out, sampled by a window's blit) and the depth
+/// buffer, with their views.
+fn attachments(
+    device: &wgpu::Device,
+    width: u32,
+    height: u32,
+) -> (wgpu::Texture, wgpu::TextureView, wgpu::TextureView) {
+    let attachment = |format, usage| {
+        device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("target"),
+            size: wgpu::Extent3d {
+                width,
+                height,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format,
+            usage,
+            view_formats: &[],
+        })
+    };
+    let target = attachment(
+        TARGET,
+        wgpu::TextureUsages::RENDER_ATTACHMENT
+            | wgpu::TextureUsages::COPY_SRC
+            | wgpu::TextureUsages::TEXTURE_BINDING,
+    );
+    let depth = attachment(
+        wgpu::TextureFormat::Depth32Float,
+        wgpu::TextureUsages::RENDER_ATTACHMENT,
+    );
+    let target_view = target.create_view(&Default::default());
+    let depth_view = depth.create_view(&Default::default());
+    (target, target_view, depth_view)
+}
+
 impl GpuRenderer {
     /// Creates the device, uploads the material, mesh and direction texture.
     pub fn new(
@@ -235,339 +686,27 @@ impl GpuRenderer {
         height: u32,
     ) -> Result<Self, GpuError> {
         let info = adapter.get_info();
-        let limits = device.limits();
-
-        let n_states = material.states.len();
-        if n_states > 1 + MAX_BRUSHED {
-            return Err(GpuError::Material(format!(
-                "{} brushed states loaded, the shader holds {MAX_BRUSHED}",
-                n_states - 1
-            )));
-        }
-        // One dtype for every layer: half where all are half (uploaded as they are), else
-        // everything as f32.
-        let half = material
-            .states
-            .iter()
-            .flat_map(|s| &s.channels)
-            .all(|c| c.dtype == btf_merge::format::Dtype::F16);
-        let format = if half {
-            wgpu::TextureFormat::Rgba16Float
-        } else {
-            wgpu::TextureFormat::Rgba32Float
-        };
-        let texels = material.header.width as usize * material.header.height as usize;
-        let rows = material.header.n_views as usize * material.header.n_lights as usize;
-        let mut tex_bytes = Vec::new();
-        let mut abrdf_bytes = Vec::new();
-        let mut means: Vec<[f32; 4]> = Vec::new();
-        let mut layer_base = [[0u32; 4]; 1 + MAX_BRUSHED];
-        let mut layer = 0u32;
-        let push = |dst: &mut Vec<u8>, v: &[[f32; 4]]| {
-            for x in v.iter().flatten() {
-                if half {
-                    dst.extend_from_slice(&half::f16::from_f32(*x).to_le_bytes());
-                } else {
-                    dst.extend_from_slice(&x.to_le_bytes());
-                }
-            }
-        };
-        // Layer by layer, so that no f32 copy of the whole material is ever held: level 0 as
-        // in the file (half floats exactly), the mip chain built here (shade.rs mip_chain).
-        for (si, s) in material.states.iter().enumerate() {
-            for (c, ch) in s.channels.iter().enumerate() {
-                layer_base[si][c] = layer;
-                let keep = eval.layers[c];
-                layer += keep as u32;
-                for l in 0..keep {
-                    let t = eval.texture_layer(ch, l);
-                    means.push(crate::shade::layer_mean(&t[..texels]));
-                    push(&mut tex_bytes, &t);
-                    if half {
-                        let a = &ch.abrdfs[l * rows * 8..(l + 1) * rows * 8];
-                        abrdf_bytes.extend_from_slice(a);
-                    } else {
-                        push(
-                            &mut abrdf_bytes,
-                            &crate::shade::layer_values(ch, &ch.abrdfs, rows, l),
-                        );
-                    }
-                }
-            }
-        }
-        let layers = layer.max(1);
-        if layers > limits.max_texture_array_layers {
-            return Err(GpuError::Material(format!(
-                "{layers} texture layers, the adapter allows {}",
-                limits.max_texture_array_layers
-            )));
-        }
-        if tex_bytes.is_empty() {
-            let bytes = if half { 8 } else { 16 };
-            tex_bytes = vec![0; eval.layer_stride() * bytes];
-            abrdf_bytes = vec![0; rows * bytes];
-            means.push([0.0; 4]);
-        }
-        // Sizes the adapter cannot hold are refused by name rather than left to wgpu's
-        // validation, and anything it still rejects comes back as an error, not a panic.
-        let max = limits.max_texture_dimension_2d;
-        let h = &material.header;
-        for (what, w, ht) in [
-            ("eigen-textures", h.width, h.height),
-            ("eigen-ABRDFs (lights x views)", h.n_lights, h.n_views),
-            (
-                "direction lookup tables",
-                h.lookup_resolution,
-                h.lookup_resolution,
-            ),
-            (
-                "painted direction texture",
-                directions.width,
-                directions.height,
-            ),
-        ] {
-            if w > max || ht > max {
-                return Err(GpuError::Material(format!(
-                    "the {what} are {w} x {ht} texels; the adapter '{}' holds at most {max} x {max}",
+        let packed = pack_layers(material, eval)?;
+        check_limits(&device.limits(), &info.name, material, directions, &packed)?;
+        let textures = upload_textures(&device, &queue, material, eval, directions, &packed)
+            .map_err(|e| {
+                GpuError::Material(format!(
+                    "the adapter '{}' refused the material's textures: {e}",
                     info.name
-                )));
-            }
-        }
-        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let array = |label, w: u32, h: u32, mips: u32, data: &[u8]| {
-            device.create_texture_with_data(
-                &queue,
-                &wgpu::TextureDescriptor {
-                    label: Some(label),
-                    size: wgpu::Extent3d {
-                        width: w,
-                        height: h,
-                        depth_or_array_layers: layers,
-                    },
-                    mip_level_count: mips,
-                    sample_count: 1,
-                    dimension: wgpu::TextureDimension::D2,
-                    format,
-                    usage: wgpu::TextureUsages::TEXTURE_BINDING,
-                    view_formats: &[],
-                },
-                wgpu::util::TextureDataOrder::LayerMajor,
-                data,
-            )
-        };
-        let eigen_textures = array(
-            "eigen-textures",
-            material.header.width,
-            material.header.height,
-            eval.levels,
-            &tex_bytes,
-        );
-        let eigen_abrdfs = array(
-            "eigen-abrdfs",
-            material.header.n_lights,
-            material.header.n_views,
-            1,
-            &abrdf_bytes,
-        );
-        let r = material.header.lookup_resolution;
-        let plain = |label, format, data: &[u8], w: u32, h: u32, usage| {
-            device.create_texture_with_data(
-                &queue,
-                &wgpu::TextureDescriptor {
-                    label: Some(label),
-                    size: wgpu::Extent3d {
-                        width: w,
-                        height: h,
-                        depth_or_array_layers: 1,
-                    },
-                    mip_level_count: 1,
-                    sample_count: 1,
-                    dimension: wgpu::TextureDimension::D2,
-                    format,
-                    usage,
-                    view_formats: &[],
-                },
-                wgpu::util::TextureDataOrder::LayerMajor,
-                data,
-            )
-        };
-        let lut = |label, l: &btf_merge::format::LoadedLookup| {
-            (
-                plain(
-                    label,
-                    wgpu::TextureFormat::Rgba32Uint,
-                    bytemuck::cast_slice(&l.indices),
-                    r,
-                    r,
-                    wgpu::TextureUsages::TEXTURE_BINDING,
-                ),
-                plain(
-                    label,
-                    wgpu::TextureFormat::Rgba32Float,
-                    bytemuck::cast_slice(&l.weights),
-                    r,
-                    r,
-                    wgpu::TextureUsages::TEXTURE_BINDING,
-                ),
-            )
-        };
-        let (vli, vlw) = lut("view lookup", &material.view_lookup);
-        let (lli, llw) = lut("light lookup", &material.light_lookup);
-        let direction = plain(
-            "directions",
-            wgpu::TextureFormat::Rgba32Float,
-            &directions.to_bytes(),
-            directions.width,
-            directions.height,
-            wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-        );
-        let layer_means = plain(
-            "layer means",
-            wgpu::TextureFormat::Rgba32Float,
-            bytemuck::cast_slice(&means),
-            means.len() as u32,
-            1,
-            wgpu::TextureUsages::TEXTURE_BINDING,
-        );
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(GpuError::Material(format!(
-                "the adapter '{}' refused the material's textures: {e}",
-                info.name
-            )));
-        }
-        let material_bytes = (tex_bytes.len()
-            + 16 * means.len()
-            + abrdf_bytes.len()
-            + 4 * (material.view_lookup.indices.len() + material.view_lookup.weights.len())
-            + 4 * (material.light_lookup.indices.len() + material.light_lookup.weights.len()))
-            as u64;
-
-        let mut angles = [[0f32; 4]; 2];
-        for (i, a) in eval.table.brushed.iter().enumerate().take(MAX_BRUSHED) {
-            angles[i / 4][i % 4] = *a;
-        }
-        let base = Globals {
-            view_proj: [[0.0; 4]; 4],
-            eye: [0.0; 4],
-            lights: [GpuLight::default(); MAX_LIGHTS],
-            angles,
-            layer_base,
-            dims: [
-                material.header.width,
-                material.header.height,
-                material.header.n_lights,
-                r,
-            ],
-            counts: [
-                0,
-                eval.table.brushed.len() as u32,
-                material.header.colour_model as u32,
-                u32::from(eval.cosine_in_values),
-            ],
-            table: [
-                eval.table.dominant.unwrap_or(0.0),
-                if eval.table.dominant.is_some() {
-                    1.0
-                } else {
-                    0.0
-                },
-                match eval.table.symmetry {
-                    Symmetry::None => 0.0,
-                    Symmetry::PerpendicularReversal => 1.0,
-                    Symmetry::Isotropic => 2.0,
-                },
-                0.0,
-            ],
-            dir_dims: [directions.width, directions.height, 0, 0],
-            sampling: [
-                eval.sampling.filter.code(),
-                eval.sampling.tiling.code(),
-                eval.levels,
-                0,
-            ],
-            dir_scale: [eval.direction_scale.x, eval.direction_scale.y, 0.0, 0.0],
-            background: [0.0; 4],
-        };
+                ))
+            })?;
+        let base = base_globals(material, eval, directions, packed.layer_base);
         let globals = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("globals"),
             contents: bytemuck::bytes_of(&base),
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         });
-
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("render.wgsl"),
             source: wgpu::ShaderSource::Wgsl(SHADER.into()),
         });
-        let tex_entry = |binding, sample_type| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::FRAGMENT,
-            ty: wgpu::BindingType::Texture {
-                sample_type,
-                view_dimension: if binding <= 2 {
-                    wgpu::TextureViewDimension::D2Array
-                } else {
-                    wgpu::TextureViewDimension::D2
-                },
-                multisampled: false,
-            },
-            count: None,
-        };
-        let float = wgpu::TextureSampleType::Float { filterable: false };
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("material"),
-            entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                },
-                tex_entry(1, float),
-                tex_entry(2, float),
-                tex_entry(3, wgpu::TextureSampleType::Uint),
-                tex_entry(4, float),
-                tex_entry(5, wgpu::TextureSampleType::Uint),
-                tex_entry(6, float),
-                tex_entry(7, float),
-                tex_entry(8, float),
-            ],
-        });
-        let view = |t: &wgpu::Texture| t.create_view(&wgpu::TextureViewDescriptor::default());
-        let array_view = |t: &wgpu::Texture| {
-            t.create_view(&wgpu::TextureViewDescriptor {
-                dimension: Some(wgpu::TextureViewDimension::D2Array),
-                ..Default::default()
-            })
-        };
-        let views = [
-            array_view(&eigen_textures),
-            array_view(&eigen_abrdfs),
-            view(&vli),
-            view(&vlw),
-            view(&lli),
-            view(&llw),
-            view(&direction),
-            view(&layer_means),
-        ];
-        let mut entries = vec![wgpu::BindGroupEntry {
-            binding: 0,
-            resource: globals.as_entire_binding(),
-        }];
-        for (i, v) in views.iter().enumerate() {
-            entries.push(wgpu::BindGroupEntry {
-                binding: 1 + i as u32,
-                resource: wgpu::BindingResource::TextureView(v),
-            });
-        }
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("material"),
-            layout: &layout,
-            entries: &entries,
-        });
+        let layout = bind_group_layout(&device);
+        let bind_group = bind_group(&device, &layout, &globals, &textures);
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("render"),
             bind_group_layouts: &[Some(&layout)],
@@ -584,40 +723,14 @@ impl GpuRenderer {
             contents: bytemuck::cast_slice(&mesh.indices),
             usage: wgpu::BufferUsages::INDEX,
         });
-        let attachment = |format, usage| {
-            device.create_texture(&wgpu::TextureDescriptor {
-                label: Some("target"),
-                size: wgpu::Extent3d {
-                    width,
-                    height,
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format,
-                usage,
-                view_formats: &[],
-            })
-        };
-        let target = attachment(
-            TARGET,
-            wgpu::TextureUsages::RENDER_ATTACHMENT
-                | wgpu::TextureUsages::COPY_SRC
-                | wgpu::TextureUsages::TEXTURE_BINDING,
-        );
-        let depth = attachment(
-            wgpu::TextureFormat::Depth32Float,
-            wgpu::TextureUsages::RENDER_ATTACHMENT,
-        );
-        let target_view = target.create_view(&Default::default());
-        let depth_view = depth.create_view(&Default::default());
+        let (target, target_view, depth_view) = attachments(&device, width, height);
         let readback = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("readback"),
             size: (padded_row(width) * height) as u64,
             usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
             mapped_at_creation: false,
         });
+        let material_bytes = packed.uploaded_bytes(material);
         Ok(Self {
             device,
             queue,
@@ -632,7 +745,7 @@ impl GpuRenderer {
             vertices,
             indices,
             n_indices: mesh.indices.len() as u32,
-            direction,
+            direction: textures.direction,
             target,
             target_view,
             depth_view,

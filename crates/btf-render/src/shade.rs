@@ -555,17 +555,10 @@ impl Evaluator {
                 let f = at - at.floor();
                 for j in 0..n_levels {
                     let [sw, sh] = level_size(self.size, lv[j]);
-                    let p = Vec2::new(f.x * sw as f32 - 0.5, f.y * sh as f32 - 0.5);
-                    let i0 = p.floor();
-                    let fr = p - i0;
-                    let wrap = |v: i32, n: u32| v.rem_euclid(n as i32) as u32;
-                    let (x0, y0) = (wrap(i0.x as i32, sw), wrap(i0.y as i32, sh));
-                    let (x1, y1) = (wrap(i0.x as i32 + 1, sw), wrap(i0.y as i32 + 1, sh));
                     let wt = wp * lw[j];
-                    t.push(lv[j], y0 * sw + x0, wt * ((1.0 - fr.x) * (1.0 - fr.y)));
-                    t.push(lv[j], y0 * sw + x1, wt * (fr.x * (1.0 - fr.y)));
-                    t.push(lv[j], y1 * sw + x0, wt * ((1.0 - fr.x) * fr.y));
-                    t.push(lv[j], y1 * sw + x1, wt * (fr.x * fr.y));
+                    for (texel, w) in crate::brush::wrapped_bilinear(f, sw, sh) {
+                        t.push(lv[j], texel, wt * w);
+                    }
                 }
             }
         }

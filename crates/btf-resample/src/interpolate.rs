@@ -282,49 +282,60 @@ struct LightSet {
 /// One light blend: value in the quantity, whether complete, and its error proxy.
 type LightValue = Option<([f64; 3], bool, f64)>;
 
-/// Interpolates one texel onto `grid` (unit vectors, used for views and lights alike):
-/// `out[light + view * n]` receives linear RGB rho.
-pub fn interpolate_texel(
-    capture: &TexelCapture,
-    grid: &[DVec3],
-    method: Interpolation,
-    out: &mut [[f64; 3]],
-) -> Result<TexelResult, TriangulationError> {
-    let n = grid.len();
-    assert_eq!(out.len(), n * n, "one texel's output");
-    assert!(method.check().is_ok(), "callers check the method first");
-    assert_eq!(capture.views.len(), capture.light_set_of_view.len());
-    let q = method.quantity;
-    let sets: Vec<LightSet> = capture
-        .light_sets
-        .iter()
-        .map(|dirs| {
-            Ok(LightSet {
-                tri: DirectionTriangulation::new(dirs)?,
-                points: dirs.iter().map(|d| parabolic(*d)).collect(),
-                cos: dirs.iter().map(|d| d.z).collect(),
+/// Every measured sample of one texel in the blended quantity, with the light sets
+/// triangulated: what the light blends read.
+struct Samples<'a> {
+    capture: &'a TexelCapture<'a>,
+    sets: Vec<LightSet>,
+    /// View-major: view `m`'s samples start at `offsets[m]`.
+    values: Vec<Option<[f64; 3]>>,
+    offsets: Vec<usize>,
+}
+
+impl<'a> Samples<'a> {
+    fn new(capture: &'a TexelCapture<'a>, q: Quantity) -> Result<Self, TriangulationError> {
+        let sets: Vec<LightSet> = capture
+            .light_sets
+            .iter()
+            .map(|dirs| {
+                Ok(LightSet {
+                    tri: DirectionTriangulation::new(dirs)?,
+                    points: dirs.iter().map(|d| parabolic(*d)).collect(),
+                    cos: dirs.iter().map(|d| d.z).collect(),
+                })
             })
-        })
-        .collect::<Result<_, TriangulationError>>()?;
-    // Every sample in the blended quantity, view-major.
-    let n_lights_of = |m: usize| capture.light_sets[capture.light_set_of_view[m]].len();
-    let offsets: Vec<usize> = (0..capture.views.len())
-        .scan(0, |acc, m| {
-            let o = *acc;
-            *acc += n_lights_of(m);
-            Some(o)
-        })
-        .collect();
-    let n_samples: usize = (0..capture.views.len()).map(n_lights_of).sum();
-    let mut qvals: Vec<Option<[f64; 3]>> = Vec::with_capacity(n_samples);
-    for m in 0..capture.views.len() {
-        let set = &sets[capture.light_set_of_view[m]];
-        for k in 0..n_lights_of(m) {
-            qvals.push((capture.sample)(m, k).and_then(|rho| q.encode(rho, set.cos[k])));
+            .collect::<Result<_, TriangulationError>>()?;
+        let n_lights_of = |m: usize| capture.light_sets[capture.light_set_of_view[m]].len();
+        let offsets: Vec<usize> = (0..capture.views.len())
+            .scan(0, |acc, m| {
+                let o = *acc;
+                *acc += n_lights_of(m);
+                Some(o)
+            })
+            .collect();
+        let n_samples: usize = (0..capture.views.len()).map(n_lights_of).sum();
+        let mut values = Vec::with_capacity(n_samples);
+        for m in 0..capture.views.len() {
+            let set = &sets[capture.light_set_of_view[m]];
+            for k in 0..n_lights_of(m) {
+                values.push((capture.sample)(m, k).and_then(|rho| q.encode(rho, set.cos[k])));
+            }
         }
+        Ok(Self {
+            capture,
+            sets,
+            values,
+            offsets,
+        })
     }
-    let light_blend = |m: usize, b: &Barycentric, p: DVec2| -> LightValue {
-        let set = &sets[capture.light_set_of_view[m]];
+
+    fn set_of(&self, m: usize) -> &LightSet {
+        &self.sets[self.capture.light_set_of_view[m]]
+    }
+
+    /// View `m`'s light blend at the barycentric `b` of the point `p`.
+    fn light_blend(&self, m: usize, b: &Barycentric, p: DVec2) -> LightValue {
+        let set = self.set_of(m);
         let (mut sum, mut w_sum, mut proxy, mut complete) = ([0.0; 3], 0.0, 0.0, true);
         for k in 0..3 {
             let w = b.weights[k];
@@ -332,7 +343,7 @@ pub fn interpolate_texel(
                 continue;
             }
             let led = b.indices[k] as usize;
-            match qvals[offsets[m] + led] {
+            match self.values[self.offsets[m] + led] {
                 Some(v) => {
                     (0..3).for_each(|c| sum[c] += w * v[c]);
                     w_sum += w;
@@ -351,61 +362,69 @@ pub fn interpolate_texel(
             complete,
             proxy / w_sum + (1.0 - w_sum),
         ))
-    };
+    }
 
-    // The separable step at fixed target lights, for every measured view: also the
-    // fallback of the aligned blend and of nearest filling.
-    let grid_points: Vec<DVec2> = grid.iter().map(|d| parabolic(*d)).collect();
-    let set_barys: Vec<Vec<Barycentric>> = sets
-        .iter()
-        .map(|s| {
-            grid.iter()
-                .map(|d| {
-                    s.tri
-                        .locate(*d)
-                        .expect("grid directions are on the upper hemisphere")
-                })
-                .collect()
-        })
-        .collect();
-    let fixed: Vec<LightValue> = (0..capture.views.len())
-        .flat_map(|m| {
-            let barys = &set_barys[capture.light_set_of_view[m]];
-            (0..n).map(move |j| (m, j, barys))
-        })
-        .map(|(m, j, barys)| light_blend(m, &barys[j], grid_points[j]))
-        .collect();
+    /// The separable step at fixed target lights, for every measured view (`[m * n + j]`
+    /// for view `m` and grid light `j`): also the fallback of the aligned blend and of
+    /// nearest filling.
+    fn at_grid_lights(&self, grid: &[DVec3], grid_points: &[DVec2]) -> Vec<LightValue> {
+        let n = grid.len();
+        let set_barys: Vec<Vec<Barycentric>> = self
+            .sets
+            .iter()
+            .map(|s| {
+                grid.iter()
+                    .map(|d| {
+                        s.tri
+                            .locate(*d)
+                            .expect("grid directions are on the upper hemisphere")
+                    })
+                    .collect()
+            })
+            .collect();
+        (0..self.capture.views.len())
+            .flat_map(|m| {
+                let barys = &set_barys[self.capture.light_set_of_view[m]];
+                (0..n).map(move |j| (m, j, barys))
+            })
+            .map(|(m, j, barys)| self.light_blend(m, &barys[j], grid_points[j]))
+            .collect()
+    }
+}
 
-    // Views seen from several rotations (the zenith camera) coincide: merge them. A camera
-    // below the sample plane sees nothing of it, and a view with every sample masked is left
-    // out of the triangulation, so that its neighbours interpolate across it.
-    let mut unique: Vec<DVec3> = Vec::new();
-    let mut members: Vec<Vec<usize>> = Vec::new();
-    for (m, v) in capture.views.iter().enumerate() {
-        let any_valid = (0..n).any(|j| fixed[m * n + j].is_some());
-        if v.z <= 0.0 || !any_valid {
-            continue;
-        }
-        match unique.iter().position(|u| u.dot(*v) > 1.0 - 1e-12) {
-            Some(u) => members[u].push(m),
-            None => {
-                unique.push(*v);
-                members.push(vec![m]);
+/// The measured views as the view blend sees them: views seen from several rotations (the
+/// zenith camera) merged into one, with the capture's views that make it up. A camera below
+/// the sample plane sees nothing of it, and a view with every sample masked is left out, so
+/// that its neighbours interpolate across it.
+struct Views {
+    unique: Vec<DVec3>,
+    members: Vec<Vec<usize>>,
+}
+
+impl Views {
+    fn new(capture: &TexelCapture, fixed: &[LightValue], n: usize) -> Self {
+        let mut unique: Vec<DVec3> = Vec::new();
+        let mut members: Vec<Vec<usize>> = Vec::new();
+        for (m, v) in capture.views.iter().enumerate() {
+            let any_valid = (0..n).any(|j| fixed[m * n + j].is_some());
+            if v.z <= 0.0 || !any_valid {
+                continue;
+            }
+            match unique.iter().position(|u| u.dot(*v) > 1.0 - 1e-12) {
+                Some(u) => members[u].push(m),
+                None => {
+                    unique.push(*v);
+                    members.push(vec![m]);
+                }
             }
         }
+        Self { unique, members }
     }
-    let mut result = TexelResult::default();
-    if unique.is_empty() {
-        out.fill([0.0; 3]);
-        result.counts.empty = (n * n) as u64;
-        return Ok(result);
-    }
-    let view_tri = DirectionTriangulation::new(&unique)?;
-    let unique_points: Vec<DVec2> = unique.iter().map(|d| parabolic(*d)).collect();
-    // The mean over a merged view's members of their light blends.
-    let merged = |u: usize, value: &dyn Fn(usize) -> LightValue| -> LightValue {
+
+    /// The mean over merged view `u`'s members of their light blends.
+    fn merged(&self, u: usize, value: &dyn Fn(usize) -> LightValue) -> LightValue {
         let (mut sum, mut proxy, mut n_valid, mut complete) = ([0.0; 3], 0.0, 0.0, true);
-        for &m in &members[u] {
+        for &m in &self.members[u] {
             match value(m) {
                 Some((v, c, e)) => {
                     (0..3).for_each(|k| sum[k] += v[k]);
@@ -417,103 +436,197 @@ pub fn interpolate_texel(
             }
         }
         (n_valid > 0.0).then(|| (sum.map(|s| s / n_valid), complete, proxy / n_valid))
-    };
-
-    // The forward estimate of every target, in rho, with its error proxy.
-    let mut proxies = vec![f64::INFINITY; n * n];
-    let mut view_proxy = vec![0.0; n];
-    for (i, view) in grid.iter().enumerate() {
-        let b = view_tri
-            .locate(*view)
-            .expect("grid directions are on the upper hemisphere");
-        let w_all: f64 = b.weights.iter().sum();
-        view_proxy[i] = (0..3)
-            .map(|k| {
-                b.weights[k] * grid_points[i].distance_squared(unique_points[b.indices[k] as usize])
-            })
-            .sum::<f64>()
-            / w_all.max(f64::MIN_POSITIVE)
-            + (1.0 - w_all);
-        let mut order: Option<Vec<usize>> = None;
-        for j in 0..n {
-            let light = grid[j];
-            let half = (*view + light).try_normalize();
-            let (mut sum, mut w_sum, mut proxy, mut complete) = ([0.0; 3], 0.0, 0.0, true);
-            for k in 0..3 {
-                let w = b.weights[k];
-                if w <= 0.0 {
-                    continue;
-                }
-                let u = b.indices[k] as usize;
-                let aligned = match (method.view_blend, half) {
-                    (ViewBlend::HalfVector, Some(h)) => {
-                        let l = 2.0 * h.dot(unique[u]) * h - unique[u];
-                        (l.z > MIN_ALIGNED_Z && l.dot(light) < 1.0 - 1e-15).then_some(l)
-                    }
-                    _ => None,
-                };
-                let value = match aligned {
-                    Some(l) => {
-                        let p = parabolic(l);
-                        merged(u, &|m| {
-                            let set = &sets[capture.light_set_of_view[m]];
-                            let b = set
-                                .tri
-                                .locate(l)
-                                .expect("aligned lights are on the upper hemisphere");
-                            light_blend(m, &b, p)
-                        })
-                    }
-                    None => merged(u, &|m| fixed[m * n + j]),
-                };
-                match value {
-                    Some((v, c, e)) => {
-                        (0..3).for_each(|ch| sum[ch] += w * v[ch]);
-                        w_sum += w;
-                        proxy += w * e;
-                        complete &= c;
-                    }
-                    None => complete = false,
-                }
-            }
-            let cos_l = light.z;
-            let rho = if w_sum > 0.0 {
-                complete &= w_sum > 1.0 - 1e-9;
-                if complete {
-                    result.counts.measured += 1;
-                } else {
-                    result.counts.partial += 1;
-                }
-                proxies[j + i * n] = view_proxy[i] + proxy / w_sum + (1.0 - w_sum);
-                q.decode(sum.map(|s| s / w_sum), cos_l)
-            } else {
-                let order = order.get_or_insert_with(|| {
-                    let mut o: Vec<usize> = (0..unique.len()).collect();
-                    o.sort_by(|&a, &c| unique[c].dot(*view).total_cmp(&unique[a].dot(*view)));
-                    o
-                });
-                match order.iter().find_map(|&u| merged(u, &|m| fixed[m * n + j])) {
-                    Some((v, _, e)) => {
-                        result.counts.filled_nearest += 1;
-                        // A nearest fill bridges at least the whole gap to that view.
-                        proxies[j + i * n] = 1.0 + e;
-                        q.decode(v, cos_l)
-                    }
-                    None => {
-                        result.counts.empty += 1;
-                        [0.0; 3]
-                    }
-                }
-            };
-            out[j + i * n] = rho;
-        }
     }
-    if !method.reciprocity {
+}
+
+/// Interpolates one texel onto `grid` (unit vectors, used for views and lights alike):
+/// `out[light + view * n]` receives linear RGB rho.
+pub fn interpolate_texel(
+    capture: &TexelCapture,
+    grid: &[DVec3],
+    method: Interpolation,
+    out: &mut [[f64; 3]],
+) -> Result<TexelResult, TriangulationError> {
+    let n = grid.len();
+    assert_eq!(out.len(), n * n, "one texel's output");
+    assert!(method.check().is_ok(), "callers check the method first");
+    assert_eq!(capture.views.len(), capture.light_set_of_view.len());
+    let samples = Samples::new(capture, method.quantity)?;
+    let grid_points: Vec<DVec2> = grid.iter().map(|d| parabolic(*d)).collect();
+    let fixed = samples.at_grid_lights(grid, &grid_points);
+    let views = Views::new(capture, &fixed, n);
+    let mut result = TexelResult::default();
+    if views.unique.is_empty() {
+        out.fill([0.0; 3]);
+        result.counts.empty = (n * n) as u64;
         return Ok(result);
     }
+    let forward = Forward {
+        samples: &samples,
+        views: &views,
+        fixed: &fixed,
+        grid,
+        grid_points: &grid_points,
+        method,
+    };
+    let (proxies, view_proxy) = forward.estimate(out, &mut result.counts)?;
+    if method.reciprocity {
+        result.residual = reciprocal_blend(out, &proxies, &view_proxy, grid);
+    }
+    Ok(result)
+}
 
-    // The reciprocal estimate of (i, j) is the forward estimate of (j, i), rescaled from
-    // cos(theta_i) to cos(theta_j).
+/// The forward estimate: for each target view, the view blend (over the triangle of merged
+/// views that holds it) of each view's light blend, at the target light or, with the
+/// half-vector view blend, at the light that keeps the half vector.
+struct Forward<'a> {
+    samples: &'a Samples<'a>,
+    views: &'a Views,
+    fixed: &'a [LightValue],
+    grid: &'a [DVec3],
+    grid_points: &'a [DVec2],
+    method: Interpolation,
+}
+
+impl Forward<'_> {
+    /// Writes every target's forward estimate in rho into `out` and counts them; returns
+    /// each target's error proxy (`[light + view * n]`) and each target view's.
+    fn estimate(
+        &self,
+        out: &mut [[f64; 3]],
+        counts: &mut Counts,
+    ) -> Result<(Vec<f64>, Vec<f64>), TriangulationError> {
+        let (grid, n) = (self.grid, self.grid.len());
+        let unique = &self.views.unique;
+        let view_tri = DirectionTriangulation::new(unique)?;
+        let unique_points: Vec<DVec2> = unique.iter().map(|d| parabolic(*d)).collect();
+        let mut proxies = vec![f64::INFINITY; n * n];
+        let mut view_proxy = vec![0.0; n];
+        for (i, view) in grid.iter().enumerate() {
+            let b = view_tri
+                .locate(*view)
+                .expect("grid directions are on the upper hemisphere");
+            let w_all: f64 = b.weights.iter().sum();
+            view_proxy[i] = (0..3)
+                .map(|k| {
+                    b.weights[k]
+                        * self.grid_points[i].distance_squared(unique_points[b.indices[k] as usize])
+                })
+                .sum::<f64>()
+                / w_all.max(f64::MIN_POSITIVE)
+                + (1.0 - w_all);
+            let mut order: Option<Vec<usize>> = None;
+            for j in 0..n {
+                let (rho, proxy) = match self.view_blend(&b, *view, j, view_proxy[i]) {
+                    Some((v, complete, proxy)) => {
+                        if complete {
+                            counts.measured += 1;
+                        } else {
+                            counts.partial += 1;
+                        }
+                        (v, proxy)
+                    }
+                    None => {
+                        let order = order.get_or_insert_with(|| {
+                            let mut o: Vec<usize> = (0..unique.len()).collect();
+                            o.sort_by(|&a, &c| {
+                                unique[c].dot(*view).total_cmp(&unique[a].dot(*view))
+                            });
+                            o
+                        });
+                        let fixed = |m: usize| self.fixed[m * n + j];
+                        match order.iter().find_map(|&u| self.views.merged(u, &fixed)) {
+                            Some((v, _, e)) => {
+                                counts.filled_nearest += 1;
+                                // A nearest fill bridges at least the whole gap to that view.
+                                (v, 1.0 + e)
+                            }
+                            None => {
+                                counts.empty += 1;
+                                out[j + i * n] = [0.0; 3];
+                                continue;
+                            }
+                        }
+                    }
+                };
+                proxies[j + i * n] = proxy;
+                out[j + i * n] = self.method.quantity.decode(rho, grid[j].z);
+            }
+        }
+        Ok((proxies, view_proxy))
+    }
+
+    /// The view blend of target (`view`, grid light `j`) over the merged views of `b`, in
+    /// the blended quantity, whether complete, and its proxy (`view_proxy`, the view's own,
+    /// plus the blend's); `None` where no view of the triangle has a value.
+    fn view_blend(&self, b: &Barycentric, view: DVec3, j: usize, view_proxy: f64) -> LightValue {
+        let n = self.grid.len();
+        let light = self.grid[j];
+        let half = (view + light).try_normalize();
+        let unique = &self.views.unique;
+        let (mut sum, mut w_sum, mut proxy, mut complete) = ([0.0; 3], 0.0, 0.0, true);
+        for k in 0..3 {
+            let w = b.weights[k];
+            if w <= 0.0 {
+                continue;
+            }
+            let u = b.indices[k] as usize;
+            let aligned = match (self.method.view_blend, half) {
+                (ViewBlend::HalfVector, Some(h)) => {
+                    let l = 2.0 * h.dot(unique[u]) * h - unique[u];
+                    (l.z > MIN_ALIGNED_Z && l.dot(light) < 1.0 - 1e-15).then_some(l)
+                }
+                _ => None,
+            };
+            let value = match aligned {
+                Some(l) => {
+                    let p = parabolic(l);
+                    self.views.merged(u, &|m| {
+                        let b = self
+                            .samples
+                            .set_of(m)
+                            .tri
+                            .locate(l)
+                            .expect("aligned lights are on the upper hemisphere");
+                        self.samples.light_blend(m, &b, p)
+                    })
+                }
+                None => self.views.merged(u, &|m| self.fixed[m * n + j]),
+            };
+            match value {
+                Some((v, c, e)) => {
+                    (0..3).for_each(|ch| sum[ch] += w * v[ch]);
+                    w_sum += w;
+                    proxy += w * e;
+                    complete &= c;
+                }
+                None => complete = false,
+            }
+        }
+        if w_sum <= 0.0 {
+            return None;
+        }
+        complete &= w_sum > 1.0 - 1e-9;
+        Some((
+            sum.map(|s| s / w_sum),
+            complete,
+            view_proxy + proxy / w_sum + (1.0 - w_sum),
+        ))
+    }
+}
+
+/// Blends each forward estimate with its reciprocal, weighted by their error proxies, in
+/// place; returns the residual between the two where both are dense. The reciprocal
+/// estimate of (i, j) is the forward estimate of (j, i), rescaled from cos(theta_i) to
+/// cos(theta_j).
+fn reciprocal_blend(
+    out: &mut [[f64; 3]],
+    proxies: &[f64],
+    view_proxy: &[f64],
+    grid: &[DVec3],
+) -> Residual {
+    let n = grid.len();
+    let mut residual = Residual::default();
     let forward = out.to_vec();
     for i in 0..n {
         for j in 0..n {
@@ -529,9 +642,9 @@ pub fn interpolate_texel(
             let rec = forward[r].map(|c| c * cos_l / cos_v);
             if view_proxy[i] <= DENSE_VIEW_PROXY && view_proxy[j] <= DENSE_VIEW_PROXY {
                 let f = forward[a];
-                result.residual.diff2 += (0..3).map(|c| (f[c] - rec[c]).powi(2)).sum::<f64>();
-                result.residual.norm2 += (0..3).map(|c| f[c].powi(2)).sum::<f64>();
-                result.residual.n += 1;
+                residual.diff2 += (0..3).map(|c| (f[c] - rec[c]).powi(2)).sum::<f64>();
+                residual.norm2 += (0..3).map(|c| f[c].powi(2)).sum::<f64>();
+                residual.n += 1;
             }
             // A measurement wins outright; the forward one first, so that a measured pair
             // returns its own value even on data that is not reciprocal.
@@ -546,7 +659,7 @@ pub fn interpolate_texel(
             out[a] = std::array::from_fn(|c| (w_fwd * f[c] + w_rec * rec[c]) / (w_fwd + w_rec));
         }
     }
-    Ok(result)
+    residual
 }
 
 #[cfg(test)]

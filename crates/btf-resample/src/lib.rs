@@ -13,7 +13,7 @@
 /// The version of resampling (the store of the same capture and options): part of
 /// `build-material`'s cache key for every stage this crate's code decides, so an upgrade
 /// that changes the resampled store never reuses a cached one. Bump it with any change to the output;
-/// `crates/btf-cli/tests/stage_versions.rs` pins a fingerprint of a small fixed input's
+/// `crates/btf-cli/tests/it/stage_versions.rs` pins a fingerprint of a small fixed input's
 /// output next to it and fails until both are updated together.
 pub const ALGORITHM_VERSION: u32 = 1;
 

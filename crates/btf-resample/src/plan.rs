@@ -295,20 +295,8 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
     if let Some(dir) = opts.scratch.as_ref().filter(|d| !d.is_dir()) {
         return Err(ResampleError::ScratchDir(dir.clone()));
     }
-    // One pass over the image files: their sizes, and the first missing one.
     let refs = m.image_refs();
-    let mut image_bytes = 0u64;
-    for r in &refs {
-        match std::fs::metadata(&r.path) {
-            Ok(md) if md.is_file() => image_bytes += md.len(),
-            _ if opts.skip_missing => {}
-            _ => {
-                return Err(ResampleError::Image(ExrError::Missing {
-                    path: r.path.clone(),
-                }));
-            }
-        }
-    }
+    let image_bytes = image_bytes(&refs, opts.skip_missing)?;
     let n_texels = texels.len();
     let phases = budget_phases(m, opts, n_texels);
     if opts.memory_budget < phases.fixed + phases.per_texel {
@@ -376,7 +364,65 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
     // The scratch must hold one tile's samples at least.
     let scratch_fits = plan.scratch.as_ref().is_some_and(|s| s.group_tiles > 0);
     let over_budget = bucket_peak > opts.memory_budget;
-    (plan.method, plan.reason) = match opts.read {
+    (plan.method, plan.reason) = choose_method(&plan, opts.read, scratch_fits, over_budget);
+    if plan.method == ReadMethod::Buckets {
+        let s = plan.scratch.as_ref().expect("planned with the buckets");
+        if s.group_tiles == 0 {
+            return Err(ResampleError::ScratchFull {
+                dir: s.dir.clone(),
+                needed: bucket_tile as u64 * refs.len() as u64 * SAMPLE_BYTES,
+                free: s.free,
+                cause: format!(
+                    "not enough room before the run{} for one tile's samples (a smaller \
+                     --memory-budget makes smaller tiles)",
+                    match opts.scratch_limit {
+                        Some(l) => format!(" within --scratch-limit {l} bytes"),
+                        None => String::new(),
+                    }
+                ),
+            });
+        }
+        if over_budget {
+            return Err(ResampleError::Budget {
+                budget: opts.memory_budget,
+                needed: bucket_peak,
+            });
+        }
+        plan.peak_bytes = bucket_peak;
+        plan.tile_texels = bucket_tile;
+        plan.tiles = bucket_tiles;
+    }
+    Ok(plan)
+}
+
+/// The image files' bytes in all, one `metadata` each; the first missing one is an error
+/// unless `skip_missing`.
+fn image_bytes(refs: &[btf_capture::ImageRef], skip_missing: bool) -> Result<u64, ResampleError> {
+    let mut bytes = 0u64;
+    for r in refs {
+        match std::fs::metadata(&r.path) {
+            Ok(md) if md.is_file() => bytes += md.len(),
+            _ if skip_missing => {}
+            _ => {
+                return Err(ResampleError::Image(ExrError::Missing {
+                    path: r.path.clone(),
+                }));
+            }
+        }
+    }
+    Ok(bytes)
+}
+
+/// The read method of a tiled plan (`plan.tiles` tiles, its scratch planned where there is
+/// one) and why: as asked, else the cheaper by the cost model where both can run.
+fn choose_method(
+    plan: &RunPlan,
+    read: Option<ReadMethod>,
+    scratch_fits: bool,
+    over_budget: bool,
+) -> (ReadMethod, String) {
+    let tiles = plan.tiles;
+    match read {
         Some(ReadMethod::Tiles) => (ReadMethod::Tiles, "as asked".into()),
         Some(ReadMethod::Buckets) => (ReadMethod::Buckets, "as asked".into()),
         None if tiles == 1 => (
@@ -411,35 +457,7 @@ pub fn plan_run(m: &Manifest, out: &Path, opts: &Options) -> Result<RunPlan, Res
                 ),
             ),
         },
-    };
-    if plan.method == ReadMethod::Buckets {
-        let s = plan.scratch.as_ref().expect("planned with the buckets");
-        if s.group_tiles == 0 {
-            return Err(ResampleError::ScratchFull {
-                dir: s.dir.clone(),
-                needed: bucket_tile as u64 * refs.len() as u64 * SAMPLE_BYTES,
-                free: s.free,
-                cause: format!(
-                    "not enough room before the run{} for one tile's samples (a smaller \
-                     --memory-budget makes smaller tiles)",
-                    match opts.scratch_limit {
-                        Some(l) => format!(" within --scratch-limit {l} bytes"),
-                        None => String::new(),
-                    }
-                ),
-            });
-        }
-        if over_budget {
-            return Err(ResampleError::Budget {
-                budget: opts.memory_budget,
-                needed: bucket_peak,
-            });
-        }
-        plan.peak_bytes = bucket_peak;
-        plan.tile_texels = bucket_tile;
-        plan.tiles = bucket_tiles;
     }
-    Ok(plan)
 }
 
 /// What the budget must cover: per texel of a tile, once for the whole run, and the peak of

@@ -346,51 +346,7 @@ pub fn resample_planned(
     let tile_texels = plan.tile_texels;
     let refs = manifest.image_refs();
     let rig = Rig::new(manifest);
-    let header = StoreHeader {
-        format: "btf-resampled".into(),
-        version: crate::store::VERSION,
-        state: manifest.state.clone(),
-        grid: opts.grid.name().to_owned(),
-        grid_directions_deg: opts
-            .grid
-            .directions()
-            .iter()
-            .map(|d| [d.theta_deg(), d.phi_deg()])
-            .collect(),
-        resolution: manifest.sample.resolution,
-        texel_rows: opts.texel_rows,
-        size_mm: manifest.sample.size_mm,
-        colour_model: 11,
-        colour_eps: MODEL11_EPS,
-        value_type: "f32le".into(),
-        coverage_offset: 0,
-        data_offset: 0,
-        provenance: {
-            let mut p = manifest.provenance.clone();
-            p.insert("interpolation".into(), opts.interpolation.describe());
-            if let Some(s) = &manifest.height_map {
-                let what = s.describe();
-                p.insert(
-                    "height_map".into(),
-                    if opts.ignore_height_map {
-                        format!("ignored (--ignore-height-map): {what}")
-                    } else {
-                        format!("projected through {what}")
-                    },
-                );
-            }
-            p.insert(
-                "resampled_from".into(),
-                manifest
-                    .base_dir
-                    .join("manifest.toml")
-                    .display()
-                    .to_string(),
-            );
-            p
-        },
-        coverage: Coverage::default(),
-    };
+    let header = store_header(manifest, opts);
     // A killed run's half-written store (under its temporary name) goes before this one
     // starts, as its bucket file does.
     btf_core::io::remove_dead_temporaries(out);
@@ -481,31 +437,17 @@ pub fn resample_planned(
                 }
             }
 
-            // Texels are independent; each worker interpolates one texel at a time.
-            let samples = &*samples;
             let values = &mut values[..values_per_texel * tile_len];
-            let outputs: Vec<TexelOutput> = values
-                .par_chunks_mut(values_per_texel)
-                .enumerate()
-                .map(|(t, out)| {
-                    let texel = TexelSamples {
-                        samples,
-                        tile_len,
-                        t,
-                    };
-                    let result = resample_texel(
-                        manifest,
-                        &rig,
-                        &surfaces[t],
-                        &grid_dirs,
-                        opts.interpolation,
-                        &texel,
-                        out,
-                    );
-                    on_texel();
-                    result
-                })
-                .collect::<Result<_, _>>()?;
+            let texels = TileTexels {
+                manifest,
+                rig: &rig,
+                surfaces: &surfaces,
+                grid_dirs: &grid_dirs,
+                interpolation: opts.interpolation,
+                samples,
+                on_texel,
+            };
+            let outputs = texels.interpolate(values)?;
             writer.write_texels(values)?;
             for o in outputs {
                 totals.per_texel_cov.push(o.fractions);
@@ -529,6 +471,99 @@ pub fn resample_planned(
             .reciprocity
             .then_some((totals.residual, totals.per_texel_residual)),
     })
+}
+
+/// The store header of `manifest` resampled with `opts` (coverage and offsets are filled
+/// in when the store is finished).
+fn store_header(manifest: &Manifest, opts: &Options) -> StoreHeader {
+    StoreHeader {
+        format: "btf-resampled".into(),
+        version: crate::store::VERSION,
+        state: manifest.state.clone(),
+        grid: opts.grid.name().to_owned(),
+        grid_directions_deg: opts
+            .grid
+            .directions()
+            .iter()
+            .map(|d| [d.theta_deg(), d.phi_deg()])
+            .collect(),
+        resolution: manifest.sample.resolution,
+        texel_rows: opts.texel_rows,
+        size_mm: manifest.sample.size_mm,
+        colour_model: 11,
+        colour_eps: MODEL11_EPS,
+        value_type: "f32le".into(),
+        coverage_offset: 0,
+        data_offset: 0,
+        provenance: {
+            let mut p = manifest.provenance.clone();
+            p.insert("interpolation".into(), opts.interpolation.describe());
+            if let Some(s) = &manifest.height_map {
+                let what = s.describe();
+                p.insert(
+                    "height_map".into(),
+                    if opts.ignore_height_map {
+                        format!("ignored (--ignore-height-map): {what}")
+                    } else {
+                        format!("projected through {what}")
+                    },
+                );
+            }
+            p.insert(
+                "resampled_from".into(),
+                manifest
+                    .base_dir
+                    .join("manifest.toml")
+                    .display()
+                    .to_string(),
+            );
+            p
+        },
+        coverage: Coverage::default(),
+    }
+}
+
+/// One tile's texels, read, and what their interpolation needs.
+struct TileTexels<'a> {
+    manifest: &'a Manifest,
+    rig: &'a Rig,
+    surfaces: &'a [TexelSurface],
+    grid_dirs: &'a [DVec3],
+    interpolation: Interpolation,
+    /// Image-major: image `r`'s samples of the tile's texels at `r * tile_len..`.
+    samples: &'a [[f32; 3]],
+    on_texel: &'a (dyn Fn() + Sync),
+}
+
+impl TileTexels<'_> {
+    /// Interpolates every texel of the tile into `values` (one texel's values after
+    /// another). Texels are independent; each worker interpolates one texel at a time.
+    fn interpolate(&self, values: &mut [f32]) -> Result<Vec<TexelOutput>, ResampleError> {
+        let tile_len = self.surfaces.len();
+        let values_per_texel = values.len() / tile_len;
+        values
+            .par_chunks_mut(values_per_texel)
+            .enumerate()
+            .map(|(t, out)| {
+                let texel = TexelSamples {
+                    samples: self.samples,
+                    tile_len,
+                    t,
+                };
+                let result = resample_texel(
+                    self.manifest,
+                    self.rig,
+                    &self.surfaces[t],
+                    self.grid_dirs,
+                    self.interpolation,
+                    &texel,
+                    out,
+                );
+                (self.on_texel)();
+                result
+            })
+            .collect()
+    }
 }
 
 /// What the distribution pass of one group of tiles reads and reports to.

@@ -36,6 +36,15 @@ pub(crate) fn bench_fields(stdout: &str) -> Vec<(String, String)> {
     crate::bench_line::parse(stdout).into_iter().collect()
 }
 
+/// The value of `key` among a `bench:` line's fields, empty where the line has none.
+pub(crate) fn field(fields: &[(String, String)], key: &str) -> String {
+    fields
+        .iter()
+        .find(|(k, _)| k == key)
+        .map(|(_, v)| v.clone())
+        .unwrap_or_default()
+}
+
 /// Bytes of the files under `dir`, recursively.
 pub(crate) fn walk_bytes(dir: &Path) -> u64 {
     std::fs::read_dir(dir)

@@ -128,9 +128,8 @@ pub(crate) fn bench_compress(args: &[String]) -> Result<(), String> {
         .map(|stdout| {
             let f = bench_fields(&stdout);
             ["Y", "U", "V"].map(|c| {
-                f.iter()
-                    .find(|(k, _)| *k == format!("rel_frob_{c}"))
-                    .and_then(|(_, v)| v.parse().ok())
+                field(&f, &format!("rel_frob_{c}"))
+                    .parse()
                     .unwrap_or(f64::NAN)
             })
         })
@@ -174,12 +173,7 @@ pub(crate) fn bench_compress(args: &[String]) -> Result<(), String> {
             args.extend(extra.iter().map(|a| a.to_string()));
             let stdout = btf_output(&args)?;
             let f = bench_fields(&stdout);
-            let get = |key: &str| {
-                f.iter()
-                    .find(|(k, _)| k == key)
-                    .map(|(_, v)| v.clone())
-                    .unwrap_or_default()
-            };
+            let get = |key: &str| field(&f, key);
             let num = |key: &str| get(key).parse::<f64>().unwrap_or(f64::NAN);
             let ratio = |c: usize, key: &str| format!("{:.4}", num(key) / opt[c]);
             println!(
@@ -310,12 +304,7 @@ pub(crate) fn report_compress() -> Result<(), String> {
             args.extend(extra.iter().map(|a| a.to_string()));
             let out = btf_output(&args)?;
             let f = bench_fields(&out);
-            let get = |key: &str| {
-                f.iter()
-                    .find(|(k, _)| k == key)
-                    .map(|(_, v)| v.clone())
-                    .unwrap_or_default()
-            };
+            let get = |key: &str| field(&f, key);
             let frob: [f64; 3] =
                 ["Y", "U", "V"].map(|c| get(&format!("rel_frob_{c}")).parse().unwrap_or(f64::NAN));
             if *name == "exact" {

@@ -44,13 +44,6 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
             .display()
             .to_string())
     };
-    let field = |fields: &[(String, String)], k: &str| {
-        fields
-            .iter()
-            .find(|(key, _)| key == k)
-            .map(|(_, v)| v.clone())
-            .unwrap_or_default()
-    };
     // "theta:value,..." -> the values, in ring order.
     let rings = |v: &str| -> Vec<(String, String)> {
         v.split(',')

@@ -46,7 +46,6 @@ fn fmt(x: Option<f64>, digits: usize) -> String {
 }
 
 /// Writes the report files.
-/// Writes the report files.
 pub fn write(i: &Inputs) -> Result<()> {
     let mut md = String::new();
     let d = i.description;
@@ -333,6 +332,17 @@ fn singular_value_section(
 }
 
 /// The component sweep: error against run time, its CSV and plot; its points.
+/// A sweep point's k, seconds and two errors as table cells, seconds to `digits` places and
+/// the errors to two more.
+fn cells(p: &Point, digits: usize) -> [String; 4] {
+    [
+        p.0.to_string(),
+        fmt(p.1, digits),
+        fmt(p.2, digits + 2),
+        fmt(p.3, digits + 2),
+    ]
+}
+
 fn sweep_section(i: &Inputs, md: &mut String) -> Result<Vec<Point>> {
     let mut sweep = Vec::new();
     let mut csv = String::from("k_y,seconds,rel_rmse_vs_resampled,rel_rmse_vs_truth,bytes\n");
@@ -345,15 +355,7 @@ fn sweep_section(i: &Inputs, md: &mut String) -> Result<Vec<Point>> {
                 num(r, "rel_rmse_vs_truth"),
                 r.outputs.iter().map(|(_, b)| b).sum::<u64>(),
             );
-            writeln!(
-                csv,
-                "{},{},{},{},{}",
-                p.0,
-                fmt(p.1, 3),
-                fmt(p.2, 5),
-                fmt(p.3, 5),
-                p.4
-            )?;
+            writeln!(csv, "{},{}", cells(&p, 3).join(","), p.4)?;
             sweep.push(p);
         }
     }
@@ -387,11 +389,8 @@ fn sweep_section(i: &Inputs, md: &mut String) -> Result<Vec<Point>> {
         for p in &sweep {
             writeln!(
                 md,
-                "| {} | {} | {} | {} | {:.2} |",
-                p.0,
-                fmt(p.1, 2),
-                fmt(p.2, 4),
-                fmt(p.3, 4),
+                "| {} | {:.2} |",
+                cells(p, 2).join(" | "),
                 p.4 as f64 / 1e6
             )?;
         }

@@ -7,8 +7,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-mod common;
-use common::{Edit, bench_value, btf, resample, synth, text};
+use crate::common;
+use crate::common::{Edit, bench_value, btf, resample, shared_synth, text};
 
 /// Every entry of `dir`, names only, sorted.
 fn listing(dir: &Path) -> Vec<String> {
@@ -51,7 +51,7 @@ struct BucketRun {
 
 impl BucketRun {
     fn new(dir: &Path) -> Self {
-        let manifest = synth(dir, "along", |t| t);
+        let manifest = shared_synth("along", |t| t);
         let scratch = dir.join("scratch");
         let out_dir = dir.join("out");
         std::fs::create_dir(&scratch).unwrap();
@@ -84,7 +84,7 @@ impl BucketRun {
 #[test]
 fn buckets_give_the_tiled_store_bit_for_bit_and_the_plan_is_printed_first() {
     let dir = tempfile::tempdir().unwrap();
-    let manifest = synth(dir.path(), "along", |t| t);
+    let manifest = shared_synth("along", |t| t);
     let scratch = dir.path().join("scratch");
     std::fs::create_dir(&scratch).unwrap();
     // 16 x 16 texels x 8712 images: 27 MB of samples; a 26 MiB budget holds tiles of a few
@@ -185,7 +185,9 @@ fn a_scratch_disk_too_small_or_filling_up_is_a_named_error_that_leaves_nothing()
     // Too small before the run: the same images claimed for 4096 x 4096 texels, with a
     // budget that holds them in one tile, need 1.75 PB of bucket file for that tile, more
     // than any disk here has free (planning allocates nothing).
-    let big = dir.path().join("cap/along/big.toml");
+    // Beside the shared capture (its image paths are relative to the manifest), under a name
+    // no other test uses.
+    let big = manifest.with_file_name("big.toml");
     let text_m = std::fs::read_to_string(manifest).unwrap();
     assert!(text_m.contains("resolution = [16, 16]"));
     std::fs::write(
@@ -321,7 +323,7 @@ fn a_bucket_run_stopped_by_sigterm_or_sigint_removes_its_files_and_says_so() {
 #[test]
 fn three_bands_compress_to_the_whole_state_by_hand_and_through_the_build() {
     let dir = tempfile::tempdir().unwrap();
-    let manifest = synth(dir.path(), "along", |t| t);
+    let manifest = shared_synth("along", |t| t);
     let whole = dir.path().join("whole.resampled");
     let out = resample(&manifest, &whole, &[]);
     assert!(out.status.success(), "{}", text(&out));
@@ -364,7 +366,7 @@ fn three_bands_compress_to_the_whole_state_by_hand_and_through_the_build() {
     assert!(!dir.path().join("x.btf").exists());
 
     // The build: three band jobs, then one run that compresses them together.
-    let config = dir.path().join("config.toml");
+    let config = common::default_at_16(dir.path(), "config.toml", |t| t);
     let build_out = dir.path().join("build");
     let build = |extra: &[&str]| {
         let mut args = vec![

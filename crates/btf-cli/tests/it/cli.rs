@@ -6,8 +6,7 @@ use btf_capture::{Manifest, read_rgb, validate_images};
 use btf_synth::{MaterialConfig, Plan};
 use std::process::Command;
 
-mod common;
-use common::{Edit, btf, root, synth, text};
+use crate::common::{Edit, btf, root, synth, text};
 
 /// The default config with its capture shrunk (1 state, 1 rotation, 8 x 8 pixels) so that
 /// error tests run in a second.

@@ -12,8 +12,8 @@ use glam::DVec3;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-mod common;
-use common::{Edit, bench_value, btf, synth, text};
+use crate::common;
+use crate::common::{Edit, bench_value, btf, synth, text};
 
 /// The default material with the test's capture settings and `relief` (a TOML table body,
 /// or empty for a flat sample).

@@ -7,8 +7,7 @@ use btf_resample::StoreReader;
 use std::path::Path;
 use std::process::Output;
 
-mod common;
-use common::{Edit, bench_value, btf, root, text};
+use crate::common::{bench_value, btf, shared_synth, text};
 
 fn run(args: &[&str]) -> Output {
     let out = btf(args);
@@ -22,25 +21,10 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     let d = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
     // The default material at the first release's 16 x 16 texels (the error bounds below
     // were measured there; 64 x 64 would take 16 times as long).
-    let config = dir.path().join("velvet.toml");
-    std::fs::write(
-        &config,
-        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
-            .unwrap()
-            .edit("resolution = [64, 64]", "resolution = [16, 16]"),
-    )
-    .unwrap();
-    run(&[
-        "synth",
-        config.to_str().unwrap(),
-        "--out",
-        &d("cap"),
-        "--state",
-        "along",
-    ]);
+    let manifest = shared_synth("along", |t| t);
     run(&[
         "resample",
-        &d("cap/along/manifest.toml"),
+        manifest.to_str().unwrap(),
         "--out",
         &d("along.resampled"),
     ]);

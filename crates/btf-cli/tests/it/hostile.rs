@@ -5,9 +5,9 @@
 //! says. Every loop here is bounded in count and in time; the server listens on 127.0.0.1
 //! only (one check binds 0.0.0.0 on a free port for an instant, to see the warning).
 
-mod common;
+use crate::common;
 
-use common::{btf, text};
+use crate::common::{btf, text};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::Path;

@@ -1,9 +1,7 @@
 //! `btf merge` on the default synthetic material: three states through resample and
 //! compress, merged, and every state decoding as its own DFMF file.
 
-mod common;
-
-use common::{Edit, btf, root, text};
+use crate::common::{Edit, btf, root, text};
 use std::path::Path;
 use std::process::Output;
 

@@ -5,13 +5,12 @@ use btf_core::colour::decode_model11;
 use btf_resample::StoreReader;
 use btf_synth::MaterialConfig;
 
-mod common;
-use common::{Edit, bench_value, resample, synth, text};
+use crate::common::{Edit, bench_value, resample, shared_synth, synth, text};
 
 #[test]
 fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handedness() {
     let dir = tempfile::tempdir().unwrap();
-    let manifest = synth(dir.path(), "along", |t| t);
+    let manifest = shared_synth("along", |t| t);
     let store_path = dir.path().join("along.resampled");
     let out = resample(&manifest, &store_path, &[]);
     assert!(out.status.success(), "{}", text(&out));
@@ -251,7 +250,7 @@ fn memory_budget_holds_on_a_capture_larger_than_the_budget_and_tiles_change_noth
     });
     let small = dir.path().join("small.resampled");
     // The tiles method (every image once per tile); the buckets method's budget and store
-    // are tested in tests/lab_scale.rs.
+    // are tested in lab_scale.rs.
     let out = resample(
         &manifest,
         &small,

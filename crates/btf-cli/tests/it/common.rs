@@ -1,7 +1,9 @@
 //! Helpers shared by the `btf` binary's integration tests.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// The workspace root.
 pub fn root() -> PathBuf {
@@ -11,7 +13,6 @@ pub fn root() -> PathBuf {
 /// A checked text edit for the tests' configs: `text` with `from` replaced by `to`, failing
 /// when `from` is not there (a config that lost that line would otherwise be tested
 /// unedited, and the test would pass for the wrong reason).
-#[allow(dead_code)] // not every test binary edits configs
 pub trait Edit {
     /// `self` with every `from` replaced by `to`; panics when there is none.
     fn edit(&self, from: &str, to: &str) -> String;
@@ -46,7 +47,6 @@ pub fn text(out: &Output) -> String {
 mod bench_line;
 
 /// The value of `key=` on the `bench:` line that `btf resample` and `btf compress` print.
-#[allow(dead_code)] // not every test binary reads bench lines
 pub fn bench_value(out: &Output, key: &str) -> String {
     let t = text(out);
     bench_line::parse(&t)
@@ -56,24 +56,22 @@ pub fn bench_value(out: &Output, key: &str) -> String {
 
 /// The default config at 16 x 16 texels instead of 64 x 64, changed by `edit`, written as
 /// `dir/name`.
-#[allow(dead_code)] // not every test binary uses the default config
 pub fn default_at_16(dir: &Path, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
-    let default =
-        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
-    assert!(default.contains("resolution = [64, 64]"));
     let config = dir.join(name);
-    std::fs::write(
-        &config,
-        edit(default.replace("resolution = [64, 64]", "resolution = [16, 16]")),
-    )
-    .unwrap();
+    std::fs::write(&config, edit(default_text_at_16())).unwrap();
     config
+}
+
+/// The default config's text at 16 x 16 texels.
+fn default_text_at_16() -> String {
+    std::fs::read_to_string(root().join("configs/materials/velvet-default.toml"))
+        .unwrap()
+        .edit("resolution = [64, 64]", "resolution = [16, 16]")
 }
 
 /// Synthesizes one state of the default config at 16 x 16 texels (where these tests' bounds
 /// were measured; the default's 64 x 64 takes 16 times as long), changed by `edit`, into
 /// `dir`; returns the state's manifest.
-#[allow(dead_code)] // not every test binary synthesizes
 pub fn synth(dir: &Path, state: &str, edit: impl Fn(String) -> String) -> PathBuf {
     let config = default_at_16(dir, "config.toml", edit);
     let cap = dir.join("cap");
@@ -89,8 +87,51 @@ pub fn synth(dir: &Path, state: &str, edit: impl Fn(String) -> String) -> PathBu
     cap.join(state).join("manifest.toml")
 }
 
+/// One state of the default config at 16 x 16 texels changed by `edit`, as [`synth`] makes
+/// it, synthesized once per test run and shared by every test that asks for the same config
+/// text and state (a synthesis is 18 s on 2 cores; six tests read the same one). The
+/// capture is the tests' common input: a test may add files of its own names beside the
+/// manifest but never changes or removes one (tests that break a capture use [`synth`]).
+pub fn shared_synth(state: &str, edit: impl Fn(String) -> String) -> PathBuf {
+    static MADE: Mutex<BTreeMap<String, Arc<OnceLock<PathBuf>>>> = Mutex::new(BTreeMap::new());
+    let text = edit(default_text_at_16());
+    let key = format!("{state}-{:016x}", fnv1a(text.as_bytes()));
+    let slot = MADE.lock().unwrap().entry(key.clone()).or_default().clone();
+    slot.get_or_init(|| {
+        let dir = shared_dir().join(key);
+        std::fs::create_dir_all(&dir).unwrap();
+        synth(&dir, state, |_| text.clone())
+    })
+    .clone()
+}
+
+/// This run's folder for shared inputs, `target/tmp/shared-PID`; folders that earlier runs
+/// left (their process is gone) are removed when it is made.
+fn shared_dir() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let tmp = Path::new(env!("CARGO_TARGET_TMPDIR"));
+        for entry in std::fs::read_dir(tmp).into_iter().flatten().flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if let Some(pid) = name.strip_prefix("shared-")
+                && !Path::new("/proc").join(pid).exists()
+            {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+        let dir = tmp.join(format!("shared-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    })
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
 /// Runs `btf resample MANIFEST --out STORE EXTRA...`.
-#[allow(dead_code)] // not every test binary resamples
 pub fn resample(manifest: &Path, store: &Path, extra: &[&str]) -> Output {
     let mut args = vec![
         "resample",

@@ -4,9 +4,9 @@
 //! components than it has (exact rank deficiency is tested on the SVD itself, in
 //! crates/btf-compress/tests/stability.rs). No output may hold a non-finite value; the report counts what was masked.
 
-mod common;
+use crate::common;
 
-use common::{Edit, btf, root, text};
+use crate::common::{Edit, btf, root, text};
 use std::path::Path;
 
 /// Builds a config at one turntable step without the sweep; returns the output folder.

@@ -1,9 +1,7 @@
 //! `btf build` (behind `cargo xtask build-material`): caching per stage, resuming after a
 //! kill, and clear errors for a broken config.
 
-mod common;
-
-use common::{Edit, btf, root, text};
+use crate::common::{Edit, btf, root, text};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

@@ -11,9 +11,9 @@
 //! the pipeline at 16 x 16 texels from one turntable step; `BTF_WEB_MATERIAL=PATH` runs the browser test on another
 //! (the main job's 64 x 64 output, say), `BTF_WEB_KEEP=DIR` keeps the frames and reports.
 
-mod common;
+use crate::common;
 
-use common::{btf, root, text};
+use crate::common::{btf, root, text};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

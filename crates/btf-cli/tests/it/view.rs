@@ -2,9 +2,7 @@
 //! writes the last one; it must match `btf render` of the same scene on the same device.
 //! `BTF_SKIP_VIEWER=1` (or `BTF_SKIP_GPU=1`) skips it where no X server or driver exists.
 
-mod common;
-
-use common::{btf, text};
+use crate::common::{btf, text};
 use std::process::Command;
 
 #[test]

@@ -6,9 +6,7 @@
 //! When this fails after an intended change: bump `ALGORITHM_VERSION` in the stage's crate
 //! and paste the printed fingerprint into `PINNED` below, in the same commit.
 
-mod common;
-
-use common::{Edit, btf, root, text};
+use crate::common::{Edit, btf, root, text};
 use std::path::Path;
 
 /// (stage, the version the fingerprint belongs to, fingerprint).

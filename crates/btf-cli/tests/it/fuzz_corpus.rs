@@ -3,7 +3,7 @@
 //! the cargo-fuzz targets use, on stable: none may panic. The seeds must also be valid
 //! inputs, so the fuzzer starts from files that reach deep into each reader.
 
-#[path = "../../../fuzz/src/lib.rs"]
+#[path = "../../../../fuzz/src/lib.rs"]
 mod entry;
 
 use std::path::Path;

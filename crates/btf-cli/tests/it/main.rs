@@ -1,0 +1,20 @@
+//! The `btf` binary's integration tests, one test binary (one link, one harness that keeps
+//! every core busy across what used to be fourteen binaries run one after another). Each
+//! module is one family; `common` holds the helpers and the syntheses shared between them.
+
+mod common;
+
+mod build;
+mod cli;
+mod compress;
+mod configs;
+mod fuzz_corpus;
+mod hostile;
+mod lab_scale;
+mod merge;
+mod relief;
+mod resample;
+mod robustness;
+mod stage_versions;
+mod view;
+mod web;
