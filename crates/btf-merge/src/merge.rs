@@ -194,6 +194,83 @@ fn check_compatible(a: &StateInput, b: &StateInput) -> Result<(), MergeError> {
     Ok(())
 }
 
+/// Refuses an input that no material could hold or that does not fit the first: not 3
+/// channels, another colour model, a cosine flag or K a material's reader refuses, non-finite
+/// factors, or a nap direction off the dominant one.
+fn check_input(
+    description: &MaterialDescription,
+    spec: &crate::description::StateSpec,
+    first: &StateInput,
+    input: &StateInput,
+) -> Result<(), MergeError> {
+    if input.dfmf.channels.len() != 3 {
+        return Err(MergeError::State {
+            path: input.path.clone(),
+            field: "channels".into(),
+            message: format!("{}, expected 3", input.dfmf.channels.len()),
+        });
+    }
+    if !matches!(input.dfmf.colour_model, 0 | 11) {
+        return Err(MergeError::State {
+            path: input.path.clone(),
+            field: "colour model".into(),
+            message: format!(
+                "{}, expected 11 (ln Y, U/Y, V/Y) or 0 (RGB)",
+                input.dfmf.colour_model
+            ),
+        });
+    }
+    if input.dfmf.meta.cosine_flag > 1 {
+        return Err(MergeError::State {
+            path: input.path.clone(),
+            field: "cosine flag".into(),
+            message: format!("{}, expected 0 or 1", input.dfmf.meta.cosine_flag),
+        });
+    }
+    // What a material's reader accepts (format.rs `check`, and the web page's).
+    if let Some((c, ch)) =
+        (input.dfmf.channels.iter().enumerate()).find(|(_, ch)| !(1..=4096).contains(&ch.k))
+    {
+        return Err(MergeError::State {
+            path: input.path.clone(),
+            field: format!("channel {c} K"),
+            message: format!("{}, expected 1 to 4096 components", ch.k),
+        });
+    }
+    check_compatible(first, input)?;
+    for (c, ch) in input.dfmf.channels.iter().enumerate() {
+        if let Some(v) =
+            ch.s.iter()
+                .chain(&ch.u)
+                .chain(&ch.sxv)
+                .find(|v| !v.is_finite())
+        {
+            return Err(MergeError::State {
+                path: input.path.clone(),
+                field: format!("channel {c} values"),
+                message: format!("{v} is not finite; a material holds finite factors only"),
+            });
+        }
+    }
+    if let (Some(nap), Some(dominant)) =
+        (spec.nap_direction_deg, description.dominant_direction_deg)
+    {
+        let off = wrap_pi((nap - dominant).to_radians() as f32).to_degrees();
+        if off.abs() > 0.5 {
+            return Err(MergeError::State {
+                path: input.path.clone(),
+                field: format!("states.{}.nap_direction_deg", spec.name),
+                message: format!(
+                    "the state was captured rotated by {off:.1} deg against the dominant \
+                     direction ({dominant} deg); its +u axis must follow the nap (re-run \
+                     the resampling with the sample's frame turned by {off:.1} deg)"
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Merges the described states (`inputs` in the description's order) into a header and the
 /// tensors of a material file.
 pub fn merge(
@@ -207,54 +284,7 @@ pub fn merge(
     );
     let first = &inputs[description.initial()];
     for (spec, input) in description.states.iter().zip(inputs) {
-        if input.dfmf.channels.len() != 3 {
-            return Err(MergeError::State {
-                path: input.path.clone(),
-                field: "channels".into(),
-                message: format!("{}, expected 3", input.dfmf.channels.len()),
-            });
-        }
-        if !matches!(input.dfmf.colour_model, 0 | 11) {
-            return Err(MergeError::State {
-                path: input.path.clone(),
-                field: "colour model".into(),
-                message: format!(
-                    "{}, expected 11 (ln Y, U/Y, V/Y) or 0 (RGB)",
-                    input.dfmf.colour_model
-                ),
-            });
-        }
-        check_compatible(first, input)?;
-        for (c, ch) in input.dfmf.channels.iter().enumerate() {
-            if let Some(v) =
-                ch.s.iter()
-                    .chain(&ch.u)
-                    .chain(&ch.sxv)
-                    .find(|v| !v.is_finite())
-            {
-                return Err(MergeError::State {
-                    path: input.path.clone(),
-                    field: format!("channel {c} values"),
-                    message: format!("{v} is not finite; a material holds finite factors only"),
-                });
-            }
-        }
-        if let (Some(nap), Some(dominant)) =
-            (spec.nap_direction_deg, description.dominant_direction_deg)
-        {
-            let off = wrap_pi((nap - dominant).to_radians() as f32).to_degrees();
-            if off.abs() > 0.5 {
-                return Err(MergeError::State {
-                    path: input.path.clone(),
-                    field: format!("states.{}.nap_direction_deg", spec.name),
-                    message: format!(
-                        "the state was captured rotated by {off:.1} deg against the dominant \
-                         direction ({dominant} deg); its +u axis must follow the nap (re-run \
-                         the resampling with the sample's frame turned by {off:.1} deg)"
-                    ),
-                });
-            }
-        }
+        check_input(description, spec, first, input)?;
     }
     let mut tensors = BTreeMap::new();
     let d = &first.dfmf;

@@ -18,3 +18,4 @@ mod robustness;
 mod stage_versions;
 mod view;
 mod web;
+mod web_parity;

@@ -23,7 +23,7 @@ use std::process::{Child, Command, Stdio};
 /// what remains is the RGBA16F frame and the mouse-painted stroke's ends.
 const MAX_FLIP: f32 = 0.01;
 
-fn skip() -> bool {
+pub(crate) fn skip() -> bool {
     if std::env::var_os("BTF_SKIP_WEB").is_some() {
         eprintln!("note: BTF_SKIP_WEB is set: the web viewer tests are skipped");
         return true;
@@ -43,7 +43,7 @@ fn missing(what: String) -> bool {
 }
 
 /// Node.js, where it runs; `None` (the test skips or fails, see [`missing`]) where not.
-fn node() -> Option<PathBuf> {
+pub(crate) fn node() -> Option<PathBuf> {
     let node = std::env::var_os("BTF_NODE").map_or_else(|| PathBuf::from("node"), PathBuf::from);
     let ok = Command::new(&node)
         .arg("--version")
