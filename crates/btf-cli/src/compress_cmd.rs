@@ -4,7 +4,7 @@
 use crate::truth;
 use anyhow::{Context, Result, bail};
 use btf_compress::{ColumnSource, Components, Method, Precision, Settings};
-use btf_core::dfmf::{Channel, Dfmf, Meta, Scalar};
+use btf_core::dfmf::{Channel, Dfmf, Scalar};
 use btf_core::dir::Spherical;
 use btf_core::interp::DirectionTriangulation;
 use btf_resample::StoreSet;
@@ -328,31 +328,13 @@ fn dfmf_of(
             sxv: c.sxv.iter().map(|&x| x as f32).collect(),
         })
         .collect();
-    Dfmf {
-        meta: Meta {
-            version: 4,
-            measurement_setup: format!("btf-fibre resampled state '{}'", h.state)
-                .chars()
-                .take(79)
-                .collect(),
-            image_sensor: "see provenance".into(),
-            light_source: "see provenance".into(),
-            ppmm: (h.resolution[0] as f64 / h.size_mm[0]) as f32,
-            rgb_scale: [1.0; 3],
-            cosine_flag: 1,
-            xml: String::new(),
-            channel_names: vec!["Y".into(), "U".into(), "V".into()],
-        },
-        views: dirs.clone(),
-        lights: dirs,
-        width: h.resolution[0],
-        height: h.resolution[1],
-        rotations: Some(Vec::new()),
-        colour_model: 11,
-        colour_mean: [0.0; 3],
-        colour_matrix: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+    Dfmf::model11(
+        &format!("btf-fibre resampled state '{}'", h.state),
+        (h.resolution[0] as f64 / h.size_mm[0]) as f32,
+        (dirs.clone(), dirs),
+        (h.resolution[0], h.resolution[1]),
         channels,
-    }
+    )
 }
 
 /// What a compression run did, in lines for a person (the file, its size, where the time
@@ -474,17 +456,7 @@ pub fn decode(
     } else {
         read(file)?
     };
-    let dirs = |list: &[[f32; 2]]| -> Vec<glam::DVec3> {
-        list.iter()
-            .map(|&[t, p]| {
-                Spherical {
-                    theta_rad: t as f64,
-                    phi_rad: p as f64,
-                }
-                .to_dir()
-            })
-            .collect()
-    };
+    let dirs = btf_core::dir::unit_vectors;
     let (views, lights) = (dirs(&d.views), dirs(&d.lights));
     // Each direction becomes up to three (index, weight) pairs.
     let weights = |list: &[glam::DVec3], q: Spherical| -> Result<Vec<(usize, f64)>> {

@@ -57,30 +57,12 @@ pub fn make_store_cmd(resolution: &str, out: &Path) -> Result<()> {
 pub fn make_store(out: &Path, resolution: [u32; 2]) -> Result<()> {
     let start = Instant::now();
     let grid = btf_core::AngularGrid::ubo151();
-    let header = StoreHeader {
-        format: "btf-resampled".into(),
-        version: btf_resample::store::VERSION,
-        state: "benchmark".into(),
-        grid: grid.name().into(),
-        grid_directions_deg: grid
-            .directions()
-            .iter()
-            .map(|d| [d.theta_deg(), d.phi_deg()])
-            .collect(),
-        resolution,
-        texel_rows: None,
-        size_mm: [resolution[0] as f64 / 10.0, resolution[1] as f64 / 10.0],
-        colour_model: 11,
-        colour_eps: btf_core::colour::MODEL11_EPS,
-        value_type: "f32le".into(),
-        coverage_offset: 0,
-        data_offset: 0,
-        provenance: BTreeMap::from([(
-            "generator".to_owned(),
-            "btf make-store: known spectrum (see crates/btf-cli/src/make_store.rs)".to_owned(),
-        )]),
-        coverage: Coverage::default(),
-    };
+    let size_mm = [resolution[0] as f64 / 10.0, resolution[1] as f64 / 10.0];
+    let mut header = StoreHeader::new("benchmark", &grid, resolution, size_mm);
+    header.provenance = BTreeMap::from([(
+        "generator".to_owned(),
+        "btf make-store: known spectrum (see crates/btf-cli/src/make_store.rs)".to_owned(),
+    )]);
     let n_angles = header.n_angles();
     let texels = header.n_texels();
     let per_texel = header.values_per_texel();

@@ -127,6 +127,23 @@ struct Errors {
     optimal: f64,
 }
 
+impl Errors {
+    /// The randomized method within 1 % of the optimal error, single-pass within its bound.
+    fn assert_near_optimal(&self, name: &str) {
+        assert!(
+            self.randomized <= self.optimal * 1.01 + 1e-7,
+            "{name}: randomized {} vs optimal {}",
+            self.randomized,
+            self.optimal
+        );
+        assert!(
+            self.single_pass <= self.optimal * SINGLE_PASS_BOUND + 1e-7,
+            "{name}: single-pass {}",
+            self.single_pass
+        );
+    }
+}
+
 /// Runs every method and precision with k components; checks that no factor is
 /// non-finite, that each reported error is what the factors achieve (exactly for exact and
 /// randomized, within the sketched estimate's spread for single-pass), that exact is optimal,
@@ -216,17 +233,7 @@ fn ill_conditioned_spectra_reach_the_optimal_error() {
             .collect();
         let a = with_spectrum(300, 120, &s, 1);
         let e = check(name, &a, 20);
-        assert!(
-            e.randomized <= e.optimal * 1.01 + 1e-7,
-            "{name}: randomized {} vs optimal {}",
-            e.randomized,
-            e.optimal
-        );
-        assert!(
-            e.single_pass <= e.optimal * SINGLE_PASS_BOUND + 1e-7,
-            "{name}: single-pass {}",
-            e.single_pass
-        );
+        e.assert_near_optimal(name);
     }
 }
 
@@ -327,17 +334,7 @@ fn hdr_data_through_colour_model_11() {
     }
     let a = Mat::from_fn(rows, cols, |i, j| chans[0][(i, j)] as f64);
     let e = check("HDR 1e-6..1e5, ln Y", &a, 8);
-    assert!(
-        e.randomized <= e.optimal * 1.01 + 1e-7,
-        "{} vs {}",
-        e.randomized,
-        e.optimal
-    );
-    assert!(
-        e.single_pass <= e.optimal * SINGLE_PASS_BOUND + 1e-7,
-        "single-pass {}",
-        e.single_pass
-    );
+    e.assert_near_optimal("HDR 1e-6..1e5, ln Y");
 }
 
 #[test]

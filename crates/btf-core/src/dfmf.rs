@@ -147,6 +147,42 @@ fn err<T>(field: &str, message: String) -> Result<T, DfmfError> {
     })
 }
 
+impl Dfmf {
+    /// A DFMF file in colour model 11 (ln Y, U/Y, V/Y: channels Y, U, V) as this project
+    /// writes them: meta version 4, the cosine in the values, an empty rotation table and no
+    /// colour matrix; `setup` is the measurement setup (at most 79 characters are kept).
+    pub fn model11(
+        setup: &str,
+        ppmm: f32,
+        (views, lights): (Vec<[f32; 2]>, Vec<[f32; 2]>),
+        (width, height): (u32, u32),
+        channels: Vec<Channel>,
+    ) -> Self {
+        Self {
+            meta: Meta {
+                version: 4,
+                measurement_setup: setup.chars().take(79).collect(),
+                image_sensor: "see provenance".into(),
+                light_source: "see provenance".into(),
+                ppmm,
+                rgb_scale: [1.0; 3],
+                cosine_flag: 1,
+                xml: String::new(),
+                channel_names: vec!["Y".into(), "U".into(), "V".into()],
+            },
+            views,
+            lights,
+            width,
+            height,
+            rotations: Some(Vec::new()),
+            colour_model: 11,
+            colour_mean: [0.0; 3],
+            colour_matrix: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            channels,
+        }
+    }
+}
+
 impl Channel {
     /// Decodes one value: `sum_k U[row, k] SxV[col, k]`, accumulated in f64.
     pub fn decode(&self, row: usize, col: usize) -> f64 {

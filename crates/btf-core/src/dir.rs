@@ -19,6 +19,20 @@ pub struct Spherical {
     pub phi_rad: f64,
 }
 
+/// Unit vectors of `(theta, phi)` pairs in radians, as DFMF files and materials list their
+/// directions.
+pub fn unit_vectors(list: &[[f32; 2]]) -> Vec<DVec3> {
+    list.iter()
+        .map(|&[t, p]| {
+            Spherical {
+                theta_rad: t as f64,
+                phi_rad: p as f64,
+            }
+            .to_dir()
+        })
+        .collect()
+}
+
 impl Spherical {
     /// Builds a direction from angles in degrees.
     pub fn from_degrees(theta_deg: f64, phi_deg: f64) -> Self {

@@ -21,6 +21,17 @@ pub struct Ring {
     pub first_phi_deg: f64,
 }
 
+impl Ring {
+    /// A ring at `theta_deg` of `n_azimuths` directions, the first at `first_phi_deg`.
+    pub const fn new(theta_deg: f64, n_azimuths: u32, first_phi_deg: f64) -> Self {
+        Self {
+            theta_deg,
+            n_azimuths,
+            first_phi_deg,
+        }
+    }
+}
+
 /// The rings of the UBO2014 sampling, as in the Bonn database.
 pub const UBO151_RINGS: [Ring; 10] = [
     Ring {

@@ -4,8 +4,8 @@
 use crate::description::{MaterialDescription, StateKind};
 use crate::format::{self, Header, LOOKUP_RESOLUTION, MaterialError, StateHeader, Tensor};
 use crate::lookup::{Selection, StateTable, Symmetry, wrap_pi};
-use btf_core::Spherical;
 use btf_core::dfmf::Dfmf;
+use btf_core::dir::unit_vectors as dirs;
 use btf_core::interp::DirectionTriangulation;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -82,18 +82,6 @@ pub fn read_dfmf(path: &Path) -> Result<Dfmf, MergeError> {
     };
     let bytes = std::fs::read(path).map_err(|e| input(e.to_string()))?;
     Dfmf::parse(&bytes).map_err(|e| input(e.to_string()))
-}
-
-fn dirs(list: &[[f32; 2]]) -> Vec<glam::DVec3> {
-    list.iter()
-        .map(|&[t, p]| {
-            Spherical {
-                theta_rad: t as f64,
-                phi_rad: p as f64,
-            }
-            .to_dir()
-        })
-        .collect()
 }
 
 /// The precomputed barycentric lookup of a direction list, as `(indices, weights)`.

@@ -1,7 +1,7 @@
 //! Merging DFMF states: exact decodes, mismatches named, subsets that read less.
 
 use btf_core::AngularGrid;
-use btf_core::dfmf::{Channel, Dfmf, Meta, Scalar};
+use btf_core::dfmf::{Channel, Dfmf, Scalar};
 use btf_merge::format::{self, MaterialFile};
 use btf_merge::merge::{self, MergeError, StateInput};
 use btf_merge::{MaterialDescription, Subset};
@@ -12,21 +12,9 @@ fn grid() -> Vec<[f32; 2]> {
     let g = AngularGrid::from_rings(
         "test",
         &[
-            btf_core::grid::Ring {
-                theta_deg: 0.0,
-                n_azimuths: 1,
-                first_phi_deg: 0.0,
-            },
-            btf_core::grid::Ring {
-                theta_deg: 30.0,
-                n_azimuths: 6,
-                first_phi_deg: 0.0,
-            },
-            btf_core::grid::Ring {
-                theta_deg: 60.0,
-                n_azimuths: 12,
-                first_phi_deg: 15.0,
-            },
+            btf_core::grid::Ring::new(0.0, 1, 0.0),
+            btf_core::grid::Ring::new(30.0, 6, 0.0),
+            btf_core::grid::Ring::new(60.0, 12, 15.0),
         ],
     )
     .unwrap();
@@ -63,28 +51,7 @@ fn dfmf(seed: u64, width: u32, height: u32, k: [usize; 3]) -> Dfmf {
                 .collect(),
         })
         .collect();
-    Dfmf {
-        meta: Meta {
-            version: 4,
-            measurement_setup: "test".into(),
-            image_sensor: String::new(),
-            light_source: String::new(),
-            ppmm: 0.8,
-            rgb_scale: [1.0; 3],
-            cosine_flag: 1,
-            xml: String::new(),
-            channel_names: vec!["Y".into(), "U".into(), "V".into()],
-        },
-        views,
-        lights,
-        width,
-        height,
-        rotations: Some(vec![]),
-        colour_model: 11,
-        colour_mean: [0.0; 3],
-        colour_matrix: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        channels,
-    }
+    Dfmf::model11("test", 0.8, (views, lights), (width, height), channels)
 }
 
 fn write_dfmf(dir: &Path, name: &str, d: &Dfmf) -> PathBuf {

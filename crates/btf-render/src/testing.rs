@@ -7,7 +7,7 @@
 //! half floats or f32 (values that are not halves make the merge store F32).
 
 use btf_core::AngularGrid;
-use btf_core::dfmf::{Channel, Dfmf, Meta};
+use btf_core::dfmf::{Channel, Dfmf};
 use btf_core::grid::Ring;
 use btf_merge::MaterialDescription;
 use btf_merge::format;
@@ -154,39 +154,19 @@ fn state(
                 .collect(),
         }
     };
-    Dfmf {
-        meta: Meta {
-            version: 4,
-            measurement_setup: String::new(),
-            image_sensor: String::new(),
-            light_source: String::new(),
-            ppmm: 1.0,
-            rgb_scale: [1.0; 3],
-            cosine_flag: 1,
-            xml: String::new(),
-            channel_names: vec!["Y".into(), "U".into(), "V".into()],
+    let channels = vec![
+        Channel {
+            k: ky,
+            rows,
+            cols,
+            s: (0..ky).map(|j| 3.0 / (1 + j) as f32).collect(),
+            u: uy,
+            sxv: sy,
         },
-        views,
-        lights,
-        width,
-        height,
-        rotations: Some(vec![]),
-        colour_model: 11,
-        colour_mean: [0.0; 3],
-        colour_matrix: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        channels: vec![
-            Channel {
-                k: ky,
-                rows,
-                cols,
-                s: (0..ky).map(|j| 3.0 / (1 + j) as f32).collect(),
-                u: uy,
-                sxv: sy,
-            },
-            chroma(-0.05, k[1]),
-            chroma(0.25, k[2]),
-        ],
-    }
+        chroma(-0.05, k[1]),
+        chroma(0.25, k[2]),
+    ];
+    Dfmf::model11("", 1.0, (views, lights), (width, height), channels)
 }
 
 /// Writes the test material (`symmetry` and states as given: `(name, brush angle)` after

@@ -21,6 +21,17 @@ fn rot_z(v: Vec3, a: f32) -> Vec3 {
 }
 
 /// Shades the plane's centre (uv 0.5, 0.5: fixed under the texture rotation) of a flat sample.
+/// The test material with `symmetry` and `brushed` states, loaded whole, prepared for the
+/// CPU.
+fn evaluator(symmetry: &str, brushed: &[(&str, f32)]) -> Evaluator {
+    let dir = tempfile::tempdir().unwrap();
+    Evaluator::new(&common::load(&common::material(
+        dir.path(),
+        symmetry,
+        brushed,
+    )))
+}
+
 fn at_centre(e: &Evaluator, camera: Vec3, l: Vec3, direction: [f32; 4]) -> Vec3 {
     e.shade(
         Vec3::ZERO,
@@ -36,13 +47,7 @@ fn at_centre(e: &Evaluator, camera: Vec3, l: Vec3, direction: [f32; 4]) -> Vec3 
 
 #[test]
 fn strength_zero_is_exactly_the_initial_state() {
-    let dir = tempfile::tempdir().unwrap();
-    let m = common::load(&common::material(
-        dir.path(),
-        "none",
-        &[("along", 0.0), ("against", 180.0)],
-    ));
-    let e = Evaluator::new(&m);
+    let e = evaluator("none", &[("along", 0.0), ("against", 180.0)]);
     let cam = Vec3::new(0.3, -1.0, 1.2);
     let l = Vec3::new(-0.2, 0.8, 0.6);
     let initial = e.rho(0, e.texel(Vec2::splat(0.5)), cam.normalize(), l.normalize());
@@ -84,13 +89,10 @@ fn along_selects_along_and_against_selects_against() {
 
 #[test]
 fn reversing_a_perpendicular_stroke_changes_nothing() {
-    let dir = tempfile::tempdir().unwrap();
-    let m = common::load(&common::material(
-        dir.path(),
+    let e = evaluator(
         "perpendicular-reversal",
         &[("along", 0.0), ("across", 90.0)],
-    ));
-    let e = Evaluator::new(&m);
+    );
     let cam = Vec3::new(0.4, -0.9, 1.0);
     for l in [Vec3::new(-0.4, 0.6, 0.7), Vec3::new(0.9, 0.1, 0.3)] {
         let up = at_centre(&e, cam, l, [0.0, 1.0, 1.0, 0.0]);
@@ -105,9 +107,7 @@ fn rotating_the_stroke_rotates_the_look() {
     // A stroke at the state's angle plus alpha looks like the state with camera and light
     // turned by -alpha about the normal. Tolerance: the lookup cell may differ where rounding
     // moves a direction across a cell boundary; allow 1 % on average over many directions.
-    let dir = tempfile::tempdir().unwrap();
-    let m = common::load(&common::material(dir.path(), "none", &[("along", 0.0)]));
-    let e = Evaluator::new(&m);
+    let e = evaluator("none", &[("along", 0.0)]);
     let (mut err, mut norm) = (0.0f32, 0.0f32);
     for (i, alpha) in [0.3f32, -0.6, 1.1].iter().enumerate() {
         for k in 0..12 {
@@ -136,13 +136,7 @@ fn rotating_the_stroke_rotates_the_look() {
 
 #[test]
 fn extreme_directions_and_strokes_stay_finite() {
-    let dir = tempfile::tempdir().unwrap();
-    let m = common::load(&common::material(
-        dir.path(),
-        "none",
-        &[("along", 0.0), ("against", 180.0)],
-    ));
-    let e = Evaluator::new(&m);
+    let e = evaluator("none", &[("along", 0.0), ("against", 180.0)]);
     let dirs = [
         Vec3::Z,                   // zenith
         Vec3::new(1.0, 0.0, 0.0),  // horizon

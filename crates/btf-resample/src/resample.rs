@@ -40,7 +40,7 @@ use crate::scratch::Buckets;
 use crate::store::{Coverage, StoreHeader, StoreWriter};
 use crate::surface::{Relief, TexelSurface, height_map_in_use, texel_surface};
 use btf_capture::{Manifest, read_rgb};
-use btf_core::colour::{MODEL11_EPS, encode_model11};
+use btf_core::colour::encode_model11;
 use glam::{DMat3, DVec2, DVec3};
 use rayon::prelude::*;
 use std::ops::Range;
@@ -476,51 +476,38 @@ pub fn resample_planned(
 /// The store header of `manifest` resampled with `opts` (coverage and offsets are filled
 /// in when the store is finished).
 fn store_header(manifest: &Manifest, opts: &Options) -> StoreHeader {
-    StoreHeader {
-        format: "btf-resampled".into(),
-        version: crate::store::VERSION,
-        state: manifest.state.clone(),
-        grid: opts.grid.name().to_owned(),
-        grid_directions_deg: opts
-            .grid
-            .directions()
-            .iter()
-            .map(|d| [d.theta_deg(), d.phi_deg()])
-            .collect(),
-        resolution: manifest.sample.resolution,
-        texel_rows: opts.texel_rows,
-        size_mm: manifest.sample.size_mm,
-        colour_model: 11,
-        colour_eps: MODEL11_EPS,
-        value_type: "f32le".into(),
-        coverage_offset: 0,
-        data_offset: 0,
-        provenance: {
-            let mut p = manifest.provenance.clone();
-            p.insert("interpolation".into(), opts.interpolation.describe());
-            if let Some(s) = &manifest.height_map {
-                let what = s.describe();
-                p.insert(
-                    "height_map".into(),
-                    if opts.ignore_height_map {
-                        format!("ignored (--ignore-height-map): {what}")
-                    } else {
-                        format!("projected through {what}")
-                    },
-                );
-            }
+    let mut header = StoreHeader::new(
+        &manifest.state,
+        &opts.grid,
+        manifest.sample.resolution,
+        manifest.sample.size_mm,
+    );
+    header.texel_rows = opts.texel_rows;
+    header.provenance = {
+        let mut p = manifest.provenance.clone();
+        p.insert("interpolation".into(), opts.interpolation.describe());
+        if let Some(s) = &manifest.height_map {
+            let what = s.describe();
             p.insert(
-                "resampled_from".into(),
-                manifest
-                    .base_dir
-                    .join("manifest.toml")
-                    .display()
-                    .to_string(),
+                "height_map".into(),
+                if opts.ignore_height_map {
+                    format!("ignored (--ignore-height-map): {what}")
+                } else {
+                    format!("projected through {what}")
+                },
             );
-            p
-        },
-        coverage: Coverage::default(),
-    }
+        }
+        p.insert(
+            "resampled_from".into(),
+            manifest
+                .base_dir
+                .join("manifest.toml")
+                .display()
+                .to_string(),
+        );
+        p
+    };
+    header
 }
 
 /// One tile's texels, read, and what their interpolation needs.

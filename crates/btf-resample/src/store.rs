@@ -128,6 +128,33 @@ pub struct StoreHeader {
 }
 
 impl StoreHeader {
+    /// The header of a whole store of `state` on `grid`, `resolution` texels of a sample
+    /// `size_mm` across, values in colour model 11 as f32; no provenance, coverage or offsets
+    /// yet (the writer fills in the offsets, [`StoreWriter::finish`] the coverage).
+    pub fn new(state: &str, grid: &AngularGrid, resolution: [u32; 2], size_mm: [f64; 2]) -> Self {
+        Self {
+            format: "btf-resampled".into(),
+            version: VERSION,
+            state: state.into(),
+            grid: grid.name().into(),
+            grid_directions_deg: grid
+                .directions()
+                .iter()
+                .map(|d| [d.theta_deg(), d.phi_deg()])
+                .collect(),
+            resolution,
+            texel_rows: None,
+            size_mm,
+            colour_model: 11,
+            colour_eps: btf_core::colour::MODEL11_EPS,
+            value_type: "f32le".into(),
+            coverage_offset: 0,
+            data_offset: 0,
+            provenance: BTreeMap::new(),
+            coverage: Coverage::default(),
+        }
+    }
+
     /// Number of texels in the store (those of its rows).
     pub fn n_texels(&self) -> usize {
         self.resolution[0] as usize * self.rows().len()
@@ -624,40 +651,12 @@ mod tests {
         let grid = AngularGrid::from_rings(
             "tiny",
             &[
-                btf_core::grid::Ring {
-                    theta_deg: 0.0,
-                    n_azimuths: 1,
-                    first_phi_deg: 0.0,
-                },
-                btf_core::grid::Ring {
-                    theta_deg: 45.0,
-                    n_azimuths: 3,
-                    first_phi_deg: 0.0,
-                },
+                btf_core::grid::Ring::new(0.0, 1, 0.0),
+                btf_core::grid::Ring::new(45.0, 3, 0.0),
             ],
         )
         .unwrap();
-        StoreHeader {
-            format: "btf-resampled".into(),
-            version: VERSION,
-            state: "s".into(),
-            grid: grid.name().into(),
-            grid_directions_deg: grid
-                .directions()
-                .iter()
-                .map(|d| [d.theta_deg(), d.phi_deg()])
-                .collect(),
-            resolution: [3, 2],
-            texel_rows: None,
-            size_mm: [3.0, 2.0],
-            colour_model: 11,
-            colour_eps: 1e-5,
-            value_type: "f32le".into(),
-            coverage_offset: 0,
-            data_offset: 0,
-            provenance: BTreeMap::new(),
-            coverage: Coverage::default(),
-        }
+        StoreHeader::new("s", &grid, [3, 2], [3.0, 2.0])
     }
 
     #[test]

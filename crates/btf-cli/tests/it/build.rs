@@ -54,6 +54,22 @@ fn ran(output: &str) -> Vec<String> {
     v
 }
 
+/// `first`, then the merge and every preview of a material with `states`, sorted.
+fn then_merged(first: &[&str], states: &[&str]) -> Vec<String> {
+    let previews = states.iter().map(|s| format!("preview.{s}"));
+    let renders =
+        ["initial", "along", "across", "cushion", "sphere"].map(|r| format!("preview.render-{r}"));
+    let mut v: Vec<String> = first.iter().map(|s| s.to_string()).collect();
+    v.push("merge".into());
+    v.extend(
+        previews
+            .chain(renders)
+            .chain(["preview.stroke".to_string()]),
+    );
+    v.sort();
+    v
+}
+
 fn sorted(v: &[&str]) -> Vec<String> {
     let mut v: Vec<String> = v.iter().map(|s| s.to_string()).collect();
     v.sort();
@@ -124,21 +140,10 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     });
     assert_eq!(
         ran(&build(&cfg2, &a, &[])),
-        sorted(&[
-            "compress.upright",
-            "compress.along",
-            "compress.against",
-            "merge",
-            "preview.upright",
-            "preview.along",
-            "preview.against",
-            "preview.render-initial",
-            "preview.render-along",
-            "preview.render-across",
-            "preview.render-cushion",
-            "preview.render-sphere",
-            "preview.stroke"
-        ])
+        then_merged(
+            &["compress.upright", "compress.along", "compress.against"],
+            &["upright", "along", "against"]
+        )
     );
     // One state's physics: that state's whole chain, then merge and previews.
     let cfg3 = config(dir.path(), "velvet3.toml", |t| {
@@ -147,21 +152,10 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     });
     assert_eq!(
         ran(&build(&cfg3, &a, &[])),
-        sorted(&[
-            "synth.against",
-            "resample.against",
-            "compress.against",
-            "merge",
-            "preview.upright",
-            "preview.along",
-            "preview.against",
-            "preview.render-initial",
-            "preview.render-along",
-            "preview.render-across",
-            "preview.render-cushion",
-            "preview.render-sphere",
-            "preview.stroke"
-        ])
+        then_merged(
+            &["synth.against", "resample.against", "compress.against"],
+            &["upright", "along", "against"]
+        )
     );
     // A deleted output is rebuilt; keys hash settings and upstream keys, not bytes, and
     // the stages are deterministic, so what depends on it stays valid.
@@ -355,21 +349,7 @@ fn one_state_per_job_then_merge_picks_up_the_finished_ones() {
     }
     assert!(!out.join("velvet-default.material").exists());
     let o = build(&cfg, &out, &[]);
-    assert_eq!(
-        ran(&o),
-        sorted(&[
-            "merge",
-            "preview.upright",
-            "preview.along",
-            "preview.against",
-            "preview.render-initial",
-            "preview.render-along",
-            "preview.render-across",
-            "preview.render-cushion",
-            "preview.render-sphere",
-            "preview.stroke"
-        ])
-    );
+    assert_eq!(ran(&o), then_merged(&[], &["upright", "along", "against"]));
 }
 
 #[test]
@@ -452,21 +432,15 @@ sweep = []
     let first = build(&cfg, &out, &[]);
     assert_eq!(
         ran(&first),
-        sorted(&[
-            "resample.upright",
-            "compress.upright",
-            "resample.along",
-            "compress.along",
-            "merge",
-            "preview.upright",
-            "preview.along",
-            "preview.render-initial",
-            "preview.render-along",
-            "preview.render-across",
-            "preview.render-cushion",
-            "preview.render-sphere",
-            "preview.stroke"
-        ])
+        then_merged(
+            &[
+                "resample.upright",
+                "compress.upright",
+                "resample.along",
+                "compress.along"
+            ],
+            &["upright", "along"]
+        )
     );
     assert!(build(&cfg, &out, &[]).contains("nothing to do"));
     // A re-exported image (new mtime) invalidates its state's chain and what follows it,
@@ -486,19 +460,7 @@ sweep = []
         .unwrap();
     assert_eq!(
         ran(&build(&cfg, &out, &[])),
-        sorted(&[
-            "resample.along",
-            "compress.along",
-            "merge",
-            "preview.upright",
-            "preview.along",
-            "preview.render-initial",
-            "preview.render-along",
-            "preview.render-across",
-            "preview.render-cushion",
-            "preview.render-sphere",
-            "preview.stroke"
-        ])
+        then_merged(&["resample.along", "compress.along"], &["upright", "along"])
     );
     // A state without a manifest is an error naming the field.
     std::fs::write(

@@ -14,20 +14,8 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-const SCENE: &str = r#"resolution = [64, 48]
-[mesh]
-kind = "plane"
-size = 2.0
-[camera]
-position = [0.0, -2.2, 2.2]
-target = [0.0, 0.0, 0.0]
-up = [0.0, 0.0, 1.0]
-fov_deg = 40.0
-[[lights]]
-kind = "directional"
-direction = [-0.4, -0.6, 1.0]
-irradiance = [1.0, 1.0, 1.0]
-"#;
+// The web tests' scene (a plane, one stroke): the server serves it, the page is not run.
+use crate::web::SCENE;
 
 /// A material-sized file of known bytes (the server does not parse what it serves).
 fn material(dir: &Path, len: usize) -> (std::path::PathBuf, Vec<u8>) {

@@ -296,7 +296,7 @@ fn tensor_ranges(path: &Path) -> Vec<(String, u64, u64)> {
     out
 }
 
-const SCENE: &str = r#"resolution = [320, 240]
+pub(crate) const SCENE: &str = r#"resolution = [320, 240]
 exposure = 2.0
 background = [0.02, 0.02, 0.025]
 direction_resolution = [256, 256]
