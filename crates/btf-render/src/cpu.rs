@@ -8,7 +8,7 @@
 
 use crate::brush::DirectionTexture;
 use crate::mesh::Mesh;
-use crate::shade::{Evaluator, ShadeLight};
+use crate::shade::{Evaluator, ShadeLight, Surface};
 use glam::{Mat4, Vec2, Vec3, Vec4};
 use rayon::prelude::*;
 
@@ -71,11 +71,7 @@ impl View {
 #[derive(Clone, Copy)]
 struct Fragment {
     depth: f32,
-    position: Vec3,
-    normal: Vec3,
-    tangent: Vec3,
-    uv: Vec2,
-    duv: [Vec2; 2],
+    surface: Surface,
 }
 
 /// Rasterizes the mesh into per-pixel fragments.
@@ -160,18 +156,18 @@ fn rasterize(mesh: &Mesh, view: &View) -> Vec<Option<Fragment>> {
                     .zip(k)
                     .map(|(&i, k)| mesh.uvs[i] * k)
                     .sum::<Vec2>();
+                let (xe, ye) = (x & !1, y & !1);
                 *slot = Some(Fragment {
                     depth,
-                    position: mix3(&mesh.positions),
-                    normal: mix3(&mesh.normals),
-                    tangent: mix3(&mesh.tangents),
-                    uv,
-                    duv: {
-                        let (xe, ye) = (x & !1, y & !1);
-                        [
+                    surface: Surface {
+                        position: mix3(&mesh.positions),
+                        normal: mix3(&mesh.normals),
+                        tangent: mix3(&mesh.tangents),
+                        uv,
+                        duv: [
                             uv_at(xe + 1, y) - uv_at(xe, y),
                             uv_at(x, ye + 1) - uv_at(x, ye),
-                        ]
+                        ],
                     },
                 });
             }
@@ -189,18 +185,8 @@ pub fn render(
     directions: &DirectionTexture,
     background: Vec3,
 ) -> Image {
-    let frags = rasterize(mesh, view);
-    shade_fragments(&frags, view, background, &|f| {
-        eval.shade(
-            f.position,
-            f.normal,
-            f.tangent,
-            f.uv,
-            f.duv,
-            view.eye,
-            read_direction(eval, directions, f.uv),
-            lights,
-        )
+    shade_fragments(eval, mesh, view, directions, background, &|s, d| {
+        eval.shade(s, view.eye, d, lights)
     })
 }
 
@@ -215,17 +201,23 @@ fn read_direction(eval: &Evaluator, directions: &DirectionTexture, uv: Vec2) -> 
     }
 }
 
+/// Rasterizes `mesh` and shades each fragment by `shade(surface, painted direction)`.
 fn shade_fragments(
-    frags: &[Option<Fragment>],
+    eval: &Evaluator,
+    mesh: &Mesh,
     view: &View,
+    directions: &DirectionTexture,
     background: Vec3,
-    shade: &(dyn Fn(&Fragment) -> Vec3 + Sync),
+    shade: &(dyn Fn(&Surface, [f32; 4]) -> Vec3 + Sync),
 ) -> Image {
-    let pixels = frags
+    let pixels = rasterize(mesh, view)
         .par_iter()
         .map(|f| match f {
             None => background.to_array(),
-            Some(f) => shade(f).to_array(),
+            Some(f) => {
+                let direction = read_direction(eval, directions, f.surface.uv);
+                shade(&f.surface, direction).to_array()
+            }
         })
         .collect();
     Image {
@@ -245,19 +237,8 @@ pub fn render_with(
     directions: &DirectionTexture,
     background: Vec3,
 ) -> Image {
-    let frags = rasterize(mesh, view);
-    shade_fragments(&frags, view, background, &|f| {
-        eval.shade_with(
-            rho,
-            f.position,
-            f.normal,
-            f.tangent,
-            f.uv,
-            f.duv,
-            view.eye,
-            read_direction(eval, directions, f.uv),
-            lights,
-        )
+    shade_fragments(eval, mesh, view, directions, background, &|s, d| {
+        eval.shade_with(rho, s, view.eye, d, lights)
     })
 }
 

@@ -294,6 +294,22 @@ pub struct Evaluator {
 /// `sum over lights of rho E` of one loaded state through taps, for local view and lights.
 type StateRadiance<'a> = dyn Fn(usize, &Taps, Vec3, &[(Vec3, Vec3)]) -> Vec3 + Sync + 'a;
 
+/// A point of the mesh as a fragment sees it: position, shading frame, uv and the uv
+/// derivatives across the pixel (x, then y; zero for a single point).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Surface {
+    /// World position.
+    pub position: Vec3,
+    /// Normal (not necessarily unit).
+    pub normal: Vec3,
+    /// Tangent along +u (made orthogonal to the normal when shading).
+    pub tangent: Vec3,
+    /// Texture coordinate.
+    pub uv: Vec2,
+    /// uv derivatives across the pixel, x then y.
+    pub duv: [Vec2; 2],
+}
+
 /// One light as the shader sees it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ShadeLight {
@@ -694,31 +710,17 @@ impl Evaluator {
         }
     }
 
-    /// Radiance towards the camera of one fragment; `duv` are the uv derivatives across the
-    /// pixel (x, then y; zero for a single point).
-    #[allow(clippy::too_many_arguments)]
+    /// Radiance towards the camera of one fragment of `surface`.
     pub fn shade(
         &self,
-        position: Vec3,
-        normal: Vec3,
-        tangent: Vec3,
-        uv: Vec2,
-        duv: [Vec2; 2],
+        surface: &Surface,
         camera: Vec3,
         direction: [f32; 4],
         lights: &[ShadeLight],
     ) -> Vec3 {
-        self.shade_impl(
-            &|state, taps, wo, l| self.radiance(state, taps, wo, l),
-            position,
-            normal,
-            tangent,
-            uv,
-            duv,
-            camera,
-            direction,
-            lights,
-        )
+        let radiance =
+            |state, taps: &Taps, wo, l: &[(Vec3, Vec3)]| self.radiance(state, taps, wo, l);
+        self.shade_impl(&radiance, surface, camera, direction, lights)
     }
 
     /// [`Evaluator::shade`] with another reflectance in place of the material's: `rho(state,
@@ -726,15 +728,10 @@ impl Evaluator {
     /// brush logic, frames and taps stay the same (the mean of seamless tiling is left out
     /// and the other weights renormalised), so an analytic model rendered through this is
     /// compared with the material on equal terms.
-    #[allow(clippy::too_many_arguments)]
     pub fn shade_with(
         &self,
         rho: &(dyn Fn(usize, usize, Vec3, Vec3) -> Vec3 + Sync),
-        position: Vec3,
-        normal: Vec3,
-        tangent: Vec3,
-        uv: Vec2,
-        duv: [Vec2; 2],
+        surface: &Surface,
         camera: Vec3,
         direction: [f32; 4],
         lights: &[ShadeLight],
@@ -753,24 +750,24 @@ impl Evaluator {
             }
             out
         };
-        self.shade_impl(
-            &per_texel, position, normal, tangent, uv, duv, camera, direction, lights,
-        )
+        self.shade_impl(&per_texel, surface, camera, direction, lights)
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn shade_impl(
         &self,
         state_radiance: &StateRadiance,
-        position: Vec3,
-        normal: Vec3,
-        tangent: Vec3,
-        uv: Vec2,
-        duv: [Vec2; 2],
+        surface: &Surface,
         camera: Vec3,
         direction: [f32; 4],
         lights: &[ShadeLight],
     ) -> Vec3 {
+        let &Surface {
+            position,
+            normal,
+            tangent,
+            uv,
+            duv,
+        } = surface;
         let n = normal.normalize();
         let t = (tangent - n * n.dot(tangent)).normalize();
         let b = n.cross(t);

@@ -4,7 +4,7 @@
 
 mod common;
 
-use btf_render::shade::{Evaluator, ShadeLight};
+use btf_render::shade::{Evaluator, ShadeLight, Surface};
 use glam::{Vec2, Vec3};
 
 fn light(dir: Vec3) -> Vec<ShadeLight> {
@@ -20,7 +20,6 @@ fn rot_z(v: Vec3, a: f32) -> Vec3 {
     Vec3::new(c * v.x - s * v.y, s * v.x + c * v.y, v.z)
 }
 
-/// Shades the plane's centre (uv 0.5, 0.5: fixed under the texture rotation) of a flat sample.
 /// The test material with `symmetry` and `brushed` states, loaded whole, prepared for the
 /// CPU.
 fn evaluator(symmetry: &str, brushed: &[(&str, f32)]) -> Evaluator {
@@ -32,17 +31,16 @@ fn evaluator(symmetry: &str, brushed: &[(&str, f32)]) -> Evaluator {
     )))
 }
 
+/// Shades the plane's centre (uv 0.5, 0.5: fixed under the texture rotation) of a flat sample.
 fn at_centre(e: &Evaluator, camera: Vec3, l: Vec3, direction: [f32; 4]) -> Vec3 {
-    e.shade(
-        Vec3::ZERO,
-        Vec3::Z,
-        Vec3::X,
-        Vec2::splat(0.5),
-        [Vec2::ZERO; 2],
-        camera,
-        direction,
-        &light(l),
-    )
+    let centre = Surface {
+        position: Vec3::ZERO,
+        normal: Vec3::Z,
+        tangent: Vec3::X,
+        uv: Vec2::splat(0.5),
+        duv: [Vec2::ZERO; 2],
+    };
+    e.shade(&centre, camera, direction, &light(l))
 }
 
 #[test]

@@ -282,6 +282,50 @@ struct LightSet {
 /// One light blend: value in the quantity, whether complete, and its error proxy.
 type LightValue = Option<([f64; 3], bool, f64)>;
 
+/// A barycentric blend being summed: the weighted values, their weights and error proxies,
+/// and whether every vertex had a value.
+struct Blend {
+    sum: [f64; 3],
+    w_sum: f64,
+    proxy: f64,
+    complete: bool,
+}
+
+impl Default for Blend {
+    fn default() -> Self {
+        Self {
+            sum: [0.0; 3],
+            w_sum: 0.0,
+            proxy: 0.0,
+            complete: true,
+        }
+    }
+}
+
+impl Blend {
+    /// A vertex of weight `w` with value `v` and error proxy `e`.
+    fn add(&mut self, w: f64, v: [f64; 3], e: f64) {
+        (0..3).for_each(|c| self.sum[c] += w * v[c]);
+        self.w_sum += w;
+        self.proxy += w * e;
+    }
+
+    /// The normalised blend with its proxy (`base` plus the blend's own), `None` where no
+    /// vertex had a value. Weights short of 1 mean a zero-weight horizon dummy took part:
+    /// beyond the hull, so not complete.
+    fn finish(self, base: f64) -> LightValue {
+        if self.w_sum <= 0.0 {
+            return None;
+        }
+        let w = self.w_sum;
+        Some((
+            self.sum.map(|s| s / w),
+            self.complete && w > 1.0 - 1e-9,
+            base + self.proxy / w + (1.0 - w),
+        ))
+    }
+}
+
 /// Every measured sample of one texel in the blended quantity, with the light sets
 /// triangulated: what the light blends read.
 struct Samples<'a> {
@@ -336,7 +380,7 @@ impl<'a> Samples<'a> {
     /// View `m`'s light blend at the barycentric `b` of the point `p`.
     fn light_blend(&self, m: usize, b: &Barycentric, p: DVec2) -> LightValue {
         let set = self.set_of(m);
-        let (mut sum, mut w_sum, mut proxy, mut complete) = ([0.0; 3], 0.0, 0.0, true);
+        let mut blend = Blend::default();
         for k in 0..3 {
             let w = b.weights[k];
             if w <= 0.0 {
@@ -344,24 +388,11 @@ impl<'a> Samples<'a> {
             }
             let led = b.indices[k] as usize;
             match self.values[self.offsets[m] + led] {
-                Some(v) => {
-                    (0..3).for_each(|c| sum[c] += w * v[c]);
-                    w_sum += w;
-                    proxy += w * p.distance_squared(set.points[led]);
-                }
-                None => complete = false,
+                Some(v) => blend.add(w, v, p.distance_squared(set.points[led])),
+                None => blend.complete = false,
             }
         }
-        if w_sum <= 0.0 {
-            return None;
-        }
-        // Weights short of 1 mean a zero-weight horizon dummy took part: beyond the hull.
-        complete &= w_sum > 1.0 - 1e-9;
-        Some((
-            sum.map(|s| s / w_sum),
-            complete,
-            proxy / w_sum + (1.0 - w_sum),
-        ))
+        blend.finish(0.0)
     }
 
     /// The separable step at fixed target lights, for every measured view (`[m * n + j]`
@@ -564,7 +595,7 @@ impl Forward<'_> {
         let light = self.grid[j];
         let half = (view + light).try_normalize();
         let unique = &self.views.unique;
-        let (mut sum, mut w_sum, mut proxy, mut complete) = ([0.0; 3], 0.0, 0.0, true);
+        let mut blend = Blend::default();
         for k in 0..3 {
             let w = b.weights[k];
             if w <= 0.0 {
@@ -595,23 +626,13 @@ impl Forward<'_> {
             };
             match value {
                 Some((v, c, e)) => {
-                    (0..3).for_each(|ch| sum[ch] += w * v[ch]);
-                    w_sum += w;
-                    proxy += w * e;
-                    complete &= c;
+                    blend.add(w, v, e);
+                    blend.complete &= c;
                 }
-                None => complete = false,
+                None => blend.complete = false,
             }
         }
-        if w_sum <= 0.0 {
-            return None;
-        }
-        complete &= w_sum > 1.0 - 1e-9;
-        Some((
-            sum.map(|s| s / w_sum),
-            complete,
-            view_proxy + proxy / w_sum + (1.0 - w_sum),
-        ))
+        blend.finish(view_proxy)
     }
 }
 
