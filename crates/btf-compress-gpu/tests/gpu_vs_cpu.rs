@@ -3,52 +3,30 @@
 //! `BTF_SKIP_GPU=1` skips it where no driver can be installed, and says so.
 
 use btf_compress::{
-    ColumnSource, Components, Method, Precision, Settings, compress, compress_with,
+    ColumnSource, Components, FnColumns, Method, Precision, Settings, compress, compress_with,
 };
 use btf_compress_gpu::GpuProducts;
 
 /// A source whose channel c is `sum_j s_j f_j g_j^T` with smooth orthogonal-ish bases and a
 /// power-law spectrum scaled per channel, plus a little deterministic noise.
-struct Synthetic {
+fn synthetic(
     rows: usize,
     cols: usize,
     noise: f64,
-}
-
-impl Synthetic {
-    fn value(&self, c: usize, r: usize, j: usize) -> f32 {
+) -> FnColumns<impl Fn(usize, usize, usize) -> f32 + Sync> {
+    let value = move |c: usize, r: usize, j: usize| {
         let scale = [1.0, 0.3, -0.2][c];
         let mut v = 0.0f64;
         for k in 0..40 {
             let s = (k as f64 + 1.0).powf(-1.5);
-            let f = (std::f64::consts::PI * (r as f64 + 0.5) * k as f64 / self.rows as f64).cos();
-            let g =
-                (std::f64::consts::PI * (j as f64 + 0.5) * (k + c) as f64 / self.cols as f64).cos();
+            let f = (std::f64::consts::PI * (r as f64 + 0.5) * k as f64 / rows as f64).cos();
+            let g = (std::f64::consts::PI * (j as f64 + 0.5) * (k + c) as f64 / cols as f64).cos();
             v += s * f * g;
         }
-        let noise = (((r * 7919 + j * 104_729 + c * 31) % 1000) as f64 / 1000.0 - 0.5) * self.noise;
+        let noise = (((r * 7919 + j * 104_729 + c * 31) % 1000) as f64 / 1000.0 - 0.5) * noise;
         (scale * (v + noise)) as f32
-    }
-}
-
-impl ColumnSource for Synthetic {
-    fn n_rows(&self) -> usize {
-        self.rows
-    }
-    fn n_cols(&self) -> usize {
-        self.cols
-    }
-    fn read_columns(&self, first: usize, out: &mut [f32]) -> Result<(), String> {
-        let n = out.len() / (3 * self.rows);
-        for j in 0..n {
-            for c in 0..3 {
-                for r in 0..self.rows {
-                    out[(j * 3 + c) * self.rows + r] = self.value(c, r, first + j);
-                }
-            }
-        }
-        Ok(())
-    }
+    };
+    FnColumns { rows, cols, value }
 }
 
 fn gpu() -> Option<GpuProducts> {
@@ -65,11 +43,7 @@ fn gpu() -> Option<GpuProducts> {
 fn gpu_factors_match_the_cpu_path() {
     let Some(mut gpu) = gpu() else { return };
     // Tiles of 48 columns, the last one narrower; the default randomized settings (fused).
-    let src = Synthetic {
-        rows: 333,
-        cols: 200,
-        noise: 1e-3,
-    };
+    let src = synthetic(333, 200, 1e-3);
     let settings = Settings {
         method: Method::DEFAULT_RANDOMIZED,
         components: Components::Fixed([12, 4, 4]),
@@ -132,11 +106,7 @@ fn gpu_factors_match_the_cpu_path() {
 #[test]
 fn the_gpu_refuses_other_methods_and_falls_back_below_the_f32_floor() {
     let Some(mut gpu) = gpu() else { return };
-    let src = Synthetic {
-        rows: 100,
-        cols: 60,
-        noise: 0.0,
-    };
+    let src = synthetic(100, 60, 0.0);
     let single = Settings {
         method: Method::SinglePass,
         ..Settings::default()

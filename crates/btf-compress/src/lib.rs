@@ -66,6 +66,37 @@ pub trait ColumnSource: Sync {
     fn read_columns(&self, first: usize, out: &mut [f32]) -> Result<(), String>;
 }
 
+/// A [`ColumnSource`] of `rows x cols` values given by a function `value(channel, row, col)`:
+/// for tests, examples and benchmarks of matrices held in memory or computed.
+pub struct FnColumns<F> {
+    /// Rows per channel.
+    pub rows: usize,
+    /// Columns.
+    pub cols: usize,
+    /// The value of (channel, row, column).
+    pub value: F,
+}
+
+impl<F: Fn(usize, usize, usize) -> f32 + Sync> ColumnSource for FnColumns<F> {
+    fn n_rows(&self) -> usize {
+        self.rows
+    }
+    fn n_cols(&self) -> usize {
+        self.cols
+    }
+    fn read_columns(&self, first: usize, out: &mut [f32]) -> Result<(), String> {
+        let n = out.len() / (3 * self.rows);
+        for j in 0..n {
+            for c in 0..3 {
+                for r in 0..self.rows {
+                    out[(j * 3 + c) * self.rows + r] = (self.value)(c, r, first + j);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// How to factorize.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Method {

@@ -15,7 +15,8 @@
 //! - no factor is ever NaN or infinite, and components beyond the rank carry nothing.
 
 use btf_compress::{
-    ColumnSource, Components, ERROR_SKETCH, F32_FLOOR, Method, Precision, Settings, compress,
+    ColumnSource, Components, ERROR_SKETCH, F32_FLOOR, FnColumns, Method, Precision, Settings,
+    compress,
 };
 use faer::Mat;
 
@@ -34,15 +35,25 @@ impl ColumnSource for Dense {
         self.cols
     }
     fn read_columns(&self, first: usize, out: &mut [f32]) -> Result<(), String> {
-        let n = out.len() / (3 * self.rows);
-        for j in 0..n {
-            for c in 0..3 {
-                for r in 0..self.rows {
-                    out[(j * 3 + c) * self.rows + r] = self.data[c][(r, first + j)];
-                }
+        let value = |c: usize, r: usize, j: usize| self.data[c][(r, j)];
+        let (rows, cols) = (self.rows, self.cols);
+        FnColumns { rows, cols, value }.read_columns(first, out)
+    }
+}
+
+impl Dense {
+    /// The squared Frobenius error of channel 0's factors `ch` and the squared norm of the
+    /// channel.
+    fn error_of(&self, ch: &btf_compress::ChannelFactors) -> (f64, f64) {
+        let (mut err, mut norm) = (0.0, 0.0);
+        for i in 0..self.rows {
+            for j in 0..self.cols {
+                let x = self.data[0][(i, j)] as f64;
+                err += (ch.decode(i, j) - x).powi(2);
+                norm += x * x;
             }
         }
-        Ok(())
+        (err, norm)
     }
 }
 
@@ -130,14 +141,20 @@ struct Errors {
 impl Errors {
     /// The randomized method within 1 % of the optimal error, single-pass within its bound.
     fn assert_near_optimal(&self, name: &str) {
+        self.assert_within(name, 1.01, 1e-7);
+    }
+
+    /// The randomized method within `ratio` of the optimal error, single-pass within its
+    /// bound, each but for `slack`.
+    fn assert_within(&self, name: &str, ratio: f64, slack: f64) {
         assert!(
-            self.randomized <= self.optimal * 1.01 + 1e-7,
+            self.randomized <= self.optimal * ratio + slack,
             "{name}: randomized {} vs optimal {}",
             self.randomized,
             self.optimal
         );
         assert!(
-            self.single_pass <= self.optimal * SINGLE_PASS_BOUND + 1e-7,
+            self.single_pass <= self.optimal * SINGLE_PASS_BOUND + slack,
             "{name}: single-pass {}",
             self.single_pass
         );
@@ -171,14 +188,7 @@ fn check(name: &str, a: &Mat<f64>, k: usize) -> Errors {
             assert!(c.is_finite(), "{name}, {label}: non-finite factors");
         }
         let ch = &f.channels[0];
-        let (mut err, mut norm) = (0.0, 0.0);
-        for i in 0..src.rows {
-            for j in 0..src.cols {
-                let x = src.data[0][(i, j)] as f64;
-                err += (ch.decode(i, j) - x).powi(2);
-                norm += x * x;
-            }
-        }
+        let (err, norm) = src.error_of(ch);
         let measured = if norm == 0.0 {
             0.0
         } else {
@@ -342,18 +352,8 @@ fn tall_wide_and_one_by_one() {
     let mut g = rng(5);
     for (rows, cols, k) in [(400, 6, 4), (6, 400, 4), (1, 1, 1), (1, 50, 1), (50, 1, 3)] {
         let a = Mat::from_fn(rows, cols, |_, _| g());
-        let e = check(&format!("{rows} x {cols}, k = {k}"), &a, k);
-        assert!(
-            e.randomized <= e.optimal * 1.05 + 1e-6,
-            "{rows}x{cols}: {} vs {}",
-            e.randomized,
-            e.optimal
-        );
-        assert!(
-            e.single_pass <= e.optimal * SINGLE_PASS_BOUND + 1e-6,
-            "{rows}x{cols}: single-pass {}",
-            e.single_pass
-        );
+        let name = format!("{rows} x {cols}, k = {k}");
+        check(&name, &a, k).assert_within(&name, 1.05, 1e-6);
     }
 }
 
@@ -440,14 +440,7 @@ fn run_one(src: &Dense, method: Method, precision: Precision, k: usize) -> (f64,
     };
     let f = compress(src, &settings, &|_| {}).unwrap();
     let ch = &f.channels[0];
-    let (mut err, mut norm) = (0.0, 0.0);
-    for i in 0..src.rows {
-        for j in 0..src.cols {
-            let x = src.data[0][(i, j)] as f64;
-            err += (ch.decode(i, j) - x).powi(2);
-            norm += x * x;
-        }
-    }
+    let (err, norm) = src.error_of(ch);
     (ch.rel_error, (err / norm).sqrt(), f.precision[0])
 }
 

@@ -28,14 +28,8 @@ pub(crate) const COMPRESS_VARIANTS: [(&str, &[&str], bool); 6] = [
     ),
     (
         "q=2 p=10 f64 fused",
-        &[
-            "--power-iterations",
-            "2",
-            "--oversampling",
-            "10",
-            "--precision",
-            "f64",
-        ],
+        // The first release's flags but `--passes separate`.
+        FIRST_RELEASE_FLAGS.split_at(6).0,
         false,
     ),
     (

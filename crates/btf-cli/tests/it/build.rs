@@ -34,6 +34,18 @@ fn build(config: &Path, out: &Path, extra: &[&str]) -> String {
     text(&o)
 }
 
+/// What a build that must fail printed.
+fn build_error(config: &Path, out: &Path) -> String {
+    let o = btf(&[
+        "build",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success(), "the build succeeded: {}", text(&o));
+    text(&o)
+}
+
 /// The stages a build ran, from its summary line.
 fn ran(output: &str) -> Vec<String> {
     if output.contains("nothing to do") {
@@ -373,14 +385,7 @@ fn a_broken_config_is_one_clear_error_naming_the_field() {
         ),
     ] {
         let cfg = config(dir.path(), "velvet.toml", |t| t.replace(edit.0, edit.1));
-        let o = btf(&[
-            "build",
-            cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
-        assert!(!o.status.success());
-        let e = text(&o);
+        let e = build_error(&cfg, &out);
         assert!(
             e.contains(needle)
                 && e.contains("velvet.toml")
@@ -470,12 +475,6 @@ sweep = []
             .edit("manifest = \"lab/along/manifest.toml\"\n", ""),
     )
     .unwrap();
-    let o = btf(&[
-        "build",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(!o.status.success());
-    assert!(text(&o).contains("states[1].manifest"), "{}", text(&o));
+    let e = build_error(&cfg, &out);
+    assert!(e.contains("states[1].manifest"), "{e}");
 }

@@ -1,8 +1,9 @@
 //! Helpers shared by the `btf` binary's integration tests.
 
 use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output, Stdio};
 use std::sync::{Arc, Mutex, OnceLock};
 
 /// The workspace root.
@@ -141,4 +142,21 @@ pub fn resample(manifest: &Path, store: &Path, extra: &[&str]) -> Output {
     ];
     args.extend_from_slice(extra);
     btf(&args)
+}
+
+/// Starts `btf web` as `command` describes it (stdout is taken here) and returns the child
+/// and the address it serves at, `host:port`, from the first line it prints.
+pub fn start_web(mut command: Command) -> (Child, String) {
+    let mut child = command.stdout(Stdio::piped()).spawn().unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line
+        .split_whitespace()
+        .find_map(|w| w.strip_prefix("http://"))
+        .unwrap_or_else(|| panic!("btf web printed no address: '{line}'"))
+        .trim_end_matches('/')
+        .to_string();
+    (child, addr)
 }

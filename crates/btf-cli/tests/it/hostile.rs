@@ -8,7 +8,7 @@
 use crate::common;
 
 use crate::common::{btf, text};
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -40,7 +40,8 @@ struct Server {
 
 impl Server {
     fn start(dir: &Path, bind: &str, head_deadline_ms: u64) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
+        let mut command = Command::new(env!("CARGO_BIN_EXE_btf"));
+        command
             .args([
                 "web",
                 "m.material",
@@ -53,20 +54,8 @@ impl Server {
             ])
             .current_dir(dir)
             .env("BTF_WEB_HEAD_DEADLINE_MS", head_deadline_ms.to_string())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .split_whitespace()
-            .find_map(|w| w.strip_prefix("http://"))
-            .unwrap_or_else(|| panic!("btf web printed no address: '{line}'"))
-            .trim_end_matches('/')
-            .to_string();
+            .stderr(Stdio::piped());
+        let (child, addr) = common::start_web(command);
         Self { child, addr }
     }
 

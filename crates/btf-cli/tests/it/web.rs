@@ -14,7 +14,6 @@
 use crate::common;
 
 use crate::common::{btf, root, text};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
@@ -180,23 +179,16 @@ struct Server {
 
 impl Server {
     fn start(material: &Path, scene: &Path) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
+        let mut command = Command::new(env!("CARGO_BIN_EXE_btf"));
+        command
             .args(["web", material.to_str().unwrap(), "--port", "0", "--scene"])
             .arg(scene)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let url = line
-            .split_whitespace()
-            .find(|w| w.starts_with("http://"))
-            .unwrap_or_else(|| panic!("btf web printed no address: '{line}'"))
-            .to_string();
-        Self { child, url }
+            .stderr(Stdio::inherit());
+        let (child, addr) = common::start_web(command);
+        Self {
+            child,
+            url: format!("http://{addr}/"),
+        }
     }
 }
 
