@@ -29,14 +29,19 @@ fn synthetic(
     FnColumns { rows, cols, value }
 }
 
+/// The GPU products, or `None` where the test skips: `BTF_SKIP_GPU`, or no adapter under a
+/// plain `cargo test` (under `cargo xtask test` a missing adapter fails).
 fn gpu() -> Option<GpuProducts> {
-    if std::env::var_os("BTF_SKIP_GPU").is_some() {
-        eprintln!("note: BTF_SKIP_GPU is set: GPU tests skipped");
-        return None;
-    }
-    Some(GpuProducts::new().unwrap_or_else(|e| {
-        panic!("{e}\n(set BTF_SKIP_GPU=1 to skip the GPU tests where no driver can be installed)")
-    }))
+    let mut products = None;
+    let skip = btf_core::gate::skip_unless(
+        "a GPU adapter (Mesa's software Vulkan driver: apt-get install libvulkan1 mesa-vulkan-drivers)",
+        "BTF_SKIP_GPU",
+        || {
+            products = Some(GpuProducts::new().map_err(|e| e.to_string())?);
+            Ok(())
+        },
+    );
+    if skip { None } else { products }
 }
 
 #[test]

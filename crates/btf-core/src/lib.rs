@@ -12,6 +12,7 @@
 pub mod colour;
 pub mod dfmf;
 pub mod dir;
+pub mod gate;
 pub mod grid;
 pub mod interp;
 pub mod io;

@@ -179,6 +179,24 @@ pub fn reads_once_for(lights: usize) -> bool {
     lights > 1
 }
 
+/// Whether wgpu finds any adapter (a software one counts), and why not.
+pub fn adapter_available() -> Result<(), String> {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+    pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
+        .map(|_| ())
+        .map_err(|e| format!("no GPU adapter: {e}"))
+}
+
+/// The tests' gate for a GPU: `BTF_SKIP_GPU` skips; without an adapter the test skips under a
+/// plain `cargo test` and fails under `cargo xtask test` ([`btf_core::gate::skip_unless`]).
+pub fn skip_gpu_test() -> bool {
+    btf_core::gate::skip_unless(
+        "a GPU adapter (Mesa's software Vulkan driver: apt-get install libvulkan1 mesa-vulkan-drivers)",
+        "BTF_SKIP_GPU",
+        adapter_available,
+    )
+}
+
 /// Whether wgpu finds an adapter that is not a CPU (software) one.
 pub fn hardware_adapter() -> bool {
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());

@@ -61,14 +61,12 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     let single = variant(&["--method", "single-pass"]);
     println!("single-pass: {single:.5} against the default's {reported:.5}");
     assert!(single < 1.5 * reported, "single-pass {single}");
-    if std::env::var_os("BTF_SKIP_GPU").is_none() {
+    if !btf_render::gpu::skip_gpu_test() {
         let gpu = variant(&["--device", "gpu"]);
         assert!(
             (gpu - reported).abs() <= 1e-3 * reported,
             "gpu {gpu} vs cpu {reported}"
         );
-    } else {
-        eprintln!("note: BTF_SKIP_GPU is set: the GPU compression run is skipped");
     }
     // The sampled check over 64 of the 256 texels: its 95 % interval holds the full error.
     let out = run(&[

@@ -7,8 +7,20 @@ use std::process::Command;
 
 #[test]
 fn the_viewer_presents_frames_that_match_the_headless_render() {
-    if std::env::var_os("BTF_SKIP_VIEWER").is_some() || std::env::var_os("BTF_SKIP_GPU").is_some() {
-        eprintln!("note: BTF_SKIP_VIEWER or BTF_SKIP_GPU is set: viewer test skipped");
+    let xvfb = || {
+        Command::new("xvfb-run")
+            .arg("--help")
+            .output()
+            .map(|_| ())
+            .map_err(|e| format!("xvfb-run does not run: {e}"))
+    };
+    if btf_render::gpu::skip_gpu_test()
+        || btf_core::gate::skip_unless(
+            "an X server (apt-get install xvfb xauth)",
+            "BTF_SKIP_VIEWER",
+            xvfb,
+        )
+    {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

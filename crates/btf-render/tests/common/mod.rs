@@ -82,12 +82,9 @@ pub fn rel_rmse(a: &btf_render::cpu::Image, b: &btf_render::cpu::Image) -> f64 {
     )
 }
 
-/// True (and says so) where `BTF_SKIP_GPU` asks to skip the GPU tests.
+/// True (and says so) where the GPU tests skip: `BTF_SKIP_GPU`, or no adapter outside the
+/// gate (`btf_render::gpu::skip_gpu_test`).
 #[allow(dead_code)]
 pub fn skip_gpu() -> bool {
-    if std::env::var_os("BTF_SKIP_GPU").is_some() {
-        eprintln!("note: BTF_SKIP_GPU is set: GPU tests skipped");
-        return true;
-    }
-    false
+    btf_render::gpu::skip_gpu_test()
 }
