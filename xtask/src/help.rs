@@ -5,14 +5,14 @@ cargo xtask <command>
 
 Commands:
   build-material <config.toml> [--out DIR] [--jobs N] [--parallel N] [--memory-budget SIZE] [--force]
-                 [--state NAME]... [--texels START..END]
+                 [--state NAME]... [--texel-rows START..END]
         The whole pipeline for one material (the README's main job): per state
         synthesize (synthetic configs) -> resample -> compress; then merge, previews,
         a component sweep and a report (default output: out/<name>/). Cached: a rerun
         does only what changed settings need. With --state, build only those states'
         DFMF files (one job per state); a later run without --state merges them.
-        With one --state and --texels, resample only those texel rows of it (one job
-        per band); a later run without --texels compresses every band together.
+        With one --state and --texel-rows, resample only those texel rows of it (one job
+        per band); a later run without --texel-rows compresses every band together.
   synth-capture <config.toml> [--out DIR] [--state NAME]...
         Synthesize the DOME II capture of a material config's analytic material
         (default output: out/<config name>/capture), check every image, and write a

@@ -21,7 +21,9 @@ pub(crate) fn build_material(args: &[String]) -> Result<(), String> {
             "--memory-budget" => build.extend([arg.clone(), value("a size")?]),
             "--parallel" => build.extend([arg.clone(), value("a number")?]),
             "--state" => build.extend([arg.clone(), value("a state name")?]),
-            "--texels" => build.extend([arg.clone(), value("texel rows START..END")?]),
+            "--texel-rows" | "--texels" => {
+                build.extend(["--texel-rows".into(), value("texel rows START..END")?])
+            }
             "--force" => build.push(arg.clone()),
             flag if flag.starts_with('-') => {
                 return Err(format!("unknown option '{flag}'\n\n{HELP}"));

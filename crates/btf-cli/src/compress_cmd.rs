@@ -50,7 +50,7 @@ pub const VERIFY_TEXELS: usize = 1024;
 #[derive(clap::Args)]
 pub(crate) struct CompressCli {
     /// The resampled store, or every band of one state (partial stores written with
-    /// `btf resample --texels`), compressed as one matrix.
+    /// `btf resample --texel-rows`), compressed as one matrix.
     #[arg(required = true, num_args = 1..)]
     stores: Vec<PathBuf>,
     /// The DFMF file to write (conventionally STATE.btf).

@@ -95,10 +95,11 @@ enum Command {
         #[arg(long = "state")]
         states: Vec<String>,
         /// With one --state: resample only these texel rows START..END of it (a partial
-        /// store; one job per band); a later run without --texels finds every band and
+        /// store; one job per band); a later run without --texel-rows finds every band and
         /// compresses them together.
-        #[arg(long, value_name = "START..END", requires = "states")]
-        texels: Option<String>,
+        /// (`--texels`, the old name, still works.)
+        #[arg(long, value_name = "START..END", requires = "states", alias = "texels")]
+        texel_rows: Option<String>,
         /// Memory budget of resample and compress, for example 4GiB.
         #[arg(long)]
         memory_budget: Option<String>,
@@ -330,7 +331,7 @@ fn run(cli: Cli) -> Result<()> {
             config,
             out,
             states,
-            texels,
+            texel_rows,
             memory_budget,
             force,
             parallel,
@@ -346,7 +347,7 @@ fn run(cli: Cli) -> Result<()> {
                 config: &config,
                 out: &out,
                 states: &states,
-                texel_rows: texels.as_deref().map(parse_rows).transpose()?,
+                texel_rows: texel_rows.as_deref().map(parse_rows).transpose()?,
                 memory_budget: memory_budget.as_deref(),
                 force,
                 jobs: cli.jobs,
@@ -517,7 +518,7 @@ fn peak_rss_mb() -> Option<f64> {
 }
 
 /// Parses a size such as `4GiB`, `512MiB`, `64KiB`, `2GB` or a plain number of bytes.
-/// Parsed `--texels START..END` (texel rows, end exclusive).
+/// Parsed `--texel-rows START..END` (texel rows, end exclusive).
 pub(crate) fn parse_rows(text: &str) -> Result<[u32; 2]> {
     let parsed = text
         .split_once("..")
@@ -525,7 +526,9 @@ pub(crate) fn parse_rows(text: &str) -> Result<[u32; 2]> {
     match parsed {
         Some([a, b]) if a < b => Ok([a, b]),
         _ => {
-            bail!("--texels '{text}': expected texel rows START..END with START < END, like 0..128")
+            bail!(
+                "--texel-rows '{text}': expected texel rows START..END with START < END, like 0..128"
+            )
         }
     }
 }

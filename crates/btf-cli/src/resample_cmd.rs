@@ -203,8 +203,9 @@ pub(crate) struct ResampleCli {
     scratch_limit: Option<String>,
     /// Only the texel rows START..END (end exclusive): a partial store, one machine's
     /// share of the state; `btf compress` takes all the bands of a state together.
-    #[arg(long, value_name = "START..END")]
-    texels: Option<String>,
+    /// (`--texels`, the old name, still works.)
+    #[arg(long, value_name = "START..END", alias = "texels")]
+    texel_rows: Option<String>,
     /// Print the plan (passes, bytes read, scratch, peak memory, estimated time) and
     /// stop before reading for the run.
     #[arg(long)]
@@ -230,7 +231,11 @@ impl ResampleCli {
                 .as_deref()
                 .map(|t| crate::parse_size("--scratch-limit", t))
                 .transpose()?,
-            texel_rows: self.texels.as_deref().map(crate::parse_rows).transpose()?,
+            texel_rows: self
+                .texel_rows
+                .as_deref()
+                .map(crate::parse_rows)
+                .transpose()?,
             plan_only: self.plan_only,
         })
     }

@@ -30,18 +30,27 @@ fn synthetic(
 }
 
 /// The GPU products, or `None` where the test skips: `BTF_SKIP_GPU`, or no adapter under a
-/// plain `cargo test` (under `cargo xtask test` a missing adapter fails).
+/// plain `cargo test`; under `cargo xtask test` (`BTF_REQUIRE_TOOLS=1`) a missing adapter
+/// fails. (The rule of `btf_core::gate`, which this crate does not depend on.)
 fn gpu() -> Option<GpuProducts> {
-    let mut products = None;
-    let skip = btf_core::gate::skip_unless(
-        "a GPU adapter (Mesa's software Vulkan driver: apt-get install libvulkan1 mesa-vulkan-drivers)",
-        "BTF_SKIP_GPU",
-        || {
-            products = Some(GpuProducts::new().map_err(|e| e.to_string())?);
-            Ok(())
-        },
-    );
-    if skip { None } else { products }
+    if std::env::var_os("BTF_SKIP_GPU").is_some() {
+        eprintln!("note: BTF_SKIP_GPU is set: GPU tests skipped");
+        return None;
+    }
+    match GpuProducts::new() {
+        Ok(g) => Some(g),
+        Err(e) if std::env::var_os("BTF_REQUIRE_TOOLS").is_some() => {
+            panic!(
+                "{e}\n(set BTF_SKIP_GPU=1 to skip the GPU tests where no driver can be installed)"
+            )
+        }
+        Err(e) => {
+            eprintln!(
+                "note: skipped: {e} (`cargo xtask test` installs Mesa's software Vulkan driver)"
+            );
+            None
+        }
+    }
 }
 
 #[test]

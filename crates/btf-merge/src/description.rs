@@ -6,7 +6,7 @@
 //! opaque here; a config with a `[synthetic]` section and no `[[states]]` takes its states
 //! (name, kind, brush angle) from `synthetic.states`.
 
-use crate::lookup::Symmetry;
+use crate::state_table::Symmetry;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 

@@ -27,7 +27,7 @@
 //! reader with SIGBUS, where a read returns an error.
 
 use crate::description::StateKind;
-use crate::lookup::Symmetry;
+use crate::state_table::Symmetry;
 pub use safetensors::tensor::Dtype;
 use safetensors::tensor::{Metadata, TensorInfo, View};
 use serde::{Deserialize, Serialize};

@@ -3,7 +3,7 @@
 //!
 //! - [`description`]: the material description (name, dominant fibre direction, symmetry,
 //!   states with their kind, brush angle and DFMF file).
-//! - [`lookup`]: the pure state lookup (stroke direction -> measured state + rotation) that the
+//! - [`state_table`]: the pure state selection (stroke direction -> measured state + rotation) that the
 //!   CPU reference and the shaders share.
 //! - [`merge`]: consistency checks across the states' DFMF files, GPU packing, the
 //!   precomputed direction lookup; one-state materials from single UBO2014 files.
@@ -21,10 +21,10 @@ pub const ALGORITHM_VERSION: u32 = 1;
 
 pub mod description;
 pub mod format;
-pub mod lookup;
 pub mod merge;
+pub mod state_table;
 
 pub use description::{MaterialDescription, StateKind, StateSpec};
 pub use format::{Header, Material, MaterialError, MaterialFile, Subset};
-pub use lookup::{Selection, StateTable, Symmetry};
 pub use merge::{MergeError, StateInput};
+pub use state_table::{Selection, StateTable, Symmetry};

@@ -3,7 +3,7 @@
 
 use crate::description::{MaterialDescription, StateKind};
 use crate::format::{self, Header, LOOKUP_RESOLUTION, MaterialError, StateHeader, Tensor};
-use crate::lookup::{Selection, StateTable, Symmetry, wrap_pi};
+use crate::state_table::{Selection, StateTable, Symmetry, wrap_pi};
 use btf_core::dfmf::Dfmf;
 use btf_core::dir::unit_vectors as dirs;
 use btf_core::interp::DirectionTriangulation;

@@ -98,7 +98,7 @@ pub fn states_reached(header: &btf_merge::Header, scene: &Scene) -> Vec<String> 
         for seg in s.points.windows(2) {
             let (du, dv) = (seg[1][0] - seg[0][0], seg[1][1] - seg[0][1]);
             let sel = table.select(du, dv, Selection::FIRST);
-            if (du * du + dv * dv).sqrt() >= btf_merge::lookup::MIN_STROKE
+            if (du * du + dv * dv).sqrt() >= btf_merge::state_table::MIN_STROKE
                 && let Some(r) = reached.get_mut(sel.brushed as usize)
             {
                 *r = true;

@@ -10,10 +10,10 @@
 //! (barycentric weights over the measured views). The methods differ in three independent
 //! choices, each a setting of [`Interpolation`]:
 //!
-//! * **Which light a measured view contributes** ([`ViewBlend`]). `Fixed` blends the measured
+//! * **Which light a measured view contributes** ([`ViewBlend`]). `Separable` blends the measured
 //!   views at the target light direction: the classic separable scheme. A lobe that moves
 //!   with the view (specular, sheen, the fibre highlight, all functions of the half vector)
-//!   is then smeared into ghosts at the positions it has in each measured view. `HalfVector`
+//!   is then smeared into ghosts at the positions it has in each measured view. `Aligned`
 //!   keeps the half vector fixed instead: for the target pair (v, l) with
 //!   `h = normalize(v + l)`, measured view `v_k` contributes its value at the light
 //!   `l_k = 2 (h . v_k) h - v_k`, the mirror of `v_k` about `h`, so that the pair (v_k, l_k)
@@ -61,10 +61,10 @@ use glam::{DVec2, DVec3};
 /// Which light direction a measured view contributes to a target (view, light) pair.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ViewBlend {
-    /// The target light itself (the separable scheme).
-    Fixed,
-    /// The light that gives the measured view the target's half vector.
-    HalfVector,
+    /// The target light itself (the separable scheme; `separable` on the command line).
+    Separable,
+    /// The light that gives the measured view the target's half vector (`aligned`).
+    Aligned,
 }
 
 /// The quantity the barycentric blends act on.
@@ -96,7 +96,7 @@ impl Default for Interpolation {
     /// reciprocal estimate.
     fn default() -> Self {
         Self {
-            view_blend: ViewBlend::HalfVector,
+            view_blend: ViewBlend::Aligned,
             reciprocity: true,
             quantity: Quantity::Fr,
         }
@@ -104,9 +104,10 @@ impl Default for Interpolation {
 }
 
 impl Interpolation {
-    /// The method of the first release: separable, on rho, no reciprocity.
-    pub const SEPARABLE_BASELINE: Self = Self {
-        view_blend: ViewBlend::Fixed,
+    /// The method of the first release, the benchmarks' baseline: the separable view blend,
+    /// on rho, no reciprocity.
+    pub const FIRST_RELEASE: Self = Self {
+        view_blend: ViewBlend::Separable,
         reciprocity: false,
         quantity: Quantity::Rho,
     };
@@ -114,7 +115,7 @@ impl Interpolation {
     /// Refuses the one combination that makes no sense: a half-vector-aligned blend of rho,
     /// which would carry the cosine of each aligned light instead of the target's.
     pub fn check(&self) -> Result<(), String> {
-        if self.view_blend == ViewBlend::HalfVector && self.quantity == Quantity::Rho {
+        if self.view_blend == ViewBlend::Aligned && self.quantity == Quantity::Rho {
             return Err(
                 "the aligned view blend needs a quantity without the light's cosine \
                         (fr, log or model11): rho at an aligned light carries that light's \
@@ -138,13 +139,13 @@ impl Interpolation {
 
 impl ViewBlend {
     /// Every value, for help texts and benchmarks.
-    pub const ALL: [Self; 2] = [Self::Fixed, Self::HalfVector];
+    pub const ALL: [Self; 2] = [Self::Separable, Self::Aligned];
 
     /// The command-line name.
     pub fn name(self) -> &'static str {
         match self {
-            Self::Fixed => "separable",
-            Self::HalfVector => "aligned",
+            Self::Separable => "separable",
+            Self::Aligned => "aligned",
         }
     }
 
@@ -603,7 +604,7 @@ impl Forward<'_> {
             }
             let u = b.indices[k] as usize;
             let aligned = match (self.method.view_blend, half) {
-                (ViewBlend::HalfVector, Some(h)) => {
+                (ViewBlend::Aligned, Some(h)) => {
                     let l = 2.0 * h.dot(unique[u]) * h - unique[u];
                     (l.z > MIN_ALIGNED_Z && l.dot(light) < 1.0 - 1e-15).then_some(l)
                 }
@@ -696,7 +697,7 @@ mod tests {
         for view_blend in ViewBlend::ALL {
             for reciprocity in [false, true] {
                 for quantity in Quantity::ALL {
-                    if view_blend == ViewBlend::HalfVector && quantity == Quantity::Rho {
+                    if view_blend == ViewBlend::Aligned && quantity == Quantity::Rho {
                         continue; // refused by `Interpolation::check`
                     }
                     all.push(Interpolation {
@@ -866,7 +867,7 @@ mod tests {
             rel_rmse(&got, &want)
         };
         let (base, new) = (
-            err(Interpolation::SEPARABLE_BASELINE),
+            err(Interpolation::FIRST_RELEASE),
             err(Interpolation::default()),
         );
         println!("narrow fibre lobe at 4 steps: baseline {base:.4}, default {new:.4}");

@@ -116,7 +116,7 @@ pub enum ResampleError {
     #[error("interpolation: {0}")]
     Method(String),
     /// The texel rows asked for are not rows of the sample.
-    #[error("--texels {0}")]
+    #[error("--texel-rows {0}")]
     Rows(String),
     /// `--scratch` does not name a folder.
     #[error("--scratch '{}': not a folder", .0.display())]

@@ -91,7 +91,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
         if let Some([r0, r1]) = a.texel_rows {
             println!(
                 "resampled rows {r0}..{r1} of '{}' into {}; once every band is done, a run \
-                 without --texels compresses them together (and one without --state merges)",
+                 without --texel-rows compresses them together (and one without --state merges)",
                 a.states[0],
                 s(&out.join(format!("{}.rows-{r0}-{r1}.resampled", a.states[0])))
             );

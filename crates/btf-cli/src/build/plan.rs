@@ -109,7 +109,7 @@ pub(crate) fn dependencies(stages: &mut [Stage], initial: &str) {
     }
 }
 
-/// The resampling of texel rows `rows` of state `name` (`build --state NAME --texels A..B`):
+/// The resampling of texel rows `rows` of state `name` (`build --state NAME --texel-rows A..B`):
 /// the whole state's resample arguments `args` (whose `--out` is replaced) with the band.
 pub(crate) fn band_stage(
     out: &Path,
@@ -123,7 +123,7 @@ pub(crate) fn band_stage(
     if let Some(i) = args.iter().position(|x| x == "--out") {
         args[i + 1] = s(&store);
     }
-    args.extend(["--texels".into(), format!("{a}..{b}")]);
+    args.extend(["--texel-rows".into(), format!("{a}..{b}")]);
     Stage {
         id: format!("resample.{name}.rows-{a}-{b}"),
         key: hash(&format!("band|{rkey}|{a}..{b}")),
@@ -282,7 +282,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
     }
     if a.texel_rows.is_some() && a.states.len() != 1 {
         bail!(
-            "--texels resamples a band of one state: give exactly one --state with it (got {})",
+            "--texel-rows resamples a band of one state: give exactly one --state with it (got {})",
             a.states.len()
         );
     }
@@ -429,7 +429,7 @@ impl Planner<'_> {
             }
             return Ok(());
         }
-        // Bands resampled by earlier `--texels` runs stand in for the whole store when they
+        // Bands resampled by earlier `--texel-rows` runs stand in for the whole store when they
         // cover every row.
         let bands = if selected(&st.name) {
             complete_bands(out, &st.name, &rkey, &args)

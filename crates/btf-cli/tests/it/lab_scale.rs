@@ -331,7 +331,7 @@ fn three_bands_compress_to_the_whole_state_by_hand_and_through_the_build() {
         .iter()
         .map(|rows| {
             let path = dir.path().join(format!("band{rows}.resampled"));
-            let out = resample(&manifest, &path, &["--texels", rows]);
+            let out = resample(&manifest, &path, &["--texel-rows", rows]);
             assert!(out.status.success(), "{}", text(&out));
             assert!(text(&out).contains("a partial store"), "{}", text(&out));
             path
@@ -381,7 +381,7 @@ fn three_bands_compress_to_the_whole_state_by_hand_and_through_the_build() {
         btf(&args)
     };
     for rows in ["0..5", "5..11", "11..16"] {
-        let out = build(&["--texels", rows]);
+        let out = build(&["--texel-rows", rows]);
         assert!(out.status.success(), "{}", text(&out));
         assert!(
             text(&out).contains("once every band is done"),
@@ -405,7 +405,7 @@ fn three_bands_compress_to_the_whole_state_by_hand_and_through_the_build() {
         std::fs::read(build_out.join("along.btf")).unwrap(),
         std::fs::read(&whole_btf).unwrap()
     );
-    let out = build(&["--texels", "0..5", "--state", "upright"]);
+    let out = build(&["--texel-rows", "0..5", "--state", "upright"]);
     assert!(!out.status.success());
     assert!(text(&out).contains("exactly one --state"), "{}", text(&out));
 }

@@ -1,7 +1,7 @@
 //! `btf merge` on the default synthetic material: three states through resample and
 //! compress, merged, and every state decoding as its own DFMF file.
 
-use crate::common::{Edit, btf, root, text};
+use crate::common::{self, Edit, btf, root, shared_synth, text};
 use std::path::Path;
 use std::process::Output;
 
@@ -20,20 +20,11 @@ fn default_material_merges_and_each_state_decodes_as_its_dfmf_file() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     // One turntable step keeps the capture small; the merge does not care how good it is.
-    let config = d.join("velvet.toml");
-    let default =
-        std::fs::read_to_string(root().join("configs/materials/velvet-default.toml")).unwrap();
-    std::fs::write(
-        &config,
-        default
-            .edit("turntable_steps = 4", "turntable_steps = 1")
-            .edit("resolution = [64, 64]", "resolution = [16, 16]"),
-    )
-    .unwrap();
-    run(&["synth", s(&config), "--out", s(&d.join("cap"))]);
+    let one_step = |t: String| t.edit("turntable_steps = 4", "turntable_steps = 1");
+    let config = common::default_at_16(d, "velvet.toml", one_step);
     for state in ["upright", "along", "against"] {
         let store = d.join(format!("{state}.resampled"));
-        let manifest = d.join("cap").join(state).join("manifest.toml");
+        let manifest = shared_synth(state, one_step);
         run(&["resample", s(&manifest), "--out", s(&store)]);
         run(&[
             "compress",

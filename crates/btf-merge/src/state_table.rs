@@ -1,4 +1,4 @@
-//! State lookup: which measured fibre state a brush stroke selects, and by how much to rotate
+//! The state table: which measured fibre state a brush stroke selects, and by how much to rotate
 //! it. A pure function in f32, written so that `shaders/` can mirror it line for line (the GPU
 //! evaluates it per fragment, the CPU reference renderer per pixel).
 //!
