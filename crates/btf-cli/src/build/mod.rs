@@ -215,6 +215,80 @@ mod tests {
     }
 
     #[test]
+    fn a_key_hashes_kind_version_inputs_and_settings_never_paths_or_resources() {
+        let key = |id: &str, version: u32, inputs: &[&str], args: Vec<Arg>| {
+            Stage::new(id.into(), version, inputs, args, Vec::new()).key
+        };
+        let args = |path: &str, budget: &str, grid: &[&str]| {
+            let mut a = vec![
+                Arg::Setting("resample".into()),
+                Arg::Path(path.into()),
+                Arg::Resource("--memory-budget".into()),
+                Arg::Resource(budget.into()),
+            ];
+            a.extend(setting_args(grid));
+            a
+        };
+        let base = key(
+            "resample.along",
+            1,
+            &["capture"],
+            args("/a/m.toml", "4GiB", &[]),
+        );
+        // Another folder or budget: the same key.
+        assert_eq!(
+            base,
+            key(
+                "resample.along",
+                1,
+                &["capture"],
+                args("/b/m.toml", "1GiB", &[])
+            )
+        );
+        // A new setting, another input, version or kind: another key.
+        for other in [
+            key(
+                "resample.along",
+                1,
+                &["capture"],
+                args("/a/m.toml", "4GiB", &["--grid", "x"]),
+            ),
+            key(
+                "resample.along",
+                1,
+                &["capture2"],
+                args("/a/m.toml", "4GiB", &[]),
+            ),
+            key(
+                "resample.along",
+                2,
+                &["capture"],
+                args("/a/m.toml", "4GiB", &[]),
+            ),
+            key(
+                "compress.along",
+                1,
+                &["capture"],
+                args("/a/m.toml", "4GiB", &[]),
+            ),
+        ] {
+            assert_ne!(base, other);
+        }
+        // The command keeps every argument, in order.
+        let st = Stage::new(
+            "x".into(),
+            1,
+            &[],
+            args("/a/m.toml", "4GiB", &[]),
+            Vec::new(),
+        );
+        assert_eq!(
+            st.args,
+            ["resample", "/a/m.toml", "--memory-budget", "4GiB"]
+        );
+    }
+
+    #[test]
     fn hash_changes_with_any_byte_and_is_stable() {
         assert_eq!(hash("abc"), hash("abc"));
         assert_ne!(hash("abc"), hash("abd"));

@@ -110,33 +110,37 @@ pub(crate) fn dependencies(stages: &mut [Stage], initial: &str) {
 }
 
 /// The resampling of texel rows `rows` of state `name` (`build --state NAME --texel-rows A..B`):
-/// the whole state's resample arguments `args` (whose `--out` is replaced) with the band.
-pub(crate) fn band_stage(
-    out: &Path,
-    name: &str,
-    rkey: &str,
-    args: &[String],
-    [a, b]: [u32; 2],
-) -> Stage {
+/// the whole state's resampling `whole` (its arguments, with the band's own `--out`, and
+/// its inputs) and the band.
+pub(crate) fn band_stage(out: &Path, name: &str, whole: &Resampling, [a, b]: [u32; 2]) -> Stage {
     let store = out.join(format!("{name}.rows-{a}-{b}.resampled"));
-    let mut args = args.to_vec();
-    if let Some(i) = args.iter().position(|x| x == "--out") {
-        args[i + 1] = s(&store);
-    }
-    args.extend(["--texel-rows".into(), format!("{a}..{b}")]);
-    Stage {
-        id: format!("resample.{name}.rows-{a}-{b}"),
-        key: hash(&format!("band|{rkey}|{a}..{b}")),
+    let mut args = (whole.args)(&store);
+    args.extend(setting_args([
+        "--texel-rows".to_string(),
+        format!("{a}..{b}"),
+    ]));
+    let inputs: Vec<&str> = whole.inputs.iter().map(String::as_str).collect();
+    Stage::new(
+        format!("resample.{name}.rows-{a}-{b}"),
+        whole.version,
+        &inputs,
         args,
-        outputs: vec![store],
-        deps: Vec::new(),
-    }
+        vec![store],
+    )
 }
 
-/// The band stages of state `name` whose records are up to date for the resample key
-/// `rkey` and which together cover every row, in row order; empty when there are none or
+/// What every resampling of a state shares, whole or by bands: its code's version, its
+/// inputs, and its arguments for an output store.
+pub(crate) struct Resampling<'a> {
+    pub(crate) version: u32,
+    pub(crate) inputs: Vec<String>,
+    pub(crate) args: &'a dyn Fn(&Path) -> Vec<Arg>,
+}
+
+/// The band stages of state `name` whose records are up to date for its resampling `whole`
+/// and which together cover every row, in row order; empty when there are none or
 /// they leave a gap. The bands' rows and the sample's height are read from the stores.
-pub(crate) fn complete_bands(out: &Path, name: &str, rkey: &str, args: &[String]) -> Vec<Stage> {
+pub(crate) fn complete_bands(out: &Path, name: &str, whole: &Resampling) -> Vec<Stage> {
     let prefix = format!("resample.{name}.rows-");
     let Ok(entries) = std::fs::read_dir(out.join(".build")) else {
         return Vec::new();
@@ -147,7 +151,7 @@ pub(crate) fn complete_bands(out: &Path, name: &str, rkey: &str, args: &[String]
             let file = e.file_name().to_string_lossy().into_owned();
             let rows = file.strip_prefix(&prefix)?.strip_suffix(".toml")?;
             let (a, b) = rows.split_once('-')?;
-            let stage = band_stage(out, name, rkey, args, [a.parse().ok()?, b.parse().ok()?]);
+            let stage = band_stage(out, name, whole, [a.parse().ok()?, b.parse().ok()?]);
             valid_record(out, &stage)?;
             let store = btf_resample::StoreReader::open(&stage.outputs[0]).ok()?;
             let h = store.header();
@@ -387,64 +391,79 @@ impl Planner<'_> {
         }
         let (manifest, upstream) = self.capture_of(i, st, p)?;
         let store = out.join(format!("{}.resampled", st.name));
-        let rkey = hash(&format!(
-            "resample|v{v_resample}|{upstream}|{}|{}|{}|{}|{:?}",
-            settings.grid,
-            settings.interpolation,
-            settings.reciprocity,
-            settings.quantity,
-            settings.error_texels
-        ));
-        let mut args = vec![
-            "resample".into(),
-            s(&manifest),
-            "--out".into(),
-            s(&store),
-            "--grid".into(),
-            settings.grid.clone(),
-            "--interpolation".into(),
-            settings.interpolation.clone(),
-            "--reciprocity".into(),
-            settings.reciprocity.clone(),
-            "--quantity".into(),
-            settings.quantity.clone(),
-        ];
-        if let Some(b) = &budget {
-            args.extend(["--memory-budget".into(), b.clone()]);
-        }
-        if let Some(n) = settings.error_texels {
-            args.extend(["--error-texels".into(), n.to_string()]);
-        }
-        if let Some(dir) = &settings.scratch {
-            let dir = a.config.parent().unwrap_or(Path::new(".")).join(dir);
-            args.extend(["--scratch".into(), s(&dir)]);
-        }
-        if let Some(l) = &settings.scratch_limit {
-            args.extend(["--scratch-limit".into(), l.clone()]);
-        }
+        let scratch = settings
+            .scratch
+            .as_ref()
+            .map(|dir| a.config.parent().unwrap_or(Path::new(".")).join(dir));
+        let resample_args = |store: &Path| {
+            let mut args = vec![
+                Arg::Setting("resample".into()),
+                Arg::Path(manifest.clone()),
+                Arg::Setting("--out".into()),
+                Arg::Path(store.to_owned()),
+            ];
+            args.extend(setting_args([
+                "--grid",
+                &settings.grid,
+                "--interpolation",
+                &settings.interpolation,
+                "--reciprocity",
+                &settings.reciprocity,
+                "--quantity",
+                &settings.quantity,
+            ]));
+            if let Some(n) = settings.error_texels {
+                args.extend(setting_args(["--error-texels".into(), n.to_string()]));
+            }
+            if let Some(b) = &budget {
+                args.extend([
+                    Arg::Resource("--memory-budget".into()),
+                    Arg::Resource(b.clone()),
+                ]);
+            }
+            if let Some(dir) = &scratch {
+                args.extend([Arg::Resource("--scratch".into()), Arg::Path(dir.clone())]);
+            }
+            if let Some(l) = &settings.scratch_limit {
+                args.extend([
+                    Arg::Resource("--scratch-limit".into()),
+                    Arg::Resource(l.clone()),
+                ]);
+            }
+            args
+        };
+        let resampling = Resampling {
+            version: v_resample,
+            inputs: vec![upstream],
+            args: &resample_args,
+        };
+        let inputs: Vec<&str> = resampling.inputs.iter().map(String::as_str).collect();
+        let whole = Stage::new(
+            format!("resample.{}", st.name),
+            v_resample,
+            &inputs,
+            resample_args(&store),
+            vec![store.clone()],
+        );
+        // The key of the state's resampled data, whole or by bands: what compression reads.
+        let rkey = whole.key.clone();
         if let Some(rows) = a.texel_rows {
             // One band of the (single) selected state: its resampling only.
             if selected(&st.name) {
-                p.stages.push(band_stage(out, &st.name, &rkey, &args, rows));
+                p.stages.push(band_stage(out, &st.name, &resampling, rows));
             }
             return Ok(());
         }
         // Bands resampled by earlier `--texel-rows` runs stand in for the whole store when they
         // cover every row.
         let bands = if selected(&st.name) {
-            complete_bands(out, &st.name, &rkey, &args)
+            complete_bands(out, &st.name, &resampling)
         } else {
             Vec::new()
         };
         let stores: Vec<PathBuf> = if bands.is_empty() {
             if selected(&st.name) {
-                p.stages.push(Stage {
-                    id: format!("resample.{}", st.name),
-                    key: rkey.clone(),
-                    args,
-                    outputs: vec![store.clone()],
-                    deps: Vec::new(),
-                });
+                p.stages.push(whole);
             }
             vec![store]
         } else {
@@ -454,25 +473,17 @@ impl Planner<'_> {
         };
         p.resample_keys
             .insert(st.name.clone(), (rkey.clone(), stores.clone()));
-        let n_inputs = stores.len();
-        let mut args = vec!["compress".into()];
-        args.extend(stores.iter().map(|p| s(p)));
-        args.extend(["--out".into(), s(&dfmf)]);
-        args.extend(compress_flags(&settings, None));
-        let ckey = hash(&format!(
-            "compress|v{v_compress}|{rkey}|{}",
-            args[3 + n_inputs..].join(" ")
-        ));
+        let compress = Stage::new(
+            format!("compress.{}", st.name),
+            v_compress,
+            &[&rkey],
+            compress_args(&stores, &dfmf, compress_flags(settings, None)),
+            vec![dfmf],
+        );
+        p.compress_keys.push(compress.key.clone());
         if selected(&st.name) {
-            p.stages.push(Stage {
-                id: format!("compress.{}", st.name),
-                key: ckey.clone(),
-                args,
-                outputs: vec![dfmf],
-                deps: Vec::new(),
-            });
+            p.stages.push(compress);
         }
-        p.compress_keys.push(ckey);
         Ok(())
     }
 
@@ -501,8 +512,10 @@ impl Planner<'_> {
                             st.name
                         )
                     })?;
-                let key = hash(&format!(
-                    "synth|v{v_synth}|{}|{}|{}|{}|{:?}",
+                // What the synthesis reads of the config: the material, the sample, the
+                // capture, this state and the relief (not the [build] table or the others).
+                let reads = hash(&format!(
+                    "{}|{}|{}|{}|{:?}",
                     toml::to_string(&cfg.synthetic.material)?,
                     toml::to_string(&cfg.synthetic.sample)?,
                     toml::to_string(&cfg.synthetic.capture)?,
@@ -511,21 +524,23 @@ impl Planner<'_> {
                 ));
                 let capture = out.join("capture");
                 let manifest = capture.join(&st.name).join("manifest.toml");
+                let synth = Stage::new(
+                    format!("synth.{}", st.name),
+                    v_synth,
+                    &[&reads],
+                    vec![
+                        Arg::Setting("synth".into()),
+                        Arg::Path(a.config.to_owned()),
+                        Arg::Setting("--out".into()),
+                        Arg::Path(capture),
+                        Arg::Setting("--state".into()),
+                        Arg::Setting(st.name.clone()),
+                    ],
+                    vec![manifest.clone()],
+                );
+                let key = synth.key.clone();
                 if selected(&st.name) {
-                    p.stages.push(Stage {
-                        id: format!("synth.{}", st.name),
-                        key: key.clone(),
-                        args: vec![
-                            "synth".into(),
-                            s(a.config),
-                            "--out".into(),
-                            s(&capture),
-                            "--state".into(),
-                            st.name.clone(),
-                        ],
-                        outputs: vec![manifest.clone()],
-                        deps: Vec::new(),
-                    });
+                    p.stages.push(synth);
                 }
                 (manifest, key)
             }
@@ -553,53 +568,55 @@ impl Planner<'_> {
         } = self.versions;
         let material = material.to_owned();
         let compress_keys = &p.compress_keys;
-        let mkey = hash(&format!(
-            "merge|v{v_merge}|{:?}|{}|{}|{}",
+        // What the merge reads of the config: the states, the dominant direction and the
+        // symmetry rule.
+        let reads = hash(&format!(
+            "{:?}|{}|{}",
             description.states,
             description
                 .dominant_direction_deg
                 .map_or("none".into(), |d| d.to_string()),
             description.symmetry().name(),
-            compress_keys.join("|")
         ));
-        p.stages.push(Stage {
-            id: "merge".into(),
-            key: mkey.clone(),
-            args: vec![
-                "merge".into(),
-                s(a.config),
-                "--inputs".into(),
-                s(out),
-                "--out".into(),
-                s(&material),
+        let mut inputs = vec![reads.as_str()];
+        inputs.extend(compress_keys.iter().map(String::as_str));
+        let merge = Stage::new(
+            "merge".into(),
+            v_merge,
+            &inputs,
+            vec![
+                Arg::Setting("merge".into()),
+                Arg::Path(a.config.to_owned()),
+                Arg::Setting("--inputs".into()),
+                Arg::Path(out.to_owned()),
+                Arg::Setting("--out".into()),
+                Arg::Path(material.clone()),
             ],
-            outputs: vec![material.clone()],
-            deps: Vec::new(),
-        });
+            vec![material.clone()],
+        );
+        let mkey = merge.key.clone();
+        p.stages.push(merge);
         for st in &description.states {
             let png = out.join("previews").join(format!("{}.png", st.name));
-            p.stages.push(Stage {
-                id: format!("preview.{}", st.name),
-                key: hash(&format!(
-                    "preview|v{v_render}|{mkey}|{}|{}|{}",
-                    st.name, settings.preview_view, settings.preview_light
-                )),
-                args: vec![
-                    "decode".into(),
-                    s(&material),
-                    "--state".into(),
-                    st.name.clone(),
-                    "--view".into(),
-                    settings.preview_view.clone(),
-                    "--light".into(),
-                    settings.preview_light.clone(),
-                    "--interpolate".into(),
-                    "--out".into(),
-                    s(&png),
-                ],
-                outputs: vec![png],
-                deps: Vec::new(),
-            });
+            let mut args = vec![Arg::Setting("decode".into()), Arg::Path(material.clone())];
+            args.extend(setting_args([
+                "--state",
+                &st.name,
+                "--view",
+                &settings.preview_view,
+                "--light",
+                &settings.preview_light,
+                "--interpolate",
+                "--out",
+            ]));
+            args.push(Arg::Path(png.clone()));
+            p.stages.push(Stage::new(
+                format!("preview.{}", st.name),
+                v_render,
+                &[&mkey],
+                args,
+                vec![png],
+            ));
         }
         // Rendered previews: the plane scene without a stroke, with one along the dominant
         // direction and one across it (and, for a synthetic material, the same rendered from
@@ -634,30 +651,33 @@ impl Planner<'_> {
             let scene_path = scenes.join(format!("{name}.toml"));
             let png = out.join("previews").join(format!("{name}.png"));
             let mut args = vec![
-                "render".into(),
-                s(&scene_path),
-                "--out".into(),
-                s(&png),
-                "--backend".into(),
-                "auto".into(),
+                Arg::Setting("render".into()),
+                Arg::Path(scene_path.clone()),
+                Arg::Setting("--out".into()),
+                Arg::Path(png.clone()),
             ];
-            args.extend(extra);
+            args.extend(setting_args(["--backend", "auto"]));
+            args.extend(setting_args(extra));
             let mut outputs = vec![png];
             if truth {
-                args.extend(["--truth".into(), s(a.config)]);
+                args.extend([
+                    Arg::Setting("--truth".into()),
+                    Arg::Path(a.config.to_owned()),
+                ]);
                 outputs.push(out.join("previews").join(format!("{name}-truth.png")));
             }
-            p.scene_files.push((scene_path, scene.clone()));
-            p.stages.push(Stage {
-                id: format!("preview.{name}"),
-                key: hash(&format!(
-                    "render|v{v_render}|{mkey}|{scene}|studio {STUDIO_SIZE:?}|{}",
-                    args.join(" ")
-                )),
+            // The scene file and the studio map are written by the build, not by a stage:
+            // their content is among the inputs.
+            let scene_text = hash(&scene);
+            let studio_size = format!("studio {STUDIO_SIZE:?}");
+            p.scene_files.push((scene_path, scene));
+            p.stages.push(Stage::new(
+                format!("preview.{name}"),
+                v_render,
+                &[&mkey, &scene_text, &studio_size],
                 args,
                 outputs,
-                deps: Vec::new(),
-            });
+            ));
         }
         Ok(())
     }
@@ -671,18 +691,13 @@ impl Planner<'_> {
         if let Some((rkey, stores)) = p.resample_keys.get(initial) {
             for &k in &settings.sweep {
                 let file = out.join("sweep").join(format!("{initial}-k{k}.btf"));
-                let mut args = vec!["compress".into()];
-                args.extend(stores.iter().map(|p| s(p)));
-                args.extend(["--out".into(), s(&file)]);
-                args.extend(compress_flags(&settings, Some(k)));
-                let flags = args[3 + stores.len()..].join(" ");
-                p.stages.push(Stage {
-                    id: format!("sweep.k{k}"),
-                    key: hash(&format!("sweep|v{v_compress}|{rkey}|{flags}")),
-                    args,
-                    outputs: vec![file],
-                    deps: Vec::new(),
-                });
+                p.stages.push(Stage::new(
+                    format!("sweep.k{k}"),
+                    v_compress,
+                    &[rkey],
+                    compress_args(stores, &file, compress_flags(settings, Some(k))),
+                    vec![file],
+                ));
             }
         }
     }
@@ -759,6 +774,15 @@ pub(crate) fn default_scene(
         }
     }
     Ok(toml::to_string(&scene)?)
+}
+
+/// `btf compress STORES... --out DFMF FLAGS...`.
+pub(crate) fn compress_args(stores: &[PathBuf], dfmf: &Path, flags: Vec<String>) -> Vec<Arg> {
+    let mut args = vec![Arg::Setting("compress".into())];
+    args.extend(stores.iter().cloned().map(Arg::Path));
+    args.extend([Arg::Setting("--out".into()), Arg::Path(dfmf.to_owned())]);
+    args.extend(setting_args(flags));
+    args
 }
 
 /// The compress flags for the settings, or for a sweep point of `k` Y components.

@@ -43,13 +43,79 @@ pub(crate) fn hash_bytes(bytes: &[u8]) -> String {
     )
 }
 
+/// One `btf` command of the build: its id (`KIND` or `KIND.NAME`), its cache key, its
+/// arguments, outputs and the stages it waits for.
 pub(crate) struct Stage {
     pub(crate) id: String,
     pub(crate) key: String,
     pub(crate) args: Vec<String>,
     pub(crate) outputs: Vec<PathBuf>,
-    /// Stages whose outputs this one reads (filled by [`dependencies`]).
+    /// Stages whose outputs this one reads (filled by [`super::plan::dependencies`]).
     pub(crate) deps: Vec<String>,
+}
+
+/// One argument of a stage's command, by what it means to the cache.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) enum Arg {
+    /// A setting (a subcommand, a flag, a value): the key hashes it, so a new setting passed
+    /// to a stage is in its key with nothing more to write.
+    Setting(String),
+    /// A file or folder the stage reads or writes: not hashed (what an input holds is in the
+    /// key of the stage that made it, or in a fingerprint among the stage's inputs).
+    Path(PathBuf),
+    /// A resource limit (the memory budget, the scratch folder and its limit): it cannot
+    /// change an output, so it is left out of the key and changing it reruns nothing.
+    Resource(String),
+}
+
+/// [`Arg::Setting`]s of `values`.
+pub(crate) fn setting_args<S: ToString>(values: impl IntoIterator<Item = S>) -> Vec<Arg> {
+    values
+        .into_iter()
+        .map(|v| Arg::Setting(v.to_string()))
+        .collect()
+}
+
+impl Stage {
+    /// A stage whose key is derived, never written by hand: a hash of its kind (the id up
+    /// to the first dot), its code's `version`, its `inputs` (the keys of the stages whose
+    /// outputs it reads, or the fingerprints of inputs no stage makes) and every
+    /// [`Arg::Setting`] of its command, in order.
+    pub(crate) fn new(
+        id: String,
+        version: u32,
+        inputs: &[&str],
+        args: Vec<Arg>,
+        outputs: Vec<PathBuf>,
+    ) -> Self {
+        let kind = id.split('.').next().unwrap_or(&id);
+        let mut text = format!("{kind}|v{version}|inputs");
+        for i in inputs {
+            text.push('|');
+            text.push_str(i);
+        }
+        text.push_str("|settings");
+        for a in &args {
+            if let Arg::Setting(v) = a {
+                text.push('|');
+                text.push_str(v);
+            }
+        }
+        let args = args
+            .into_iter()
+            .map(|a| match a {
+                Arg::Setting(v) | Arg::Resource(v) => v,
+                Arg::Path(p) => s(&p),
+            })
+            .collect();
+        Self {
+            key: hash(&text),
+            id,
+            args,
+            outputs,
+            deps: Vec::new(),
+        }
+    }
 }
 
 pub(crate) fn s(p: &Path) -> String {

@@ -106,6 +106,58 @@ pub fn shared_synth(state: &str, edit: impl Fn(String) -> String) -> PathBuf {
     .clone()
 }
 
+/// The run's shared material (see [`shared_material`]) and what made it.
+pub struct SharedMaterial {
+    /// The folder: `velvet.toml`, each state's `STATE.resampled` and `STATE.btf`, and the
+    /// material.
+    pub dir: PathBuf,
+    /// `DIR/velvet.material`.
+    pub material: PathBuf,
+    /// What `btf merge` printed.
+    pub merge_output: String,
+}
+
+/// The default material at 16 x 16 texels from one turntable step (the config
+/// `DIR/velvet.toml`), every state through `btf resample` and `btf compress` and merged, made
+/// once per test run for the tests that read a material (the merge test checks it, the
+/// browser test draws it). Read only: a test that breaks files copies them first.
+pub fn shared_material() -> &'static SharedMaterial {
+    static MADE: OnceLock<SharedMaterial> = OnceLock::new();
+    MADE.get_or_init(|| {
+        let one_step = |t: String| t.edit("turntable_steps = 4", "turntable_steps = 1");
+        let dir = shared_dir().join("material");
+        std::fs::create_dir_all(&dir).unwrap();
+        let config = default_at_16(&dir, "velvet.toml", one_step);
+        let run = |args: &[&str]| {
+            let out = btf(args);
+            assert!(out.status.success(), "btf {args:?}\n{}", text(&out));
+            text(&out)
+        };
+        let s = |p: &Path| p.to_str().unwrap().to_owned();
+        for state in ["upright", "along", "against"] {
+            let store = dir.join(format!("{state}.resampled"));
+            let manifest = shared_synth(state, one_step);
+            run(&["resample", &s(&manifest), "--out", &s(&store)]);
+            let dfmf = dir.join(format!("{state}.btf"));
+            run(&["compress", &s(&store), "--out", &s(&dfmf)]);
+        }
+        let material = dir.join("velvet.material");
+        let merge_output = run(&[
+            "merge",
+            &s(&config),
+            "--inputs",
+            &s(&dir),
+            "--out",
+            &s(&material),
+        ]);
+        SharedMaterial {
+            dir,
+            material,
+            merge_output,
+        }
+    })
+}
+
 /// This run's folder for shared inputs, `target/tmp/shared-PID`; folders that earlier runs
 /// left (their process is gone) are removed when it is made.
 fn shared_dir() -> &'static Path {

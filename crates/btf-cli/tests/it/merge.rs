@@ -1,7 +1,7 @@
 //! `btf merge` on the default synthetic material: three states through resample and
 //! compress, merged, and every state decoding as its own DFMF file.
 
-use crate::common::{self, Edit, btf, root, shared_synth, text};
+use crate::common::{self, Edit, btf, root, text};
 use std::path::Path;
 use std::process::Output;
 
@@ -17,27 +17,20 @@ fn s(p: &Path) -> &str {
 
 #[test]
 fn default_material_merges_and_each_state_decodes_as_its_dfmf_file() {
+    // The run's shared material (made here first, alphabetically, and read by the browser
+    // test): the default at 16 x 16 texels from one turntable step, each state resampled and
+    // compressed, then merged.
+    let made = common::shared_material();
+    assert!(
+        made.merge_output.contains("3 states"),
+        "{}",
+        made.merge_output
+    );
+    let (material, folder) = (&made.material, &made.dir);
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    // One turntable step keeps the capture small; the merge does not care how good it is.
-    let one_step = |t: String| t.edit("turntable_steps = 4", "turntable_steps = 1");
-    let config = common::default_at_16(d, "velvet.toml", one_step);
-    for state in ["upright", "along", "against"] {
-        let store = d.join(format!("{state}.resampled"));
-        let manifest = shared_synth(state, one_step);
-        run(&["resample", s(&manifest), "--out", s(&store)]);
-        run(&[
-            "compress",
-            s(&store),
-            "--out",
-            s(&d.join(format!("{state}.btf"))),
-        ]);
-    }
-    let material = d.join("velvet.material");
-    let out = run(&["merge", s(&config), "--inputs", s(d), "--out", s(&material)]);
-    assert!(text(&out).contains("3 states"), "{}", text(&out));
 
-    let info = text(&run(&["info", s(&material)]));
+    let info = text(&run(&["info", s(material)]));
     for needle in [
         "dominant direction: 0 deg",
         "state 'upright': initial",
@@ -55,10 +48,10 @@ fn default_material_merges_and_each_state_decodes_as_its_dfmf_file() {
             let a = d.join(format!("{state}-material.exr"));
             let b = d.join(format!("{state}-dfmf.exr"));
             let args = ["--view", view, "--light", light, "--interpolate"];
-            let mut m = vec!["decode", s(&material), "--state", state, "--out", s(&a)];
+            let mut m = vec!["decode", s(material), "--state", state, "--out", s(&a)];
             m.extend(args);
             run(&m);
-            let dfmf = d.join(format!("{state}.btf"));
+            let dfmf = folder.join(format!("{state}.btf"));
             let mut f = vec!["decode", s(&dfmf), "--out", s(&b)];
             f.extend(args);
             run(&f);
@@ -74,13 +67,24 @@ fn default_material_merges_and_each_state_decodes_as_its_dfmf_file() {
     if std::env::var_os("BTF_CHECK_SAFETENSORS").is_some() {
         let out = std::process::Command::new("python3")
             .arg(root().join("scripts/check_material.py"))
-            .arg(&material)
-            .arg(d.join("along.btf"))
+            .arg(material)
+            .arg(folder.join("along.btf"))
             .output()
             .unwrap();
         assert!(out.status.success(), "{}", text(&out));
     }
 
+    // The rest breaks things: on copies in a folder of this test's own.
+    for name in [
+        "velvet.toml",
+        "velvet.material",
+        "upright.btf",
+        "along.btf",
+        "against.btf",
+    ] {
+        std::fs::copy(folder.join(name), d.join(name)).unwrap();
+    }
+    let (config, material) = (d.join("velvet.toml"), d.join("velvet.material"));
     // A broken description names the file and the field.
     let broken = d.join("broken.toml");
     std::fs::write(

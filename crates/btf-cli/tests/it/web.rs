@@ -339,26 +339,10 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
     let d = dir.path();
     let material = match std::env::var_os("BTF_WEB_MATERIAL") {
         Some(p) => PathBuf::from(p),
-        None => {
-            // The default material, built by the pipeline (`btf build` of the embedded
-            // config) at 16 x 16 texels instead of 64 x 64 and from one turntable step
-            // instead of 4: about 40 s on 2 cores (synthesis is most of it). The viewer is
-            // compared with `btf render` of the same material, so its fidelity to the
-            // sample does not matter here.
-            let config = common::default_at_16(d, "velvet-default.toml", |t| {
-                assert!(t.contains("turntable_steps = 4"));
-                t.replace("turntable_steps = 4", "turntable_steps = 1")
-            });
-            let out = d.join("build");
-            let o = btf(&[
-                "build",
-                config.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-            ]);
-            assert!(o.status.success(), "{}", text(&o));
-            out.join("velvet-default.material")
-        }
+        // The run's shared material: the default at 16 x 16 texels from one turntable step
+        // (the merge test's). The viewer is compared with `btf render` of the same material,
+        // so its fidelity to the sample does not matter here.
+        None => common::shared_material().material.clone(),
     };
     let scene_at = |name: &str, extra: &str| {
         let p = d.join(name);
