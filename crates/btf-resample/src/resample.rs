@@ -859,6 +859,31 @@ mod tests {
         assert!(texel_centre(&m, 0).y < 0.0 && texel_centre(&m, 0).x < 0.0);
     }
 
+    /// The cost model (`plan::budget_phases`) counts, per texel of a tile, what the run
+    /// allocates for it: its samples (one RGB f32 per image, `resample_planned`'s `samples`),
+    /// its values (`values`), its coverage fractions (`TexelOutput::fractions`, kept for the
+    /// whole run) and its surface (`TexelSurface` with one visibility flag per (rotation,
+    /// camera) and per (rotation, LED)), with at most 16 bytes of slack for the surface.
+    #[test]
+    fn the_cost_model_counts_what_a_tile_allocates_per_texel() {
+        use std::mem::size_of;
+        let m = manifest(8, "[0.0, 90.0, 180.0]");
+        let opts = Options::new(AngularGrid::ubo151(), 1 << 30);
+        let model = crate::plan::budget_phases(&m, &opts, 64).per_texel;
+        let n_dirs = opts.grid.len();
+        let n_rot = m.n_rotations();
+        let flags = n_rot * (m.device.cameras.len() + m.device.leds.len());
+        let allocated = m.n_images() * size_of::<[f32; 3]>()
+            + 3 * n_dirs * n_dirs * size_of::<f32>()
+            + size_of::<[f32; 4]>()
+            + size_of::<TexelSurface>()
+            + flags * size_of::<bool>();
+        assert!(
+            model as usize >= allocated && model as usize <= allocated + 16,
+            "model {model} bytes per texel, allocated {allocated}"
+        );
+    }
+
     #[test]
     fn budget_below_one_texel_is_an_error_that_says_what_is_needed() {
         let m = manifest(4, "[0.0]");
