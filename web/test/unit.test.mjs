@@ -162,7 +162,7 @@ test("the mip chain and layer means follow shade.rs", () => {
   assert.deepEqual(Array.from(M.zeroLanes(new Float32Array([1, 2, 3, 4]), 1, 6)), [1, 2, 0, 0]);
 });
 
-test("the brush paints a soft stroke, undo restores it, and the EXR has its layout", () => {
+test("the brush paints a soft stroke, undo restores it, and the EXR has its layout", async () => {
   const t = new DirectionTexture(64, 64);
   t.begin();
   const rect = t.paint([[0.2, 0.5], [0.8, 0.5]], 0.1, 0.5);
@@ -174,6 +174,30 @@ test("the brush paints a soft stroke, undo restores it, and the EXR has its layo
   assert.ok(a > b && b > 0 && a < 1, `${a} ${b}`);
   assert.equal(at(0.5, 0.7)[2], 0);
   assert.equal(t.paint([[0.3, 0.3], [0.3, 0.3]], 0.1, 0.5), null, "a zero-length segment paints nothing");
+  // The download: an uncompressed scanline OpenEXR file, its header, then one offset per
+  // line, then each line as y, its byte count and the A, B, G, R planes (A = 1, B = strength,
+  // G = dv, R = du), every texel as the texture holds it.
+  const exr = new Uint8Array(await t.toExr().arrayBuffer());
+  const v = new DataView(exr.buffer);
+  assert.equal(v.getUint32(0, true), 20000630, "the OpenEXR magic number");
+  assert.equal(v.getUint32(4, true), 2, "version 2, single-part scanline");
+  const head = new TextDecoder().decode(exr.subarray(8, 400));
+  for (const name of ["channels\0chlist", "compression\0compression", "dataWindow\0box2i", "lineOrder\0lineOrder"]) {
+    assert.ok(head.includes(name), name);
+  }
+  const line = 64 * 4 * 4;
+  const table = exr.length - 64 * 8 - 64 * (8 + line);
+  assert.equal(Number(v.getBigUint64(table, true)), table + 64 * 8, "the first line follows the table");
+  for (let y = 0; y < 64; y++) {
+    const off = Number(v.getBigUint64(table + 8 * y, true));
+    assert.equal(v.getInt32(off, true), y);
+    assert.equal(v.getInt32(off + 4, true), line);
+    for (let x = 0; x < 64; x++) {
+      const plane = (k) => v.getFloat32(off + 8 + (k * 64 + x) * 4, true);
+      const texel = t.texels.subarray(4 * (y * 64 + x), 4 * (y * 64 + x) + 3);
+      assert.deepEqual([plane(3), plane(2), plane(1), plane(0)], [...texel, 1], `texel ${x}, ${y}`);
+    }
+  }
   t.undo();
   assert.equal(t.painted(), 0);
   assert.equal(t.undo(), null);
