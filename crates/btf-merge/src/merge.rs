@@ -390,7 +390,7 @@ pub fn single_state(
 }
 
 impl Header {
-    /// The state lookup's table, and for each of its brushed entries the index of the state
+    /// The state table, and for each of its brushed entries the index of the state
     /// in [`Header::states`].
     pub fn state_table(&self) -> (StateTable, Vec<usize>) {
         let brushed: Vec<usize> = (0..self.states.len())

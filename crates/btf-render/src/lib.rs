@@ -4,7 +4,7 @@
 //! - [`scene`]: scene files (mesh, material, camera, lights, scripted strokes).
 //! - [`mesh`]: plane, sphere, cushion, OBJ.
 //! - [`brush`]: the direction texture, strokes with soft edges, undo, changed rectangles.
-//! - [`shade`]: the per-fragment evaluation (state lookup, rotated frame, 3 x 3 eigen-ABRDF
+//! - [`shade`]: the per-fragment evaluation (state selection, rotated frame, 3 x 3 eigen-ABRDF
 //!   blend, colour model 11), the CPU twin of the shader.
 //! - [`cpu`]: the CPU reference rasterizer and picking.
 //! - [`gpu`]: the wgpu renderer (headless; uploads exactly the loaded parts).

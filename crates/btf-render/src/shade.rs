@@ -8,7 +8,7 @@
 //! 2. s = 0 evaluates the initial state only, s = 1 the brushed state only, else both,
 //!    blended `(1 - s) initial + s brushed`;
 //! 3. the brushed state and its rotation alpha come from the stroke direction through the
-//!    merge's state lookup; the state is evaluated in a frame turned by alpha about the normal
+//!    merge's state table; the state is evaluated in a frame turned by alpha about the normal
 //!    (T' = cos a T + sin a B) at the texture coordinate turned by -alpha about the texture's
 //!    centre, so that its measured look appears turned by alpha (the paper's rule; alpha
 //!    is measured from the state's brush angle to the stroke, counter-clockwise in uv);
@@ -277,7 +277,7 @@ pub struct Evaluator {
     pub view_lut: (Vec<[u32; 4]>, Vec<[f32; 4]>),
     /// Light lookup.
     pub light_lut: (Vec<[u32; 4]>, Vec<[f32; 4]>),
-    /// The state lookup; `brushed[i]` is loaded state `i + 1`.
+    /// The state table; `brushed[i]` is loaded state `i + 1`.
     pub table: StateTable,
     /// Texture reads.
     pub sampling: Sampling,
