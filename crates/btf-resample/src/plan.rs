@@ -528,7 +528,10 @@ pub(crate) fn budget_phases(m: &Manifest, opts: &Options, n_texels: usize) -> Ph
 }
 
 /// What the process needs besides the planned buffers (code, stacks, allocator slack),
-/// kept out of the budget so that peak RSS, not only the buffers, stays under it.
+/// kept out of the budget so that peak RSS, not only the buffers, stays under it. The floor:
+/// `btf` alone peaks at 10 MiB (`btf check`), and with 12 MiB a 26 MiB bucket run planned at
+/// 25.7 MiB peaked at 26.1 MiB on a loaded 2-core machine (the test gate, other tests beside
+/// it); 14 MiB keeps it under.
 fn process_headroom(budget: u64) -> u64 {
-    (budget / 16).max(12 << 20)
+    (budget / 16).max(14 << 20)
 }
