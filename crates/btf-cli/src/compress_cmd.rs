@@ -293,8 +293,17 @@ pub fn compress(a: &CompressArgs) -> Result<()> {
     if let Some(m) = truth::source_manifest(&store)?
         && truth::is_synthetic(&m)
     {
-        let truth = truth::truth_rgb(&m, &grid)?;
-        bench += &e_vs_truth(&grid, h.resolution, &decoded, &*truth, a.error_texels)?;
+        for (kind, prefix) in [
+            (truth::Truth::Area, "rel_rmse_vs_truth"),
+            (truth::Truth::Point, "rel_rmse_vs_truth_point"),
+        ] {
+            let truth = truth::truth_rgb(&m, &grid, kind)?;
+            bench += &truth::rel_error(&grid, h.resolution, &decoded, &*truth, a.error_texels)?
+                .report(
+                    &format!("of the decoded RGB against {}", kind.describe()),
+                    prefix,
+                );
+        }
     }
     if let Some(mb) = crate::peak_rss_mb() {
         println!("  peak RSS {mb:.0} MiB");
@@ -405,19 +414,6 @@ fn print_summary(
     } else {
         " device=cpu"
     }
-}
-
-fn e_vs_truth(
-    grid: &btf_core::AngularGrid,
-    res: [u32; 2],
-    decoded: &truth::TexelRgb,
-    truth: &truth::TexelRgb,
-    sample: Option<usize>,
-) -> Result<String> {
-    Ok(truth::rel_error(grid, res, decoded, truth, sample)?.report(
-        "of the decoded RGB against the analytic truth",
-        "rel_rmse_vs_truth",
-    ))
 }
 
 /// Parses "THETA,PHI" in degrees.

@@ -41,6 +41,11 @@ pub(crate) fn resample_floor(
             "floor_view_spacing",
             truth::FloorVariant::LedAtEveryLight,
         ),
+        (
+            "by the fit prior's model alone, no interpolation",
+            "floor_fit_alone",
+            truth::FloorVariant::FitAlone,
+        ),
     ] {
         let start = Instant::now();
         let e = truth::angular_floor(&manifest, &grid, method, variant)?;
@@ -66,32 +71,54 @@ pub(crate) struct InterpolationArgs {
     /// (ln(f_r + 1e-5)) or `model11` (colour model 11 channels of f_r).
     #[arg(long, default_value = "fr", value_parser = btf_resample::Quantity::ALL.map(|v| v.name()))]
     quantity: String,
+    /// What is blended: `fit` (the residual against a per-texel reflectance fit, which is
+    /// added back at every target: a lobe between two LEDs is placed by the fit, not cut
+    /// off by the blend; the default) or `none` (the measurements themselves).
+    #[arg(long, default_value = "fit", value_parser = btf_resample::Prior::ALL.map(|v| v.name()))]
+    prior: String,
+    /// `held-out` (each texel takes the method, among aligned/separable x reciprocity
+    /// on/off x prior none/fit, that predicts a held-back sixth of its measured views best:
+    /// the method above unless another is clearly better; the default) or `fixed` (every
+    /// texel takes the method above).
+    #[arg(long, default_value = "held-out", value_parser = btf_resample::Selection::ALL.map(|v| v.name()))]
+    selection: String,
 }
 
 impl InterpolationArgs {
     pub(crate) fn parse(&self) -> Result<btf_resample::Interpolation> {
-        parse_interpolation(&self.interpolation, &self.reciprocity, &self.quantity)
+        interpolation_named(&MethodNames {
+            interpolation: &self.interpolation,
+            reciprocity: &self.reciprocity,
+            quantity: &self.quantity,
+            prior: &self.prior,
+            selection: &self.selection,
+        })
+        .map_err(|(name, message)| anyhow::anyhow!("--{name} {message}"))
     }
 }
 
-/// The resampling method from the `--interpolation`, `--reciprocity` and `--quantity` flags.
-fn parse_interpolation(
-    view_blend: &str,
-    reciprocity: &str,
-    quantity: &str,
-) -> Result<btf_resample::Interpolation> {
-    interpolation_named(view_blend, reciprocity, quantity)
-        .map_err(|(name, message)| anyhow::anyhow!("--{name} {message}"))
+/// The names of a resampling method's settings: the flags of `btf resample`, the fields of
+/// `[build]`.
+pub(crate) struct MethodNames<'a> {
+    pub interpolation: &'a str,
+    pub reciprocity: &'a str,
+    pub quantity: &'a str,
+    pub prior: &'a str,
+    pub selection: &'a str,
 }
 
-/// The resampling method its three settings name (the flags of `btf resample`, the fields
-/// of `[build]`); on a bad one, which setting (`interpolation`, `reciprocity` or
-/// `quantity`) and what is wrong with it.
+/// The resampling method its settings name; on a bad one, which setting (`interpolation`,
+/// `reciprocity`, `quantity`, `prior` or `selection`) and what is wrong with it.
 pub(crate) fn interpolation_named(
-    view_blend: &str,
-    reciprocity: &str,
-    quantity: &str,
+    names: &MethodNames,
 ) -> std::result::Result<btf_resample::Interpolation, (&'static str, String)> {
+    let MethodNames {
+        interpolation: view_blend,
+        reciprocity,
+        quantity,
+        prior,
+        selection,
+    } = *names;
     let unknown = |field, given: &str, all: &[&str]| {
         (
             field,
@@ -115,11 +142,21 @@ pub(crate) fn interpolation_named(
                 &btf_resample::Quantity::ALL.map(|v| v.name()),
             )
         })?,
+        prior: btf_resample::Prior::parse(prior).ok_or_else(|| {
+            unknown("prior", prior, &btf_resample::Prior::ALL.map(|v| v.name()))
+        })?,
+        selection: btf_resample::Selection::parse(selection).ok_or_else(|| {
+            let all = btf_resample::Selection::ALL.map(|v| v.name());
+            unknown("selection", selection, &all)
+        })?,
     };
     method.check().map_err(|e| {
         (
             "quantity",
-            format!("'{quantity}' with interpolation '{view_blend}': {e}"),
+            format!(
+                "'{quantity}' with interpolation '{view_blend}', prior '{prior}', selection \
+                 '{selection}': {e}"
+            ),
         )
     })?;
     Ok(method)
@@ -149,6 +186,7 @@ pub(crate) struct ResampleArgs<'a> {
     pub skip_missing: bool,
     pub ignore_height_map: bool,
     pub interpolation: btf_resample::Interpolation,
+    pub footprint: btf_resample::TexelFootprint,
     pub error_texels: Option<usize>,
     /// `None`: chosen by the cost model.
     pub read: Option<btf_resample::ReadMethod>,
@@ -183,6 +221,11 @@ pub(crate) struct ResampleCli {
     /// The angular interpolation method.
     #[command(flatten)]
     method: InterpolationArgs,
+    /// What a texel's sample of an image is: `area` (the mean of the pixels whose centres
+    /// its projected square covers: the texel's area average, the default) or `point` (the
+    /// bilinear sample at its centre's projection, the first release's).
+    #[arg(long, default_value = "area", value_parser = btf_resample::TexelFootprint::ALL.map(|v| v.name()))]
+    footprint: String,
     /// Compute the error against the truth (synthetic captures) over a seeded subset of
     /// this many texels instead of all.
     #[arg(long)]
@@ -223,6 +266,8 @@ impl ResampleCli {
             skip_missing: self.skip_missing,
             ignore_height_map: self.ignore_height_map,
             interpolation: self.method.parse()?,
+            footprint: btf_resample::TexelFootprint::parse(&self.footprint)
+                .context("--footprint")?,
             error_texels: self.error_texels,
             read: btf_resample::ReadMethod::parse(&self.read),
             scratch: self.scratch.as_deref(),
@@ -266,6 +311,7 @@ pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
         memory_budget: parse_size("--memory-budget", budget)?,
         skip_missing,
         interpolation,
+        footprint: a.footprint,
         ignore_height_map,
         read: a.read,
         scratch: a.scratch.map(Path::to_owned),
@@ -340,15 +386,22 @@ pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
     } else if truth::is_synthetic(&manifest) {
         let store = btf_resample::StoreSet::open(&[out.to_owned()])?;
         let grid = store.header().angular_grid()?;
-        let truth = truth::truth_rgb(&manifest, &grid)?;
-        let e = truth::rel_error(
-            &grid,
-            manifest.sample.resolution,
-            &*truth::store_rgb(&store),
-            &*truth,
-            error_texels,
-        )?;
-        bench += &e.report("against the analytic truth", "rel_rmse");
+        // Against the area truth first (the figure every report quotes), then against the
+        // point truth under its own name, so that the change of reference stays visible.
+        for (kind, prefix) in [
+            (truth::Truth::Area, "rel_rmse"),
+            (truth::Truth::Point, "rel_rmse_point"),
+        ] {
+            let truth = truth::truth_rgb(&manifest, &grid, kind)?;
+            let e = truth::rel_error(
+                &grid,
+                manifest.sample.resolution,
+                &*truth::store_rgb(&store),
+                &*truth,
+                error_texels,
+            )?;
+            bench += &e.report(&format!("against {}", kind.describe()), prefix);
+        }
     }
     println!("{bench}");
     Ok(())
@@ -427,7 +480,27 @@ fn print_summary(
         pct(c.filled_nearest, c.targets),
         pct(c.empty, c.targets)
     );
-    println!("  interpolation: {}", a.interpolation.describe());
+    println!(
+        "  interpolation: {}; texel footprint: {}",
+        a.interpolation.describe(),
+        a.footprint.name()
+    );
+    if let Some(choices) = &report.choices {
+        let n: u64 = choices.iter().sum();
+        let chosen: Vec<String> = choices
+            .iter()
+            .enumerate()
+            .filter(|(_, k)| **k > 0)
+            .map(|(i, k)| {
+                format!(
+                    "{} {:.1} %",
+                    btf_resample::select::candidate_name(i),
+                    100.0 * *k as f64 / n.max(1) as f64
+                )
+            })
+            .collect();
+        println!("  chosen per texel by held-out views: {}", chosen.join(", "));
+    }
     for s in &report.skipped {
         println!("  skipped: {}", s.display());
     }

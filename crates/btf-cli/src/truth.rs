@@ -45,8 +45,33 @@ pub fn is_synthetic(m: &Manifest) -> bool {
     m.provenance.contains_key("synthetic_config") && m.provenance.contains_key("synthetic_state")
 }
 
+/// What a texel's true value is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Truth {
+    /// The model averaged over the texel's square ([`AREA_SUPERSAMPLING`]^2 points on a
+    /// regular grid inside it): what a texel means to a renderer's filters, and what an area
+    /// footprint measures. The reference of every error by default.
+    Area,
+    /// The model at the texel's centre point (the first release's reference): aliased where
+    /// the material has detail finer than a texel.
+    Point,
+}
+
+/// Points per axis of the area truth's average over a texel.
+pub const AREA_SUPERSAMPLING: usize = 4;
+
+impl Truth {
+    /// How reports name the figure.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Area => "the analytic truth averaged over each texel's area",
+            Self::Point => "the analytic truth at the texel centres",
+        }
+    }
+}
+
 /// The analytic truth of a synthetic capture on `grid`.
-pub fn truth_rgb<'a>(m: &'a Manifest, grid: &AngularGrid) -> Result<Box<TexelRgb<'a>>> {
+pub fn truth_rgb<'a>(m: &'a Manifest, grid: &AngularGrid, truth: Truth) -> Result<Box<TexelRgb<'a>>> {
     let config_path = m.base_dir.join(&m.provenance["synthetic_config"]);
     let config = MaterialConfig::load(&config_path)?;
     let material = config.material();
@@ -55,12 +80,35 @@ pub fn truth_rgb<'a>(m: &'a Manifest, grid: &AngularGrid) -> Result<Box<TexelRgb
         bail!("'{}' has no state '{state_name}'", config_path.display());
     };
     let dirs = grid.unit_vectors();
+    let [w, h] = m.sample.resolution;
+    let half = [
+        0.5 * m.sample.size_mm[0] / w as f64,
+        0.5 * m.sample.size_mm[1] / h as f64,
+    ];
     Ok(Box::new(move |t| {
         let p = btf_resample::texel_centre(m, t);
+        let n = match truth {
+            Truth::Area => AREA_SUPERSAMPLING,
+            Truth::Point => 1,
+        };
+        // Sub-point offsets at the centres of an n x n split of the texel.
+        let offset = |k: usize| 2.0 * (k as f64 + 0.5) / n as f64 - 1.0;
+        let locals: Vec<_> = (0..n * n)
+            .map(|k| {
+                let pos = [p.x + offset(k % n) * half[0], p.y + offset(k / n) * half[1]];
+                material.local(state, pos)
+            })
+            .collect();
+        let scale = 1.0 / locals.len() as f64;
         let mut out = Vec::with_capacity(dirs.len() * dirs.len());
         for view in &dirs {
             for light in &dirs {
-                out.push(material.rho(state, [p.x, p.y], *light, *view));
+                let mut sum = [0.0; 3];
+                for local in &locals {
+                    let v = material.rho_local(local, *light, *view);
+                    (0..3).for_each(|c| sum[c] += v[c]);
+                }
+                out.push(sum.map(|c| c * scale));
             }
         }
         Ok(out)
@@ -289,6 +337,10 @@ pub enum FloorVariant {
     /// A LED at every target light, with the capture's cameras: what the view spacing alone
     /// costs.
     LedAtEveryLight,
+    /// No interpolation: the fit prior's model alone, fitted to the capture's samples and
+    /// evaluated at every target (what the fit explains; `--prior fit` then interpolates
+    /// the rest).
+    FitAlone,
 }
 
 /// The error of the angular interpolation alone: the resampler's interpolation fed with the
@@ -312,7 +364,7 @@ pub fn angular_floor(
         let p = btf_resample::texel_centre(m, t);
         let mut g = btf_resample::texel_geometry(m, t);
         match variant {
-            FloorVariant::Capture => {}
+            FloorVariant::Capture | FloorVariant::FitAlone => {}
             FloorVariant::CameraAtEveryView => {
                 g.light_sets.truncate(1);
                 g.views = dirs.clone();
@@ -338,10 +390,21 @@ pub fn angular_floor(
             sample: &sample,
         };
         let mut out = vec![[0.0; 3]; dirs.len() * dirs.len()];
+        if variant == FloorVariant::FitAlone {
+            let fit = btf_resample::interpolate::fit_capture(&capture, &|_| true);
+            if let Some(f) = fit {
+                for (i, v) in dirs.iter().enumerate() {
+                    for (j, l) in dirs.iter().enumerate() {
+                        out[j + i * dirs.len()] = f.eval(*v, *l).map(|c| c * l.z.max(0.0));
+                    }
+                }
+            }
+            return Ok(out);
+        }
         btf_resample::interpolate_texel(&capture, &dirs, method, &mut out)?;
         Ok(out)
     };
-    let truth = truth_rgb(m, grid)?;
+    let truth = truth_rgb(m, grid, Truth::Point)?;
     rel_error(grid, m.sample.resolution, &approx, &*truth, None)
 }
 

@@ -56,6 +56,7 @@
 
 use btf_core::colour::{decode_model11, encode_model11};
 use btf_core::interp::{Barycentric, DirectionTriangulation, TriangulationError, parabolic};
+use crate::fit::{Fit, FitSample, fit};
 use glam::{DVec2, DVec3};
 
 /// Which light direction a measured view contributes to a target (view, light) pair.
@@ -80,6 +81,33 @@ pub enum Quantity {
     Model11Fr,
 }
 
+/// What the blends act on: the measurements themselves, or what a fitted model of the texel
+/// leaves of them ([`crate::fit`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Prior {
+    /// No prior: the measurements are blended (`none`).
+    None,
+    /// The texel's reflectance fit: the residual (measured minus fit) is blended and the fit
+    /// added back at every target (`fit`). A fit that explains less than
+    /// [`MIN_EXPLAINED`] of the data is not used (the texel is interpolated as with `none`).
+    Fit,
+}
+
+/// Whether every texel takes the method as given, or the method that predicts its own
+/// held-out measurements best ([`crate::select`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Selection {
+    /// The method as given (`fixed`).
+    Fixed,
+    /// Per texel, the candidate of [`crate::select::CANDIDATES`] that predicts a held-back
+    /// share of the texel's measured views best (`held-out`); the method as given is the
+    /// candidate a texel keeps unless another predicts clearly better.
+    HeldOut,
+}
+
+/// A fit explaining less than this share of a texel's (weighted) data is not used as a prior.
+pub const MIN_EXPLAINED: f64 = 0.2;
+
 /// A complete interpolation method.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Interpolation {
@@ -89,27 +117,45 @@ pub struct Interpolation {
     pub reciprocity: bool,
     /// The quantity blended.
     pub quantity: Quantity,
+    /// What is blended: the measurements, or their residual against a fit.
+    pub prior: Prior,
+    /// Whether each texel chooses its method by held-out prediction.
+    pub selection: Selection,
 }
 
 impl Default for Interpolation {
     /// The best method of the benchmark: half-vector-aligned view blending of f_r with the
-    /// reciprocal estimate.
+    /// reciprocal estimate, on the residual against the texel's fit, each texel keeping it
+    /// unless its held-out views show another candidate clearly better.
     fn default() -> Self {
         Self {
             view_blend: ViewBlend::Aligned,
             reciprocity: true,
             quantity: Quantity::Fr,
+            prior: Prior::Fit,
+            selection: Selection::HeldOut,
         }
     }
 }
 
 impl Interpolation {
+    /// The default of the second release (before the fit prior): aligned, reciprocal, on f_r.
+    pub const SECOND_RELEASE: Self = Self {
+        view_blend: ViewBlend::Aligned,
+        reciprocity: true,
+        quantity: Quantity::Fr,
+        prior: Prior::None,
+        selection: Selection::Fixed,
+    };
+
     /// The method of the first release, the benchmarks' baseline: the separable view blend,
     /// on rho, no reciprocity.
     pub const FIRST_RELEASE: Self = Self {
         view_blend: ViewBlend::Separable,
         reciprocity: false,
         quantity: Quantity::Rho,
+        prior: Prior::None,
+        selection: Selection::Fixed,
     };
 
     /// Refuses the one combination that makes no sense: a half-vector-aligned blend of rho,
@@ -123,17 +169,70 @@ impl Interpolation {
                     .into(),
             );
         }
+        let linear = matches!(self.quantity, Quantity::Rho | Quantity::Fr);
+        if (self.prior == Prior::Fit || self.selection == Selection::HeldOut) && !linear {
+            return Err(format!(
+                "the fit prior and the held-out selection need a linear quantity (fr or rho): \
+                 the residual against a fit is signed, and '{}' is not defined for negative values",
+                self.quantity.name()
+            ));
+        }
         Ok(())
     }
 
-    /// A short description for stores and reports, e.g. `aligned, f_r, reciprocity on`.
+    /// A short description for stores and reports, e.g. `aligned, f_r, reciprocity on`
+    /// (with `, fit prior` and `, chosen per texel by held-out views` where they are on).
     pub fn describe(&self) -> String {
         format!(
-            "{}, {}, reciprocity {}",
+            "{}, {}, reciprocity {}{}{}",
             self.view_blend.name(),
             self.quantity.name(),
-            if self.reciprocity { "on" } else { "off" }
+            if self.reciprocity { "on" } else { "off" },
+            match self.prior {
+                Prior::None => "",
+                Prior::Fit => ", fit prior",
+            },
+            match self.selection {
+                Selection::Fixed => "",
+                Selection::HeldOut => ", chosen per texel by held-out views",
+            }
         )
+    }
+}
+
+impl Prior {
+    /// Every value.
+    pub const ALL: [Self; 2] = [Self::None, Self::Fit];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Fit => "fit",
+        }
+    }
+
+    /// Parses a command-line name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|v| v.name() == name)
+    }
+}
+
+impl Selection {
+    /// Every value.
+    pub const ALL: [Self; 2] = [Self::Fixed, Self::HeldOut];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Fixed => "fixed",
+            Self::HeldOut => "held-out",
+        }
+    }
+
+    /// Parses a command-line name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|v| v.name() == name)
     }
 }
 
@@ -192,7 +291,7 @@ impl Quantity {
     }
 
     /// A blended value back to rho at a target light of elevation cosine `cos_l`.
-    fn decode(self, q: [f64; 3], cos_l: f64) -> [f64; 3] {
+    pub(crate) fn decode(self, q: [f64; 3], cos_l: f64) -> [f64; 3] {
         let f = match self {
             Self::Rho => return q,
             Self::Fr => q,
@@ -206,7 +305,7 @@ impl Quantity {
 /// The offset of the logarithmic quantity (that of colour model 11).
 const LOG_EPS: f64 = 1e-5;
 /// Lights below this elevation cosine (about 0.06 degrees) have no f_r.
-const MIN_COS: f64 = 1e-3;
+pub(crate) const MIN_COS: f64 = 1e-3;
 /// A half-vector-aligned light below this elevation (5 degrees) is not used.
 const MIN_ALIGNED_Z: f64 = 0.0871557427;
 /// Both estimates count as dense for the reciprocity residual where the view blend of each
@@ -271,17 +370,37 @@ pub struct TexelResult {
     pub counts: Counts,
     /// The reciprocity residual (computed whenever reciprocity is on).
     pub residual: Residual,
+    /// The texel's reflectance fit, where the method fitted one (whether or not it was used).
+    pub fit: Option<Fit>,
+    /// With the held-out selection: the index in [`crate::select::CANDIDATES`] of the
+    /// method the texel took (`None`: the method as given, without a selection).
+    pub choice: Option<u8>,
 }
 
 /// A light set triangulated, with its parabolic points and elevation cosines.
-struct LightSet {
+pub(crate) struct LightSet {
     tri: DirectionTriangulation,
     points: Vec<DVec2>,
     cos: Vec<f64>,
 }
 
+/// Every light set of a capture, triangulated.
+pub(crate) fn light_sets(capture: &TexelCapture) -> Result<Vec<LightSet>, TriangulationError> {
+    capture
+        .light_sets
+        .iter()
+        .map(|dirs| {
+            Ok(LightSet {
+                tri: DirectionTriangulation::new(dirs)?,
+                points: dirs.iter().map(|d| parabolic(*d)).collect(),
+                cos: dirs.iter().map(|d| d.z).collect(),
+            })
+        })
+        .collect()
+}
+
 /// One light blend: value in the quantity, whether complete, and its error proxy.
-type LightValue = Option<([f64; 3], bool, f64)>;
+pub(crate) type LightValue = Option<([f64; 3], bool, f64)>;
 
 /// A barycentric blend being summed: the weighted values, their weights and error proxies,
 /// and whether every vertex had a value.
@@ -327,29 +446,26 @@ impl Blend {
     }
 }
 
-/// Every measured sample of one texel in the blended quantity, with the light sets
-/// triangulated: what the light blends read.
-struct Samples<'a> {
+/// Every measured sample of one texel in the blended quantity (less the prior, where there
+/// is one), with the light sets triangulated: what the light blends read.
+pub(crate) struct Samples<'a> {
     capture: &'a TexelCapture<'a>,
-    sets: Vec<LightSet>,
+    sets: &'a [LightSet],
     /// View-major: view `m`'s samples start at `offsets[m]`.
     values: Vec<Option<[f64; 3]>>,
     offsets: Vec<usize>,
 }
 
 impl<'a> Samples<'a> {
-    fn new(capture: &'a TexelCapture<'a>, q: Quantity) -> Result<Self, TriangulationError> {
-        let sets: Vec<LightSet> = capture
-            .light_sets
-            .iter()
-            .map(|dirs| {
-                Ok(LightSet {
-                    tri: DirectionTriangulation::new(dirs)?,
-                    points: dirs.iter().map(|d| parabolic(*d)).collect(),
-                    cos: dirs.iter().map(|d| d.z).collect(),
-                })
-            })
-            .collect::<Result<_, TriangulationError>>()?;
+    /// The samples of the views `keep` accepts (the others read as masked), in quantity `q`,
+    /// less `prior` (its f_r times the light's cosine, subtracted from rho).
+    pub(crate) fn new(
+        capture: &'a TexelCapture<'a>,
+        sets: &'a [LightSet],
+        q: Quantity,
+        prior: Option<&Fit>,
+        keep: &dyn Fn(usize) -> bool,
+    ) -> Self {
         let n_lights_of = |m: usize| capture.light_sets[capture.light_set_of_view[m]].len();
         let offsets: Vec<usize> = (0..capture.views.len())
             .scan(0, |acc, m| {
@@ -361,21 +477,41 @@ impl<'a> Samples<'a> {
         let n_samples: usize = (0..capture.views.len()).map(n_lights_of).sum();
         let mut values = Vec::with_capacity(n_samples);
         for m in 0..capture.views.len() {
-            let set = &sets[capture.light_set_of_view[m]];
+            let set_idx = capture.light_set_of_view[m];
+            let set = &sets[set_idx];
+            let kept = keep(m);
             for k in 0..n_lights_of(m) {
-                values.push((capture.sample)(m, k).and_then(|rho| q.encode(rho, set.cos[k])));
+                let rho = kept.then(|| (capture.sample)(m, k)).flatten();
+                let rho = match (rho, prior) {
+                    (Some(rho), Some(f)) => {
+                        let light = capture.light_sets[set_idx][k];
+                        let fit = f.eval(capture.views[m], light);
+                        let cos = light.z.max(0.0);
+                        Some(std::array::from_fn(|c| rho[c] - fit[c] * cos))
+                    }
+                    (rho, _) => rho,
+                };
+                values.push(rho.and_then(|rho| q.encode(rho, set.cos[k])));
             }
         }
-        Ok(Self {
+        Self {
             capture,
             sets,
             values,
             offsets,
-        })
+        }
     }
 
     fn set_of(&self, m: usize) -> &LightSet {
         &self.sets[self.capture.light_set_of_view[m]]
+    }
+
+    /// Whether view `m` has any valid sample.
+    pub(crate) fn any_valid(&self, m: usize) -> bool {
+        let n = self.set_of(m).points.len();
+        self.values[self.offsets[m]..self.offsets[m] + n]
+            .iter()
+            .any(Option::is_some)
     }
 
     /// View `m`'s light blend at the barycentric `b` of the point `p`.
@@ -394,6 +530,16 @@ impl<'a> Samples<'a> {
             }
         }
         blend.finish(0.0)
+    }
+
+    /// View `m`'s light blend at any light direction of the upper hemisphere.
+    pub(crate) fn light_at(&self, m: usize, light: DVec3) -> LightValue {
+        let b = self
+            .set_of(m)
+            .tri
+            .locate(light)
+            .expect("lights are on the upper hemisphere");
+        self.light_blend(m, &b, parabolic(light))
     }
 
     /// The separable step at fixed target lights, for every measured view (`[m * n + j]`
@@ -426,20 +572,19 @@ impl<'a> Samples<'a> {
 
 /// The measured views as the view blend sees them: views seen from several rotations (the
 /// zenith camera) merged into one, with the capture's views that make it up. A camera below
-/// the sample plane sees nothing of it, and a view with every sample masked is left out, so
-/// that its neighbours interpolate across it.
-struct Views {
-    unique: Vec<DVec3>,
+/// the sample plane sees nothing of it, and a view `valid` rejects (every sample masked) is
+/// left out, so that its neighbours interpolate across it.
+pub(crate) struct Views {
+    pub(crate) unique: Vec<DVec3>,
     members: Vec<Vec<usize>>,
 }
 
 impl Views {
-    fn new(capture: &TexelCapture, fixed: &[LightValue], n: usize) -> Self {
+    pub(crate) fn new(capture: &TexelCapture, valid: &dyn Fn(usize) -> bool) -> Self {
         let mut unique: Vec<DVec3> = Vec::new();
         let mut members: Vec<Vec<usize>> = Vec::new();
         for (m, v) in capture.views.iter().enumerate() {
-            let any_valid = (0..n).any(|j| fixed[m * n + j].is_some());
-            if v.z <= 0.0 || !any_valid {
+            if v.z <= 0.0 || !valid(m) {
                 continue;
             }
             match unique.iter().position(|u| u.dot(*v) > 1.0 - 1e-12) {
@@ -483,73 +628,229 @@ pub fn interpolate_texel(
     assert_eq!(out.len(), n * n, "one texel's output");
     assert!(method.check().is_ok(), "callers check the method first");
     assert_eq!(capture.views.len(), capture.light_set_of_view.len());
-    let samples = Samples::new(capture, method.quantity)?;
+    let sets = light_sets(capture)?;
+    let mut result = TexelResult::default();
+    let (method, fit) = match method.selection {
+        Selection::Fixed => {
+            let fit = (method.prior == Prior::Fit)
+                .then(|| fit_capture(capture, &|_| true))
+                .flatten();
+            (method, fit)
+        }
+        Selection::HeldOut => {
+            let chosen = crate::select::choose(capture, &sets, method)?;
+            result.choice = Some(chosen.index);
+            (chosen.method, chosen.fit)
+        }
+    };
+    result.fit = fit;
+    let prior = fit
+        .filter(|f| method.prior == Prior::Fit && f.explained >= MIN_EXPLAINED);
+    let samples = Samples::new(capture, &sets, method.quantity, prior.as_ref(), &|_| true);
     let grid_points: Vec<DVec2> = grid.iter().map(|d| parabolic(*d)).collect();
     let fixed = samples.at_grid_lights(grid, &grid_points);
-    let views = Views::new(capture, &fixed, n);
-    let mut result = TexelResult::default();
+    let views = Views::new(capture, &|m| (0..n).any(|j| fixed[m * n + j].is_some()));
     if views.unique.is_empty() {
         out.fill([0.0; 3]);
         result.counts.empty = (n * n) as u64;
         return Ok(result);
     }
     let forward = Forward {
-        samples: &samples,
-        views: &views,
+        blender: ViewBlender::new(&samples, &views, method.view_blend)?,
         fixed: &fixed,
         grid,
-        grid_points: &grid_points,
         method,
     };
-    let (proxies, view_proxy) = forward.estimate(out, &mut result.counts)?;
+    let (proxies, view_proxy) = forward.estimate(out, &mut result.counts);
     if method.reciprocity {
         result.residual = reciprocal_blend(out, &proxies, &view_proxy, grid);
+    }
+    if let Some(f) = prior {
+        add_prior(&f, grid, &proxies, out);
     }
     Ok(result)
 }
 
-/// The forward estimate: for each target view, the view blend (over the triangle of merged
-/// views that holds it) of each view's light blend, at the target light or, with the
+/// Adds the prior back at every target that has an estimate (an empty target stays zero:
+/// no view measured anything there), clamping at zero: the blended residual may overshoot
+/// below a fit that is brighter than the data.
+fn add_prior(f: &Fit, grid: &[DVec3], proxies: &[f64], out: &mut [[f64; 3]]) {
+    let n = grid.len();
+    for (i, view) in grid.iter().enumerate() {
+        for (j, light) in grid.iter().enumerate() {
+            let a = j + i * n;
+            if !proxies[a].is_finite() {
+                continue;
+            }
+            let fit = f.eval(*view, *light);
+            let cos = light.z.max(0.0);
+            out[a] = std::array::from_fn(|c| (out[a][c] + fit[c] * cos).max(0.0));
+        }
+    }
+}
+
+/// The texel's fit to the samples of the views `keep` accepts, in f_r.
+pub fn fit_capture(capture: &TexelCapture, keep: &dyn Fn(usize) -> bool) -> Option<Fit> {
+    let mut samples = Vec::new();
+    for (m, view) in capture.views.iter().enumerate() {
+        if !keep(m) {
+            continue;
+        }
+        let lights = &capture.light_sets[capture.light_set_of_view[m]];
+        for (k, light) in lights.iter().enumerate() {
+            if light.z < MIN_COS || view.z <= 0.0 {
+                continue;
+            }
+            if let Some(rho) = (capture.sample)(m, k) {
+                samples.push(FitSample {
+                    view: *view,
+                    light: *light,
+                    fr: rho.map(|c| c / light.z),
+                });
+            }
+        }
+    }
+    fit(&samples)
+}
+
+/// The view blend of one capture's (merged) measured views: the triangulation of their
+/// directions and the blend of each vertex's light blends at a target light or, with the
 /// half-vector view blend, at the light that keeps the half vector.
-struct Forward<'a> {
+pub(crate) struct ViewBlender<'a> {
     samples: &'a Samples<'a>,
     views: &'a Views,
+    tri: DirectionTriangulation,
+    points: Vec<DVec2>,
+    view_blend: ViewBlend,
+}
+
+impl<'a> ViewBlender<'a> {
+    pub(crate) fn new(
+        samples: &'a Samples<'a>,
+        views: &'a Views,
+        view_blend: ViewBlend,
+    ) -> Result<Self, TriangulationError> {
+        Ok(Self {
+            samples,
+            views,
+            tri: DirectionTriangulation::new(&views.unique)?,
+            points: views.unique.iter().map(|d| parabolic(*d)).collect(),
+            view_blend,
+        })
+    }
+
+    /// Where `view` falls among the measured views, and the view blend's own error proxy
+    /// there (the squared parabolic distance it bridges, plus the weight lost beyond the
+    /// hull).
+    fn locate(&self, view: DVec3) -> (Barycentric, f64) {
+        let b = self
+            .tri
+            .locate(view)
+            .expect("target views are on the upper hemisphere");
+        let p = parabolic(view);
+        let w_all: f64 = b.weights.iter().sum();
+        let proxy = (0..3)
+            .map(|k| b.weights[k] * p.distance_squared(self.points[b.indices[k] as usize]))
+            .sum::<f64>()
+            / w_all.max(f64::MIN_POSITIVE)
+            + (1.0 - w_all);
+        (b, proxy)
+    }
+
+    /// The view blend of target (`view`, `light`) over the merged views of `b`, in the
+    /// blended quantity, whether complete, and its proxy (`view_proxy`, the view's own,
+    /// plus the blend's); `fixed(m)` is view `m`'s light blend at `light` itself. `None`
+    /// where no view of the triangle has a value.
+    fn blend(
+        &self,
+        b: &Barycentric,
+        view: DVec3,
+        light: DVec3,
+        fixed: &dyn Fn(usize) -> LightValue,
+        view_proxy: f64,
+    ) -> LightValue {
+        let half = (view + light).try_normalize();
+        let unique = &self.views.unique;
+        let mut blend = Blend::default();
+        for k in 0..3 {
+            let w = b.weights[k];
+            if w <= 0.0 {
+                continue;
+            }
+            let u = b.indices[k] as usize;
+            let aligned = match (self.view_blend, half) {
+                (ViewBlend::Aligned, Some(h)) => {
+                    let l = 2.0 * h.dot(unique[u]) * h - unique[u];
+                    (l.z > MIN_ALIGNED_Z && l.dot(light) < 1.0 - 1e-15).then_some(l)
+                }
+                _ => None,
+            };
+            let value = match aligned {
+                Some(l) => self.views.merged(u, &|m| self.samples.light_at(m, l)),
+                None => self.views.merged(u, fixed),
+            };
+            match value {
+                Some((v, c, e)) => {
+                    blend.add(w, v, e);
+                    blend.complete &= c;
+                }
+                None => blend.complete = false,
+            }
+        }
+        blend.finish(view_proxy)
+    }
+
+    /// The measured views by closeness to `view`, nearest first.
+    fn by_closeness(&self, view: DVec3) -> Vec<usize> {
+        let unique = &self.views.unique;
+        let mut o: Vec<usize> = (0..unique.len()).collect();
+        o.sort_by(|&a, &c| unique[c].dot(view).total_cmp(&unique[a].dot(view)));
+        o
+    }
+
+    /// The nearest measured view's value at its fixed light, of the views in `order`, with
+    /// the proxy of a fill (it bridges at least the whole gap to that view).
+    fn nearest(&self, order: &[usize], fixed: &dyn Fn(usize) -> LightValue) -> LightValue {
+        order
+            .iter()
+            .find_map(|&u| self.views.merged(u, fixed))
+            .map(|(v, _, e)| (v, false, 1.0 + e))
+    }
+
+    /// The forward estimate at any pair, in the blended quantity, with its proxy (a nearest
+    /// fill where the blend has no value); `None` where no view measured `light` at all.
+    pub(crate) fn at(&self, view: DVec3, light: DVec3) -> LightValue {
+        let (b, view_proxy) = self.locate(view);
+        let fixed = |m: usize| self.samples.light_at(m, light);
+        self.blend(&b, view, light, &fixed, view_proxy)
+            .or_else(|| self.nearest(&self.by_closeness(view), &fixed))
+    }
+}
+
+/// The forward estimate on the grid: for each target view, the view blend of each view's
+/// light blend, with the light blends at the grid lights computed once (`fixed`).
+struct Forward<'a> {
+    blender: ViewBlender<'a>,
     fixed: &'a [LightValue],
     grid: &'a [DVec3],
-    grid_points: &'a [DVec2],
     method: Interpolation,
 }
 
 impl Forward<'_> {
     /// Writes every target's forward estimate in rho into `out` and counts them; returns
-    /// each target's error proxy (`[light + view * n]`) and each target view's.
-    fn estimate(
-        &self,
-        out: &mut [[f64; 3]],
-        counts: &mut Counts,
-    ) -> Result<(Vec<f64>, Vec<f64>), TriangulationError> {
+    /// each target's error proxy (`[light + view * n]`, infinite where empty) and each
+    /// target view's.
+    fn estimate(&self, out: &mut [[f64; 3]], counts: &mut Counts) -> (Vec<f64>, Vec<f64>) {
         let (grid, n) = (self.grid, self.grid.len());
-        let unique = &self.views.unique;
-        let view_tri = DirectionTriangulation::new(unique)?;
-        let unique_points: Vec<DVec2> = unique.iter().map(|d| parabolic(*d)).collect();
         let mut proxies = vec![f64::INFINITY; n * n];
         let mut view_proxy = vec![0.0; n];
         for (i, view) in grid.iter().enumerate() {
-            let b = view_tri
-                .locate(*view)
-                .expect("grid directions are on the upper hemisphere");
-            let w_all: f64 = b.weights.iter().sum();
-            view_proxy[i] = (0..3)
-                .map(|k| {
-                    b.weights[k]
-                        * self.grid_points[i].distance_squared(unique_points[b.indices[k] as usize])
-                })
-                .sum::<f64>()
-                / w_all.max(f64::MIN_POSITIVE)
-                + (1.0 - w_all);
+            let (b, vp) = self.blender.locate(*view);
+            view_proxy[i] = vp;
             let mut order: Option<Vec<usize>> = None;
             for j in 0..n {
-                let (rho, proxy) = match self.view_blend(&b, *view, j, view_proxy[i]) {
+                let fixed = |m: usize| self.fixed[m * n + j];
+                let (rho, proxy) = match self.blender.blend(&b, *view, grid[j], &fixed, vp) {
                     Some((v, complete, proxy)) => {
                         if complete {
                             counts.measured += 1;
@@ -559,19 +860,11 @@ impl Forward<'_> {
                         (v, proxy)
                     }
                     None => {
-                        let order = order.get_or_insert_with(|| {
-                            let mut o: Vec<usize> = (0..unique.len()).collect();
-                            o.sort_by(|&a, &c| {
-                                unique[c].dot(*view).total_cmp(&unique[a].dot(*view))
-                            });
-                            o
-                        });
-                        let fixed = |m: usize| self.fixed[m * n + j];
-                        match order.iter().find_map(|&u| self.views.merged(u, &fixed)) {
+                        let order = order.get_or_insert_with(|| self.blender.by_closeness(*view));
+                        match self.blender.nearest(order, &fixed) {
                             Some((v, _, e)) => {
                                 counts.filled_nearest += 1;
-                                // A nearest fill bridges at least the whole gap to that view.
-                                (v, 1.0 + e)
+                                (v, e)
                             }
                             None => {
                                 counts.empty += 1;
@@ -585,58 +878,9 @@ impl Forward<'_> {
                 out[j + i * n] = self.method.quantity.decode(rho, grid[j].z);
             }
         }
-        Ok((proxies, view_proxy))
-    }
-
-    /// The view blend of target (`view`, grid light `j`) over the merged views of `b`, in
-    /// the blended quantity, whether complete, and its proxy (`view_proxy`, the view's own,
-    /// plus the blend's); `None` where no view of the triangle has a value.
-    fn view_blend(&self, b: &Barycentric, view: DVec3, j: usize, view_proxy: f64) -> LightValue {
-        let n = self.grid.len();
-        let light = self.grid[j];
-        let half = (view + light).try_normalize();
-        let unique = &self.views.unique;
-        let mut blend = Blend::default();
-        for k in 0..3 {
-            let w = b.weights[k];
-            if w <= 0.0 {
-                continue;
-            }
-            let u = b.indices[k] as usize;
-            let aligned = match (self.method.view_blend, half) {
-                (ViewBlend::Aligned, Some(h)) => {
-                    let l = 2.0 * h.dot(unique[u]) * h - unique[u];
-                    (l.z > MIN_ALIGNED_Z && l.dot(light) < 1.0 - 1e-15).then_some(l)
-                }
-                _ => None,
-            };
-            let value = match aligned {
-                Some(l) => {
-                    let p = parabolic(l);
-                    self.views.merged(u, &|m| {
-                        let b = self
-                            .samples
-                            .set_of(m)
-                            .tri
-                            .locate(l)
-                            .expect("aligned lights are on the upper hemisphere");
-                        self.samples.light_blend(m, &b, p)
-                    })
-                }
-                None => self.views.merged(u, &|m| self.fixed[m * n + j]),
-            };
-            match value {
-                Some((v, c, e)) => {
-                    blend.add(w, v, e);
-                    blend.complete &= c;
-                }
-                None => blend.complete = false,
-            }
-        }
-        blend.finish(view_proxy)
+        (proxies, view_proxy)
     }
 }
-
 /// Blends each forward estimate with its reciprocal, weighted by their error proxies, in
 /// place; returns the residual between the two where both are dense. The reciprocal
 /// estimate of (i, j) is the forward estimate of (j, i), rescaled from cos(theta_i) to
@@ -704,7 +948,23 @@ mod tests {
                         view_blend,
                         reciprocity,
                         quantity,
+                        prior: Prior::None,
+                        selection: Selection::Fixed,
                     });
+                    if quantity == Quantity::Fr {
+                        for (prior, selection) in [
+                            (Prior::Fit, Selection::Fixed),
+                            (Prior::None, Selection::HeldOut),
+                        ] {
+                            all.push(Interpolation {
+                                view_blend,
+                                reciprocity,
+                                quantity,
+                                prior,
+                                selection,
+                            });
+                        }
+                    }
                 }
             }
         }
@@ -879,7 +1139,7 @@ mod tests {
     #[test]
     fn reciprocity_residual_is_small_on_a_reciprocal_material_and_flags_a_non_reciprocal_one() {
         let (views, set_of_view, sets) = dome(24);
-        let method = Interpolation::default();
+        let method = Interpolation::SECOND_RELEASE;
         let (_, _, reciprocal) = run(&views, &set_of_view, &sets, &fibre_lobe, method);
         // A camera response that grows towards grazing views breaks f(v, l) = f(l, v).
         let skewed = |v: DVec3, l: DVec3| fibre_lobe(v, l).map(|x| x * (1.0 + 0.5 * (1.0 - v.z)));

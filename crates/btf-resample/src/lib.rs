@@ -15,20 +15,23 @@
 /// that changes the resampled store never reuses a cached one. Bump it with any change to the output;
 /// `crates/btf-cli/tests/it/stage_versions.rs` pins a fingerprint of a small fixed input's
 /// output next to it and fails until both are updated together.
-pub const ALGORITHM_VERSION: u32 = 1;
+pub const ALGORITHM_VERSION: u32 = 2;
 
+pub mod fit;
 pub mod interpolate;
 pub mod options;
 pub mod plan;
 pub mod resample;
 pub mod scratch;
+pub mod select;
 pub mod store;
 pub mod surface;
 
 pub use interpolate::{
-    Interpolation, Quantity, Residual, TexelCapture, ViewBlend, interpolate_texel,
+    Interpolation, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend,
+    interpolate_texel,
 };
-pub use options::{Options, ReadMethod, ResampleError};
+pub use options::{Options, ReadMethod, ResampleError, TexelFootprint};
 pub use plan::{RunPlan, plan_run};
 pub use resample::{
     Report, TexelGeometry, resample, resample_planned, texel_centre, texel_geometry,

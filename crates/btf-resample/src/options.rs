@@ -35,6 +35,36 @@ impl ReadMethod {
     }
 }
 
+/// What one texel's sample of an image is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TexelFootprint {
+    /// The mean of every pixel whose centre lies in the projection of the texel's square
+    /// (`area`): the texel's area average of what the camera saw, as a renderer's filters
+    /// take a texel to be.
+    Area,
+    /// The bilinear sample at the projection of the texel's centre (`point`, the first
+    /// release's): aliased where the material has detail finer than a texel.
+    Point,
+}
+
+impl TexelFootprint {
+    /// Every value.
+    pub const ALL: [Self; 2] = [Self::Area, Self::Point];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Area => "area",
+            Self::Point => "point",
+        }
+    }
+
+    /// The footprint of a name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == name)
+    }
+}
+
 /// Settings of a resampling run.
 #[derive(Clone, Debug)]
 pub struct Options {
@@ -46,6 +76,8 @@ pub struct Options {
     pub skip_missing: bool,
     /// The angular interpolation method.
     pub interpolation: Interpolation,
+    /// What a texel's sample of an image is.
+    pub footprint: TexelFootprint,
     /// Resample as if the sample were flat, even when the manifest has a height map (to
     /// compare the two on one capture).
     pub ignore_height_map: bool,
@@ -67,6 +99,7 @@ impl Options {
             memory_budget,
             skip_missing: false,
             interpolation: Interpolation::default(),
+            footprint: TexelFootprint::Area,
             ignore_height_map: false,
             read: None,
             scratch: None,

@@ -33,8 +33,10 @@
 //! store, bit for bit. A run may cover a band of texel rows only (a partial store, for
 //! one state on several machines).
 
-use crate::interpolate::{Interpolation, Residual, TexelCapture, interpolate_texel};
-use crate::options::{Options, ReadMethod, ResampleError};
+use crate::interpolate::{
+    Interpolation, Prior, Residual, Selection, TexelCapture, interpolate_texel,
+};
+use crate::options::{Options, ReadMethod, ResampleError, TexelFootprint};
 use crate::plan::{RunPlan, SURFACE_CHUNK, plan_run};
 use crate::scratch::Buckets;
 use crate::store::{Coverage, StoreHeader, StoreWriter};
@@ -59,6 +61,9 @@ pub struct Report {
     pub images_read: u64,
     /// Images skipped as missing or unreadable.
     pub skipped: Vec<PathBuf>,
+    /// With the held-out selection: texels per choice (index of
+    /// [`crate::select::CANDIDATES`]).
+    pub choices: Option<[u64; crate::select::CANDIDATES.len()]>,
     /// With reciprocity on: the disagreement of the forward and reciprocal estimates where
     /// both are dense, over the whole state and per texel (relative RMS, `None` for a texel
     /// without dense targets).
@@ -235,13 +240,24 @@ pub fn resample(
 /// state's 5016 flags per texel would be 230 MB at 900 x 400 texels.
 struct SamplePoints {
     points: Vec<DVec3>,
+    /// With area footprints: per texel, the half edges of its square in its tangent plane
+    /// (along the sample's x and y), mm.
+    edges: Vec<[DVec3; 2]>,
+    /// Half the texel's size in mm, with area footprints.
+    half_texel: Option<[f64; 2]>,
     bits: Vec<u64>,
     words: usize,
     n_views: usize,
 }
 
 impl SamplePoints {
-    fn new(n_views: usize, n_lights: usize, capacity: usize, with_bits: bool) -> Self {
+    fn new(
+        n_views: usize,
+        n_lights: usize,
+        capacity: usize,
+        with_bits: bool,
+        half_texel: Option<[f64; 2]>,
+    ) -> Self {
         let words = if with_bits {
             (n_views + n_lights).div_ceil(64)
         } else {
@@ -249,26 +265,38 @@ impl SamplePoints {
         };
         Self {
             points: Vec::with_capacity(capacity),
+            edges: Vec::with_capacity(if half_texel.is_some() { capacity } else { 0 }),
+            half_texel,
             bits: Vec::with_capacity(capacity * words),
             words,
             n_views,
         }
     }
 
-    fn of(surfaces: &[TexelSurface]) -> Self {
+    fn of(surfaces: &[TexelSurface], half_texel: Option<[f64; 2]>) -> Self {
         let (n_views, n_lights) = surfaces
             .first()
             .map_or((0, 0), |s| (s.view_visible.len(), s.led_visible.len()));
         let hidden = surfaces
             .iter()
             .any(|s| s.view_visible.iter().chain(&s.led_visible).any(|v| !v));
-        let mut p = Self::new(n_views, n_lights, surfaces.len(), hidden);
+        let mut p = Self::new(n_views, n_lights, surfaces.len(), hidden, half_texel);
         surfaces.iter().for_each(|s| p.push(s));
         p
     }
 
     fn push(&mut self, s: &TexelSurface) {
         self.points.push(s.point);
+        if let Some([hx, hy]) = self.half_texel {
+            // The texel's square lifted onto its tangent plane: offsets along x and y of
+            // the sample, with the height change the normal implies.
+            let n = s.frame.normal;
+            let nz = n.z.max(1e-3);
+            self.edges.push([
+                DVec3::new(hx, 0.0, -hx * n.x / nz),
+                DVec3::new(0.0, hy, -hy * n.y / nz),
+            ]);
+        }
         if self.words == 0 {
             debug_assert!(s.view_visible.iter().chain(&s.led_visible).all(|v| *v));
             return;
@@ -301,6 +329,10 @@ struct Totals {
     per_texel_cov: Vec<[f32; 4]>,
     residual: Residual,
     per_texel_residual: Vec<Option<f64>>,
+    /// The texel table's rows, with the fit prior or the held-out selection.
+    table: Vec<f32>,
+    /// Texels per held-out choice.
+    choices: [u64; crate::select::CANDIDATES.len()],
 }
 
 /// Reads one image for `points`, masking its column when it is missing or unreadable and
@@ -352,9 +384,15 @@ pub fn resample_planned(
     btf_core::io::remove_dead_temporaries(out);
     let mut writer = StoreWriter::create(out, header)?;
     let mut totals = Totals::default();
+    let with_table = writes_table(&opts.interpolation);
     let skipped = Mutex::new(Vec::new());
     let images_read = AtomicU64::new(0);
     let relief = height_map_in_use(manifest, opts.ignore_height_map);
+    let half_texel = (opts.footprint == TexelFootprint::Area).then(|| {
+        let [w, h] = manifest.sample.resolution;
+        let [sx, sy] = manifest.sample.size_mm;
+        [0.5 * sx / w as f64, 0.5 * sy / h as f64]
+    });
     let tiles: Vec<Range<usize>> = texels
         .clone()
         .step_by(tile_texels)
@@ -390,6 +428,7 @@ pub fn resample_planned(
                     tiles: group,
                     surfaces_of: &surfaces_of,
                     relief: relief.is_some(),
+                    half_texel,
                     skip_missing: opts.skip_missing,
                     skipped: &skipped,
                     images_read: &images_read,
@@ -414,7 +453,7 @@ pub fn resample_planned(
                 Some(b) => b.read(k, samples)?,
                 None => {
                     samples.fill([f32::NAN; 3]);
-                    let points = SamplePoints::of(&surfaces);
+                    let points = SamplePoints::of(&surfaces, half_texel);
                     let counts: Vec<Coverage> = refs
                         .par_iter()
                         .zip(samples.par_chunks_mut(tile_len))
@@ -454,10 +493,16 @@ pub fn resample_planned(
                 totals.coverage.add(&o.coverage);
                 totals.residual.add(&o.residual);
                 totals.per_texel_residual.push(o.residual.relative());
+                if with_table {
+                    totals.table.extend(texel_row(&o));
+                    if let Some(c) = o.choice {
+                        totals.choices[c as usize] += 1;
+                    }
+                }
             }
         }
     }
-    let header = writer.finish(totals.coverage, &totals.per_texel_cov)?;
+    let header = writer.finish_with_table(totals.coverage, &totals.per_texel_cov, &totals.table)?;
     let mut skipped = skipped.into_inner().unwrap();
     skipped.sort();
     skipped.dedup();
@@ -470,7 +515,32 @@ pub fn resample_planned(
             .interpolation
             .reciprocity
             .then_some((totals.residual, totals.per_texel_residual)),
+        choices: (opts.interpolation.selection == Selection::HeldOut).then_some(totals.choices),
     })
+}
+
+/// Whether a run with `method` writes the texel table.
+fn writes_table(method: &Interpolation) -> bool {
+    method.prior == Prior::Fit || method.selection == Selection::HeldOut
+}
+
+/// The texel table's columns: the fit's parameters, then the held-out choice.
+pub fn table_columns() -> Vec<String> {
+    crate::fit::PARAM_NAMES
+        .iter()
+        .map(|n| format!("fit_{n}"))
+        .chain(["choice".to_owned()])
+        .collect()
+}
+
+/// A texel's row of the texel table: its fit's parameters (NaN without a fit) and its
+/// choice's index (-1 without one).
+fn texel_row(o: &TexelOutput) -> Vec<f32> {
+    let fit = o
+        .fit
+        .map_or([f32::NAN; crate::fit::N_PARAMS], |f| f.to_params());
+    let choice = o.choice.map_or(-1.0, f32::from);
+    fit.into_iter().chain([choice]).collect()
 }
 
 /// The store header of `manifest` resampled with `opts` (coverage and offsets are filled
@@ -483,6 +553,12 @@ fn store_header(manifest: &Manifest, opts: &Options) -> StoreHeader {
         manifest.sample.size_mm,
     );
     header.texel_rows = opts.texel_rows;
+    if writes_table(&opts.interpolation) {
+        header.texel_table = Some(crate::store::TexelTable {
+            offset: 0,
+            columns: table_columns(),
+        });
+    }
     header.provenance = {
         let mut p = manifest.provenance.clone();
         p.insert("interpolation".into(), opts.interpolation.describe());
@@ -563,6 +639,8 @@ struct Distribution<'a> {
     surfaces_of: &'a (dyn Fn(Range<usize>) -> Vec<TexelSurface> + Sync),
     /// Projected through a height map (visibility bits needed).
     relief: bool,
+    /// Half a texel in mm, with area footprints.
+    half_texel: Option<[f64; 2]>,
     skip_missing: bool,
     skipped: &'a Mutex<Vec<PathBuf>>,
     images_read: &'a AtomicU64,
@@ -582,7 +660,7 @@ fn distribute(
     let buckets = Buckets::create(dir, out, &lens, d.refs.len())?;
     let n_views = n_views_of(d.manifest);
     let n_lights = d.manifest.n_rotations() * d.manifest.device.leds.len();
-    let mut points = SamplePoints::new(n_views, n_lights, texels.len(), d.relief);
+    let mut points = SamplePoints::new(n_views, n_lights, texels.len(), d.relief, d.half_texel);
     for start in texels.clone().step_by(SURFACE_CHUNK) {
         let chunk = (d.surfaces_of)(start..(start + SURFACE_CHUNK).min(texels.end));
         chunk.iter().for_each(|s| points.push(s));
@@ -695,16 +773,110 @@ fn sample_image(
             cov.masked_outside += 1;
             continue;
         };
-        // Bilinear between pixel centres at (i + 0.5, j + 0.5).
+        let footprint = Pixels {
+            image: &image,
+            saturation,
+            on_sample: &on_sample,
+            z: p_s.z,
+        };
+        let value = match points.edges.get(t) {
+            Some(edges) => {
+                let corners = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)].map(|(a, b)| {
+                    project_sample_point(
+                        m,
+                        r.rotation as usize,
+                        r.camera as usize,
+                        *p_s + a * edges[0] + b * edges[1],
+                    )
+                });
+                match corners {
+                    [Some(a), Some(b), Some(c), Some(d)] => footprint.area([a, b, c, d], px),
+                    _ => Err(Masked::Outside),
+                }
+            }
+            None => footprint.bilinear(px),
+        };
+        let value = match value {
+            Ok(v) => v,
+            Err(why) => {
+                match why {
+                    Masked::Outside => cov.masked_outside += 1,
+                    Masked::NonFinite => cov.masked_non_finite += 1,
+                    Masked::Saturated => cov.masked_saturated += 1,
+                    Masked::Edge => cov.masked_edge += 1,
+                }
+                continue;
+            }
+        };
+        let d2 = (led.position() - p_w).length_squared();
+        *slot = std::array::from_fn(|c| {
+            (value[c] * d2 / led.intensity_rgb[c].max(f64::MIN_POSITIVE)) as f32
+        });
+    }
+    Ok(cov)
+}
+
+/// Why a sample is masked.
+enum Masked {
+    Outside,
+    NonFinite,
+    Saturated,
+    Edge,
+}
+
+/// One image's pixels as a texel's footprint reads them.
+struct Pixels<'a> {
+    image: &'a btf_capture::RgbImage,
+    saturation: f32,
+    /// Whether a point of the image (pixel units) sees the physical sample at height `z`.
+    on_sample: &'a dyn Fn(DVec2, f64) -> bool,
+    z: f64,
+}
+
+impl Pixels<'_> {
+    /// The mean of the pixels `taps` (index, weight), masked for a non-finite or saturated
+    /// pixel, or for a pixel block `[x0, x1] x [y0, y1]` (pixel units) that leaves the sample.
+    fn mean(
+        &self,
+        taps: impl Iterator<Item = (usize, usize, f64)>,
+        block: [f64; 4],
+    ) -> Result<[f64; 3], Masked> {
+        let mut value = [0.0f64; 3];
+        let mut w_sum = 0.0;
+        let (mut non_finite, mut saturated) = (false, false);
+        for (ti, tj, w) in taps {
+            let p = self.image.at(ti, tj);
+            non_finite |= p.iter().any(|v| !v.is_finite());
+            saturated |= p.iter().any(|&v| v >= self.saturation);
+            for c in 0..3 {
+                value[c] += w * p[c] as f64;
+            }
+            w_sum += w;
+        }
+        if non_finite {
+            return Err(Masked::NonFinite);
+        }
+        if saturated {
+            return Err(Masked::Saturated);
+        }
+        let [x0, x1, y0, y1] = block;
+        let corners = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)];
+        if !corners
+            .iter()
+            .all(|&(x, y)| (self.on_sample)(DVec2::new(x, y), self.z))
+        {
+            return Err(Masked::Edge);
+        }
+        Ok(value.map(|v| v / w_sum.max(f64::MIN_POSITIVE)))
+    }
+
+    /// The bilinear sample at `px` (pixel centres at `i + 0.5`): a point footprint.
+    fn bilinear(&self, px: DVec2) -> Result<[f64; 3], Masked> {
         let (x, y) = (px.x - 0.5, px.y - 0.5);
         let (x0, y0) = (x.floor(), y.floor());
-        if !(x0 >= 0.0
-            && y0 >= 0.0
-            && x0 + 1.0 < image.width as f64
-            && y0 + 1.0 < image.height as f64)
-        {
-            cov.masked_outside += 1;
-            continue;
+        let (w, h) = (self.image.width as f64, self.image.height as f64);
+        if !(x0 >= 0.0 && y0 >= 0.0 && x0 + 1.0 < w && y0 + 1.0 < h) {
+            return Err(Masked::Outside);
         }
         let (fx, fy) = (x - x0, y - y0);
         let (i, j) = (x0 as usize, y0 as usize);
@@ -714,39 +886,49 @@ fn sample_image(
             (i, j + 1, (1.0 - fx) * fy),
             (i + 1, j + 1, fx * fy),
         ];
-        let mut value = [0.0f64; 3];
-        let (mut non_finite, mut saturated) = (false, false);
-        for (ti, tj, w) in taps {
-            let p = image.at(ti, tj);
-            non_finite |= p.iter().any(|v| !v.is_finite());
-            saturated |= p.iter().any(|&v| v >= saturation);
-            for c in 0..3 {
-                value[c] += w * p[c] as f64;
-            }
-        }
-        if non_finite {
-            cov.masked_non_finite += 1;
-            continue;
-        }
-        if saturated {
-            cov.masked_saturated += 1;
-            continue;
-        }
         // The footprint of the four pixels spans [i, i + 2] x [j, j + 2] in pixel units.
-        let corners = [(0.0, 0.0), (2.0, 0.0), (0.0, 2.0), (2.0, 2.0)];
-        if !corners
-            .iter()
-            .all(|&(dx, dy)| on_sample(DVec2::new(x0 + dx, y0 + dy), p_s.z))
-        {
-            cov.masked_edge += 1;
-            continue;
-        }
-        let d2 = (led.position() - p_w).length_squared();
-        *slot = std::array::from_fn(|c| {
-            (value[c] * d2 / led.intensity_rgb[c].max(f64::MIN_POSITIVE)) as f32
-        });
+        self.mean(taps.into_iter(), [x0, x0 + 2.0, y0, y0 + 2.0])
     }
-    Ok(cov)
+
+    /// The mean of every pixel whose centre lies in the texel's projected square `quad`
+    /// (corners in order, pixel units): the texel's area average of what the camera saw. A
+    /// texel smaller than a pixel, covering no centre, takes the bilinear sample at its
+    /// centre's projection `px`.
+    fn area(&self, quad: [DVec2; 4], px: DVec2) -> Result<[f64; 3], Masked> {
+        let (w, h) = (self.image.width as f64, self.image.height as f64);
+        let lo = quad.iter().fold(DVec2::splat(f64::INFINITY), |a, q| a.min(*q));
+        let hi = quad.iter().fold(DVec2::splat(f64::NEG_INFINITY), |a, q| a.max(*q));
+        if !(lo.x >= 0.0 && lo.y >= 0.0 && hi.x <= w && hi.y <= h) {
+            return Err(Masked::Outside);
+        }
+        // A convex quadrilateral: a point is inside when it is on the same side of every
+        // edge (either orientation, as the projection may mirror it).
+        let inside = |p: DVec2| {
+            let sides = (0..4).map(|k| (quad[(k + 1) % 4] - quad[k]).perp_dot(p - quad[k]));
+            let (mut pos, mut neg) = (false, false);
+            sides.for_each(|s| {
+                pos |= s > 0.0;
+                neg |= s < 0.0;
+            });
+            !(pos && neg)
+        };
+        let (i0, i1) = ((lo.x - 0.5).ceil() as usize, (hi.x - 0.5).floor() as isize);
+        let (j0, j1) = ((lo.y - 0.5).ceil() as usize, (hi.y - 0.5).floor() as isize);
+        let taps: Vec<(usize, usize, f64)> = (j0 as isize..=j1)
+            .flat_map(|j| (i0 as isize..=i1).map(move |i| (i as usize, j as usize)))
+            .filter(|&(i, j)| inside(DVec2::new(i as f64 + 0.5, j as f64 + 0.5)))
+            .map(|(i, j)| (i, j, 1.0))
+            .collect();
+        let Some(block) = taps.iter().fold(None, |b: Option<[f64; 4]>, &(i, j, _)| {
+            let (x, y) = (i as f64, j as f64);
+            Some(b.map_or([x, x + 1.0, y, y + 1.0], |b| {
+                [b[0].min(x), b[1].max(x + 1.0), b[2].min(y), b[3].max(y + 1.0)]
+            }))
+        }) else {
+            return self.bilinear(px);
+        };
+        self.mean(taps.into_iter(), block)
+    }
 }
 
 /// Interpolates one texel onto the grid; returns its values (model 11, store layout),
@@ -805,6 +987,8 @@ fn resample_texel(
         fractions,
         coverage: cov,
         residual: result.residual,
+        fit: result.fit,
+        choice: result.choice,
     })
 }
 
@@ -813,6 +997,8 @@ struct TexelOutput {
     fractions: [f32; 4],
     coverage: Coverage,
     residual: Residual,
+    fit: Option<crate::fit::Fit>,
+    choice: Option<u8>,
 }
 
 #[cfg(test)]

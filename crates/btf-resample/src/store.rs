@@ -8,6 +8,8 @@
 //! [8]  u64 header length in bytes
 //! [..] header, UTF-8 TOML (StoreHeader), zero-padded to `coverage_offset`
 //! [..] coverage: per texel 4 x f32 (measured, partial, nearest-filled, empty fractions)
+//! [..] optional texel table at `texel_table.offset`: per texel, one f32 per name in
+//!      `texel_table.columns` (the fit prior's parameters and the held-out choice)
 //! [..] zero padding to `data_offset` (a multiple of 4096)
 //! [..] data: per texel (row-major), per channel (c0, c1, c2), per angle (light + view x
 //!      n_lights): f32
@@ -125,7 +127,24 @@ pub struct StoreHeader {
     pub provenance: BTreeMap<String, String>,
     /// What was measured, masked and filled.
     pub coverage: Coverage,
+    /// Per-texel values beside the ABRDFs (absent in stores without them, and in every
+    /// store written before them): the fit prior's parameters and the held-out choice.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub texel_table: Option<TexelTable>,
 }
+
+/// Where the optional per-texel table lies and what its columns are.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TexelTable {
+    /// Byte offset of the table (the writer sets it).
+    pub offset: u64,
+    /// One name per f32 of a texel's row (`docs/resampled-format.md`).
+    pub columns: Vec<String>,
+}
+
+/// At most this many columns in a texel table.
+const MAX_TABLE_COLUMNS: usize = 256;
 
 impl StoreHeader {
     /// The header of a whole store of `state` on `grid`, `resolution` texels of a sample
@@ -150,6 +169,7 @@ impl StoreHeader {
             value_type: "f32le".into(),
             coverage_offset: 0,
             data_offset: 0,
+            texel_table: None,
             provenance: BTreeMap::new(),
             coverage: Coverage::default(),
         }
@@ -263,9 +283,17 @@ impl StoreWriter {
         };
         widest.coverage_offset = big;
         widest.data_offset = big;
+        if let Some(t) = &mut widest.texel_table {
+            t.offset = big;
+        }
         let reserved = toml::to_string(&widest).expect("a header serializes").len() as u64;
         header.coverage_offset = round_up(16 + reserved);
-        header.data_offset = round_up(header.coverage_offset + 16 * header.n_texels() as u64);
+        let mut end = header.coverage_offset + 16 * header.n_texels() as u64;
+        if let Some(t) = &mut header.texel_table {
+            t.offset = end;
+            end += 4 * (t.columns.len() * header.n_texels()) as u64;
+        }
+        header.data_offset = round_up(end);
         let (tmp, file) = btf_core::io::Temporary::for_target(path).map_err(io)?;
         let mut file = std::io::BufWriter::with_capacity(1 << 20, file);
         let zeros = vec![0u8; header.data_offset as usize];
@@ -302,10 +330,23 @@ impl StoreWriter {
 
     /// Writes header and coverage, flushes, and renames the file into place.
     pub fn finish(
-        mut self,
+        self,
         coverage: Coverage,
         per_texel: &[[f32; 4]],
     ) -> Result<StoreHeader, StoreError> {
+        self.finish_with_table(coverage, per_texel, &[])
+    }
+
+    /// [`StoreWriter::finish`] for a header with a texel table: `table` holds its rows
+    /// (texel-major, one value per column).
+    pub fn finish_with_table(
+        mut self,
+        coverage: Coverage,
+        per_texel: &[[f32; 4]],
+        table: &[f32],
+    ) -> Result<StoreHeader, StoreError> {
+        let columns = self.header.texel_table.as_ref().map_or(0, |t| t.columns.len());
+        assert_eq!(table.len(), columns * self.header.n_texels(), "one row per texel");
         assert_eq!(
             self.texels_written,
             self.header.n_texels(),
@@ -337,6 +378,10 @@ impl StoreWriter {
         }
         file.write_all_at(&cov, self.header.coverage_offset)
             .map_err(io)?;
+        if let Some(t) = &self.header.texel_table {
+            let bytes: Vec<u8> = table.iter().flat_map(|v| v.to_le_bytes()).collect();
+            file.write_all_at(&bytes, t.offset).map_err(io)?;
+        }
         file.sync_data().map_err(io)?;
         // Renamed while the handle (and its lock) is still open; a failure removes the
         // half-written file as the temporary drops, so it is never mistaken for a result.
@@ -424,7 +469,29 @@ impl StoreReader {
             ));
         }
         let data_bytes = (header.n_texels() as u128) * (header.values_per_texel() as u128) * 4;
-        let coverage_end = header.coverage_offset as u128 + 16 * header.n_texels() as u128;
+        let mut coverage_end = header.coverage_offset as u128 + 16 * header.n_texels() as u128;
+        if let Some(t) = &header.texel_table {
+            let table_end =
+                t.offset as u128 + 4 * t.columns.len() as u128 * header.n_texels() as u128;
+            if t.columns.is_empty()
+                || t.columns.len() > MAX_TABLE_COLUMNS
+                || (t.offset as u128) < coverage_end
+                || table_end > header.data_offset as u128
+            {
+                return Err(invalid(
+                    "texel_table",
+                    format!(
+                        "{} columns at offset {}: expected 1 to {MAX_TABLE_COLUMNS} columns \
+                         between the coverage table (ends at {coverage_end}) and the data \
+                         (offset {})",
+                        t.columns.len(),
+                        t.offset,
+                        header.data_offset
+                    ),
+                ));
+            }
+            coverage_end = table_end;
+        }
         if header.coverage_offset < 16 + header_len
             || coverage_end > header.data_offset as u128
             || header.data_offset as u128 + data_bytes != len as u128
@@ -474,6 +541,26 @@ impl StoreReader {
             *v = f32::from_bits(u32::from_le(v.to_bits()));
         }
         Ok(())
+    }
+
+    /// The texel table's rows (texel-major), `None` in a store without one.
+    pub fn texel_table(&self) -> Result<Option<Vec<f32>>, StoreError> {
+        let Some(t) = &self.header.texel_table else {
+            return Ok(None);
+        };
+        let mut bytes = vec![0u8; 4 * t.columns.len() * self.header.n_texels()];
+        self.file
+            .read_exact_at(&mut bytes, t.offset)
+            .map_err(|source| StoreError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        Ok(Some(
+            bytes
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect(),
+        ))
     }
 
     /// Per-texel coverage fractions (measured, partial, nearest-filled, empty).
@@ -640,6 +727,22 @@ impl StoreSet {
             all.extend(p.coverage()?);
         }
         Ok(all)
+    }
+
+    /// The texel table of the whole store, `None` unless every band has one (with the
+    /// same columns).
+    pub fn texel_table(&self) -> Result<Option<Vec<f32>>, StoreError> {
+        let columns = self.parts.first().and_then(|p| p.header.texel_table.clone());
+        let mut all = Vec::new();
+        for p in &self.parts {
+            match (p.texel_table()?, &p.header.texel_table) {
+                (Some(rows), Some(t)) if Some(t.columns.clone()) == columns.as_ref().map(|c| c.columns.clone()) => {
+                    all.extend(rows)
+                }
+                _ => return Ok(None),
+            }
+        }
+        Ok(Some(all))
     }
 }
 

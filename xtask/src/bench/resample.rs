@@ -7,28 +7,63 @@ use std::path::Path;
 
 /// The interpolation methods of the resampling ablation: (label, btf resample flags). The
 /// first is the first release's scheme, the baseline every row's time is compared with.
-pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 3]); 7] = [
-    ("separable (baseline)", ["separable", "off", "rho"]),
-    ("f_r alone", ["separable", "off", "fr"]),
-    ("aligned + f_r", ["aligned", "off", "fr"]),
-    ("reciprocity alone", ["separable", "on", "rho"]),
+/// Flags: interpolation, reciprocity, quantity, prior, selection, footprint.
+pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 11] = [
     (
-        "all: aligned + reciprocity + f_r (default)",
-        ["aligned", "on", "fr"],
+        "separable (baseline)",
+        ["separable", "off", "rho", "none", "fixed", "point"],
     ),
-    ("all, on log f_r", ["aligned", "on", "log"]),
-    ("all, on model-11 channels", ["aligned", "on", "model11"]),
+    (
+        "f_r alone",
+        ["separable", "off", "fr", "none", "fixed", "point"],
+    ),
+    (
+        "aligned + f_r",
+        ["aligned", "off", "fr", "none", "fixed", "point"],
+    ),
+    (
+        "reciprocity alone",
+        ["separable", "on", "rho", "none", "fixed", "point"],
+    ),
+    (
+        "aligned + reciprocity + f_r (second release)",
+        ["aligned", "on", "fr", "none", "fixed", "point"],
+    ),
+    (
+        "second release, on log f_r",
+        ["aligned", "on", "log", "none", "fixed", "point"],
+    ),
+    (
+        "second release, on model-11 channels",
+        ["aligned", "on", "model11", "none", "fixed", "point"],
+    ),
+    (
+        "second release + area texels",
+        ["aligned", "on", "fr", "none", "fixed", "area"],
+    ),
+    (
+        "+ fit prior",
+        ["aligned", "on", "fr", "fit", "fixed", "area"],
+    ),
+    (
+        "held-out selection, no prior",
+        ["aligned", "on", "fr", "none", "held-out", "area"],
+    ),
+    (
+        "all: + fit prior + held-out selection (default)",
+        ["aligned", "on", "fr", "fit", "held-out", "area"],
+    ),
 ];
 
-pub(crate) fn resample_flags(flags: [&str; 3]) -> Vec<String> {
-    vec![
-        "--interpolation".into(),
-        flags[0].into(),
-        "--reciprocity".into(),
-        flags[1].into(),
-        "--quantity".into(),
-        flags[2].into(),
-    ]
+/// The row of [`RESAMPLE_METHODS`] that is the default.
+pub(crate) const DEFAULT_METHOD: usize = 10;
+
+pub(crate) fn resample_flags(flags: [&str; 6]) -> Vec<String> {
+    ["--interpolation", "--reciprocity", "--quantity", "--prior", "--selection", "--footprint"]
+        .iter()
+        .zip(flags)
+        .flat_map(|(k, v)| [k.to_string(), v.to_owned()])
+        .collect()
 }
 
 pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
@@ -97,7 +132,7 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
         let methods: Vec<_> = if all_methods {
             RESAMPLE_METHODS.to_vec()
         } else {
-            vec![RESAMPLE_METHODS[4]]
+            vec![RESAMPLE_METHODS[DEFAULT_METHOD]]
         };
         let mut baseline_per_image = None;
         for (label, flags) in methods {
@@ -148,6 +183,7 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
                     .map(|b| format!("{:.2}", per_image / b))
                     .unwrap_or_default(),
                 get("rel_rmse"),
+                get("rel_rmse_point"),
                 get("rel_rmse_interior"),
                 get("rel_rmse_edge"),
                 pick(&views, "0"),
@@ -172,6 +208,7 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
                 .find(|r| r[1] == capture_label && r[2].contains("(default)"))
                 .map(|r| r[6].clone())
                 .unwrap_or_default();
+            // The floor of the default method (the fit prior on, chosen per texel).
             let out = btf_output(&["resample-floor".into(), manifest.clone()])?;
             let fields = bench_fields(&out);
             let get = |k: &str| field(&fields, k);
@@ -186,6 +223,7 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
                 format!("{:.4}", (t * t - a * a).max(0.0).sqrt()),
                 get("floor_led_spacing"),
                 get("floor_view_spacing"),
+                get("floor_fit_alone"),
             ]);
         }
         let _ = std::fs::remove_dir_all(&cap);
@@ -198,7 +236,8 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
         "images",
         "resample s",
         "time per image vs baseline",
-        "rel RMSE",
+        "rel RMSE (area truth)",
+        "rel RMSE (point truth)",
         "central",
         "edge",
         "view 0 deg",
@@ -213,11 +252,12 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
     let md = write_table(&dir, &header, &rows)?;
     let floor_header = [
         "capture",
-        "rel RMSE (default method)",
+        "rel RMSE (default method, area truth)",
         "angular alone (model at texel centres)",
-        "pixel footprint (in quadrature)",
+        "pixel footprint against the area truth (in quadrature)",
         "LED spacing alone",
         "view spacing alone",
+        "fit alone (no interpolation)",
     ];
     let floor_md = write_named_table(&dir, "floor", &floor_header, &floor_rows)?;
     // Per view and light ring, for the CSV only (the rings of the UBO151 grid).

@@ -411,6 +411,12 @@ impl Planner<'_> {
                 &settings.reciprocity,
                 "--quantity",
                 &settings.quantity,
+                "--prior",
+                &settings.prior,
+                "--selection",
+                &settings.selection,
+                "--footprint",
+                &settings.footprint,
             ]));
             if let Some(n) = settings.error_texels {
                 args.extend(setting_args(["--error-texels".into(), n.to_string()]));

@@ -39,6 +39,17 @@ pub struct BuildSettings {
     /// The quantity resampling blends: `fr`, `rho`, `log` or `model11`.
     #[serde(default = "default_quantity")]
     pub quantity: String,
+    /// What resampling blends: `none` (the measurements) or `fit` (the residual against a
+    /// per-texel reflectance fit; `btf resample --prior`).
+    #[serde(default = "default_prior")]
+    pub prior: String,
+    /// `fixed` or `held-out` (each texel chooses its method by held-out views;
+    /// `btf resample --selection`).
+    #[serde(default = "default_selection")]
+    pub selection: String,
+    /// What a texel's sample of an image is: `area` or `point` (`btf resample --footprint`).
+    #[serde(default = "default_footprint")]
+    pub footprint: String,
     /// Memory budget of resample and compress (`--memory-budget` overrides it).
     #[serde(default)]
     pub memory_budget: Option<String>,
@@ -76,6 +87,15 @@ pub(crate) fn default_reciprocity() -> String {
 }
 pub(crate) fn default_quantity() -> String {
     "fr".into()
+}
+pub(crate) fn default_prior() -> String {
+    "fit".into()
+}
+pub(crate) fn default_selection() -> String {
+    "held-out".into()
+}
+pub(crate) fn default_footprint() -> String {
+    "area".into()
 }
 pub(crate) fn default_method() -> String {
     "randomized".into()
@@ -131,12 +151,20 @@ impl BuildSettings {
         if let Err(e) = btf_core::grid::AngularGrid::by_name(&self.grid) {
             return Err(field("grid", format!("'{}': {e}", self.grid)));
         }
-        crate::resample_cmd::interpolation_named(
-            &self.interpolation,
-            &self.reciprocity,
-            &self.quantity,
-        )
+        crate::resample_cmd::interpolation_named(&crate::resample_cmd::MethodNames {
+            interpolation: &self.interpolation,
+            reciprocity: &self.reciprocity,
+            quantity: &self.quantity,
+            prior: &self.prior,
+            selection: &self.selection,
+        })
         .map_err(|(name, message)| field(name, message))?;
+        if btf_resample::TexelFootprint::parse(&self.footprint).is_none() {
+            return Err(field(
+                "footprint",
+                format!("'{}', expected area or point", self.footprint),
+            ));
+        }
         if self.components.contains(&0) {
             return Err(field(
                 "components",

@@ -12,11 +12,12 @@ use std::path::Path;
 /// (stage, the version the fingerprint belongs to, fingerprint).
 const PINNED: [(&str, u32, &str); 5] = [
     ("synth", 1, "278610462ae1ba1a"),
-    ("resample", 1, "1fc987daa3a2691d"),
+    ("resample", 2, "2c027db9d4b61381"),
     (
         "compress",
+        // Its input is resample's output: resample 2 (area texels, the fit prior) changed it.
         1,
-        "1.8726e6/-3.2569e6,8.0914e2/-6.1725e4,6.1081e4/5.4818e5",
+        "1.7452e6/-3.1513e6,6.9404e2/-5.8775e4,5.4639e4/5.2323e5",
     ),
     ("merge", 1, "6045ad3477f098c6"),
     ("render", 1, "6e8e0b203d3ffc02"),
