@@ -142,9 +142,8 @@ pub(crate) fn interpolation_named(
                 &btf_resample::Quantity::ALL.map(|v| v.name()),
             )
         })?,
-        prior: btf_resample::Prior::parse(prior).ok_or_else(|| {
-            unknown("prior", prior, &btf_resample::Prior::ALL.map(|v| v.name()))
-        })?,
+        prior: btf_resample::Prior::parse(prior)
+            .ok_or_else(|| unknown("prior", prior, &btf_resample::Prior::ALL.map(|v| v.name())))?,
         selection: btf_resample::Selection::parse(selection).ok_or_else(|| {
             let all = btf_resample::Selection::ALL.map(|v| v.name());
             unknown("selection", selection, &all)
@@ -499,7 +498,10 @@ fn print_summary(
                 )
             })
             .collect();
-        println!("  chosen per texel by held-out views: {}", chosen.join(", "));
+        println!(
+            "  chosen per texel by held-out views: {}",
+            chosen.join(", ")
+        );
     }
     for s in &report.skipped {
         println!("  skipped: {}", s.display());

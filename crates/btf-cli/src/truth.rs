@@ -71,7 +71,11 @@ impl Truth {
 }
 
 /// The analytic truth of a synthetic capture on `grid`.
-pub fn truth_rgb<'a>(m: &'a Manifest, grid: &AngularGrid, truth: Truth) -> Result<Box<TexelRgb<'a>>> {
+pub fn truth_rgb<'a>(
+    m: &'a Manifest,
+    grid: &AngularGrid,
+    truth: Truth,
+) -> Result<Box<TexelRgb<'a>>> {
     let config_path = m.base_dir.join(&m.provenance["synthetic_config"]);
     let config = MaterialConfig::load(&config_path)?;
     let material = config.material();

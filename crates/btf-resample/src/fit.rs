@@ -12,29 +12,40 @@
 //! In the texel's local frame (z the normal), per RGB channel,
 //!
 //! ```text
-//! f_r(v, l) = d + s S(h) + r R(v, l),   h = normalize(v + l)
+//! f_r(v, l) = d + (s S(h) + w S(h)^(1/9) + g) A(v, l) + r R(v, l),   h = normalize(v + l)
 //! S(h)    = exp(-(x^2 / a1^2 + y^2 / a2^2)),  x = h.e1 / h.n_s, y = h.e2 / h.n_s   (h.n_s > 0)
+//! A(v, l) = 1 / sqrt(max(cos_i cos_o, 0.0025))
 //! R(v, l) = exp((v.l - 1) / b)
 //! ```
 //!
-//! a diffuse term, one anisotropic lobe about an axis `n_s` that need not be the normal (the
+//! a diffuse term, an anisotropic lobe about an axis `n_s` that need not be the normal (the
 //! slopes of `h` in the lobe's frame `e1, e2, n_s`, Gaussian with widths `a1`, `a2`: the
 //! anisotropic Ward lobe of Ward 1992, "Measuring and Modeling Anisotropic Reflection",
 //! without its normalisation, about a tilted axis as a leaning fibre pile's highlight is),
-//! and a retro-reflection lobe about `v = l` (the back-scattering of a pile and of
-//! felts). It is deliberately not the synthetic material's model (SGGX fibres with a Charlie
+//! the same lobe three times wider, a grazing term, and a retro-reflection lobe about
+//! `v = l` (the back-scattering of a pile and of felts). It is deliberately not the synthetic material's model (SGGX fibres with a Charlie
 //! sheen): a prior from the truth's own family would measure nothing.
 //!
 //! # The fit
+//!
+//! The diffuse and the two lobes are one texel's reflectance at the scale of a few LED
+//! spacings; the wide lobe (the same lobe three times wider) gives the highlight the heavier
+//! tails a fibre band has, and the lobes and the grazing term carry Ward's normalisation
+//! `1 / sqrt(cos_i cos_o)` (bounded at 20), which lets the pile brighten towards grazing as
+//! measured velvet does. (The sheen of the synthetic material divides by
+//! `cos_i + cos_o - cos_i cos_o` instead, Ashikhmin's velvet term; using that here would put
+//! part of the truth's own model into the prior. With it the angular floor on `velvet-shiny`
+//! at 4 steps was 0.200, with Ward's 0.174.)
 //!
 //! Colours enter linearly, shape (`n_s` by two angles, the frame's rotation about it, `a1`,
 //! `a2`, `b`) non-linearly; so for a shape, the nine colours are the non-negative weighted
 //! least-squares solution (three 3 x 3 problems, solved exactly by trying every active set),
 //! and Levenberg-Marquardt runs over the six shape parameters alone (variable projection,
 //! forward-difference Jacobian). Bounds are enforced by clamping every step. The loss is
-//! log-like, so that an HDR peak does not outweigh the rest of the texel: each residual is
-//! divided by the sample's luminance plus a floor (a tenth of the mean), and one round of
-//! Cauchy re-weighting then bounds the pull of outliers. The lobe axis starts at the mean
+//! log-like for HDR peaks, so that one does not outweigh the rest of the texel: each residual
+//! is divided by the sample's luminance plus a floor ([`LOSS_FLOOR`] times the texel's mean:
+//! linear below it, relative above), and one round of Cauchy re-weighting then bounds the
+//! pull of outliers. The lobe axis starts at the mean
 //! half vector of the brightest tenth of the samples. Masked samples never reach the fit;
 //! at most [`MAX_FIT_SAMPLES`] are used, a fixed stride through them, so that a texel's fit
 //! is deterministic and its cost bounded.
@@ -62,7 +73,8 @@ pub struct Fit {
     pub widths: [f64; 2],
     /// The retro lobe's width `b`.
     pub retro_width: f64,
-    /// The share of the data's (weighted) energy the model explains: `1 - sum w r^2 / sum w y^2`.
+    /// The share of the data's weighted variance about its mean that the model explains
+    /// (R^2: 1 exact, 0 no better than the mean).
     pub explained: f64,
 }
 
@@ -100,7 +112,7 @@ pub const PARAM_NAMES: [&str; N_PARAMS] = [
 ];
 
 /// At most this many samples enter one texel's fit.
-pub const MAX_FIT_SAMPLES: usize = 1200;
+pub const MAX_FIT_SAMPLES: usize = 400;
 /// Fewer valid samples than this and there is no fit.
 const MIN_FIT_SAMPLES: usize = 24;
 /// Bounds of the widths (slopes; 0.02 is about 1 degree).
@@ -109,8 +121,16 @@ const WIDTH_RANGE: [f64; 2] = [0.02, 2.0];
 const RETRO_RANGE: [f64; 2] = [0.02, 2.0];
 /// The lobe axis stays within this polar angle (radians, 80 degrees).
 const MAX_AXIS_THETA: f64 = 1.396;
-/// Levenberg-Marquardt iterations per round.
-const LM_ITERATIONS: usize = 14;
+/// The loss divides each residual by the sample's luminance plus this many times the
+/// texel's mean: linear for ordinary values, relative (log-like) for HDR peaks far above the
+/// mean. (A floor of 0.1 makes the loss nearly relative everywhere: the fit then follows
+/// the dim samples and errs most where the light is, 0.61 against 0.47 with 2, fit alone,
+/// on `velvet-shiny` at 4 steps, `btf resample-floor`.)
+const LOSS_FLOOR: f64 = 2.0;
+/// Levenberg-Marquardt iterations of the first round.
+const LM_ITERATIONS: usize = 12;
+/// Iterations of the re-weighted round, which starts from the first round's result.
+const ROBUST_ITERATIONS: usize = 5;
 
 /// One measured sample: directions in the texel frame, f_r in linear RGB.
 #[derive(Clone, Copy, Debug)]
@@ -216,7 +236,7 @@ impl Shape {
     /// The basis values at a pair: 1, the lobe, the retro lobe, the grazing term.
     fn basis(&self, view: DVec3, light: DVec3) -> [f64; NB] {
         let (ci, co) = (light.z.max(0.0), view.z.max(0.0));
-        let grazing = 1.0 / (ci + co - ci * co).max(0.05);
+        let grazing = 1.0 / (ci * co).max(0.0025).sqrt();
         let e = (view + light).try_normalize().map_or(f64::INFINITY, |h| {
             let c = h.dot(self.axis);
             if c <= 1e-6 {
@@ -298,11 +318,11 @@ impl Problem<'_> {
     }
 
     /// Levenberg-Marquardt over the shape from `p`; returns the best shape found.
-    fn minimise(&self, mut p: [f64; 6]) -> ([f64; 6], Solved) {
+    fn minimise(&self, mut p: [f64; 6], iterations: usize) -> ([f64; 6], Solved) {
         clamp(&mut p);
         let mut cur = self.solve(&Shape::new(&p));
         let mut lambda = 1e-2;
-        for _ in 0..LM_ITERATIONS {
+        for _ in 0..iterations {
             // Forward-difference Jacobian of the residuals (projected colours re-solved).
             let steps = [1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
             let cols: Vec<Vec<f64>> = (0..6)
@@ -378,7 +398,7 @@ pub fn fit(all: &[FitSample]) -> Option<Fit> {
     if !(mean > 0.0 && mean.is_finite()) {
         return None;
     }
-    let floor = std::env::var("BTF_FIT_FLOOR").ok().and_then(|v| v.parse::<f64>().ok()).unwrap_or(2.0) * mean;
+    let floor = LOSS_FLOOR * mean;
     let scale: Vec<f64> = samples
         .iter()
         .map(|s| 1.0 / (lum(s) + floor).powi(2))
@@ -388,7 +408,7 @@ pub fn fit(all: &[FitSample]) -> Option<Fit> {
         weights: scale.clone(),
     };
     let start = initial_shape(&samples, lum);
-    let (p, solved) = problem.minimise(start);
+    let (p, solved) = problem.minimise(start, LM_ITERATIONS);
     // One round of Cauchy re-weighting on the relative residuals (scale 0.5: a sample off
     // by half its value counts half).
     let robust: Vec<f64> = (0..samples.len())
@@ -401,12 +421,34 @@ pub fn fit(all: &[FitSample]) -> Option<Fit> {
         })
         .collect();
     problem.weights = scale.iter().zip(&robust).map(|(s, r)| s * r).collect();
-    let (p, solved) = problem.minimise(p);
-    let data: f64 = samples
+    let (p, solved) = problem.minimise(p, ROBUST_ITERATIONS);
+    // R^2: the share of the data's weighted variance about its mean that the model explains
+    // (a constant fits the mean already, so a fit that explains nothing scores 0).
+    let w_sum: f64 = problem.weights.iter().sum();
+    let mean: [f64; 3] = std::array::from_fn(|c| {
+        samples
+            .iter()
+            .zip(&problem.weights)
+            .map(|(s, w)| w * s.fr[c])
+            .sum::<f64>()
+            / w_sum.max(f64::MIN_POSITIVE)
+    });
+    let (sst, energy) = samples
         .iter()
         .zip(&problem.weights)
-        .map(|(s, w)| w * s.fr.iter().map(|v| v * v).sum::<f64>())
-        .sum();
+        .fold((0.0, 0.0), |(v, e), (s, w)| {
+            (
+                v + w * (0..3).map(|c| (s.fr[c] - mean[c]).powi(2)).sum::<f64>(),
+                e + w * s.fr.iter().map(|x| x * x).sum::<f64>(),
+            )
+        });
+    let explained = if sst > 1e-12 * energy {
+        1.0 - solved.cost / sst
+    } else if solved.cost <= 1e-12 * energy {
+        1.0
+    } else {
+        0.0
+    };
     let shape = Shape::new(&p);
     let c = solved.colours;
     let result = Fit {
@@ -419,9 +461,13 @@ pub fn fit(all: &[FitSample]) -> Option<Fit> {
         tangent: shape.e1,
         widths: [p[3].exp(), p[4].exp()],
         retro_width: p[5].exp(),
-        explained: 1.0 - solved.cost / data.max(f64::MIN_POSITIVE),
+        explained,
     };
-    result.to_params().iter().all(|v| v.is_finite()).then_some(result)
+    result
+        .to_params()
+        .iter()
+        .all(|v| v.is_finite())
+        .then_some(result)
 }
 
 /// The starting shape: the lobe axis at the mean half vector of the brightest tenth of the
@@ -578,7 +624,10 @@ mod tests {
             explained: 0.9,
         };
         let g = Fit::from_params(&f.to_params());
-        let (v, l) = (DVec3::new(0.3, 0.2, 0.9).normalize(), DVec3::new(-0.2, 0.4, 0.8).normalize());
+        let (v, l) = (
+            DVec3::new(0.3, 0.2, 0.9).normalize(),
+            DVec3::new(-0.2, 0.4, 0.8).normalize(),
+        );
         let (a, b) = (f.eval(v, l), g.eval(v, l));
         (0..3).for_each(|c| assert!((a[c] - b[c]).abs() < 1e-6 * a[c].max(1.0)));
     }

@@ -54,9 +54,9 @@
 //! value: both barycentric blends have one vertex of weight 1, the half-vector mirror of the
 //! view itself is the light itself, and the reciprocal estimate has a larger proxy.
 
+use crate::fit::{Fit, FitSample, fit};
 use btf_core::colour::{decode_model11, encode_model11};
 use btf_core::interp::{Barycentric, DirectionTriangulation, TriangulationError, parabolic};
-use crate::fit::{Fit, FitSample, fit};
 use glam::{DVec2, DVec3};
 
 /// Which light direction a measured view contributes to a target (view, light) pair.
@@ -644,8 +644,7 @@ pub fn interpolate_texel(
         }
     };
     result.fit = fit;
-    let prior = fit
-        .filter(|f| method.prior == Prior::Fit && f.explained >= MIN_EXPLAINED);
+    let prior = fit.filter(|f| method.prior == Prior::Fit && f.explained >= MIN_EXPLAINED);
     let samples = Samples::new(capture, &sets, method.quantity, prior.as_ref(), &|_| true);
     let grid_points: Vec<DVec2> = grid.iter().map(|d| parabolic(*d)).collect();
     let fixed = samples.at_grid_lights(grid, &grid_points);
@@ -662,18 +661,24 @@ pub fn interpolate_texel(
         method,
     };
     let (proxies, view_proxy) = forward.estimate(out, &mut result.counts);
+    // The prior is added back before the reciprocal blend: the fit is reciprocal, so the
+    // blend is the same either way, and the reciprocity residual is then measured on the
+    // values themselves, as without a prior.
+    if let Some(f) = prior {
+        add_prior(&f, grid, &proxies, out);
+    }
     if method.reciprocity {
         result.residual = reciprocal_blend(out, &proxies, &view_proxy, grid);
     }
-    if let Some(f) = prior {
-        add_prior(&f, grid, &proxies, out);
+    if prior.is_some() {
+        // The blended residual may overshoot below a fit that is brighter than the data.
+        out.iter_mut().for_each(|v| *v = v.map(|c| c.max(0.0)));
     }
     Ok(result)
 }
 
 /// Adds the prior back at every target that has an estimate (an empty target stays zero:
-/// no view measured anything there), clamping at zero: the blended residual may overshoot
-/// below a fit that is brighter than the data.
+/// no view measured anything there).
 fn add_prior(f: &Fit, grid: &[DVec3], proxies: &[f64], out: &mut [[f64; 3]]) {
     let n = grid.len();
     for (i, view) in grid.iter().enumerate() {
@@ -684,7 +689,7 @@ fn add_prior(f: &Fit, grid: &[DVec3], proxies: &[f64], out: &mut [[f64; 3]]) {
             }
             let fit = f.eval(*view, *light);
             let cos = light.z.max(0.0);
-            out[a] = std::array::from_fn(|c| (out[a][c] + fit[c] * cos).max(0.0));
+            out[a] = std::array::from_fn(|c| out[a][c] + fit[c] * cos);
         }
     }
 }
@@ -1165,6 +1170,71 @@ mod tests {
         };
         let (_, _, result) = run(&views, &set_of_view, &sets, &fibre_lobe, off);
         assert_eq!(result.residual.n, 0);
+    }
+
+    /// A glossy lobe narrower than the LED spacing (a Phong lobe of exponent 400 about a
+    /// tilted axis: about 3 degrees wide, where the LEDs are about 10 degrees apart) over a
+    /// dim diffuse base. Not of the fit's own family (a Gaussian in slopes).
+    fn narrow_gloss(view: DVec3, light: DVec3) -> [f64; 3] {
+        let axis = DVec3::new(0.35, 0.2, 1.0).normalize();
+        let h = (view + light).normalize();
+        let lobe = h.dot(axis).max(0.0).powi(400);
+        [0.5, 0.3, 0.2].map(|a| (0.05 * a + 2.0 * a * lobe) * light.z.max(0.0))
+    }
+
+    #[test]
+    fn the_fit_prior_recovers_a_lobe_between_the_leds() {
+        let (views, set_of_view, sets) = dome(24);
+        let err = |method| {
+            let (got, want, _) = run(&views, &set_of_view, &sets, &narrow_gloss, method);
+            rel_rmse(&got, &want)
+        };
+        let fixed_fit = Interpolation {
+            selection: Selection::Fixed,
+            ..Interpolation::default()
+        };
+        let (before, fit, default) = (
+            err(Interpolation::SECOND_RELEASE),
+            err(fixed_fit),
+            err(Interpolation::default()),
+        );
+        println!(
+            "a lobe between the LEDs at 24 steps: without the prior {before:.4}, with it {fit:.4}, \
+             the default (chosen per texel) {default:.4}"
+        );
+        // Measured: 0.314 without, 0.063 with the prior, 0.071 chosen per texel.
+        assert!(
+            fit < 0.1 && fit < 0.5 * before,
+            "without {before:.4}, with the prior {fit:.4}"
+        );
+        assert!(default < 0.1, "without {before:.4}, default {default:.4}");
+    }
+
+    #[test]
+    fn a_fit_that_explains_nothing_falls_back_to_the_plain_interpolation() {
+        // Values with no structure at all: no model explains them better than their mean.
+        let noise = |v: DVec3, l: DVec3| {
+            let x = (v.x * 12.9898 + v.y * 78.233 + l.x * 37.719 + l.y * 4.581 + l.z).sin();
+            let r = (x * 43758.5453).fract().abs();
+            [r, r, r].map(|c| c * l.z.max(0.0))
+        };
+        let (views, set_of_view, sets) = dome(4);
+        let with_prior = Interpolation {
+            selection: Selection::Fixed,
+            ..Interpolation::default()
+        };
+        let (got, _, result) = run(&views, &set_of_view, &sets, &noise, with_prior);
+        let explained = result.fit.expect("a fit is made").explained;
+        println!("noise: the fit explains {explained:.4}");
+        assert!(explained < MIN_EXPLAINED, "explained {explained}");
+        let (plain, _, _) = run(
+            &views,
+            &set_of_view,
+            &sets,
+            &noise,
+            Interpolation::SECOND_RELEASE,
+        );
+        assert_eq!(got, plain, "the prior is left out, bit for bit");
     }
 
     #[test]

@@ -28,8 +28,7 @@ pub mod store;
 pub mod surface;
 
 pub use interpolate::{
-    Interpolation, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend,
-    interpolate_texel,
+    Interpolation, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend, interpolate_texel,
 };
 pub use options::{Options, ReadMethod, ResampleError, TexelFootprint};
 pub use plan::{RunPlan, plan_run};

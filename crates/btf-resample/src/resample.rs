@@ -562,6 +562,7 @@ fn store_header(manifest: &Manifest, opts: &Options) -> StoreHeader {
     header.provenance = {
         let mut p = manifest.provenance.clone();
         p.insert("interpolation".into(), opts.interpolation.describe());
+        p.insert("footprint".into(), opts.footprint.name().into());
         if let Some(s) = &manifest.height_map {
             let what = s.describe();
             p.insert(
@@ -769,7 +770,7 @@ fn sample_image(
             continue;
         }
         let p_w = *rot * *p_s;
-        let Some(px) = project_sample_point(m, r.rotation as usize, r.camera as usize, *p_s) else {
+        let Some(px) = cam.project(p_w) else {
             cov.masked_outside += 1;
             continue;
         };
@@ -781,14 +782,8 @@ fn sample_image(
         };
         let value = match points.edges.get(t) {
             Some(edges) => {
-                let corners = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)].map(|(a, b)| {
-                    project_sample_point(
-                        m,
-                        r.rotation as usize,
-                        r.camera as usize,
-                        *p_s + a * edges[0] + b * edges[1],
-                    )
-                });
+                let corners = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+                    .map(|(a, b)| cam.project(*rot * (*p_s + a * edges[0] + b * edges[1])));
                 match corners {
                     [Some(a), Some(b), Some(c), Some(d)] => footprint.area([a, b, c, d], px),
                     _ => Err(Masked::Outside),
@@ -896,8 +891,12 @@ impl Pixels<'_> {
     /// centre's projection `px`.
     fn area(&self, quad: [DVec2; 4], px: DVec2) -> Result<[f64; 3], Masked> {
         let (w, h) = (self.image.width as f64, self.image.height as f64);
-        let lo = quad.iter().fold(DVec2::splat(f64::INFINITY), |a, q| a.min(*q));
-        let hi = quad.iter().fold(DVec2::splat(f64::NEG_INFINITY), |a, q| a.max(*q));
+        let lo = quad
+            .iter()
+            .fold(DVec2::splat(f64::INFINITY), |a, q| a.min(*q));
+        let hi = quad
+            .iter()
+            .fold(DVec2::splat(f64::NEG_INFINITY), |a, q| a.max(*q));
         if !(lo.x >= 0.0 && lo.y >= 0.0 && hi.x <= w && hi.y <= h) {
             return Err(Masked::Outside);
         }
@@ -914,20 +913,25 @@ impl Pixels<'_> {
         };
         let (i0, i1) = ((lo.x - 0.5).ceil() as usize, (hi.x - 0.5).floor() as isize);
         let (j0, j1) = ((lo.y - 0.5).ceil() as usize, (hi.y - 0.5).floor() as isize);
-        let taps: Vec<(usize, usize, f64)> = (j0 as isize..=j1)
+        // The covered pixels and the block they span, without allocating (this runs once
+        // per texel and image).
+        let mut block: Option<[usize; 4]> = None;
+        let mut n = 0usize;
+        let covered = (j0 as isize..=j1)
             .flat_map(|j| (i0 as isize..=i1).map(move |i| (i as usize, j as usize)))
-            .filter(|&(i, j)| inside(DVec2::new(i as f64 + 0.5, j as f64 + 0.5)))
-            .map(|(i, j)| (i, j, 1.0))
-            .collect();
-        let Some(block) = taps.iter().fold(None, |b: Option<[f64; 4]>, &(i, j, _)| {
-            let (x, y) = (i as f64, j as f64);
-            Some(b.map_or([x, x + 1.0, y, y + 1.0], |b| {
-                [b[0].min(x), b[1].max(x + 1.0), b[2].min(y), b[3].max(y + 1.0)]
-            }))
-        }) else {
+            .filter(|&(i, j)| inside(DVec2::new(i as f64 + 0.5, j as f64 + 0.5)));
+        for (i, j) in covered.clone() {
+            n += 1;
+            block = Some(block.map_or([i, i, j, j], |b| {
+                [b[0].min(i), b[1].max(i), b[2].min(j), b[3].max(j)]
+            }));
+        }
+        let Some([bi0, bi1, bj0, bj1]) = block else {
             return self.bilinear(px);
         };
-        self.mean(taps.into_iter(), block)
+        let w = 1.0 / n as f64;
+        let edges = [bi0 as f64, bi1 as f64 + 1.0, bj0 as f64, bj1 as f64 + 1.0];
+        self.mean(covered.map(|(i, j)| (i, j, w)), edges)
     }
 }
 
@@ -1014,6 +1018,67 @@ mod tests {
              [images]\npattern = \"r{{rotation}}c{{camera}}l{{led}}.exr\"\n"
         );
         Manifest::parse(&text, Path::new("m.toml"), Path::new(".")).unwrap()
+    }
+
+    /// A checkerboard four checks to a texel, seen by the zenith camera: the area footprint
+    /// reads every texel as its area average (half and half), where the point footprint
+    /// reads whichever check the centre falls on.
+    #[test]
+    fn a_checkerboard_finer_than_the_texels_resamples_to_its_area_average() {
+        let m = manifest(15, "[0.0]");
+        let cam = &m.device.cameras[0];
+        let rot = m.device.turntable.sample_to_world(0.0);
+        let [w, h] = cam.image_size.map(|v| v as usize);
+        let texel_mm = 30.0 / 15.0;
+        // Checks of a quarter texel, shifted by an eighth so that texel centres fall inside a
+        // check (never on a corner between four).
+        let check = texel_mm / 4.0;
+        let value = |x: f64, y: f64| {
+            let (i, j) = (
+                ((x + check / 2.0) / check).floor(),
+                ((y + check / 2.0) / check).floor(),
+            );
+            if (i + j).rem_euclid(2.0) == 0.0 {
+                1.0f32
+            } else {
+                0.0
+            }
+        };
+        let mut image = btf_capture::RgbImage::new(w, h);
+        let normal = rot * DVec3::Z;
+        for j in 0..h {
+            for i in 0..w {
+                let d = cam.pixel_ray(DVec2::new(i as f64 + 0.5, j as f64 + 0.5));
+                let hit = cam.centre() + d * (-cam.centre().dot(normal) / d.dot(normal));
+                let q = rot.transpose() * hit;
+                image.pixels[j * w + i] = [value(q.x, q.y); 3];
+            }
+        }
+        let on_sample = |_: DVec2, _: f64| true;
+        let pixels = Pixels {
+            image: &image,
+            saturation: f32::INFINITY,
+            on_sample: &on_sample,
+            z: 0.0,
+        };
+        let half = 0.5 * texel_mm;
+        let (mut worst_area, mut worst_point) = (0.0f64, 0.0f64);
+        for t in (7 * 15 + 3)..(7 * 15 + 12) {
+            let p = texel_centre(&m, t);
+            let px = project_sample_point(&m, 0, 0, p).unwrap();
+            let quad = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)].map(|(a, b)| {
+                project_sample_point(&m, 0, 0, p + DVec3::new(a * half, b * half, 0.0)).unwrap()
+            });
+            let area = pixels.area(quad, px).ok().unwrap()[0];
+            let point = pixels.bilinear(px).ok().unwrap()[0];
+            worst_area = worst_area.max((area - 0.5).abs());
+            worst_point = worst_point.max((point - 0.5).abs());
+        }
+        println!(
+            "checkerboard: area footprint within {worst_area:.4} of 0.5, point {worst_point:.4}"
+        );
+        assert!(worst_area < 0.02, "area footprint: {worst_area}");
+        assert!(worst_point > 0.45, "point footprint: {worst_point}");
     }
 
     #[test]

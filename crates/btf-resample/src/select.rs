@@ -17,8 +17,8 @@
 
 use crate::fit::Fit;
 use crate::interpolate::{
-    Interpolation, LightSet, MIN_COS, MIN_EXPLAINED, Prior, Quantity, Samples, Selection,
-    TexelCapture, ViewBlend, ViewBlender, Views, fit_capture,
+    Interpolation, LightSet, LightValue, MIN_COS, MIN_EXPLAINED, Prior, Quantity, Samples,
+    Selection, TexelCapture, ViewBlend, ViewBlender, Views, fit_capture,
 };
 use btf_core::interp::TriangulationError;
 
@@ -51,8 +51,8 @@ pub const HOLD_SHARE: f64 = 1.0 / 6.0;
 /// A candidate replaces the given method only if its held-out squared error is lower by at
 /// least this share.
 pub const MARGIN: f64 = 0.05;
-/// At most this many held-out samples are predicted per texel.
-const MAX_PAIRS: usize = 480;
+/// At most this many held-out samples are predicted per texel (each both ways round).
+const MAX_PAIRS: usize = 240;
 /// The seed of the held-out draw.
 const SEED: u64 = 0x5eed_0f_c0ffee;
 
@@ -147,15 +147,7 @@ pub(crate) fn choose(
                 continue;
             }
             if let Some(rho) = (capture.sample)(m, k) {
-                let (v, l) = (capture.views[m], lights[k]);
-                pairs.push((v, l, rho));
-                // By reciprocity the same sample measures the swapped pair, with its light
-                // between the LEDs and its view among the LEDs: the kind of target the
-                // grid has everywhere (at the pair as measured, each kept view's light
-                // blend is exact at the LED, which flatters the forward estimate).
-                if v.z >= MIN_COS {
-                    pairs.push((l, v, rho.map(|c| c * v.z / l.z)));
-                }
+                pairs.push((capture.views[m], lights[k], rho));
             }
         }
     }
@@ -169,22 +161,52 @@ pub(crate) fn choose(
     if views.unique.len() < 3 {
         return Ok(given_chosen(fit));
     }
+    // Per (samples, view blend), the estimates at every held-out pair both ways round, once:
+    // the candidates with and without reciprocity read the same two.
     let mut errors = [f64::INFINITY; CANDIDATES.len()];
-    for (index, error) in errors.iter_mut().enumerate() {
-        let method = candidate(index);
-        let (samples, prior) = match (method.prior, &with_fit) {
+    for (prior_kind, view_blend) in [
+        (Prior::None, ViewBlend::Aligned),
+        (Prior::Fit, ViewBlend::Aligned),
+        (Prior::None, ViewBlend::Separable),
+        (Prior::Fit, ViewBlend::Separable),
+    ] {
+        let (samples, prior) = match (prior_kind, &with_fit) {
             (Prior::None, _) => (&plain, None),
             (Prior::Fit, Some(s)) => (s, usable.as_ref()),
             (Prior::Fit, None) => continue,
         };
-        let blender = ViewBlender::new(samples, &views, method.view_blend)?;
-        *error = pairs
-            .iter()
-            .map(|&(v, l, rho)| {
-                let got = predict(&blender, method.reciprocity, prior, v, l);
-                (0..3).map(|c| (got[c] - rho[c]).powi(2)).sum::<f64>()
-            })
-            .sum();
+        let blender = ViewBlender::new(samples, &views, view_blend)?;
+        let (mut with_rec, mut without) = (0.0, 0.0);
+        for &(v, l, rho) in &pairs {
+            let (there, back) = (blender.at(v, l), blender.at(l, v));
+            let base = prior.map_or([0.0; 3], |f| f.eval(v, l));
+            // The sample as measured, at (v, l), and by reciprocity at (l, v), where the
+            // light lies between the LEDs as on the grid: f_r is the same, rho scales by
+            // the cosine of the other direction.
+            let mut add = |forward: LightValue, reciprocal: LightValue, cos_l: f64, cos_v: f64| {
+                let want = rho.map(|c| c * cos_l / l.z);
+                let err = |fr: [f64; 3]| {
+                    (0..3)
+                        .map(|c| (((fr[c] + base[c]) * cos_l).max(0.0) - want[c]).powi(2))
+                        .sum::<f64>()
+                };
+                without += err(blend(forward, None));
+                with_rec += err(blend(
+                    forward,
+                    (cos_v >= MIN_COS).then_some(reciprocal).flatten(),
+                ));
+            };
+            add(there, back, l.z, v.z);
+            if v.z >= MIN_COS {
+                add(back, there, v.z, l.z);
+            }
+        }
+        for (index, error) in errors.iter_mut().enumerate() {
+            let (vb, rec, p) = CANDIDATES[index];
+            if (vb, p) == (view_blend, prior_kind) {
+                *error = if rec { with_rec } else { without };
+            }
+        }
     }
     let best = (0..CANDIDATES.len())
         .min_by(|&a, &b| errors[a].total_cmp(&errors[b]))
@@ -204,24 +226,11 @@ pub(crate) fn choose(
     })
 }
 
-/// A candidate's estimate of rho at one pair: the forward estimate, blended with the
-/// reciprocal one as the grid's reciprocal blend does, plus the prior.
-fn predict(
-    blender: &ViewBlender,
-    reciprocity: bool,
-    prior: Option<&Fit>,
-    view: glam::DVec3,
-    light: glam::DVec3,
-) -> [f64; 3] {
+/// The estimate in f_r of a pair from its forward estimate and, with reciprocity, the
+/// reciprocal one, weighted as the grid's reciprocal blend weights them.
+fn blend(forward: LightValue, reciprocal: LightValue) -> [f64; 3] {
     let exact = |e: f64| if e < 1e-12 { 0.0 } else { e };
-    let forward = blender.at(view, light);
-    let reciprocal = if reciprocity && view.z >= MIN_COS {
-        blender.at(light, view)
-    } else {
-        None
-    };
-    // In f_r: forward at (v, l) and, by reciprocity, the estimate at (l, v).
-    let fr = match (forward, reciprocal) {
+    match (forward, reciprocal) {
         (Some((f, _, ef)), Some((r, _, er))) => {
             let (ef, er) = (exact(ef), exact(er));
             let (wf, wr) = if ef == 0.0 {
@@ -235,7 +244,5 @@ fn predict(
         }
         (Some((f, _, _)), None) | (None, Some((f, _, _))) => f,
         (None, None) => [0.0; 3],
-    };
-    let base = prior.map_or([0.0; 3], |f| f.eval(view, light));
-    std::array::from_fn(|c| ((fr[c] + base[c]) * light.z).max(0.0))
+    }
 }

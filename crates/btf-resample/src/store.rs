@@ -345,8 +345,16 @@ impl StoreWriter {
         per_texel: &[[f32; 4]],
         table: &[f32],
     ) -> Result<StoreHeader, StoreError> {
-        let columns = self.header.texel_table.as_ref().map_or(0, |t| t.columns.len());
-        assert_eq!(table.len(), columns * self.header.n_texels(), "one row per texel");
+        let columns = self
+            .header
+            .texel_table
+            .as_ref()
+            .map_or(0, |t| t.columns.len());
+        assert_eq!(
+            table.len(),
+            columns * self.header.n_texels(),
+            "one row per texel"
+        );
         assert_eq!(
             self.texels_written,
             self.header.n_texels(),
@@ -732,11 +740,16 @@ impl StoreSet {
     /// The texel table of the whole store, `None` unless every band has one (with the
     /// same columns).
     pub fn texel_table(&self) -> Result<Option<Vec<f32>>, StoreError> {
-        let columns = self.parts.first().and_then(|p| p.header.texel_table.clone());
+        let columns = self
+            .parts
+            .first()
+            .and_then(|p| p.header.texel_table.clone());
         let mut all = Vec::new();
         for p in &self.parts {
             match (p.texel_table()?, &p.header.texel_table) {
-                (Some(rows), Some(t)) if Some(t.columns.clone()) == columns.as_ref().map(|c| c.columns.clone()) => {
+                (Some(rows), Some(t))
+                    if Some(t.columns.clone()) == columns.as_ref().map(|c| c.columns.clone()) =>
+                {
                     all.extend(rows)
                 }
                 _ => return Ok(None),

@@ -59,11 +59,18 @@ pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 11] = [
 pub(crate) const DEFAULT_METHOD: usize = 10;
 
 pub(crate) fn resample_flags(flags: [&str; 6]) -> Vec<String> {
-    ["--interpolation", "--reciprocity", "--quantity", "--prior", "--selection", "--footprint"]
-        .iter()
-        .zip(flags)
-        .flat_map(|(k, v)| [k.to_string(), v.to_owned()])
-        .collect()
+    [
+        "--interpolation",
+        "--reciprocity",
+        "--quantity",
+        "--prior",
+        "--selection",
+        "--footprint",
+    ]
+    .iter()
+    .zip(flags)
+    .flat_map(|(k, v)| [k.to_string(), v.to_owned()])
+    .collect()
 }
 
 pub(crate) fn bench_resample(full: bool) -> Result<(), String> {

@@ -146,7 +146,10 @@ fn states_section(i: &Inputs, md: &mut String) -> Result<Vec<Value>> {
         "Errors are relative RMSE of linear RGB over {} and every grid direction: \
          resampling against the analytic truth (synthetic input only), the DFMF file against \
          the uncompressed resampled data, and the DFMF file against the truth (the error of \
-         the material the renderer gets).\n",
+         the material the renderer gets). **The truth is the model averaged over each \
+         texel's area** (4 x 4 points), what a texel means to the renderer's filters; the \
+         columns \"(point truth)\" give the same errors against the model at the texel \
+         centres, the reference before area texels.\n",
         i.settings
             .error_texels
             .map_or("every texel".to_string(), |n| format!(
@@ -155,8 +158,9 @@ fn states_section(i: &Inputs, md: &mut String) -> Result<Vec<Value>> {
     )?;
     writeln!(
         md,
-        "| state | resample vs truth | DFMF vs resampled | DFMF vs truth | rel. Frobenius Y / U / V | \
-         store MB | DFMF MB | ratio |\n|---|---|---|---|---|---|---|---|"
+        "| state | resample vs truth | resample vs truth (point truth) | DFMF vs resampled | \
+         DFMF vs truth | DFMF vs truth (point truth) | rel. Frobenius Y / U / V | store MB | \
+         DFMF MB | ratio |\n|---|---|---|---|---|---|---|---|---|---|"
     )?;
     let mut states = Vec::new();
     let mut coverage_rows = String::new();
@@ -172,11 +176,13 @@ fn states_section(i: &Inputs, md: &mut String) -> Result<Vec<Value>> {
         let ratio = (dfmf_bytes > 0).then(|| store_bytes as f64 / dfmf_bytes as f64);
         writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {:.1} | {:.2} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.2} | {} |",
             st.name,
             fmt(r.and_then(|r| num(r, "rel_rmse")), 4),
+            fmt(r.and_then(|r| num(r, "rel_rmse_point")), 4),
             fmt(c.and_then(|c| num(c, "rel_rmse_vs_resampled")), 4),
             fmt(c.and_then(|c| num(c, "rel_rmse_vs_truth")), 4),
+            fmt(c.and_then(|c| num(c, "rel_rmse_vs_truth_point")), 4),
             frob.join(" / "),
             store_bytes as f64 / 1e6,
             dfmf_bytes as f64 / 1e6,
@@ -203,9 +209,12 @@ fn states_section(i: &Inputs, md: &mut String) -> Result<Vec<Value>> {
         }
         states.push(json!({
             "name": st.name,
+            "truth": "area",
             "resample_rel_rmse_vs_truth": r.and_then(|r| num(r, "rel_rmse")),
+            "resample_rel_rmse_vs_point_truth": r.and_then(|r| num(r, "rel_rmse_point")),
             "dfmf_rel_rmse_vs_resampled": c.and_then(|c| num(c, "rel_rmse_vs_resampled")),
             "dfmf_rel_rmse_vs_truth": c.and_then(|c| num(c, "rel_rmse_vs_truth")),
+            "dfmf_rel_rmse_vs_point_truth": c.and_then(|c| num(c, "rel_rmse_vs_truth_point")),
             "rel_frob": frob,
             "store_bytes": store_bytes,
             "dfmf_bytes": dfmf_bytes,

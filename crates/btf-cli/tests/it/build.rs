@@ -105,6 +105,7 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
         "| resample.along |",
         "Masked and filled",
         "DFMF vs truth",
+        "averaged over each texel's area",
         "sweep.png",
     ] {
         assert!(report.contains(needle), "{needle}");

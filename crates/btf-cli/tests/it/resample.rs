@@ -18,13 +18,19 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
 
     // Threshold, noise-free, default UBO151 grid. The default capture has 4 turntable steps,
     // so measured views lie on 4 spokes 90 degrees apart and the anisotropic fibre lobe must
-    // be interpolated across those gaps. The default interpolation (half-vector aligned, on
-    // f_r, with the reciprocal estimate) measures 0.218 (the separable baseline 0.377); the
-    // angular interpolation alone, fed with the model at the texel centres, costs 0.194, and
-    // clumps smaller than the pixel footprint add the rest (0.11 at the zenith view, where a
-    // camera measures directly; docs/benchmarks.md, "Resampling: error against run time"). The bounds leave 10 % headroom.
+    // be interpolated across those gaps. The default (area texels; the residual against each
+    // texel's fit, half-vector aligned, on f_r, with the reciprocal estimate, chosen per
+    // texel by held-out views) measures 0.155 against the area truth (0.190 against the
+    // point truth); the second release's default measured 0.194 (0.218), the separable
+    // baseline 0.35 (0.377; docs/benchmarks.md, "Resampling: error against run time"). The
+    // bounds leave 10 % headroom.
     let overall: f64 = bench_value(&out, "rel_rmse").parse().unwrap();
-    assert!(overall < 0.24, "relative RMSE {overall}");
+    assert!(overall < 0.17, "relative RMSE {overall}");
+    let point: f64 = bench_value(&out, "rel_rmse_point").parse().unwrap();
+    assert!(
+        point < 0.21 && point > overall,
+        "against the point truth {point}"
+    );
     // The material is a crop of a larger physical sample (margin 4 mm): edge texels keep
     // their grazing views and measure within 10 % of the central ones.
     let central: f64 = bench_value(&out, "rel_rmse_interior").parse().unwrap();
@@ -35,7 +41,8 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
     );
     assert!(text(&out).contains("0.00 % edge"), "{}", text(&out));
     // The separable baseline stays selectable, and the default beats it on this narrow,
-    // moving fibre lobe by the benchmark's factor (1.73), with a margin.
+    // moving fibre lobe by more than the benchmark's factor of the second release (1.73),
+    // with a margin.
     let baseline_store = dir.path().join("baseline.resampled");
     let baseline = resample(
         &manifest,
@@ -47,6 +54,12 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
             "off",
             "--quantity",
             "rho",
+            "--prior",
+            "none",
+            "--selection",
+            "fixed",
+            "--footprint",
+            "point",
         ],
     );
     assert!(baseline.status.success(), "{}", text(&baseline));
@@ -56,8 +69,9 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
         "baseline {base:.4}, default {overall:.4}"
     );
     let residual: f64 = bench_value(&out, "reciprocity_residual").parse().unwrap();
-    // Measured 0.038 on this noise-free capture (interpolation error only); 30 % margin.
-    assert!(residual < 0.05, "reciprocity residual {residual}");
+    // Measured 0.053 on this noise-free capture (interpolation error only; 0.038 in the
+    // second release, without the fit prior); 30 % margin.
+    assert!(residual < 0.07, "reciprocity residual {residual}");
     let view_rings = bench_value(&out, "rel_rmse_view_rings");
     let zenith: f64 = view_rings
         .split(',')
@@ -67,7 +81,9 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
         .unwrap()
         .parse()
         .unwrap();
-    assert!(zenith < 0.125, "relative RMSE at the zenith view {zenith}");
+    // Measured 0.042 against the area truth (0.11 against the point truth, the part of a
+    // texel's sub-texel detail a point truth counts as error).
+    assert!(zenith < 0.06, "relative RMSE at the zenith view {zenith}");
 
     // Without a margin (the material is the whole sample), grazing footprints of the edge
     // texels leave the sample and are masked, and the edge texels measure worse.
