@@ -395,7 +395,12 @@ pub fn angular_floor(
         };
         let mut out = vec![[0.0; 3]; dirs.len() * dirs.len()];
         if variant == FloorVariant::FitAlone {
-            let fit = btf_resample::interpolate::fit_capture(&capture, &|_| true);
+            let fit = btf_resample::interpolate::fit_capture(
+                &capture,
+                &|_| true,
+                btf_resample::fit::MAX_FIT_SAMPLES,
+                None,
+            );
             if let Some(f) = fit {
                 for (i, v) in dirs.iter().enumerate() {
                     for (j, l) in dirs.iter().enumerate() {

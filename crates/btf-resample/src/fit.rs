@@ -111,7 +111,8 @@ pub const PARAM_NAMES: [&str; N_PARAMS] = [
     "explained",
 ];
 
-/// At most this many samples enter one texel's fit.
+/// At most this many samples enter the fit a texel's interpolation uses (a fixed stride
+/// through its valid samples; more cost time and gained little on the benchmark's captures).
 pub const MAX_FIT_SAMPLES: usize = 400;
 /// Fewer valid samples than this and there is no fit.
 const MIN_FIT_SAMPLES: usize = 24;
@@ -129,6 +130,8 @@ const MAX_AXIS_THETA: f64 = 1.396;
 const LOSS_FLOOR: f64 = 2.0;
 /// Levenberg-Marquardt iterations of the first round.
 const LM_ITERATIONS: usize = 12;
+/// Iterations of the first round when started from an earlier fit.
+const WARM_ITERATIONS: usize = 5;
 /// Iterations of the re-weighted round, which starts from the first round's result.
 const ROBUST_ITERATIONS: usize = 5;
 
@@ -158,6 +161,25 @@ impl Fit {
                 + g * self.grazing[c]
                 + w * self.wide[c]
         })
+    }
+
+    /// The shape parameters `[theta, phi, psi, ln a1, ln a2, ln b]` of this fit ([`Shape::new`]).
+    fn shape_params(&self) -> [f64; 6] {
+        let a = self.axis;
+        let (theta, phi) = (a.z.clamp(-1.0, 1.0).acos(), a.y.atan2(a.x));
+        let (st, ct) = theta.sin_cos();
+        let (sp, cp) = phi.sin_cos();
+        let e1_0 = DVec3::new(cp * ct, sp * ct, -st);
+        let e2_0 = a.cross(e1_0);
+        let psi = self.tangent.dot(e2_0).atan2(self.tangent.dot(e1_0));
+        [
+            theta,
+            phi,
+            psi,
+            self.widths[0].ln(),
+            self.widths[1].ln(),
+            self.retro_width.ln(),
+        ]
     }
 
     /// The parameters as the store keeps them, in the order of [`PARAM_NAMES`].
@@ -378,9 +400,15 @@ impl Problem<'_> {
     }
 }
 
-/// Fits the model to a texel's valid samples; `None` with too few of them or when the fit
-/// does not come out finite.
-pub fn fit(all: &[FitSample]) -> Option<Fit> {
+/// Fits the model to a texel's valid samples, at most `max_samples` of them (an even stride
+/// through them); `None` with too few of them or when the fit does not come out finite.
+pub fn fit(all: &[FitSample], max_samples: usize) -> Option<Fit> {
+    fit_from(all, max_samples, None)
+}
+
+/// [`fit`], started from the shape of an earlier fit of the same texel (`start`, for example
+/// one on a subset of its views), with fewer iterations.
+pub fn fit_from(all: &[FitSample], max_samples: usize, start: Option<&Fit>) -> Option<Fit> {
     let valid: Vec<FitSample> = all
         .iter()
         .filter(|s| {
@@ -391,7 +419,7 @@ pub fn fit(all: &[FitSample]) -> Option<Fit> {
     if valid.len() < MIN_FIT_SAMPLES {
         return None;
     }
-    let stride = valid.len().div_ceil(MAX_FIT_SAMPLES);
+    let stride = valid.len().div_ceil(max_samples);
     let samples: Vec<FitSample> = valid.iter().step_by(stride).copied().collect();
     let lum = |s: &FitSample| (s.fr[0] + s.fr[1] + s.fr[2]) / 3.0;
     let mean = samples.iter().map(lum).sum::<f64>() / samples.len() as f64;
@@ -407,8 +435,11 @@ pub fn fit(all: &[FitSample]) -> Option<Fit> {
         samples: &samples,
         weights: scale.clone(),
     };
-    let start = initial_shape(&samples, lum);
-    let (p, solved) = problem.minimise(start, LM_ITERATIONS);
+    let (start, iterations) = match start {
+        Some(f) => (f.shape_params(), WARM_ITERATIONS),
+        None => (initial_shape(&samples, lum), LM_ITERATIONS),
+    };
+    let (p, solved) = problem.minimise(start, iterations);
     // One round of Cauchy re-weighting on the relative residuals (scale 0.5: a sample off
     // by half its value counts half).
     let robust: Vec<f64> = (0..samples.len())
@@ -596,7 +627,7 @@ mod tests {
                 fr: truth.eval(view, light),
             })
             .collect();
-        let f = fit(&samples).unwrap();
+        let f = fit(&samples, MAX_FIT_SAMPLES).unwrap();
         println!("{f:?}");
         assert!(f.explained > 0.999, "explained {}", f.explained);
         let worst = samples
@@ -639,13 +670,13 @@ mod tests {
             light: DVec3::Z,
             fr: [1.0; 3],
         };
-        assert!(fit(&[s; 10]).is_none());
+        assert!(fit(&[s; 10], MAX_FIT_SAMPLES).is_none());
         let nan = FitSample {
             fr: [f64::NAN; 3],
             ..s
         };
-        assert!(fit(&[nan; 100]).is_none());
+        assert!(fit(&[nan; 100], MAX_FIT_SAMPLES).is_none());
         let zero = FitSample { fr: [0.0; 3], ..s };
-        assert!(fit(&[zero; 100]).is_none());
+        assert!(fit(&[zero; 100], MAX_FIT_SAMPLES).is_none());
     }
 }

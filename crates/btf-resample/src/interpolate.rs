@@ -54,7 +54,7 @@
 //! value: both barycentric blends have one vertex of weight 1, the half-vector mirror of the
 //! view itself is the light itself, and the reciprocal estimate has a larger proxy.
 
-use crate::fit::{Fit, FitSample, fit};
+use crate::fit::{Fit, FitSample, MAX_FIT_SAMPLES, fit_from};
 use btf_core::colour::{decode_model11, encode_model11};
 use btf_core::interp::{Barycentric, DirectionTriangulation, TriangulationError, parabolic};
 use glam::{DVec2, DVec3};
@@ -633,7 +633,7 @@ pub fn interpolate_texel(
     let (method, fit) = match method.selection {
         Selection::Fixed => {
             let fit = (method.prior == Prior::Fit)
-                .then(|| fit_capture(capture, &|_| true))
+                .then(|| fit_capture(capture, &|_| true, MAX_FIT_SAMPLES, None))
                 .flatten();
             (method, fit)
         }
@@ -694,8 +694,14 @@ fn add_prior(f: &Fit, grid: &[DVec3], proxies: &[f64], out: &mut [[f64; 3]]) {
     }
 }
 
-/// The texel's fit to the samples of the views `keep` accepts, in f_r.
-pub fn fit_capture(capture: &TexelCapture, keep: &dyn Fn(usize) -> bool) -> Option<Fit> {
+/// The texel's fit to the samples of the views `keep` accepts, in f_r, from at most
+/// `max_samples` of them (started from `start`'s shape where given).
+pub fn fit_capture(
+    capture: &TexelCapture,
+    keep: &dyn Fn(usize) -> bool,
+    max_samples: usize,
+    start: Option<&Fit>,
+) -> Option<Fit> {
     let mut samples = Vec::new();
     for (m, view) in capture.views.iter().enumerate() {
         if !keep(m) {
@@ -715,7 +721,7 @@ pub fn fit_capture(capture: &TexelCapture, keep: &dyn Fn(usize) -> bool) -> Opti
             }
         }
     }
-    fit(&samples)
+    fit_from(&samples, max_samples, start)
 }
 
 /// The view blend of one capture's (merged) measured views: the triangulation of their
@@ -1198,6 +1204,7 @@ mod tests {
             err(fixed_fit),
             err(Interpolation::default()),
         );
+
         println!(
             "a lobe between the LEDs at 24 steps: without the prior {before:.4}, with it {fit:.4}, \
              the default (chosen per texel) {default:.4}"

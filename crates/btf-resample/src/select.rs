@@ -15,7 +15,7 @@
 //! the fit prior's prediction of the held-back views is honest) and is the one the final
 //! interpolation uses.
 
-use crate::fit::Fit;
+use crate::fit::{Fit, MAX_FIT_SAMPLES};
 use crate::interpolate::{
     Interpolation, LightSet, LightValue, MIN_COS, MIN_EXPLAINED, Prior, Quantity, Samples,
     Selection, TexelCapture, ViewBlend, ViewBlender, Views, fit_capture,
@@ -53,6 +53,8 @@ pub const HOLD_SHARE: f64 = 1.0 / 6.0;
 pub const MARGIN: f64 = 0.05;
 /// At most this many held-out samples are predicted per texel (each both ways round).
 const MAX_PAIRS: usize = 240;
+/// Samples of the fit the candidates are scored with.
+const SCORING_FIT_SAMPLES: usize = 200;
 /// The seed of the held-out draw.
 const SEED: u64 = 0x5eed_0f_c0ffee;
 
@@ -120,14 +122,18 @@ pub(crate) fn choose(
         .unwrap_or(0);
     let held = held_out(capture);
     let keep = |m: usize| held.binary_search(&m).is_err();
-    let fit = fit_capture(capture, &keep);
-    let given_chosen = |fit| Chosen {
+    // The fit the candidates are scored with sees the kept views only; a smaller one, as it
+    // only has to rank them. The texel's own fit, on every view, is made once the choice
+    // needs it.
+    let fit = fit_capture(capture, &keep, SCORING_FIT_SAMPLES, None);
+    let full_fit = || fit_capture(capture, &|_| true, MAX_FIT_SAMPLES, fit.as_ref());
+    let given_chosen = |_| Chosen {
         index: reference as u8,
         method: Interpolation {
             selection: Selection::Fixed,
             ..given
         },
-        fit,
+        fit: full_fit(),
     };
     if held.is_empty() {
         return Ok(given_chosen(fit));
@@ -222,7 +228,7 @@ pub(crate) fn choose(
     Ok(Chosen {
         index: index as u8,
         method: candidate(index),
-        fit,
+        fit: full_fit(),
     })
 }
 
