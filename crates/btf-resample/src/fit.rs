@@ -1,5 +1,5 @@
 //! A compact analytic reflectance fitted to one texel's measurements: the prior under the
-//! angular interpolation ([`crate::interpolate`], `--prior fit`).
+//! angular interpolation (the `interpolate` module, `--prior fit`).
 //!
 //! No interpolation of one view's light samples can put back a lobe narrower than the LED
 //! spacing: the peak falls between two LEDs and a barycentric blend cuts it off. A model

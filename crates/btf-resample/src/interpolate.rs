@@ -54,7 +54,7 @@
 //! value: both barycentric blends have one vertex of weight 1, the half-vector mirror of the
 //! view itself is the light itself, and the reciprocal estimate has a larger proxy.
 
-use crate::fit::{Fit, FitSample, MAX_FIT_SAMPLES, fit_from};
+use crate::fit::{Fit, FitSample, fit_from};
 use btf_core::colour::{decode_model11, encode_model11};
 use btf_core::interp::{Barycentric, DirectionTriangulation, TriangulationError, parabolic};
 use glam::{DVec2, DVec3};
@@ -82,7 +82,7 @@ pub enum Quantity {
 }
 
 /// What the blends act on: the measurements themselves, or what a fitted model of the texel
-/// leaves of them ([`crate::fit`]).
+/// leaves of them (the `fit` module).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Prior {
     /// No prior: the measurements are blended (`none`).
@@ -94,12 +94,12 @@ pub enum Prior {
 }
 
 /// Whether every texel takes the method as given, or the method that predicts its own
-/// held-out measurements best ([`crate::select`]).
+/// held-out measurements best (the `select` module).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Selection {
     /// The method as given (`fixed`).
     Fixed,
-    /// Per texel, the candidate of [`crate::select::CANDIDATES`] that predicts a held-back
+    /// Per texel, the candidate of `select::CANDIDATES` that predicts a held-back
     /// share of the texel's measured views best (`held-out`); the method as given is the
     /// candidate a texel keeps unless another predicts clearly better.
     HeldOut,
@@ -372,7 +372,7 @@ pub struct TexelResult {
     pub residual: Residual,
     /// The texel's reflectance fit, where the method fitted one (whether or not it was used).
     pub fit: Option<Fit>,
-    /// With the held-out selection: the index in [`crate::select::CANDIDATES`] of the
+    /// With the held-out selection: the index in `select::CANDIDATES` of the
     /// method the texel took (`None`: the method as given, without a selection).
     pub choice: Option<u8>,
 }
@@ -616,36 +616,23 @@ impl Views {
     }
 }
 
-/// Interpolates one texel onto `grid` (unit vectors, used for views and lights alike):
-/// `out[light + view * n]` receives linear RGB rho.
-pub fn interpolate_texel(
+/// Interpolates one texel onto `grid` with a method that is not chosen per texel
+/// (`method.selection` is not read) and the texel's `fit` (used where the method's prior is
+/// the fit and it explains enough): what `texel::interpolate_texel` runs once the method is
+/// known.
+pub(crate) fn interpolate_with(
     capture: &TexelCapture,
+    sets: &[LightSet],
     grid: &[DVec3],
     method: Interpolation,
+    fit: Option<Fit>,
     out: &mut [[f64; 3]],
 ) -> Result<TexelResult, TriangulationError> {
     let n = grid.len();
-    assert_eq!(out.len(), n * n, "one texel's output");
-    assert!(method.check().is_ok(), "callers check the method first");
-    assert_eq!(capture.views.len(), capture.light_set_of_view.len());
-    let sets = light_sets(capture)?;
     let mut result = TexelResult::default();
-    let (method, fit) = match method.selection {
-        Selection::Fixed => {
-            let fit = (method.prior == Prior::Fit)
-                .then(|| fit_capture(capture, &|_| true, MAX_FIT_SAMPLES, None))
-                .flatten();
-            (method, fit)
-        }
-        Selection::HeldOut => {
-            let chosen = crate::select::choose(capture, &sets, method)?;
-            result.choice = Some(chosen.index);
-            (chosen.method, chosen.fit)
-        }
-    };
     result.fit = fit;
     let prior = fit.filter(|f| method.prior == Prior::Fit && f.explained >= MIN_EXPLAINED);
-    let samples = Samples::new(capture, &sets, method.quantity, prior.as_ref(), &|_| true);
+    let samples = Samples::new(capture, sets, method.quantity, prior.as_ref(), &|_| true);
     let grid_points: Vec<DVec2> = grid.iter().map(|d| parabolic(*d)).collect();
     let fixed = samples.at_grid_lights(grid, &grid_points);
     let views = Views::new(capture, &|m| (0..n).any(|j| fixed[m * n + j].is_some()));
@@ -942,6 +929,7 @@ fn reciprocal_blend(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::texel::interpolate_texel;
     use btf_capture::device::dome2;
     use btf_core::grid::AngularGrid;
     use btf_core::interp::parabolic_inverse;

@@ -2,7 +2,9 @@
 //! angular grid, in colour model 11, written to an on-disk store that the compressor streams
 //! in texel ranges ([`store`]); the resampling itself, with its masking and fill rules and
 //! its memory budget, is in [`resample`], and the angular interpolation of one texel, a pure
-//! function of directions and samples with its methods, in [`interpolate`]; a texel's
+//! function of directions and samples with its methods, in [`interpolate`] (with the
+//! per-texel reflectance fit its prior is, [`fit`], the per-texel choice of method by
+//! held-out views, [`select`], and both put together for one texel, [`texel`]); a texel's
 //! surface point, frame and visibility through the capture's height map in [`surface`];
 //! how a run reads the images (tiles or one read into buckets on a scratch disk), chosen
 //! and printed before it starts, in [`plan`] and [`scratch`].
@@ -26,9 +28,10 @@ pub mod scratch;
 pub mod select;
 pub mod store;
 pub mod surface;
+pub mod texel;
 
 pub use interpolate::{
-    Interpolation, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend, interpolate_texel,
+    Interpolation, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend,
 };
 pub use options::{Options, ReadMethod, ResampleError, TexelFootprint};
 pub use plan::{RunPlan, plan_run};
@@ -38,3 +41,4 @@ pub use resample::{
 };
 pub use store::{Coverage, StoreHeader, StoreReader, StoreSet, StoreWriter};
 pub use surface::{Relief, TexelSurface};
+pub use texel::interpolate_texel;

@@ -33,14 +33,13 @@
 //! store, bit for bit. A run may cover a band of texel rows only (a partial store, for
 //! one state on several machines).
 
-use crate::interpolate::{
-    Interpolation, Prior, Residual, Selection, TexelCapture, interpolate_texel,
-};
+use crate::interpolate::{Interpolation, Prior, Residual, Selection, TexelCapture};
 use crate::options::{Options, ReadMethod, ResampleError, TexelFootprint};
 use crate::plan::{RunPlan, SURFACE_CHUNK, plan_run};
 use crate::scratch::Buckets;
 use crate::store::{Coverage, StoreHeader, StoreWriter};
 use crate::surface::{Relief, TexelSurface, height_map_in_use, texel_surface};
+use crate::texel::interpolate_texel;
 use btf_capture::{Manifest, read_rgb};
 use btf_core::colour::encode_model11;
 use glam::{DMat3, DVec2, DVec3};
@@ -335,6 +334,22 @@ struct Totals {
     choices: [u64; crate::select::CANDIDATES.len()],
 }
 
+impl Totals {
+    /// Adds one texel's output (with its row of the texel table where the run writes one).
+    fn add(&mut self, o: &TexelOutput, with_table: bool) {
+        self.per_texel_cov.push(o.fractions);
+        self.coverage.add(&o.coverage);
+        self.residual.add(&o.residual);
+        self.per_texel_residual.push(o.residual.relative());
+        if with_table {
+            self.table.extend(texel_row(o));
+            if let Some(c) = o.choice {
+                self.choices[c as usize] += 1;
+            }
+        }
+    }
+}
+
 /// Reads one image for `points`, masking its column when it is missing or unreadable and
 /// `skip_missing` is on.
 fn sample_or_skip(
@@ -488,18 +503,7 @@ pub fn resample_planned(
             };
             let outputs = texels.interpolate(values)?;
             writer.write_texels(values)?;
-            for o in outputs {
-                totals.per_texel_cov.push(o.fractions);
-                totals.coverage.add(&o.coverage);
-                totals.residual.add(&o.residual);
-                totals.per_texel_residual.push(o.residual.relative());
-                if with_table {
-                    totals.table.extend(texel_row(&o));
-                    if let Some(c) = o.choice {
-                        totals.choices[c as usize] += 1;
-                    }
-                }
-            }
+            outputs.iter().for_each(|o| totals.add(o, with_table));
         }
     }
     let header = writer.finish_with_table(totals.coverage, &totals.per_texel_cov, &totals.table)?;

@@ -96,18 +96,27 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
     let mut rows = Vec::new();
     let mut ring_rows = Vec::new();
     let mut floor_rows = Vec::new();
-    // (material, steps, relative noise, absolute noise, every method or the default only)
-    let mut captures: Vec<(&str, u32, f64, f64, bool)> = Vec::new();
+    // (material, steps, relative noise, absolute noise, the rows of RESAMPLE_METHODS run)
+    let all: Vec<usize> = (0..RESAMPLE_METHODS.len()).collect();
+    // The held-out materials: the baseline, the second release and the default only.
+    let held_out = vec![0, 4, DEFAULT_METHOD];
+    let default_only = vec![DEFAULT_METHOD];
+    let mut captures: Vec<(&str, u32, f64, f64, &[usize])> = Vec::new();
     for material in ["velvet-default", "velvet-shiny"] {
         for steps in [4, 12, 24] {
-            captures.push((material, steps, 0.0, 0.0, true));
+            captures.push((material, steps, 0.0, 0.0, &all));
         }
     }
-    captures.push(("velvet-default", 4, 0.02, 1e-4, false));
-    if full {
-        captures.push(("dome2-full", 12, 0.0, 0.0, false));
+    for material in ["satin-weave", "felt-mat"] {
+        for steps in [4, 24] {
+            captures.push((material, steps, 0.0, 0.0, &held_out));
+        }
     }
-    for &(material, steps, rel, abs, all_methods) in &captures {
+    captures.push(("velvet-default", 4, 0.02, 1e-4, &default_only));
+    if full {
+        captures.push(("dome2-full", 12, 0.0, 0.0, &default_only));
+    }
+    for &(material, steps, rel, abs, method_rows) in &captures {
         let cap = dir.join("capture");
         let _ = std::fs::remove_dir_all(&cap);
         let capture_label = if rel > 0.0 {
@@ -136,12 +145,8 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
         ])?;
         let manifest = s(&cap.join("along/manifest.toml"));
         let store = dir.join("along.resampled");
-        let methods: Vec<_> = if all_methods {
-            RESAMPLE_METHODS.to_vec()
-        } else {
-            vec![RESAMPLE_METHODS[DEFAULT_METHOD]]
-        };
-        let mut baseline_per_image = None;
+        let methods: Vec<_> = method_rows.iter().map(|&i| RESAMPLE_METHODS[i]).collect();
+        let (mut baseline_per_image, mut second_per_image) = (None, None);
         for (label, flags) in methods {
             let mut args = vec![
                 "resample".into(),
@@ -160,6 +165,9 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
             let per_image = secs / images;
             if label.contains("baseline") {
                 baseline_per_image = Some(per_image);
+            }
+            if label.contains("(second release)") {
+                second_per_image = Some(per_image);
             }
             let (views, lights) = (
                 rings(&get("rel_rmse_view_rings")),
@@ -189,6 +197,9 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
                 baseline_per_image
                     .map(|b| format!("{:.2}", per_image / b))
                     .unwrap_or_default(),
+                second_per_image
+                    .map(|b| format!("{:.2}", per_image / b))
+                    .unwrap_or_default(),
                 get("rel_rmse"),
                 get("rel_rmse_point"),
                 get("rel_rmse_interior"),
@@ -213,7 +224,7 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
                 .iter()
                 .rev()
                 .find(|r| r[1] == capture_label && r[2].contains("(default)"))
-                .map(|r| r[6].clone())
+                .map(|r| r[7].clone())
                 .unwrap_or_default();
             // The floor of the default method (the fit prior on, chosen per texel).
             let out = btf_output(&["resample-floor".into(), manifest.clone()])?;
@@ -243,6 +254,7 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
         "images",
         "resample s",
         "time per image vs baseline",
+        "time per image vs second release",
         "rel RMSE (area truth)",
         "rel RMSE (point truth)",
         "central",
@@ -283,7 +295,7 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
             .iter()
             .filter(|r| r[0] == material && !r[1].contains("noise"))
         {
-            csv += &format!("{},{},{}\n", r[2].replace(',', ";"), r[4], r[6]);
+            csv += &format!("{},{},{}\n", r[2].replace(',', ";"), r[4], r[7]);
         }
         let csv_path = dir.join(format!("plot-{material}.csv"));
         std::fs::write(&csv_path, csv).map_err(|e| e.to_string())?;

@@ -134,10 +134,13 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
         .trim_matches('"')
         .parse()
         .unwrap();
-    // Measured 0.153 on this capture (1 turntable step, 16 x 16 texels); the bound leaves
-    // 30 %, so a regression of the resampling, compression or renderer shows.
+    // Measured 0.231 on this capture (1 turntable step, 16 x 16 texels; 0.153 before the
+    // fit prior and area texels, although the resampled error fell from 0.48 to 0.44: with
+    // every camera on one spoke, the render's view lies where no camera was and the fit's
+    // lobe is extrapolated there); the bound leaves 30 %, so a regression of the
+    // resampling, compression or renderer shows.
     println!("render against the truth: {e}");
-    assert!(e.is_finite() && e > 0.0 && e < 0.20, "{e}");
+    assert!(e.is_finite() && e > 0.0 && e < 0.30, "{e}");
     assert!(a.join("previews/render-along-truth.png").is_file());
 
     // Nothing changed: nothing runs.
@@ -207,8 +210,13 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
             .unwrap();
         let waited = std::time::Instant::now();
         while !marker.exists() {
+            if let Some(status) = child.try_wait().unwrap() {
+                let mut err = String::new();
+                std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+                panic!("the build ended ({status}) before resample.along half-way:\n{err}");
+            }
             assert!(
-                waited.elapsed().as_secs() < 600 && child.try_wait().unwrap().is_none(),
+                waited.elapsed().as_secs() < 600,
                 "the build never reached resample.along half-way"
             );
             std::thread::sleep(std::time::Duration::from_millis(50));
