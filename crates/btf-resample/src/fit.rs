@@ -129,11 +129,11 @@ const MAX_AXIS_THETA: f64 = 1.396;
 /// on `velvet-shiny` at 4 steps, `btf resample-floor`.)
 const LOSS_FLOOR: f64 = 2.0;
 /// Levenberg-Marquardt iterations of the first round.
-const LM_ITERATIONS: usize = 12;
+const LM_ITERATIONS: usize = 10;
 /// Iterations of the first round when started from an earlier fit.
-const WARM_ITERATIONS: usize = 5;
+const WARM_ITERATIONS: usize = 3;
 /// Iterations of the re-weighted round, which starts from the first round's result.
-const ROBUST_ITERATIONS: usize = 5;
+const ROBUST_ITERATIONS: usize = 4;
 
 /// One measured sample: directions in the texel frame, f_r in linear RGB.
 #[derive(Clone, Copy, Debug)]
@@ -525,10 +525,24 @@ fn initial_shape(samples: &[FitSample], lum: impl Fn(&FitSample) -> f64) -> [f64
 }
 
 /// The non-negative least-squares solution of `min x'Gx - 2 x'b` over `x >= 0` with [`NB`]
-/// unknowns, by trying every set of free variables (fifteen) and keeping the best feasible.
+/// unknowns, by trying every set of free variables (thirty-one) and keeping the best feasible.
 fn nnls(g: &[[f64; NB]; NB], b: &[f64; NB]) -> [f64; NB] {
+    // The unconstrained minimum, where it is feasible, is the answer (the objective is
+    // convex): most shapes need no more than this one solve.
+    let mut a = [[0.0; 6]; 6];
+    let mut r = [0.0; 6];
+    for i in 0..NB {
+        a[i][..NB].copy_from_slice(&g[i]);
+        a[i][i] += 1e-12 * (g[i][i] + 1e-30);
+        r[i] = b[i];
+    }
+    if let Some(sol) = solve_n(a, r, NB)
+        && sol[..NB].iter().all(|&v| v >= 0.0)
+    {
+        return std::array::from_fn(|i| sol[i]);
+    }
     let mut best = ([0.0; NB], 0.0);
-    for mask in 1u32..(1 << NB) {
+    for mask in 1u32..(1 << NB) - 1 {
         let free: Vec<usize> = (0..NB).filter(|i| mask & (1 << i) != 0).collect();
         let n = free.len();
         let mut a = [[0.0; 6]; 6];

@@ -56,7 +56,7 @@ const MAX_PAIRS: usize = 240;
 /// Samples of the fit the candidates are scored with.
 const SCORING_FIT_SAMPLES: usize = 200;
 /// The seed of the held-out draw.
-const SEED: u64 = 0x5eed_0f_c0ffee;
+const SEED: u64 = 0x005e_ed0f_c0ff_ee00;
 
 /// The method a texel takes, its index in [`CANDIDATES`] and its fit.
 pub(crate) struct Chosen {
