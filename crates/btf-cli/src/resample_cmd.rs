@@ -76,11 +76,11 @@ pub(crate) struct InterpolationArgs {
     /// off by the blend; the default) or `none` (the measurements themselves).
     #[arg(long, default_value = "fit", value_parser = btf_resample::Prior::ALL.map(|v| v.name()))]
     prior: String,
-    /// `held-out` (each texel takes the method, among aligned/separable x reciprocity
-    /// on/off x prior none/fit, that predicts a held-back sixth of its measured views best:
-    /// the method above unless another is clearly better; the default) or `fixed` (every
-    /// texel takes the method above).
-    #[arg(long, default_value = "held-out", value_parser = btf_resample::Selection::ALL.map(|v| v.name()))]
+    /// `fixed` (every texel takes the method above, the default) or `held-out` (each texel
+    /// takes the method, among aligned/separable x reciprocity on/off x prior none/fit, that
+    /// predicts a held-back sixth of its measured views best: the method above unless
+    /// another is clearly better).
+    #[arg(long, default_value = "fixed", value_parser = btf_resample::Selection::ALL.map(|v| v.name()))]
     selection: String,
 }
 

@@ -125,15 +125,17 @@ pub struct Interpolation {
 
 impl Default for Interpolation {
     /// The best method of the benchmark: half-vector-aligned view blending of f_r with the
-    /// reciprocal estimate, on the residual against the texel's fit, each texel keeping it
-    /// unless its held-out views show another candidate clearly better.
+    /// reciprocal estimate, on the residual against the texel's fit. (The held-out
+    /// selection is not the default: on the benchmark's noise-free captures it chose the
+    /// separable blend for most texels and measured 0.183 where this measures 0.151,
+    /// docs/benchmarks.md.)
     fn default() -> Self {
         Self {
             view_blend: ViewBlend::Aligned,
             reciprocity: true,
             quantity: Quantity::Fr,
             prior: Prior::Fit,
-            selection: Selection::HeldOut,
+            selection: Selection::Fixed,
         }
     }
 }
@@ -879,6 +881,20 @@ impl Forward<'_> {
         (proxies, view_proxy)
     }
 }
+/// The weights of a forward and a reciprocal estimate with error proxies `e_fwd`, `e_rec`
+/// (zero for a measurement): `1 / e^2` each. A measurement wins outright; the forward one
+/// first, so that a measured pair returns its own value even on data that is not
+/// reciprocal.
+pub(crate) fn reciprocal_weights(e_fwd: f64, e_rec: f64) -> (f64, f64) {
+    if e_fwd == 0.0 {
+        (1.0, 0.0)
+    } else if e_rec == 0.0 {
+        (0.0, 1.0)
+    } else {
+        (1.0 / (e_fwd * e_fwd), 1.0 / (e_rec * e_rec))
+    }
+}
+
 /// Blends each forward estimate with its reciprocal, weighted by their error proxies, in
 /// place; returns the residual between the two where both are dense. The reciprocal
 /// estimate of (i, j) is the forward estimate of (j, i), rescaled from cos(theta_i) to
@@ -910,15 +926,7 @@ fn reciprocal_blend(
                 residual.norm2 += (0..3).map(|c| f[c].powi(2)).sum::<f64>();
                 residual.n += 1;
             }
-            // A measurement wins outright; the forward one first, so that a measured pair
-            // returns its own value even on data that is not reciprocal.
-            let (w_fwd, w_rec) = if e_fwd == 0.0 {
-                (1.0, 0.0)
-            } else if e_rec == 0.0 {
-                (0.0, 1.0)
-            } else {
-                (1.0 / (e_fwd * e_fwd), 1.0 / (e_rec * e_rec))
-            };
+            let (w_fwd, w_rec) = reciprocal_weights(e_fwd, e_rec);
             let f = forward[a];
             out[a] = std::array::from_fn(|c| (w_fwd * f[c] + w_rec * rec[c]) / (w_fwd + w_rec));
         }
@@ -1183,18 +1191,18 @@ mod tests {
             let (got, want, _) = run(&views, &set_of_view, &sets, &narrow_gloss, method);
             rel_rmse(&got, &want)
         };
-        let fixed_fit = Interpolation {
-            selection: Selection::Fixed,
+        let held_out = Interpolation {
+            selection: Selection::HeldOut,
             ..Interpolation::default()
         };
         let (before, fit, default) = (
             err(Interpolation::SECOND_RELEASE),
-            err(fixed_fit),
             err(Interpolation::default()),
+            err(held_out),
         );
         println!(
-            "a lobe between the LEDs at 24 steps: without the prior {before:.4}, with it {fit:.4}, \
-             the default (chosen per texel) {default:.4}"
+            "a lobe between the LEDs at 24 steps: without the prior {before:.4}, with it (the \
+             default) {fit:.4}, chosen per texel {default:.4}"
         );
         // Measured: 0.314 without, 0.111 with the prior, 0.112 chosen per texel.
         assert!(

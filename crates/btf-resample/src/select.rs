@@ -18,7 +18,7 @@
 use crate::fit::{Fit, MAX_FIT_SAMPLES};
 use crate::interpolate::{
     Interpolation, LightSet, LightValue, MIN_COS, MIN_EXPLAINED, Prior, Quantity, Samples,
-    Selection, TexelCapture, ViewBlend, ViewBlender, Views, fit_capture,
+    Selection, TexelCapture, ViewBlend, ViewBlender, Views, fit_capture, reciprocal_weights,
 };
 use btf_core::interp::TriangulationError;
 
@@ -238,14 +238,7 @@ fn blend(forward: LightValue, reciprocal: LightValue) -> [f64; 3] {
     let exact = |e: f64| if e < 1e-12 { 0.0 } else { e };
     match (forward, reciprocal) {
         (Some((f, _, ef)), Some((r, _, er))) => {
-            let (ef, er) = (exact(ef), exact(er));
-            let (wf, wr) = if ef == 0.0 {
-                (1.0, 0.0)
-            } else if er == 0.0 {
-                (0.0, 1.0)
-            } else {
-                (1.0 / (ef * ef), 1.0 / (er * er))
-            };
+            let (wf, wr) = reciprocal_weights(exact(ef), exact(er));
             std::array::from_fn(|c| (wf * f[c] + wr * r[c]) / (wf + wr))
         }
         (Some((f, _, _)), None) | (None, Some((f, _, _))) => f,

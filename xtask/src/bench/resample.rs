@@ -42,7 +42,7 @@ pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 11] = [
         ["aligned", "on", "fr", "none", "fixed", "area"],
     ),
     (
-        "+ fit prior",
+        "all: + area texels + fit prior (default)",
         ["aligned", "on", "fr", "fit", "fixed", "area"],
     ),
     (
@@ -50,13 +50,13 @@ pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 11] = [
         ["aligned", "on", "fr", "none", "held-out", "area"],
     ),
     (
-        "all: + fit prior + held-out selection (default)",
+        "default + held-out selection",
         ["aligned", "on", "fr", "fit", "held-out", "area"],
     ),
 ];
 
 /// The row of [`RESAMPLE_METHODS`] that is the default.
-pub(crate) const DEFAULT_METHOD: usize = 10;
+pub(crate) const DEFAULT_METHOD: usize = 8;
 
 pub(crate) fn resample_flags(flags: [&str; 6]) -> Vec<String> {
     [

@@ -12,12 +12,12 @@ use std::path::Path;
 /// (stage, the version the fingerprint belongs to, fingerprint).
 const PINNED: [(&str, u32, &str); 5] = [
     ("synth", 1, "278610462ae1ba1a"),
-    ("resample", 2, "006a7b7dfb3ebfd3"),
+    ("resample", 2, "49145486587ce251"),
     (
         "compress",
         // Its input is resample's output: resample 2 (area texels, the fit prior) changed it.
         1,
-        "1.7964e6/-3.2082e6,7.1019e2/-5.9106e4,5.7462e4/5.3226e5",
+        "1.7458e6/-3.1584e6,7.3288e2/-5.9903e4,5.8979e4/5.3866e5",
     ),
     ("merge", 1, "6045ad3477f098c6"),
     ("render", 1, "6e8e0b203d3ffc02"),
