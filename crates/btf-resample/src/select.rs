@@ -127,7 +127,7 @@ pub(crate) fn choose(
     // needs it.
     let fit = fit_capture(capture, &keep, SCORING_FIT_SAMPLES, None);
     let full_fit = || fit_capture(capture, &|_| true, MAX_FIT_SAMPLES, fit.as_ref());
-    let given_chosen = |_| Chosen {
+    let given_chosen = || Chosen {
         index: reference as u8,
         method: Interpolation {
             selection: Selection::Fixed,
@@ -136,7 +136,7 @@ pub(crate) fn choose(
         fit: full_fit(),
     };
     if held.is_empty() {
-        return Ok(given_chosen(fit));
+        return Ok(given_chosen());
     }
     // The held-back samples: (view, light index) with a measured value, an even stride
     // through each held-back view's lights.
@@ -158,14 +158,14 @@ pub(crate) fn choose(
         }
     }
     if pairs.is_empty() {
-        return Ok(given_chosen(fit));
+        return Ok(given_chosen());
     }
     let usable = fit.filter(|f| f.explained >= MIN_EXPLAINED);
     let plain = Samples::new(capture, sets, Quantity::Fr, None, &keep);
     let with_fit = usable.map(|f| Samples::new(capture, sets, Quantity::Fr, Some(&f), &keep));
     let views = Views::new(capture, &|m| keep(m) && plain.any_valid(m));
     if views.unique.len() < 3 {
-        return Ok(given_chosen(fit));
+        return Ok(given_chosen());
     }
     // Per (samples, view blend), the estimates at every held-out pair both ways round, once:
     // the candidates with and without reciprocity read the same two.
@@ -223,7 +223,7 @@ pub(crate) fn choose(
         reference
     };
     if index == reference {
-        return Ok(given_chosen(fit));
+        return Ok(given_chosen());
     }
     Ok(Chosen {
         index: index as u8,
