@@ -108,9 +108,11 @@ pub fn truth_rgb<'a>(
         for view in &dirs {
             for light in &dirs {
                 let mut sum = [0.0; 3];
-                for local in &locals {
-                    let v = material.rho_local(local, *light, *view);
-                    (0..3).for_each(|c| sum[c] += v[c]);
+                if let Some(pair) = material.pair(*light, *view) {
+                    for local in &locals {
+                        let v = material.rho_pair(local, &pair);
+                        (0..3).for_each(|c| sum[c] += v[c]);
+                    }
                 }
                 out.push(sum.map(|c| c * scale));
             }

@@ -174,22 +174,20 @@ impl FibreMaterial {
 
     /// `rho` for an already evaluated local fibre; `wi` and `wo` need not be normalized.
     pub fn rho_local(&self, local: &LocalFibre, wi: DVec3, wo: DVec3) -> [f64; 3] {
-        let (Some(wi), Some(wo)) = (wi.try_normalize(), wo.try_normalize()) else {
-            return [0.0; 3];
-        };
+        match self.pair(wi, wo) {
+            Some(pair) => self.rho_pair(local, &pair),
+            None => [0.0; 3],
+        }
+    }
+
+    /// The part of `rho` that depends on the directions alone, for [`Self::rho_pair`];
+    /// `None` where `rho` is zero (a direction below the horizon or of zero length).
+    pub fn pair(&self, wi: DVec3, wo: DVec3) -> Option<DirectionPair> {
+        let (wi, wo) = (wi.try_normalize()?, wo.try_normalize()?);
         let (mu_i, mu_o) = (wi.z, wo.z);
         if mu_i <= 0.0 || mu_o <= 0.0 {
-            return [0.0; 3];
+            return None;
         }
-        let p = &self.params;
-        let t = local.tangent;
-        let alpha = p.fibre_roughness;
-        let sigma = |w: DVec3| {
-            (1.0 - (1.0 - alpha * alpha) * w.dot(t).powi(2))
-                .max(0.0)
-                .sqrt()
-        };
-        let (sigma_i, sigma_o) = (sigma(wi), sigma(wo));
         // wi + wo has z > 0, but for opposite directions at the horizon it is rounding
         // noise with no meaningful direction; the limit there depends on the path of
         // approach, and the normal is the symmetric choice (it keeps reciprocity and
@@ -200,17 +198,33 @@ impl FibreMaterial {
         } else {
             sum.normalize()
         };
+        let sin_h = (1.0 - h.z * h.z).max(0.0).sqrt();
+        let r = self.params.sheen_roughness;
+        let d_sheen = (2.0 + 1.0 / r) * sin_h.powf(1.0 / r) / (2.0 * PI);
+        let sheen = self.params.sheen_weight * d_sheen / (4.0 * (mu_i + mu_o - mu_i * mu_o));
+        Some(DirectionPair { wi, wo, h, sheen })
+    }
+
+    /// `rho` for an already evaluated local fibre and direction pair: the same value as
+    /// [`Self::rho_local`], cheaper where many fibres share one pair (an area average).
+    pub fn rho_pair(&self, local: &LocalFibre, pair: &DirectionPair) -> [f64; 3] {
+        let DirectionPair { wi, wo, h, sheen } = *pair;
+        let (mu_i, mu_o) = (wi.z, wo.z);
+        let p = &self.params;
+        let t = local.tangent;
+        let alpha = p.fibre_roughness;
+        let sigma = |w: DVec3| {
+            (1.0 - (1.0 - alpha * alpha) * w.dot(t).powi(2))
+                .max(0.0)
+                .sqrt()
+        };
+        let (sigma_i, sigma_o) = (sigma(wi), sigma(wo));
         let ht = h.dot(t);
         let q = 1.0 + (1.0 / (alpha * alpha) - 1.0) * ht * ht;
         let d_fibre = 1.0 / (PI * alpha * q * q);
         let k = sigma_i / mu_i + sigma_o / mu_o;
         let transmit = (-p.optical_depth * k).exp();
         let fibre = d_fibre * (1.0 - transmit) / (4.0 * (sigma_i * mu_o + sigma_o * mu_i));
-
-        let sin_h = (1.0 - h.z * h.z).max(0.0).sqrt();
-        let r = p.sheen_roughness;
-        let d_sheen = (2.0 + 1.0 / r) * sin_h.powf(1.0 / r) / (2.0 * PI);
-        let sheen = p.sheen_weight * d_sheen / (4.0 * (mu_i + mu_o - mu_i * mu_o));
 
         let mut out = [0.0; 3];
         for (c, out) in out.iter_mut().enumerate() {
@@ -221,6 +235,16 @@ impl FibreMaterial {
         }
         out
     }
+}
+
+/// The directions of one `rho` evaluation, normalized, with their half vector and sheen
+/// term ([`FibreMaterial::pair`]).
+#[derive(Clone, Copy, Debug)]
+pub struct DirectionPair {
+    wi: DVec3,
+    wo: DVec3,
+    h: DVec3,
+    sheen: f64,
 }
 
 /// Why a material description is unusable.
