@@ -16,7 +16,7 @@ use help::HELP;
 use material::{build_material, synth_capture};
 use run::*;
 use std::process::ExitCode;
-use test::{ensure_software_vulkan, ensure_web_tools};
+use test::{ensure_slurm, ensure_software_vulkan, ensure_web_tools};
 use web::web;
 
 #[path = "../../crates/btf-cli/src/bench_line.rs"]
@@ -47,6 +47,7 @@ fn main() -> ExitCode {
             // there; a plain `cargo test` skips those tests with a note instead.
             child_env("BTF_REQUIRE_TOOLS", std::path::Path::new("1"));
             ensure_web_tools()?;
+            ensure_slurm()?;
             cargo(&["test", "--workspace", "--release"], &args[1..])
         }),
         Some("help" | "--help" | "-h") | None => {

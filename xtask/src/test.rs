@@ -106,3 +106,38 @@ pub(crate) fn ensure_web_tools() -> Result<(), String> {
     }
     Ok(())
 }
+
+/// The cluster test submits real `sbatch` jobs to a throw-away single-node SLURM cluster
+/// (Debian's `slurm-wlm` and `munge`). Install them (as root, with apt-get) where missing, or
+/// say exactly what to do; with `BTF_SKIP_SLURM=1` the cluster test skips and says so.
+pub(crate) fn ensure_slurm() -> Result<(), String> {
+    let present = || {
+        ["sbatch", "slurmctld", "slurmd", "munged", "mungekey"]
+            .iter()
+            .all(|t| {
+                ["/usr/bin", "/usr/sbin"]
+                    .iter()
+                    .any(|d| Path::new(d).join(t).exists())
+            })
+    };
+    if std::env::var_os("BTF_SKIP_SLURM").is_some() || present() {
+        return Ok(());
+    }
+    let install = "apt-get update && apt-get install -y --no-install-recommends slurm-wlm munge";
+    if is_root() && Path::new("/usr/bin/apt-get").exists() {
+        println!("installing SLURM and munge for the cluster test: {install}");
+        let _ = Command::new("sh")
+            .args([
+                "-c",
+                &format!("DEBIAN_FRONTEND=noninteractive {install} -qq"),
+            ])
+            .status();
+        if present() {
+            return Ok(());
+        }
+    }
+    Err(format!(
+        "the cluster test needs SLURM (slurm-wlm) and munge, which are missing: run `sudo sh -c \
+         '{install}'`, or set BTF_SKIP_SLURM=1 to skip it"
+    ))
+}

@@ -110,6 +110,37 @@ enum Command {
         /// budget.
         #[arg(long)]
         parallel: Option<usize>,
+        /// Run only the stages of these kinds (synth, resample, compress, merge, preview,
+        /// sweep; comma-separated): every other stage of the plan must be up to date. What
+        /// each cluster job runs (`--slurm`).
+        #[arg(long, value_delimiter = ',')]
+        stages: Option<Vec<String>>,
+        /// Resampling's scratch folder for the bucket file, instead of the config's
+        /// `scratch` (it changes no output: nothing reruns for it).
+        #[arg(long)]
+        scratch: Option<PathBuf>,
+        /// Write SLURM job scripts for the whole material into OUT/slurm/ (synthesis per
+        /// state, one array over every state's bands of texel rows, a compression per state,
+        /// a final merge with previews and report) and print the sbatch commands.
+        #[arg(long, conflicts_with_all = ["states", "texel_rows", "stages"])]
+        slurm: bool,
+        /// With --slurm: bands of texel rows per state (default: from the plan, the fewest
+        /// bands whose jobs each read the images once within the memory budget).
+        #[arg(long, requires = "slurm")]
+        bands: Option<u32>,
+        /// With --slurm: sbatch options for every job, for example "--partition=lab
+        /// --account=velvet --time=4:00:00" (separated by spaces; written as #SBATCH lines).
+        #[arg(
+            long,
+            requires = "slurm",
+            allow_hyphen_values = true,
+            default_value = ""
+        )]
+        sbatch_args: String,
+        /// With --slurm: submit the jobs (sbatch, with afterok dependencies) that are not up
+        /// to date, and print their ids and the squeue line to watch them.
+        #[arg(long, requires = "slurm")]
+        submit: bool,
     },
     /// Render a scene (configs/scenes/*.toml) headless to PNG or EXR, with its scripted
     /// strokes, on the GPU (or Mesa's software Vulkan driver) or the CPU reference.
@@ -335,6 +366,12 @@ fn run(cli: Cli) -> Result<()> {
             memory_budget,
             force,
             parallel,
+            stages,
+            scratch,
+            slurm,
+            bands,
+            sbatch_args,
+            submit,
         } => {
             let out = match out {
                 Some(o) => o,
@@ -343,7 +380,7 @@ fn run(cli: Cli) -> Result<()> {
                     PathBuf::from("out").join(d.name)
                 }
             };
-            build::build(&build::BuildArgs {
+            let args = build::BuildArgs {
                 config: &config,
                 out: &out,
                 states: &states,
@@ -352,7 +389,22 @@ fn run(cli: Cli) -> Result<()> {
                 force,
                 jobs: cli.jobs,
                 parallel,
-            })
+                only: stages.as_deref(),
+                scratch: scratch.as_deref(),
+                cluster_bands: None,
+            };
+            if slurm {
+                build::slurm::slurm(
+                    &args,
+                    &build::slurm::SlurmArgs {
+                        bands,
+                        sbatch_args: &sbatch_args,
+                        submit,
+                    },
+                )
+            } else {
+                build::build(&args)
+            }
         }
         Command::Render {
             scene,

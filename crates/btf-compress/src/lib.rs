@@ -44,7 +44,7 @@
 /// that changes the DFMF file never reuses a cached one. Bump it with any change to the output;
 /// `crates/btf-cli/tests/it/stage_versions.rs` pins a fingerprint of a small fixed input's
 /// output next to it and fails until both are updated together.
-pub const ALGORITHM_VERSION: u32 = 1;
+pub const ALGORITHM_VERSION: u32 = 2;
 
 mod randomized;
 mod single_pass;
@@ -366,6 +366,12 @@ pub fn compress_with<'a>(
     accelerator: Option<&'a mut dyn Accelerator>,
     on_pass: &'a dyn Fn(usize),
 ) -> Result<Factors, CompressError> {
+    // The same factors on any number of threads: the passes split their products into
+    // blocks by shape (`stream.rs`), and faer's factorizations (the QR of each sketch, the
+    // SVD of the small projected matrix: a few per cent of a run) run sequentially, since
+    // faer's parallel ones divide their work by the thread count and round accordingly. A
+    // band job on one CPU then writes the file of the one-machine build on sixteen.
+    faer::set_global_parallelism(faer::Par::Seq);
     let (rows, cols) = (src.n_rows(), src.n_cols());
     if rows == 0 || cols == 0 {
         return Err(CompressError::Settings(format!(

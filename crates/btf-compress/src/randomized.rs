@@ -1,12 +1,11 @@
 //! The randomized range finder with power iterations, products in precision `T`.
 
-use crate::stream::{Real, Tile, add_into, cast, par, project, project_f64};
+use crate::stream::{Real, Tile, add_into, cast, project, project_f64, sketch};
 use crate::{
     AcceleratedPass, CompressError, Decomposition, Run, gaussian, orthonormal_basis, svd_of,
 };
-use faer::linalg::matmul::matmul;
 use faer::reborrow::ReborrowMut;
-use faer::{Accum, Mat, MatRef};
+use faer::{Mat, MatRef};
 
 /// The active channels, in order.
 fn each(active: [bool; 3]) -> impl Iterator<Item = usize> {
@@ -18,7 +17,7 @@ fn accumulate<T: Real>(y: &mut Mat<f64>, scratch: &mut Mat<T>, a: MatRef<'_, T>,
     if scratch.nrows() != a.nrows() || scratch.ncols() != m.ncols() {
         *scratch = Mat::zeros(a.nrows(), m.ncols());
     }
-    matmul(scratch.as_mut(), Accum::Replace, a, m, T::of(1.0), par());
+    sketch(scratch.as_mut(), a, m);
     add_into(y, scratch.as_ref());
 }
 

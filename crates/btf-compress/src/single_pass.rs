@@ -1,12 +1,11 @@
 //! The single-pass sketch of Tropp, Yurtsever, Udell and Cevher (2017), fixed-rank variant,
 //! with the sketched error estimate of their 2019 paper.
 
-use crate::stream::{Real, Tile, add_into, cast, par, project};
+use crate::stream::{Real, Tile, add_into, cast, project, sketch};
 use crate::{CompressError, Decomposition, ERROR_SKETCH, Run, gaussian, orthonormal_basis, svd_of};
-use faer::linalg::matmul::matmul;
+use faer::Mat;
 use faer::prelude::SolveLstsq;
 use faer::reborrow::ReborrowMut;
-use faer::{Accum, Mat};
 
 /// Decorrelates the row sketch `Psi` from the column sketch `Omega` (same hash, other seed).
 const PSI_SALT: u64 = 0x5053_495f_726f_7773;
@@ -56,14 +55,7 @@ pub(crate) fn run<T: Real>(
             if scratch_y.nrows() != rows || scratch_y.ncols() != k[c] + s {
                 scratch_y = Mat::zeros(rows, k[c] + s);
             }
-            matmul(
-                scratch_y.as_mut(),
-                Accum::Replace,
-                a,
-                om.as_ref(),
-                T::of(1.0),
-                par(),
-            );
+            sketch(scratch_y.as_mut(), a, om.as_ref());
             add_into(&mut y[c], scratch_y.as_ref());
             if scratch_w.nrows() != l[c] || scratch_w.ncols() != t.n {
                 scratch_w = Mat::zeros(l[c], t.n);

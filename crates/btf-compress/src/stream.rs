@@ -79,51 +79,69 @@ impl Real for f64 {
     }
 }
 
-/// faer's parallelism for the products whose output is large (`A Omega`, `A W`).
-pub(crate) fn par() -> Par {
-    faer::get_global_parallelism()
-}
-
 /// `out (p x n) = m^T a` for `m` (rows x p) and a tile channel `a` (rows x n): a small output
 /// over a long inner dimension, which faer splits poorly between threads (measured on the
 /// pass shapes, 22 801 rows: 38 GFLOP/s on 2 threads against 100 sequential), so the tile's
-/// columns are split between the threads instead, each a sequential product.
+/// columns are split into blocks instead, each a sequential product.
 pub(crate) fn project<T: Real>(out: MatMut<'_, T>, m: MatRef<'_, T>, a: MatRef<'_, T>) {
-    split_columns(out, a, rayon::current_num_threads(), &|out, a| {
+    split_columns(out, a, &|out, a| {
         matmul(out, Accum::Replace, m.transpose(), a, T::of(1.0), Par::Seq)
     });
 }
 
-/// [`project`] in f64 of channel `c` of an f32 tile, each thread converting its own columns.
+/// [`project`] in f64 of channel `c` of an f32 tile, each block converting its own columns.
 pub(crate) fn project_f64(out: MatMut<'_, f64>, m: MatRef<'_, f64>, tile: &Tile, c: usize) {
-    split_columns(
-        out,
-        tile.channel(c),
-        rayon::current_num_threads(),
-        &|out, a| {
-            let mut a64 = Mat::<f64>::zeros(a.nrows(), a.ncols());
-            convert(a, a64.as_mut());
-            matmul(out, Accum::Replace, m.transpose(), &a64, 1.0, Par::Seq)
-        },
-    );
+    split_columns(out, tile.channel(c), &|out, a| {
+        let mut a64 = Mat::<f64>::zeros(a.nrows(), a.ncols());
+        convert(a, a64.as_mut());
+        matmul(out, Accum::Replace, m.transpose(), &a64, 1.0, Par::Seq)
+    });
 }
 
+/// Columns per block of [`split_columns`] at most (blocks are 64 to 127 wide).
+const SPLIT_COLUMNS: usize = 128;
+/// Rows per block of [`split_rows`] at most.
+const SPLIT_ROWS: usize = 4096;
+
+/// Runs `f` on blocks of columns of `out` and `a` in parallel. The blocks depend on the
+/// width alone, never on the number of threads: a product's kernel blocks its inner
+/// dimension by the shape it is given, so blocks that followed the thread count would round
+/// differently, and a DFMF file would depend on the machine that computed it (a band job
+/// on one CPU against the one-machine build on two). Each block is a sequential product.
 fn split_columns<T: Send + Sync, U: Sync>(
     out: MatMut<'_, T>,
     a: MatRef<'_, U>,
-    parts: usize,
     f: &(dyn Fn(MatMut<'_, T>, MatRef<'_, U>) + Sync),
 ) {
-    if parts <= 1 || a.ncols() < 64 {
+    if a.ncols() < SPLIT_COLUMNS {
         return f(out, a);
     }
     let mid = a.ncols() / 2;
     let (left, right) = out.split_at_col_mut(mid);
     let (a_left, a_right) = a.split_at_col(mid);
     rayon::join(
-        || split_columns(left, a_left, parts / 2, f),
-        || split_columns(right, a_right, parts - parts / 2, f),
+        || split_columns(left, a_left, f),
+        || split_columns(right, a_right, f),
     );
+}
+
+/// `out (rows x l) = a m` for a tile channel `a` (rows x n) and `m` (n x l), by blocks of
+/// rows in parallel, each a sequential product: as [`split_columns`], blocks that depend on
+/// the shape alone, so the result is the same on any number of threads.
+pub(crate) fn sketch<T: Real>(mut out: MatMut<'_, T>, a: MatRef<'_, T>, m: MatRef<'_, T>) {
+    fn split_rows<T: Real>(out: MatMut<'_, T>, a: MatRef<'_, T>, m: MatRef<'_, T>) {
+        if a.nrows() < SPLIT_ROWS {
+            return matmul(out, Accum::Replace, a, m, T::of(1.0), Par::Seq);
+        }
+        let mid = a.nrows() / 2;
+        let (top, bottom) = out.split_at_row_mut(mid);
+        let (a_top, a_bottom) = a.split_at_row(mid);
+        rayon::join(
+            || split_rows(top, a_top, m),
+            || split_rows(bottom, a_bottom, m),
+        );
+    }
+    split_rows(out.rb_mut(), a, m);
 }
 
 /// `dst = src` in f64, column by column over contiguous slices (a loop the compiler

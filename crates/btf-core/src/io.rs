@@ -172,6 +172,24 @@ pub fn abandon_live_temporaries() -> Vec<(PathBuf, u64)> {
     removed
 }
 
+/// Takes the exclusive `flock` on the lock file `path` (created if missing) without waiting:
+/// the open handle holds it until dropped (or the process ends, however it ends); `None`
+/// when another process, on this host or another sharing the file system, holds it. Unlike
+/// a PID in a file, this needs no `/proc` of the holder's host and never goes stale.
+pub fn try_lock(path: &Path) -> std::io::Result<Option<File>> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(path)?;
+    match rustix::fs::flock(&file, FlockOperation::NonBlockingLockExclusive) {
+        Ok(()) => Ok(Some(file)),
+        Err(rustix::io::Errno::WOULDBLOCK) => Ok(None),
+        // A file system without locks: nothing to hold, and nothing another job can hold.
+        Err(_) => Ok(Some(file)),
+    }
+}
+
 /// Removes the file at `path` if it is a temporary that nobody writes any more: a regular
 /// file (not a link) of the current user whose `flock` can be taken, which a live writer on
 /// any host holds. Returns whether it was removed.

@@ -21,6 +21,7 @@ mod plan;
 mod report;
 mod runner;
 mod settings;
+pub mod slurm;
 mod stage;
 
 pub use plan::{BuildArgs, Plan, Versions, plan};
@@ -65,6 +66,10 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     }
     std::fs::create_dir_all(out.join("sweep"))?;
     std::fs::create_dir_all(out.join("previews"))?;
+    dependencies(&mut stages, &description.states[description.initial()].name);
+    if let Some(only) = a.only {
+        stages = only_kinds(stages, only);
+    }
     let mut runner = Runner {
         out,
         force: a.force,
@@ -74,6 +79,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
         records: BTreeMap::new(),
         total: stages.len() + usize::from(whole),
         done: 0,
+        only: a.only.map(<[String]>::to_vec),
     };
     println!(
         "building '{}' from '{}' into '{}': {} stages",
@@ -82,7 +88,6 @@ pub fn build(a: &BuildArgs) -> Result<()> {
         out.display(),
         runner.total
     );
-    dependencies(&mut stages, &description.states[description.initial()].name);
     let ids: Vec<String> = stages.iter().map(|st| st.id.clone()).collect();
     let parallel = a.parallel.unwrap_or_else(default_parallel);
     runner.run_all(stages, parallel)?;
@@ -144,6 +149,33 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     println!("previews: {}", out.join("previews").display());
     println!("report:   {}", report.display());
     Ok(())
+}
+
+/// The stages of the kinds `only` and every stage they read, directly or not (which must be
+/// up to date: the runner refuses to run them); the others are left out.
+fn only_kinds(stages: Vec<Stage>, only: &[String]) -> Vec<Stage> {
+    let kind = |st: &Stage| st.id.split('.').next().unwrap_or("").to_owned();
+    let mut keep: std::collections::BTreeSet<String> = stages
+        .iter()
+        .filter(|st| only.contains(&kind(st)))
+        .map(|st| st.id.clone())
+        .collect();
+    loop {
+        let more: Vec<String> = stages
+            .iter()
+            .filter(|st| keep.contains(&st.id))
+            .flat_map(|st| st.deps.iter().cloned())
+            .filter(|d| !keep.contains(d))
+            .collect();
+        if more.is_empty() {
+            break;
+        }
+        keep.extend(more);
+    }
+    stages
+        .into_iter()
+        .filter(|st| keep.contains(&st.id))
+        .collect()
 }
 
 #[cfg(test)]
@@ -315,6 +347,9 @@ mod tests {
             force: false,
             jobs: None,
             parallel: None,
+            only: None,
+            scratch: None,
+            cluster_bands: None,
         }
     }
 

@@ -29,7 +29,18 @@ pub struct BuildArgs<'a> {
     pub jobs: Option<usize>,
     /// Stages run at once (default: 2, or 1 on one core).
     pub parallel: Option<usize>,
+    /// Run only stages of these kinds (`synth`, `resample`, `compress`, `merge`, `preview`,
+    /// `sweep`); every other planned stage must be up to date (one cluster job each).
+    pub only: Option<&'a [String]>,
+    /// Resampling's scratch folder, instead of the config's `scratch` (a resource: in no key).
+    pub scratch: Option<&'a Path>,
+    /// Plan these bands of texel rows per state as the states' resampling (the cluster jobs'
+    /// view of the build: `--slurm`); `None` plans what the folder's records say.
+    pub cluster_bands: Option<&'a BTreeMap<String, Vec<[u32; 2]>>>,
 }
+
+/// The kinds of stage `--stages` takes.
+pub const STAGE_KINDS: [&str; 6] = ["synth", "resample", "compress", "merge", "preview", "sweep"];
 
 /// A fingerprint of a real capture: its manifest's text and every image's size and mtime.
 pub(crate) fn capture_fingerprint(manifest: &Path) -> Result<String> {
@@ -284,6 +295,14 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
             );
         }
     }
+    if let Some(only) = a.only
+        && let Some(k) = only.iter().find(|k| !STAGE_KINDS.contains(&k.as_str()))
+    {
+        bail!(
+            "--stages: no stage kind '{k}' (the kinds: {})",
+            STAGE_KINDS.join(", ")
+        );
+    }
     if a.texel_rows.is_some() && a.states.len() != 1 {
         bail!(
             "--texel-rows resamples a band of one state: give exactly one --state with it (got {})",
@@ -391,10 +410,12 @@ impl Planner<'_> {
         }
         let (manifest, upstream) = self.capture_of(i, st, p)?;
         let store = out.join(format!("{}.resampled", st.name));
-        let scratch = settings
-            .scratch
-            .as_ref()
-            .map(|dir| a.config.parent().unwrap_or(Path::new(".")).join(dir));
+        let scratch = a.scratch.map(Path::to_owned).or_else(|| {
+            settings
+                .scratch
+                .as_ref()
+                .map(|dir| a.config.parent().unwrap_or(Path::new(".")).join(dir))
+        });
         let resample_args = |store: &Path| {
             let mut args = vec![
                 Arg::Setting("resample".into()),
@@ -462,10 +483,13 @@ impl Planner<'_> {
         }
         // Bands resampled by earlier `--texel-rows` runs stand in for the whole store when they
         // cover every row.
-        let bands = if selected(&st.name) {
-            complete_bands(out, &st.name, &resampling)
-        } else {
-            Vec::new()
+        let bands = match a.cluster_bands.and_then(|b| b.get(&st.name)) {
+            Some(rows) => rows
+                .iter()
+                .map(|&r| band_stage(out, &st.name, &resampling, r))
+                .collect(),
+            None if selected(&st.name) => complete_bands(out, &st.name, &resampling),
+            None => Vec::new(),
         };
         let stores: Vec<PathBuf> = if bands.is_empty() {
             if selected(&st.name) {
@@ -474,7 +498,9 @@ impl Planner<'_> {
             vec![store]
         } else {
             let paths = bands.iter().map(|b| b.outputs[0].clone()).collect();
-            p.stages.extend(bands);
+            if selected(&st.name) {
+                p.stages.extend(bands);
+            }
             paths
         };
         p.resample_keys

@@ -19,6 +19,8 @@ pub(crate) struct Runner<'a> {
     pub(crate) records: BTreeMap<String, Record>,
     pub(crate) total: usize,
     pub(crate) done: usize,
+    /// Only stages of these kinds run (`--stages`); the others must be up to date.
+    pub(crate) only: Option<Vec<String>>,
 }
 
 impl Runner<'_> {
@@ -57,6 +59,19 @@ impl Runner<'_> {
         {
             return Ok(Some(r));
         }
+        let kind = stage.id.split('.').next().unwrap_or(&stage.id);
+        if let Some(only) = self.only.as_ref().filter(|o| !o.iter().any(|k| k == kind)) {
+            bail!(
+                "stage {} is not up to date, and this run builds only the stages {} \
+                 (--stages): the job that builds it has not run, or failed (its log: {})",
+                stage.id,
+                only.join(", "),
+                self.out
+                    .join("logs")
+                    .join(format!("{}.log", stage.id))
+                    .display()
+            );
+        }
         let record_path = self.record_path(&stage.id);
         match std::fs::remove_file(&record_path) {
             Ok(()) => {}
@@ -79,7 +94,7 @@ impl Runner<'_> {
         let exe = std::env::current_exe().context("cannot find the btf binary")?;
         let mut failure: Option<anyhow::Error> = None;
         std::thread::scope(|scope| -> Result<()> {
-            let (tx, rx) = std::sync::mpsc::channel::<(Stage, Result<Record>)>();
+            let (tx, rx) = std::sync::mpsc::channel::<(Stage, Result<Record>, std::fs::File)>();
             let mut running = 0usize;
             loop {
                 let mut i = 0;
@@ -102,6 +117,9 @@ impl Runner<'_> {
                         i = 0;
                         continue;
                     }
+                    // One run of a stage at a time, across jobs and hosts sharing the
+                    // folder: its lock is held until its record is written.
+                    let lock = stage_lock(self.out, &stage)?;
                     self.line(&format!("start {}", stage.id));
                     let bar = progress.as_ref().map(|m| {
                         let b = m.add(indicatif::ProgressBar::new_spinner());
@@ -115,14 +133,15 @@ impl Runner<'_> {
                         if let Some(b) = bar {
                             b.finish_and_clear();
                         }
-                        let _ = tx.send((stage, result));
+                        let _ = tx.send((stage, result, lock));
                     });
                     running += 1;
                 }
                 if running == 0 {
                     break;
                 }
-                let (stage, result) = rx.recv().context("a stage thread ended without a word")?;
+                let (stage, result, _lock) =
+                    rx.recv().context("a stage thread ended without a word")?;
                 running -= 1;
                 self.done += 1;
                 let tag = format!("[{}/{}] {:<18}", self.done, self.total, stage.id);
@@ -165,6 +184,23 @@ impl Runner<'_> {
         }
         Ok(())
     }
+}
+
+/// The lock of `stage` in `out` (`.build/<stage>.lock`, an `flock`), taken without waiting;
+/// an error when another build holds it (a second job given the same stage).
+fn stage_lock(out: &Path, stage: &Stage) -> Result<std::fs::File> {
+    let path = out.join(".build").join(format!("{}.lock", stage.id));
+    std::fs::create_dir_all(path.parent().unwrap_or(out))?;
+    btf_core::io::try_lock(&path)
+        .with_context(|| format!("cannot open the lock '{}'", path.display()))?
+        .with_context(|| {
+            format!(
+                "stage {} is being run by another build of this folder (it holds '{}'): wait \
+                 for it to finish, or stop it",
+                stage.id,
+                path.display()
+            )
+        })
 }
 
 /// Runs one stage as a child process of this binary, with its log, and returns its record.

@@ -16,7 +16,8 @@ const PINNED: [(&str, u32, &str); 5] = [
     (
         "compress",
         // Its input is resample's output: resample 2 (area texels, the fit prior) changed it.
-        1,
+        // Version 2: the same factors on any number of threads (last bits, not this figure).
+        2,
         "1.7458e6/-3.1584e6,7.3288e2/-5.9903e4,5.8979e4/5.3866e5",
     ),
     ("merge", 1, "6045ad3477f098c6"),
