@@ -172,6 +172,18 @@ pub fn abandon_live_temporaries() -> Vec<(PathBuf, u64)> {
     removed
 }
 
+/// [`try_lock`], waiting for the holder to let go.
+pub fn lock(path: &Path) -> std::io::Result<File> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(path)?;
+    // A file system without locks: nothing to hold (as in `try_lock`).
+    let _ = rustix::fs::flock(&file, FlockOperation::LockExclusive);
+    Ok(file)
+}
+
 /// Takes the exclusive `flock` on the lock file `path` (created if missing) without waiting:
 /// the open handle holds it until dropped (or the process ends, however it ends); `None`
 /// when another process, on this host or another sharing the file system, holds it. Unlike

@@ -342,6 +342,10 @@ impl Plan {
         };
         std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
         let config_copy = out_dir.join("material.toml");
+        // Jobs synthesizing other states of the same config into this folder write the same
+        // copy: one at a time, under a lock (`.material.toml.lock`).
+        let lock_path = out_dir.join(".material.toml.lock");
+        let _lock = btf_core::io::lock(&lock_path).map_err(io(&lock_path))?;
         btf_core::io::write_bytes_atomically(&config_copy, config_text.as_bytes())
             .map_err(io(&config_copy))?;
         let mut summary = Summary {

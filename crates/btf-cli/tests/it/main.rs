@@ -15,6 +15,7 @@ mod merge;
 mod relief;
 mod resample;
 mod robustness;
+mod slurm;
 mod stage_versions;
 mod view;
 mod web;
