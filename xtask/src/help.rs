@@ -5,7 +5,8 @@ cargo xtask <command>
 
 Commands:
   build-material <config.toml> [--out DIR] [--jobs N] [--parallel N] [--memory-budget SIZE] [--force]
-                 [--state NAME]... [--texel-rows START..END]
+                 [--state NAME]... [--texel-rows START..END] [--stages KIND,...] [--scratch DIR]
+                 [--slurm [--bands N] [--sbatch-args \"...\"] [--submit]]
         The whole pipeline for one material (the README's main job): per state
         synthesize (synthetic configs) -> resample -> compress; then merge, previews,
         a component sweep and a report (default output: out/<name>/). Cached: a rerun
@@ -13,6 +14,8 @@ Commands:
         DFMF files (one job per state); a later run without --state merges them.
         With one --state and --texel-rows, resample only those texel rows of it (one job
         per band); a later run without --texel-rows compresses every band together.
+        With --slurm, write the SLURM jobs of the whole build into OUT/slurm/ and print
+        the sbatch commands; with --submit, submit those not up to date (docs/building.md).
   synth-capture <config.toml> [--out DIR] [--state NAME]...
         Synthesize the DOME II capture of a material config's analytic material
         (default output: out/<config name>/capture), check every image, and write a

@@ -24,7 +24,11 @@ pub(crate) fn build_material(args: &[String]) -> Result<(), String> {
             "--texel-rows" | "--texels" => {
                 build.extend(["--texel-rows".into(), value("texel rows START..END")?])
             }
-            "--force" => build.push(arg.clone()),
+            "--stages" => build.extend([arg.clone(), value("stage kinds")?]),
+            "--scratch" => build.extend([arg.clone(), absolute(&value("a folder")?)]),
+            "--bands" => build.extend([arg.clone(), value("a number")?]),
+            "--sbatch-args" => build.extend([arg.clone(), value("sbatch options")?]),
+            "--force" | "--slurm" | "--submit" => build.push(arg.clone()),
             flag if flag.starts_with('-') => {
                 return Err(format!("unknown option '{flag}'\n\n{HELP}"));
             }
