@@ -30,6 +30,7 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     ]);
     let out = run(&["compress", &d("along.resampled"), "--out", &d("along.btf")]);
     println!("{}", text(&out));
+    let out_all = out.clone();
     let reported = bench_value(&out, "rel_rmse_vs_resampled")
         .parse::<f64>()
         .unwrap();
@@ -45,7 +46,9 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     assert!(vs_truth < 0.24, "{vs_truth}");
 
     // The same state in f64 with separate passes (the first release's products), single-pass
-    // and, where a driver exists, on the GPU: the same file error to a stated tolerance.
+    // and, where a driver exists, on the GPU: the same file error to a stated tolerance, over
+    // the same 64 of the 256 texels (each run's errors against the truth cost more than its
+    // compression; over all texels only where the test needs them all).
     let variant = |extra: &[&str]| -> f64 {
         let (store, out) = (d("along.resampled"), d("variant.btf"));
         let mut args = vec!["compress", store.as_str(), "--out", out.as_str()];
@@ -53,16 +56,24 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
         let out = run(&args);
         bench_value(&out, "rel_rmse_vs_resampled").parse().unwrap()
     };
-    let f64_separate = variant(&["--precision", "f64", "--passes", "separate"]);
+    let reported = variant(&["--error-texels", "64"]);
+    let f64_separate = variant(&[
+        "--precision",
+        "f64",
+        "--passes",
+        "separate",
+        "--error-texels",
+        "64",
+    ]);
     assert!(
         (f64_separate - reported).abs() <= 1e-3 * reported,
         "{f64_separate} vs {reported}"
     );
-    let single = variant(&["--method", "single-pass"]);
+    let single = variant(&["--method", "single-pass", "--error-texels", "64"]);
     println!("single-pass: {single:.5} against the default's {reported:.5}");
     assert!(single < 1.5 * reported, "single-pass {single}");
     if !btf_render::gpu::skip_gpu_test() {
-        let gpu = variant(&["--device", "gpu"]);
+        let gpu = variant(&["--device", "gpu", "--error-texels", "64"]);
         assert!(
             (gpu - reported).abs() <= 1e-3 * reported,
             "gpu {gpu} vs cpu {reported}"
@@ -85,8 +96,11 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     let full = variant(&["--verify", "full"]);
     println!("sampled over 64 texels: {lo:.5} to {hi:.5}; full {full:.5}");
     assert!(lo <= full && full <= hi, "{lo}..{hi} misses {full}");
+    let all_texels = bench_value(&out_all, "rel_rmse_vs_resampled")
+        .parse::<f64>()
+        .unwrap();
     assert!(
-        full == reported,
+        full == all_texels,
         "256 texels: the default already checks them all"
     );
 
