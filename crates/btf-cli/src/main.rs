@@ -84,64 +84,7 @@ enum Command {
     /// Build a material end to end (what `cargo xtask build-material` runs): per state
     /// synthesize (synthetic configs), resample, compress; then merge, previews, a component
     /// sweep and a report. Cached: a rerun does only what its changed settings need.
-    Build {
-        /// The material config (configs/materials/NAME.toml).
-        config: PathBuf,
-        /// Output folder (default out/NAME).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Build only this state's DFMF file (repeatable), for one job per state; a later run
-        /// without --state merges the finished ones.
-        #[arg(long = "state")]
-        states: Vec<String>,
-        /// With one --state: resample only these texel rows START..END of it (a partial
-        /// store; one job per band); a later run without --texel-rows finds every band and
-        /// compresses them together.
-        /// (`--texels`, the old name, still works.)
-        #[arg(long, value_name = "START..END", requires = "states", alias = "texels")]
-        texel_rows: Option<String>,
-        /// Memory budget of resample and compress, for example 4GiB.
-        #[arg(long)]
-        memory_budget: Option<String>,
-        /// Rerun every stage.
-        #[arg(long)]
-        force: bool,
-        /// Stages run at once (default 2, or 1 on one core); each stage gets the memory
-        /// budget.
-        #[arg(long)]
-        parallel: Option<usize>,
-        /// Run only the stages of these kinds (synth, resample, compress, merge, preview,
-        /// sweep; comma-separated): every other stage of the plan must be up to date. What
-        /// each cluster job runs (`--slurm`).
-        #[arg(long, value_delimiter = ',')]
-        stages: Option<Vec<String>>,
-        /// Resampling's scratch folder for the bucket file, instead of the config's
-        /// `scratch` (it changes no output: nothing reruns for it).
-        #[arg(long)]
-        scratch: Option<PathBuf>,
-        /// Write SLURM job scripts for the whole material into OUT/slurm/ (synthesis per
-        /// state, one array over every state's bands of texel rows, a compression per state,
-        /// a final merge with previews and report) and print the sbatch commands.
-        #[arg(long, conflicts_with_all = ["states", "texel_rows", "stages"])]
-        slurm: bool,
-        /// With --slurm: bands of texel rows per state (default: from the plan, the fewest
-        /// bands whose jobs each read the images once within the memory budget).
-        #[arg(long, requires = "slurm")]
-        bands: Option<u32>,
-        /// With --slurm: sbatch options for every job, for example "--partition=lab
-        /// --account=velvet --time=4:00:00" (separated by spaces; written as #SBATCH lines).
-        #[arg(
-            long,
-            requires = "slurm",
-            allow_hyphen_values = true,
-            default_value = ""
-        )]
-        sbatch_args: String,
-        /// With --slurm: submit the jobs (sbatch, with afterok dependencies) that are not up
-        /// to date, and print their ids and the squeue line to watch them.
-        #[arg(long, requires = "slurm")]
-        submit: bool,
-    },
+    Build(BuildCli),
     /// Render a scene (configs/scenes/*.toml) headless to PNG or EXR, with its scripted
     /// strokes, on the GPU (or Mesa's software Vulkan driver) or the CPU reference.
     Render {
@@ -358,54 +301,7 @@ fn run(cli: Cli) -> Result<()> {
             method,
         } => resample_floor(&manifest, &grid, method.parse()?),
         Command::Compress(args) => args.run(),
-        Command::Build {
-            config,
-            out,
-            states,
-            texel_rows,
-            memory_budget,
-            force,
-            parallel,
-            stages,
-            scratch,
-            slurm,
-            bands,
-            sbatch_args,
-            submit,
-        } => {
-            let out = match out {
-                Some(o) => o,
-                None => {
-                    let d = btf_merge::MaterialDescription::load(&config)?;
-                    PathBuf::from("out").join(d.name)
-                }
-            };
-            let args = build::BuildArgs {
-                config: &config,
-                out: &out,
-                states: &states,
-                texel_rows: texel_rows.as_deref().map(parse_rows).transpose()?,
-                memory_budget: memory_budget.as_deref(),
-                force,
-                jobs: cli.jobs,
-                parallel,
-                only: stages.as_deref(),
-                scratch: scratch.as_deref(),
-                cluster_bands: None,
-            };
-            if slurm {
-                build::slurm::slurm(
-                    &args,
-                    &build::slurm::SlurmArgs {
-                        bands,
-                        sbatch_args: &sbatch_args,
-                        submit,
-                    },
-                )
-            } else {
-                build::build(&args)
-            }
-        }
+        Command::Build(b) => b.run(cli.jobs),
         Command::Render {
             scene,
             out,
@@ -608,4 +504,117 @@ pub(crate) fn parse_size(flag: &str, text: &str) -> Result<u64> {
         ),
     };
     Ok((number * scale) as u64)
+}
+
+/// `btf build`'s arguments.
+#[derive(clap::Args)]
+struct BuildCli {
+    /// The material config (configs/materials/NAME.toml).
+    config: PathBuf,
+    /// Output folder (default out/NAME).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Build only this state's DFMF file (repeatable), for one job per state; a later run
+    /// without --state merges the finished ones.
+    #[arg(long = "state")]
+    states: Vec<String>,
+    /// With one --state: resample only these texel rows START..END of it (a partial
+    /// store; one job per band); a later run without --texel-rows finds every band and
+    /// compresses them together.
+    /// (`--texels`, the old name, still works.)
+    #[arg(long, value_name = "START..END", requires = "states", alias = "texels")]
+    texel_rows: Option<String>,
+    /// Memory budget of resample and compress, for example 4GiB.
+    #[arg(long)]
+    memory_budget: Option<String>,
+    /// Rerun every stage.
+    #[arg(long)]
+    force: bool,
+    /// Stages run at once (default 2, or 1 on one core); each stage gets the memory
+    /// budget.
+    #[arg(long)]
+    parallel: Option<usize>,
+    /// Run only the stages of these kinds (synth, resample, compress, merge, preview,
+    /// sweep; comma-separated): every other stage of the plan must be up to date. What
+    /// each cluster job runs (`--slurm`).
+    #[arg(long, value_delimiter = ',')]
+    stages: Option<Vec<String>>,
+    /// Resampling's scratch folder for the bucket file, instead of the config's
+    /// `scratch` (it changes no output: nothing reruns for it).
+    #[arg(long)]
+    scratch: Option<PathBuf>,
+    /// Write SLURM job scripts for the whole material into OUT/slurm/ (synthesis per
+    /// state, one array over every state's bands of texel rows, a compression per state,
+    /// a final merge with previews and report) and print the sbatch commands.
+    #[arg(long, conflicts_with_all = ["states", "texel_rows", "stages"])]
+    slurm: bool,
+    /// With --slurm: bands of texel rows per state (default: from the plan, the fewest
+    /// bands whose jobs each read the images once within the memory budget).
+    #[arg(long, requires = "slurm")]
+    bands: Option<u32>,
+    /// With --slurm: sbatch options for every job, for example "--partition=lab
+    /// --account=velvet --time=4:00:00" (separated by spaces; written as #SBATCH lines).
+    #[arg(
+        long,
+        requires = "slurm",
+        allow_hyphen_values = true,
+        default_value = ""
+    )]
+    sbatch_args: String,
+    /// With --slurm: submit the jobs (sbatch, with afterok dependencies) that are not up
+    /// to date, and print their ids and the squeue line to watch them.
+    #[arg(long, requires = "slurm")]
+    submit: bool,
+}
+
+impl BuildCli {
+    fn run(self, jobs: Option<usize>) -> Result<()> {
+        let BuildCli {
+            config,
+            out,
+            states,
+            texel_rows,
+            memory_budget,
+            force,
+            parallel,
+            stages,
+            scratch,
+            slurm,
+            bands,
+            sbatch_args,
+            submit,
+        } = self;
+        let out = match out {
+            Some(o) => o,
+            None => {
+                let d = btf_merge::MaterialDescription::load(&config)?;
+                PathBuf::from("out").join(d.name)
+            }
+        };
+        let args = build::BuildArgs {
+            config: &config,
+            out: &out,
+            states: &states,
+            texel_rows: texel_rows.as_deref().map(parse_rows).transpose()?,
+            memory_budget: memory_budget.as_deref(),
+            force,
+            jobs,
+            parallel,
+            only: stages.as_deref(),
+            scratch: scratch.as_deref(),
+            cluster_bands: None,
+        };
+        if slurm {
+            build::slurm::slurm(
+                &args,
+                &build::slurm::SlurmArgs {
+                    bands,
+                    sbatch_args: &sbatch_args,
+                    submit,
+                },
+            )
+        } else {
+            build::build(&args)
+        }
+    }
 }

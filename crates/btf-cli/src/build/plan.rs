@@ -396,7 +396,7 @@ impl Planner<'_> {
         let dfmf = out.join(format!("{}.btf", st.name));
         // A state given as a finished DFMF file needs no stage.
         if st.dfmf.is_some() {
-            let path = btf_merge::merge::state_path(&description, a.config, out, i);
+            let path = btf_merge::merge::state_path(description, a.config, out, i);
             let meta = std::fs::metadata(&path).with_context(|| {
                 format!(
                     "'{}': field `states[{i}].dfmf`: cannot read '{}'",

@@ -121,222 +121,20 @@ pub fn slurm(a: &BuildArgs, sl: &SlurmArgs) -> Result<()> {
         scratch: a.scratch,
     };
 
-    let mut jobs = Vec::new();
-    let states_with_stages: Vec<&StateSizing> = sizing.iter().collect();
-    if synthetic {
-        let states: Vec<String> = states_with_stages
-            .iter()
-            .map(|st| st.name.clone())
-            .filter(|n| by_id.contains_key(format!("synth.{n}").as_str()))
-            .collect();
-        let script = dir.join("synth.sbatch");
-        let body = common.array_body(
-            "synth",
-            &states.iter().map(|n| n.to_string()).collect::<Vec<_>>(),
-            "read -r STATE <<< \"$TASK\"",
-            "synthesis of state $STATE",
-            "--state \"$STATE\" --stages synth",
-            false,
-        );
-        write_script(
-            &script,
-            &common.header(
-                &format!("{name}-synth"),
-                &dir,
-                "synth-%a",
-                budget_mb,
-                0,
-                Some(states.len()),
-            ),
-            &body,
-        )?;
-        jobs.push(Job {
-            name: "synth".into(),
-            script,
-            tasks: states
-                .iter()
-                .map(|n| (n.clone(), vec![format!("synth.{n}")]))
-                .collect(),
-            array: true,
-            mem_mb: budget_mb,
-            tmp_mb: 0,
-        });
-    }
-    let all_bands: Vec<Band> = sizing
-        .iter()
-        .flat_map(|st| {
-            st.rows.iter().map(|&rows| Band {
-                state: st.name.clone(),
-                rows,
-            })
-        })
-        .collect();
-    if !all_bands.is_empty() {
-        let peak = sizing.iter().map(|st| st.peak).max().unwrap_or(0);
-        let scratch = sizing.iter().map(|st| st.scratch).max().unwrap_or(0);
-        let tmp_mb = if scratch_on_node && scratch > 0 {
-            mb(scratch)
-        } else {
-            0
-        };
-        let script = dir.join("resample.sbatch");
-        let tasks: Vec<String> = all_bands
-            .iter()
-            .map(|b| format!("{} {} {}", b.state, b.rows[0], b.rows[1]))
-            .collect();
-        let body = common.array_body(
-            "resample",
-            &tasks,
-            "read -r STATE START END <<< \"$TASK\"",
-            "resampling of state $STATE, texel rows $START..$END",
-            "--state \"$STATE\" --texel-rows \"$START..$END\" --stages resample",
-            scratch_on_node,
-        );
-        let mem_mb = mb(peak).max(1);
-        write_script(
-            &script,
-            &common.header(
-                &format!("{name}-resample"),
-                &dir,
-                "resample-%a",
-                mem_mb,
-                tmp_mb,
-                Some(tasks.len()),
-            ),
-            &body,
-        )?;
-        jobs.push(Job {
-            name: "resample".into(),
-            script,
-            tasks: all_bands
-                .iter()
-                .map(|b| {
-                    (
-                        format!("{} rows {}..{}", b.state, b.rows[0], b.rows[1]),
-                        vec![format!(
-                            "resample.{}.rows-{}-{}",
-                            b.state, b.rows[0], b.rows[1]
-                        )],
-                    )
-                })
-                .collect(),
-            array: true,
-            mem_mb,
-            tmp_mb,
-        });
-    }
-    for st in &sizing {
-        let id = format!("compress.{}", st.name);
-        if !by_id.contains_key(id.as_str()) {
-            continue;
-        }
-        let script = dir.join(format!("compress-{}.sbatch", st.name));
-        let body = common.plain_body(
-            &format!("compression of state {}", st.name),
-            &format!("--state {} --stages compress", shell_word(&st.name)),
-        );
-        write_script(
-            &script,
-            &common.header(
-                &format!("{name}-compress-{}", st.name),
-                &dir,
-                &format!("compress-{}", st.name),
-                budget_mb,
-                0,
-                None,
-            ),
-            &body,
-        )?;
-        jobs.push(Job {
-            name: format!("compress-{}", st.name),
-            script,
-            tasks: vec![(st.name.clone(), vec![id])],
-            array: false,
-            mem_mb: budget_mb,
-            tmp_mb: 0,
-        });
-    }
-    let finish_stages: Vec<String> = planned
-        .stages
-        .iter()
-        .map(|st| st.id.clone())
-        .filter(|id| ["merge", "preview", "sweep"].contains(&id.split('.').next().unwrap_or("")))
-        .collect();
-    let script = dir.join("finish.sbatch");
-    let body = common.plain_body(
-        "merge, previews, sweep and report",
-        "--stages merge,preview,sweep",
-    );
-    write_script(
-        &script,
-        &common.header(
-            &format!("{name}-finish"),
-            &dir,
-            "finish",
-            budget_mb,
-            0,
-            None,
-        ),
-        &body,
-    )?;
-    jobs.push(Job {
-        name: "finish".into(),
-        script,
-        tasks: vec![("finish".into(), finish_stages)],
-        array: false,
-        mem_mb: budget_mb,
-        tmp_mb: 0,
-    });
+    let ctx = Jobs {
+        common,
+        dir: &dir,
+        name,
+        budget_mb,
+        scratch_on_node,
+        sizing: &sizing,
+        by_id: &by_id,
+        synthetic,
+    };
+    let (jobs, all_bands) = ctx.write(&planned)?;
     write_submit_script(&dir, &jobs, &all_bands)?;
 
-    println!(
-        "SLURM jobs for '{name}' in {} ({} per job, memory budget {budget_text}):",
-        dir.display(),
-        if cpus == 1 {
-            "1 CPU".to_string()
-        } else {
-            format!("{cpus} CPUs")
-        }
-    );
-    for st in &sizing {
-        println!(
-            "  state {}: {} images, {} x {} texels, {} bands of {} rows: planned peak {} MiB{} per band",
-            st.name,
-            st.images,
-            st.resolution[0],
-            st.resolution[1],
-            st.rows.len(),
-            st.rows.first().map_or(0, |r| r[1] - r[0]),
-            mb(st.peak),
-            if st.scratch > 0 {
-                format!(
-                    ", bucket file {} MiB, {} reads of the images",
-                    mb(st.scratch),
-                    st.passes
-                )
-            } else {
-                ", one read of the images".into()
-            }
-        );
-    }
-    for j in &jobs {
-        println!(
-            "  {:<22} {} --mem={}M{}  {}",
-            j.name,
-            if j.array {
-                format!("{} tasks,", j.tasks.len())
-            } else {
-                "1 job,   ".into()
-            },
-            j.mem_mb,
-            if j.tmp_mb > 0 {
-                format!(" --tmp={}M", j.tmp_mb)
-            } else {
-                String::new()
-            },
-            s(&j.script)
-        );
-    }
+    print_sizes(&dir, name, cpus, &budget_text, &sizing, &jobs);
     let needed = needed_tasks(&out, &jobs, &by_id);
     if needed.iter().all(Vec::is_empty) {
         println!("nothing to submit: every stage is up to date");
@@ -768,4 +566,264 @@ fn submit(dir: &Path, jobs: &[Job], needed: &[Vec<usize>], bands: &[Band]) -> Re
         s(&dir.join("logs"))
     );
     Ok(())
+}
+
+/// What writing the job scripts needs.
+struct Jobs<'a> {
+    common: ScriptCommon<'a>,
+    dir: &'a Path,
+    name: &'a str,
+    budget_mb: u64,
+    scratch_on_node: bool,
+    sizing: &'a [StateSizing],
+    by_id: &'a BTreeMap<&'a str, &'a Stage>,
+    synthetic: bool,
+}
+
+impl Jobs<'_> {
+    /// The synthesis array: one task per state.
+    fn synth_job(&self) -> Result<Job> {
+        let (common, dir, name, budget_mb) = (&self.common, self.dir, self.name, self.budget_mb);
+        let states_with_stages: Vec<&StateSizing> = self.sizing.iter().collect();
+        let by_id = self.by_id;
+        let states: Vec<String> = states_with_stages
+            .iter()
+            .map(|st| st.name.clone())
+            .filter(|n| by_id.contains_key(format!("synth.{n}").as_str()))
+            .collect();
+        let script = dir.join("synth.sbatch");
+        let body = common.array_body(
+            "synth",
+            &states.iter().map(|n| n.to_string()).collect::<Vec<_>>(),
+            "read -r STATE <<< \"$TASK\"",
+            "synthesis of state $STATE",
+            "--state \"$STATE\" --stages synth",
+            false,
+        );
+        write_script(
+            &script,
+            &common.header(
+                &format!("{name}-synth"),
+                dir,
+                "synth-%a",
+                budget_mb,
+                0,
+                Some(states.len()),
+            ),
+            &body,
+        )?;
+        Ok(Job {
+            name: "synth".into(),
+            script,
+            tasks: states
+                .iter()
+                .map(|n| (n.clone(), vec![format!("synth.{n}")]))
+                .collect(),
+            array: true,
+            mem_mb: budget_mb,
+            tmp_mb: 0,
+        })
+    }
+
+    /// Writes every job's script; the jobs in submission order, and every band.
+    fn write(&self, planned: &Plan) -> Result<(Vec<Job>, Vec<Band>)> {
+        let Jobs {
+            common,
+            dir,
+            name,
+            budget_mb,
+            scratch_on_node,
+            sizing,
+            by_id,
+            synthetic,
+        } = self;
+        let (dir, name, budget_mb, scratch_on_node, synthetic) =
+            (*dir, *name, *budget_mb, *scratch_on_node, *synthetic);
+        let mb = |bytes: u64| bytes.div_ceil(1 << 20);
+        let mut jobs = Vec::new();
+        if synthetic {
+            jobs.push(self.synth_job()?);
+        }
+        let all_bands: Vec<Band> = sizing
+            .iter()
+            .flat_map(|st| {
+                st.rows.iter().map(|&rows| Band {
+                    state: st.name.clone(),
+                    rows,
+                })
+            })
+            .collect();
+        if !all_bands.is_empty() {
+            let peak = sizing.iter().map(|st| st.peak).max().unwrap_or(0);
+            let scratch = sizing.iter().map(|st| st.scratch).max().unwrap_or(0);
+            let tmp_mb = if scratch_on_node && scratch > 0 {
+                mb(scratch)
+            } else {
+                0
+            };
+            let script = dir.join("resample.sbatch");
+            let tasks: Vec<String> = all_bands
+                .iter()
+                .map(|b| format!("{} {} {}", b.state, b.rows[0], b.rows[1]))
+                .collect();
+            let body = common.array_body(
+                "resample",
+                &tasks,
+                "read -r STATE START END <<< \"$TASK\"",
+                "resampling of state $STATE, texel rows $START..$END",
+                "--state \"$STATE\" --texel-rows \"$START..$END\" --stages resample",
+                scratch_on_node,
+            );
+            let mem_mb = mb(peak).max(1);
+            write_script(
+                &script,
+                &common.header(
+                    &format!("{name}-resample"),
+                    dir,
+                    "resample-%a",
+                    mem_mb,
+                    tmp_mb,
+                    Some(tasks.len()),
+                ),
+                &body,
+            )?;
+            jobs.push(Job {
+                name: "resample".into(),
+                script,
+                tasks: all_bands
+                    .iter()
+                    .map(|b| {
+                        (
+                            format!("{} rows {}..{}", b.state, b.rows[0], b.rows[1]),
+                            vec![format!(
+                                "resample.{}.rows-{}-{}",
+                                b.state, b.rows[0], b.rows[1]
+                            )],
+                        )
+                    })
+                    .collect(),
+                array: true,
+                mem_mb,
+                tmp_mb,
+            });
+        }
+        for st in sizing.iter() {
+            let id = format!("compress.{}", st.name);
+            if !by_id.contains_key(id.as_str()) {
+                continue;
+            }
+            let script = dir.join(format!("compress-{}.sbatch", st.name));
+            let body = common.plain_body(
+                &format!("compression of state {}", st.name),
+                &format!("--state {} --stages compress", shell_word(&st.name)),
+            );
+            write_script(
+                &script,
+                &common.header(
+                    &format!("{name}-compress-{}", st.name),
+                    dir,
+                    &format!("compress-{}", st.name),
+                    budget_mb,
+                    0,
+                    None,
+                ),
+                &body,
+            )?;
+            jobs.push(Job {
+                name: format!("compress-{}", st.name),
+                script,
+                tasks: vec![(st.name.clone(), vec![id])],
+                array: false,
+                mem_mb: budget_mb,
+                tmp_mb: 0,
+            });
+        }
+        let finish_stages: Vec<String> = planned
+            .stages
+            .iter()
+            .map(|st| st.id.clone())
+            .filter(|id| {
+                ["merge", "preview", "sweep"].contains(&id.split('.').next().unwrap_or(""))
+            })
+            .collect();
+        let script = dir.join("finish.sbatch");
+        let body = common.plain_body(
+            "merge, previews, sweep and report",
+            "--stages merge,preview,sweep",
+        );
+        write_script(
+            &script,
+            &common.header(&format!("{name}-finish"), dir, "finish", budget_mb, 0, None),
+            &body,
+        )?;
+        jobs.push(Job {
+            name: "finish".into(),
+            script,
+            tasks: vec![("finish".into(), finish_stages)],
+            array: false,
+            mem_mb: budget_mb,
+            tmp_mb: 0,
+        });
+        Ok((jobs, all_bands))
+    }
+}
+
+/// Prints each state's bands and each job's size.
+fn print_sizes(
+    dir: &Path,
+    name: &str,
+    cpus: usize,
+    budget_text: &str,
+    sizing: &[StateSizing],
+    jobs: &[Job],
+) {
+    let mb = |bytes: u64| bytes.div_ceil(1 << 20);
+    println!(
+        "SLURM jobs for '{name}' in {} ({} per job, memory budget {budget_text}):",
+        dir.display(),
+        if cpus == 1 {
+            "1 CPU".to_string()
+        } else {
+            format!("{cpus} CPUs")
+        }
+    );
+    for st in sizing.iter() {
+        println!(
+            "  state {}: {} images, {} x {} texels, {} bands of {} rows: planned peak {} MiB{} per band",
+            st.name,
+            st.images,
+            st.resolution[0],
+            st.resolution[1],
+            st.rows.len(),
+            st.rows.first().map_or(0, |r| r[1] - r[0]),
+            mb(st.peak),
+            if st.scratch > 0 {
+                format!(
+                    ", bucket file {} MiB, {} reads of the images",
+                    mb(st.scratch),
+                    st.passes
+                )
+            } else {
+                ", one read of the images".into()
+            }
+        );
+    }
+    for j in jobs.iter() {
+        println!(
+            "  {:<22} {} --mem={}M{}  {}",
+            j.name,
+            if j.array {
+                format!("{} tasks,", j.tasks.len())
+            } else {
+                "1 job,   ".into()
+            },
+            j.mem_mb,
+            if j.tmp_mb > 0 {
+                format!(" --tmp={}M", j.tmp_mb)
+            } else {
+                String::new()
+            },
+            s(&j.script)
+        );
+    }
 }
