@@ -132,12 +132,17 @@ pub(crate) fn band_stage(out: &Path, name: &str, whole: &Resampling, [a, b]: [u3
     ]));
     let inputs: Vec<&str> = whole.inputs.iter().map(String::as_str).collect();
     Stage::new(
-        format!("resample.{name}.rows-{a}-{b}"),
+        band_id(name, [a, b]),
         whole.version,
         &inputs,
         args,
         vec![store],
     )
+}
+
+/// The stage id of the resampling of texel rows `[a, b)` of state `name`.
+pub(crate) fn band_id(name: &str, [a, b]: [u32; 2]) -> String {
+    format!("resample.{name}.rows-{a}-{b}")
 }
 
 /// What every resampling of a state shares, whole or by bands: its code's version, its

@@ -12,7 +12,7 @@
 //! memory budget, `--mem` from the band's planned peak, and `--tmp` from its bucket file when
 //! the config names no scratch folder (the jobs then put it on the node's local disk).
 
-use super::plan::{BuildArgs, Plan, Versions, plan};
+use super::plan::{BuildArgs, Plan, Versions, band_id, plan};
 use super::stage::{Stage, s, valid_record};
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
@@ -109,7 +109,6 @@ pub fn slurm(a: &BuildArgs, sl: &SlurmArgs) -> Result<()> {
     let user_args: Vec<&str> = sl.sbatch_args.split_whitespace().collect();
     let scratch_on_node = a.scratch.is_none() && first.settings.scratch.is_none();
     let name = &first.description.name;
-    let mb = |bytes: u64| bytes.div_ceil(1 << 20);
     let budget_mb = mb(budget);
     let common = ScriptCommon {
         exe: &exe,
@@ -584,17 +583,16 @@ impl Jobs<'_> {
     /// The synthesis array: one task per state.
     fn synth_job(&self) -> Result<Job> {
         let (common, dir, name, budget_mb) = (&self.common, self.dir, self.name, self.budget_mb);
-        let states_with_stages: Vec<&StateSizing> = self.sizing.iter().collect();
-        let by_id = self.by_id;
-        let states: Vec<String> = states_with_stages
+        let states: Vec<String> = self
+            .sizing
             .iter()
             .map(|st| st.name.clone())
-            .filter(|n| by_id.contains_key(format!("synth.{n}").as_str()))
+            .filter(|n| self.by_id.contains_key(format!("synth.{n}").as_str()))
             .collect();
         let script = dir.join("synth.sbatch");
         let body = common.array_body(
             "synth",
-            &states.iter().map(|n| n.to_string()).collect::<Vec<_>>(),
+            &states,
             "read -r STATE <<< \"$TASK\"",
             "synthesis of state $STATE",
             "--state \"$STATE\" --stages synth",
@@ -639,7 +637,6 @@ impl Jobs<'_> {
         } = self;
         let (dir, name, budget_mb, scratch_on_node, synthetic) =
             (*dir, *name, *budget_mb, *scratch_on_node, *synthetic);
-        let mb = |bytes: u64| bytes.div_ceil(1 << 20);
         let mut jobs = Vec::new();
         if synthetic {
             jobs.push(self.synth_job()?);
@@ -695,10 +692,7 @@ impl Jobs<'_> {
                     .map(|b| {
                         (
                             format!("{} rows {}..{}", b.state, b.rows[0], b.rows[1]),
-                            vec![format!(
-                                "resample.{}.rows-{}-{}",
-                                b.state, b.rows[0], b.rows[1]
-                            )],
+                            vec![band_id(&b.state, b.rows)],
                         )
                     })
                     .collect(),
@@ -777,7 +771,6 @@ fn print_sizes(
     sizing: &[StateSizing],
     jobs: &[Job],
 ) {
-    let mb = |bytes: u64| bytes.div_ceil(1 << 20);
     println!(
         "SLURM jobs for '{name}' in {} ({} per job, memory budget {budget_text}):",
         dir.display(),
@@ -826,4 +819,9 @@ fn print_sizes(
             s(&j.script)
         );
     }
+}
+
+/// Bytes as MiB, rounded up (what `--mem` and `--tmp` take).
+fn mb(bytes: u64) -> u64 {
+    bytes.div_ceil(1 << 20)
 }
