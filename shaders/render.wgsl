@@ -111,41 +111,71 @@ fn brushed_angle(i: u32) -> f32 {
     return g.angles[i / 4u][i % 4u];
 }
 
-// The state lookup (btf-merge lookup.rs, StateTable::select with the first state as the
-// previous selection): x = index among the brushed states, y = rotation.
-fn select_state(du: f32, dv: f32) -> vec2<f32> {
+// The two states that bracket the stroke's angle (btf-merge state_table.rs
+// StateTable::bracket): below.xy = (index among the brushed states, rotation), above.xy the
+// same, weight = that of above; valid = false when the stroke has no direction.
+struct Bracket {
+    below: vec2<f32>,
+    above: vec2<f32>,
+    weight: f32,
+    valid: bool,
+}
+
+fn bracket_states(du: f32, dv: f32) -> Bracket {
+    var k: Bracket;
+    k.below = vec2<f32>(0.0);
+    k.above = vec2<f32>(0.0);
+    k.weight = 0.0;
+    k.valid = false;
     let n = g.counts.y;
     let length = sqrt(du * du + dv * dv);
     if !(length >= MIN_STROKE && is_finite(length)) || n == 0u {
-        return vec2<f32>(0.0, 0.0);
+        return k;
     }
+    k.valid = true;
     let angle = atan2(dv, du);
     var beta = angle;
     let symmetry = u32(g.table.z);
     if symmetry != 2u && g.table.y > 0.5 {
         beta = angle - g.table.x;
     }
-    var best = vec2<f32>(0.0, 0.0);
-    var best_distance = 3.4e38;
+    var l_below = 3.4e38;
+    var l_above = -3.4e38;
+    var count = 0u;
     for (var i = 0u; i < n; i++) {
         let b = brushed_angle(i);
         var candidates = 1u;
         if symmetry == 1u && abs(abs(wrap_pi(b)) - 0.5 * PI) <= PERPENDICULAR_TOLERANCE {
             candidates = 2u;
         }
-        for (var k = 0u; k < candidates; k++) {
+        for (var j = 0u; j < candidates; j++) {
             var c = b;
-            if k == 1u {
+            if j == 1u {
                 c = b + PI;
             }
+            count += 1u;
             let d = wrap_pi(beta - c);
-            if abs(d) < best_distance {
-                best_distance = abs(d);
-                best = vec2<f32>(f32(i), d);
+            var l = d;
+            if d < 0.0 {
+                l = d + 2.0 * PI;
+            }
+            if l < l_below {
+                l_below = l;
+                k.below = vec2<f32>(f32(i), d);
+            }
+            if l > l_above {
+                l_above = l;
+                k.above = vec2<f32>(f32(i), d);
             }
         }
     }
-    return best;
+    let gap = l_below + 2.0 * PI - l_above;
+    if count < 2u || !(gap > 0.0) {
+        k.above = k.below;
+    } else {
+        k.weight = clamp(l_below / gap, 0.0, 1.0);
+    }
+    return k;
 }
 
 fn cell(d: vec3<f32>) -> vec2<i32> {
@@ -182,14 +212,32 @@ struct Read {
     axis: vec2<f32>,
 }
 
-fn make_read(uv: vec2<f32>, dx: vec2<f32>, dy: vec2<f32>) -> Read {
+// A vertex of the tiling grid in uv (shade.rs grid_vertex).
+fn grid_vertex(v: vec2<i32>) -> vec2<f32> {
+    let x = f32(v.x);
+    let y = f32(v.y);
+    return vec2<f32>(x, (y + 0.57735027 * x) * 0.8660254) * (1.0 / TILING_GRID);
+}
+
+// The lookup turned by -alpha, rot = (sin alpha, cos alpha) (shade.rs turn).
+fn turn(c: vec2<f32>, rot: vec2<f32>) -> vec2<f32> {
+    return vec2<f32>(rot.y * c.x + rot.x * c.y, -rot.x * c.x + rot.y * c.y);
+}
+
+// shade.rs Evaluator::taps_turned: with `turned`, each copy of the grid triangle holding uv
+// turns about its own vertex; plain tiling then blends the three copies linearly.
+fn make_read(uv: vec2<f32>, dx_in: vec2<f32>, dy_in: vec2<f32>, rot: vec2<f32>, turn_asked: bool) -> Read {
+    // No turn at all reads exactly as unturned.
+    let turned = turn_asked && rot.x != 0.0;
     var r: Read;
     r.uv[0] = uv;
     r.w = vec3<f32>(1.0, 0.0, 0.0);
     r.copies = 1u;
     r.mean = 0.0;
-    if g.sampling.y == 1u {
-        // Heitz and Neyret's triangle grid, variance-preserving weights (shade.rs).
+    var dx = dx_in;
+    var dy = dy_in;
+    if g.sampling.y == 1u || turned {
+        // Heitz and Neyret's triangle grid (shade.rs tiling_grid).
         let s = uv * TILING_GRID;
         let skewed = vec2<f32>(s.x, -0.57735027 * s.x + 1.1547005 * s.y);
         let base = floor(skewed);
@@ -197,28 +245,40 @@ fn make_read(uv: vec2<f32>, dx: vec2<f32>, dy: vec2<f32>) -> Read {
         let b = vec2<i32>(base);
         let z = 1.0 - f.x - f.y;
         var w: vec3<f32>;
-        var v0: vec2<i32>;
-        var v1: vec2<i32>;
-        var v2: vec2<i32>;
+        var v = array<vec2<i32>, 3>();
         if z > 0.0 {
             w = vec3<f32>(z, f.y, f.x);
-            v0 = b;
-            v1 = b + vec2<i32>(0, 1);
-            v2 = b + vec2<i32>(1, 0);
+            v[0] = b;
+            v[1] = b + vec2<i32>(0, 1);
+            v[2] = b + vec2<i32>(1, 0);
         } else {
             w = vec3<f32>(-z, 1.0 - f.y, 1.0 - f.x);
-            v0 = b + vec2<i32>(1, 1);
-            v1 = b + vec2<i32>(1, 0);
-            v2 = b + vec2<i32>(0, 1);
+            v[0] = b + vec2<i32>(1, 1);
+            v[1] = b + vec2<i32>(1, 0);
+            v[2] = b + vec2<i32>(0, 1);
         }
-        let norm = sqrt(w.x * w.x + w.y * w.y + w.z * w.z);
-        w = w / norm;
+        for (var i = 0u; i < 3u; i++) {
+            r.uv[i] = uv;
+            if turned {
+                let p = grid_vertex(v[i]);
+                r.uv[i] = p + turn(uv - p, rot);
+            }
+        }
+        if g.sampling.y == 1u {
+            // Variance-preserving weights and random offsets.
+            let norm = sqrt(w.x * w.x + w.y * w.y + w.z * w.z);
+            w = w / norm;
+            for (var i = 0u; i < 3u; i++) {
+                r.uv[i] = r.uv[i] + hash2(v[i]);
+            }
+            r.mean = 1.0 - (w.x + w.y + w.z);
+        }
         r.w = w;
-        r.uv[0] = uv + hash2(v0);
-        r.uv[1] = uv + hash2(v1);
-        r.uv[2] = uv + hash2(v2);
         r.copies = 3u;
-        r.mean = 1.0 - (w.x + w.y + w.z);
+    }
+    if turned {
+        dx = turn(dx, rot);
+        dy = turn(dy, rot);
     }
     r.level = vec2<u32>(0u, 0u);
     r.lw = vec2<f32>(1.0, 0.0);
@@ -533,7 +593,8 @@ fn fs(f: VsOut) -> @location(0) vec4<f32> {
         s = clamp(d.z, 0.0, 1.0);
     }
     let wo = normalize(g.eye.xyz - f.position);
-    let brushed = s > 0.0 && g.counts.y > 0u;
+    let k = bracket_states(d.x, d.y);
+    let brushed = s > 0.0 && k.valid;
     for (var i = 0u; i < min(g.counts.x, MAX_LIGHTS); i++) {
         let l = g.lights[i];
         var wi = normalize(l.vector.xyz);
@@ -553,19 +614,24 @@ fn fs(f: VsOut) -> @location(0) vec4<f32> {
         if brushed {
             keep = 1.0 - s;
         }
-        out += keep * radiance(0u, make_read(f.uv, dx, dy), t, b, n, wo);
+        out += keep * radiance(0u, make_read(f.uv, dx, dy, vec2<f32>(0.0, 1.0), false), t, b, n, wo);
     }
     if brushed {
-        let sel = select_state(d.x, d.y);
-        let sa = sin(sel.y);
-        let ca = cos(sel.y);
-        let tr = t * ca + b * sa;
-        let br = cross(n, tr);
-        let c = f.uv - vec2<f32>(0.5);
-        let uvr = vec2<f32>(ca * c.x + sa * c.y, -sa * c.x + ca * c.y) + vec2<f32>(0.5);
-        let dxr = vec2<f32>(ca * dx.x + sa * dx.y, -sa * dx.x + ca * dx.y);
-        let dyr = vec2<f32>(ca * dy.x + sa * dy.y, -sa * dy.x + ca * dy.y);
-        out += s * radiance(1u + u32(sel.x), make_read(uvr, dxr, dyr), tr, br, n, wo);
+        // The two bracketing states, each turned by its own rotation (shade.rs shade_impl).
+        let sels = array<vec2<f32>, 2>(k.below, k.above);
+        let weights = array<f32, 2>(1.0 - k.weight, k.weight);
+        for (var j = 0u; j < 2u; j++) {
+            if weights[j] <= 0.0 {
+                continue;
+            }
+            let sel = sels[j];
+            let sa = sin(sel.y);
+            let ca = cos(sel.y);
+            let tr = t * ca + b * sa;
+            let br = cross(n, tr);
+            let rot = vec2<f32>(sa, ca);
+            out += (s * weights[j]) * radiance(1u + u32(sel.x), make_read(f.uv, dx, dy, rot, true), tr, br, n, wo);
+        }
     }
     return vec4<f32>(out, 1.0);
 }

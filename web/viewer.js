@@ -11,7 +11,7 @@
 
 import * as M from "./material.js";
 import { fetchBytes, LIMIT_SCENE, LIMIT_MESH, LIMIT_MATERIAL } from "./fetch.js";
-import { DirectionTexture } from "./brush.js";
+import { DirectionTexture, Drag } from "./brush.js";
 import { Orbit, View, pick, normalize } from "./camera.js";
 
 const params = new URLSearchParams(location.search);
@@ -550,8 +550,8 @@ async function main() {
     if (e.button === 2 || (e.button === 0 && e.shiftKey)) {
       drag = { orbit: pixel(e) };
     } else if (e.button === 0) {
-      directions.begin();
-      drag = { brush: uvAt(e) };
+      drag = { brush: new Drag() };
+      uploadDirections(drag.brush.extend(directions, uvAt(e), brush.radius, brush.softness));
     }
   });
   canvas.addEventListener("pointermove", (e) => {
@@ -563,12 +563,10 @@ async function main() {
       redraw();
       return;
     }
-    const uv = uvAt(e);
-    if (drag.brush && uv) {
-      uploadDirections(directions.paint([drag.brush, uv], brush.radius, brush.softness));
+    if (drag.brush) {
+      uploadDirections(drag.brush.extend(directions, uvAt(e), brush.radius, brush.softness));
       redraw();
     }
-    drag.brush = uv;
   });
   const end = () => (drag = null);
   canvas.addEventListener("pointerup", end);

@@ -10,6 +10,7 @@
 
 import fs from "node:fs";
 import * as M from "../material.js";
+import { DirectionTexture } from "../brush.js";
 
 function open(file) {
   const bytes = new Uint8Array(fs.readFileSync(file));
@@ -41,10 +42,17 @@ function plan(file, components, levels, out) {
   fs.writeFileSync(`${out}.json`, JSON.stringify({ half: p.half, layers: p.entries.length, layer_base: p.layerBase }));
 }
 
+function brush(w, h, strokes, out) {
+  const t = new DirectionTexture(w, h);
+  for (const s of JSON.parse(fs.readFileSync(strokes, "utf8"))) t.paint(s.points, s.radius, s.softness ?? 0.5);
+  fs.writeFileSync(out, Buffer.from(t.texels.buffer));
+}
+
 const [command, ...args] = process.argv.slice(2);
 if (command === "header") header(args);
+else if (command === "brush") brush(Number(args[0]), Number(args[1]), args[2], args[3]);
 else if (command === "plan") plan(args[0], args[1].split(",").map(Number), Number(args[2]), args[3]);
 else {
-  console.error("usage: node parity.mjs header FILE... | plan FILE KY,KU,KV LEVELS OUT");
+  console.error("usage: node parity.mjs header FILE... | plan FILE KY,KU,KV LEVELS OUT | brush W H STROKES.json OUT");
   process.exit(2);
 }

@@ -164,7 +164,6 @@ test("the mip chain and layer means follow shade.rs", () => {
 
 test("the brush paints a soft stroke, undo restores it, and the EXR has its layout", async () => {
   const t = new DirectionTexture(64, 64);
-  t.begin();
   const rect = t.paint([[0.2, 0.5], [0.8, 0.5]], 0.1, 0.5);
   assert.ok(rect.x0 >= 5 && rect.x1 <= 59 && rect.y0 >= 24 && rect.y1 <= 40, JSON.stringify(rect));
   const at = (u, v) => Array.from(t.texels.subarray(4 * (Math.floor(v * 64) * 64 + Math.floor(u * 64)), 4 * (Math.floor(v * 64) * 64 + Math.floor(u * 64)) + 4));

@@ -87,6 +87,20 @@ enum Command {
     Build(BuildCli),
     /// Render a scene (configs/scenes/*.toml) headless to PNG or EXR, with its scripted
     /// strokes, on the GPU (or Mesa's software Vulkan driver) or the CPU reference.
+    /// How continuous a brushed render of a scene is (`btf render --continuity` on two
+    /// images already rendered, by this version or another renderer): steps of log luminance
+    /// in the brushed region of BRUSHED against UNBRUSHED's, the brushed region from the
+    /// scene's strokes as this version paints them.
+    Continuity {
+        /// The scene both images render.
+        scene: PathBuf,
+        /// The brushed frame (linear EXR, the scene's resolution).
+        #[arg(long)]
+        brushed: PathBuf,
+        /// The same frame unbrushed (`btf render --no-strokes`).
+        #[arg(long)]
+        unbrushed: PathBuf,
+    },
     Render {
         /// The scene.
         scene: PathBuf,
@@ -106,8 +120,14 @@ enum Command {
         /// analytic model (FRAME-truth.png) and print the relative error against it.
         #[arg(long)]
         truth: Option<PathBuf>,
+        /// Also render the scene unbrushed and print how continuous the brushed frame is:
+        /// steps of log luminance between neighbouring pixels in the brushed region against
+        /// the unbrushed frame's (99.9th percentile and largest; 1 is as smooth as the
+        /// material's own texture).
+        #[arg(long, conflicts_with = "no_strokes")]
+        continuity: bool,
         /// Write an animated PNG of this many frames of the scene's strokes being painted.
-        #[arg(long, conflicts_with_all = ["truth", "compare_cpu", "no_strokes"])]
+        #[arg(long, conflicts_with_all = ["truth", "compare_cpu", "no_strokes", "continuity"])]
         animate: Option<u32>,
     },
     /// Open a window on a scene and brush it: left button brushes, right button orbits, the
@@ -302,6 +322,11 @@ fn run(cli: Cli) -> Result<()> {
         } => resample_floor(&manifest, &grid, method.parse()?),
         Command::Compress(args) => args.run(),
         Command::Build(b) => b.run(cli.jobs),
+        Command::Continuity {
+            scene,
+            brushed,
+            unbrushed,
+        } => render_cmd::continuity_of(&scene, &brushed, &unbrushed),
         Command::Render {
             scene,
             out,
@@ -309,9 +334,11 @@ fn run(cli: Cli) -> Result<()> {
             no_strokes,
             compare_cpu,
             truth,
+            continuity,
             animate,
         } => render_cmd::render(&render_cmd::RenderArgs {
             animate,
+            continuity,
             truth: truth.as_deref(),
             scene: &scene,
             out: &out,

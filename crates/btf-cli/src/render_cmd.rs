@@ -19,6 +19,8 @@ pub struct RenderArgs<'a> {
     pub compare_cpu: bool,
     /// For a synthetic material: its config, to render the analytic model too.
     pub truth: Option<&'a Path>,
+    /// Also render unbrushed and print the continuity of the brushed frame.
+    pub continuity: bool,
     /// Instead of one frame: an animated PNG of this many frames, the scene's strokes being
     /// painted (frame i shows the first i / (n - 1) of their total length).
     pub animate: Option<u32>,
@@ -153,24 +155,34 @@ fn animate(a: &RenderArgs, frames: u32) -> Result<()> {
     Ok(())
 }
 
-/// The same scene rendered with the analytic material of a synthetic config in place of the
-/// merged one (same brush logic, frames and texels; rho at each texel's centre).
+/// The same scene rendered from the analytic model of a synthetic config, its fibres
+/// following the painted direction field itself: at a fragment with strength s and direction
+/// at angle beta from the dominant direction, `(1 - s) rho_initial + s rho_beta`, where
+/// `rho_beta` is the simulator's brushed pile with its fibres leaning towards beta and its
+/// lean and jitters interpolated between the two measured states that bracket beta, by the
+/// renderer's own angle weights. Evaluated at the same texels as the frame, in the fragment's
+/// own frame, unturned: the truth does not know the renderer's rule of turning and blending
+/// measured states, only where the fibres point.
 fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::Image> {
     let config = btf_synth::MaterialConfig::load(config)?;
     let fm = config.material();
-    let mut index = Vec::new();
-    for s in &prepared.material.states {
-        let name = &s.header.name;
-        index.push(
-            fm.states
-                .iter()
-                .position(|x| &x.name == name)
-                .with_context(|| format!("the synthetic config has no state '{name}'"))?,
-        );
-    }
+    let header = &prepared.material.header;
+    let by_name = |name: &str| {
+        fm.states
+            .iter()
+            .position(|x| x.name == name)
+            .with_context(|| format!("the synthetic config has no state '{name}'"))
+    };
+    let initial = by_name(&prepared.material.states[0].header.name)?;
+    // The synthetic state of each brushed state in the table, in table order.
+    let (table, brushed) = header.state_table();
+    let synthetic: Vec<usize> = brushed
+        .iter()
+        .map(|&i| by_name(&header.states[i].name))
+        .collect::<Result<_>>()?;
     let [tw, th] = prepared.eval.size;
     let [sw, sh] = config.synthetic.sample.size_mm;
-    let rho = |state: usize, texel: usize, wo: glam::Vec3, wi: glam::Vec3| {
+    let rho = |direction: [f32; 4], texel: usize, wo: glam::Vec3, wi: glam::Vec3| {
         if wo.z <= 0.0 || wi.z <= 0.0 {
             return glam::Vec3::ZERO;
         }
@@ -179,15 +191,49 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
             ((x + 0.5) / tw as f64 - 0.5) * sw,
             ((y + 0.5) / th as f64 - 0.5) * sh,
         ];
-        let r = fm.rho(
-            index[state],
-            pos,
-            wi.normalize().as_dvec3(),
-            wo.normalize().as_dvec3(),
-        );
+        let (wi, wo) = (wi.normalize().as_dvec3(), wo.normalize().as_dvec3());
+        let at = |state: &btf_synth::material::FibreState| {
+            fm.rho_local(&fm.local_in(state, pos), wi, wo)
+        };
+        let s = if direction[2].is_finite() {
+            direction[2].clamp(0.0, 1.0) as f64
+        } else {
+            0.0
+        };
+        let bracket = table
+            .bracket(direction[0], direction[1])
+            .filter(|_| s > 0.0);
+        let mut r =
+            at(&fm.states[initial]).map(|v| v * (1.0 - if bracket.is_some() { s } else { 0.0 }));
+        if let Some(k) = bracket {
+            let (a, b) = (
+                &fm.states[synthetic[k.below.brushed as usize]],
+                &fm.states[synthetic[k.above.brushed as usize]],
+            );
+            let w = k.weight as f64;
+            let lerp = |x: f64, y: f64| x + (y - x) * w;
+            let mut angle = (direction[1] as f64).atan2(direction[0] as f64);
+            if let (Some(d), false) = (
+                table.dominant,
+                table.symmetry == btf_merge::Symmetry::Isotropic,
+            ) {
+                angle -= d as f64;
+            }
+            let state = btf_synth::material::FibreState {
+                brush_angle_deg: angle.to_degrees(),
+                lean_deg: lerp(a.lean_deg, b.lean_deg),
+                lean_jitter_deg: lerp(a.lean_jitter_deg, b.lean_jitter_deg),
+                azimuth_jitter_deg: lerp(a.azimuth_jitter_deg, b.azimuth_jitter_deg),
+                ..a.clone()
+            };
+            let brushed = at(&state);
+            for c in 0..3 {
+                r[c] += s * brushed[c];
+            }
+        }
         glam::Vec3::new(r[0] as f32, r[1] as f32, r[2] as f32)
     };
-    Ok(btf_render::cpu::render_with(
+    Ok(btf_render::cpu::render_field(
         &prepared.eval,
         &rho,
         &prepared.mesh,
@@ -196,6 +242,26 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
         &prepared.directions,
         glam::Vec3::from(prepared.scene.scene.background),
     ))
+}
+
+/// Relative RMSE over the pixels where `keep(strength)` holds (on the mesh only).
+fn difference_where(
+    a: &btf_render::cpu::Image,
+    b: &btf_render::cpu::Image,
+    strength: &[Option<f32>],
+    keep: fn(f32) -> bool,
+) -> (f64, usize) {
+    let mut rel = btf_core::metrics::RelL2::default();
+    let mut n = 0;
+    for ((p, q), s) in a.pixels.iter().zip(&b.pixels).zip(strength) {
+        if s.is_some_and(keep) {
+            n += 1;
+            for c in 0..3 {
+                rel.add(p[c] as f64, q[c] as f64);
+            }
+        }
+    }
+    (rel.value(), n)
 }
 
 fn write_image(image: &btf_render::cpu::Image, exposure: f32, out: &Path) -> Result<()> {
@@ -274,6 +340,14 @@ pub fn render(a: &RenderArgs) -> Result<()> {
         );
         bench += &format!(" rel_rmse_vs_cpu={rel:.4e} max_abs_vs_cpu={max:.4e}");
     }
+    let strength = (a.truth.is_some() || a.continuity).then(|| {
+        btf_render::cpu::strength_map(
+            &prepared.eval,
+            &prepared.mesh,
+            &prepared.view,
+            &prepared.directions,
+        )
+    });
     if let Some(config) = a.truth {
         let truth = render_truth(&prepared, config)?;
         let (rel, _) = difference(&image, &truth);
@@ -287,9 +361,87 @@ pub fn render(a: &RenderArgs) -> Result<()> {
             truth_out.display()
         );
         bench += &format!(" rel_rmse_vs_truth={rel:.5}");
+        let strength = strength.as_deref().unwrap_or_default();
+        let (on, n_on) = difference_where(&image, &truth, strength, |s| s >= 0.99);
+        let (off, n_off) = difference_where(&image, &truth, strength, |s| s <= 0.0);
+        if n_on > 0 && n_off > 0 {
+            println!(
+                "  on the strokes (strength 1, {n_on} pixels) {on:.4}, off them ({n_off} pixels) \
+                 {off:.4}: {:.2}x",
+                on / off
+            );
+            bench += &format!(" rel_rmse_vs_truth_on={on:.5} rel_rmse_vs_truth_off={off:.5}");
+        }
+    }
+    if a.continuity {
+        let unbrushed = Prepared::load(a.scene, false, false)?;
+        let (plain, _) = unbrushed.render(a.backend)?;
+        let c = btf_render::continuity::measure(
+            &image,
+            &plain,
+            strength.as_deref().unwrap_or_default(),
+        );
+        print_continuity(&c);
+        bench += &format!(
+            " continuity_p999_ratio={:.4} continuity_max_ratio={:.4}",
+            c.p999_ratio(),
+            c.max_ratio()
+        );
     }
     println!("{bench}");
     println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn print_continuity(c: &btf_render::continuity::Continuity) {
+    println!(
+        "continuity: steps of log luminance in the brushed region ({} pixel pairs): 99.9th \
+         percentile {:.4} = {:.2}x the unbrushed frame's, largest {:.4} = {:.2}x (at pixel \
+         {}, {})",
+        c.pairs,
+        c.p999,
+        c.p999_ratio(),
+        c.max,
+        c.max_ratio(),
+        c.max_at.0,
+        c.max_at.1
+    );
+}
+
+/// `btf continuity`: the continuity of two frames already rendered.
+pub fn continuity_of(scene: &Path, brushed: &Path, unbrushed: &Path) -> Result<()> {
+    let prepared = Prepared::load(scene, true, false)?;
+    let [w, h] = prepared.scene.scene.resolution;
+    let read = |path: &Path| -> Result<btf_render::cpu::Image> {
+        let img = btf_capture::read_rgb(path)?;
+        if (img.width, img.height) != (w as usize, h as usize) {
+            bail!(
+                "'{}' is {} x {} pixels; the scene renders {w} x {h}",
+                path.display(),
+                img.width,
+                img.height
+            );
+        }
+        Ok(btf_render::cpu::Image {
+            width: w,
+            height: h,
+            pixels: img.pixels,
+        })
+    };
+    let (a, b) = (read(brushed)?, read(unbrushed)?);
+    let strength = btf_render::cpu::strength_map(
+        &prepared.eval,
+        &prepared.mesh,
+        &prepared.view,
+        &prepared.directions,
+    );
+    let c = btf_render::continuity::measure(&a, &b, &strength);
+    print_continuity(&c);
+    println!(
+        "bench: stage=continuity continuity_p999_ratio={:.4} continuity_max_ratio={:.4}",
+        c.p999_ratio(),
+        c.max_ratio()
+    );
     Ok(())
 }
 

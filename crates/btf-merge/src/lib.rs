@@ -27,4 +27,4 @@ pub mod state_table;
 pub use description::{MaterialDescription, StateKind, StateSpec};
 pub use format::{Header, Material, MaterialError, MaterialFile, Subset};
 pub use merge::{MergeError, StateInput};
-pub use state_table::{Selection, StateTable, Symmetry};
+pub use state_table::{Bracket, Selection, StateTable, Symmetry};

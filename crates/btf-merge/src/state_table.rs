@@ -19,6 +19,12 @@
 //!
 //! Degenerate input (a stroke shorter than [`MIN_STROKE`], or not finite) keeps the previous
 //! selection: a brush that has not moved has no direction.
+//!
+//! [`StateTable::bracket`] is what the renderers use: instead of the one nearest state it
+//! gives the two states whose angles (measured, or mirrored by the symmetry rule) bracket the
+//! stroke's angle, each with its own rotation `beta - b`, and the weight of the second,
+//! linear in the angle. At a state's own angle its weight is 1, so the blend is continuous as
+//! the stroke turns through every angle, where the nearest state jumps half-way between two.
 
 use serde::{Deserialize, Serialize};
 use std::f32::consts::PI;
@@ -79,6 +85,18 @@ impl Selection {
     };
 }
 
+/// The two states bracketing a stroke's angle ([`StateTable::bracket`]): `below` at or
+/// clockwise of it, `above` counter-clockwise, blended `(1 - weight) below + weight above`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bracket {
+    /// The state at or before the stroke's angle (counter-clockwise order).
+    pub below: Selection,
+    /// The state after it; equal to `below` when only one angle is measured.
+    pub above: Selection,
+    /// Weight of `above`, in [0, 1).
+    pub weight: f32,
+}
+
 /// Wraps an angle into (-pi, pi].
 pub fn wrap_pi(a: f32) -> f32 {
     let t = a - 2.0 * PI * ((a + PI) / (2.0 * PI)).floor();
@@ -129,6 +147,64 @@ impl StateTable {
             }
         }
         best
+    }
+
+    /// The two states whose angles bracket the stroke's and the weight between them (see the
+    /// module docs); `None` when the stroke has no direction or the material no brushed state.
+    /// Written without sorting so that `shaders/render.wgsl` mirrors it: each candidate angle
+    /// c gives `l = wrap_pi(beta - c)` moved into [0, 2 pi) (how far counter-clockwise the
+    /// stroke lies past c); `below` has the smallest l, `above` the largest (the nearest
+    /// counter-clockwise of the stroke), and the weight is `l_below / (l_below + 2 pi -
+    /// l_above)`. Ties keep the candidate listed first.
+    pub fn bracket(&self, du: f32, dv: f32) -> Option<Bracket> {
+        let length = (du * du + dv * dv).sqrt();
+        if !(length >= MIN_STROKE && length.is_finite()) || self.brushed.is_empty() {
+            return None;
+        }
+        let angle = dv.atan2(du);
+        let beta = match (self.symmetry, self.dominant) {
+            (Symmetry::Isotropic, _) | (_, None) => angle,
+            (_, Some(d)) => angle - d,
+        };
+        let first = Selection::FIRST;
+        let (mut below, mut above) = (first, first);
+        let (mut l_below, mut l_above) = (f32::INFINITY, f32::NEG_INFINITY);
+        let mut count = 0;
+        for (i, &b) in self.brushed.iter().enumerate() {
+            let mut candidates = [b, f32::NAN];
+            if self.symmetry == Symmetry::PerpendicularReversal
+                && (wrap_pi(b).abs() - 0.5 * PI).abs() <= PERPENDICULAR_TOLERANCE
+            {
+                candidates[1] = b + PI;
+            }
+            for c in candidates.into_iter().filter(|c| !c.is_nan()) {
+                count += 1;
+                let d = wrap_pi(beta - c);
+                let l = if d < 0.0 { d + 2.0 * PI } else { d };
+                let sel = Selection {
+                    brushed: i as u32,
+                    rotation: d,
+                };
+                if l < l_below {
+                    (l_below, below) = (l, sel);
+                }
+                if l > l_above {
+                    (l_above, above) = (l, sel);
+                }
+            }
+        }
+        let gap = l_below + 2.0 * PI - l_above;
+        let weight = if count < 2 || !(gap > 0.0) {
+            above = below;
+            0.0
+        } else {
+            (l_below / gap).clamp(0.0, 1.0)
+        };
+        Some(Bracket {
+            below,
+            above,
+            weight,
+        })
     }
 }
 
@@ -190,6 +266,75 @@ mod tests {
                 assert!(s.rotation.abs() <= deg(most) + 1e-4, "{relative} {s:?}");
             }
         }
+    }
+
+    #[test]
+    fn the_bracket_blends_the_two_neighbouring_states_and_is_continuous() {
+        for symmetry in [Symmetry::None, Symmetry::PerpendicularReversal] {
+            let table = velvet(symmetry, 25.0);
+            let mut previous: Option<(f32, [f32; 3])> = None;
+            for step in 0..=3600 {
+                let relative = -180.0 + step as f32 * 0.1;
+                let (du, dv) = dir(relative + 25.0);
+                let k = table.bracket(du, dv).unwrap();
+                // Each side's angle plus its rotation is the stroke's angle.
+                for s in [k.below, k.above] {
+                    let b = table.brushed[s.brushed as usize];
+                    let b = if (wrap_pi(b + s.rotation - deg(relative))).abs() < 1e-3 {
+                        b
+                    } else {
+                        b + PI
+                    };
+                    assert!(wrap_pi(b + s.rotation - deg(relative)).abs() < 1e-3);
+                }
+                assert!((0.0..1.0).contains(&k.weight), "{k:?}");
+                // The weight each state gets, summed over its candidates.
+                let mut w = [0f32; 3];
+                w[k.below.brushed as usize] += 1.0 - k.weight;
+                w[k.above.brushed as usize] += k.weight;
+                // Continuous: a tenth of a degree moves no weight by more than 0.1 deg over
+                // the smallest gap (90 deg) and a bit.
+                if let Some((_, p)) = previous {
+                    for j in 0..3 {
+                        assert!(
+                            (w[j] - p[j]).abs() < 0.1 / 90.0 + 1e-4,
+                            "{relative} {w:?} {p:?}"
+                        );
+                    }
+                }
+                previous = Some((relative, w));
+            }
+        }
+        // At a state's own angle it has all the weight, unrotated.
+        let k = velvet(Symmetry::None, 0.0).bracket(0.0, 1.0).unwrap();
+        assert_eq!((k.below.brushed, k.weight), (2, 0.0));
+        assert!(k.below.rotation.abs() < 1e-6);
+        // Half-way between along (0) and across (90): half each, turned by -45 and +45.
+        let (du, dv) = dir(45.0);
+        let k = velvet(Symmetry::None, 0.0).bracket(du, dv).unwrap();
+        assert_eq!((k.below.brushed, k.above.brushed), (0, 2));
+        assert!((k.weight - 0.5).abs() < 1e-4, "{k:?}");
+        assert!((k.below.rotation - deg(45.0)).abs() < 1e-4);
+        assert!((k.above.rotation + deg(45.0)).abs() < 1e-4);
+        // One state: all of it, rotated the whole way.
+        let one = StateTable {
+            dominant: None,
+            symmetry: Symmetry::Isotropic,
+            brushed: vec![deg(30.0)],
+        };
+        let (du, dv) = dir(100.0);
+        let k = one.bracket(du, dv).unwrap();
+        assert_eq!((k.below, k.weight), (k.above, 0.0));
+        assert!((k.below.rotation - deg(70.0)).abs() < 1e-4);
+        // No direction, or no state: none.
+        assert!(velvet(Symmetry::None, 0.0).bracket(0.0, f32::NAN).is_none());
+        assert!(velvet(Symmetry::None, 0.0).bracket(1e-9, 0.0).is_none());
+        let none = StateTable {
+            dominant: None,
+            symmetry: Symmetry::None,
+            brushed: vec![],
+        };
+        assert!(none.bracket(1.0, 0.0).is_none());
     }
 
     #[test]

@@ -1,13 +1,27 @@
 //! The painted direction texture and the brush.
 //!
-//! Each texel holds (du, dv, s): the unit direction in uv the fibres were last brushed
-//! towards, and the strength s in [0, 1] (0: the initial state, 1: fully brushed). A stroke is
-//! a polyline in uv with a radius and a soft edge: s is 1 up to `radius * (1 - softness)` from
-//! the polyline and falls linearly to 0 at `radius`. Under a stroke, fibres follow the motion:
-//! a texel takes the stroke's direction (of the segment nearest to it) and strength where the
-//! stroke's strength there is at least the texel's current one; elsewhere it keeps what it had
-//! (the renderer blends only the initial state and one brushed state per texel). Segments of
-//! zero length carry no direction and paint nothing. The texture wraps like the material.
+//! Each texel holds (du, dv, s): the unit direction in uv the fibres were brushed towards, and
+//! the strength s in [0, 1] (0: the initial state, 1: fully brushed); together the vector
+//! `v = s (du, dv)`, which is what the renderer's bilinear read blends.
+//!
+//! A stroke is a curve through its points: the centripetal Catmull-Rom spline (Yuksel,
+//! Schaefer and Keyser 2011: no cusps or loops within a span, whatever the spacing of the
+//! mouse samples), ends extended by mirroring, sampled into short pieces ([`stroke_curve`]).
+//! Its strength at a texel depends on the distance d to the curve: 1 up to `radius * (1 -
+//! softness)`, falling linearly to 0 at `radius`. Its direction there is the curve's tangent
+//! averaged over the pieces within two radii ([`DIRECTION_REACH`]), each weighted by its length
+//! and `(1 - (d/reach)^2)^2`: a smooth function of the texel's position, so the direction turns
+//! gradually at a joint or a sharp corner instead of jumping where the nearest piece changes.
+//!
+//! Strokes combine like paint, over what is there: `v = (1 - s) v_old + s dir`, then `s =
+//! |v|`, `(du, dv) = v / |v|`. A full-strength stroke replaces what it covers (fibres follow
+//! the last motion); at its soft edge the old and new directions blend by strength, so a texel
+//! between two strokes turns gradually; where opposite directions cancel the strength falls
+//! towards 0 (fibres pushed both ways stand up: the initial state). Everything is continuous in
+//! the texel's position. Strokes without a direction (no two distinct finite points, or no
+//! positive radius) paint nothing. The texture wraps like the material.
+//!
+//! `web/brush.js` is this file ported line for line.
 
 use glam::Vec2;
 use serde::{Deserialize, Serialize};
@@ -47,6 +61,68 @@ impl Rect {
     /// Texels inside.
     pub fn area(&self) -> u64 {
         (self.x1 - self.x0) as u64 * (self.y1 - self.y0) as u64
+    }
+
+    /// The smallest rectangle holding both (either may be absent).
+    pub fn union(a: Option<Rect>, b: Option<Rect>) -> Option<Rect> {
+        match (a, b) {
+            (Some(a), Some(b)) => Some(Rect {
+                x0: a.x0.min(b.x0),
+                y0: a.y0.min(b.y0),
+                x1: a.x1.max(b.x1),
+                y1: a.y1.max(b.y1),
+            }),
+            (a, b) => a.or(b),
+        }
+    }
+}
+
+/// A stroke being drawn with the mouse: its points so far. Each move repaints the whole
+/// stroke (undoing its previous paint), so the curve stays smooth through every point and the
+/// stroke is one undo step. A sample is kept as a point of the curve once it lies half a
+/// radius (at least two texels) from the last kept one; closer ones only move the stroke's
+/// end, so the jitter of dense mouse samples does not reach the curve.
+#[derive(Clone, Debug, Default)]
+pub struct Drag {
+    points: Vec<[f32; 2]>,
+    painted: bool,
+}
+
+impl Drag {
+    /// Extends the stroke to `uv` (the direction texture's) and repaints it; returns the
+    /// rectangle to upload and the change in the number of undo steps on `texture` (+1 when
+    /// the stroke first paints, -1 when it stops painting anything, else 0). `None` for
+    /// `uv` ends the stroke (the pointer left the mesh); the next one starts another.
+    pub fn extend(
+        &mut self,
+        texture: &mut DirectionTexture,
+        uv: Option<Vec2>,
+        radius: f32,
+        softness: f32,
+    ) -> (Option<Rect>, i32) {
+        let Some(uv) = uv else {
+            *self = Self::default();
+            return (None, 0);
+        };
+        let spacing = (0.5 * radius).max(2.0 / texture.width.max(texture.height) as f32);
+        let far = self
+            .points
+            .last()
+            .is_none_or(|&[u, v]| (uv - Vec2::new(u, v)).length() >= spacing);
+        let mut points = self.points.clone();
+        points.push(uv.to_array());
+        if far {
+            self.points.push(uv.to_array());
+        }
+        let undone = if self.painted { texture.undo() } else { None };
+        let painted = texture.paint(&Stroke {
+            points,
+            radius,
+            softness,
+        });
+        let delta = painted.is_some() as i32 - self.painted as i32;
+        self.painted = painted.is_some();
+        (Rect::union(undone, painted), delta)
     }
 }
 
@@ -105,36 +181,48 @@ impl DirectionTexture {
     /// Paints a stroke; returns the changed rectangle (the one to upload), `None` when the
     /// stroke changed nothing. The stroke can be undone.
     pub fn paint(&mut self, stroke: &Stroke) -> Option<Rect> {
-        let pts: Vec<Vec2> = stroke
-            .points
-            .iter()
-            .map(|&[u, v]| Vec2::new(u, v))
-            .filter(|p| p.is_finite())
-            .collect();
         let r = stroke.radius;
-        if !(r.is_finite() && r > 0.0) || pts.len() < 2 {
+        if !(r.is_finite() && r > 0.0) {
+            return None;
+        }
+        let curve = stroke_curve(&stroke.points, r);
+        if curve.len() < 2 {
             return None;
         }
         let soft = stroke.softness.clamp(0.0, 1.0);
         let (w, h) = (self.width as f32, self.height as f32);
         // Bounding box in texels (not wrapped: strokes stay inside [0, 1]^2 in the scenes we
         // ship; texels outside the texture are clamped to it).
-        let lo = pts
-            .iter()
-            .fold(Vec2::splat(f32::INFINITY), |a, p| a.min(*p))
-            - r;
-        let hi = pts
-            .iter()
-            .fold(Vec2::splat(f32::NEG_INFINITY), |a, p| a.max(*p))
-            + r;
-        let rect = Rect {
-            x0: ((lo.x * w).floor().max(0.0) as u32).min(self.width),
-            y0: ((lo.y * h).floor().max(0.0) as u32).min(self.height),
-            x1: ((hi.x * w).ceil().max(0.0) as u32).min(self.width),
-            y1: ((hi.y * h).ceil().max(0.0) as u32).min(self.height),
-        };
-        if rect.area() == 0 {
-            return None;
+        let rect = texel_box(&curve, r, self.width, self.height)?;
+        let reach = DIRECTION_REACH * r;
+        let rw = (rect.x1 - rect.x0) as usize;
+        // Per texel of the rectangle: the weighted tangent sum, and the distance to the curve.
+        let mut sum = vec![Vec2::ZERO; rect.area() as usize];
+        let mut nearest = vec![f32::INFINITY; rect.area() as usize];
+        for seg in curve.windows(2) {
+            let d = seg[1] - seg[0];
+            let len2 = d.length_squared();
+            let len = len2.sqrt();
+            let dir = d / len;
+            // Only the texels within the kernel's reach of this piece.
+            let Some(b) = texel_box(seg, reach, self.width, self.height) else {
+                continue;
+            };
+            // (Texels past the stroke's radius are never painted: the box stays in `rect`.)
+            for y in b.y0.max(rect.y0)..b.y1.min(rect.y1) {
+                for x in b.x0.max(rect.x0)..b.x1.min(rect.x1) {
+                    let c = Vec2::new((x as f32 + 0.5) / w, (y as f32 + 0.5) / h);
+                    let t = ((c - seg[0]).dot(d) / len2).clamp(0.0, 1.0);
+                    let dist = (c - (seg[0] + d * t)).length();
+                    if dist >= reach {
+                        continue;
+                    }
+                    let k = ((y - rect.y0) as usize) * rw + (x - rect.x0) as usize;
+                    let q = 1.0 - (dist / reach) * (dist / reach);
+                    sum[k] += dir * (q * q * len);
+                    nearest[k] = nearest[k].min(dist);
+                }
+            }
         }
         let mut before = Vec::with_capacity(rect.area() as usize);
         let mut changed = false;
@@ -142,23 +230,8 @@ impl DirectionTexture {
             for x in rect.x0..rect.x1 {
                 let i = (y * self.width + x) as usize;
                 before.push(self.texels[i]);
-                let c = Vec2::new((x as f32 + 0.5) / w, (y as f32 + 0.5) / h);
-                // Nearest segment with a direction.
-                let mut best: Option<(f32, Vec2)> = None;
-                for seg in pts.windows(2) {
-                    let d = seg[1] - seg[0];
-                    let len2 = d.length_squared();
-                    // Zero-length (or NaN-length) segments carry no direction.
-                    if len2.is_nan() || len2 <= 1e-12 {
-                        continue;
-                    }
-                    let t = ((c - seg[0]).dot(d) / len2).clamp(0.0, 1.0);
-                    let dist = (c - (seg[0] + d * t)).length();
-                    if best.is_none_or(|(b, _)| dist < b) {
-                        best = Some((dist, d / len2.sqrt()));
-                    }
-                }
-                let Some((dist, dir)) = best else { continue };
+                let k = ((y - rect.y0) as usize) * rw + (x - rect.x0) as usize;
+                let dist = nearest[k];
                 let s = if dist >= r {
                     0.0
                 } else if soft == 0.0 || dist <= r * (1.0 - soft) {
@@ -166,11 +239,25 @@ impl DirectionTexture {
                 } else {
                     (r - dist) / (r * soft)
                 };
-                let old = self.texels[i][2].clamp(0.0, 1.0);
-                if s > 0.0 && s >= old {
-                    self.texels[i] = [dir.x, dir.y, s, 0.0];
-                    changed = true;
+                let n = sum[k].length();
+                if s <= 0.0 || !(n > 0.0 && n.is_finite()) {
+                    continue;
                 }
+                let dir = sum[k] / n;
+                let t = self.texels[i];
+                let old = if t[2].is_finite() && t[0].is_finite() && t[1].is_finite() {
+                    Vec2::new(t[0], t[1]) * t[2].clamp(0.0, 1.0)
+                } else {
+                    Vec2::ZERO
+                };
+                let v = old * (1.0 - s) + dir * s;
+                let m = v.length();
+                self.texels[i] = if m > 1e-6 {
+                    [v.x / m, v.y / m, m.min(1.0), 0.0]
+                } else {
+                    [dir.x, dir.y, 0.0, 0.0]
+                };
+                changed |= self.texels[i] != t;
             }
         }
         if !changed {
@@ -263,6 +350,7 @@ impl DirectionTexture {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f32::consts::FRAC_PI_2;
 
     fn stroke(points: &[[f32; 2]], radius: f32, softness: f32) -> Stroke {
         Stroke {
@@ -300,12 +388,12 @@ mod tests {
     }
 
     #[test]
-    fn overlapping_strokes_keep_the_stronger_and_undo_restores() {
+    fn overlapping_strokes_lay_over_each_other_and_undo_restores() {
         let mut t = DirectionTexture::new(32, 32);
         t.paint(&stroke(&[[0.1, 0.5], [0.9, 0.5]], 0.2, 0.0))
             .unwrap();
         let first = t.clone();
-        // A perpendicular stroke through the middle, downwards.
+        // A perpendicular stroke through the middle, downwards, at full strength: it replaces.
         t.paint(&stroke(&[[0.5, 0.9], [0.5, 0.1]], 0.05, 0.0))
             .unwrap();
         let mid = t.at(Vec2::new(0.5, 0.5));
@@ -313,6 +401,89 @@ mod tests {
         assert_eq!(t.at(Vec2::new(0.2, 0.5)), [1.0, 0.0, 1.0, 0.0]);
         t.undo().unwrap();
         assert_eq!(t.texels, first.texels);
+        t.undo().unwrap();
+        assert!(t.texels.iter().all(|x| x[2] == 0.0));
+        assert!(t.undo().is_none());
+        // A soft stroke over a full one turns the direction gradually across its edge: the
+        // vector blend by strength, no step.
+        let mut t = DirectionTexture::new(128, 128);
+        t.paint(&stroke(&[[0.05, 0.5], [0.95, 0.5]], 0.45, 0.0));
+        t.paint(&stroke(&[[0.5, 0.95], [0.5, 0.05]], 0.2, 1.0));
+        let angles: Vec<f32> = (0..64)
+            .map(|x| {
+                let v = t.at(Vec2::new(0.5 + x as f32 / 128.0, 0.5));
+                v[1].atan2(v[0])
+            })
+            .collect();
+        assert!((angles[0] + FRAC_PI_2).abs() < 0.08, "{:?}", &angles[..4]);
+        assert!(angles[40].abs() < 1e-6);
+        for w in angles.windows(2) {
+            assert!((w[1] - w[0]).abs() < 0.12, "{angles:?}");
+        }
+        // Opposite strokes cancel towards the initial state instead of flipping.
+        let mut t = DirectionTexture::new(32, 32);
+        t.paint(&stroke(&[[0.1, 0.5], [0.9, 0.5]], 0.3, 0.0));
+        t.paint(&stroke(&[[0.9, 0.5], [0.1, 0.5]], 0.3, 1.0));
+        let s = t.at(Vec2::new(0.5, 0.5 + 0.15))[2];
+        assert!(s < 0.2, "{s}");
+    }
+
+    #[test]
+    fn strokes_follow_a_smooth_curve_through_their_points() {
+        // A zigzag: the curve passes through every point, and its direction turns by small
+        // steps everywhere (no jump at a joint).
+        let pts = [[0.1, 0.3], [0.3, 0.7], [0.5, 0.3], [0.7, 0.7], [0.9, 0.3]];
+        let curve = stroke_curve(&pts, 0.05);
+        for p in pts {
+            assert!(
+                curve.iter().any(|c| (*c - Vec2::from(p)).length() < 1e-6),
+                "{p:?}"
+            );
+        }
+        let dirs: Vec<Vec2> = curve
+            .windows(2)
+            .map(|w| (w[1] - w[0]).normalize())
+            .collect();
+        for w in dirs.windows(2) {
+            assert!(w[0].angle_to(w[1]).abs() < 0.35, "{w:?}");
+        }
+        // Painted: the direction field turns gradually across the corner at (0.3, 0.7).
+        let mut t = DirectionTexture::new(256, 256);
+        t.paint(&stroke(&pts, 0.05, 0.5)).unwrap();
+        let mut prev: Option<f32> = None;
+        for k in 0..40 {
+            let v = t.at(Vec2::new(0.22 + k as f32 * 0.004, 0.66));
+            if v[2] <= 0.0 {
+                continue;
+            }
+            let a = v[1].atan2(v[0]);
+            if let Some(p) = prev {
+                assert!((a - p).abs() < 0.15, "{k}: {p} -> {a}");
+            }
+            prev = Some(a);
+        }
+        // Degenerate input: repeated and non-finite points are dropped.
+        assert!(stroke_curve(&[[0.5, 0.5], [0.5, 0.5], [f32::NAN, 0.1]], 0.1).is_empty());
+        assert_eq!(
+            stroke_curve(&[[0.1, 0.1], [0.1, 0.1], [0.2, 0.1]], 0.1).len(),
+            2
+        );
+    }
+
+    #[test]
+    fn a_drag_repaints_one_smooth_stroke_and_is_one_undo_step() {
+        let mut t = DirectionTexture::new(64, 64);
+        let mut d = Drag::default();
+        let mut steps = 0;
+        for k in 0..=40 {
+            let a = k as f32 / 40.0 * std::f32::consts::PI;
+            let uv = Vec2::new(0.5 + 0.3 * a.cos(), 0.5 + 0.3 * a.sin());
+            steps += d.extend(&mut t, Some(uv), 0.05, 0.5).1;
+        }
+        assert_eq!(steps, 1);
+        assert!(t.texels.iter().any(|x| x[2] == 1.0));
+        // Leaving the mesh ends the stroke; the next hit starts another.
+        assert_eq!(d.extend(&mut t, None, 0.05, 0.5), (None, 0));
         t.undo().unwrap();
         assert!(t.texels.iter().all(|x| x[2] == 0.0));
         assert!(t.undo().is_none());
@@ -369,4 +540,100 @@ pub(crate) fn wrapped_bilinear(f: Vec2, width: u32, height: u32) -> [(u32, f32);
         (y1 * width + x0, (1.0 - fr.x) * fr.y),
         (y1 * width + x1, fr.x * fr.y),
     ]
+}
+
+/// How far, in stroke radii, the tangents of a stroke's pieces reach into the direction at a
+/// texel. Two radii: inside a sharp corner of a zigzag (legs 120 degrees apart) the direction
+/// then turns over about a radius instead of a few texels; along a curve the symmetric window
+/// still gives the tangent at the nearest point.
+pub const DIRECTION_REACH: f32 = 2.0;
+
+/// Most pieces one span of a stroke is cut into.
+const MAX_PIECES: usize = 256;
+
+/// The stroke through `points` as a polyline of short pieces: finite points only, repeated
+/// points (closer than 1e-6) dropped, then each span between two points evaluated on the
+/// centripetal Catmull-Rom spline (knots spaced by the square root of the chord; the ends
+/// extended by mirroring the neighbouring point) at pieces of at most a quarter of `radius`
+/// (at most 256 per span). Two points give the straight segment itself. Empty when fewer than two
+/// distinct points remain.
+pub fn stroke_curve(points: &[[f32; 2]], radius: f32) -> Vec<Vec2> {
+    let mut p: Vec<Vec2> = Vec::with_capacity(points.len() + 2);
+    for &[u, v] in points {
+        let q = Vec2::new(u, v);
+        if q.is_finite() && p.last().is_none_or(|l: &Vec2| (q - *l).length() > 1e-6) {
+            p.push(q);
+        }
+    }
+    if p.len() < 2 {
+        return Vec::new();
+    }
+    let n = p.len();
+    if n == 2 {
+        // A straight segment, exactly (no rounding of the spline's lerps).
+        return p;
+    }
+    let ext = |i: isize| -> Vec2 {
+        if i < 0 {
+            2.0 * p[0] - p[1]
+        } else if i as usize >= n {
+            2.0 * p[n - 1] - p[n - 2]
+        } else {
+            p[i as usize]
+        }
+    };
+    let mut out = vec![p[0]];
+    for i in 0..n - 1 {
+        let q = [ext(i as isize - 1), p[i], p[i + 1], ext(i as isize + 2)];
+        let pieces =
+            (((q[2] - q[1]).length() / (0.25 * radius)).ceil() as usize).clamp(1, MAX_PIECES);
+        // Knots: t_{j+1} = t_j + |q_{j+1} - q_j|^(1/2) (a floor keeps them increasing).
+        let mut t = [0f32; 4];
+        for j in 1..4 {
+            t[j] = t[j - 1] + (q[j] - q[j - 1]).length().sqrt().max(1e-6);
+        }
+        for k in 1..=pieces {
+            let u = t[1] + (t[2] - t[1]) * k as f32 / pieces as f32;
+            out.push(if k == pieces {
+                q[2]
+            } else {
+                catmull_rom(&q, &t, u)
+            });
+        }
+    }
+    out
+}
+
+/// The Barry and Goldman pyramid of a Catmull-Rom span at parameter `u` in `[t1, t2]`.
+fn catmull_rom(q: &[Vec2; 4], t: &[f32; 4], u: f32) -> Vec2 {
+    let lerp = |a: Vec2, b: Vec2, ta: f32, tb: f32| {
+        a * ((tb - u) / (tb - ta)) + b * ((u - ta) / (tb - ta))
+    };
+    let a1 = lerp(q[0], q[1], t[0], t[1]);
+    let a2 = lerp(q[1], q[2], t[1], t[2]);
+    let a3 = lerp(q[2], q[3], t[2], t[3]);
+    let b1 = lerp(a1, a2, t[0], t[2]);
+    let b2 = lerp(a2, a3, t[1], t[3]);
+    lerp(b1, b2, t[1], t[2])
+}
+
+/// The texels within `radius` of the points' bounding box, clamped to the texture; `None`
+/// when empty.
+fn texel_box(points: &[Vec2], radius: f32, width: u32, height: u32) -> Option<Rect> {
+    let lo = points
+        .iter()
+        .fold(Vec2::splat(f32::INFINITY), |a, p| a.min(*p))
+        - radius;
+    let hi = points
+        .iter()
+        .fold(Vec2::splat(f32::NEG_INFINITY), |a, p| a.max(*p))
+        + radius;
+    let (w, h) = (width as f32, height as f32);
+    let rect = Rect {
+        x0: ((lo.x * w).floor().max(0.0) as u32).min(width),
+        y0: ((lo.y * h).floor().max(0.0) as u32).min(height),
+        x1: ((hi.x * w).ceil().max(0.0) as u32).min(width),
+        y1: ((hi.y * h).ceil().max(0.0) as u32).min(height),
+    };
+    (rect.x1 > rect.x0 && rect.y1 > rect.y0).then_some(rect)
 }

@@ -242,6 +242,45 @@ pub fn render_with(
     })
 }
 
+/// Renders a frame on the CPU with a reflectance that takes the painted direction (see
+/// [`Evaluator::shade_field`]).
+pub fn render_field(
+    eval: &Evaluator,
+    rho: &(dyn Fn([f32; 4], usize, Vec3, Vec3) -> Vec3 + Sync),
+    mesh: &Mesh,
+    view: &View,
+    lights: &[ShadeLight],
+    directions: &DirectionTexture,
+    background: Vec3,
+) -> Image {
+    shade_fragments(eval, mesh, view, directions, background, &|s, d| {
+        eval.shade_field(rho, s, view.eye, d, lights)
+    })
+}
+
+/// Per pixel, the brush strength the frame reads there (clamped to [0, 1], non-finite as 0),
+/// `None` off the mesh.
+pub fn strength_map(
+    eval: &Evaluator,
+    mesh: &Mesh,
+    view: &View,
+    directions: &DirectionTexture,
+) -> Vec<Option<f32>> {
+    rasterize(mesh, view)
+        .par_iter()
+        .map(|f| {
+            f.as_ref().map(|f| {
+                let s = read_direction(eval, directions, f.surface.uv)[2];
+                if s.is_finite() {
+                    s.clamp(0.0, 1.0)
+                } else {
+                    0.0
+                }
+            })
+        })
+        .collect()
+}
+
 /// The uv a ray hits on the mesh first, if any (Moller-Trumbore, every triangle).
 pub fn pick(mesh: &Mesh, origin: Vec3, dir: Vec3) -> Option<Vec2> {
     let mut best: Option<(f32, Vec2)> = None;

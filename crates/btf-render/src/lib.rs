@@ -21,6 +21,7 @@
 pub const ALGORITHM_VERSION: u32 = 1;
 
 pub mod brush;
+pub mod continuity;
 pub mod cpu;
 pub mod envmap;
 pub mod gpu;
@@ -32,7 +33,7 @@ pub mod viewer;
 
 use brush::DirectionTexture;
 use btf_merge::format::{Material, MaterialFile};
-use btf_merge::{Selection, StateKind, Subset};
+use btf_merge::{StateKind, Subset};
 use cpu::{Image, View};
 use glam::Vec3;
 use scene::{LoadedScene, Scene};
@@ -90,18 +91,25 @@ pub struct Prepared {
     pub bytes_read: u64,
 }
 
-/// The brushed states a scene's strokes reach (names, in material order).
-pub fn states_reached(header: &btf_merge::Header, scene: &Scene) -> Vec<String> {
+/// The brushed states a painted direction texture reaches (names, in material order): every
+/// state that brackets some painted texel's direction with a weight above zero
+/// ([`btf_merge::StateTable::bracket`]). A bilinear read between two texels turns along the
+/// shorter arc between their directions, whose brackets those of its ends cover, so these are
+/// all the states a frame can read.
+pub fn states_reached(header: &btf_merge::Header, directions: &DirectionTexture) -> Vec<String> {
     let (table, brushed) = header.state_table();
     let mut reached = vec![false; brushed.len()];
-    for s in &scene.strokes {
-        for seg in s.points.windows(2) {
-            let (du, dv) = (seg[1][0] - seg[0][0], seg[1][1] - seg[0][1]);
-            let sel = table.select(du, dv, Selection::FIRST);
-            if (du * du + dv * dv).sqrt() >= btf_merge::state_table::MIN_STROKE
-                && let Some(r) = reached.get_mut(sel.brushed as usize)
-            {
-                *r = true;
+    for t in &directions.texels {
+        if !(t[2].is_finite() && t[2] > 0.0) {
+            continue;
+        }
+        if let Some(k) = table.bracket(t[0], t[1]) {
+            for (sel, w) in [(k.below, 1.0 - k.weight), (k.above, k.weight)] {
+                if w > 0.0
+                    && let Some(r) = reached.get_mut(sel.brushed as usize)
+                {
+                    *r = true;
+                }
             }
         }
     }
@@ -120,10 +128,17 @@ impl Prepared {
         let scene = Scene::load(path)?;
         let mut file = MaterialFile::open(&scene.material)?;
         let header = file.header().clone();
+        let [dw, dh] = scene.scene.direction_resolution;
+        let mut directions = DirectionTexture::new(dw, dh);
+        if paint_strokes {
+            for s in &scene.scene.strokes {
+                directions.paint(s);
+            }
+        }
         let states = if all_states {
             None
         } else {
-            Some(states_reached(&header, &scene.scene))
+            Some(states_reached(&header, &directions))
         };
         let material = file.load(&Subset {
             states,
@@ -140,13 +155,6 @@ impl Prepared {
         eval.direction_scale = glam::Vec2::ONE / scene.scene.mesh.uv_extent();
         let mesh = scene.mesh()?;
         let lights = scene.lights()?;
-        let [dw, dh] = scene.scene.direction_resolution;
-        let mut directions = DirectionTexture::new(dw, dh);
-        if paint_strokes {
-            for s in &scene.scene.strokes {
-                directions.paint(s);
-            }
-        }
         let c = &scene.scene.camera;
         let [w, h] = scene.scene.resolution;
         let view = View::new(

@@ -45,8 +45,8 @@
 //! The view lookup and the eigen-texture reads do not depend on the light: per state they
 //! are done once and the lights are looped inside the layer loop (the shader does the same).
 
+use btf_merge::StateTable;
 use btf_merge::format::{Dtype, LoadedChannel, Material};
-use btf_merge::{Selection, StateTable};
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 use std::sync::OnceLock;
@@ -174,27 +174,46 @@ pub fn hash2(x: i32, y: i32) -> Vec2 {
     Vec2::new((v[0] >> 8) as f32, (v[1] >> 8) as f32) * (1.0 / 16_777_216.0)
 }
 
-/// The seamless-tiling copies at uv: offset coordinates and variance-preserving weights
-/// `w_i / |w|` (Heitz and Neyret 2018, their triangle grid), and the weight of the mean.
-pub fn tiling_copies(uv: Vec2) -> ([Vec2; 3], [f32; 3], f32) {
+/// The triangle of the seamless-tiling grid that holds uv (Heitz and Neyret 2018, their
+/// skewed grid of `TILING_GRID` cells per unit): its three vertices and the barycentric
+/// weights of uv (summing to 1).
+pub fn tiling_grid(uv: Vec2) -> ([(i32, i32); 3], [f32; 3]) {
     let s = uv * TILING_GRID;
     let skewed = Vec2::new(s.x, -0.577_350_27 * s.x + 1.154_700_5 * s.y);
     let base = skewed.floor();
     let f = skewed - base;
     let (bx, by) = (base.x as i32, base.y as i32);
     let z = 1.0 - f.x - f.y;
-    let (w, v) = if z > 0.0 {
-        ([z, f.y, f.x], [(bx, by), (bx, by + 1), (bx + 1, by)])
+    if z > 0.0 {
+        ([(bx, by), (bx, by + 1), (bx + 1, by)], [z, f.y, f.x])
     } else {
         (
-            [-z, 1.0 - f.y, 1.0 - f.x],
             [(bx + 1, by + 1), (bx + 1, by), (bx, by + 1)],
+            [-z, 1.0 - f.y, 1.0 - f.x],
         )
-    };
+    }
+}
+
+/// A vertex of the tiling grid in uv (the inverse of the skew in [`tiling_grid`]).
+pub fn grid_vertex(x: i32, y: i32) -> Vec2 {
+    let (x, y) = (x as f32, y as f32);
+    Vec2::new(x, (y + 0.577_350_27 * x) * 0.866_025_4) * (1.0 / TILING_GRID)
+}
+
+/// The seamless-tiling copies at uv: offset coordinates and variance-preserving weights
+/// `w_i / |w|` (Heitz and Neyret 2018, their triangle grid), and the weight of the mean.
+pub fn tiling_copies(uv: Vec2) -> ([Vec2; 3], [f32; 3], f32) {
+    let (v, w) = tiling_grid(uv);
     let norm = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
     let w = w.map(|x| x / norm);
     let uvs = v.map(|(x, y)| uv + hash2(x, y));
     (uvs, w, 1.0 - (w[0] + w[1] + w[2]))
+}
+
+/// A turn of the texture lookup by `-alpha` (so that the look turns by alpha), as `(sin
+/// alpha, cos alpha)`: `c -> (cos c.x + sin c.y, -sin c.x + cos c.y)`.
+pub fn turn(c: Vec2, (sa, ca): (f32, f32)) -> Vec2 {
+    Vec2::new(ca * c.x + sa * c.y, -sa * c.x + ca * c.y)
 }
 
 /// Mip levels of a `width x height` texture: halving (rounded down) to 1 x 1.
@@ -527,18 +546,55 @@ impl Evaluator {
     /// The taps of a read at uv with uv derivatives `dx`, `dy` (in the order the shader sums
     /// them: copies, then levels, then the 4 texels).
     pub fn taps(&self, uv: Vec2, dx: Vec2, dy: Vec2) -> Taps {
+        self.taps_turned(uv, dx, dy, None)
+    }
+
+    /// [`Evaluator::taps`] with the lookup turned by `(sin alpha, cos alpha)` ([`turn`]).
+    ///
+    /// The turn is anchored locally, so that a small change of alpha moves the lookup by a
+    /// small distance everywhere, also far from uv (0, 0) on a tiled mesh: each of the three
+    /// copies of the tiling grid's triangle that holds uv turns about its own vertex p_i,
+    /// `p_i + turn(uv - p_i)` (at most one grid cell, 0.29 of the patch, from uv), and the
+    /// copies blend by the weights that fade each one out before its vertex changes, as the
+    /// seamless tiling's patches do. Seamless tiling keeps its variance-preserving weights and
+    /// random offsets; plain tiling blends the turned copies linearly (the weights sum to 1,
+    /// no offsets), and reads one copy when unturned (sin alpha exactly 0 counts as unturned).
+    pub fn taps_turned(&self, uv: Vec2, dx: Vec2, dy: Vec2, rot: Option<(f32, f32)>) -> Taps {
+        // No turn at all reads exactly as unturned (a stroke at a state's own angle).
+        let rot = rot.filter(|r| r.0 != 0.0);
         let mut t = Taps {
             n: 0,
             tap: [(0, 0, 0.0); MAX_TAPS],
             mean: 0.0,
         };
-        let (uvs, w, n_copies) = match self.sampling.tiling {
-            Tiling::Plain => ([uv; 3], [1.0, 0.0, 0.0], 1),
-            Tiling::Seamless => {
-                let (uvs, w, mean) = tiling_copies(uv);
-                t.mean = mean;
+        let anchored = |v: [(i32, i32); 3]| {
+            v.map(|(x, y)| match rot {
+                Some(r) => {
+                    let p = grid_vertex(x, y);
+                    p + turn(uv - p, r)
+                }
+                None => uv,
+            })
+        };
+        let (uvs, w, n_copies) = match (self.sampling.tiling, rot) {
+            (Tiling::Plain, None) => ([uv; 3], [1.0, 0.0, 0.0], 1),
+            (Tiling::Plain, Some(_)) => {
+                let (v, w) = tiling_grid(uv);
+                (anchored(v), w, 3)
+            }
+            (Tiling::Seamless, _) => {
+                let (v, w) = tiling_grid(uv);
+                let norm = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+                let w = w.map(|x| x / norm);
+                t.mean = 1.0 - (w[0] + w[1] + w[2]);
+                let a = anchored(v);
+                let uvs = [0, 1, 2].map(|i| a[i] + hash2(v[i].0, v[i].1));
                 (uvs, w, 3)
             }
+        };
+        let (dx, dy) = match rot {
+            Some(r) => (turn(dx, r), turn(dy, r)),
+            None => (dx, dy),
         };
         // Levels and their weights, probes along the longer axis.
         let (mut lv, mut lw, mut n_levels) = ([0u32; 2], [1.0f32, 0.0], 1);
@@ -753,6 +809,42 @@ impl Evaluator {
         self.shade_impl(&per_texel, surface, camera, direction, lights)
     }
 
+    /// The fragment shaded by a reflectance that takes the painted direction itself:
+    /// `rho(direction, texel, wo, wi)` for the direction texture's value, a level-0 texel and
+    /// directions in the fragment's own frame (not turned), read through the unturned taps
+    /// (weights normalised; the mean of seamless tiling left out). The analytic truth of a
+    /// continuous direction field renders through this (`btf render --truth`): its fibres
+    /// follow the field where the material's states are turned and blended.
+    pub fn shade_field(
+        &self,
+        rho: &(dyn Fn([f32; 4], usize, Vec3, Vec3) -> Vec3 + Sync),
+        surface: &Surface,
+        camera: Vec3,
+        direction: [f32; 4],
+        lights: &[ShadeLight],
+    ) -> Vec3 {
+        let n = surface.normal.normalize();
+        let t = (surface.tangent - n * n.dot(surface.tangent)).normalize();
+        let b = n.cross(t);
+        let local = |w: Vec3| Vec3::new(w.dot(t), w.dot(b), w.dot(n));
+        let wo = local((camera - surface.position).normalize());
+        let taps = self.taps(surface.uv, surface.duv[0], surface.duv[1]);
+        let total: f32 = taps.tap[..taps.n].iter().map(|t| t.2).sum();
+        let (world, count) = world_lights(surface.position, lights);
+        let mut out = Vec3::ZERO;
+        for &(w, e) in &world[..count] {
+            let wi = local(w);
+            let mut r = Vec3::ZERO;
+            for &(level, texel, k) in &taps.tap[..taps.n] {
+                if k != 0.0 {
+                    r += k * rho(direction, self.level0_texel(level, texel), wo, wi);
+                }
+            }
+            out += r / total * e;
+        }
+        out
+    }
+
     fn shade_impl(
         &self,
         state_radiance: &StateRadiance,
@@ -777,28 +869,13 @@ impl Evaluator {
             0.0
         };
         let wo = (camera - position).normalize();
-        let sel = if s > 0.0 && !self.table.brushed.is_empty() {
-            Some(
-                self.table
-                    .select(direction[0], direction[1], Selection::FIRST),
-            )
+        let bracket = if s > 0.0 {
+            self.table.bracket(direction[0], direction[1])
         } else {
             None
         };
-        // World directions and irradiance of the lights, once per fragment (fixed arrays: no
-        // allocation per fragment).
-        let lights = &lights[..lights.len().min(MAX_LIGHTS)];
-        let mut world = [(Vec3::ZERO, Vec3::ZERO); MAX_LIGHTS];
-        for (w, l) in world.iter_mut().zip(lights) {
-            *w = if l.point {
-                let d = l.vector - position;
-                let d2 = d.dot(d).max(1e-12);
-                (d / d2.sqrt(), l.rgb / d2)
-            } else {
-                (l.vector.normalize(), l.rgb)
-            };
-        }
-        let world = &world[..lights.len()];
+        let (world, count) = world_lights(position, lights);
+        let world = &world[..count];
         let local = |t: Vec3, b: Vec3, w: Vec3| Vec3::new(w.dot(t), w.dot(b), w.dot(n));
         let in_frame = |t: Vec3, b: Vec3| {
             let mut l = [(Vec3::ZERO, Vec3::ZERO); MAX_LIGHTS];
@@ -808,29 +885,51 @@ impl Evaluator {
             l
         };
         let mut out = Vec3::ZERO;
-        if s < 1.0 || sel.is_none() {
+        if s < 1.0 || bracket.is_none() {
             let l = in_frame(t, b);
             let taps = self.taps(uv, duv[0], duv[1]);
             let r = state_radiance(0, &taps, local(t, b, wo), &l[..world.len()]);
-            out += (1.0 - if sel.is_some() { s } else { 0.0 }) * r;
+            out += (1.0 - if bracket.is_some() { s } else { 0.0 }) * r;
         }
-        if let Some(sel) = sel {
-            let (sa, ca) = sel.rotation.sin_cos();
-            let tr = t * ca + b * sa;
-            let br = n.cross(tr);
-            let rot = |c: Vec2| Vec2::new(ca * c.x + sa * c.y, -sa * c.x + ca * c.y);
-            let uvr = rot(uv - Vec2::splat(0.5)) + Vec2::splat(0.5);
-            let l = in_frame(tr, br);
-            let taps = self.taps(uvr, rot(duv[0]), rot(duv[1]));
-            out += s * state_radiance(
-                1 + sel.brushed as usize,
-                &taps,
-                local(tr, br, wo),
-                &l[..world.len()],
-            );
+        if let Some(k) = bracket {
+            // The two bracketing states, each turned by its own rotation (below first).
+            for (sel, weight) in [(k.below, 1.0 - k.weight), (k.above, k.weight)] {
+                if weight <= 0.0 {
+                    continue;
+                }
+                let (sa, ca) = sel.rotation.sin_cos();
+                let tr = t * ca + b * sa;
+                let br = n.cross(tr);
+                let l = in_frame(tr, br);
+                let taps = self.taps_turned(uv, duv[0], duv[1], Some((sa, ca)));
+                out += (s * weight)
+                    * state_radiance(
+                        1 + sel.brushed as usize,
+                        &taps,
+                        local(tr, br, wo),
+                        &l[..world.len()],
+                    );
+            }
         }
         out
     }
+}
+
+/// World directions towards the lights and their irradiance at `position` (fixed arrays: no
+/// allocation per fragment), and how many there are.
+fn world_lights(position: Vec3, lights: &[ShadeLight]) -> ([(Vec3, Vec3); MAX_LIGHTS], usize) {
+    let lights = &lights[..lights.len().min(MAX_LIGHTS)];
+    let mut world = [(Vec3::ZERO, Vec3::ZERO); MAX_LIGHTS];
+    for (w, l) in world.iter_mut().zip(lights) {
+        *w = if l.point {
+            let d = l.vector - position;
+            let d2 = d.dot(d).max(1e-12);
+            (d / d2.sqrt(), l.rgb / d2)
+        } else {
+            (l.vector.normalize(), l.rgb)
+        };
+    }
+    (world, lights.len())
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@
 //! `Esc` quits. The title shows the frame time, the brush and the components. (No egui panel:
 //! the window title and keys cover these settings without a UI stack.)
 
-use crate::brush::{DirectionTexture, Rect, Stroke};
+use crate::brush::{DirectionTexture, Rect};
 use crate::cpu::View;
 use crate::gpu::{GpuError, GpuRenderer};
 use crate::{Prepared, RenderError};
@@ -76,7 +76,7 @@ struct App {
     gfx: Option<Gfx>,
     orbit: Orbit,
     cursor: Vec2,
-    brushing: Option<Option<Vec2>>,
+    brushing: Option<crate::brush::Drag>,
     orbiting: Option<Vec2>,
     radius: f32,
     softness: f32,
@@ -304,25 +304,24 @@ impl App {
 
     fn brush_to(&mut self, cursor: Vec2) {
         let (o, d) = self.view().ray(cursor.x, cursor.y);
-        let Some(uv) = crate::cpu::pick(&self.prepared.mesh, o, d) else {
-            self.brushing = Some(None);
+        // Mesh uv to the direction texture's, which spans the whole mesh.
+        let uv = crate::cpu::pick(&self.prepared.mesh, o, d)
+            .map(|uv| uv * self.prepared.eval.direction_scale);
+        let Some(drag) = self.brushing.as_mut() else {
             return;
         };
-        // Mesh uv to the direction texture's, which spans the whole mesh.
-        let uv = uv * self.prepared.eval.direction_scale;
-        if let Some(Some(prev)) = self.brushing
-            && let Some(rect) = self.prepared.directions.paint(&Stroke {
-                points: vec![prev.to_array(), uv.to_array()],
-                radius: self.radius,
-                softness: self.softness,
-            })
-        {
-            if let Some(n) = self.drags.last_mut() {
-                *n += 1;
-            }
+        let (rect, steps) = drag.extend(
+            &mut self.prepared.directions,
+            uv,
+            self.radius,
+            self.softness,
+        );
+        if let Some(n) = self.drags.last_mut() {
+            *n = n.saturating_add_signed(steps as isize);
+        }
+        if let Some(rect) = rect {
             self.upload(rect);
         }
-        self.brushing = Some(Some(uv));
     }
 
     /// One frame: the material pass and the present pass in one encoder, one submit, no wait.
@@ -522,7 +521,7 @@ impl ApplicationHandler for App {
                 match (button, state) {
                     (MouseButton::Left, ElementState::Pressed) => {
                         self.drags.push(0);
-                        self.brushing = Some(None);
+                        self.brushing = Some(crate::brush::Drag::default());
                         self.brush_to(self.cursor);
                     }
                     (MouseButton::Left, ElementState::Released) => self.brushing = None,

@@ -31,13 +31,14 @@ fn evaluator(symmetry: &str, brushed: &[(&str, f32)]) -> Evaluator {
     )))
 }
 
-/// Shades the plane's centre (uv 0.5, 0.5: fixed under the texture rotation) of a flat sample.
+/// Shades a flat sample at uv (0, 0): a vertex of the tiling grid, about which the turned
+/// lookup turns (`Evaluator::taps_turned`), so the texel read there stays under any rotation.
 fn at_centre(e: &Evaluator, camera: Vec3, l: Vec3, direction: [f32; 4]) -> Vec3 {
     let centre = Surface {
         position: Vec3::ZERO,
         normal: Vec3::Z,
         tangent: Vec3::X,
-        uv: Vec2::splat(0.5),
+        uv: Vec2::ZERO,
         duv: [Vec2::ZERO; 2],
     };
     e.shade(&centre, camera, direction, &light(l))
@@ -48,7 +49,7 @@ fn strength_zero_is_exactly_the_initial_state() {
     let e = evaluator("none", &[("along", 0.0), ("against", 180.0)]);
     let cam = Vec3::new(0.3, -1.0, 1.2);
     let l = Vec3::new(-0.2, 0.8, 0.6);
-    let initial = e.rho(0, e.texel(Vec2::splat(0.5)), cam.normalize(), l.normalize());
+    let initial = e.rho(0, e.texel(Vec2::ZERO), cam.normalize(), l.normalize());
     for d in [
         [1.0, 0.0, 0.0, 0.0],
         [0.0, 1.0, 0.0, 0.0],
@@ -58,7 +59,7 @@ fn strength_zero_is_exactly_the_initial_state() {
         assert_eq!(at_centre(&e, cam, l, d), initial, "{d:?}");
     }
     // And strength 1 is exactly the brushed state (along, unrotated).
-    let along = e.rho(1, e.texel(Vec2::splat(0.5)), cam.normalize(), l.normalize());
+    let along = e.rho(1, e.texel(Vec2::ZERO), cam.normalize(), l.normalize());
     assert_eq!(at_centre(&e, cam, l, [1.0, 0.0, 1.0, 0.0]), along);
     // Strength beyond 1 counts as 1; between, a blend.
     assert_eq!(at_centre(&e, cam, l, [1.0, 0.0, 7.0, 0.0]), along);
@@ -79,7 +80,7 @@ fn along_selects_along_and_against_selects_against() {
     let e = Evaluator::new(&m);
     let cam = Vec3::new(0.5, -0.3, 1.0);
     let l = Vec3::new(-0.7, 0.1, 0.5);
-    let t = e.texel(Vec2::splat(0.5));
+    let t = e.texel(Vec2::ZERO);
     let against = e.rho(2, t, cam.normalize(), l.normalize());
     assert_eq!(at_centre(&e, cam, l, [-1.0, 0.0, 1.0, 0.0]), against);
     assert_ne!(against, e.rho(1, t, cam.normalize(), l.normalize()));

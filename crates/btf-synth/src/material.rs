@@ -133,8 +133,13 @@ pub struct LocalFibre {
 impl FibreMaterial {
     /// The local fibre at `pos_mm` (sample frame, mm from the centre) in state `state_idx`.
     pub fn local(&self, state_idx: usize, pos_mm: [f64; 2]) -> LocalFibre {
+        self.local_in(&self.states[state_idx], pos_mm)
+    }
+
+    /// The local fibre at `pos_mm` in a state given by its parameters (one that need not be
+    /// among the material's: the truth of a render whose brush direction turns continuously).
+    pub fn local_in(&self, s: &FibreState, pos_mm: [f64; 2]) -> LocalFibre {
         let p = &self.params;
-        let s = &self.states[state_idx];
         let [cx, cy] = noise::worley_cell(
             p.seed ^ 0xc1u64,
             pos_mm[0] / p.clump_size_mm,

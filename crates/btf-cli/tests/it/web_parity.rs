@@ -3,7 +3,9 @@
 //! give the same verdict (the fuzz corpus's material files, every crash ever found, and a
 //! well-formed material edited field by field), and the bytes the page uploads for a
 //! material (layers, mip chains, means, `layer_base`) are `gpu::pack_layers`'s, bit for bit,
-//! in half and in f32, with every component and with a subset, with and without mip maps.
+//! in half and in f32, with every component and with a subset, with and without mip maps;
+//! and the page's brush (`brush.js`) paints the default scenes' strokes into the same
+//! direction texture as `brush.rs`.
 //!
 //! Needs Node.js, as the other web tests (`BTF_SKIP_WEB=1` skips them).
 
@@ -280,5 +282,56 @@ fn the_pages_upload_is_the_renderers_bit_for_bit() {
                 );
             }
         }
+    }
+}
+
+/// The page's brush against `brush.rs`: the strokes of every default scene, painted in order,
+/// give the same texels (the page computes in f64 what Rust does in f32: within 1e-4).
+#[test]
+fn the_page_brushes_the_default_scenes_as_the_renderer_does() {
+    let Some(node) = node() else {
+        return skip("the page's brush parity");
+    };
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["velvet-cushion", "velvet-sphere", "velvet-strokes"] {
+        let scene = btf_render::scene::Scene::load(
+            &root().join("configs/scenes").join(format!("{name}.toml")),
+        )
+        .unwrap();
+        let [w, h] = scene.scene.direction_resolution;
+        let strokes = dir.path().join(format!("{name}.json"));
+        std::fs::write(&strokes, serde_json::to_vec(&scene.scene.strokes).unwrap()).unwrap();
+        let out = dir.path().join(format!("{name}.bin"));
+        parity(
+            &node,
+            &[
+                "brush",
+                &w.to_string(),
+                &h.to_string(),
+                strokes.to_str().unwrap(),
+                out.to_str().unwrap(),
+            ],
+        );
+        let page: Vec<f32> = std::fs::read(&out)
+            .unwrap()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+            .collect();
+        let mut rust = btf_render::brush::DirectionTexture::new(w, h);
+        for s in &scene.scene.strokes {
+            rust.paint(s);
+        }
+        let rust: Vec<f32> = rust.texels.iter().flatten().copied().collect();
+        assert_eq!(page.len(), rust.len(), "{name}");
+        let worst = page
+            .iter()
+            .zip(&rust)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 1e-4, "{name}: largest difference {worst}");
+        assert!(
+            rust.chunks_exact(4).any(|t| t[2] == 1.0),
+            "{name}: something painted"
+        );
     }
 }
