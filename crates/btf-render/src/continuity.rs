@@ -6,7 +6,9 @@
 //! that changes continuously with the direction field keeps the ratio near 1.
 //!
 //! Pixels within two pixels of the background are left out (the silhouette is a step of its
-//! own), and luminance is floored at 1e-6 of the image's mean before the logarithm.
+//! own), and luminance is floored at 1/1000 of the frame's mean before the logarithm (darker
+//! pixels are black on any display; without a floor the terminator of an unlit side would
+//! dominate).
 
 use crate::cpu::Image;
 
@@ -46,7 +48,7 @@ fn log_luminance(image: &Image) -> Vec<f64> {
         .map(|p| 0.2126 * p[0] as f64 + 0.7152 * p[1] as f64 + 0.0722 * p[2] as f64)
         .collect();
     let mean = l.iter().sum::<f64>() / l.len().max(1) as f64;
-    let floor = (mean * 1e-6).max(f64::MIN_POSITIVE);
+    let floor = (mean * 1e-3).max(f64::MIN_POSITIVE);
     l.iter().map(|&v| v.max(floor).ln()).collect()
 }
 

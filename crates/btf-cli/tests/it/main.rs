@@ -4,6 +4,7 @@
 
 mod common;
 
+mod brushing;
 mod build;
 mod cli;
 mod compress;

@@ -21,7 +21,8 @@ const PINNED: [(&str, u32, &str); 5] = [
         "1.7458e6/-3.1584e6,7.3288e2/-5.9903e4,5.8979e4/5.3866e5",
     ),
     ("merge", 1, "6045ad3477f098c6"),
-    ("render", 1, "6e8e0b203d3ffc02"),
+    // Version 2: continuous brushing (the fixed input has no stroke that turns: same image).
+    ("render", 2, "6e8e0b203d3ffc02"),
 ];
 
 fn current(stage: &str) -> u32 {

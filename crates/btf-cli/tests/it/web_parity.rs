@@ -289,9 +289,10 @@ fn the_pages_upload_is_the_renderers_bit_for_bit() {
 /// give the same texels (the page computes in f64 what Rust does in f32: within 1e-4).
 #[test]
 fn the_page_brushes_the_default_scenes_as_the_renderer_does() {
-    let Some(node) = node() else {
-        return skip("the page's brush parity");
-    };
+    if skip() {
+        return;
+    }
+    let Some(node) = node() else { return };
     let dir = tempfile::tempdir().unwrap();
     for name in ["velvet-cushion", "velvet-sphere", "velvet-strokes"] {
         let scene = btf_render::scene::Scene::load(
