@@ -658,8 +658,10 @@ impl Planner<'_> {
         // Rendered previews: the plane scene without a stroke, with one along the dominant
         // direction and one across it (and, for a synthetic material, the same rendered from
         // the analytic model, for the error of the final image); the cushion and the sphere
-        // under the studio environment map with brushed patterns; and an animation of the
-        // cushion's strokes being painted. On a hardware GPU where there is one, else the CPU.
+        // under the studio environment map with brushed patterns, and the tiled plane with
+        // curved and crossing strokes (with its truth), each with its continuity; and an
+        // animation of the cushion's strokes being painted. On a hardware GPU where there is
+        // one, else the CPU.
         let scenes = out.join("scenes");
         let studio = scenes.join("studio.exr");
         p.studio = Some(studio.clone());
@@ -675,14 +677,21 @@ impl Planner<'_> {
         }
         let cushion = include_str!("../../../../configs/scenes/velvet-cushion.toml");
         let sphere = include_str!("../../../../configs/scenes/velvet-sphere.toml");
-        for (name, text, animate) in [
-            ("render-cushion", cushion, None),
-            ("render-sphere", sphere, None),
-            ("stroke", cushion, Some(ANIMATION_FRAMES)),
+        let strokes = include_str!("../../../../configs/scenes/velvet-strokes.toml");
+        // The brushed scenes also measure their continuity (one more render, unbrushed); the
+        // plane with curved and crossing strokes is rendered from the truth too.
+        for (name, text, animate, truth) in [
+            ("render-cushion", cushion, None, false),
+            ("render-sphere", sphere, None, false),
+            ("render-strokes", strokes, None, self.synthetic.is_some()),
+            ("stroke", cushion, Some(ANIMATION_FRAMES), false),
         ] {
             let scene = default_scene(text, &material, &studio, animate.map(|_| ANIMATION_SIZE))?;
-            let extra = animate.map_or_else(Vec::new, |n| vec!["--animate".into(), n.to_string()]);
-            renders.push((name, scene, extra, false));
+            let extra = match animate {
+                Some(n) => vec!["--animate".into(), n.to_string()],
+                None => vec!["--continuity".into()],
+            };
+            renders.push((name, scene, extra, truth));
         }
         for (name, scene, extra, truth) in renders {
             let scene_path = scenes.join(format!("{name}.toml"));

@@ -283,14 +283,44 @@ fn material_section(i: &Inputs, m: &btf_merge::Material, md: &mut String) -> Res
          ![sphere](previews/render-sphere.png)\n\n![stroke](previews/stroke.png)\n",
         super::plan::ANIMATION_FRAMES
     )?;
-    for name in ["render-cushion", "render-sphere", "stroke"] {
+    writeln!(
+        md,
+        "The tiled plane with a circle, a zigzag and crossing strokes \
+         (`scenes/render-strokes.toml`), and the same rendered from the analytic model with its \
+         fibres following the same direction field (`render-strokes-truth.png`):\n\n\
+         ![strokes](previews/render-strokes.png)\n\n\
+         Continuity: steps of log luminance between neighbouring pixels in the brushed region, \
+         against the same scene unbrushed (99.9th percentile and largest; README, \
+         \"Brushing\").\n"
+    )?;
+    for name in [
+        "render-cushion",
+        "render-sphere",
+        "render-strokes",
+        "stroke",
+    ] {
         if let Some(r) = i.records.get(&format!("preview.{name}")) {
             let secs = num(r, "render_seconds").or(num(r, "seconds"));
-            writeln!(
-                md,
+            let mut line = format!(
                 "- {name}: rendered in {} s (the log names the device: logs/preview.{name}.log)",
                 fmt(secs, 2)
-            )?;
+            );
+            if let Some(p) = num(r, "continuity_p999_ratio") {
+                line += &format!(
+                    "; continuity {p:.2}x at the 99.9th percentile, {}x at the largest step",
+                    fmt(num(r, "continuity_max_ratio"), 2)
+                );
+            }
+            if let (Some(on), Some(off)) = (
+                num(r, "rel_rmse_vs_truth_on"),
+                num(r, "rel_rmse_vs_truth_off"),
+            ) {
+                line += &format!(
+                    "; against the field truth {}: {on:.4} on the strokes, {off:.4} off them",
+                    fmt(num(r, "rel_rmse_vs_truth"), 4)
+                );
+            }
+            writeln!(md, "{line}")?;
         }
     }
     writeln!(md)?;

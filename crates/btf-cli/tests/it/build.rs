@@ -69,8 +69,8 @@ fn ran(output: &str) -> Vec<String> {
 /// `first`, then the merge and every preview of a material with `states`, sorted.
 fn then_merged(first: &[&str], states: &[&str]) -> Vec<String> {
     let previews = states.iter().map(|s| format!("preview.{s}"));
-    let renders =
-        ["initial", "along", "across", "cushion", "sphere"].map(|r| format!("preview.render-{r}"));
+    let renders = ["initial", "along", "across", "cushion", "sphere", "strokes"]
+        .map(|r| format!("preview.render-{r}"));
     let mut v: Vec<String> = first.iter().map(|s| s.to_string()).collect();
     v.push("merge".into());
     v.extend(
@@ -94,9 +94,9 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     let cfg = config(dir.path(), "velvet.toml", |t| t);
     let a = dir.path().join("a");
     let first = build(&cfg, &a, &[]);
-    // 3 states x (synth, resample, compress), merge, 3 + 3 previews, the cushion, the sphere
-    // and the stroke animation, 1 sweep point.
-    assert_eq!(ran(&first).len(), 20, "{first}");
+    // 3 states x (synth, resample, compress), merge, 3 + 3 previews, the cushion, the sphere,
+    // the strokes plane and the stroke animation, 1 sweep point.
+    assert_eq!(ran(&first).len(), 21, "{first}");
     for needle in ["material: ", "previews: ", "report:   "] {
         assert!(first.contains(needle), "{first}");
     }
@@ -291,6 +291,8 @@ fn default_outputs_look_right(out: &Path) {
         "render-across",
         "render-cushion",
         "render-sphere",
+        "render-strokes",
+        "render-strokes-truth",
     ] {
         let img = image::open(out.join(format!("previews/{name}.png")))
             .unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -299,6 +301,19 @@ fn default_outputs_look_right(out: &Path) {
             "{name}: {}x{}",
             img.width(),
             img.height()
+        );
+    }
+    // The brushed scenes report their continuity, the strokes scene its field truth.
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for needle in [
+        "render-cushion: rendered",
+        "render-strokes: rendered",
+        "at the largest step",
+        "on the strokes",
+    ] {
+        assert!(
+            report.contains(needle),
+            "'{needle}' missing from the report:\n{report}"
         );
     }
     // The animation decodes frame by frame.
