@@ -1,6 +1,7 @@
 // Per-fragment evaluation of a merged fibre material (crates/btf-render): the GPU twin of
 // crates/btf-render/src/shade.rs (the CPU reference), written in the same order with the same
-// f32 operations; the state lookup mirrors crates/btf-merge/src/lookup.rs line for line.
+// f32 operations; the state lookup (bracket_states) mirrors crates/btf-merge/src/state_table.rs
+// StateTable::bracket line for line.
 //
 // Bindings: eigen-textures (with their mip chain when mip-mapping) and eigen-ABRDFs as RGBA
 // texture arrays (4 components per texel, one array for every loaded state and channel,

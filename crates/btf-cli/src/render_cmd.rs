@@ -244,6 +244,53 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
     ))
 }
 
+/// The same scene with the analytic model's measured states in place of the material's,
+/// through the renderer's own rule (the bracketing states turned and blended, their texture
+/// turned with them): what a material without any resampling or compression error would
+/// render. Against the field truth it is the floor of the rule itself.
+fn render_rule_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::Image> {
+    let config = btf_synth::MaterialConfig::load(config)?;
+    let fm = config.material();
+    let mut index = Vec::new();
+    for s in &prepared.material.states {
+        let name = &s.header.name;
+        index.push(
+            fm.states
+                .iter()
+                .position(|x| &x.name == name)
+                .with_context(|| format!("the synthetic config has no state '{name}'"))?,
+        );
+    }
+    let [tw, th] = prepared.eval.size;
+    let [sw, sh] = config.synthetic.sample.size_mm;
+    let rho = |state: usize, texel: usize, wo: glam::Vec3, wi: glam::Vec3| {
+        if wo.z <= 0.0 || wi.z <= 0.0 {
+            return glam::Vec3::ZERO;
+        }
+        let (x, y) = ((texel as u32 % tw) as f64, (texel as u32 / tw) as f64);
+        let pos = [
+            ((x + 0.5) / tw as f64 - 0.5) * sw,
+            ((y + 0.5) / th as f64 - 0.5) * sh,
+        ];
+        let r = fm.rho(
+            index[state],
+            pos,
+            wi.normalize().as_dvec3(),
+            wo.normalize().as_dvec3(),
+        );
+        glam::Vec3::new(r[0] as f32, r[1] as f32, r[2] as f32)
+    };
+    Ok(btf_render::cpu::render_with(
+        &prepared.eval,
+        &rho,
+        &prepared.mesh,
+        &prepared.view,
+        &prepared.lights,
+        &prepared.directions,
+        glam::Vec3::from(prepared.scene.scene.background),
+    ))
+}
+
 /// Relative RMSE over the pixels where `keep(strength)` holds (on the mesh only).
 fn difference_where(
     a: &btf_render::cpu::Image,
@@ -371,6 +418,17 @@ pub fn render(a: &RenderArgs) -> Result<()> {
                 on / off
             );
             bench += &format!(" rel_rmse_vs_truth_on={on:.5} rel_rmse_vs_truth_off={off:.5}");
+            // The rule's own floor: the model's states through the renderer's rule.
+            let rule = render_rule_truth(&prepared, config)?;
+            let (r_on, _) = difference_where(&rule, &truth, strength, |s| s >= 0.99);
+            let (r_off, _) = difference_where(&rule, &truth, strength, |s| s <= 0.0);
+            println!(
+                "  the model's own states through the renderer's rule (turned and blended, no \
+                 material error) against it: {r_on:.4} on the strokes, {r_off:.4} off them"
+            );
+            bench += &format!(
+                " rule_rel_rmse_vs_truth_on={r_on:.5} rule_rel_rmse_vs_truth_off={r_off:.5}"
+            );
         }
     }
     if a.continuity {

@@ -5,13 +5,17 @@
 //! For a fragment with texture coordinate uv, frame (T, B, N) and directions towards the
 //! camera and each light:
 //! 1. the direction texture at uv gives (du, dv, s); s is clamped to [0, 1] (non-finite: 0);
-//! 2. s = 0 evaluates the initial state only, s = 1 the brushed state only, else both,
+//! 2. s = 0 evaluates the initial state only, s = 1 the brushed states only, else both,
 //!    blended `(1 - s) initial + s brushed`;
-//! 3. the brushed state and its rotation alpha come from the stroke direction through the
-//!    merge's state table; the state is evaluated in a frame turned by alpha about the normal
-//!    (T' = cos a T + sin a B) at the texture coordinate turned by -alpha about the texture's
-//!    centre, so that its measured look appears turned by alpha (the paper's rule; alpha
-//!    is measured from the state's brush angle to the stroke, counter-clockwise in uv);
+//! 3. the brushed look is the blend of the two states whose angles bracket the stroke's
+//!    direction (`StateTable::bracket`: weights linear in the angle, so the look is
+//!    continuous as the direction turns), each with its own rotation alpha; a state is
+//!    evaluated in a frame turned by alpha about the normal (T' = cos a T + sin a B) with
+//!    its texture lookup turned by -alpha ([`Evaluator::taps_turned`]: about the vertices of
+//!    the tiling grid near the fragment, not about one point, so a small turn moves the
+//!    lookup a small distance anywhere on a tiled mesh), so that its measured look appears
+//!    turned by alpha (the paper's rule; alpha is measured from the state's brush angle to
+//!    the stroke, counter-clockwise in uv);
 //! 4. each direction in the local frame maps to the parabolic disk, the lookup table gives 3
 //!    grid directions and weights for the view and 3 for the light; the 9 eigen-ABRDF rows
 //!    are blended with the weights normalised to sum 1, then one dot product per channel

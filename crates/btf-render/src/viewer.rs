@@ -1,6 +1,7 @@
 //! `btf view`: a window (winit) showing the renderer's frame, where the left mouse button
-//! brushes on the object (a ray picked against the mesh gives the uv; successive uvs make
-//! stroke segments, whose changed rectangles are uploaded each frame), the right button
+//! brushes on the object (a ray picked against the mesh gives the uv; a drag is one smooth
+//! stroke through its samples, repainted as it grows ([`crate::brush::Drag`]), its changed
+//! rectangle uploaded each frame), the right button
 //! orbits, the wheel zooms and the arrow keys move the first light.
 //!
 //! Keys: `[` `]` brush radius, `-` `=` softness, `C` cycles the components in use (all,
