@@ -164,37 +164,23 @@ fn animate(a: &RenderArgs, frames: u32) -> Result<()> {
 /// own frame, unturned: the truth does not know the renderer's rule of turning and blending
 /// measured states, only where the fibres point.
 fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::Image> {
-    let config = btf_synth::MaterialConfig::load(config)?;
-    let fm = config.material();
-    let header = &prepared.material.header;
-    let by_name = |name: &str| {
-        fm.states
-            .iter()
-            .position(|x| x.name == name)
-            .with_context(|| format!("the synthetic config has no state '{name}'"))
-    };
-    let initial = by_name(&prepared.material.states[0].header.name)?;
+    let model = Model::load(prepared, config)?;
+    let fm = &model.material;
+    let initial = model.state(&prepared.material.states[0].header.name)?;
     // The synthetic state of each brushed state in the table, in table order.
+    let header = &prepared.material.header;
     let (table, brushed) = header.state_table();
     let synthetic: Vec<usize> = brushed
         .iter()
-        .map(|&i| by_name(&header.states[i].name))
+        .map(|&i| model.state(&header.states[i].name))
         .collect::<Result<_>>()?;
-    let [tw, th] = prepared.eval.size;
-    let [sw, sh] = config.synthetic.sample.size_mm;
     let rho = |direction: [f32; 4], texel: usize, wo: glam::Vec3, wi: glam::Vec3| {
         if wo.z <= 0.0 || wi.z <= 0.0 {
             return glam::Vec3::ZERO;
         }
-        let (x, y) = ((texel as u32 % tw) as f64, (texel as u32 / tw) as f64);
-        let pos = [
-            ((x + 0.5) / tw as f64 - 0.5) * sw,
-            ((y + 0.5) / th as f64 - 0.5) * sh,
-        ];
+        let pos = model.position(texel);
         let (wi, wo) = (wi.normalize().as_dvec3(), wo.normalize().as_dvec3());
-        let at = |state: &btf_synth::material::FibreState| {
-            fm.rho_local(&fm.local_in(state, pos), wi, wo)
-        };
+        let at = |state: &btf_synth::FibreState| fm.rho_local(&fm.local_in(state, pos), wi, wo);
         let s = if direction[2].is_finite() {
             direction[2].clamp(0.0, 1.0) as f64
         } else {
@@ -203,8 +189,8 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
         let bracket = table
             .bracket(direction[0], direction[1])
             .filter(|_| s > 0.0);
-        let mut r =
-            at(&fm.states[initial]).map(|v| v * (1.0 - if bracket.is_some() { s } else { 0.0 }));
+        let keep = 1.0 - if bracket.is_some() { s } else { 0.0 };
+        let mut r = at(&fm.states[initial]).map(|v| v * keep);
         if let Some(k) = bracket {
             let (a, b) = (
                 &fm.states[synthetic[k.below.brushed as usize]],
@@ -219,7 +205,7 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
             ) {
                 angle -= d as f64;
             }
-            let state = btf_synth::material::FibreState {
+            let state = btf_synth::FibreState {
                 brush_angle_deg: angle.to_degrees(),
                 lean_deg: lerp(a.lean_deg, b.lean_deg),
                 lean_jitter_deg: lerp(a.lean_jitter_deg, b.lean_jitter_deg),
@@ -244,37 +230,64 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
     ))
 }
 
+/// A synthetic config's analytic model, placed on a prepared material's texels.
+struct Model {
+    material: btf_synth::FibreMaterial,
+    /// Texels across and down.
+    texels: [u32; 2],
+    /// The sample's size, mm.
+    size_mm: [f64; 2],
+}
+
+impl Model {
+    fn load(prepared: &Prepared, config: &Path) -> Result<Self> {
+        let config = btf_synth::MaterialConfig::load(config)?;
+        Ok(Self {
+            material: config.material(),
+            texels: prepared.eval.size,
+            size_mm: config.synthetic.sample.size_mm,
+        })
+    }
+
+    /// The model's state of a material state's name.
+    fn state(&self, name: &str) -> Result<usize> {
+        self.material
+            .states
+            .iter()
+            .position(|x| x.name == name)
+            .with_context(|| format!("the synthetic config has no state '{name}'"))
+    }
+
+    /// A level-0 texel's centre in the sample frame, mm from the centre.
+    fn position(&self, texel: usize) -> [f64; 2] {
+        let [tw, th] = self.texels;
+        let (x, y) = ((texel as u32 % tw) as f64, (texel as u32 / tw) as f64);
+        [
+            ((x + 0.5) / tw as f64 - 0.5) * self.size_mm[0],
+            ((y + 0.5) / th as f64 - 0.5) * self.size_mm[1],
+        ]
+    }
+}
+
 /// The same scene with the analytic model's measured states in place of the material's,
 /// through the renderer's own rule (the bracketing states turned and blended, their texture
 /// turned with them): what a material without any resampling or compression error would
 /// render. Against the field truth it is the floor of the rule itself.
 fn render_rule_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::Image> {
-    let config = btf_synth::MaterialConfig::load(config)?;
-    let fm = config.material();
-    let mut index = Vec::new();
-    for s in &prepared.material.states {
-        let name = &s.header.name;
-        index.push(
-            fm.states
-                .iter()
-                .position(|x| &x.name == name)
-                .with_context(|| format!("the synthetic config has no state '{name}'"))?,
-        );
-    }
-    let [tw, th] = prepared.eval.size;
-    let [sw, sh] = config.synthetic.sample.size_mm;
+    let model = Model::load(prepared, config)?;
+    let index: Vec<usize> = prepared
+        .material
+        .states
+        .iter()
+        .map(|s| model.state(&s.header.name))
+        .collect::<Result<_>>()?;
     let rho = |state: usize, texel: usize, wo: glam::Vec3, wi: glam::Vec3| {
         if wo.z <= 0.0 || wi.z <= 0.0 {
             return glam::Vec3::ZERO;
         }
-        let (x, y) = ((texel as u32 % tw) as f64, (texel as u32 / tw) as f64);
-        let pos = [
-            ((x + 0.5) / tw as f64 - 0.5) * sw,
-            ((y + 0.5) / th as f64 - 0.5) * sh,
-        ];
-        let r = fm.rho(
+        let r = model.material.rho(
             index[state],
-            pos,
+            model.position(texel),
             wi.normalize().as_dvec3(),
             wo.normalize().as_dvec3(),
         );

@@ -108,42 +108,51 @@ pub fn wrap_pi(a: f32) -> f32 {
 const PERPENDICULAR_TOLERANCE: f32 = 0.5 * PI / 180.0;
 
 impl StateTable {
+    /// The stroke's angle beta relative to the dominant direction (to +u without one, or
+    /// `isotropic`); `None` when the stroke has no direction or the material no brushed state.
+    fn beta(&self, du: f32, dv: f32) -> Option<f32> {
+        let length = (du * du + dv * dv).sqrt();
+        if !(length >= MIN_STROKE && length.is_finite()) || self.brushed.is_empty() {
+            return None;
+        }
+        let angle = dv.atan2(du);
+        Some(match (self.symmetry, self.dominant) {
+            (Symmetry::Isotropic, _) | (_, None) => angle,
+            (_, Some(d)) => angle - d,
+        })
+    }
+
+    /// Every angle a state serves unrotated, in order: (index into `brushed`, angle). Under
+    /// `perpendicular-reversal` a perpendicular state also sits at its angle plus pi (the
+    /// reversed stroke looks the same; it shows its own look, turned by what is left).
+    fn candidates(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
+        self.brushed.iter().enumerate().flat_map(move |(i, &b)| {
+            let mirrored = self.symmetry == Symmetry::PerpendicularReversal
+                && (wrap_pi(b).abs() - 0.5 * PI).abs() <= PERPENDICULAR_TOLERANCE;
+            [Some(b), mirrored.then_some(b + PI)]
+                .into_iter()
+                .flatten()
+                .map(move |c| (i as u32, c))
+        })
+    }
+
     /// The state and rotation for a stroke moving by `(du, dv)` in uv; `previous` when the
     /// stroke has no direction or the material has no brushed state.
     pub fn select(&self, du: f32, dv: f32, previous: Selection) -> Selection {
-        let length = (du * du + dv * dv).sqrt();
-        if !(length >= MIN_STROKE && length.is_finite()) || self.brushed.is_empty() {
+        let Some(beta) = self.beta(du, dv) else {
             return previous;
-        }
-        let angle = dv.atan2(du);
-        let beta = match (self.symmetry, self.dominant) {
-            (Symmetry::Isotropic, _) | (_, None) => angle,
-            (_, Some(d)) => angle - d,
         };
-        let mut best = Selection {
-            brushed: 0,
-            rotation: 0.0,
-        };
+        let mut best = Selection::FIRST;
         let mut best_distance = f32::INFINITY;
-        for (i, &b) in self.brushed.iter().enumerate() {
-            let mut candidates = [b, f32::NAN];
-            if self.symmetry == Symmetry::PerpendicularReversal
-                && (wrap_pi(b).abs() - 0.5 * PI).abs() <= PERPENDICULAR_TOLERANCE
-            {
-                // The reversed perpendicular stroke looks the same: the state also sits there.
-                candidates[1] = b + PI;
-            }
-            for c in candidates.into_iter().filter(|c| !c.is_nan()) {
-                let d = wrap_pi(beta - c);
-                // Strictly smaller: ties keep the state listed first.
-                if d.abs() < best_distance {
-                    best_distance = d.abs();
-                    // A state served by reversal shows its own look, turned by what is left.
-                    best = Selection {
-                        brushed: i as u32,
-                        rotation: d,
-                    };
-                }
+        for (i, c) in self.candidates() {
+            let d = wrap_pi(beta - c);
+            // Strictly smaller: ties keep the state listed first.
+            if d.abs() < best_distance {
+                best_distance = d.abs();
+                best = Selection {
+                    brushed: i,
+                    rotation: d,
+                };
             }
         }
         best
@@ -157,40 +166,23 @@ impl StateTable {
     /// counter-clockwise of the stroke), and the weight is `l_below / (l_below + 2 pi -
     /// l_above)`. Ties keep the candidate listed first.
     pub fn bracket(&self, du: f32, dv: f32) -> Option<Bracket> {
-        let length = (du * du + dv * dv).sqrt();
-        if !(length >= MIN_STROKE && length.is_finite()) || self.brushed.is_empty() {
-            return None;
-        }
-        let angle = dv.atan2(du);
-        let beta = match (self.symmetry, self.dominant) {
-            (Symmetry::Isotropic, _) | (_, None) => angle,
-            (_, Some(d)) => angle - d,
-        };
-        let first = Selection::FIRST;
-        let (mut below, mut above) = (first, first);
+        let beta = self.beta(du, dv)?;
+        let (mut below, mut above) = (Selection::FIRST, Selection::FIRST);
         let (mut l_below, mut l_above) = (f32::INFINITY, f32::NEG_INFINITY);
         let mut count = 0;
-        for (i, &b) in self.brushed.iter().enumerate() {
-            let mut candidates = [b, f32::NAN];
-            if self.symmetry == Symmetry::PerpendicularReversal
-                && (wrap_pi(b).abs() - 0.5 * PI).abs() <= PERPENDICULAR_TOLERANCE
-            {
-                candidates[1] = b + PI;
+        for (i, c) in self.candidates() {
+            count += 1;
+            let d = wrap_pi(beta - c);
+            let l = if d < 0.0 { d + 2.0 * PI } else { d };
+            let sel = Selection {
+                brushed: i,
+                rotation: d,
+            };
+            if l < l_below {
+                (l_below, below) = (l, sel);
             }
-            for c in candidates.into_iter().filter(|c| !c.is_nan()) {
-                count += 1;
-                let d = wrap_pi(beta - c);
-                let l = if d < 0.0 { d + 2.0 * PI } else { d };
-                let sel = Selection {
-                    brushed: i as u32,
-                    rotation: d,
-                };
-                if l < l_below {
-                    (l_below, below) = (l, sel);
-                }
-                if l > l_above {
-                    (l_above, above) = (l, sel);
-                }
+            if l > l_above {
+                (l_above, above) = (l, sel);
             }
         }
         let gap = l_below + 2.0 * PI - l_above;
