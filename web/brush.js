@@ -11,6 +11,8 @@ const f32 = Math.fround;
 const MAX_PIECES = 256;
 // How far, in stroke radii, the pieces' tangents reach into a texel's direction (brush.rs).
 const DIRECTION_REACH = 2;
+// Most texel visits one stroke's painting may take (brush.rs PAINT_BUDGET).
+const PAINT_BUDGET = 2 ** 28;
 
 /**
  * The stroke through `points` as a polyline of short pieces (brush.rs stroke_curve): finite,
@@ -99,13 +101,28 @@ export class DirectionTexture {
   paint(points, radius, softness) {
     const r = f32(radius);
     if (!(Number.isFinite(r) && r > 0)) return null;
-    const curve = strokeCurve(points, r);
+    let curve = strokeCurve(points, r);
     if (curve.length < 2) return null;
     const soft = Math.min(Math.max(f32(softness), 0), 1);
     const { width: w, height: h } = this;
     const rect = texelBox(curve, r, w, h);
     if (!rect) return null;
     const reach = DIRECTION_REACH * r;
+    // A hostile stroke must not hang (brush.rs PAINT_BUDGET): past the budget, every other
+    // piece is merged until it fits.
+    const work = (c) => {
+      let n = 0;
+      for (let j = 0; j + 1 < c.length; j++) {
+        const b = texelBox([c[j], c[j + 1]], reach, w, h);
+        if (b) n += (b.x1 - b.x0) * (b.y1 - b.y0);
+      }
+      return n;
+    };
+    while (curve.length > 2 && work(curve) > PAINT_BUDGET) {
+      const last = curve[curve.length - 1];
+      curve = curve.filter((_, i) => i % 2 === 0);
+      if (curve[curve.length - 1] !== last) curve.push(last);
+    }
     const rw = rect.x1 - rect.x0;
     const area = rw * (rect.y1 - rect.y0);
     // Per texel of the rectangle: the weighted tangent sum, and the distance to the curve.

@@ -185,7 +185,7 @@ impl DirectionTexture {
         if !(r.is_finite() && r > 0.0) {
             return None;
         }
-        let curve = stroke_curve(&stroke.points, r);
+        let mut curve = stroke_curve(&stroke.points, r);
         if curve.len() < 2 {
             return None;
         }
@@ -195,6 +195,20 @@ impl DirectionTexture {
         // ship; texels outside the texture are clamped to it).
         let rect = texel_box(&curve, r, self.width, self.height)?;
         let reach = DIRECTION_REACH * r;
+        // A hostile stroke (a huge radius over a hundred thousand points) must not hang: past
+        // the budget, every other piece is merged until it fits (at worst one segment).
+        let work = |c: &[Vec2]| -> u64 {
+            c.windows(2)
+                .map(|s| texel_box(s, reach, self.width, self.height).map_or(0, |b| b.area()))
+                .sum()
+        };
+        while curve.len() > 2 && work(&curve) > PAINT_BUDGET {
+            let last = curve[curve.len() - 1];
+            curve = curve.iter().step_by(2).copied().collect();
+            if curve.last() != Some(&last) {
+                curve.push(last);
+            }
+        }
         let rw = (rect.x1 - rect.x0) as usize;
         // Per texel of the rectangle: the weighted tangent sum, and the distance to the curve.
         let mut sum = vec![Vec2::ZERO; rect.area() as usize];
@@ -521,6 +535,15 @@ mod tests {
                 .iter()
                 .all(|x| x[2] == 0.0 && x.iter().all(|v| v.is_finite()))
         );
+        // A hostile stroke (many points, a radius over the whole texture) paints within the
+        // budget instead of hanging.
+        let mut t = DirectionTexture::new(1024, 1024);
+        let points: Vec<[f32; 2]> = (0..20_000)
+            .map(|i| [(i % 2) as f32, i as f32 / 20_000.0])
+            .collect();
+        let start = std::time::Instant::now();
+        assert!(t.paint(&stroke(&points, 3.0, 0.5)).is_some());
+        assert!(start.elapsed().as_secs() < 60, "{:?}", start.elapsed());
     }
 }
 
@@ -547,6 +570,10 @@ pub(crate) fn wrapped_bilinear(f: Vec2, width: u32, height: u32) -> [(u32, f32);
 /// then turns over about a radius instead of a few texels; along a curve the symmetric window
 /// still gives the tangent at the nearest point.
 pub const DIRECTION_REACH: f32 = 2.0;
+
+/// Most texel visits one stroke's painting may take (about a second on one core); a stroke
+/// past it is painted through fewer, longer pieces.
+pub const PAINT_BUDGET: u64 = 1 << 28;
 
 /// Most pieces one span of a stroke is cut into.
 const MAX_PIECES: usize = 256;
