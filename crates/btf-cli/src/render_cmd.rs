@@ -458,6 +458,36 @@ pub fn render(a: &RenderArgs) -> Result<()> {
             c.p999_ratio(),
             c.max_ratio()
         );
+        // The floor: the same frame brushed everywhere along the dominant direction (no
+        // border, no joint, no turn), measured over the same pixels: the brushed state's own
+        // detail against the unbrushed frame's.
+        let mut uniform = Prepared::load(a.scene, false, true)?;
+        let d = uniform
+            .material
+            .header
+            .dominant_direction_deg
+            .unwrap_or(0.0) as f32;
+        let (sin, cos) = d.to_radians().sin_cos();
+        uniform.directions.texels.fill([cos, sin, 1.0, 0.0]);
+        let (floor_frame, _) = uniform.render(a.backend)?;
+        let f = btf_render::continuity::measure(
+            &floor_frame,
+            &plain,
+            strength.as_deref().unwrap_or_default(),
+        );
+        println!(
+            "  floor (the same frame brushed everywhere along the nap, the same pixels): \
+             {:.2}x / {:.2}x; the brushed frame is {:.2}x / {:.2}x its floor",
+            f.p999_ratio(),
+            f.max_ratio(),
+            c.p999 / f.p999,
+            c.max / f.max
+        );
+        bench += &format!(
+            " continuity_floor_p999_ratio={:.4} continuity_floor_max_ratio={:.4}",
+            f.p999_ratio(),
+            f.max_ratio()
+        );
     }
     println!("{bench}");
     println!("wrote {}", a.out.display());

@@ -70,7 +70,13 @@ fn brushed_renders_are_continuous_and_follow_the_field_truth() {
             value(&out, "continuity_p999_ratio"),
             value(&out, "continuity_max_ratio"),
         );
-        eprintln!("{name}: continuity 99.9th percentile {a:.3}x, largest {b:.3}x");
+        let (fa, fb) = (
+            value(&out, "continuity_floor_p999_ratio"),
+            value(&out, "continuity_floor_max_ratio"),
+        );
+        eprintln!(
+            "{name}: continuity 99.9th percentile {a:.3}x, largest {b:.3}x; floor {fa:.3}x, {fb:.3}x"
+        );
         assert!(a < p999 && b < max, "{name}: {}", text(&out));
         if name == "velvet-strokes" {
             let (on, off) = (
