@@ -307,8 +307,11 @@ fn material_section(i: &Inputs, m: &btf_merge::Material, md: &mut String) -> Res
             );
             if let Some(p) = num(r, "continuity_p999_ratio") {
                 line += &format!(
-                    "; continuity {p:.2}x at the 99.9th percentile, {}x at the largest step",
-                    fmt(num(r, "continuity_max_ratio"), 2)
+                    "; continuity {p:.2}x at the 99.9th percentile, {}x at the largest step \
+                     (floor, the frame brushed everywhere along the nap: {}x, {}x)",
+                    fmt(num(r, "continuity_max_ratio"), 2),
+                    fmt(num(r, "continuity_floor_p999_ratio"), 2),
+                    fmt(num(r, "continuity_floor_max_ratio"), 2)
                 );
             }
             if let (Some(on), Some(off)) = (
@@ -316,8 +319,10 @@ fn material_section(i: &Inputs, m: &btf_merge::Material, md: &mut String) -> Res
                 num(r, "rel_rmse_vs_truth_off"),
             ) {
                 line += &format!(
-                    "; against the field truth {}: {on:.4} on the strokes, {off:.4} off them",
-                    fmt(num(r, "rel_rmse_vs_truth"), 4)
+                    "; against the field truth {}: {on:.4} on the strokes, {off:.4} off them \
+                     (the rule's own floor, the model's states turned and blended: {} on them)",
+                    fmt(num(r, "rel_rmse_vs_truth"), 4),
+                    fmt(num(r, "rule_rel_rmse_vs_truth_on"), 4)
                 );
             }
             writeln!(md, "{line}")?;
