@@ -198,13 +198,8 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
             );
             let w = k.weight as f64;
             let lerp = |x: f64, y: f64| x + (y - x) * w;
-            let mut angle = (direction[1] as f64).atan2(direction[0] as f64);
-            if let (Some(d), false) = (
-                table.dominant,
-                table.symmetry == btf_merge::Symmetry::Isotropic,
-            ) {
-                angle -= d as f64;
-            }
+            // A bracket exists, so the stroke has an angle.
+            let angle = table.beta(direction[0], direction[1]).unwrap_or(0.0) as f64;
             let state = btf_synth::FibreState {
                 brush_angle_deg: angle.to_degrees(),
                 lean_deg: lerp(a.lean_deg, b.lean_deg),
@@ -363,7 +358,7 @@ pub fn render(a: &RenderArgs) -> Result<()> {
         return animate(a, frames);
     }
     let start = Instant::now();
-    let prepared = Prepared::load(a.scene, !a.no_strokes, false)?;
+    let mut prepared = Prepared::load(a.scene, !a.no_strokes, false)?;
     let load_s = start.elapsed().as_secs_f64();
     let t = Instant::now();
     let (image, device) = prepared.render(a.backend)?;
@@ -445,8 +440,16 @@ pub fn render(a: &RenderArgs) -> Result<()> {
         }
     }
     if a.continuity {
-        let unbrushed = Prepared::load(a.scene, false, false)?;
-        let (plain, _) = unbrushed.render(a.backend)?;
+        // The unbrushed frame from the same loaded material: only the direction texture
+        // changes (no second read of the file).
+        let [dw, dh] = prepared.scene.scene.direction_resolution;
+        let painted = std::mem::replace(
+            &mut prepared.directions,
+            btf_render::brush::DirectionTexture::new(dw, dh),
+        );
+        let plain = prepared.render(a.backend);
+        prepared.directions = painted;
+        let (plain, _) = plain?;
         let c = btf_render::continuity::measure(
             &image,
             &plain,

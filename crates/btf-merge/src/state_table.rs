@@ -110,7 +110,7 @@ const PERPENDICULAR_TOLERANCE: f32 = 0.5 * PI / 180.0;
 impl StateTable {
     /// The stroke's angle beta relative to the dominant direction (to +u without one, or
     /// `isotropic`); `None` when the stroke has no direction or the material no brushed state.
-    fn beta(&self, du: f32, dv: f32) -> Option<f32> {
+    pub fn beta(&self, du: f32, dv: f32) -> Option<f32> {
         let length = (du * du + dv * dv).sqrt();
         if !(length >= MIN_STROKE && length.is_finite()) || self.brushed.is_empty() {
             return None;

@@ -185,7 +185,7 @@ impl DirectionTexture {
         if !(r.is_finite() && r > 0.0) {
             return None;
         }
-        let mut curve = stroke_curve(&stroke.points, r);
+        let curve = stroke_curve(&stroke.points, r);
         if curve.len() < 2 {
             return None;
         }
@@ -195,20 +195,7 @@ impl DirectionTexture {
         // ship; texels outside the texture are clamped to it).
         let rect = texel_box(&curve, r, self.width, self.height)?;
         let reach = DIRECTION_REACH * r;
-        // A hostile stroke (a huge radius over a hundred thousand points) must not hang: past
-        // the budget, every other piece is merged until it fits (at worst one segment).
-        let work = |c: &[Vec2]| -> u64 {
-            c.windows(2)
-                .map(|s| texel_box(s, reach, self.width, self.height).map_or(0, |b| b.area()))
-                .sum()
-        };
-        while curve.len() > 2 && work(&curve) > PAINT_BUDGET {
-            let last = curve[curve.len() - 1];
-            curve = curve.iter().step_by(2).copied().collect();
-            if curve.last() != Some(&last) {
-                curve.push(last);
-            }
-        }
+        let curve = within_budget(curve, reach, self.width, self.height);
         let rw = (rect.x1 - rect.x0) as usize;
         // Per texel of the rectangle: the weighted tangent sum, and the distance to the curve.
         let mut sum = vec![Vec2::ZERO; rect.area() as usize];
@@ -535,15 +522,22 @@ mod tests {
                 .iter()
                 .all(|x| x[2] == 0.0 && x.iter().all(|v| v.is_finite()))
         );
-        // A hostile stroke (many points, a radius over the whole texture) paints within the
-        // budget instead of hanging.
-        let mut t = DirectionTexture::new(1024, 1024);
+        // A hostile stroke (many points, a radius over the whole texture) is thinned to the
+        // budget, keeping its ends, and still paints.
         let points: Vec<[f32; 2]> = (0..20_000)
             .map(|i| [(i % 2) as f32, i as f32 / 20_000.0])
             .collect();
-        let start = std::time::Instant::now();
-        assert!(t.paint(&stroke(&points, 3.0, 0.5)).is_some());
-        assert!(start.elapsed().as_secs() < 60, "{:?}", start.elapsed());
+        let (r, reach) = (3.0, DIRECTION_REACH * 3.0);
+        let curve = stroke_curve(&points, r);
+        assert!(paint_work(&curve, reach, 1024, 1024) > PAINT_BUDGET);
+        let thin = within_budget(curve.clone(), reach, 1024, 1024);
+        assert!(paint_work(&thin, reach, 1024, 1024) <= PAINT_BUDGET);
+        assert_eq!(
+            (thin[0], thin[thin.len() - 1]),
+            (curve[0], curve[curve.len() - 1])
+        );
+        let mut t = DirectionTexture::new(1024, 1024);
+        assert!(t.paint(&stroke(&points, r, 0.5)).is_some());
     }
 }
 
@@ -629,6 +623,28 @@ pub fn stroke_curve(points: &[[f32; 2]], radius: f32) -> Vec<Vec2> {
         }
     }
     out
+}
+
+/// Texel visits of painting `curve` with a kernel of `reach` on a `width x height` texture.
+fn paint_work(curve: &[Vec2], reach: f32, width: u32, height: u32) -> u64 {
+    curve
+        .windows(2)
+        .map(|s| texel_box(s, reach, width, height).map_or(0, |b| b.area()))
+        .sum()
+}
+
+/// The curve, thinned until painting it fits [`PAINT_BUDGET`]: a hostile stroke (a huge
+/// radius over a hundred thousand points) must not hang. Every other piece is merged, the
+/// ends kept, until it fits (at worst one segment, at most one texture's worth of visits).
+fn within_budget(mut curve: Vec<Vec2>, reach: f32, width: u32, height: u32) -> Vec<Vec2> {
+    while curve.len() > 2 && paint_work(&curve, reach, width, height) > PAINT_BUDGET {
+        let last = curve[curve.len() - 1];
+        curve = curve.iter().step_by(2).copied().collect();
+        if curve.last() != Some(&last) {
+            curve.push(last);
+        }
+    }
+    curve
 }
 
 /// The Barry and Goldman pyramid of a Catmull-Rom span at parameter `u` in `[t1, t2]`.

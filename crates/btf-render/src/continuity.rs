@@ -52,15 +52,8 @@ fn log_luminance(image: &Image) -> Vec<f64> {
     l.iter().map(|&v| v.max(floor).ln()).collect()
 }
 
-/// The steps of `image` between neighbouring pixels that are both at least two pixels from
-/// the background, where `keep(i, j)` holds.
-fn steps(
-    image: &Image,
-    strength: &[Option<f32>],
-    keep: &dyn Fn(usize, usize) -> bool,
-) -> (Vec<f64>, usize) {
-    let (w, h) = (image.width as usize, image.height as usize);
-    let l = log_luminance(image);
+/// Per pixel: on the mesh and at least two pixels from the background.
+fn interior(w: usize, h: usize, strength: &[Option<f32>]) -> Vec<bool> {
     let on = |x: isize, y: isize| {
         x >= 0
             && y >= 0
@@ -68,12 +61,23 @@ fn steps(
             && (y as usize) < h
             && strength[y as usize * w + x as usize].is_some()
     };
-    let interior: Vec<bool> = (0..w * h)
+    (0..w * h)
         .map(|i| {
             let (x, y) = ((i % w) as isize, (i / w) as isize);
             (-2..=2).all(|d| on(x + d, y) && on(x, y + d))
         })
-        .collect();
+        .collect()
+}
+
+/// The steps of `image` between neighbouring interior pixels where `keep(i, j)` holds, and
+/// the pixel of the largest.
+fn steps(
+    image: &Image,
+    interior: &[bool],
+    keep: &dyn Fn(usize, usize) -> bool,
+) -> (Vec<f64>, usize) {
+    let (w, h) = (image.width as usize, image.height as usize);
+    let l = log_luminance(image);
     let (mut out, mut at, mut largest) = (Vec::new(), 0, -1.0);
     for y in 0..h {
         for x in 0..w {
@@ -108,8 +112,9 @@ fn percentile(mut v: Vec<f64>, q: f64) -> (f64, f64) {
 /// strength per pixel of `brushed`, `None` off the mesh ([`crate::cpu::strength_map`]).
 pub fn measure(brushed: &Image, plain: &Image, strength: &[Option<f32>]) -> Continuity {
     let painted = |i: usize| strength[i].is_some_and(|s| s > 0.0);
-    let (region, at) = steps(brushed, strength, &|i, j| painted(i) || painted(j));
-    let (base, _) = steps(plain, strength, &|_, _| true);
+    let inside = interior(brushed.width as usize, brushed.height as usize, strength);
+    let (region, at) = steps(brushed, &inside, &|i, j| painted(i) || painted(j));
+    let (base, _) = steps(plain, &inside, &|_, _| true);
     let pairs = region.len();
     let (p999, max) = percentile(region, 0.999);
     let (base_p999, base_max) = percentile(base, 0.999);
