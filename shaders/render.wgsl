@@ -57,6 +57,9 @@ struct Globals {
     // repeats); zw unused.
     dir_scale: vec4<f32>,
     background: vec4<f32>,
+    // Recolour (crates/btf-merge/src/recolour.rs): the factor on the dyed part per channel,
+    // and the mode (0 none, 1 everywhere, 2 only where brushed); its layer is layer_base[0].w.
+    recolour: vec4<f32>,
 }
 
 @group(0) @binding(0) var<uniform> g: Globals;
@@ -382,10 +385,46 @@ fn to_local(t: vec3<f32>, b: vec3<f32>, n: vec3<f32>, w: vec3<f32>) -> vec3<f32>
     return vec3<f32>(dot(w, t), dot(w, b), dot(w, n));
 }
 
+// The fragment's recolour weight: 1, or the stroke's strength for a brushed-only recolour
+// (shade.rs shade_impl `region`).
+var<private> frag_region: f32;
+
+// rgb recoloured (shade.rs recolour_rgb, op for op): `e` is the recolour layer at the
+// fragment (dye chroma u, v; mask weight).
+fn recolour_rgb(rgb: vec3<f32>, e: vec4<f32>) -> vec3<f32> {
+    let m = clamp(e.z, 0.0, 1.0) * frag_region;
+    if !(m > 0.0) {
+        return rgb;
+    }
+    let y = 0.299 * rgb.x + 0.587 * rgb.y + 0.114 * rgb.z;
+    let u = -0.14713 * rgb.x - 0.28886 * rgb.y + 0.436 * rgb.z;
+    let v = 0.615 * rgb.x - 0.51499 * rgb.y - 0.10001 * rgb.z;
+    let norm = e.x * e.x + e.y * e.y;
+    var w = 0.0;
+    if norm > 0.0 && y > 0.0 {
+        let d = clamp((u * e.x + v * e.y) / norm, 0.0, y);
+        w = clamp(y - d, 0.0, max(min(min(rgb.x, rgb.y), rgb.z), 0.0));
+    }
+    let kk = vec3<f32>(1.0) + m * (g.recolour.xyz - vec3<f32>(1.0));
+    let unit = vec3<f32>(1.0 + 1.13983 * e.y, 1.0 - 0.39465 * e.x - 0.5806 * e.y, 1.0 + 2.03211 * e.x);
+    let scaled = kk * unit;
+    let k_lum = 0.299 * scaled.x + 0.587 * scaled.y + 0.114 * scaled.z;
+    let dyed = y - w;
+    return vec3<f32>(w) + dyed * scaled + k_lum * (rgb - vec3<f32>(w) - dyed * unit);
+}
+
+// The recolour layer read through `r`, when the scene recolours.
+fn recolour_read(r: Read) -> vec4<f32> {
+    if g.recolour.w > 0.5 {
+        return fetch(g.layer_base[0].w, r);
+    }
+    return vec4<f32>(0.0);
+}
+
 // rho of one light from its three channel sums: colour model 11 to RGB, faded by the lookup
-// weight sums, times cos(theta_light) unless the values hold it (shade.rs, the end of
-// Evaluator::radiance).
-fn light_rgb(c: vec3<f32>, fade: f32, cos_light: f32) -> vec3<f32> {
+// weight sums, times cos(theta_light) unless the values hold it, recoloured when the scene
+// asks (shade.rs, the end of Evaluator::radiance).
+fn light_rgb(c: vec3<f32>, fade: f32, cos_light: f32, edit: vec4<f32>) -> vec3<f32> {
     var rgb = c;
     if g.counts.z == 11u {
         let e = exp(rgb.x);
@@ -397,6 +436,9 @@ fn light_rgb(c: vec3<f32>, fade: f32, cos_light: f32) -> vec3<f32> {
     rgb = rgb * fade;
     if g.counts.w != 1u {
         rgb = rgb * cos_light;
+    }
+    if g.recolour.w > 0.5 {
+        rgb = recolour_rgb(rgb, edit);
     }
     return rgb;
 }
@@ -481,11 +523,12 @@ fn radiance(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f32>,
             }
         }
     }
+    let edit = recolour_read(r);
     for (var k = 0u; k < nl; k++) {
         if lsum[k] <= 0.0 {
             continue;
         }
-        out += light_rgb(c[k], vsum * lsum[k], wiz[k]) * light_e[k];
+        out += light_rgb(c[k], vsum * lsum[k], wiz[k], edit) * light_e[k];
     }
     return out;
 }
@@ -496,6 +539,7 @@ fn radiance_per_light(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f
                       vi: vec4<u32>, vw: vec4<f32>, vsum: f32) -> vec3<f32> {
     var out = vec3<f32>(0.0);
     let base = g.layer_base[state];
+    let edit = recolour_read(r);
     for (var k = 0u; k < min(g.counts.x, MAX_LIGHTS); k++) {
         let wi = to_local(t, b, n, light_dir[k]);
         if !(wi.z > 0.0) {
@@ -537,7 +581,7 @@ fn radiance_per_light(state: u32, r: Read, t: vec3<f32>, b: vec3<f32>, n: vec3<f
             }
             c[ch] = sum;
         }
-        out += light_rgb(c, vsum * lsum, wi.z) * light_e[k];
+        out += light_rgb(c, vsum * lsum, wi.z, edit) * light_e[k];
     }
     return out;
 }
@@ -596,6 +640,10 @@ fn fs(f: VsOut) -> @location(0) vec4<f32> {
     let wo = normalize(g.eye.xyz - f.position);
     let k = bracket_states(d.x, d.y);
     let brushed = s > 0.0 && k.valid;
+    frag_region = 1.0;
+    if g.recolour.w > 1.5 {
+        frag_region = s;
+    }
     for (var i = 0u; i < min(g.counts.x, MAX_LIGHTS); i++) {
         let l = g.lights[i];
         var wi = normalize(l.vector.xyz);

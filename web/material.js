@@ -105,6 +105,7 @@ const KINDS = {
   strings: [(v) => Array.isArray(v) && v.every((x) => typeof x === "string"), "a list of strings"],
   u32s: [(v) => Array.isArray(v) && v.every((x) => isUint(x, 0xffffffff)), "a list of integers"],
   list: [(v) => Array.isArray(v), "a list"],
+  "object?": [(v) => v === undefined || v === null || (typeof v === "object" && !Array.isArray(v)), "an object or null"],
   "string map": [(v) => v !== null && typeof v === "object" && !Array.isArray(v) && Object.values(v).every((x) => typeof x === "string"), "an object of strings"],
 };
 /** Header fields, every one required but the dominant direction (Rust: `Header`). */
@@ -112,7 +113,10 @@ const HEADER_FIELDS = {
   format: "string", version: "u32", name: "string", description: "string", dominant_direction_deg: "number?",
   symmetry: "string", width: "u32", height: "u32", colour_model: "i32", channel_names: "strings", cosine_flag: "u32",
   ppmm: "number", n_views: "u32", n_lights: "u32", lookup_resolution: "u32", states: "list", provenance: "string map",
+  dye: "object?", recolour: "object?",
 };
+/** Optional fields: absent in files written before recolouring existed. */
+const OPTIONAL = new Set(["dye", "recolour"]);
 /** A state's fields, every one required (Rust: `StateHeader`). */
 const STATE_FIELDS = { name: "string", kind: "string", brush_angle_deg: "number", components: "u32s", dtypes: "strings", bytes: "u64", source: "string" };
 
@@ -123,6 +127,7 @@ function checkFields(file, obj, spec, prefix) {
     if (!Object.hasOwn(spec, key)) throw field(file, `${prefix}${key}`, "unknown field (this viewer reads btf-material version 1)");
   }
   for (const [key, kind] of Object.entries(spec)) {
+    if (OPTIONAL.has(key) && obj[key] === undefined) continue;
     const [ok, what] = KINDS[kind];
     if (!ok(obj[key])) throw field(file, `${prefix}${key}`, `${JSON.stringify(obj[key]) ?? "missing"}, expected ${what}`);
   }
@@ -241,6 +246,22 @@ export function parseHeader(json, headerLen, fileLength, file) {
   }
   expect("grid.views", "F32", [nViews, 2]);
   expect("grid.lights", "F32", [nLights, 2]);
+  // The dye split and a stored recolour (btf-merge recolour.rs; docs/material-format.md).
+  const triple = (v) => Array.isArray(v) && v.length === 3 && v.every((x) => typeof x === "number" && Number.isFinite(x) && x >= 0);
+  let dye = null;
+  if (h.dye) {
+    if (!triple(h.dye.measured_albedo)) throw field(file, "dye.measured_albedo", `${JSON.stringify(h.dye.measured_albedo)}, expected three non-negative numbers`);
+    expect("dye.chroma", "F32", [height, width, 2]);
+    expect("dye.albedo", "F32", [height, width, 4]);
+    dye = { measured: h.dye.measured_albedo, white: h.dye.white_albedo };
+  }
+  let recolour = null;
+  if (h.recolour) {
+    if (!dye) throw field(file, "recolour", "a recolour without the dye split (`dye`) it applies to");
+    if (!triple(h.recolour.to) || !triple(h.recolour.factors)) throw field(file, "recolour", "expected `to` and `factors` as three non-negative numbers each");
+    if (h.recolour.masked) expect("recolour.mask", "F32", [height, width]);
+    recolour = { to: h.recolour.to, factors: h.recolour.factors, masked: h.recolour.masked === true };
+  }
   for (const which of ["views", "lights"]) {
     expect(`lookup.${which}.indices`, "U32", [lut, lut, 4]);
     expect(`lookup.${which}.weights`, "F32", [lut, lut, 4]);
@@ -250,7 +271,7 @@ export function parseHeader(json, headerLen, fileLength, file) {
     fileLength,
     dataStart,
     tensors,
-    header: { name: h.name ?? "", width, height, nViews, nLights, lut, colourModel: h.colour_model, cosine: h.cosine_flag, symmetry, dominant, states },
+    header: { name: h.name ?? "", width, height, nViews, nLights, lut, colourModel: h.colour_model, cosine: h.cosine_flag, symmetry, dominant, states, dye, recolour },
   };
 }
 
@@ -448,7 +469,7 @@ export function zeroLanes(values, layer, k) {
  * prepared once per count of lanes in use and kept in `cache`, so a refinement step prepares
  * only its new layers and the one whose lanes it fills.
  */
-export function uploadPlan(m, raw, components, levels, cache = new Map()) {
+export function uploadPlan(m, raw, components, levels, cache = new Map(), recolourLayer = null) {
   const { width, height } = m.header;
   const states = loadedStates(m);
   const half = states.every((s) => s.dtypes.every((d) => d === "F16"));
@@ -485,7 +506,35 @@ export function uploadPlan(m, raw, components, levels, cache = new Map()) {
     }
     layerBase.push(base);
   }
+  // The recolour's layer after every state's (gpu.rs pack_layers), its ABRDF layer zeros.
+  if (recolourLayer) {
+    layerBase[0][3] = entries.length;
+    const rows = m.header.nViews * m.header.nLights * 4;
+    entries.push({
+      mean: recolourLayer.mean,
+      levels: recolourLayer.levels.map(encode),
+      abrdf: half ? new Uint16Array(rows) : new Float32Array(rows),
+    });
+  }
   return { half, layers, entries, layerBase };
+}
+
+/**
+ * The recolour layer (shade.rs Evaluator::set_recolour): per texel the dye chroma (u, v)
+ * from `dye.chroma` and the mask weight (`mask`, or 1), rounded to half floats, with its mip
+ * chain (`levels` levels, each rounded to half) and its level-0 mean.
+ */
+export function recolourLayer(m, chroma, mask, levels) {
+  const { width, height } = m.header;
+  const n = width * height;
+  const t = new Float32Array(4 * n);
+  for (let i = 0; i < n; i++) {
+    t[4 * i] = fromHalf(toHalf(chroma[2 * i]));
+    t[4 * i + 1] = fromHalf(toHalf(chroma[2 * i + 1]));
+    t[4 * i + 2] = fromHalf(toHalf(Math.min(Math.max(mask ? mask[i] : 1, 0), 1)));
+    t[4 * i + 3] = 0;
+  }
+  return { mean: layerMean(t), levels: mipChain(t, width, height, levels, true) };
 }
 
 /** The state table as the shader reads it (btf-merge merge.rs state_table, f32 radians). */

@@ -117,7 +117,7 @@ class Remote {
 /** The uniform block's layout as `btf web` wrote it into scene.json (gpu.rs's `globals_layout`). */
 function globalsLayout(scene) {
   const G = scene.globals;
-  const fields = ["view_proj", "eye", "lights", "angles", "layer_base", "dims", "counts", "table", "dir_dims", "sampling", "dir_scale", "background"];
+  const fields = ["view_proj", "eye", "lights", "angles", "layer_base", "dims", "counts", "table", "dir_dims", "sampling", "dir_scale", "background", "recolour"];
   const ok = G && Number.isInteger(G.bytes) && G.bytes > 0 && G.bytes <= 65536 && Number.isInteger(G.light_bytes) && Number.isInteger(G.max_lights)
     && G.offsets && fields.every((k) => Object.hasOwn(G.offsets, k) && Number.isInteger(G.offsets[k]) && G.offsets[k] % 16 === 0 && G.offsets[k] < G.bytes);
   if (!ok) throw new M.MaterialError("scene.json has no valid `globals` layout: write it with this version of btf web");
@@ -307,6 +307,8 @@ async function main() {
   const values = new Map();
   const layerCache = new Map();
   let gpu = null; // { pipeline, bindGroup, textures, components }
+  // The recolour (btf-merge recolour.rs): its layer once fetched, the factors and the mode.
+  const recolour = { layer: null, k: [1, 1, 1], mode: 0, loading: null };
 
   function makeTexture2d(label, format, w, ht, data, bytesPerTexel) {
     const t = device.createTexture({ label, size: [w, ht], format, usage: GPUTextureUsage.TEXTURE_BINDING | GPUTextureUsage.COPY_DST });
@@ -317,7 +319,7 @@ async function main() {
 
   /** Builds the textures, bind group and pipeline for `components` from the fetched layers. */
   function upload(components) {
-    const plan = M.uploadPlan(m, values, components, levels, layerCache);
+    const plan = M.uploadPlan(m, values, components, levels, layerCache, recolour.layer);
     const format = plan.half ? "rgba16float" : "rgba32float";
     const texelBytes = plan.half ? 8 : 16;
     const n = plan.entries.length;
@@ -388,7 +390,7 @@ async function main() {
       f.set([...l.rgb, 0], light + 4);
     });
     f.set(table.angles.slice(0, 8), at("angles"));
-    gpu.layerBase.forEach((base, s) => u.set([...base, 0], at("layer_base") + 4 * s));
+    gpu.layerBase.forEach((base, s) => u.set([base[0], base[1], base[2], base[3] ?? 0], at("layer_base") + 4 * s));
     u.set([h.width, h.height, h.nLights, h.lut], at("dims"));
     u.set([Math.min(lights.length, G.max_lights), table.angles.length, h.colourModel, h.cosine], at("counts"));
     f.set([table.dominant, table.hasDominant, table.symmetry, 0], at("table"));
@@ -396,6 +398,9 @@ async function main() {
     u.set([scene.filter, scene.tiling, levels, 0], at("sampling"));
     f.set([scene.direction_scale[0], scene.direction_scale[1], 0, 0], at("dir_scale"));
     f.set([...scene.background, 1], at("background"));
+    // Recolour (gpu.rs Globals::recolour): factors on the dyed part, mode 0 none, 1 all, 2 brushed.
+    const on = recolour.layer && recolour.mode > 0;
+    f.set(on ? [...recolour.k, recolour.mode] : [1, 1, 1, 0], at("recolour"));
     device.queue.writeBuffer(globals, 0, b);
   }
 
@@ -531,6 +536,63 @@ async function main() {
     showBrush();
   });
 
+  // Recolour: the dye's target albedo from the colour input (sRGB), the factors on the dyed
+  // part = target / the material's measured dye albedo; the dye chroma (and a stored mask)
+  // are fetched the first time a colour is chosen, then only the uniform changes.
+  const srgbToLinear = (x) => (x <= 0.04045 ? x / 12.92 : ((x + 0.055) / 1.055) ** 2.4);
+  const linearToHex = (c) => "#" + c.map((x) => {
+    const v = Math.min(Math.max(x, 0), 1);
+    const s = v <= 0.0031308 ? 12.92 * v : 1.055 * v ** (1 / 2.4) - 0.055;
+    return Math.round(s * 255).toString(16).padStart(2, "0");
+  }).join("");
+  const colour = $("recolour");
+  const region = $("recolour-region");
+  async function loadRecolourLayer() {
+    if (recolour.layer) return;
+    recolour.loading ??= (async () => {
+      const get = async (name) => {
+        const t = m.tensors.get(name);
+        const bytes = await remote.read(t.start, t.end);
+        M.checkFinite(bytes, "F32", name, materialUrl);
+        return M.decodeValues(bytes, "F32");
+      };
+      const chroma = await get("dye.chroma");
+      const mask = h.recolour?.masked ? await get("recolour.mask") : null;
+      recolour.layer = M.recolourLayer(m, chroma, mask, levels);
+      // Before the first step is drawn the next upload picks the layer up.
+      if (gpu) upload(status.components);
+    })();
+    await recolour.loading;
+  }
+  async function setRecolour(target, mode) {
+    if (!h.dye) return;
+    const measured = h.dye.measured;
+    recolour.k = target.map((t, c) => (measured[c] > 0 ? t / measured[c] : 1));
+    recolour.mode = mode;
+    status.recolour = { target, k: recolour.k, mode };
+    await loadRecolourLayer();
+    redraw();
+  }
+  if (h.dye) {
+    colour.disabled = false;
+    region.disabled = false;
+    colour.value = linearToHex(h.dye.measured);
+    $("recolour-measured").textContent = `measured dye ${linearToHex(h.dye.measured)}`;
+    const chosen = () => {
+      const hex = colour.value;
+      const target = [1, 3, 5].map((i) => srgbToLinear(parseInt(hex.slice(i, i + 2), 16) / 255));
+      return setRecolour(target, region.value === "brushed" ? 2 : 1);
+    };
+    colour.oninput = () => chosen().catch((e) => fail(e.message));
+    region.onchange = colour.oninput;
+    $("recolour-reset").onclick = () => {
+      colour.value = linearToHex(h.dye.measured);
+      setRecolour(h.dye.measured, 0).catch((e) => fail(e.message));
+    };
+  }
+  // The page's hook for tests: recolour to linear `target` (mode 1 all, 2 brushed, 0 off).
+  status.setRecolour = (target, mode) => setRecolour(target, mode);
+
   // Mouse: the left button brushes (a ray picked against the mesh gives the uv; successive
   // uvs make stroke segments), the right button or Shift + left orbits, the wheel zooms.
   let drag = null;
@@ -625,6 +687,13 @@ async function main() {
       offerComponents(c);
       progress(`step ${i + 1} of ${steps.length}: drawing components ${c.join(" / ")} of ${total.join(" / ")}`);
     }
+  } catch (e) {
+    return fail(e.message);
+  }
+  // The scene's recolour, else the one the material holds.
+  try {
+    if (scene.recolour && h.dye) await setRecolour(scene.recolour.to, scene.recolour.region === "brushed" ? 2 : 1);
+    else if (h.recolour) await setRecolour(h.recolour.to, 1);
   } catch (e) {
     return fail(e.message);
   }

@@ -6,7 +6,8 @@
 //   node parity.mjs plan FILE KY,KU,KV LEVELS OUT
 //     the page's upload plan for those components and mip levels (material.js uploadPlan)
 //     as OUT.json (half, layers, layer_base) and OUT.{textures,abrdfs,means}.bin, the bytes
-//     the page writes into its textures, in gpu.rs's layer-major order.
+//     the page writes into its textures, in gpu.rs's layer-major order; with a last
+//     argument `recolour`, the recolour layer (material.js recolourLayer) after the states'.
 
 import fs from "node:fs";
 import * as M from "../material.js";
@@ -30,11 +31,16 @@ function header(files) {
   }
 }
 
-function plan(file, components, levels, out) {
+function plan(file, components, levels, out, recolour) {
   const { bytes, m } = open(file);
   const raw = new Map();
   for (const r of M.stepRanges(m, components, null)) raw.set(r.key, bytes.subarray(r.start, r.end));
-  const p = M.uploadPlan(m, raw, components, levels);
+  let layer = null;
+  if (recolour === "recolour") {
+    const t = m.tensors.get("dye.chroma");
+    layer = M.recolourLayer(m, M.decodeValues(bytes.slice(t.start, t.end), "F32"), null, levels);
+  }
+  const p = M.uploadPlan(m, raw, components, levels, new Map(), layer);
   const concat = (arrays) => Buffer.concat(arrays.map((a) => Buffer.from(a.buffer, a.byteOffset, a.byteLength)));
   fs.writeFileSync(`${out}.textures.bin`, concat(p.entries.flatMap((e) => e.levels)));
   fs.writeFileSync(`${out}.abrdfs.bin`, concat(p.entries.map((e) => e.abrdf)));
@@ -51,8 +57,8 @@ function brush(w, h, strokes, out) {
 const [command, ...args] = process.argv.slice(2);
 if (command === "header") header(args);
 else if (command === "brush") brush(Number(args[0]), Number(args[1]), args[2], args[3]);
-else if (command === "plan") plan(args[0], args[1].split(",").map(Number), Number(args[2]), args[3]);
+else if (command === "plan") plan(args[0], args[1].split(",").map(Number), Number(args[2]), args[3], args[4]);
 else {
-  console.error("usage: node parity.mjs header FILE... | plan FILE KY,KU,KV LEVELS OUT | brush W H STROKES.json OUT");
+  console.error("usage: node parity.mjs header FILE... | plan FILE KY,KU,KV LEVELS OUT [recolour] | brush W H STROKES.json OUT");
   process.exit(2);
 }

@@ -17,6 +17,7 @@ mod make_store;
 mod merge_cmd;
 mod plot;
 mod preview;
+mod recolour_cmd;
 mod render_cmd;
 mod resample_cmd;
 mod signals;
@@ -81,6 +82,16 @@ enum Command {
     },
     /// Compress a resampled store into a Bonn DFMF file (per-channel truncated SVD).
     Compress(compress_cmd::CompressCli),
+    /// Measure a material's dye colour, or write it recoloured: the dye-carrying part of
+    /// every texel's reflectance changed, the white sheen and the measured detail kept.
+    Recolour(recolour_cmd::RecolourCli),
+    /// Write a synthetic material config dyed another colour (every albedo scaled per
+    /// channel): the reference `btf recolour-check` compares a recolour with.
+    Redye(recolour_cmd::RedyeCli),
+    /// How close a recoloured material comes to the same pile re-dyed: errors against the
+    /// re-dyed capture's truth of the recolour, of the re-dyed material itself, of a naive
+    /// recolour and of the Kubelka-Munk response (`cargo xtask bench recolour`).
+    RecolourCheck(recolour_cmd::RecolourCheckCli),
     /// Build a material end to end (what `cargo xtask build-material` runs): per state
     /// synthesize (synthetic configs), resample, compress; then merge, previews, a component
     /// sweep and a report. Cached: a rerun does only what its changed settings need.
@@ -321,6 +332,9 @@ fn run(cli: Cli) -> Result<()> {
             method,
         } => resample_floor(&manifest, &grid, method.parse()?),
         Command::Compress(args) => args.run(),
+        Command::Recolour(args) => args.run(),
+        Command::Redye(args) => args.run(),
+        Command::RecolourCheck(args) => args.run(),
         Command::Build(b) => b.run(cli.jobs),
         Command::Continuity {
             scene,

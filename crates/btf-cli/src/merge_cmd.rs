@@ -144,7 +144,25 @@ pub fn info(file: &Path) -> Result<()> {
     let tables = m.load(&Subset {
         states: Some(vec![]),
         components: Some([0; 3]),
+        dye: false,
     })?;
+    if let Some(d) = &h.dye {
+        println!(
+            "  dye (for recolouring): measured albedo {}, white part {:.4}",
+            btf_merge::recolour::describe(d.measured_albedo),
+            d.white_albedo
+        );
+    }
+    if let Some(r) = &h.recolour {
+        println!(
+            "  recoloured to {} (factors {:.4}, {:.4}, {:.4} on the dyed part{})",
+            btf_merge::recolour::describe(r.to),
+            r.factors[0],
+            r.factors[1],
+            r.factors[2],
+            if r.masked { ", masked" } else { "" }
+        );
+    }
     println!(
         "  lookup tables: {:.2} MB, every index and weight in range",
         tables.upload_bytes() as f64 / 1e6
@@ -173,6 +191,7 @@ pub fn state_as_dfmf(file: &Path, state: Option<&str>) -> Result<btf_core::dfmf:
     let material = m.load(&Subset {
         states: Some(vec![name.clone()]),
         components: None,
+        dye: false,
     })?;
     let s = material
         .state(&name)

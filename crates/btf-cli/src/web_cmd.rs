@@ -376,6 +376,15 @@ fn build_site(material: &Path, scene: Option<&Path>) -> Result<Site> {
             "rgb": l.rgb.to_array(),
         })).collect::<Vec<_>>(),
         "strokes": s.strokes,
+        // The scene's recolour (linear RGB target, region); the page's colour input sets
+        // its own.
+        "recolour": s.recolour.as_ref().map(|r| serde_json::json!({
+            "to": btf_merge::recolour::parse_colour(&r.to).unwrap_or([1.0; 3]),
+            "region": match r.region {
+                btf_render::scene::RecolourRegion::All => "all",
+                btf_render::scene::RecolourRegion::Brushed => "brushed",
+            },
+        })),
         "mesh": {
             "vertices": mesh.positions.len(),
             "indices": mesh.indices.len(),

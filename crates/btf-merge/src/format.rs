@@ -86,6 +86,35 @@ pub struct Header {
     pub states: Vec<StateHeader>,
     /// Where the material came from (source files, their sizes, tool version).
     pub provenance: BTreeMap<String, String>,
+    /// The dye split of every texel (tensors `dye.chroma`, `dye.albedo`): written by merge;
+    /// absent in files written before recolouring existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dye: Option<DyeHeader>,
+    /// A recolour the renderers apply (`btf recolour --out`); absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recolour: Option<RecolourHeader>,
+}
+
+/// What the dye tensors hold, summed up (`crate::recolour`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DyeHeader {
+    /// The measured dye albedo: the mean over texels of the dyed part's albedo, linear RGB.
+    pub measured_albedo: [f64; 3],
+    /// The mean albedo of the white part.
+    pub white_albedo: f64,
+}
+
+/// A stored recolour: the dye's target and the per-channel factor on the dyed part.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecolourHeader {
+    /// The target dye albedo, linear RGB.
+    pub to: [f64; 3],
+    /// The factor on the dyed part per channel (`to / dye.measured_albedo`).
+    pub factors: [f64; 3],
+    /// Whether the tensor `recolour.mask` (per texel, 0 to 1) limits the edit.
+    pub masked: bool,
 }
 
 /// One state in the header.
@@ -245,6 +274,9 @@ pub struct Subset {
     pub states: Option<Vec<String>>,
     /// Components per channel, at most; all when `None`.
     pub components: Option<[usize; 3]>,
+    /// Whether to load the dye tensors and a stored recolour's mask (a scene that
+    /// recolours).
+    pub dye: bool,
 }
 
 /// An opened material file: header read, nothing else yet.
@@ -308,6 +340,10 @@ pub struct Material {
     pub view_lookup: LoadedLookup,
     /// Light lookup.
     pub light_lookup: LoadedLookup,
+    /// The dye split, when asked for and stored.
+    pub dye: Option<crate::recolour::DyeMap>,
+    /// A stored recolour's mask, per texel, when asked for and stored.
+    pub recolour_mask: Option<Vec<f32>>,
 }
 
 /// Index of the first NaN or infinity in little-endian F16 or F32 bytes (a bit test, no
@@ -351,6 +387,62 @@ impl LoadedChannel {
 }
 
 impl Material {
+    /// Every state of a material being written (`header` and `tensors` as [`write`] takes
+    /// them), without a file; the dye tensors are not read.
+    pub fn in_memory(header: &Header, tensors: &BTreeMap<String, Tensor>) -> Option<Self> {
+        let get = |name: &str| tensors.get(name);
+        let f32s = |t: &Tensor| -> Vec<f32> {
+            t.data
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect()
+        };
+        let u32s = |t: &Tensor| -> Vec<u32> {
+            t.data
+                .chunks_exact(4)
+                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect()
+        };
+        let mut states = Vec::new();
+        for s in &header.states {
+            let mut channels = Vec::new();
+            for (c, &k) in s.components.iter().enumerate() {
+                let base = format!("{}.c{c}", s.name);
+                let textures = get(&format!("{base}.textures"))?;
+                channels.push(LoadedChannel {
+                    k: k as usize,
+                    layers: (k as usize).div_ceil(4),
+                    dtype: textures.dtype,
+                    textures: textures.data.clone(),
+                    abrdfs: get(&format!("{base}.abrdfs"))?.data.clone(),
+                    singular_values: f32s(get(&format!("{base}.singular_values"))?),
+                });
+            }
+            states.push(LoadedState {
+                header: s.clone(),
+                channels,
+            });
+        }
+        states.sort_by_key(|s| s.header.kind != StateKind::Initial);
+        let pairs = |v: Vec<f32>| v.chunks_exact(2).map(|p| [p[0], p[1]]).collect();
+        let lookup = |g: &str| -> Option<LoadedLookup> {
+            Some(LoadedLookup {
+                indices: u32s(get(&format!("lookup.{g}.indices"))?),
+                weights: f32s(get(&format!("lookup.{g}.weights"))?),
+            })
+        };
+        Some(Self {
+            header: header.clone(),
+            states,
+            views: pairs(f32s(get("grid.views")?)),
+            lights: pairs(f32s(get("grid.lights")?)),
+            view_lookup: lookup("views")?,
+            light_lookup: lookup("lights")?,
+            dye: None,
+            recolour_mask: None,
+        })
+    }
+
     /// The loaded state called `name`.
     pub fn state(&self, name: &str) -> Option<&LoadedState> {
         self.states.iter().find(|s| s.header.name == name)
@@ -573,6 +665,33 @@ impl MaterialFile {
         }
         self.expect("grid.views", &[Dtype::F32], &[nv, 2])?;
         self.expect("grid.lights", &[Dtype::F32], &[nl, 2])?;
+        if h.dye.is_some() {
+            self.expect("dye.chroma", &[Dtype::F32], &[ht, w, 2])?;
+            self.expect("dye.albedo", &[Dtype::F32], &[ht, w, 4])?;
+        }
+        if let Some(r) = &h.recolour {
+            if h.dye.is_none() {
+                return invalid(
+                    &self.path,
+                    "recolour",
+                    "a recolour without the dye split (`dye`) it applies to".into(),
+                );
+            }
+            let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite() && *x >= 0.0);
+            if !finite(&r.to) || !finite(&r.factors) {
+                return invalid(
+                    &self.path,
+                    "recolour",
+                    format!(
+                        "to {:?}, factors {:?}: expected finite, non-negative values",
+                        r.to, r.factors
+                    ),
+                );
+            }
+            if r.masked {
+                self.expect("recolour.mask", &[Dtype::F32], &[ht, w])?;
+            }
+        }
         for g in ["views", "lights"] {
             self.expect(&format!("lookup.{g}.indices"), &[Dtype::U32], &[r, r, 4])?;
             self.expect(&format!("lookup.{g}.weights"), &[Dtype::F32], &[r, r, 4])?;
@@ -640,6 +759,21 @@ impl MaterialFile {
             }
         }
         Ok(())
+    }
+
+    /// Every tensor of the file, read whole (to write a changed copy: `btf recolour`).
+    pub fn read_tensors(&mut self) -> Result<BTreeMap<String, Tensor>, MaterialError> {
+        let names: Vec<(String, Dtype, Vec<usize>)> = self
+            .tensors
+            .iter()
+            .map(|(k, v)| (k.clone(), v.dtype, v.shape.clone()))
+            .collect();
+        let mut out = BTreeMap::new();
+        for (name, dtype, shape) in names {
+            let data = self.read_all(&name)?;
+            out.insert(name, Tensor { dtype, shape, data });
+        }
+        Ok(out)
     }
 
     /// Reads `len` bytes of tensor `name` from its start.
@@ -790,6 +924,38 @@ impl MaterialFile {
                 );
             }
         }
+        let (mut dye, mut recolour_mask) = (None, None);
+        if subset.dye && h.dye.is_some() {
+            let chroma = self.read_f32("dye.chroma")?;
+            let albedo = self.read_f32("dye.albedo")?;
+            if let Some(at) = chroma.iter().chain(&albedo).position(|v| !v.is_finite()) {
+                return invalid(
+                    &self.path,
+                    "dye",
+                    format!("value {at} of dye.chroma, dye.albedo is not finite"),
+                );
+            }
+            dye = Some(crate::recolour::DyeMap {
+                width: h.width as usize,
+                height: h.height as usize,
+                chroma: chroma.chunks_exact(2).map(|p| [p[0], p[1]]).collect(),
+                albedo: albedo
+                    .chunks_exact(4)
+                    .map(|p| [p[0], p[1], p[2], p[3]])
+                    .collect(),
+            });
+            if h.recolour.as_ref().is_some_and(|r| r.masked) {
+                let mask = self.read_f32("recolour.mask")?;
+                if let Some(bad) = mask.iter().find(|m| !(0.0..=1.0).contains(*m)) {
+                    return invalid(
+                        &self.path,
+                        "recolour.mask",
+                        format!("weight {bad}, expected values in [0, 1]"),
+                    );
+                }
+                recolour_mask = Some(mask);
+            }
+        }
         Ok(Material {
             header: h,
             states,
@@ -797,6 +963,8 @@ impl MaterialFile {
             lights,
             view_lookup,
             light_lookup,
+            dye,
+            recolour_mask,
         })
     }
 }

@@ -7,6 +7,8 @@
 //!   CPU reference and the shaders share.
 //! - [`merge`]: consistency checks across the states' DFMF files, GPU packing, the
 //!   precomputed direction lookup; one-state materials from single UBO2014 files.
+//! - [`recolour`]: each texel's reflectance split into a dye-carrying and a white part, and
+//!   the edit that changes the dye.
 //! - [`format`]: the `.material` file (safetensors) and the loader that reads only the parts
 //!   a scene needs.
 //!
@@ -17,11 +19,12 @@
 /// that changes the material never reuses a cached one. Bump it with any change to the output;
 /// `crates/btf-cli/tests/it/stage_versions.rs` pins a fingerprint of a small fixed input's
 /// output next to it and fails until both are updated together.
-pub const ALGORITHM_VERSION: u32 = 1;
+pub const ALGORITHM_VERSION: u32 = 2;
 
 pub mod description;
 pub mod format;
 pub mod merge;
+pub mod recolour;
 pub mod state_table;
 
 pub use description::{MaterialDescription, StateKind, StateSpec};

@@ -357,7 +357,19 @@ pub fn merge(
         lookup_resolution: LOOKUP_RESOLUTION as u32,
         states,
         provenance,
+        dye: None,
+        recolour: None,
     };
+    let mut header = header;
+    // The dye split for recolouring (`crate::recolour`), estimated from the factors as the
+    // renderer decodes them. A colour model without chroma has none.
+    if let Some(material) = format::Material::in_memory(&header, &tensors)
+        && let Ok(map) = crate::recolour::DyeMap::estimate(&material)
+    {
+        let (entry, extra) = map.tensors();
+        header.dye = Some(entry);
+        tensors.extend(extra);
+    }
     Ok((header, tensors))
 }
 

@@ -160,6 +160,7 @@ fn subsets_read_less_and_decode_the_same_for_the_parts_kept() {
     let subset = Subset {
         states: Some(vec!["against".into()]),
         components: Some([6, 2, 8]),
+        dye: false,
     };
     let some = part.load(&subset).unwrap();
     let part_read = part.bytes_read() - header_read;
@@ -232,6 +233,7 @@ fn subsets_read_less_and_decode_the_same_for_the_parts_kept() {
         .load(&Subset {
             states: Some(vec!["sideways".into()]),
             components: None,
+            dye: false,
         })
         .unwrap_err()
         .to_string();

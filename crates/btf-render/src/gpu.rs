@@ -57,6 +57,9 @@ pub struct Globals {
     pub dir_scale: [f32; 4],
     /// Background.
     pub background: [f32; 4],
+    /// Recolour: the factor on the dyed part per channel, and the mode (0 none, 1
+    /// everywhere, 2 only where brushed); its layer is `layer_base[0][3]`.
+    pub recolour: [f32; 4],
 }
 
 /// The layout of [`Globals`] for another host of `render.wgsl` (the web page writes the
@@ -96,6 +99,7 @@ pub fn globals_layout() -> GlobalsLayout {
             ("sampling", offset_of!(Globals, sampling)),
             ("dir_scale", offset_of!(Globals, dir_scale)),
             ("background", offset_of!(Globals, background)),
+            ("recolour", offset_of!(Globals, recolour)),
         ],
     }
 }
@@ -297,6 +301,18 @@ pub fn pack_layers(material: &Material, eval: &Evaluator) -> Result<PackedLayers
             }
         }
     }
+    // The recolour's layer (shade.rs RecolourLayer), after every state's; its ABRDF layer is
+    // never read (zeros keep the two arrays the same depth).
+    if let Some(r) = &eval.recolour {
+        packed.layer_base[0][3] = packed.layers;
+        packed.layers += 1;
+        packed.means.push(r.mean);
+        push(&mut packed.texture_bytes, &r.values);
+        let bytes = if half { 8 } else { 16 };
+        packed
+            .abrdf_bytes
+            .extend(std::iter::repeat_n(0u8, rows * bytes));
+    }
     if packed.layers == 0 {
         let bytes = if half { 8 } else { 16 };
         packed.texture_bytes = vec![0; eval.layer_stride() * bytes];
@@ -397,6 +413,15 @@ pub fn base_globals(
         ],
         dir_scale: [eval.direction_scale.x, eval.direction_scale.y, 0.0, 0.0],
         background: [0.0; 4],
+        recolour: match &eval.recolour {
+            Some(r) => [
+                r.k[0],
+                r.k[1],
+                r.k[2],
+                if r.brushed_only { 2.0 } else { 1.0 },
+            ],
+            None => [1.0, 1.0, 1.0, 0.0],
+        },
     }
 }
 
@@ -802,6 +827,16 @@ impl GpuRenderer {
                 depth_or_array_layers: 1,
             },
         );
+    }
+
+    /// Sets the recolour's factors and mode (0 none, 1 everywhere, 2 only where brushed)
+    /// when its layer was uploaded (the evaluator had one); returns whether it was.
+    pub fn set_recolour(&mut self, k: [f32; 3], mode: u32) -> bool {
+        if self.base.layer_base[0][3] == 0 {
+            return false;
+        }
+        self.base.recolour = [k[0], k[1], k[2], mode as f32];
+        true
     }
 
     /// Uses `layers` layers per channel (at most those uploaded): only the pipeline's

@@ -68,6 +68,14 @@ pub enum RenderError {
     /// The GPU.
     #[error(transparent)]
     Gpu(#[from] gpu::GpuError),
+    /// A recolour the material cannot take.
+    #[error("'{path}': {message}")]
+    Recolour {
+        /// The scene or material.
+        path: std::path::PathBuf,
+        /// Why.
+        message: String,
+    },
 }
 
 /// A scene ready to render: material subset loaded, mesh built, strokes painted.
@@ -121,6 +129,51 @@ pub fn states_reached(header: &btf_merge::Header, directions: &DirectionTexture)
         .collect()
 }
 
+/// Sets the recolour of a scene (its `recolour` field, else the one the material holds) on
+/// `eval`; the dye split is estimated now for a material written without one.
+fn set_recolour(
+    eval: &mut Evaluator,
+    material: &mut Material,
+    scene: &LoadedScene,
+) -> Result<(), RenderError> {
+    use btf_merge::recolour::{self, DyeMap, Response};
+    let dye = match material.dye.take() {
+        Some(d) => d,
+        None => DyeMap::estimate(material).map_err(|e| RenderError::Recolour {
+            path: scene.material.clone(),
+            message: e.to_string(),
+        })?,
+    };
+    let measured = dye.measured();
+    let (target, brushed_only, mask) = match (&scene.scene.recolour, &material.header.recolour) {
+        (Some(r), _) => (
+            recolour::parse_colour(&r.to).map_err(|e| RenderError::Recolour {
+                path: scene.path.clone(),
+                message: format!("recolour.to: {e}"),
+            })?,
+            r.region == scene::RecolourRegion::Brushed,
+            None,
+        ),
+        (None, Some(r)) => (r.to, false, material.recolour_mask.clone()),
+        (None, None) => return Ok(()),
+    };
+    dye.factors(target, Response::Linear, mask.as_deref())
+        .map_err(|e| RenderError::Recolour {
+            path: scene.path.clone(),
+            message: e.to_string(),
+        })?;
+    let k = std::array::from_fn(|c| {
+        if measured[c] > 0.0 {
+            target[c] / measured[c]
+        } else {
+            1.0
+        }
+    });
+    eval.set_recolour(&dye, k, mask.as_deref(), brushed_only);
+    material.dye = Some(dye);
+    Ok(())
+}
+
 impl Prepared {
     /// Loads a scene: only the brushed states its strokes reach (all of them with
     /// `all_states`, for interactive use) and the components it asks for.
@@ -140,9 +193,11 @@ impl Prepared {
         } else {
             Some(states_reached(&header, &directions))
         };
-        let material = file.load(&Subset {
+        let recolours = scene.scene.recolour.is_some() || header.recolour.is_some();
+        let mut material = file.load(&Subset {
             states,
             components: scene.scene.components,
+            dye: recolours,
         })?;
         let eval = Evaluator::with_sampling(
             &material,
@@ -153,6 +208,9 @@ impl Prepared {
         );
         let mut eval = eval;
         eval.direction_scale = glam::Vec2::ONE / scene.scene.mesh.uv_extent();
+        if recolours {
+            set_recolour(&mut eval, &mut material, &scene)?;
+        }
         let mesh = scene.mesh()?;
         let lights = scene.lights()?;
         let c = &scene.scene.camera;

@@ -187,6 +187,33 @@ pub struct Scene {
     /// `uv_scale`).
     #[serde(default)]
     pub strokes: Vec<Stroke>,
+    /// Recolour the material's dye without writing a new file (`btf_merge::recolour`); a
+    /// recolour the material holds (`btf recolour --out`) applies when the scene gives none.
+    #[serde(default)]
+    pub recolour: Option<SceneRecolour>,
+}
+
+/// A scene's recolour.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneRecolour {
+    /// The dye's target albedo: sRGB `#rrggbb` or linear RGB `r,g,b`.
+    pub to: String,
+    /// `all` (the default) or `brushed`: only where strokes are painted, weighted by their
+    /// strength.
+    #[serde(default)]
+    pub region: RecolourRegion,
+}
+
+/// Where a scene's recolour applies.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RecolourRegion {
+    /// Every texel.
+    #[default]
+    All,
+    /// Where the painted direction texture has strength.
+    Brushed,
 }
 
 fn mipmap() -> Filter {
@@ -290,6 +317,11 @@ impl Scene {
                     format!("{} must be positive", s.radius),
                 ));
             }
+        }
+        if let Some(r) = &scene.recolour
+            && let Err(e) = btf_merge::recolour::parse_colour(&r.to)
+        {
+            return Err(field("recolour.to", e.to_string()));
         }
         let dir = path.parent().unwrap_or(Path::new("."));
         Ok(LoadedScene {

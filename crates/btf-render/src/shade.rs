@@ -309,13 +309,59 @@ pub struct Evaluator {
     pub direction_scale: Vec2,
     /// Mip levels in the chain (1 unless `sampling.filter` is `Mipmap`).
     pub levels: u32,
+    /// The recolour a scene or the material asks for; `None`: none (nothing read or
+    /// uploaded for it).
+    pub recolour: Option<RecolourLayer>,
     /// Texels before each mip level within a layer, and the layer's total.
     pub level_offsets: Vec<usize>,
     factors: OnceLock<Factors>,
 }
 
 /// `sum over lights of rho E` of one loaded state through taps, for local view and lights.
-type StateRadiance<'a> = dyn Fn(usize, &Taps, Vec3, &[(Vec3, Vec3)]) -> Vec3 + Sync + 'a;
+/// The last argument is the fragment's recolour region weight ([`Evaluator::radiance_in`]).
+type StateRadiance<'a> = dyn Fn(usize, &Taps, Vec3, &[(Vec3, Vec3)], f32) -> Vec3 + Sync + 'a;
+
+/// A recolour as the renderers apply it (`btf_merge::recolour`): the factor on the dyed part
+/// per channel and one extra texture layer, `(u_a, v_a, mask, 0)` per texel (the dye's
+/// chroma and the edit's weight) with its mip chain, read through the same taps as the
+/// eigen-textures. Values are rounded to half floats so that the GPU's upload and the CPU
+/// read the same numbers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecolourLayer {
+    /// The factor on the dyed part, per channel.
+    pub k: [f32; 3],
+    /// Only where the painted direction texture has strength (weighted by it).
+    pub brushed_only: bool,
+    /// The layer with its mip chain, as [`Evaluator::texture_layer`] lays one out.
+    pub values: Vec<[f32; 4]>,
+    /// The layer's mean (level 0), for seamless tiling.
+    pub mean: [f32; 4],
+}
+
+/// `rgb` recoloured (`btf_merge::recolour::edit_rgb` in f32, the shader's `recolour_rgb`
+/// op for op): `e` is the recolour layer read at the fragment, `region` its region weight.
+pub fn recolour_rgb(rgb: Vec3, e: [f32; 4], region: f32, k: [f32; 3]) -> Vec3 {
+    let m = e[2].clamp(0.0, 1.0) * region;
+    if !(m > 0.0) {
+        return rgb;
+    }
+    let y = 0.299 * rgb.x + 0.587 * rgb.y + 0.114 * rgb.z;
+    let u = -0.14713 * rgb.x - 0.28886 * rgb.y + 0.436 * rgb.z;
+    let v = 0.615 * rgb.x - 0.51499 * rgb.y - 0.10001 * rgb.z;
+    let norm = e[0] * e[0] + e[1] * e[1];
+    let mut w = 0.0f32;
+    if norm > 0.0 && y > 0.0 {
+        let d = ((u * e[0] + v * e[1]) / norm).clamp(0.0, y);
+        w = (y - d).clamp(0.0, rgb.x.min(rgb.y).min(rgb.z).max(0.0));
+    }
+    let kk = Vec3::ONE + m * (Vec3::from(k) - Vec3::ONE);
+    let [a, b, c, d] = btf_core::colour::YUV_TO_RGB.map(|x| x as f32);
+    let unit = Vec3::new(1.0 + a * e[1], 1.0 - b * e[0] - c * e[1], 1.0 + d * e[0]);
+    let scaled = kk * unit;
+    let k_lum = 0.299 * scaled.x + 0.587 * scaled.y + 0.114 * scaled.z;
+    let dyed = y - w;
+    Vec3::splat(w) + dyed * scaled + k_lum * (rgb - Vec3::splat(w) - dyed * unit)
+}
 
 /// A point of the mesh as a fragment sees it: position, shading frame, uv and the uv
 /// derivatives across the pixel (x, then y; zero for a single point).
@@ -432,8 +478,39 @@ impl Evaluator {
             direction_scale: Vec2::ONE,
             levels,
             level_offsets,
+            recolour: None,
             factors: OnceLock::new(),
         }
+    }
+
+    /// Sets the recolour: factors `k` on the dyed part of `dye`'s texels, weighted per texel
+    /// by `mask` (1 everywhere without one), only where brushed with `brushed_only`.
+    pub fn set_recolour(
+        &mut self,
+        dye: &btf_merge::recolour::DyeMap,
+        k: [f64; 3],
+        mask: Option<&[f32]>,
+        brushed_only: bool,
+    ) {
+        let h16 = |x: f32| half::f16::from_f32(x).to_f32();
+        let level0: Vec<[f32; 4]> = dye
+            .chroma
+            .iter()
+            .enumerate()
+            .map(|(t, c)| {
+                let m = mask.and_then(|m| m.get(t)).copied().unwrap_or(1.0);
+                [h16(c[0]), h16(c[1]), h16(m.clamp(0.0, 1.0)), 0.0]
+            })
+            .collect();
+        let mean = layer_mean(&level0);
+        let mut values = level0.clone();
+        values.extend(mip_chain(&level0, self.size, self.levels, true));
+        self.recolour = Some(RecolourLayer {
+            k: k.map(|x| x as f32),
+            brushed_only,
+            values,
+            mean,
+        });
     }
 
     /// Texels of one layer with its mip chain.
@@ -662,6 +739,19 @@ impl Evaluator {
     /// `wo` and lights `(wi, E)` in local directions, summed in light order. The view lookup
     /// and the texture reads are done once for all lights.
     pub fn radiance(&self, state: usize, taps: &Taps, wo: Vec3, lights: &[(Vec3, Vec3)]) -> Vec3 {
+        self.radiance_in(state, taps, wo, lights, 1.0)
+    }
+
+    /// [`Evaluator::radiance`] at a fragment whose recolour region weight is `region` (1
+    /// unless the recolour is for the brushed region only: then the stroke's strength).
+    pub fn radiance_in(
+        &self,
+        state: usize,
+        taps: &Taps,
+        wo: Vec3,
+        lights: &[(Vec3, Vec3)],
+        region: f32,
+    ) -> Vec3 {
         let mut out = Vec3::ZERO;
         if wo.z <= 0.0 {
             return out;
@@ -742,16 +832,35 @@ impl Evaluator {
                 }
             }
         }
+        // The recolour layer, read through the same taps.
+        let edit = self.recolour.as_ref().map(|r| {
+            let mut e = [0f32; 4];
+            for &(level, texel, w) in &taps.tap[..taps.n] {
+                let v = r.values[self.level_offsets[level as usize] + texel as usize];
+                for j in 0..4 {
+                    e[j] += w * v[j];
+                }
+            }
+            if taps.mean != 0.0 {
+                for j in 0..4 {
+                    e[j] += taps.mean * r.mean[j];
+                }
+            }
+            (e, r.k)
+        });
         for k in 0..n {
             if lsum[k] <= 0.0 {
                 continue;
             }
             let rgb = self.to_rgb(c[k]) * (vsum * lsum[k]);
-            let rgb = if self.cosine_in_values {
+            let mut rgb = if self.cosine_in_values {
                 rgb
             } else {
                 rgb * lights[k].0.z
             };
+            if let Some((e, kk)) = edit {
+                rgb = recolour_rgb(rgb, e, region, kk);
+            }
             out += rgb * lights[k].1;
         }
         out
@@ -778,8 +887,9 @@ impl Evaluator {
         direction: [f32; 4],
         lights: &[ShadeLight],
     ) -> Vec3 {
-        let radiance =
-            |state, taps: &Taps, wo, l: &[(Vec3, Vec3)]| self.radiance(state, taps, wo, l);
+        let radiance = |state, taps: &Taps, wo, l: &[(Vec3, Vec3)], region| {
+            self.radiance_in(state, taps, wo, l, region)
+        };
         self.shade_impl(&radiance, surface, camera, direction, lights)
     }
 
@@ -796,7 +906,7 @@ impl Evaluator {
         direction: [f32; 4],
         lights: &[ShadeLight],
     ) -> Vec3 {
-        let per_texel = |state: usize, taps: &Taps, wo: Vec3, l: &[(Vec3, Vec3)]| {
+        let per_texel = |state: usize, taps: &Taps, wo: Vec3, l: &[(Vec3, Vec3)], _region| {
             let total: f32 = taps.tap[..taps.n].iter().map(|t| t.2).sum();
             let mut out = Vec3::ZERO;
             for (wi, e) in l {
@@ -888,11 +998,16 @@ impl Evaluator {
             }
             l
         };
+        // The recolour's weight at this fragment (the shader's `frag_region`).
+        let region = match &self.recolour {
+            Some(r) if r.brushed_only => s,
+            _ => 1.0,
+        };
         let mut out = Vec3::ZERO;
         if s < 1.0 || bracket.is_none() {
             let l = in_frame(t, b);
             let taps = self.taps(uv, duv[0], duv[1]);
-            let r = state_radiance(0, &taps, local(t, b, wo), &l[..world.len()]);
+            let r = state_radiance(0, &taps, local(t, b, wo), &l[..world.len()], region);
             out += (1.0 - if bracket.is_some() { s } else { 0.0 }) * r;
         }
         if let Some(k) = bracket {
@@ -912,6 +1027,7 @@ impl Evaluator {
                         &taps,
                         local(tr, br, wo),
                         &l[..world.len()],
+                        region,
                     );
             }
         }

@@ -82,6 +82,9 @@ struct App {
     radius: f32,
     softness: f32,
     components: usize,
+    /// Dye presets the P key cycles: name, factors on the dyed part, shader mode.
+    presets: Vec<(String, [f32; 3], u32)>,
+    preset: usize,
     drags: Vec<usize>,
     frames: u64,
     frame_ms: f64,
@@ -89,10 +92,72 @@ struct App {
     last: Option<crate::cpu::Image>,
 }
 
+/// The dye presets of the P key: the scene's own look first (its recolour, or none), then
+/// navy, olive and cream, each given the material's measured dye luminance times a lightness
+/// (0.6, 1, 2.5) so that it suits a dark pile and a pale one alike; presets the material
+/// cannot reach are left out. Loads the dye split (and sets a neutral recolour, so that the
+/// layer is uploaded) when the scene does not recolour.
+fn dye_presets(prepared: &mut Prepared) -> Result<Vec<(String, [f32; 3], u32)>, RenderError> {
+    use btf_merge::recolour::{DyeMap, Response, describe};
+    let path = prepared.scene.material.clone();
+    let dye = match prepared.material.dye.clone() {
+        Some(d) => d,
+        None => {
+            let mut file = btf_merge::MaterialFile::open(&path)?;
+            let loaded = file.load(&btf_merge::Subset {
+                states: Some(Vec::new()),
+                components: Some([0; 3]),
+                dye: true,
+            })?;
+            match loaded.dye {
+                Some(d) => d,
+                None => match DyeMap::estimate(&prepared.material) {
+                    Ok(d) => d,
+                    Err(_) => return Ok(Vec::new()),
+                },
+            }
+        }
+    };
+    let mut presets = Vec::new();
+    match &prepared.eval.recolour {
+        Some(r) => presets.push((
+            "the scene's".to_string(),
+            r.k,
+            if r.brushed_only { 2 } else { 1 },
+        )),
+        None => {
+            prepared.eval.set_recolour(&dye, [1.0; 3], None, false);
+            presets.push(("as measured".to_string(), [1.0; 3], 0));
+        }
+    }
+    let measured = dye.measured();
+    let luminance = |c: [f64; 3]| 0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2];
+    for (name, hue, lightness) in [
+        ("navy", [0.04, 0.06, 0.30], 0.6),
+        ("olive", [0.25, 0.25, 0.04], 1.0),
+        ("cream", [0.85, 0.75, 0.55], 2.5),
+    ] {
+        let scale = lightness * luminance(measured) / luminance(hue);
+        let target = hue.map(|h| h * scale);
+        if dye.factors(target, Response::Linear, None).is_ok() {
+            let k = std::array::from_fn(|c| {
+                if measured[c] > 0.0 {
+                    (target[c] / measured[c]) as f32
+                } else {
+                    1.0
+                }
+            });
+            presets.push((format!("{name} {}", describe(target)), k, 1));
+        }
+    }
+    Ok(presets)
+}
+
 /// Runs the viewer until the window closes (or `frames` are drawn); returns the last frame
 /// when a screenshot was asked for.
 pub fn run(options: ViewerOptions) -> Result<Option<crate::cpu::Image>, RenderError> {
-    let prepared = Prepared::load(&options.scene, true, true)?;
+    let mut prepared = Prepared::load(&options.scene, true, true)?;
+    let presets = dye_presets(&mut prepared)?;
     let event_loop =
         EventLoop::new().map_err(|e| GpuError::Device(format!("no window system: {e}")))?;
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_with_display_handle(
@@ -125,6 +190,8 @@ pub fn run(options: ViewerOptions) -> Result<Option<crate::cpu::Image>, RenderEr
         radius,
         softness: 0.5,
         components: 0,
+        presets,
+        preset: 0,
         drags: Vec::new(),
         frames: 0,
         frame_ms: 0.0,
@@ -251,6 +318,9 @@ impl App {
             h,
         )?;
         renderer.set_reads_once(crate::gpu::reads_once_for(self.prepared.lights.len()));
+        if let Some((_, k, mode)) = self.presets.get(self.preset) {
+            renderer.set_recolour(*k, *mode);
+        }
         // Made once: the frame's view never changes (the frame keeps the scene's size).
         let present_bind = renderer
             .device()
@@ -388,8 +458,12 @@ impl App {
             0.9 * self.frame_ms + 0.1 * ms
         };
         let comps = COMPONENTS[self.components].map_or("all".to_string(), |k| format!("{k:?}"));
+        let dye = self
+            .presets
+            .get(self.preset)
+            .map_or(String::new(), |p| format!(", dye {}", p.0));
         g.window.set_title(&format!(
-            "btf view: {:.1} ms/frame (CPU side), brush radius {:.3} softness {:.2}, components {comps}",
+            "btf view: {:.1} ms/frame (CPU side), brush radius {:.3} softness {:.2}, components {comps}{dye}",
             self.frame_ms, self.radius, self.softness
         ));
         Ok(())
@@ -418,6 +492,14 @@ impl App {
             Key::Character("-") => self.softness = (self.softness - 0.1).max(0.0),
             Key::Character("=") => self.softness = (self.softness + 0.1).min(1.0),
             Key::Character("c") | Key::Character("C") => self.set_components(self.components + 1),
+            Key::Character("p") | Key::Character("P") if !self.presets.is_empty() => {
+                self.preset = (self.preset + 1) % self.presets.len();
+                let (name, k, mode) = &self.presets[self.preset];
+                if let Some(g) = &mut self.gfx {
+                    g.renderer.set_recolour(*k, *mode);
+                }
+                eprintln!("dye: {name}");
+            }
             Key::Character("z") | Key::Character("Z") => {
                 for _ in 0..self.drags.pop().unwrap_or(0) {
                     if let Some(rect) = self.prepared.directions.undo() {

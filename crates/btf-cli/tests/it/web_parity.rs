@@ -216,37 +216,48 @@ fn the_pages_upload_is_the_renderers_bit_for_bit() {
             [6, 3, 2],
             options,
         );
+        // The recolour layer rides with the mip-mapped cases (its chain is the one to check).
         for components in [[6, 3, 2], [5, 2, 1]] {
-            for filter in [Filter::Nearest, Filter::Mipmap] {
-                let material = MaterialFile::open(&file)
+            for (filter, recolour) in [
+                (Filter::Nearest, false),
+                (Filter::Mipmap, false),
+                (Filter::Mipmap, true),
+            ] {
+                let mut material = MaterialFile::open(&file)
                     .unwrap()
                     .load(&Subset {
                         states: None,
                         components: Some(components),
+                        dye: recolour,
                     })
                     .unwrap();
                 let sampling = Sampling {
                     filter,
                     ..Sampling::default()
                 };
-                let eval = Evaluator::with_sampling(&material, sampling);
+                let mut eval = Evaluator::with_sampling(&material, sampling);
+                if recolour {
+                    let dye = material.dye.take().expect("merge writes the dye split");
+                    eval.set_recolour(&dye, [0.5, 2.0, 3.0], None, false);
+                }
                 let rust = btf_render::gpu::pack_layers(&material, &eval).unwrap();
-                let out = folder.join(format!("{components:?}-{filter:?}"));
+                let out = folder.join(format!("{components:?}-{filter:?}-{recolour}"));
                 let k = components.map(|k| k.to_string()).join(",");
                 let levels = eval.levels.to_string();
-                parity(
-                    &node,
-                    &[
-                        "plan",
-                        file.to_str().unwrap(),
-                        &k,
-                        &levels,
-                        out.to_str().unwrap(),
-                    ],
-                );
+                let mut args = vec![
+                    "plan",
+                    file.to_str().unwrap(),
+                    &k,
+                    &levels,
+                    out.to_str().unwrap(),
+                ];
+                if recolour {
+                    args.push("recolour");
+                }
+                parity(&node, &args);
                 let read = |ext: &str| std::fs::read(out.with_extension(ext)).unwrap();
                 let case = format!(
-                    "{} {components:?} {filter:?}",
+                    "{} {components:?} {filter:?} recolour {recolour}",
                     if f32 { "f32" } else { "f16" }
                 );
                 let plan: Value = serde_json::from_slice(&read("json")).unwrap();
@@ -259,12 +270,18 @@ fn the_pages_upload_is_the_renderers_bit_for_bit() {
                 let bases: Vec<Vec<u32>> =
                     serde_json::from_value(plan["layer_base"].clone()).unwrap();
                 for (s, base) in bases.iter().enumerate() {
+                    let n = base.len();
                     assert_eq!(
                         base[..],
-                        rust.layer_base[s][..3],
+                        rust.layer_base[s][..n],
                         "{case}: layer_base of state {s}"
                     );
                 }
+                assert_eq!(
+                    bases[0].get(3).copied().unwrap_or(0),
+                    rust.layer_base[0][3],
+                    "{case}: the recolour layer"
+                );
                 let means: Vec<u8> = rust
                     .means
                     .iter()
