@@ -55,6 +55,15 @@ Commands:
         run first, DIR/bench-STEM.*). --gpu adds the q = 1 and
         q = 2 runs with --device gpu. Says how much disk is missing when the store does not
         fit; deletes the store afterwards.
+  bench recolour
+        Colour editing against re-dyed captures: the default red material (built in
+        target/bench-recolour/red) recoloured to navy, olive and cream, each the same pile
+        re-dyed (btf redye: every albedo scaled per channel) and built with the same
+        settings; relative RMSE against the re-dyed capture's truth per state and view ring
+        of the recolour, the re-dyed material itself, a naive recolour (RGB times the
+        albedo ratio) and the Kubelka-Munk response, and recoloured | re-dyed | difference
+        renders (target/bench-recolour/report.md, rings.md, NAME.png; about 20 minutes on
+        2 cores, the builds cached across runs).
   bench render [--quick]
         Frame times of the renderer for a 900 x 400 material at 50/8/8 (three states), idle
         and while painting, one light and eight, at 1280 x 720 and 1920 x 1080, on the GPU

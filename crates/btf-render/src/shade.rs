@@ -1082,6 +1082,32 @@ mod tests {
     }
 
     #[test]
+    fn the_recolour_in_f32_is_btf_merges_edit() {
+        use btf_merge::recolour::{chroma_of, edit_rgb};
+        let chroma = chroma_of([0.6, 0.08, 0.12]);
+        let e = [chroma[0], chroma[1], 1.0, 0.0];
+        let k = [0.4f32, 12.0, 9.0];
+        for rgb in [
+            [0.3f32, 0.05, 0.07],
+            [0.02, 0.015, 0.016],
+            [1.5, 0.9, 0.95],
+            [0.0, 0.0, 0.0],
+            [0.1, 0.2, 0.3],
+        ] {
+            let want = edit_rgb(rgb.map(f64::from), chroma, k.map(f64::from));
+            let got = recolour_rgb(Vec3::from(rgb), e, 1.0, k);
+            for c in 0..3 {
+                let tol = 1e-5 * (want.iter().fold(0.0f64, |a, b| a.max(b.abs())) + 1e-6);
+                assert!((got[c] as f64 - want[c]).abs() <= tol, "{rgb:?}: {got} vs {want:?}");
+            }
+            // Outside the region or the mask: untouched.
+            assert_eq!(recolour_rgb(Vec3::from(rgb), e, 0.0, k), Vec3::from(rgb));
+            let unmasked = [e[0], e[1], 0.0, 0.0];
+            assert_eq!(recolour_rgb(Vec3::from(rgb), unmasked, 1.0, k), Vec3::from(rgb));
+        }
+    }
+
+    #[test]
     fn tap_weights_sum_to_one_and_seamless_weights_preserve_variance() {
         for (x, y) in [(0.1f32, 0.7f32), (3.3, -2.9), (0.5, 0.5), (10.01, 7.77)] {
             let (uvs, w, mean) = tiling_copies(Vec2::new(x, y));

@@ -239,3 +239,34 @@ fn gpu_matches_the_cpu_with_real_component_counts_in_f32_and_half() {
         }
     }
 }
+
+#[test]
+fn a_recoloured_scene_renders_alike_on_the_gpu_and_the_cpu_everywhere_and_where_brushed() {
+    if skip() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let m = common::material(dir.path(), "none", &[("along", 0.0), ("against", 180.0)]);
+    let stroke = "[[strokes]]\npoints = [[0.1, 0.4], [0.9, 0.6]]\nradius = 0.2\nsoftness = 0.8\n";
+    let plain = common::scene(dir.path(), &m, stroke);
+    let before = Prepared::load(&plain, true, true).unwrap().render_cpu();
+    // The material's own dye, so that any target is measured against it.
+    let dye = btf_merge::recolour::DyeMap::estimate(&common::load(&m)).unwrap();
+    let measured = dye.measured();
+    let target = [measured[2], measured[0], measured[1]].map(|c| 0.8 * c);
+    let to = format!("{},{},{}", target[0], target[1], target[2]);
+    for (what, region, extra) in [
+        ("everywhere", "all", ""),
+        ("where brushed, seamless", "brushed", "tiling = \"seamless\"\n"),
+    ] {
+        let scene = common::scene(dir.path(), &m, stroke);
+        let text = std::fs::read_to_string(&scene).unwrap();
+        let text = format!("{extra}{text}[recolour]\nto = \"{to}\"\nregion = \"{region}\"\n");
+        std::fs::write(&scene, text).unwrap();
+        let (f, r, gpu) = gpu_against_cpu(&scene);
+        eprintln!("recoloured {what}: FLIP {f:.5}, relative RMSE {r:.3e}");
+        assert!(f < MAX_FLIP && r < MAX_REL_RMSE, "{what}: FLIP {f}, relative RMSE {r}");
+        // The edit changed the picture: not a test of nothing.
+        assert!(rel_rmse(&gpu, &before) > 0.02, "{what}: the recolour changed nothing");
+    }
+}

@@ -2,6 +2,7 @@
 
 mod common;
 mod compress;
+mod recolour;
 mod resample;
 
 use crate::help::HELP;
@@ -21,6 +22,7 @@ pub(crate) fn bench(args: &[String]) -> Result<(), String> {
         Some("resample") if args.iter().any(|a| a == "--scale") => return bench_scale(),
         Some("resample") => return bench_resample(args.iter().any(|a| a == "--full")),
         Some("compress") => return bench_compress(&args[1..]),
+        Some("recolour") => return recolour::bench_recolour(),
         Some("web") => return bench_web(),
         Some("render") => {
             ensure_software_vulkan()?;
@@ -31,7 +33,7 @@ pub(crate) fn bench(args: &[String]) -> Result<(), String> {
         }
         other => {
             return Err(format!(
-                "unknown benchmark {other:?}; available: synth, resample, compress, render, web\n\n{HELP}"
+                "unknown benchmark {other:?}; available: synth, resample, compress, recolour, render, web\n\n{HELP}"
             ));
         }
     }
