@@ -142,7 +142,7 @@ enum Command {
         animate: Option<u32>,
     },
     /// Open a window on a scene and brush it: left button brushes, right button orbits, the
-    /// wheel zooms, arrow keys move the first light; [ ] radius, - = softness, C components,
+    /// wheel zooms, arrow keys move the first light; [ ] radius, - = softness, C components, P dye presets,
     /// Z undo, S / O save / load the painted direction texture, Esc quits.
     View {
         /// The scene.

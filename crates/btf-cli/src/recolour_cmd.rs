@@ -124,7 +124,12 @@ impl RecolourCli {
         let (entry, dye_tensors) = dye.tensors();
         header.dye = Some(entry);
         tensors.extend(dye_tensors);
-        let identity = mask.is_none() && factors.iter().all(|k| (k - 1.0).abs() < 1e-6);
+        // The measured colour, given as it is printed (linear to 6 decimals, or the 8-bit
+        // hex, which cannot say it more finely), gives the material back.
+        let identity = mask.is_none()
+            && (factors.iter().all(|k| (k - 1.0).abs() < 1e-4)
+                || (to.trim().starts_with('#')
+                    && recolour::hex(target) == recolour::hex(measured)));
         header.recolour = (!identity).then(|| RecolourHeader {
             to: target,
             factors,

@@ -514,7 +514,7 @@ pub fn hex(linear: [f64; 3]) -> String {
 /// A colour as reports write it: `#rrggbb (linear r, g, b)`.
 pub fn describe(linear: [f64; 3]) -> String {
     format!(
-        "{} (linear {:.4}, {:.4}, {:.4})",
+        "{} (linear {:.6}, {:.6}, {:.6})",
         hex(linear),
         linear[0],
         linear[1],

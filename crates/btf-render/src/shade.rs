@@ -1098,12 +1098,18 @@ mod tests {
             let got = recolour_rgb(Vec3::from(rgb), e, 1.0, k);
             for c in 0..3 {
                 let tol = 1e-5 * (want.iter().fold(0.0f64, |a, b| a.max(b.abs())) + 1e-6);
-                assert!((got[c] as f64 - want[c]).abs() <= tol, "{rgb:?}: {got} vs {want:?}");
+                assert!(
+                    (got[c] as f64 - want[c]).abs() <= tol,
+                    "{rgb:?}: {got} vs {want:?}"
+                );
             }
             // Outside the region or the mask: untouched.
             assert_eq!(recolour_rgb(Vec3::from(rgb), e, 0.0, k), Vec3::from(rgb));
             let unmasked = [e[0], e[1], 0.0, 0.0];
-            assert_eq!(recolour_rgb(Vec3::from(rgb), unmasked, 1.0, k), Vec3::from(rgb));
+            assert_eq!(
+                recolour_rgb(Vec3::from(rgb), unmasked, 1.0, k),
+                Vec3::from(rgb)
+            );
         }
     }
 

@@ -257,7 +257,11 @@ fn a_recoloured_scene_renders_alike_on_the_gpu_and_the_cpu_everywhere_and_where_
     let to = format!("{},{},{}", target[0], target[1], target[2]);
     for (what, region, extra) in [
         ("everywhere", "all", ""),
-        ("where brushed, seamless", "brushed", "tiling = \"seamless\"\n"),
+        (
+            "where brushed, seamless",
+            "brushed",
+            "tiling = \"seamless\"\n",
+        ),
     ] {
         let scene = common::scene(dir.path(), &m, stroke);
         let text = std::fs::read_to_string(&scene).unwrap();
@@ -265,8 +269,14 @@ fn a_recoloured_scene_renders_alike_on_the_gpu_and_the_cpu_everywhere_and_where_
         std::fs::write(&scene, text).unwrap();
         let (f, r, gpu) = gpu_against_cpu(&scene);
         eprintln!("recoloured {what}: FLIP {f:.5}, relative RMSE {r:.3e}");
-        assert!(f < MAX_FLIP && r < MAX_REL_RMSE, "{what}: FLIP {f}, relative RMSE {r}");
+        assert!(
+            f < MAX_FLIP && r < MAX_REL_RMSE,
+            "{what}: FLIP {f}, relative RMSE {r}"
+        );
         // The edit changed the picture: not a test of nothing.
-        assert!(rel_rmse(&gpu, &before) > 0.02, "{what}: the recolour changed nothing");
+        assert!(
+            rel_rmse(&gpu, &before) > 0.02,
+            "{what}: the recolour changed nothing"
+        );
     }
 }

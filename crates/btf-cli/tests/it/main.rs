@@ -13,6 +13,7 @@ mod fuzz_corpus;
 mod hostile;
 mod lab_scale;
 mod merge;
+mod recolour;
 mod relief;
 mod resample;
 mod robustness;
