@@ -308,7 +308,7 @@ async function main() {
   const layerCache = new Map();
   let gpu = null; // { pipeline, bindGroup, textures, components }
   // The recolour (btf-merge recolour.rs): its layer once fetched, the factors and the mode.
-  const recolour = { layer: null, k: [1, 1, 1], mode: 0, loading: null };
+  const recolour = { layer: null, k: [1, 1, 1], mode: 0, loading: null, busy: false };
 
   function makeTexture2d(label, format, w, ht, data, bytesPerTexel) {
     const t = device.createTexture({ label, size: [w, ht], format, usage: GPUTextureUsage.TEXTURE_BINDING | GPUTextureUsage.COPY_DST });
@@ -570,7 +570,12 @@ async function main() {
     recolour.k = target.map((t, c) => (measured[c] > 0 ? t / measured[c] : 1));
     recolour.mode = mode;
     status.recolour = { target, k: recolour.k, mode };
-    await loadRecolourLayer();
+    recolour.busy = true;
+    try {
+      await loadRecolourLayer();
+    } finally {
+      recolour.busy = false;
+    }
     redraw();
   }
   if (h.dye) {
@@ -649,7 +654,7 @@ async function main() {
     return (performance.now() - t0) / n;
   };
   // No frame waiting to be drawn and every submitted one finished on the GPU.
-  status.idle = () => !pending && status.framesDone >= status.frames && status.frames > 0;
+  status.idle = () => !pending && !recolour.busy && status.framesDone >= status.frames && status.frames > 0;
 
   // Progressive loading: each step's layers, then a frame with exactly its components.
   status.phase = "loading";

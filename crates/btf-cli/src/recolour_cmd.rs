@@ -111,13 +111,7 @@ impl RecolourCli {
                 .sum::<f64>()
                 / dye.albedo.len().max(1) as f64
         });
-        let factors: [f64; 3] = std::array::from_fn(|c| {
-            if measured[c] > 0.0 {
-                target[c] / measured[c]
-            } else {
-                1.0
-            }
-        });
+        let factors = dye.uniform_factors(target);
         let mut header = material.header.clone();
         let mut tensors = file.read_tensors()?;
         tensors.remove("recolour.mask");

@@ -315,6 +315,20 @@ impl DyeMap {
         self.measured().map(|a| a + w)
     }
 
+    /// The factors on the dyed part that take the measured albedo to `target`, the same for
+    /// every texel (`target / measured`; 1 in a channel the dye does not reflect). Check
+    /// the target with [`DyeMap::factors`] first.
+    pub fn uniform_factors(&self, target: [f64; 3]) -> [f64; 3] {
+        let measured = self.measured();
+        std::array::from_fn(|c| {
+            if measured[c] > 0.0 {
+                target[c] / measured[c]
+            } else {
+                1.0
+            }
+        })
+    }
+
     /// The per-channel factors that take the measured albedo to `target` (linear RGB), one
     /// per texel (the same for every texel under [`Response::Linear`] without a mask; a mask
     /// weight `m` makes a texel's `1 + m (k - 1)`); refused where the target is not an albedo
@@ -344,13 +358,7 @@ impl DyeMap {
                 target[c]
             )));
         }
-        let k: [f64; 3] = std::array::from_fn(|c| {
-            if measured[c] > 0.0 {
-                target[c] / measured[c]
-            } else {
-                1.0
-            }
-        });
+        let k = self.uniform_factors(target);
         let mut per_texel: Vec<[f64; 3]> = match response {
             Response::Linear => vec![k; self.albedo.len()],
             Response::KubelkaMunk => {

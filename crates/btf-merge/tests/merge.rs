@@ -427,3 +427,74 @@ fn non_finite_factors_are_refused_by_merge() {
         "{e}"
     );
 }
+
+#[test]
+fn hostile_dye_tensors_and_recolours_are_named_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let (out, _) = merged(dir.path());
+    let mut file = MaterialFile::open(&out).unwrap();
+    let header = file.header().clone();
+    assert!(header.dye.is_some(), "merge writes the dye split");
+    let tensors = file.read_tensors().unwrap();
+    let rewrite = |name: &str, h: &btf_merge::Header, t: &std::collections::BTreeMap<_, _>| {
+        let path = dir.path().join(name);
+        format::write(&path, h, t).unwrap();
+        path
+    };
+    let open_err = |path: &Path| MaterialFile::open(path).unwrap_err().to_string();
+    let load_err = |path: &Path| {
+        MaterialFile::open(path)
+            .unwrap()
+            .load(&Subset {
+                dye: true,
+                ..Subset::default()
+            })
+            .unwrap_err()
+            .to_string()
+    };
+    // A dye header without its tensors.
+    let mut t = tensors.clone();
+    t.remove("dye.chroma");
+    let e = open_err(&rewrite("no-chroma.material", &header, &t));
+    assert!(e.contains("dye.chroma") && e.contains("missing"), "{e}");
+    // NaN in the dye's chroma.
+    let mut t = tensors.clone();
+    let chroma = t.get_mut("dye.chroma").unwrap();
+    chroma.data[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+    let e = load_err(&rewrite("nan.material", &header, &t));
+    assert!(e.contains("dye") && e.contains("not finite"), "{e}");
+    // A recolour without a dye split, a negative factor, a mask that is not there, a mask
+    // weight out of range.
+    let recolour = btf_merge::format::RecolourHeader {
+        to: [0.1, 0.2, 0.3],
+        factors: [1.0, 2.0, 3.0],
+        masked: false,
+    };
+    let mut h = header.clone();
+    h.dye = None;
+    h.recolour = Some(recolour.clone());
+    let e = open_err(&rewrite("no-dye.material", &h, &tensors));
+    assert!(e.contains("recolour") && e.contains("dye"), "{e}");
+    let mut h = header.clone();
+    h.recolour = Some(btf_merge::format::RecolourHeader {
+        factors: [1.0, -2.0, 3.0],
+        ..recolour.clone()
+    });
+    let e = open_err(&rewrite("negative.material", &h, &tensors));
+    assert!(e.contains("non-negative"), "{e}");
+    let mut h = header.clone();
+    h.recolour = Some(btf_merge::format::RecolourHeader {
+        masked: true,
+        ..recolour
+    });
+    let e = open_err(&rewrite("no-mask.material", &h, &tensors));
+    assert!(e.contains("recolour.mask"), "{e}");
+    let mut t = tensors.clone();
+    let (w, ht) = (header.width as usize, header.height as usize);
+    t.insert(
+        "recolour.mask".into(),
+        format::Tensor::f32(vec![ht, w], &vec![1.5; w * ht]),
+    );
+    let e = load_err(&rewrite("mask.material", &h, &t));
+    assert!(e.contains("recolour.mask") && e.contains("[0, 1]"), "{e}");
+}

@@ -144,7 +144,6 @@ fn set_recolour(
             message: e.to_string(),
         })?,
     };
-    let measured = dye.measured();
     let (target, brushed_only, mask) = match (&scene.scene.recolour, &material.header.recolour) {
         (Some(r), _) => (
             recolour::parse_colour(&r.to).map_err(|e| RenderError::Recolour {
@@ -162,13 +161,7 @@ fn set_recolour(
             path: scene.path.clone(),
             message: e.to_string(),
         })?;
-    let k = std::array::from_fn(|c| {
-        if measured[c] > 0.0 {
-            target[c] / measured[c]
-        } else {
-            1.0
-        }
-    });
+    let k = dye.uniform_factors(target);
     eval.set_recolour(&dye, k, mask.as_deref(), brushed_only);
     material.dye = Some(dye);
     Ok(())

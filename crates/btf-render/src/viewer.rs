@@ -140,13 +140,7 @@ fn dye_presets(prepared: &mut Prepared) -> Result<Vec<(String, [f32; 3], u32)>, 
         let scale = lightness * luminance(measured) / luminance(hue);
         let target = hue.map(|h| h * scale);
         if dye.factors(target, Response::Linear, None).is_ok() {
-            let k = std::array::from_fn(|c| {
-                if measured[c] > 0.0 {
-                    (target[c] / measured[c]) as f32
-                } else {
-                    1.0
-                }
-            });
+            let k = dye.uniform_factors(target).map(|k| k as f32);
             presets.push((format!("{name} {}", describe(target)), k, 1));
         }
     }

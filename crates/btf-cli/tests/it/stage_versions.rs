@@ -20,7 +20,7 @@ const PINNED: [(&str, u32, &str); 5] = [
         2,
         "1.7458e6/-3.1584e6,7.3288e2/-5.9903e4,5.8979e4/5.3866e5",
     ),
-    ("merge", 1, "6045ad3477f098c6"),
+    ("merge", 2, "e2af7f486cdc2d5f"),
     // Version 2: continuous brushing (the fixed input has no stroke that turns: same image).
     ("render", 2, "6e8e0b203d3ffc02"),
 ];
@@ -132,7 +132,12 @@ fn each_stage_output_on_a_fixed_input_matches_the_fingerprint_pinned_with_its_ve
         &d("tiny.material"),
     ]);
     let mut material = btf_merge::MaterialFile::open(&dir.path().join("tiny.material")).unwrap();
-    let loaded = material.load(&btf_merge::Subset::default()).unwrap();
+    let loaded = material
+        .load(&btf_merge::Subset {
+            dye: true,
+            ..btf_merge::Subset::default()
+        })
+        .unwrap();
     let mut merged = Vec::new();
     for s in &loaded.states {
         for c in &s.channels {
@@ -141,6 +146,10 @@ fn each_stage_output_on_a_fixed_input_matches_the_fingerprint_pinned_with_its_ve
             merged.extend(c.singular_values.iter().flat_map(|v| v.to_le_bytes()));
         }
     }
+    // The dye split merge writes for recolouring (merge version 2).
+    let dye = loaded.dye.as_ref().expect("merge writes the dye split");
+    merged.extend(dye.chroma.iter().flatten().flat_map(|v| v.to_le_bytes()));
+    merged.extend(dye.albedo.iter().flatten().flat_map(|v| v.to_le_bytes()));
     let scene = std::fs::read_to_string(root().join("configs/scenes/velvet-plane.toml"))
         .unwrap()
         .replace(

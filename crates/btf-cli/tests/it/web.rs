@@ -147,7 +147,7 @@ fn btf_web_answers_range_requests() {
     assert_eq!(json["globals"]["bytes"], g.bytes);
     assert_eq!(json["globals"]["light_bytes"], g.light_bytes);
     assert_eq!(json["globals"]["max_lights"], g.max_lights);
-    assert_eq!(g.offsets.len(), 12);
+    assert_eq!(g.offsets.len(), 13);
     for (field, offset) in &g.offsets {
         assert_eq!(json["globals"]["offsets"][field], *offset, "{field}");
     }
@@ -381,12 +381,18 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
     let lit = write_scene("lit.toml", &lit_text);
     let orbited = write_scene("orbit.toml", &orbit_text);
     let first_scene = scene_at("first.toml", "components = [4, 1, 1]\n");
+    // The page's colour input against a scene's recolour field of the same colour.
+    let recoloured = write_scene(
+        "recolour.toml",
+        &format!("{SCENE}[recolour]\nto = \"#1f2a44\"\n"),
+    );
     let p = |n: &str| d.join(n);
     render(&scene, &p("full.png"), &[]);
     render(&scene, &p("bare.png"), &["--no-strokes"]);
     render(&first_scene, &p("first.png"), &["--no-strokes"]);
     render(&lit, &p("lit.png"), &["--no-strokes"]);
     render(&orbited, &p("orbit.png"), &["--no-strokes"]);
+    render(&recoloured, &p("recolour.png"), &["--no-strokes"]);
     let header = btf_merge::format::MaterialFile::open(&material)
         .unwrap()
         .header()
@@ -464,6 +470,13 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
                 {"orbit": [60, 0]},
                 {"shot": s("orbit-web.png")},
             ]},
+            {"name": "recoloured", "actions": [
+                {"goto": format!("{}?strokes=0", good.url)},
+                {"wait": "ready", "ms": 240000},
+                {"set": ["#recolour", "#1f2a44"]},
+                {"shot": s("recolour-web.png")},
+                {"report": s("recolour.json")},
+            ]},
             {"name": "first chunk", "actions": [
                 {"goto": format!("{}?strokes=0&steps=1", good.url)},
                 {"wait": "ready", "ms": 240000},
@@ -523,6 +536,8 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         "orbit-web.png",
         "lit.png",
         "orbit.png",
+        "recolour.png",
+        "recolour-web.png",
     ] {
         keep(n);
     }
@@ -535,6 +550,7 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
         ("chosen-web.png", "first.png"),
         ("light-web.png", "lit.png"),
         ("orbit-web.png", "orbit.png"),
+        ("recolour-web.png", "recolour.png"),
     ];
     let mut figures = String::new();
     for (web, reference) in pairs {
@@ -551,6 +567,12 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
     figures += &format!("stroke {stroke:.5}, components 4/1/1 vs all {components:.5}\n");
     println!("{figures}");
     assert!(stroke > 3.0 * MAX_FLIP, "the stroke must show: {figures}");
+    let recolour = flip(&p("recolour.png"), &p("bare.png"));
+    println!("recolouring to navy {recolour:.5}");
+    assert!(
+        recolour > 3.0 * MAX_FLIP,
+        "the recolour must show: {recolour}"
+    );
     let moved_light = flip(&p("lit.png"), &p("bare.png"));
     let moved_eye = flip(&p("orbit.png"), &p("lit.png"));
     println!("moving the light {moved_light:.5}, orbiting {moved_eye:.5}");
