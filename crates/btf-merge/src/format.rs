@@ -95,7 +95,7 @@ pub struct Header {
     pub recolour: Option<RecolourHeader>,
 }
 
-/// What the dye tensors hold, summed up (`crate::recolour`).
+/// What the dye tensors hold, summed up (the recolour module).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DyeHeader {
@@ -316,6 +316,23 @@ pub struct LoadedState {
     pub channels: Vec<LoadedChannel>,
 }
 
+/// Each texel's dye (the tensors `dye.chroma`, `dye.albedo`; the model and the methods are in
+/// the recolour module): what its `edit_rgb` and the renderers need, and the albedos the reports
+/// and the reachability check use.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DyeMap {
+    /// Texels across.
+    pub width: usize,
+    /// Texels down.
+    pub height: usize,
+    /// Per texel, row-major: `(u_a, v_a)`, the chroma per unit luminance of the pure dye
+    /// (0, 0 for a grey texel).
+    pub chroma: Vec<[f32; 2]>,
+    /// Per texel: the albedo of the dyed part (linear RGB) and of the white part, initial
+    /// state.
+    pub albedo: Vec<[f32; 4]>,
+}
+
 /// A direction lookup table, `[R, R]` cells.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LoadedLookup {
@@ -341,7 +358,7 @@ pub struct Material {
     /// Light lookup.
     pub light_lookup: LoadedLookup,
     /// The dye split, when asked for and stored.
-    pub dye: Option<crate::recolour::DyeMap>,
+    pub dye: Option<DyeMap>,
     /// A stored recolour's mask, per texel, when asked for and stored.
     pub recolour_mask: Option<Vec<f32>>,
 }
@@ -803,6 +820,44 @@ impl MaterialFile {
             .collect())
     }
 
+    /// The dye split and a stored recolour's mask, when the file has them.
+    fn load_dye(&mut self) -> Result<(Option<DyeMap>, Option<Vec<f32>>), MaterialError> {
+        let h = self.header.clone();
+        let (mut dye, mut recolour_mask) = (None, None);
+        if h.dye.is_some() {
+            let chroma = self.read_f32("dye.chroma")?;
+            let albedo = self.read_f32("dye.albedo")?;
+            if let Some(at) = chroma.iter().chain(&albedo).position(|v| !v.is_finite()) {
+                return invalid(
+                    &self.path,
+                    "dye",
+                    format!("value {at} of dye.chroma, dye.albedo is not finite"),
+                );
+            }
+            dye = Some(DyeMap {
+                width: h.width as usize,
+                height: h.height as usize,
+                chroma: chroma.chunks_exact(2).map(|p| [p[0], p[1]]).collect(),
+                albedo: albedo
+                    .chunks_exact(4)
+                    .map(|p| [p[0], p[1], p[2], p[3]])
+                    .collect(),
+            });
+            if h.recolour.as_ref().is_some_and(|r| r.masked) {
+                let mask = self.read_f32("recolour.mask")?;
+                if let Some(bad) = mask.iter().find(|m| !(0.0..=1.0).contains(*m)) {
+                    return invalid(
+                        &self.path,
+                        "recolour.mask",
+                        format!("weight {bad}, expected values in [0, 1]"),
+                    );
+                }
+                recolour_mask = Some(mask);
+            }
+        }
+        Ok((dye, recolour_mask))
+    }
+
     /// Loads what `subset` asks for, reading nothing else.
     pub fn load(&mut self, subset: &Subset) -> Result<Material, MaterialError> {
         if let Some(names) = &subset.states
@@ -924,38 +979,11 @@ impl MaterialFile {
                 );
             }
         }
-        let (mut dye, mut recolour_mask) = (None, None);
-        if subset.dye && h.dye.is_some() {
-            let chroma = self.read_f32("dye.chroma")?;
-            let albedo = self.read_f32("dye.albedo")?;
-            if let Some(at) = chroma.iter().chain(&albedo).position(|v| !v.is_finite()) {
-                return invalid(
-                    &self.path,
-                    "dye",
-                    format!("value {at} of dye.chroma, dye.albedo is not finite"),
-                );
-            }
-            dye = Some(crate::recolour::DyeMap {
-                width: h.width as usize,
-                height: h.height as usize,
-                chroma: chroma.chunks_exact(2).map(|p| [p[0], p[1]]).collect(),
-                albedo: albedo
-                    .chunks_exact(4)
-                    .map(|p| [p[0], p[1], p[2], p[3]])
-                    .collect(),
-            });
-            if h.recolour.as_ref().is_some_and(|r| r.masked) {
-                let mask = self.read_f32("recolour.mask")?;
-                if let Some(bad) = mask.iter().find(|m| !(0.0..=1.0).contains(*m)) {
-                    return invalid(
-                        &self.path,
-                        "recolour.mask",
-                        format!("weight {bad}, expected values in [0, 1]"),
-                    );
-                }
-                recolour_mask = Some(mask);
-            }
-        }
+        let (dye, recolour_mask) = if subset.dye {
+            self.load_dye()?
+        } else {
+            (None, None)
+        };
         Ok(Material {
             header: h,
             states,

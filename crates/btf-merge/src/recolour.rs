@@ -85,21 +85,7 @@ pub enum RecolourError {
     },
 }
 
-/// Each texel's dye: what [`edit_rgb`] and the renderers need, and the albedos the reports
-/// and the reachability check use.
-#[derive(Clone, Debug, PartialEq)]
-pub struct DyeMap {
-    /// Texels across.
-    pub width: usize,
-    /// Texels down.
-    pub height: usize,
-    /// Per texel, row-major: `(u_a, v_a)`, the chroma per unit luminance of the pure dye
-    /// (0, 0 for a grey texel).
-    pub chroma: Vec<[f32; 2]>,
-    /// Per texel: the albedo of the dyed part (linear RGB) and of the white part, initial
-    /// state.
-    pub albedo: Vec<[f32; 4]>,
-}
+pub use crate::format::DyeMap;
 
 /// How the edit maps each texel's albedo (module docs, "Multiple scattering").
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
