@@ -682,7 +682,17 @@ impl MaterialFile {
         }
         self.expect("grid.views", &[Dtype::F32], &[nv, 2])?;
         self.expect("grid.lights", &[Dtype::F32], &[nl, 2])?;
-        if h.dye.is_some() {
+        if let Some(d) = &h.dye {
+            if !d.measured_albedo.iter().all(|x| x.is_finite() && *x >= 0.0) {
+                return invalid(
+                    &self.path,
+                    "dye.measured_albedo",
+                    format!(
+                        "{:?}, expected three non-negative numbers",
+                        d.measured_albedo
+                    ),
+                );
+            }
             self.expect("dye.chroma", &[Dtype::F32], &[ht, w, 2])?;
             self.expect("dye.albedo", &[Dtype::F32], &[ht, w, 4])?;
         }

@@ -12,7 +12,7 @@
 //! - [`format`]: the `.material` file (safetensors) and the loader that reads only the parts
 //!   a scene needs.
 //!
-//! Depends on btf-core only; the renderer depends on it.
+//! Depends on btf-core (and rayon, for the dye estimate); the renderer depends on it.
 
 /// The version of merging (the material of the same DFMF files): part of
 /// `build-material`'s cache key for every stage this crate's code decides, so an upgrade

@@ -427,8 +427,9 @@ fn dye_chroma(samples: &mut [(f64, [f64; 3])]) -> [f32; 2] {
     if samples.is_empty() {
         return [0.0; 2];
     }
-    samples.sort_by(|a, b| b.0.total_cmp(&a.0));
     let top = ((samples.len() as f64 * TOP_SHARE).ceil() as usize).clamp(1, samples.len());
+    // The `top` most saturated first (in no particular order): a selection, not a sort.
+    samples.select_nth_unstable_by(top - 1, |a, b| b.0.total_cmp(&a.0));
     let (mut y, mut u, mut v) = (0.0, 0.0, 0.0);
     for (_, s) in &samples[..top] {
         y += s[0];

@@ -248,6 +248,15 @@ fn material_section(i: &Inputs, m: &btf_merge::Material, md: &mut String) -> Res
         raw_half as f64 / 1e6,
         raw_half as f64 / material_bytes as f64
     )?;
+    if let Some(dye) = &m.header.dye {
+        writeln!(
+            md,
+            "Measured dye albedo {} (white part {:.4}): what `btf recolour` recolours from \
+             (README, \"Recolouring\").\n",
+            btf_merge::recolour::describe(dye.measured_albedo),
+            dye.white_albedo
+        )?;
+    }
     for st in &d.states {
         writeln!(md, "![{}](previews/{}.png) ", st.name, st.name)?;
     }

@@ -122,6 +122,31 @@ fn edits() -> Vec<(&'static str, Edit)> {
             let v = o.remove("initial.c1.singular_values").unwrap();
             o.insert("initial.c1.s".into(), v);
         }),
+        ("no dye split", |m, _| {
+            m.as_object_mut().unwrap().remove("dye");
+        }),
+        (
+            "a stored recolour",
+            |m, _| {
+                m["recolour"] =
+                    json!({"to": [0.1, 0.2, 0.3], "factors": [1.0, 2.0, 3.0], "masked": false})
+            },
+        ),
+        ("a recolour without a dye split", |m, _| {
+            m.as_object_mut().unwrap().remove("dye");
+            m["recolour"] =
+                json!({"to": [0.1, 0.2, 0.3], "factors": [1.0, 2.0, 3.0], "masked": false})
+        }),
+        (
+            "a masked recolour without its mask",
+            |m, _| {
+                m["recolour"] =
+                    json!({"to": [0.1, 0.2, 0.3], "factors": [1.0, 2.0, 3.0], "masked": true})
+            },
+        ),
+        ("a negative measured dye", |m, _| {
+            m["dye"]["measured_albedo"] = json!([-1.0, 0.0, 0.0])
+        }),
         ("grid lights as F16", |_, t| {
             t["grid.lights"]["dtype"] = json!("F16");
             let shape = t["grid.lights"]["shape"].clone();
