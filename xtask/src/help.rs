@@ -62,8 +62,9 @@ Commands:
         settings; relative RMSE against the re-dyed capture's truth per state and view ring
         of the recolour, the re-dyed material itself, a naive recolour (RGB times the
         albedo ratio) and the Kubelka-Munk response, and recoloured | re-dyed | difference
-        renders (target/bench-recolour/report.md, rings.md, NAME.png; about 20 minutes on
-        2 cores, the builds cached across runs).
+        renders of the cushion with their errors (target/bench-recolour/report.md,
+        rings.md, renders.md, NAME.png; 21 minutes on 2 cores, 5 once the builds are
+        cached).
   bench render [--quick]
         Frame times of the renderer for a 900 x 400 material at 50/8/8 (three states), idle
         and while painting, one light and eight, at 1280 x 720 and 1920 x 1080, on the GPU

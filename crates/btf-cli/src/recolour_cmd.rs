@@ -416,8 +416,13 @@ impl RecolourCheckCli {
             );
         }
         if let (Some(scene), Some(images)) = (&self.scene, &self.images) {
-            side_by_side(scene, &self.redyed, target, images)?;
-            println!("wrote {}", images.display());
+            let [recoloured, red] = side_by_side(scene, &self.redyed, target, images)?;
+            println!(
+                "wrote {}; the renders against the re-dyed one (relative RMSE): recoloured \
+                 {recoloured:.4}, the red material unrecoloured {red:.4}",
+                images.display()
+            );
+            bench += &format!(" render_recoloured={recoloured:.4} render_red={red:.4}");
         }
         println!(
             "worst ratio recoloured / re-dyed against the truth: {worst_ratio:.2} (aim <= 1.5)"
@@ -432,8 +437,10 @@ impl RecolourCheckCli {
 }
 
 /// Renders `scene` (of the red material) recoloured to `target` and with `redyed` in its
-/// place, on the CPU, and writes recoloured | re-dyed | 4 x |difference| side by side.
-fn side_by_side(scene: &Path, redyed: &Path, target: [f64; 3], out: &Path) -> Result<()> {
+/// place, on the CPU, and writes recoloured | re-dyed | 4 x |difference| side by side;
+/// returns the relative RMSE against the re-dyed render of the recoloured render and of the
+/// red one unrecoloured.
+fn side_by_side(scene: &Path, redyed: &Path, target: [f64; 3], out: &Path) -> Result<[f64; 2]> {
     let text = btf_core::toml_file::read(scene)?;
     let mut doc: toml::Table = toml::from_str(&text)?;
     let dir = scene.parent().unwrap_or(Path::new("."));
@@ -464,6 +471,18 @@ fn side_by_side(scene: &Path, redyed: &Path, target: [f64; 3], out: &Path) -> Re
     };
     let (a, exposure) = render(&red, Some(&recolour), "recoloured.toml")?;
     let (b, _) = render(redyed, None, "redyed.toml")?;
+    let (plain, _) = render(&red, None, "red.toml")?;
+    let rel = |x: &btf_render::cpu::Image| {
+        let (mut e, mut n) = (0.0f64, 0.0f64);
+        for (p, q) in x.pixels.iter().zip(&b.pixels) {
+            for c in 0..3 {
+                e += (p[c] as f64 - q[c] as f64).powi(2);
+                n += (q[c] as f64).powi(2);
+            }
+        }
+        (e / n.max(1e-30)).sqrt()
+    };
+    let errors = [rel(&a), rel(&plain)];
     let (w, h) = (a.width as usize, a.height as usize);
     let mut linear = vec![[0.0f32; 3]; 3 * w * h];
     for y in 0..h {
@@ -474,5 +493,6 @@ fn side_by_side(scene: &Path, redyed: &Path, target: [f64; 3], out: &Path) -> Re
             linear[y * 3 * w + 2 * w + x] = std::array::from_fn(|c| 4.0 * (p[c] - q[c]).abs());
         }
     }
-    crate::preview::write_png_exposed(&linear, 3 * w, h, exposure, out)
+    crate::preview::write_png_exposed(&linear, 3 * w, h, exposure, out)?;
+    Ok(errors)
 }

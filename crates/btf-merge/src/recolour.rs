@@ -18,8 +18,9 @@
 //! assumption is that somewhere in the angular domain the white part all but vanishes; for
 //! velvet it does (a sheen has no reflection where the half vector is the normal). A texel
 //! whose samples are nearly grey (saturation under [`MIN_SATURATION`]) has no measurable dye:
-//! its chroma is stored as 0 and the edit then scales its whole reflectance, as a naive
-//! recolour would.
+//! its chroma is stored as 0 and the edit then takes all of it as dyed grey (the luminance
+//! times `k` per channel, its little chroma times the luminance of `k`), close to what a
+//! naive recolour does.
 //!
 //! # The edit
 //!
@@ -31,7 +32,7 @@
 //! where `k_Y` is the luminance of `k a`: the residual follows the dye's change of
 //! brightness, not its per-channel factors, which would amplify the noise of a channel the
 //! measured dye hardly reflects (red velvet's green, 20 times for cream; measured by
-//! `cargo xtask bench recolour`: 3 to 5 % less error than `W + k (rgb - W)`).
+//! `cargo xtask bench recolour`: 2 to 5 % less error than `W + k (rgb - W)` on cream).
 //! The albedos are directional-hemispherical reflectances: per light up to
 //! [`MAX_LIGHT_THETA_DEG`], `R(l) = sum_v f(v, l) cos(theta_v) dOmega_v` over the grid's views
 //! (ring solid angles split evenly among a ring's directions), averaged over those lights;
@@ -49,7 +50,10 @@
 //! reflectance of an optically thick layer, `K/S = (1 - R)^2 / (2 R)`, scales the absorption
 //! `K/S` per channel by the factor that takes the mean albedo to the target, and maps back
 //! with `R = 1 + K/S - sqrt((K/S)^2 + 2 K/S)`: the per-texel `k` then differs between light
-//! and dark texels as inter-reflection makes it. `cargo xtask bench recolour` measures both.
+//! and dark texels as inter-reflection makes it. `cargo xtask bench recolour` measures both:
+//! within 0.001 of each other on every state and target (the simulator scatters once, and the
+//! texels' albedos vary by about 15 %), so the renderers apply the linear response, one
+//! factor per channel in a uniform.
 
 use crate::format::Material;
 use btf_core::colour::{rgb_to_yuv, yuv_to_rgb};

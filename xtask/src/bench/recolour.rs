@@ -40,6 +40,7 @@ pub(crate) fn bench_recolour() -> Result<(), String> {
     let red = material_in(&red_dir)?;
     let mut rows = Vec::new();
     let mut ring_rows = Vec::new();
+    let mut render_rows = Vec::new();
     let mut worst = 0.0f64;
     for (name, albedo) in TARGETS {
         let config = dir.join(format!("{name}.toml"));
@@ -70,6 +71,11 @@ pub(crate) fn bench_recolour() -> Result<(), String> {
         let f = bench_fields(&text);
         let get = |k: &str| field(&f, k);
         worst = worst.max(get("worst_ratio").parse().unwrap_or(f64::INFINITY));
+        render_rows.push(vec![
+            name.to_string(),
+            get("render_recoloured"),
+            get("render_red"),
+        ]);
         for state in ["upright", "along", "against"] {
             let g = |what: &str| get(&format!("{state}_{what}"));
             rows.push(vec![
@@ -124,7 +130,14 @@ pub(crate) fn bench_recolour() -> Result<(), String> {
         ],
         &ring_rows,
     )?;
+    let renders = write_named_table(
+        &dir,
+        "renders",
+        &["target", "recoloured render", "red render (not recoloured)"],
+        &render_rows,
+    )?;
     println!("\nrelative RMSE against the re-dyed capture's truth (area), 512 texels:\n{table}");
+    println!("the cushion rendered, against the re-dyed material's render:\n{renders}");
     println!("per view ring (theta in degrees):\n{rings}");
     println!(
         "worst ratio recoloured / re-dyed: {worst:.2} (aim <= 1.5); images {}/{{navy,olive,cream}}.png",

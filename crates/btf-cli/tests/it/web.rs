@@ -470,13 +470,6 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
                 {"orbit": [60, 0]},
                 {"shot": s("orbit-web.png")},
             ]},
-            {"name": "recoloured", "actions": [
-                {"goto": format!("{}?strokes=0", good.url)},
-                {"wait": "ready", "ms": 240000},
-                {"set": ["#recolour", "#1f2a44"]},
-                {"shot": s("recolour-web.png")},
-                {"report": s("recolour.json")},
-            ]},
             {"name": "first chunk", "actions": [
                 {"goto": format!("{}?strokes=0&steps=1", good.url)},
                 {"wait": "ready", "ms": 240000},
@@ -488,6 +481,9 @@ fn the_page_draws_brushes_and_refines_like_btf_render() {
                 {"wait": "ready", "ms": 240000},
                 {"shot": s("static-web.png")},
                 {"report": s("static.json")},
+                // The colour input, on a page already loaded (no second load for it).
+                {"set": ["#recolour", "#1f2a44"]},
+                {"shot": s("recolour-web.png")},
             ]},
             {"name": "truncated", "actions": [
                 {"goto": cut.url.clone()}, {"wait": "error", "ms": 60000}, {"report": s("truncated.json")},
