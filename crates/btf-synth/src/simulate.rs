@@ -19,7 +19,7 @@
 //! folder gets the height map a scan would give (`height.exr`), named in its manifest.
 
 use crate::config::MaterialConfig;
-use crate::material::FibreMaterial;
+use crate::material::{FibreMaterial, LocalFibre};
 use crate::noise;
 use crate::relief::Relief;
 use btf_capture::manifest::{ImageTable, Manifest, ManifestError, Sensor, resolve_device};
@@ -88,6 +88,29 @@ pub struct Summary {
     pub n_images: usize,
     /// Bytes written in images.
     pub image_bytes: u64,
+}
+
+/// What one camera sees of the sample at one turntable step ([`Plan::view`]): shared by the
+/// images of that view under each LED.
+pub struct View {
+    size: [usize; 2],
+    rays_per_pixel: usize,
+    /// Turntable world to sample frame.
+    to_sample: DMat3,
+    /// The camera's centre in the sample frame.
+    centre: DVec3,
+    /// Half the physical sample's size (mm).
+    half: [f64; 2],
+    /// Per pixel, `rays_per_pixel` rays in order; `None` where a ray misses the sample.
+    rays: Vec<Option<Hit>>,
+}
+
+/// Where a camera ray hits the sample and what the material is there.
+struct Hit {
+    point: DVec3,
+    /// The relief's tilted frame at the point (a flat sample's is the sample frame).
+    frame: Option<Frame>,
+    fibre: LocalFibre,
 }
 
 impl Plan {
@@ -195,23 +218,28 @@ impl Plan {
         camera: usize,
         led: usize,
     ) -> RgbImage {
+        self.render_led(&self.view(state_idx, rotation, camera), led)
+    }
+
+    /// What camera `camera` sees of the sample at turntable step `rotation` in state
+    /// `state_idx`, for [`Self::render_led`]: per ray the point it hits and the material
+    /// there. It depends on neither the LED nor its light, and the material's noise fields
+    /// (clumps, colour) are most of a ray's cost, so the images of one view share it.
+    pub fn view(&self, state_idx: usize, rotation: usize, camera: usize) -> View {
         let cam = &self.device.cameras[camera];
-        let led = &self.device.leds[led];
         let to_sample: DMat3 = self
             .device
             .turntable
             .sample_to_world(self.angles_deg[rotation])
             .transpose();
         let centre = to_sample * cam.centre();
-        let light = to_sample * led.position();
         // The physical sample: the material region plus its margin.
         let half = self.config.synthetic.sample.physical_half_mm();
         let ss = self.config.synthetic.capture.supersampling as usize;
         let (w, h) = (cam.image_size[0] as usize, cam.image_size[1] as usize);
-        let mut image = RgbImage::new(w, h);
-        for (pixel_idx, out) in image.pixels.iter_mut().enumerate() {
+        let mut rays = Vec::with_capacity(w * h * ss * ss);
+        for pixel_idx in 0..w * h {
             let (px, py) = ((pixel_idx % w) as f64, (pixel_idx / w) as f64);
-            let mut sum = [0.0f64; 3];
             for sy in 0..ss {
                 for sx in 0..ss {
                     let sub = DVec2::new(
@@ -219,64 +247,83 @@ impl Plan {
                         py + (sy as f64 + 0.5) / ss as f64,
                     );
                     let dir = to_sample * cam.pixel_ray(sub);
-                    if let Some(relief) = &self.relief {
-                        let rho = self.relief_rho(relief, state_idx, centre, dir, light, half);
-                        let Some((rho, d2)) = rho else { continue };
-                        for c in 0..3 {
-                            sum[c] += rho[c] * led.intensity_rgb[c] / d2;
-                        }
-                        continue;
-                    }
-                    if dir.z >= 0.0 || centre.z <= 0.0 {
-                        continue;
-                    }
-                    let hit = centre + dir * (-centre.z / dir.z);
-                    if hit.x.abs() > half[0] || hit.y.abs() > half[1] {
-                        continue;
-                    }
-                    let to_light = light - hit;
-                    let d2 = to_light.length_squared();
-                    let rho = self
-                        .material
-                        .rho(state_idx, [hit.x, hit.y], to_light, centre - hit);
-                    for c in 0..3 {
-                        sum[c] += rho[c] * led.intensity_rgb[c] / d2;
-                    }
+                    rays.push(self.ray_hit(state_idx, centre, dir, half));
                 }
             }
-            let n = (ss * ss) as f64;
+        }
+        View {
+            size: [w, h],
+            rays_per_pixel: ss * ss,
+            to_sample,
+            centre,
+            half,
+            rays,
+        }
+    }
+
+    /// Where one camera ray hits the sample (plane or relief) and the material there.
+    fn ray_hit(&self, state_idx: usize, centre: DVec3, dir: DVec3, half: [f64; 2]) -> Option<Hit> {
+        let (point, frame) = match &self.relief {
+            Some(relief) => {
+                let point = relief.intersect(centre, dir, half)?;
+                let frame = Frame::from_normal_tangent(relief.normal(point.x, point.y), DVec3::X)
+                    .expect("a height field's normal is never along +x");
+                (point, Some(frame))
+            }
+            None => {
+                if dir.z >= 0.0 || centre.z <= 0.0 {
+                    return None;
+                }
+                let point = centre + dir * (-centre.z / dir.z);
+                if point.x.abs() > half[0] || point.y.abs() > half[1] {
+                    return None;
+                }
+                (point, None)
+            }
+        };
+        Some(Hit {
+            point,
+            frame,
+            fibre: self.material.local(state_idx, [point.x, point.y]),
+        })
+    }
+
+    /// The noiseless image of `view` lit by LED `led`: a ray that hits the sample at `P`
+    /// sees `rho(P, wi, wo) * I / d^2` (zero where the relief shadows the LED), a pixel the
+    /// mean over its rays.
+    pub fn render_led(&self, view: &View, led: usize) -> RgbImage {
+        let led = &self.device.leds[led];
+        let light = view.to_sample * led.position();
+        let [w, h] = view.size;
+        let mut image = RgbImage::new(w, h);
+        for (out, rays) in image
+            .pixels
+            .iter_mut()
+            .zip(view.rays.chunks(view.rays_per_pixel))
+        {
+            let mut sum = [0.0f64; 3];
+            for hit in rays.iter().flatten() {
+                let to_light = light - hit.point;
+                let d2 = to_light.length_squared();
+                let (wi, wo) = match (&hit.frame, &self.relief) {
+                    (Some(frame), Some(relief)) => {
+                        if relief.blocked(hit.point, light, view.half) {
+                            continue;
+                        }
+                        let wo = frame.to_local(view.centre - hit.point);
+                        (frame.to_local(to_light), wo)
+                    }
+                    _ => (to_light, view.centre - hit.point),
+                };
+                let rho = self.material.rho_local(&hit.fibre, wi, wo);
+                for c in 0..3 {
+                    sum[c] += rho[c] * led.intensity_rgb[c] / d2;
+                }
+            }
+            let n = view.rays_per_pixel as f64;
             *out = sum.map(|s| (s / n) as f32);
         }
         image
-    }
-
-    /// What a ray from the camera at `centre` along `dir` sees on the relief: `rho` in the
-    /// hit point's tilted frame and the squared LED distance, with `rho` zero where the
-    /// relief shadows the LED; `None` when the ray misses the sample.
-    fn relief_rho(
-        &self,
-        relief: &Relief,
-        state_idx: usize,
-        centre: DVec3,
-        dir: DVec3,
-        light: DVec3,
-        half: [f64; 2],
-    ) -> Option<([f64; 3], f64)> {
-        let hit = relief.intersect(centre, dir, half)?;
-        let to_light = light - hit;
-        let d2 = to_light.length_squared();
-        if relief.blocked(hit, light, half) {
-            return Some(([0.0; 3], d2));
-        }
-        let frame = Frame::from_normal_tangent(relief.normal(hit.x, hit.y), DVec3::X)
-            .expect("a height field's normal is never along +x");
-        let rho = self.material.rho(
-            state_idx,
-            [hit.x, hit.y],
-            frame.to_local(to_light),
-            frame.to_local(centre - hit),
-        );
-        Some((rho, d2))
     }
 
     /// Applies the simulated sensor (noise, clipping, dead pixels) to a rendered image.
@@ -365,16 +412,25 @@ impl Plan {
                 let parent = r.path.parent().expect("image paths have a folder");
                 std::fs::create_dir_all(parent).map_err(io(parent))?;
             }
-            let bytes: Result<Vec<u64>, SynthError> = refs
-                .par_iter()
-                .map(|r| {
-                    let idx = [r.rotation as usize, r.camera as usize, r.led as usize];
-                    let mut image = self.render_image(state_idx, idx[0], idx[1], idx[2]);
-                    self.apply_sensor(&mut image, state_idx, idx);
-                    let c = &self.config.synthetic.capture;
-                    write_rgb(&r.path, &image, c.pixel_type, c.compression)?;
-                    on_image();
-                    Ok(std::fs::metadata(&r.path).map(|m| m.len()).unwrap_or(0))
+            // The images of one view (rotation, camera) share what its rays hit.
+            let mut views: BTreeMap<(u32, u32), Vec<_>> = BTreeMap::new();
+            for r in &refs {
+                views.entry((r.rotation, r.camera)).or_default().push(r);
+            }
+            let on_image = &on_image;
+            let bytes: Result<Vec<u64>, SynthError> = views
+                .into_par_iter()
+                .flat_map(|((rotation, camera), refs)| {
+                    let view = self.view(state_idx, rotation as usize, camera as usize);
+                    refs.into_par_iter().map(move |r| {
+                        let idx = [r.rotation as usize, r.camera as usize, r.led as usize];
+                        let mut image = self.render_led(&view, idx[2]);
+                        self.apply_sensor(&mut image, state_idx, idx);
+                        let c = &self.config.synthetic.capture;
+                        write_rgb(&r.path, &image, c.pixel_type, c.compression)?;
+                        on_image();
+                        Ok(std::fs::metadata(&r.path).map(|m| m.len()).unwrap_or(0))
+                    })
                 })
                 .collect();
             summary.image_bytes += bytes?.iter().sum::<u64>();
