@@ -174,13 +174,22 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
         .iter()
         .map(|&i| model.state(&header.states[i].name))
         .collect::<Result<_>>()?;
+    // Each texel's noise fields once (they are most of an evaluation's cost; a frame
+    // evaluates each texel many times, in two states).
+    let [tw, th] = model.texels;
+    let sites: Vec<_> = (0..(tw * th) as usize)
+        .map(|t| fm.site(model.position(t)))
+        .collect();
     let rho = |direction: [f32; 4], texel: usize, wo: glam::Vec3, wi: glam::Vec3| {
         if wo.z <= 0.0 || wi.z <= 0.0 {
             return glam::Vec3::ZERO;
         }
-        let pos = model.position(texel);
+        let site = match sites.get(texel) {
+            Some(site) => *site,
+            None => fm.site(model.position(texel)),
+        };
         let (wi, wo) = (wi.normalize().as_dvec3(), wo.normalize().as_dvec3());
-        let at = |state: &btf_synth::FibreState| fm.rho_local(&fm.local_in(state, pos), wi, wo);
+        let at = |state: &btf_synth::FibreState| fm.rho_local(&fm.local_at(state, &site), wi, wo);
         let s = if direction[2].is_finite() {
             direction[2].clamp(0.0, 1.0) as f64
         } else {

@@ -139,6 +139,13 @@ impl FibreMaterial {
     /// The local fibre at `pos_mm` in a state given by its parameters (one that need not be
     /// among the material's: the truth of a render whose brush direction turns continuously).
     pub fn local_in(&self, s: &FibreState, pos_mm: [f64; 2]) -> LocalFibre {
+        self.local_at(s, &self.site(pos_mm))
+    }
+
+    /// What the noise fields say at `pos_mm`, in every state (its clump's jitters and the
+    /// colour noise): the costly part of [`Self::local_in`], for callers that evaluate one
+    /// point in many states.
+    pub fn site(&self, pos_mm: [f64; 2]) -> FibreSite {
         let p = &self.params;
         let [cx, cy] = noise::worley_cell(
             p.seed ^ 0xc1u64,
@@ -146,21 +153,32 @@ impl FibreMaterial {
             pos_mm[1] / p.clump_size_mm,
         );
         let xi = |k: i64| 2.0 * noise::unit(noise::hash(p.seed, &[cx, cy, k])) - 1.0;
-        let lean = (s.lean_deg + s.lean_jitter_deg * xi(1))
+        let (u, v) = (pos_mm[0] / p.colour_scale_mm, pos_mm[1] / p.colour_scale_mm);
+        let colour = (2.0 * noise::value_noise(p.seed ^ 0xa1, u, v)
+            + noise::value_noise(p.seed ^ 0xa2, 2.0 * u + 17.5, 2.0 * v - 3.25))
+            / 3.0;
+        FibreSite {
+            xi: [xi(1), xi(2), xi(3)],
+            colour,
+        }
+    }
+
+    /// The local fibre at a [`FibreSite`] in state `s` (the same value as
+    /// [`Self::local_in`] at the site's point).
+    pub fn local_at(&self, s: &FibreState, site: &FibreSite) -> LocalFibre {
+        let p = &self.params;
+        let [xi1, xi2, xi3] = site.xi;
+        let lean = (s.lean_deg + s.lean_jitter_deg * xi1)
             .clamp(0.0, MAX_LEAN_DEG)
             .to_radians();
-        let azimuth = (s.brush_angle_deg + s.azimuth_jitter_deg * xi(2)).to_radians();
+        let azimuth = (s.brush_angle_deg + s.azimuth_jitter_deg * xi2).to_radians();
         let tangent = DVec3::new(
             lean.sin() * azimuth.cos(),
             lean.sin() * azimuth.sin(),
             lean.cos(),
         );
-
-        let (u, v) = (pos_mm[0] / p.colour_scale_mm, pos_mm[1] / p.colour_scale_mm);
-        let n = (2.0 * noise::value_noise(p.seed ^ 0xa1, u, v)
-            + noise::value_noise(p.seed ^ 0xa2, 2.0 * u + 17.5, 2.0 * v - 3.25))
-            / 3.0;
-        let brightness = 1.0 + p.clump_brightness * xi(3);
+        let n = site.colour;
+        let brightness = 1.0 + p.clump_brightness * xi3;
         let lerp = |a: f64, b: f64| (a + (b - a) * n) * brightness;
         let fibre_albedo = [0, 1, 2].map(|c| lerp(p.fibre_colour_a[c], p.fibre_colour_b[c]));
         let base_albedo = p.base_albedo.map(|a| a * brightness);
@@ -240,6 +258,14 @@ impl FibreMaterial {
         }
         out
     }
+}
+
+/// The state-independent part of a point's fibre ([`FibreMaterial::site`]): its clump's
+/// three jitters in [-1, 1] (lean, azimuth, brightness) and the colour noise in [0, 1].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FibreSite {
+    xi: [f64; 3],
+    colour: f64,
 }
 
 /// The directions of one `rho` evaluation, normalized, with their half vector and sheen

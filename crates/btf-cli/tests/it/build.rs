@@ -161,23 +161,30 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
             &["upright", "along", "against"]
         )
     );
-    // One state's physics: that state's whole chain, then merge and previews.
+    // One state's physics: that state's whole chain, then merge (and the previews, as
+    // above: left out from here on with `--stages`, which the previews cost most of).
     let cfg3 = config(dir.path(), "velvet3.toml", |t| {
         t.edit("lean_deg = 45.0", "lean_deg = 40.0")
             .edit("sweep = [4]", "sweep = [4]\ncomponents = [20, 6, 6]")
     });
+    let material_only = ["--stages", "synth,resample,compress,merge"];
     assert_eq!(
-        ran(&build(&cfg3, &a, &[])),
-        then_merged(
-            &["synth.against", "resample.against", "compress.against"],
-            &["upright", "along", "against"]
-        )
+        ran(&build(&cfg3, &a, &material_only)),
+        sorted(&[
+            "synth.against",
+            "resample.against",
+            "compress.against",
+            "merge"
+        ])
     );
     // A deleted output is rebuilt; keys hash settings and upstream keys, not bytes, and
     // the stages are deterministic, so what depends on it stays valid.
     let before = std::fs::read(a.join("along.btf")).unwrap();
     std::fs::remove_file(a.join("along.btf")).unwrap();
-    assert_eq!(ran(&build(&cfg3, &a, &[])), sorted(&["compress.along"]));
+    assert_eq!(
+        ran(&build(&cfg3, &a, &material_only)),
+        sorted(&["compress.along"])
+    );
     assert!(
         std::fs::read(a.join("along.btf")).unwrap() == before,
         "along.btf differs"
@@ -264,7 +271,11 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     let _ = child.wait();
     assert!(!b.join(".build/resample.along.toml").exists());
     assert!(!b.join("velvet-default.material").exists());
-    let resumed = build(&cfg, &b, &["--parallel", "1"]);
+    let resumed = build(
+        &cfg,
+        &b,
+        &[&["--parallel", "1"], &material_only[..]].concat(),
+    );
     let stages = ran(&resumed);
     assert!(!stages.contains(&"synth.upright".to_string()), "{resumed}");
     assert!(stages.contains(&"resample.along".to_string()), "{resumed}");

@@ -137,9 +137,11 @@ pub fn shared_material() -> &'static SharedMaterial {
         for state in ["upright", "along", "against"] {
             let store = dir.join(format!("{state}.resampled"));
             let manifest = shared_synth(state, one_step);
-            run(&["resample", &s(&manifest), "--out", &s(&store)]);
+            // No test reads this material's errors against the truth: a few texels' worth.
+            let few = ["--error-texels", "16"];
+            run(&[&["resample", &s(&manifest), "--out", &s(&store)], &few[..]].concat());
             let dfmf = dir.join(format!("{state}.btf"));
-            run(&["compress", &s(&store), "--out", &s(&dfmf)]);
+            run(&[&["compress", &s(&store), "--out", &s(&dfmf)], &few[..]].concat());
         }
         let material = dir.join("velvet.material");
         let merge_output = run(&[

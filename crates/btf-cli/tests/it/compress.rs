@@ -73,11 +73,20 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     println!("single-pass: {single:.5} against the default's {reported:.5}");
     assert!(single < 1.5 * reported, "single-pass {single}");
     if !btf_render::gpu::skip_gpu_test() {
-        let gpu = variant(&["--device", "gpu", "--error-texels", "64"]);
-        assert!(
-            (gpu - reported).abs() <= 1e-3 * reported,
-            "gpu {gpu} vs cpu {reported}"
-        );
+        // At 4 components with 4 extra columns: the software driver's products cost about
+        // 0.4 s a column here (59 s at the default 50/8/8 with 20 extra, 18 s at this), and the
+        // GPU's products are checked at full size in btf-compress-gpu's tests.
+        let small = [
+            "--components",
+            "4",
+            "--oversampling",
+            "4",
+            "--error-texels",
+            "64",
+        ];
+        let cpu = variant(&small);
+        let gpu = variant(&[&["--device", "gpu"], &small[..]].concat());
+        assert!((gpu - cpu).abs() <= 1e-3 * cpu, "gpu {gpu} vs cpu {cpu}");
     }
     // The sampled check over 64 of the 256 texels: its 95 % interval holds the full error.
     let out = run(&[

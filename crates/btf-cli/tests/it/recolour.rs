@@ -241,9 +241,11 @@ fn the_recoloured_material_comes_close_to_the_same_pile_re_dyed() {
     for state in ["upright", "along", "against"] {
         let store = dir.path().join(format!("{state}.resampled"));
         let manifest = cap.join(state).join("manifest.toml");
-        run(&["resample", s(&manifest), "--out", s(&store)]);
+        // The check measures its own errors: the stages' own against the truth over a few texels.
+        let few = ["--error-texels", "16"];
+        run(&[&["resample", s(&manifest), "--out", s(&store)], &few[..]].concat());
         let dfmf = dir.path().join(format!("{state}.btf"));
-        run(&["compress", s(&store), "--out", s(&dfmf)]);
+        run(&[&["compress", s(&store), "--out", s(&dfmf)], &few[..]].concat());
     }
     let olive = dir.path().join("olive.material");
     run(&[

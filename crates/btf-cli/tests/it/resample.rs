@@ -270,7 +270,17 @@ fn memory_budget_holds_on_a_capture_larger_than_the_budget_and_tiles_change_noth
     let out = resample(
         &manifest,
         &small,
-        &["--memory-budget", "48MiB", "--jobs", "2", "--read", "tiles"],
+        // (The error against the truth over a few texels: this test compares the stores.)
+        &[
+            "--memory-budget",
+            "48MiB",
+            "--jobs",
+            "2",
+            "--read",
+            "tiles",
+            "--error-texels",
+            "16",
+        ],
     );
     assert!(out.status.success(), "{}", text(&out));
     let passes: usize = bench_value(&out, "passes").parse().unwrap();
@@ -283,7 +293,7 @@ fn memory_budget_holds_on_a_capture_larger_than_the_budget_and_tiles_change_noth
     assert!(rss < 48.0, "peak RSS {rss} MiB over a 48 MiB budget");
 
     let big = dir.path().join("big.resampled");
-    let out = resample(&manifest, &big, &[]);
+    let out = resample(&manifest, &big, &["--error-texels", "16"]);
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(bench_value(&out, "passes"), "1");
     let (a, b) = (
