@@ -65,10 +65,14 @@ pub enum TriangulationError {
 /// A Delaunay triangulation of directions in the parabolic map, with point location.
 #[derive(Clone, Debug)]
 pub struct DirectionTriangulation {
-    points: Vec<DVec2>,
     n_real: usize,
     triangles: Vec<[u32; 3]>,
-    buckets: Vec<Vec<u32>>,
+    /// Per triangle, its first vertex, the edges from it and their cross product, for
+    /// [`Self::weights_in`] (point location is most of resampling's light blends).
+    corners: Vec<Corner>,
+    /// The triangles of bucket `b` are `bucket_items[bucket_start[b]..bucket_start[b + 1]]`.
+    bucket_start: Vec<u32>,
+    bucket_items: Vec<u32>,
     /// Convex hull vertices sorted by azimuth (the horizon ring, in practice).
     hull: Vec<DVec2>,
     /// The azimuth of each hull vertex.
@@ -77,6 +81,16 @@ pub struct DirectionTriangulation {
     /// need no projection onto the hull (almost every query, so point location skips the
     /// hull search).
     hull_inradius: f64,
+}
+
+/// A triangle as [`DirectionTriangulation::weights_in`] reads it: vertex `a`, the edges
+/// `ab = b - a` and `ac = c - a`, and `det = ab x ac`.
+#[derive(Clone, Copy, Debug)]
+struct Corner {
+    a: DVec2,
+    ab: DVec2,
+    ac: DVec2,
+    det: f64,
 }
 
 /// Buckets per side of the square that holds the disk, for point location.
@@ -153,11 +167,31 @@ impl DirectionTriangulation {
                 }
             }
         }
+        let corners = triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|v| points[v as usize]);
+                let (ab, ac) = (b - a, c - a);
+                Corner {
+                    a,
+                    ab,
+                    ac,
+                    det: ab.perp_dot(ac),
+                }
+            })
+            .collect();
+        let mut bucket_start = Vec::with_capacity(buckets.len() + 1);
+        bucket_start.push(0u32);
+        for b in &buckets {
+            bucket_start.push(bucket_start[bucket_start.len() - 1] + b.len() as u32);
+        }
+        let bucket_items = buckets.concat();
         Ok(Self {
-            points,
             n_real,
             triangles,
-            buckets,
+            corners,
+            bucket_start,
+            bucket_items,
             hull,
             hull_phi,
             hull_inradius,
@@ -195,7 +229,9 @@ impl DirectionTriangulation {
         let p = self.onto_hull(p);
         let (bx, by) = bucket_of(p, 1.0);
         let mut best: Option<(f64, u32, [f64; 3])> = None;
-        for &t_idx in &self.buckets[by * N_BUCKETS + bx] {
+        let b = by * N_BUCKETS + bx;
+        let range = self.bucket_start[b] as usize..self.bucket_start[b + 1] as usize;
+        for &t_idx in &self.bucket_items[range] {
             let w = self.weights_in(t_idx as usize, p);
             let min_w = w[0].min(w[1]).min(w[2]);
             // Strictly inside: no other (non-overlapping) triangle can contain p, so stop
@@ -231,10 +267,9 @@ impl DirectionTriangulation {
 
     /// Barycentric weights of `p` in triangle `t_idx` (may be negative outside it).
     fn weights_in(&self, t_idx: usize, p: DVec2) -> [f64; 3] {
-        let [a, b, c] = self.triangles[t_idx].map(|v| self.points[v as usize]);
-        let det = (b - a).perp_dot(c - a);
-        let wb = (p - a).perp_dot(c - a) / det;
-        let wc = (b - a).perp_dot(p - a) / det;
+        let Corner { a, ab, ac, det } = self.corners[t_idx];
+        let wb = (p - a).perp_dot(ac) / det;
+        let wc = ab.perp_dot(p - a) / det;
         [1.0 - wb - wc, wb, wc]
     }
 

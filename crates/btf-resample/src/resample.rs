@@ -815,6 +815,12 @@ fn sample_image(
     Ok(cov)
 }
 
+/// A texel footprint of at least this many pixels' area takes the mean of the pixels whose
+/// centres it covers; a smaller one, the supersampled bilinear mean ([`Pixels::supersampled`]).
+const MIN_COVERED_PIXELS: usize = 16;
+/// The most bilinear samples along a side of a footprint that covers few pixel centres.
+const MAX_SUPERSAMPLES: usize = 4;
+
 /// Why a sample is masked.
 enum Masked {
     Outside,
@@ -889,10 +895,14 @@ impl Pixels<'_> {
         self.mean(taps.into_iter(), [x0, x0 + 2.0, y0, y0 + 2.0])
     }
 
-    /// The mean of every pixel whose centre lies in the texel's projected square `quad`
-    /// (corners in order, pixel units): the texel's area average of what the camera saw. A
-    /// texel smaller than a pixel, covering no centre, takes the bilinear sample at its
-    /// centre's projection `px`.
+    /// The texel's area average of what the camera saw over its projected square `quad`
+    /// (corners in order, pixel units): the mean of every pixel whose centre lies in it where
+    /// it is [`MIN_COVERED_PIXELS`] pixels or larger, else the supersampled bilinear mean
+    /// ([`Self::supersampled`]; one bilinear sample at the centre's projection `px` for a
+    /// texel smaller than a pixel). (The mean of the few covered pixels alone jumped from one
+    /// pixel to the next as a grazing view's thin footprint moved: felt-mat at 24 steps
+    /// measured 0.0540 with it and 0.0521 with the supersampled mean, the default material
+    /// 0.0448 and 0.0430.)
     fn area(&self, quad: [DVec2; 4], px: DVec2) -> Result<[f64; 3], Masked> {
         let (w, h) = (self.image.width as f64, self.image.height as f64);
         let lo = quad
@@ -903,6 +913,16 @@ impl Pixels<'_> {
             .fold(DVec2::splat(f64::NEG_INFINITY), |a, q| a.max(*q));
         if !(lo.x >= 0.0 && lo.y >= 0.0 && hi.x <= w && hi.y <= h) {
             return Err(Masked::Outside);
+        }
+        // The quadrilateral's area in pixels (the shoelace formula), about the number of
+        // pixel centres it covers.
+        let area = 0.5
+            * (0..4)
+                .map(|k| quad[k].perp_dot(quad[(k + 1) % 4]))
+                .sum::<f64>()
+                .abs();
+        if area < MIN_COVERED_PIXELS as f64 {
+            return self.supersampled(quad, px);
         }
         // A convex quadrilateral: a point is inside when it is on the same side of every
         // edge (either orientation, as the projection may mirror it).
@@ -931,11 +951,71 @@ impl Pixels<'_> {
             }));
         }
         let Some([bi0, bi1, bj0, bj1]) = block else {
-            return self.bilinear(px);
+            return self.supersampled(quad, px);
         };
         let w = 1.0 / n as f64;
         let edges = [bi0 as f64, bi1 as f64 + 1.0, bj0 as f64, bj1 as f64 + 1.0];
         self.mean(covered.map(|(i, j)| (i, j, w)), edges)
+    }
+
+    /// The mean of bilinear samples on a grid over the projected square `quad`, at most a
+    /// pixel apart along each side (the bilinearly reconstructed image integrated over the
+    /// texel): for a texel that covers few pixel centres, whose mean would jump from one
+    /// pixel to the next as the footprint moves (a grazing view's thin footprint); one
+    /// sample at the centre's projection `px` for a texel smaller than a pixel.
+    fn supersampled(&self, quad: [DVec2; 4], px: DVec2) -> Result<[f64; 3], Masked> {
+        let side = |a: usize, b: usize, c: usize, d: usize| {
+            let l = quad[a].distance(quad[b]).max(quad[c].distance(quad[d]));
+            (l.ceil() as usize).clamp(1, MAX_SUPERSAMPLES)
+        };
+        let (ku, kv) = (side(0, 1, 3, 2), side(0, 3, 1, 2));
+        if ku == 1 && kv == 1 {
+            return self.bilinear(px);
+        }
+        let point = |s: usize| {
+            let (u, v) = (
+                ((s % ku) as f64 + 0.5) / ku as f64,
+                ((s / ku) as f64 + 0.5) / kv as f64,
+            );
+            (1.0 - u) * (1.0 - v) * quad[0]
+                + u * (1.0 - v) * quad[1]
+                + u * v * quad[2]
+                + (1.0 - u) * v * quad[3]
+        };
+        let (w, h) = (self.image.width as f64, self.image.height as f64);
+        let mut block = [
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for s in 0..ku * kv {
+            let q = point(s) - DVec2::splat(0.5);
+            let (x0, y0) = (q.x.floor(), q.y.floor());
+            if !(x0 >= 0.0 && y0 >= 0.0 && x0 + 1.0 < w && y0 + 1.0 < h) {
+                return Err(Masked::Outside);
+            }
+            block = [
+                block[0].min(x0),
+                block[1].max(x0 + 2.0),
+                block[2].min(y0),
+                block[3].max(y0 + 2.0),
+            ];
+        }
+        let weight = 1.0 / (ku * kv) as f64;
+        let taps = (0..ku * kv).flat_map(|s| {
+            let q = point(s) - DVec2::splat(0.5);
+            let (x0, y0) = (q.x.floor(), q.y.floor());
+            let (fx, fy) = (q.x - x0, q.y - y0);
+            let (i, j) = (x0 as usize, y0 as usize);
+            [
+                (i, j, (1.0 - fx) * (1.0 - fy) * weight),
+                (i + 1, j, fx * (1.0 - fy) * weight),
+                (i, j + 1, (1.0 - fx) * fy * weight),
+                (i + 1, j + 1, fx * fy * weight),
+            ]
+        });
+        self.mean(taps, block)
     }
 }
 
