@@ -74,8 +74,9 @@ fn default_state_compresses_decodes_and_matches_within_the_reported_error() {
     assert!(single < 1.5 * reported, "single-pass {single}");
     if !btf_render::gpu::skip_gpu_test() {
         // At 4 components with 4 extra columns: the software driver's products cost about
-        // 0.4 s a column here (59 s at the default 50/8/8 with 20 extra, 18 s at this), and the
-        // GPU's products are checked at full size in btf-compress-gpu's tests.
+        // 0.4 s a column here (59 s at the default 50/8/8 with 20 extra, 18 s at this); this
+        // checks the CLI's GPU path end to end, btf-compress-gpu's tests its factors and
+        // errors against the CPU's (12/4/4 components, several tiles).
         let small = [
             "--components",
             "4",
