@@ -128,10 +128,11 @@ const MAX_AXIS_THETA: f64 = 1.396;
 /// the dim samples and errs most where the light is, 0.61 against 0.47 with 2, fit alone,
 /// on `velvet-shiny` at 4 steps, `btf resample-floor`.)
 const LOSS_FLOOR: f64 = 2.0;
-/// Levenberg-Marquardt iterations of the first round. (10 measured the same within 1 % on
-/// the benchmark's captures, noise-free, area truth: default 0.1514 either way at 4 steps,
-/// 0.0449 against 0.0448 at 24; `velvet-shiny` 0.2325 against 0.2346 at 4 steps; felt-mat
-/// 0.289 and 0.054 either way; for 9 % more resampling time at 4 steps.)
+/// Levenberg-Marquardt iterations of the first round. (10 measured, on the benchmark's
+/// captures, noise-free, area truth: default 0.1514 either way at 4 steps, 0.0449 against
+/// 0.0448 at 24; felt-mat 0.289 and 0.054 either way; `velvet-shiny` 0.2325 against 0.2346
+/// at 4 steps and 0.1665 against 0.1717 at 24 (3 % better); for 9 % more resampling time at
+/// 4 steps, which the default build's 3 minutes did not leave.)
 const LM_ITERATIONS: usize = 6;
 /// Iterations of the first round when started from an earlier fit.
 const WARM_ITERATIONS: usize = 3;
