@@ -877,22 +877,29 @@ impl Pixels<'_> {
 
     /// The bilinear sample at `px` (pixel centres at `i + 0.5`): a point footprint.
     fn bilinear(&self, px: DVec2) -> Result<[f64; 3], Masked> {
+        let (taps, [x0, y0]) = self.bilinear_taps(px, 1.0).ok_or(Masked::Outside)?;
+        // The footprint of the four pixels spans [i, i + 2] x [j, j + 2] in pixel units.
+        self.mean(taps.into_iter(), [x0, x0 + 2.0, y0, y0 + 2.0])
+    }
+
+    /// The four pixels (index, weight times `scale`) of the bilinear sample at `px`, and the
+    /// first one's corner; `None` where they are not all in the image.
+    fn bilinear_taps(&self, px: DVec2, scale: f64) -> Option<([(usize, usize, f64); 4], [f64; 2])> {
         let (x, y) = (px.x - 0.5, px.y - 0.5);
         let (x0, y0) = (x.floor(), y.floor());
         let (w, h) = (self.image.width as f64, self.image.height as f64);
         if !(x0 >= 0.0 && y0 >= 0.0 && x0 + 1.0 < w && y0 + 1.0 < h) {
-            return Err(Masked::Outside);
+            return None;
         }
         let (fx, fy) = (x - x0, y - y0);
         let (i, j) = (x0 as usize, y0 as usize);
         let taps = [
-            (i, j, (1.0 - fx) * (1.0 - fy)),
-            (i + 1, j, fx * (1.0 - fy)),
-            (i, j + 1, (1.0 - fx) * fy),
-            (i + 1, j + 1, fx * fy),
+            (i, j, (1.0 - fx) * (1.0 - fy) * scale),
+            (i + 1, j, fx * (1.0 - fy) * scale),
+            (i, j + 1, (1.0 - fx) * fy * scale),
+            (i + 1, j + 1, fx * fy * scale),
         ];
-        // The footprint of the four pixels spans [i, i + 2] x [j, j + 2] in pixel units.
-        self.mean(taps.into_iter(), [x0, x0 + 2.0, y0, y0 + 2.0])
+        Some((taps, [x0, y0]))
     }
 
     /// The texel's area average of what the camera saw over its projected square `quad`
@@ -982,7 +989,7 @@ impl Pixels<'_> {
                 + u * v * quad[2]
                 + (1.0 - u) * v * quad[3]
         };
-        let (w, h) = (self.image.width as f64, self.image.height as f64);
+        let weight = 1.0 / (ku * kv) as f64;
         let mut block = [
             f64::INFINITY,
             f64::NEG_INFINITY,
@@ -990,11 +997,9 @@ impl Pixels<'_> {
             f64::NEG_INFINITY,
         ];
         for s in 0..ku * kv {
-            let q = point(s) - DVec2::splat(0.5);
-            let (x0, y0) = (q.x.floor(), q.y.floor());
-            if !(x0 >= 0.0 && y0 >= 0.0 && x0 + 1.0 < w && y0 + 1.0 < h) {
-                return Err(Masked::Outside);
-            }
+            let (_, [x0, y0]) = self
+                .bilinear_taps(point(s), weight)
+                .ok_or(Masked::Outside)?;
             block = [
                 block[0].min(x0),
                 block[1].max(x0 + 2.0),
@@ -1002,18 +1007,10 @@ impl Pixels<'_> {
                 block[3].max(y0 + 2.0),
             ];
         }
-        let weight = 1.0 / (ku * kv) as f64;
+        // Every sample's taps are in the image (checked above).
         let taps = (0..ku * kv).flat_map(|s| {
-            let q = point(s) - DVec2::splat(0.5);
-            let (x0, y0) = (q.x.floor(), q.y.floor());
-            let (fx, fy) = (q.x - x0, q.y - y0);
-            let (i, j) = (x0 as usize, y0 as usize);
-            [
-                (i, j, (1.0 - fx) * (1.0 - fy) * weight),
-                (i + 1, j, fx * (1.0 - fy) * weight),
-                (i, j + 1, (1.0 - fx) * fy * weight),
-                (i + 1, j + 1, fx * fy * weight),
-            ]
+            self.bilinear_taps(point(s), weight)
+                .map_or([(0, 0, 0.0); 4], |(t, _)| t)
         });
         self.mean(taps, block)
     }
@@ -1163,6 +1160,47 @@ mod tests {
         );
         assert!(worst_area < 0.02, "area footprint: {worst_area}");
         assert!(worst_point > 0.45, "point footprint: {worst_point}");
+    }
+
+    #[test]
+    fn a_small_footprint_is_the_bilinear_image_integrated_over_it_and_moves_smoothly() {
+        // A linear ramp: its bilinear reconstruction is exact, so the supersampled mean over a
+        // parallelogram is the ramp at its centre, wherever the footprint lies; the mean of the
+        // few pixels whose centres it covers jumps as it moves.
+        let (w, h) = (16, 16);
+        let mut image = btf_capture::RgbImage::new(w, h);
+        let ramp = |x: f64, y: f64| 1.0 + 0.25 * x + 0.125 * y;
+        for j in 0..h {
+            for i in 0..w {
+                image.pixels[j * w + i] = [ramp(i as f64 + 0.5, j as f64 + 0.5) as f32; 3];
+            }
+        }
+        let on_sample = |_: DVec2, _: f64| true;
+        let pixels = Pixels {
+            image: &image,
+            saturation: f32::INFINITY,
+            on_sample: &on_sample,
+            z: 0.0,
+        };
+        let mut covered_jump = 0.0f64;
+        for k in 0..20 {
+            let c = DVec2::new(6.0 + 0.05 * k as f64, 7.3);
+            // A thin footprint, 3 x 0.8 pixels, as a grazing view sees a texel.
+            let quad = [(-1.5, -0.4), (1.5, -0.4), (1.5, 0.4), (-1.5, 0.4)]
+                .map(|(a, b)| c + DVec2::new(a, b));
+            let got = pixels.area(quad, c).ok().unwrap()[0];
+            assert!((got - ramp(c.x, c.y)).abs() < 1e-5, "{got} at {c}");
+            // The old rule: the mean of the covered pixel centres.
+            let covered: Vec<f64> = (0..w)
+                .map(|i| i as f64 + 0.5)
+                .filter(|x| (x - c.x).abs() <= 1.5)
+                .map(|x| ramp(x, 7.5))
+                .collect();
+            let old = covered.iter().sum::<f64>() / covered.len() as f64;
+            covered_jump = covered_jump.max((old - ramp(c.x, c.y)).abs());
+        }
+        println!("covered-centre mean off by up to {covered_jump:.4}");
+        assert!(covered_jump > 0.01);
     }
 
     #[test]

@@ -16,8 +16,8 @@ const PINNED: [(&str, u32, &str); 5] = [
     (
         "compress",
         // Its input is resample's output: resample 2 (area texels, the fit prior) and 3 (a
-        // shorter fit, small footprints supersampled) changed it. Version 2: the same factors on any number of threads
-        // (last bits, not this figure).
+        // shorter fit, small footprints supersampled) changed it. Version 2: the same
+        // factors on any number of threads (last bits, not this figure).
         2,
         "1.7333e6/-3.1487e6,6.9330e2/-5.8551e4,5.4419e4/5.1896e5",
     ),
