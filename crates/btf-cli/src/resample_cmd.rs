@@ -76,11 +76,14 @@ pub(crate) struct InterpolationArgs {
     /// off by the blend; the default) or `none` (the measurements themselves).
     #[arg(long, default_value = "fit", value_parser = btf_resample::Prior::ALL.map(|v| v.name()))]
     prior: String,
-    /// `fixed` (every texel takes the method above, the default) or `held-out` (each texel
-    /// takes the method, among aligned/separable x reciprocity on/off x prior none/fit, that
-    /// predicts a held-back sixth of its measured views best: the method above unless
-    /// another is clearly better).
-    #[arg(long, default_value = "fixed", value_parser = btf_resample::Selection::ALL.map(|v| v.name()))]
+    /// `view-rings` (the method above, with the prior taken or left per texel and ring of
+    /// target views, by which predicts the texel's measurements at their reciprocal pairs
+    /// better: the prior above unless the other is clearly better; the default), `fixed`
+    /// (every texel takes the method above as it is) or `held-out` (each texel takes the
+    /// method, among aligned/separable x reciprocity on/off x prior none/fit, that predicts
+    /// a held-back sixth of its measured views best: the method above unless another is
+    /// clearly better).
+    #[arg(long, default_value = "view-rings", value_parser = btf_resample::Selection::ALL.map(|v| v.name()))]
     selection: String,
 }
 
@@ -501,6 +504,18 @@ fn print_summary(
         println!(
             "  chosen per texel by held-out views: {}",
             chosen.join(", ")
+        );
+    }
+    if let Some(r) = &report.prior_rings {
+        let shares: Vec<String> = r
+            .thetas_deg
+            .iter()
+            .zip(&r.with_prior)
+            .map(|(t, k)| format!("{t}:{:.0} %", 100.0 * *k as f64 / r.texels.max(1) as f64))
+            .collect();
+        println!(
+            "  fit prior per view ring, share of texels (by reciprocal pairs): {}",
+            shares.join(" ")
         );
     }
     for s in &report.skipped {

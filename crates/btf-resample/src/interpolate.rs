@@ -103,6 +103,11 @@ pub enum Selection {
     /// share of the texel's measured views best (`held-out`); the method as given is the
     /// candidate a texel keeps unless another predicts clearly better.
     HeldOut,
+    /// The method as given, with the fit prior taken or left per texel and ring of target
+    /// views, by which predicts the texel's measurements at their reciprocal pairs better
+    /// (the `rings` module; `view-rings`); the prior as given is kept unless the other
+    /// predicts clearly better.
+    ViewRings,
 }
 
 /// A fit explaining less than this share of a texel's (weighted) data is not used as a prior.
@@ -125,17 +130,18 @@ pub struct Interpolation {
 
 impl Default for Interpolation {
     /// The best method of the benchmark: half-vector-aligned view blending of f_r with the
-    /// reciprocal estimate, on the residual against the texel's fit. (The held-out
+    /// reciprocal estimate, on the residual against the texel's fit where the texel's
+    /// reciprocal pairs do not say otherwise (per ring of target views). (The held-out
     /// selection is not the default: on the benchmark's noise-free captures it chose the
-    /// separable blend for most texels and measured 0.183 where this measures 0.151,
-    /// docs/benchmarks.md.)
+    /// separable blend for most texels and measured 0.183 where the fit prior measures
+    /// 0.151, docs/benchmarks.md.)
     fn default() -> Self {
         Self {
             view_blend: ViewBlend::Aligned,
             reciprocity: true,
             quantity: Quantity::Fr,
             prior: Prior::Fit,
-            selection: Selection::Fixed,
+            selection: Selection::ViewRings,
         }
     }
 }
@@ -172,9 +178,9 @@ impl Interpolation {
             );
         }
         let linear = matches!(self.quantity, Quantity::Rho | Quantity::Fr);
-        if (self.prior == Prior::Fit || self.selection == Selection::HeldOut) && !linear {
+        if (self.prior == Prior::Fit || self.selection != Selection::Fixed) && !linear {
             return Err(format!(
-                "the fit prior and the held-out selection need a linear quantity (fr or rho): \
+                "the fit prior and the held-out and view-rings selections need a linear quantity (fr or rho): \
                  the residual against a fit is signed, and '{}' is not defined for negative values",
                 self.quantity.name()
             ));
@@ -197,6 +203,8 @@ impl Interpolation {
             match self.selection {
                 Selection::Fixed => "",
                 Selection::HeldOut => ", chosen per texel by held-out views",
+                Selection::ViewRings =>
+                    ", prior chosen per texel and view ring by reciprocal pairs",
             }
         )
     }
@@ -222,13 +230,14 @@ impl Prior {
 
 impl Selection {
     /// Every value.
-    pub const ALL: [Self; 2] = [Self::Fixed, Self::HeldOut];
+    pub const ALL: [Self; 3] = [Self::Fixed, Self::HeldOut, Self::ViewRings];
 
     /// The command-line name.
     pub fn name(self) -> &'static str {
         match self {
             Self::Fixed => "fixed",
             Self::HeldOut => "held-out",
+            Self::ViewRings => "view-rings",
         }
     }
 
@@ -377,6 +386,9 @@ pub struct TexelResult {
     /// With the held-out selection: the index in `select::CANDIDATES` of the
     /// method the texel took (`None`: the method as given, without a selection).
     pub choice: Option<u8>,
+    /// With the view-rings selection: the theta rings of the grid (ascending, bit `r` for
+    /// ring `r`) whose target views took the fit prior.
+    pub prior_rings: Option<u64>,
 }
 
 /// A light set triangulated, with its parabolic points and elevation cosines.
@@ -456,6 +468,8 @@ pub(crate) struct Samples<'a> {
     /// View-major: view `m`'s samples start at `offsets[m]`.
     values: Vec<Option<[f64; 3]>>,
     offsets: Vec<usize>,
+    /// Whether the values are the residual against a prior.
+    residual: bool,
 }
 
 impl<'a> Samples<'a> {
@@ -501,6 +515,7 @@ impl<'a> Samples<'a> {
             sets,
             values,
             offsets,
+            residual: prior.is_some(),
         }
     }
 
@@ -630,31 +645,68 @@ pub(crate) fn interpolate_with(
     fit: Option<Fit>,
     out: &mut [[f64; 3]],
 ) -> Result<TexelResult, TriangulationError> {
-    let n = grid.len();
-    let mut result = TexelResult::default();
-    result.fit = fit;
     let prior = fit.filter(|f| method.prior == Prior::Fit && f.explained >= MIN_EXPLAINED);
     let samples = Samples::new(capture, sets, method.quantity, prior.as_ref(), &|_| true);
+    let every_view = vec![true; grid.len()];
+    let mut result = blend_targets(
+        capture,
+        grid,
+        method,
+        prior.as_ref(),
+        &[(&samples, &every_view)],
+        out,
+    )?;
+    result.fit = fit;
+    Ok(result)
+}
+
+/// Interpolates one texel onto `grid` from one or two kinds of samples, each for the target
+/// views its rows take: the residual against `prior` (the fit is added back at those views)
+/// and the measurements themselves. The blends are linear, so target views of one texel can
+/// blend different kinds; the reciprocal blend then pairs them as any two estimates.
+pub(crate) fn blend_targets(
+    capture: &TexelCapture,
+    grid: &[DVec3],
+    method: Interpolation,
+    prior: Option<&Fit>,
+    kinds: &[(&Samples, &[bool])],
+    out: &mut [[f64; 3]],
+) -> Result<TexelResult, TriangulationError> {
+    let n = grid.len();
+    let mut result = TexelResult::default();
     let grid_points: Vec<DVec2> = grid.iter().map(|d| parabolic(*d)).collect();
-    let fixed = samples.at_grid_lights(grid, &grid_points);
-    let views = Views::new(capture, &|m| (0..n).any(|j| fixed[m * n + j].is_some()));
+    let fixed: Vec<Vec<LightValue>> = kinds
+        .iter()
+        .map(|(s, _)| s.at_grid_lights(grid, &grid_points))
+        .collect();
+    // The residual is masked where the measurement is: either kind's light blends say which
+    // views have a value.
+    let views = Views::new(capture, &|m| (0..n).any(|j| fixed[0][m * n + j].is_some()));
     if views.unique.is_empty() {
         out.fill([0.0; 3]);
         result.counts.empty = (n * n) as u64;
         return Ok(result);
     }
-    let forward = Forward {
-        blender: ViewBlender::new(&samples, &views, method.view_blend)?,
-        fixed: &fixed,
-        grid,
-        method,
-    };
-    let (proxies, view_proxy) = forward.estimate(out, &mut result.counts);
+    let mut proxies = vec![f64::INFINITY; n * n];
+    let mut view_proxy = vec![0.0; n];
+    for ((samples, rows), fixed) in kinds.iter().zip(&fixed) {
+        let forward = Forward {
+            blender: ViewBlender::new(samples, &views, method.view_blend)?,
+            fixed,
+            grid,
+            method,
+            rows,
+        };
+        forward.estimate(out, &mut proxies, &mut view_proxy, &mut result.counts);
+    }
     // The prior is added back before the reciprocal blend: the fit is reciprocal, so the
     // blend is the same either way, and the reciprocity residual is then measured on the
     // values themselves, as without a prior.
     if let Some(f) = prior {
-        add_prior(&f, grid, &proxies, out);
+        let with_prior: Vec<bool> = (0..n)
+            .map(|i| kinds.iter().any(|(s, rows)| s.residual && rows[i]))
+            .collect();
+        add_prior(f, grid, &with_prior, &proxies, out);
     }
     if method.reciprocity {
         result.residual = reciprocal_blend(out, &proxies, &view_proxy, grid);
@@ -666,11 +718,14 @@ pub(crate) fn interpolate_with(
     Ok(result)
 }
 
-/// Adds the prior back at every target that has an estimate (an empty target stays zero:
-/// no view measured anything there).
-fn add_prior(f: &Fit, grid: &[DVec3], proxies: &[f64], out: &mut [[f64; 3]]) {
+/// Adds the prior back at every target of the target views `rows` takes that has an
+/// estimate (an empty target stays zero: no view measured anything there).
+fn add_prior(f: &Fit, grid: &[DVec3], rows: &[bool], proxies: &[f64], out: &mut [[f64; 3]]) {
     let n = grid.len();
     for (i, view) in grid.iter().enumerate() {
+        if !rows[i] {
+            continue;
+        }
         for (j, light) in grid.iter().enumerate() {
             let a = j + i * n;
             if !proxies[a].is_finite() {
@@ -827,24 +882,32 @@ impl<'a> ViewBlender<'a> {
     }
 }
 
-/// The forward estimate on the grid: for each target view, the view blend of each view's
-/// light blend, with the light blends at the grid lights computed once (`fixed`).
+/// The forward estimate on the grid: for each target view `rows` takes, the view blend of
+/// each view's light blend, with the light blends at the grid lights computed once (`fixed`).
 struct Forward<'a> {
     blender: ViewBlender<'a>,
     fixed: &'a [LightValue],
     grid: &'a [DVec3],
     method: Interpolation,
+    rows: &'a [bool],
 }
 
 impl Forward<'_> {
-    /// Writes every target's forward estimate in rho into `out` and counts them; returns
-    /// each target's error proxy (`[light + view * n]`, infinite where empty) and each
-    /// target view's.
-    fn estimate(&self, out: &mut [[f64; 3]], counts: &mut Counts) -> (Vec<f64>, Vec<f64>) {
+    /// Writes the forward estimate in rho of every target of its target views into `out`
+    /// and counts them; writes each target's error proxy into `proxies` (`[light + view *
+    /// n]`, left infinite where empty) and each target view's into `view_proxy`.
+    fn estimate(
+        &self,
+        out: &mut [[f64; 3]],
+        proxies: &mut [f64],
+        view_proxy: &mut [f64],
+        counts: &mut Counts,
+    ) {
         let (grid, n) = (self.grid, self.grid.len());
-        let mut proxies = vec![f64::INFINITY; n * n];
-        let mut view_proxy = vec![0.0; n];
         for (i, view) in grid.iter().enumerate() {
+            if !self.rows[i] {
+                continue;
+            }
             let (b, vp) = self.blender.locate(*view);
             view_proxy[i] = vp;
             let mut order: Option<Vec<usize>> = None;
@@ -878,9 +941,9 @@ impl Forward<'_> {
                 out[j + i * n] = self.method.quantity.decode(rho, grid[j].z);
             }
         }
-        (proxies, view_proxy)
     }
 }
+
 /// The weights of a forward and a reciprocal estimate with error proxies `e_fwd`, `e_rec`
 /// (zero for a measurement): `1 / e^2` each. A measurement wins outright; the forward one
 /// first, so that a measured pair returns its own value even on data that is not
@@ -962,6 +1025,7 @@ mod tests {
                         for (prior, selection) in [
                             (Prior::Fit, Selection::Fixed),
                             (Prior::None, Selection::HeldOut),
+                            (Prior::Fit, Selection::ViewRings),
                         ] {
                             all.push(Interpolation {
                                 view_blend,
@@ -1210,6 +1274,114 @@ mod tests {
             "without {before:.4}, with the prior {fit:.4}"
         );
         assert!(default < 0.14, "without {before:.4}, default {default:.4}");
+    }
+
+    /// The view-ring choice with a given fit, on `rho` sampled at the measured directions:
+    /// the error against the truth and the rings that took the prior.
+    fn by_rings_with(
+        steps: usize,
+        rho: &(dyn Fn(DVec3, DVec3) -> [f64; 3] + Sync),
+        fit: Fit,
+    ) -> (f64, u64) {
+        let (views, set_of_view, sets) = dome(steps);
+        let grid = AngularGrid::ubo151().unit_vectors();
+        let sample = |m: usize, k: usize| Some(rho(views[m], sets[set_of_view[m]][k]));
+        let capture = TexelCapture {
+            views: &views,
+            light_set_of_view: &set_of_view,
+            light_sets: &sets,
+            sample: &sample,
+        };
+        let light_sets = light_sets(&capture).unwrap();
+        let mut out = vec![[0.0; 3]; grid.len() * grid.len()];
+        let method = Interpolation {
+            selection: Selection::ViewRings,
+            ..Interpolation::default()
+        };
+        let result =
+            crate::texel::by_view_rings(&capture, &light_sets, &grid, method, Some(fit), &mut out)
+                .unwrap();
+        let truth: Vec<[f64; 3]> = grid
+            .iter()
+            .flat_map(|v| grid.iter().map(move |l| rho(*v, *l)))
+            .collect();
+        (rel_rmse(&out, &truth), result.prior_rings.unwrap())
+    }
+
+    #[test]
+    fn the_view_ring_choice_leaves_out_a_misleading_prior_and_keeps_a_helpful_one() {
+        // A Lambertian texel, which the plain blends reproduce exactly, with a fit that adds
+        // a narrow lobe the data does not have: blending the residual cannot follow the lobe
+        // between the samples, and adding the fit back puts it where nothing was measured.
+        let misleading = Fit {
+            diffuse: [0.5, 0.3, 0.1],
+            lobe: [3.0, 3.0, 3.0],
+            retro: [0.0; 3],
+            grazing: [0.0; 3],
+            wide: [0.0; 3],
+            axis: DVec3::Z,
+            tangent: DVec3::X,
+            widths: [0.15, 0.15],
+            retro_width: 0.2,
+            explained: 0.9,
+        };
+        let (everywhere, _, _) = {
+            let (views, set_of_view, sets) = dome(4);
+            let grid = AngularGrid::ubo151().unit_vectors();
+            let sample = |m: usize, k: usize| Some(lambert(views[m], sets[set_of_view[m]][k]));
+            let capture = TexelCapture {
+                views: &views,
+                light_set_of_view: &set_of_view,
+                light_sets: &sets,
+                sample: &sample,
+            };
+            let light_sets = light_sets(&capture).unwrap();
+            let mut out = vec![[0.0; 3]; grid.len() * grid.len()];
+            interpolate_with(
+                &capture,
+                &light_sets,
+                &grid,
+                Interpolation::default(),
+                Some(misleading),
+                &mut out,
+            )
+            .unwrap();
+            let truth: Vec<[f64; 3]> = grid
+                .iter()
+                .flat_map(|v| grid.iter().map(move |l| lambert(*v, *l)))
+                .collect();
+            (rel_rmse(&out, &truth), 0, 0)
+        };
+        let (chosen, rings) = by_rings_with(4, &lambert, misleading);
+        println!(
+            "a misleading fit at 4 steps: taken everywhere {everywhere:.4}, chosen per view \
+             ring {chosen:.4} (rings with the prior: {rings:#b})"
+        );
+        assert!(everywhere > 0.05, "the fit misleads: {everywhere:.4}");
+        assert!(
+            chosen < 0.2 * everywhere,
+            "everywhere {everywhere:.4}, chosen {chosen:.4}"
+        );
+        assert!(rings.count_ones() <= 3, "rings with the prior: {rings:#b}");
+
+        // A lobe between the LEDs, which the texel's own fit follows: the prior stays.
+        let (views, set_of_view, sets) = dome(24);
+        let sample = |m: usize, k: usize| Some(narrow_gloss(views[m], sets[set_of_view[m]][k]));
+        let capture = TexelCapture {
+            views: &views,
+            light_set_of_view: &set_of_view,
+            light_sets: &sets,
+            sample: &sample,
+        };
+        let own = fit_capture(&capture, &|_| true, crate::fit::MAX_FIT_SAMPLES, None).unwrap();
+        let (gloss, rings) = by_rings_with(24, &narrow_gloss, own);
+        println!("a lobe between the LEDs, chosen per view ring: {gloss:.4} ({rings:#b})");
+        assert!(gloss < 0.14, "{gloss:.4}");
+        assert_eq!(
+            rings.count_ones(),
+            10,
+            "every ring keeps the prior: {rings:#b}"
+        );
     }
 
     #[test]

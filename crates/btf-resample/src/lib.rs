@@ -4,7 +4,8 @@
 //! its memory budget, is in [`resample`], and the angular interpolation of one texel, a pure
 //! function of directions and samples with its methods, in [`interpolate`] (with the
 //! per-texel reflectance fit its prior is, [`fit`], the per-texel choice of method by
-//! held-out views, [`select`], and both put together for one texel, [`texel`]); a texel's
+//! held-out views, [`select`], the choice of the prior per ring of target views by
+//! reciprocal pairs, [`rings`], and all put together for one texel, [`texel`]); a texel's
 //! surface point, frame and visibility through the capture's height map in [`surface`];
 //! how a run reads the images (tiles or one read into buckets on a scratch disk), chosen
 //! and printed before it starts, in [`plan`] and [`scratch`].
@@ -17,13 +18,14 @@
 /// that changes the resampled store never reuses a cached one. Bump it with any change to the output;
 /// `crates/btf-cli/tests/it/stage_versions.rs` pins a fingerprint of a small fixed input's
 /// output next to it and fails until both are updated together.
-pub const ALGORITHM_VERSION: u32 = 3;
+pub const ALGORITHM_VERSION: u32 = 4;
 
 pub mod fit;
 pub mod interpolate;
 pub mod options;
 pub mod plan;
 pub mod resample;
+pub mod rings;
 pub mod scratch;
 pub mod select;
 pub mod store;
@@ -36,7 +38,7 @@ pub use interpolate::{
 pub use options::{Options, ReadMethod, ResampleError, TexelFootprint};
 pub use plan::{RunPlan, plan_run};
 pub use resample::{
-    Report, TexelGeometry, resample, resample_planned, texel_centre, texel_geometry,
+    Report, RingShares, TexelGeometry, resample, resample_planned, texel_centre, texel_geometry,
     texel_surface_of,
 };
 pub use store::{Coverage, StoreHeader, StoreReader, StoreSet, StoreWriter};

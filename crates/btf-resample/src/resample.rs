@@ -63,10 +63,25 @@ pub struct Report {
     /// With the held-out selection: texels per choice (index of
     /// [`crate::select::CANDIDATES`]).
     pub choices: Option<[u64; crate::select::CANDIDATES.len()]>,
+    /// With the view-rings selection: per theta ring of the grid, how many texels took the
+    /// fit prior there.
+    pub prior_rings: Option<RingShares>,
     /// With reciprocity on: the disagreement of the forward and reciprocal estimates where
     /// both are dense, over the whole state and per texel (relative RMS, `None` for a texel
     /// without dense targets).
     pub reciprocity: Option<(Residual, Vec<Option<f64>>)>,
+}
+
+/// Per theta ring of the grid (ascending), the texels whose target views there took the fit
+/// prior, of `texels`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RingShares {
+    /// The rings' view elevations, degrees.
+    pub thetas_deg: Vec<f64>,
+    /// Per ring, the texels that took the prior there.
+    pub with_prior: Vec<u64>,
+    /// The texels with the selection.
+    pub texels: u64,
 }
 
 /// Per-rotation geometry shared by all texels: rotation matrices, cameras and LEDs in the
@@ -332,6 +347,9 @@ struct Totals {
     table: Vec<f32>,
     /// Texels per held-out choice.
     choices: [u64; crate::select::CANDIDATES.len()],
+    /// Texels per theta ring that took the prior (view-rings selection), and texels.
+    prior_rings: Vec<u64>,
+    ring_texels: u64,
 }
 
 impl Totals {
@@ -345,6 +363,12 @@ impl Totals {
             self.table.extend(texel_row(o));
             if let Some(c) = o.choice {
                 self.choices[c as usize] += 1;
+            }
+            if let Some(mask) = o.prior_rings {
+                for (r, n) in self.prior_rings.iter_mut().enumerate() {
+                    *n += (mask >> r) & 1;
+                }
+                self.ring_texels += 1;
             }
         }
     }
@@ -388,6 +412,18 @@ pub fn resample_planned(
 ) -> Result<Report, ResampleError> {
     opts.interpolation.check().map_err(ResampleError::Method)?;
     let grid_dirs = opts.grid.unit_vectors();
+    let (ring_thetas, _) = crate::rings::view_rings(&grid_dirs);
+    if opts.interpolation.selection == Selection::ViewRings
+        && ring_thetas.len() > crate::rings::MAX_RINGS
+    {
+        return Err(ResampleError::Method(format!(
+            "grid '{}': {} theta rings; the view-rings selection records its choice per ring \
+             in the texel table and takes at most {} rings",
+            opts.grid.name(),
+            ring_thetas.len(),
+            crate::rings::MAX_RINGS
+        )));
+    }
     let n_dirs = grid_dirs.len();
     let texels = plan.texels.clone();
     let tile_texels = plan.tile_texels;
@@ -398,7 +434,10 @@ pub fn resample_planned(
     // starts, as its bucket file does.
     btf_core::io::remove_dead_temporaries(out);
     let mut writer = StoreWriter::create(out, header)?;
-    let mut totals = Totals::default();
+    let mut totals = Totals {
+        prior_rings: vec![0; ring_thetas.len()],
+        ..Totals::default()
+    };
     let with_table = writes_table(&opts.interpolation);
     let skipped = Mutex::new(Vec::new());
     let images_read = AtomicU64::new(0);
@@ -520,31 +559,39 @@ pub fn resample_planned(
             .reciprocity
             .then_some((totals.residual, totals.per_texel_residual)),
         choices: (opts.interpolation.selection == Selection::HeldOut).then_some(totals.choices),
+        prior_rings: (opts.interpolation.selection == Selection::ViewRings).then(|| RingShares {
+            thetas_deg: ring_thetas,
+            with_prior: totals.prior_rings,
+            texels: totals.ring_texels,
+        }),
     })
 }
 
 /// Whether a run with `method` writes the texel table.
 fn writes_table(method: &Interpolation) -> bool {
-    method.prior == Prior::Fit || method.selection == Selection::HeldOut
+    method.prior == Prior::Fit || method.selection != Selection::Fixed
 }
 
-/// The texel table's columns: the fit's parameters, then the held-out choice.
+/// The texel table's columns: the fit's parameters, the held-out choice, then the rings
+/// that took the prior.
 pub fn table_columns() -> Vec<String> {
     crate::fit::PARAM_NAMES
         .iter()
         .map(|n| format!("fit_{n}"))
-        .chain(["choice".to_owned()])
+        .chain(["choice".to_owned(), "prior_rings".to_owned()])
         .collect()
 }
 
-/// A texel's row of the texel table: its fit's parameters (NaN without a fit) and its
-/// choice's index (-1 without one).
+/// A texel's row of the texel table: its fit's parameters (NaN without a fit), its
+/// choice's index and its rings with the prior as bits (-1 without either).
 fn texel_row(o: &TexelOutput) -> Vec<f32> {
     let fit = o
         .fit
         .map_or([f32::NAN; crate::fit::N_PARAMS], |f| f.to_params());
     let choice = o.choice.map_or(-1.0, f32::from);
-    fit.into_iter().chain([choice]).collect()
+    // Exact: at most MAX_RINGS (24) bits.
+    let rings = o.prior_rings.map_or(-1.0, |m| m as f32);
+    fit.into_iter().chain([choice, rings]).collect()
 }
 
 /// The store header of `manifest` resampled with `opts` (coverage and offsets are filled
@@ -1074,6 +1121,7 @@ fn resample_texel(
         residual: result.residual,
         fit: result.fit,
         choice: result.choice,
+        prior_rings: result.prior_rings,
     })
 }
 
@@ -1084,6 +1132,7 @@ struct TexelOutput {
     residual: Residual,
     fit: Option<crate::fit::Fit>,
     choice: Option<u8>,
+    prior_rings: Option<u64>,
 }
 
 #[cfg(test)]

@@ -1,13 +1,14 @@
-//! One texel's interpolation as callers ask for it: the method as given, or chosen for the
-//! texel by its held-out views (`select`), with the texel's reflectance fit where the method
-//! needs one, then the interpolation itself (`interpolate`). A module of its own so that the
-//! selection, which runs the interpolation's parts, and the interpolation do not depend on
-//! each other in a circle.
+//! One texel's interpolation as callers ask for it: the method as given, chosen for the
+//! texel by its held-out views (`select`), or with the prior chosen per ring of target
+//! views (`rings`), with the texel's reflectance fit where the method needs one, then the
+//! interpolation itself (`interpolate`). A module of its own so that the selections, which
+//! run the interpolation's parts, and the interpolation do not depend on each other in a
+//! circle.
 
-use crate::fit::MAX_FIT_SAMPLES;
+use crate::fit::{Fit, MAX_FIT_SAMPLES};
 use crate::interpolate::{
-    Interpolation, Prior, Selection, TexelCapture, TexelResult, fit_capture, interpolate_with,
-    light_sets,
+    Interpolation, LightSet, MIN_EXPLAINED, Prior, Samples, Selection, TexelCapture, TexelResult,
+    blend_targets, fit_capture, interpolate_with, light_sets,
 };
 use btf_core::interp::TriangulationError;
 use glam::DVec3;
@@ -25,19 +26,58 @@ pub fn interpolate_texel(
     assert!(method.check().is_ok(), "callers check the method first");
     assert_eq!(capture.views.len(), capture.light_set_of_view.len());
     let sets = light_sets(capture)?;
+    let full_fit = || fit_capture(capture, &|_| true, MAX_FIT_SAMPLES, None);
     let (method, fit, choice) = match method.selection {
-        Selection::Fixed => {
-            let fit = (method.prior == Prior::Fit)
-                .then(|| fit_capture(capture, &|_| true, MAX_FIT_SAMPLES, None))
-                .flatten();
-            (method, fit, None)
-        }
+        Selection::Fixed => (
+            method,
+            (method.prior == Prior::Fit).then(full_fit).flatten(),
+            None,
+        ),
         Selection::HeldOut => {
             let chosen = crate::select::choose(capture, &sets, method)?;
             (chosen.method, chosen.fit, Some(chosen.index))
         }
+        Selection::ViewRings => {
+            return by_view_rings(capture, &sets, grid, method, full_fit(), out);
+        }
     };
     let mut result = interpolate_with(capture, &sets, grid, method, fit, out)?;
     result.choice = choice;
+    Ok(result)
+}
+
+/// The method as given with the prior chosen per ring of target views (`rings`): the
+/// residual against the texel's `fit` where the choice takes it, the measurements elsewhere.
+pub(crate) fn by_view_rings(
+    capture: &TexelCapture,
+    sets: &[LightSet],
+    grid: &[DVec3],
+    method: Interpolation,
+    fit: Option<Fit>,
+    out: &mut [[f64; 3]],
+) -> Result<TexelResult, TriangulationError> {
+    let Some(usable) = fit.filter(|f| f.explained >= MIN_EXPLAINED) else {
+        let plain = Interpolation {
+            prior: Prior::None,
+            ..method
+        };
+        let mut result = interpolate_with(capture, sets, grid, plain, fit, out)?;
+        result.prior_rings = Some(0);
+        return Ok(result);
+    };
+    let plain = Samples::new(capture, sets, method.quantity, None, &|_| true);
+    let residual = Samples::new(capture, sets, method.quantity, Some(&usable), &|_| true);
+    let choice = crate::rings::choose(capture, &plain, &residual, grid, method, &usable)?;
+    let without: Vec<bool> = choice.with_prior.iter().map(|w| !w).collect();
+    let kinds: Vec<(&Samples, &[bool])> = [
+        (&residual, choice.with_prior.as_slice()),
+        (&plain, without.as_slice()),
+    ]
+    .into_iter()
+    .filter(|(_, rows)| rows.contains(&true))
+    .collect();
+    let mut result = blend_targets(capture, grid, method, Some(&usable), &kinds, out)?;
+    result.fit = fit;
+    result.prior_rings = Some(choice.mask);
     Ok(result)
 }

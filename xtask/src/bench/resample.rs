@@ -8,7 +8,7 @@ use std::path::Path;
 /// The interpolation methods of the resampling ablation: (label, btf resample flags). The
 /// first is the first release's scheme, the baseline every row's time is compared with.
 /// Flags: interpolation, reciprocity, quantity, prior, selection, footprint.
-pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 11] = [
+pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 12] = [
     (
         "separable (baseline)",
         ["separable", "off", "rho", "none", "fixed", "point"],
@@ -42,7 +42,7 @@ pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 11] = [
         ["aligned", "on", "fr", "none", "fixed", "area"],
     ),
     (
-        "all: + area texels + fit prior (default)",
+        "all: + area texels + fit prior everywhere (resampling version 3)",
         ["aligned", "on", "fr", "fit", "fixed", "area"],
     ),
     (
@@ -50,13 +50,19 @@ pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 11] = [
         ["aligned", "on", "fr", "none", "held-out", "area"],
     ),
     (
-        "default + held-out selection",
+        "fit prior + held-out selection",
         ["aligned", "on", "fr", "fit", "held-out", "area"],
+    ),
+    (
+        "all: + the fit prior chosen per view ring (default)",
+        ["aligned", "on", "fr", "fit", "view-rings", "area"],
     ),
 ];
 
 /// The row of [`RESAMPLE_METHODS`] that is the default.
-pub(crate) const DEFAULT_METHOD: usize = 8;
+pub(crate) const DEFAULT_METHOD: usize = 11;
+/// The row of the fit prior taken everywhere (the default of resampling version 3).
+const FIT_EVERYWHERE: usize = 8;
 
 pub(crate) fn resample_flags(flags: [&str; 6]) -> Vec<String> {
     [
@@ -98,8 +104,9 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
     let mut floor_rows = Vec::new();
     // (material, steps, relative noise, absolute noise, the rows of RESAMPLE_METHODS run)
     let all: Vec<usize> = (0..RESAMPLE_METHODS.len()).collect();
-    // The held-out materials: the baseline, the second release and the default only.
-    let held_out = vec![0, 4, DEFAULT_METHOD];
+    // The held-out materials: the baseline, the second release, the fit prior everywhere
+    // and the default only.
+    let held_out = vec![0, 4, FIT_EVERYWHERE, DEFAULT_METHOD];
     let default_only = vec![DEFAULT_METHOD];
     let mut captures: Vec<(&str, u32, f64, f64, &[usize])> = Vec::new();
     for material in ["velvet-default", "velvet-shiny"] {

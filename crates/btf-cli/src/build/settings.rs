@@ -92,7 +92,7 @@ pub(crate) fn default_prior() -> String {
     "fit".into()
 }
 pub(crate) fn default_selection() -> String {
-    "fixed".into()
+    "view-rings".into()
 }
 pub(crate) fn default_footprint() -> String {
     "area".into()

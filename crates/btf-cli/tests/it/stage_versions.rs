@@ -12,14 +12,17 @@ use std::path::Path;
 /// (stage, the version the fingerprint belongs to, fingerprint).
 const PINNED: [(&str, u32, &str); 5] = [
     ("synth", 1, "278610462ae1ba1a"),
-    ("resample", 3, "1043d984afd2ff57"),
+    // Version 4: the prior chosen per view ring (the default), the texel table's
+    // `prior_rings` column.
+    ("resample", 4, "8305bfb17615c3c3"),
     (
         "compress",
-        // Its input is resample's output: resample 2 (area texels, the fit prior) and 3 (a
-        // shorter fit, small footprints supersampled) changed it. Version 2: the same
-        // factors on any number of threads (last bits, not this figure).
+        // Its input is resample's output: resample 2 (area texels, the fit prior), 3 (a
+        // shorter fit, small footprints supersampled) and 4 (the prior per view ring)
+        // changed it. Version 2: the same factors on any number of threads (last bits, not
+        // this figure).
         2,
-        "1.7333e6/-3.1487e6,6.9330e2/-5.8551e4,5.4419e4/5.1896e5",
+        "1.7451e6/-3.1547e6,7.0435e2/-5.9138e4,5.4913e4/5.2281e5",
     ),
     ("merge", 2, "e2af7f486cdc2d5f"),
     // Version 2: continuous brushing (the fixed input has no stroke that turns: same image).
