@@ -1276,13 +1276,18 @@ mod tests {
         assert!(default < 0.14, "without {before:.4}, default {default:.4}");
     }
 
-    /// The view-ring choice with a given fit, on `rho` sampled at the measured directions:
-    /// the error against the truth and the rings that took the prior.
-    fn by_rings_with(
+    /// Runs `interpolate` on one texel of `rho` sampled at the measured directions of
+    /// `steps` turntable steps onto UBO151: the error against the truth and the result.
+    fn texel_run(
         steps: usize,
         rho: &(dyn Fn(DVec3, DVec3) -> [f64; 3] + Sync),
-        fit: Fit,
-    ) -> (f64, u64) {
+        interpolate: &dyn Fn(
+            &TexelCapture,
+            &[LightSet],
+            &[DVec3],
+            &mut [[f64; 3]],
+        ) -> Result<TexelResult, TriangulationError>,
+    ) -> (f64, TexelResult) {
         let (views, set_of_view, sets) = dome(steps);
         let grid = AngularGrid::ubo151().unit_vectors();
         let sample = |m: usize, k: usize| Some(rho(views[m], sets[set_of_view[m]][k]));
@@ -1294,24 +1299,34 @@ mod tests {
         };
         let light_sets = light_sets(&capture).unwrap();
         let mut out = vec![[0.0; 3]; grid.len() * grid.len()];
-        let method = Interpolation {
-            selection: Selection::ViewRings,
-            ..Interpolation::default()
-        };
-        let result =
-            crate::texel::by_view_rings(&capture, &light_sets, &grid, method, Some(fit), &mut out)
-                .unwrap();
+        let result = interpolate(&capture, &light_sets, &grid, &mut out).unwrap();
         let truth: Vec<[f64; 3]> = grid
             .iter()
             .flat_map(|v| grid.iter().map(move |l| rho(*v, *l)))
             .collect();
-        (rel_rmse(&out, &truth), result.prior_rings.unwrap())
+        (rel_rmse(&out, &truth), result)
+    }
+
+    /// The view-ring choice with a given fit: the error and the rings that took the prior.
+    fn by_rings_with(
+        steps: usize,
+        rho: &(dyn Fn(DVec3, DVec3) -> [f64; 3] + Sync),
+        fit: Fit,
+    ) -> (f64, u64) {
+        let method = Interpolation {
+            selection: Selection::ViewRings,
+            ..Interpolation::default()
+        };
+        let (err, result) = texel_run(steps, rho, &|capture, sets, grid, out| {
+            crate::texel::by_view_rings(capture, sets, grid, method, Some(fit), out)
+        });
+        (err, result.prior_rings.unwrap())
     }
 
     #[test]
     fn the_view_ring_choice_leaves_out_a_misleading_prior_and_keeps_a_helpful_one() {
         // A Lambertian texel, which the plain blends reproduce exactly, with a fit that adds
-        // a narrow lobe the data does not have: blending the residual cannot follow the lobe
+        // a lobe the data does not have: blending the residual cannot follow the lobe
         // between the samples, and adding the fit back puts it where nothing was measured.
         let misleading = Fit {
             diffuse: [0.5, 0.3, 0.1],
@@ -1325,33 +1340,10 @@ mod tests {
             retro_width: 0.2,
             explained: 0.9,
         };
-        let (everywhere, _, _) = {
-            let (views, set_of_view, sets) = dome(4);
-            let grid = AngularGrid::ubo151().unit_vectors();
-            let sample = |m: usize, k: usize| Some(lambert(views[m], sets[set_of_view[m]][k]));
-            let capture = TexelCapture {
-                views: &views,
-                light_set_of_view: &set_of_view,
-                light_sets: &sets,
-                sample: &sample,
-            };
-            let light_sets = light_sets(&capture).unwrap();
-            let mut out = vec![[0.0; 3]; grid.len() * grid.len()];
-            interpolate_with(
-                &capture,
-                &light_sets,
-                &grid,
-                Interpolation::default(),
-                Some(misleading),
-                &mut out,
-            )
-            .unwrap();
-            let truth: Vec<[f64; 3]> = grid
-                .iter()
-                .flat_map(|v| grid.iter().map(move |l| lambert(*v, *l)))
-                .collect();
-            (rel_rmse(&out, &truth), 0, 0)
-        };
+        let (everywhere, _) = texel_run(4, &lambert, &|capture, sets, grid, out| {
+            let method = Interpolation::default();
+            interpolate_with(capture, sets, grid, method, Some(misleading), out)
+        });
         let (chosen, rings) = by_rings_with(4, &lambert, misleading);
         println!(
             "a misleading fit at 4 steps: taken everywhere {everywhere:.4}, chosen per view \
@@ -1364,17 +1356,12 @@ mod tests {
         );
         assert!(rings.count_ones() <= 3, "rings with the prior: {rings:#b}");
 
-        // A lobe between the LEDs, which the texel's own fit follows: the prior stays.
-        let (views, set_of_view, sets) = dome(24);
-        let sample = |m: usize, k: usize| Some(narrow_gloss(views[m], sets[set_of_view[m]][k]));
-        let capture = TexelCapture {
-            views: &views,
-            light_set_of_view: &set_of_view,
-            light_sets: &sets,
-            sample: &sample,
-        };
-        let own = fit_capture(&capture, &|_| true, crate::fit::MAX_FIT_SAMPLES, None).unwrap();
-        let (gloss, rings) = by_rings_with(24, &narrow_gloss, own);
+        // A lobe between the LEDs, which the texel's own fit follows (the default: the
+        // view-ring choice with the texel's fit): the prior stays.
+        let (gloss, result) = texel_run(24, &narrow_gloss, &|capture, _, grid, out| {
+            interpolate_texel(capture, grid, Interpolation::default(), out)
+        });
+        let rings = result.prior_rings.unwrap();
         println!("a lobe between the LEDs, chosen per view ring: {gloss:.4} ({rings:#b})");
         assert!(gloss < 0.14, "{gloss:.4}");
         assert_eq!(

@@ -353,6 +353,23 @@ struct Totals {
 }
 
 impl Totals {
+    /// Nothing added yet, for a grid of `n_rings` theta rings.
+    fn new(n_rings: usize) -> Self {
+        Self {
+            prior_rings: vec![0; n_rings],
+            ..Self::default()
+        }
+    }
+
+    /// The texels per ring that took the prior, of the rings `thetas_deg`.
+    fn ring_shares(&self, thetas_deg: Vec<f64>) -> RingShares {
+        RingShares {
+            thetas_deg,
+            with_prior: self.prior_rings.clone(),
+            texels: self.ring_texels,
+        }
+    }
+
     /// Adds one texel's output (with its row of the texel table where the run writes one).
     fn add(&mut self, o: &TexelOutput, with_table: bool) {
         self.per_texel_cov.push(o.fractions);
@@ -412,18 +429,7 @@ pub fn resample_planned(
 ) -> Result<Report, ResampleError> {
     opts.interpolation.check().map_err(ResampleError::Method)?;
     let grid_dirs = opts.grid.unit_vectors();
-    let (ring_thetas, _) = crate::rings::view_rings(&grid_dirs);
-    if opts.interpolation.selection == Selection::ViewRings
-        && ring_thetas.len() > crate::rings::MAX_RINGS
-    {
-        return Err(ResampleError::Method(format!(
-            "grid '{}': {} theta rings; the view-rings selection records its choice per ring \
-             in the texel table and takes at most {} rings",
-            opts.grid.name(),
-            ring_thetas.len(),
-            crate::rings::MAX_RINGS
-        )));
-    }
+    let ring_thetas = view_rings_of(opts, &grid_dirs)?;
     let n_dirs = grid_dirs.len();
     let texels = plan.texels.clone();
     let tile_texels = plan.tile_texels;
@@ -434,10 +440,7 @@ pub fn resample_planned(
     // starts, as its bucket file does.
     btf_core::io::remove_dead_temporaries(out);
     let mut writer = StoreWriter::create(out, header)?;
-    let mut totals = Totals {
-        prior_rings: vec![0; ring_thetas.len()],
-        ..Totals::default()
-    };
+    let mut totals = Totals::new(ring_thetas.len());
     let with_table = writes_table(&opts.interpolation);
     let skipped = Mutex::new(Vec::new());
     let images_read = AtomicU64::new(0);
@@ -545,6 +548,8 @@ pub fn resample_planned(
             outputs.iter().for_each(|o| totals.add(o, with_table));
         }
     }
+    let prior_rings = (opts.interpolation.selection == Selection::ViewRings)
+        .then(|| totals.ring_shares(ring_thetas));
     let header = writer.finish_with_table(totals.coverage, &totals.per_texel_cov, &totals.table)?;
     let mut skipped = skipped.into_inner().unwrap();
     skipped.sort();
@@ -554,17 +559,31 @@ pub fn resample_planned(
         plan,
         images_read: images_read.into_inner(),
         skipped,
+        choices: (opts.interpolation.selection == Selection::HeldOut).then_some(totals.choices),
+        prior_rings,
         reciprocity: opts
             .interpolation
             .reciprocity
             .then_some((totals.residual, totals.per_texel_residual)),
-        choices: (opts.interpolation.selection == Selection::HeldOut).then_some(totals.choices),
-        prior_rings: (opts.interpolation.selection == Selection::ViewRings).then(|| RingShares {
-            thetas_deg: ring_thetas,
-            with_prior: totals.prior_rings,
-            texels: totals.ring_texels,
-        }),
     })
+}
+
+/// The theta rings of the grid's directions, refused for the view-rings selection beyond
+/// what the texel table records.
+fn view_rings_of(opts: &Options, grid_dirs: &[DVec3]) -> Result<Vec<f64>, ResampleError> {
+    let (thetas, _) = crate::rings::view_rings(grid_dirs);
+    if opts.interpolation.selection == Selection::ViewRings
+        && thetas.len() > crate::rings::MAX_RINGS
+    {
+        return Err(ResampleError::Method(format!(
+            "grid '{}': {} theta rings; the view-rings selection records its choice per ring \
+             in the texel table and takes at most {} rings",
+            opts.grid.name(),
+            thetas.len(),
+            crate::rings::MAX_RINGS
+        )));
+    }
+    Ok(thetas)
 }
 
 /// Whether a run with `method` writes the texel table.

@@ -19,8 +19,8 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
     // Threshold, noise-free, default UBO151 grid. The default capture has 4 turntable steps,
     // so measured views lie on 4 spokes 90 degrees apart and the anisotropic fibre lobe must
     // be interpolated across those gaps. The default (area texels; the residual against each
-    // texel's fit, half-vector aligned, on f_r, with the reciprocal estimate, chosen per
-    // texel by held-out views) measures 0.155 against the area truth (0.190 against the
+    // texel's fit where the texel's reciprocal pairs say it helps, half-vector aligned, on
+    // f_r, with the reciprocal estimate) measures 0.155 against the area truth (0.190 against the
     // point truth); the second release's default measured 0.194 (0.218), the separable
     // baseline 0.35 (0.377; docs/benchmarks.md, "Resampling: error against run time"). The
     // bounds leave 10 % headroom.
@@ -106,6 +106,17 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
     // footprint still leave a spatial error of about 10 % in each sum.
     let store = StoreReader::open(&store_path).unwrap();
     let h = store.header().clone();
+    // The default chooses the prior per view ring: the texel table records the rings and
+    // the run prints the share of texels per ring (on the default material, the prior at
+    // nearly every texel of every ring, docs/benchmarks.md).
+    let columns = &h.texel_table.as_ref().expect("a texel table").columns;
+    assert_eq!(columns.last().map(String::as_str), Some("prior_rings"));
+    let shares = text(&out)
+        .lines()
+        .find(|l| l.contains("fit prior per view ring"))
+        .unwrap_or_else(|| panic!("no view-ring summary:\n{}", text(&out)))
+        .to_owned();
+    assert!(shares.contains(" 75:"), "{shares}");
     let grid = h.angular_grid().unwrap();
     let find = |theta: f64, phi: f64| {
         grid.directions()
