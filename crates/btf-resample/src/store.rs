@@ -9,7 +9,8 @@
 //! [..] header, UTF-8 TOML (StoreHeader), zero-padded to `coverage_offset`
 //! [..] coverage: per texel 4 x f32 (measured, partial, nearest-filled, empty fractions)
 //! [..] optional texel table at `texel_table.offset`: per texel, one f32 per name in
-//!      `texel_table.columns` (the fit prior's parameters, the held-out choice and the view rings that took the prior)
+//!      `texel_table.columns` (the fit prior's parameters, the held-out choice and the view
+//!      rings that took the prior)
 //! [..] zero padding to `data_offset` (a multiple of 4096)
 //! [..] data: per texel (row-major), per channel (c0, c1, c2), per angle (light + view x
 //!      n_lights): f32
