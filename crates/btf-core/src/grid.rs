@@ -211,28 +211,40 @@ impl AngularGrid {
     /// The distinct theta values of the grid in degrees, ascending, and for each direction
     /// the index of its ring in that list (rings are matched to 1e-6 degrees).
     pub fn theta_rings(&self) -> (Vec<f64>, Vec<usize>) {
-        let mut thetas: Vec<f64> = Vec::new();
-        for d in &self.directions {
-            // Rounded so that rings read as written (30, not 29.999999999999996).
-            let t = (d.theta_deg() * 1e9).round() / 1e9;
-            if !thetas.iter().any(|&x| (x - t).abs() < 1e-6) {
-                thetas.push(t);
-            }
-        }
-        thetas.sort_by(f64::total_cmp);
-        let ring_of = self
-            .directions
-            .iter()
-            .map(|d| {
-                let t = d.theta_deg();
-                thetas
-                    .iter()
-                    .position(|&x| (x - t).abs() < 1e-6)
-                    .expect("every theta is listed")
-            })
-            .collect();
-        (thetas, ring_of)
+        theta_rings_of(
+            &self
+                .directions
+                .iter()
+                .map(|d| d.theta_deg())
+                .collect::<Vec<_>>(),
+        )
     }
+}
+
+/// The distinct values of `thetas_deg` (the elevations of a set of directions, degrees),
+/// ascending and rounded to 1e-9 degrees, and for each direction the index of its ring in
+/// that list (rings are matched to 1e-6 degrees): [`AngularGrid::theta_rings`] of any set
+/// of directions.
+pub fn theta_rings_of(thetas_deg: &[f64]) -> (Vec<f64>, Vec<usize>) {
+    let mut thetas: Vec<f64> = Vec::new();
+    for &t in thetas_deg {
+        // Rounded so that rings read as written (30, not 29.999999999999996).
+        let t = (t * 1e9).round() / 1e9;
+        if !thetas.iter().any(|&x| (x - t).abs() < 1e-6) {
+            thetas.push(t);
+        }
+    }
+    thetas.sort_by(f64::total_cmp);
+    let ring_of = thetas_deg
+        .iter()
+        .map(|&t| {
+            thetas
+                .iter()
+                .position(|&x| (x - t).abs() < 1e-6)
+                .expect("every theta is listed")
+        })
+        .collect();
+    (thetas, ring_of)
 }
 
 #[cfg(test)]

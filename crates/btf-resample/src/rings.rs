@@ -55,27 +55,11 @@ pub(crate) struct RingChoice {
 /// The distinct view elevations of `grid` in degrees, ascending (matched to 1e-6 degrees),
 /// and the ring of each direction.
 pub(crate) fn view_rings(grid: &[DVec3]) -> (Vec<f64>, Vec<usize>) {
-    let theta = |d: &DVec3| d.z.clamp(-1.0, 1.0).acos().to_degrees();
-    let mut rings: Vec<f64> = Vec::new();
-    for d in grid {
-        // Rounded so that rings read as written (30, not 29.999999999999993).
-        let t = (theta(d) * 1e9).round() / 1e9;
-        if !rings.iter().any(|&r| (r - t).abs() < 1e-6) {
-            rings.push(t);
-        }
-    }
-    rings.sort_by(f64::total_cmp);
-    let ring_of = grid
+    let thetas: Vec<f64> = grid
         .iter()
-        .map(|d| {
-            let t = theta(d);
-            rings
-                .iter()
-                .position(|&r| (r - t).abs() < 1e-6)
-                .expect("every theta is listed")
-        })
+        .map(|d| d.z.clamp(-1.0, 1.0).acos().to_degrees())
         .collect();
-    (rings, ring_of)
+    btf_core::grid::theta_rings_of(&thetas)
 }
 
 /// The ring a target view of elevation `t` (degrees) is scored for: the nearest, if `t`
