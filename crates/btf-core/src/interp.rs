@@ -151,19 +151,39 @@ impl DirectionTriangulation {
             .inner_faces()
             .map(|f| f.vertices().map(|v| v.fix().index() as u32))
             .collect();
-        let mut buckets = vec![Vec::new(); N_BUCKETS * N_BUCKETS];
-        for (t_idx, t) in triangles.iter().enumerate() {
+        // The triangles of each bucket, in triangle order: counted, then placed (one
+        // allocation, where a list per bucket took a third of the construction's time; a
+        // resampled texel builds several triangulations).
+        let bucket_range = |t: &[u32; 3]| {
             let (lo, hi) = t
                 .iter()
                 .fold((DVec2::INFINITY, DVec2::NEG_INFINITY), |(lo, hi), &v| {
                     (lo.min(points[v as usize]), hi.max(points[v as usize]))
                 });
             // A margin so that points on a shared edge find both triangles despite rounding.
-            let (x0, y0) = bucket_of(lo - 1e-9, 1.0);
-            let (x1, y1) = bucket_of(hi + 1e-9, 1.0);
+            (bucket_of(lo - 1e-9, 1.0), bucket_of(hi + 1e-9, 1.0))
+        };
+        let mut bucket_start = vec![0u32; N_BUCKETS * N_BUCKETS + 1];
+        for t in &triangles {
+            let ((x0, y0), (x1, y1)) = bucket_range(t);
             for by in y0..=y1 {
                 for bx in x0..=x1 {
-                    buckets[by * N_BUCKETS + bx].push(t_idx as u32);
+                    bucket_start[by * N_BUCKETS + bx + 1] += 1;
+                }
+            }
+        }
+        for b in 0..N_BUCKETS * N_BUCKETS {
+            bucket_start[b + 1] += bucket_start[b];
+        }
+        let mut next = bucket_start.clone();
+        let mut bucket_items = vec![0u32; bucket_start[N_BUCKETS * N_BUCKETS] as usize];
+        for (t_idx, t) in triangles.iter().enumerate() {
+            let ((x0, y0), (x1, y1)) = bucket_range(t);
+            for by in y0..=y1 {
+                for bx in x0..=x1 {
+                    let b = by * N_BUCKETS + bx;
+                    bucket_items[next[b] as usize] = t_idx as u32;
+                    next[b] += 1;
                 }
             }
         }
@@ -180,12 +200,6 @@ impl DirectionTriangulation {
                 }
             })
             .collect();
-        let mut bucket_start = Vec::with_capacity(buckets.len() + 1);
-        bucket_start.push(0u32);
-        for b in &buckets {
-            bucket_start.push(bucket_start[bucket_start.len() - 1] + b.len() as u32);
-        }
-        let bucket_items = buckets.concat();
         Ok(Self {
             n_real,
             triangles,

@@ -261,9 +261,18 @@ impl Shape {
 
     /// The basis values at a pair: 1, the lobe, the retro lobe, the grazing term.
     fn basis(&self, view: DVec3, light: DVec3) -> [f64; NB] {
-        let (ci, co) = (light.z.max(0.0), view.z.max(0.0));
-        let grazing = 1.0 / (ci * co).max(0.0025).sqrt();
-        let e = (view + light).try_normalize().map_or(f64::INFINITY, |h| {
+        self.basis_at(&Pair::new(view, light))
+    }
+
+    /// [`Self::basis`] at a pair whose shape-free terms are computed already.
+    fn basis_at(&self, g: &Pair) -> [f64; NB] {
+        let (lobe, wide) = self.lobes(g);
+        [1.0, lobe, self.retro(g), g.grazing, wide]
+    }
+
+    /// The lobe and the wide lobe at a pair (with the grazing term).
+    fn lobes(&self, g: &Pair) -> (f64, f64) {
+        let e = g.half.map_or(f64::INFINITY, |h| {
             let c = h.dot(self.axis);
             if c <= 1e-6 {
                 return f64::INFINITY;
@@ -271,10 +280,45 @@ impl Shape {
             let (x, y) = (h.dot(self.e1) / c, h.dot(self.e2) / c);
             x * x * self.inv_w2[0] + y * y * self.inv_w2[1]
         });
-        let r = ((view.dot(light) - 1.0) * self.inv_b).exp();
         let wide = (-e / (WIDE * WIDE)).exp();
-        [1.0, (-e).exp() * grazing, r, grazing, wide * grazing]
+        ((-e).exp() * g.grazing, wide * g.grazing)
     }
+
+    /// The retro-reflection lobe at a pair.
+    fn retro(&self, g: &Pair) -> f64 {
+        (g.cos_vl_less_1 * self.inv_b).exp()
+    }
+}
+
+/// What the basis needs of a pair and no shape changes: the half vector, the grazing term
+/// and `v.l - 1`, computed once per sample of a fit (its solves evaluate the basis at every
+/// sample seventy times and more).
+#[derive(Clone, Copy, Debug)]
+struct Pair {
+    half: Option<DVec3>,
+    grazing: f64,
+    cos_vl_less_1: f64,
+}
+
+impl Pair {
+    fn new(view: DVec3, light: DVec3) -> Self {
+        let (ci, co) = (light.z.max(0.0), view.z.max(0.0));
+        Self {
+            half: (view + light).try_normalize(),
+            grazing: 1.0 / (ci * co).max(0.0025).sqrt(),
+            cos_vl_less_1: view.dot(light) - 1.0,
+        }
+    }
+}
+
+/// Which basis values a solve takes from an earlier solve's instead of evaluating them: a
+/// step in the retro width leaves the lobes as they were, and a step in any other shape
+/// parameter the retro lobe, bit for bit (the Jacobian's columns are such steps).
+#[derive(Clone, Copy)]
+enum Known<'a> {
+    Nothing,
+    Lobes(&'a [[f64; NB]]),
+    Retro(&'a [[f64; NB]]),
 }
 
 /// Clamps shape parameters to their bounds.
@@ -290,6 +334,8 @@ fn clamp(p: &mut [f64; 6]) {
 /// The samples of a fit with their loss weights.
 struct Problem<'a> {
     samples: &'a [FitSample],
+    /// Per sample, the shape-free part of its basis.
+    pairs: Vec<Pair>,
     /// Per sample: the loss weight (log-like scaling times the robust weight).
     weights: Vec<f64>,
 }
@@ -299,21 +345,41 @@ const NB: usize = 5;
 /// The wide lobe's widths against the narrow one's.
 const WIDE: f64 = 3.0;
 
-/// The colours of one shape (per channel, per basis function) and its weighted residuals.
+/// The colours of one shape (per channel, per basis function) and its weighted residuals,
+/// with the basis at every sample.
 struct Solved {
     colours: [[f64; NB]; 3],
     residuals: Vec<f64>,
     cost: f64,
+    bases: Vec<[f64; NB]>,
 }
 
 impl Problem<'_> {
     /// The best non-negative colours of `shape`, with every weighted residual (3 per sample).
     fn solve(&self, shape: &Shape) -> Solved {
-        let bases: Vec<[f64; NB]> = self
-            .samples
-            .iter()
-            .map(|s| shape.basis(s.view, s.light))
-            .collect();
+        self.solve_knowing(shape, Known::Nothing)
+    }
+
+    /// [`Self::solve`], with the basis values `known` names taken as they are.
+    fn solve_knowing(&self, shape: &Shape, known: Known) -> Solved {
+        let bases: Vec<[f64; NB]> = match known {
+            Known::Nothing => self.pairs.iter().map(|g| shape.basis_at(g)).collect(),
+            Known::Lobes(b) => self
+                .pairs
+                .iter()
+                .zip(b)
+                .map(|(g, b)| [b[0], b[1], shape.retro(g), b[3], b[4]])
+                .collect(),
+            Known::Retro(b) => self
+                .pairs
+                .iter()
+                .zip(b)
+                .map(|(g, b)| {
+                    let (lobe, wide) = shape.lobes(g);
+                    [b[0], lobe, b[2], b[3], wide]
+                })
+                .collect(),
+        };
         let mut gram = [[0.0; NB]; NB];
         let mut rhs = [[0.0; NB]; 3];
         for ((b, s), &w) in bases.iter().zip(self.samples).zip(&self.weights) {
@@ -340,6 +406,7 @@ impl Problem<'_> {
             colours,
             residuals,
             cost,
+            bases,
         }
     }
 
@@ -355,7 +422,13 @@ impl Problem<'_> {
                 .map(|k| {
                     let mut q = p;
                     q[k] += steps[k];
-                    let r = self.solve(&Shape::new(&q)).residuals;
+                    // Parameter 5 is the retro width: the others leave the retro lobe.
+                    let known = if k == 5 {
+                        Known::Lobes(&cur.bases)
+                    } else {
+                        Known::Retro(&cur.bases)
+                    };
+                    let r = self.solve_knowing(&Shape::new(&q), known).residuals;
                     r.iter()
                         .zip(&cur.residuals)
                         .map(|(a, b)| (a - b) / steps[k])
@@ -413,18 +486,15 @@ pub fn fit(all: &[FitSample], max_samples: usize) -> Option<Fit> {
 /// [`fit`], started from the shape of an earlier fit of the same texel (`start`, for example
 /// one on a subset of its views), with fewer iterations.
 pub fn fit_from(all: &[FitSample], max_samples: usize, start: Option<&Fit>) -> Option<Fit> {
-    let valid: Vec<FitSample> = all
-        .iter()
-        .filter(|s| {
-            s.view.z > 0.0 && s.light.z > 0.0 && s.fr.iter().all(|v| v.is_finite() && *v >= 0.0)
-        })
-        .copied()
-        .collect();
-    if valid.len() < MIN_FIT_SAMPLES {
+    let valid = |s: &&FitSample| {
+        s.view.z > 0.0 && s.light.z > 0.0 && s.fr.iter().all(|v| v.is_finite() && *v >= 0.0)
+    };
+    let n_valid = all.iter().filter(valid).count();
+    if n_valid < MIN_FIT_SAMPLES {
         return None;
     }
-    let stride = valid.len().div_ceil(max_samples);
-    let samples: Vec<FitSample> = valid.iter().step_by(stride).copied().collect();
+    let stride = n_valid.div_ceil(max_samples);
+    let samples: Vec<FitSample> = all.iter().filter(valid).step_by(stride).copied().collect();
     let lum = |s: &FitSample| (s.fr[0] + s.fr[1] + s.fr[2]) / 3.0;
     let mean = samples.iter().map(lum).sum::<f64>() / samples.len() as f64;
     if !(mean > 0.0 && mean.is_finite()) {
@@ -437,6 +507,7 @@ pub fn fit_from(all: &[FitSample], max_samples: usize, start: Option<&Fit>) -> O
         .collect();
     let mut problem = Problem {
         samples: &samples,
+        pairs: samples.iter().map(|s| Pair::new(s.view, s.light)).collect(),
         weights: scale.clone(),
     };
     let (start, iterations) = match start {

@@ -689,9 +689,10 @@ pub(crate) fn blend_targets(
     }
     let mut proxies = vec![f64::INFINITY; n * n];
     let mut view_proxy = vec![0.0; n];
+    let mesh = ViewMesh::new(&views)?;
     for ((samples, rows), fixed) in kinds.iter().zip(&fixed) {
         let forward = Forward {
-            blender: ViewBlender::new(samples, &views, method.view_blend)?,
+            blender: ViewBlender::new(samples, &views, &mesh, method.view_blend),
             fixed,
             grid,
             method,
@@ -774,24 +775,40 @@ pub fn fit_capture(
 pub(crate) struct ViewBlender<'a> {
     samples: &'a Samples<'a>,
     views: &'a Views,
-    tri: DirectionTriangulation,
-    points: Vec<DVec2>,
+    mesh: &'a ViewMesh,
     view_blend: ViewBlend,
 }
 
+/// The triangulation of merged measured views in the parabolic map: built once per set of
+/// views and shared by the blends that read them (with and without the prior, say).
+pub(crate) struct ViewMesh {
+    tri: DirectionTriangulation,
+    points: Vec<DVec2>,
+}
+
+impl ViewMesh {
+    pub(crate) fn new(views: &Views) -> Result<Self, TriangulationError> {
+        Ok(Self {
+            tri: DirectionTriangulation::new(&views.unique)?,
+            points: views.unique.iter().map(|d| parabolic(*d)).collect(),
+        })
+    }
+}
+
 impl<'a> ViewBlender<'a> {
+    /// The blend of `samples` over `views`, triangulated as `mesh`.
     pub(crate) fn new(
         samples: &'a Samples<'a>,
         views: &'a Views,
+        mesh: &'a ViewMesh,
         view_blend: ViewBlend,
-    ) -> Result<Self, TriangulationError> {
-        Ok(Self {
+    ) -> Self {
+        Self {
             samples,
             views,
-            tri: DirectionTriangulation::new(&views.unique)?,
-            points: views.unique.iter().map(|d| parabolic(*d)).collect(),
+            mesh,
             view_blend,
-        })
+        }
     }
 
     /// Where `view` falls among the measured views, and the view blend's own error proxy
@@ -799,13 +816,14 @@ impl<'a> ViewBlender<'a> {
     /// hull).
     fn locate(&self, view: DVec3) -> (Barycentric, f64) {
         let b = self
+            .mesh
             .tri
             .locate(view)
             .expect("target views are on the upper hemisphere");
         let p = parabolic(view);
         let w_all: f64 = b.weights.iter().sum();
         let proxy = (0..3)
-            .map(|k| b.weights[k] * p.distance_squared(self.points[b.indices[k] as usize]))
+            .map(|k| b.weights[k] * p.distance_squared(self.mesh.points[b.indices[k] as usize]))
             .sum::<f64>()
             / w_all.max(f64::MIN_POSITIVE)
             + (1.0 - w_all);
@@ -970,28 +988,44 @@ fn reciprocal_blend(
 ) -> Residual {
     let n = grid.len();
     let mut residual = Residual::default();
-    let forward = out.to_vec();
+    // Proxies at rounding level (a weight of 1 - 1e-16 on a measured vertex) are
+    // measurements.
+    let exact = |e: f64| if e < 1e-12 { 0.0 } else { e };
+    let has_reciprocal = |i: usize, j: usize| {
+        i != j && grid[i].z >= MIN_COS && exact(proxies[i + j * n]).is_finite()
+    };
+    // The reciprocal estimate of (i, j): the forward one of (j, i), rescaled.
+    let reciprocal = |f_r: [f64; 3], i: usize, j: usize| f_r.map(|c| c * grid[j].z / grid[i].z);
     for i in 0..n {
         for j in 0..n {
-            let (a, r) = (j + i * n, i + j * n);
-            // Proxies at rounding level (a weight of 1 - 1e-16 on a measured vertex) are
-            // measurements.
-            let exact = |e: f64| if e < 1e-12 { 0.0 } else { e };
-            let (e_fwd, e_rec) = (exact(proxies[a]), exact(proxies[r]));
-            let (cos_v, cos_l) = (grid[i].z, grid[j].z);
-            if i == j || cos_v < MIN_COS || !e_rec.is_finite() {
+            if !has_reciprocal(i, j)
+                || view_proxy[i] > DENSE_VIEW_PROXY
+                || view_proxy[j] > DENSE_VIEW_PROXY
+            {
                 continue;
             }
-            let rec = forward[r].map(|c| c * cos_l / cos_v);
-            if view_proxy[i] <= DENSE_VIEW_PROXY && view_proxy[j] <= DENSE_VIEW_PROXY {
-                let f = forward[a];
-                residual.diff2 += (0..3).map(|c| (f[c] - rec[c]).powi(2)).sum::<f64>();
-                residual.norm2 += (0..3).map(|c| f[c].powi(2)).sum::<f64>();
-                residual.n += 1;
+            let (f, rec) = (out[j + i * n], reciprocal(out[i + j * n], i, j));
+            residual.diff2 += (0..3).map(|c| (f[c] - rec[c]).powi(2)).sum::<f64>();
+            residual.norm2 += (0..3).map(|c| f[c].powi(2)).sum::<f64>();
+            residual.n += 1;
+        }
+    }
+    // Each pair of targets (i, j) and (j, i) blended from their two forward estimates, in
+    // place (no copy of the forward estimates is needed: each pair reads only its own two).
+    let blended = |f: [f64; 3], rec: [f64; 3], a: usize, r: usize| -> [f64; 3] {
+        let (w_fwd, w_rec) = reciprocal_weights(exact(proxies[a]), exact(proxies[r]));
+        std::array::from_fn(|c| (w_fwd * f[c] + w_rec * rec[c]) / (w_fwd + w_rec))
+    };
+    for i in 0..n {
+        for j in i + 1..n {
+            let (a, r) = (j + i * n, i + j * n);
+            let (fwd_a, fwd_r) = (out[a], out[r]);
+            if has_reciprocal(i, j) {
+                out[a] = blended(fwd_a, reciprocal(fwd_r, i, j), a, r);
             }
-            let (w_fwd, w_rec) = reciprocal_weights(e_fwd, e_rec);
-            let f = forward[a];
-            out[a] = std::array::from_fn(|c| (w_fwd * f[c] + w_rec * rec[c]) / (w_fwd + w_rec));
+            if has_reciprocal(j, i) {
+                out[r] = blended(fwd_r, reciprocal(fwd_a, j, i), r, a);
+            }
         }
     }
     residual

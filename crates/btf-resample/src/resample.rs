@@ -678,7 +678,7 @@ impl TileTexels<'_> {
         values
             .par_chunks_mut(values_per_texel)
             .enumerate()
-            .map(|(t, out)| {
+            .map_init(Vec::new, |rgb, (t, out)| {
                 let texel = TexelSamples {
                     samples: self.samples,
                     tile_len,
@@ -691,6 +691,7 @@ impl TileTexels<'_> {
                     self.grid_dirs,
                     self.interpolation,
                     &texel,
+                    rgb,
                     out,
                 );
                 (self.on_texel)();
@@ -1091,6 +1092,7 @@ fn resample_texel(
     grid_dirs: &[DVec3],
     method: Interpolation,
     texel: &TexelSamples,
+    rgb: &mut Vec<[f64; 3]>,
     values: &mut [f32],
 ) -> Result<TexelOutput, ResampleError> {
     let n_dirs = grid_dirs.len();
@@ -1108,8 +1110,11 @@ fn resample_texel(
         sample: &sample,
     };
     let n_angles = n_dirs * n_dirs;
-    let mut rgb = vec![[0.0f64; 3]; n_angles];
-    let result = interpolate_texel(&capture, grid_dirs, method, &mut rgb)
+    // The worker's buffer, reused from texel to texel (a fresh one per texel was page
+    // faults, a tenth of a run's time in the kernel).
+    rgb.clear();
+    rgb.resize(n_angles, [0.0; 3]);
+    let result = interpolate_texel(&capture, grid_dirs, method, rgb)
         .map_err(|e| ResampleError::Grid(format!("texel at {p_s}: {e}")))?;
     assert_eq!(values.len(), 3 * n_angles, "one texel's output");
     for (angle, v) in rgb.iter().enumerate() {

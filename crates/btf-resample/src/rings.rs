@@ -28,7 +28,7 @@
 
 use crate::fit::Fit;
 use crate::interpolate::{
-    Interpolation, MIN_COS, Prior, Samples, TexelCapture, ViewBlender, Views,
+    Interpolation, MIN_COS, Prior, Samples, TexelCapture, ViewBlender, ViewMesh, Views,
 };
 use crate::select::MARGIN;
 use btf_core::interp::TriangulationError;
@@ -235,8 +235,9 @@ fn ring_errors(
             }
         }
     }
-    let plain_blender = ViewBlender::new(plain, &views, given.view_blend)?;
-    let residual_blender = ViewBlender::new(residual, &views, given.view_blend)?;
+    let mesh = ViewMesh::new(&views)?;
+    let plain_blender = ViewBlender::new(plain, &views, &mesh, given.view_blend);
+    let residual_blender = ViewBlender::new(residual, &views, &mesh, given.view_blend);
     for &(v, l, rho, ring) in &pairs {
         // The target (view l, light v): rho there is f_r times cos(theta_v).
         let want = rho.map(|c| c * v.z / l.z);

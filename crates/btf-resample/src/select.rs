@@ -18,7 +18,8 @@
 use crate::fit::{Fit, MAX_FIT_SAMPLES};
 use crate::interpolate::{
     Interpolation, LightSet, LightValue, MIN_COS, MIN_EXPLAINED, Prior, Quantity, Samples,
-    Selection, TexelCapture, ViewBlend, ViewBlender, Views, fit_capture, reciprocal_weights,
+    Selection, TexelCapture, ViewBlend, ViewBlender, ViewMesh, Views, fit_capture,
+    reciprocal_weights,
 };
 use btf_core::interp::TriangulationError;
 
@@ -167,6 +168,7 @@ pub(crate) fn choose(
     if views.unique.len() < 3 {
         return Ok(given_chosen());
     }
+    let mesh = ViewMesh::new(&views)?;
     // Per (samples, view blend), the estimates at every held-out pair both ways round, once:
     // the candidates with and without reciprocity read the same two.
     let mut errors = [f64::INFINITY; CANDIDATES.len()];
@@ -181,7 +183,7 @@ pub(crate) fn choose(
             (Prior::Fit, Some(s)) => (s, usable.as_ref()),
             (Prior::Fit, None) => continue,
         };
-        let blender = ViewBlender::new(samples, &views, view_blend)?;
+        let blender = ViewBlender::new(samples, &views, &mesh, view_blend);
         let (mut with_rec, mut without) = (0.0, 0.0);
         for &(v, l, rho) in &pairs {
             let (there, back) = (blender.at(v, l), blender.at(l, v));
