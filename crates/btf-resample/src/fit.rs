@@ -730,6 +730,29 @@ mod tests {
     }
 
     #[test]
+    fn the_model_is_reciprocal_bit_for_bit() {
+        // The resampler evaluates it once per pair of grid targets (i, j) and (j, i).
+        let f = Fit {
+            diffuse: [0.1, 0.2, 0.3],
+            lobe: [1.0, 0.5, 0.25],
+            retro: [0.3, 0.1, 0.0],
+            grazing: [0.1, 0.0, 0.05],
+            wide: [0.0, 0.2, 0.1],
+            axis: DVec3::new(0.2, 0.3, 0.9).normalize(),
+            tangent: DVec3::new(0.9, -0.2, 0.0).normalize(),
+            widths: [0.07, 0.4],
+            retro_width: 0.3,
+            explained: 0.9,
+        };
+        let d = dirs(151);
+        for v in &d {
+            for l in &d {
+                assert_eq!(f.eval(*v, *l), f.eval(*l, *v), "{v} {l}");
+            }
+        }
+    }
+
+    #[test]
     fn the_stored_parameters_give_the_same_model() {
         let f = Fit {
             diffuse: [0.1, 0.2, 0.3],

@@ -723,18 +723,26 @@ pub(crate) fn blend_targets(
 /// estimate (an empty target stays zero: no view measured anything there).
 fn add_prior(f: &Fit, grid: &[DVec3], rows: &[bool], proxies: &[f64], out: &mut [[f64; 3]]) {
     let n = grid.len();
-    for (i, view) in grid.iter().enumerate() {
-        if !rows[i] {
-            continue;
-        }
-        for (j, light) in grid.iter().enumerate() {
-            let a = j + i * n;
-            if !proxies[a].is_finite() {
+    let wants = |i: usize, j: usize| rows[i] && proxies[j + i * n].is_finite();
+    // The fit is reciprocal bit for bit (`fit::tests`), so each pair of targets (i, j) and
+    // (j, i) evaluates it once (three exponentials a target, 68 thousand a texel).
+    for i in 0..n {
+        for j in i..n {
+            let (there, back) = (wants(i, j), i != j && wants(j, i));
+            if !(there || back) {
                 continue;
             }
-            let fit = f.eval(*view, *light);
-            let cos = light.z.max(0.0);
-            out[a] = std::array::from_fn(|c| out[a][c] + fit[c] * cos);
+            let fit = f.eval(grid[i], grid[j]);
+            let mut add = |a: usize, light: DVec3| {
+                let cos = light.z.max(0.0);
+                out[a] = std::array::from_fn(|c| out[a][c] + fit[c] * cos);
+            };
+            if there {
+                add(j + i * n, grid[j]);
+            }
+            if back {
+                add(i + j * n, grid[i]);
+            }
         }
     }
 }
