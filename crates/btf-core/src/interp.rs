@@ -84,17 +84,18 @@ pub struct DirectionTriangulation {
 }
 
 /// A triangle as [`DirectionTriangulation::weights_in`] reads it: vertex `a`, the edges
-/// `ab = b - a` and `ac = c - a`, and `det = ab x ac`.
+/// `ab = b - a` and `ac = c - a`, and `1 / (ab x ac)` (multiplied by: a division is
+/// several times slower, and point location tries two or three triangles a query).
 #[derive(Clone, Copy, Debug)]
 struct Corner {
     a: DVec2,
     ab: DVec2,
     ac: DVec2,
-    det: f64,
+    inv_det: f64,
 }
 
 /// Buckets per side of the square that holds the disk, for point location.
-const N_BUCKETS: usize = 32;
+const N_BUCKETS: usize = 64;
 
 impl DirectionTriangulation {
     /// Triangulates `dirs` (unit vectors with z >= 0) plus the zero-weight horizon ring.
@@ -196,7 +197,7 @@ impl DirectionTriangulation {
                     a,
                     ab,
                     ac,
-                    det: ab.perp_dot(ac),
+                    inv_det: 1.0 / ab.perp_dot(ac),
                 }
             })
             .collect();
@@ -264,10 +265,12 @@ impl DirectionTriangulation {
 
     /// Moves a point outside the convex hull radially onto it, keeping its azimuth.
     fn onto_hull(&self, p: DVec2) -> DVec2 {
-        let r = p.length();
-        if r <= self.hull_inradius {
+        // Compared squared, without the root (a point at rounding distance of the inradius
+        // is inside the hull either way, and the projection below leaves it where it is).
+        if p.length_squared() <= self.hull_inradius * self.hull_inradius {
             return p;
         }
+        let r = p.length();
         let dir = p / r;
         let phi = p.y.atan2(p.x);
         let n = self.hull.len();
@@ -281,9 +284,9 @@ impl DirectionTriangulation {
 
     /// Barycentric weights of `p` in triangle `t_idx` (may be negative outside it).
     fn weights_in(&self, t_idx: usize, p: DVec2) -> [f64; 3] {
-        let Corner { a, ab, ac, det } = self.corners[t_idx];
-        let wb = (p - a).perp_dot(ac) / det;
-        let wc = ab.perp_dot(p - a) / det;
+        let Corner { a, ab, ac, inv_det } = self.corners[t_idx];
+        let wb = (p - a).perp_dot(ac) * inv_det;
+        let wc = ab.perp_dot(p - a) * inv_det;
         [1.0 - wb - wc, wb, wc]
     }
 
@@ -291,8 +294,8 @@ impl DirectionTriangulation {
     fn finish(&self, t_idx: usize, w: [f64; 3]) -> Barycentric {
         let tri = self.triangles[t_idx];
         let clamped = w.map(|x| x.max(0.0));
-        let sum: f64 = clamped.iter().sum();
-        let mut weights = clamped.map(|x| x / sum);
+        let inv_sum = 1.0 / (clamped[0] + clamped[1] + clamped[2]);
+        let mut weights = clamped.map(|x| x * inv_sum);
         let real = tri
             .iter()
             .copied()
@@ -334,9 +337,9 @@ impl DirectionTriangulation {
 
 fn bucket_of(p: DVec2, r_h: f64) -> (usize, usize) {
     let cell = |x: f64| {
-        let t = ((x + r_h) / (2.0 * r_h) * N_BUCKETS as f64).floor();
-        // NaN becomes bucket 0 through the saturating cast; callers never pass one.
-        (t.max(0.0) as usize).min(N_BUCKETS - 1)
+        // The saturating cast floors what is not negative and takes the rest (and NaN,
+        // which callers never pass) to bucket 0, without the call `floor` is on x86-64.
+        (((x + r_h) / (2.0 * r_h) * N_BUCKETS as f64) as usize).min(N_BUCKETS - 1)
     };
     (cell(p.x), cell(p.y))
 }
