@@ -616,7 +616,8 @@ impl Views {
     }
 
     /// The mean over merged view `u`'s members of their light blends.
-    fn merged(&self, u: usize, value: &dyn Fn(usize) -> LightValue) -> LightValue {
+    /// (Generic, not `dyn`: it runs for every vertex of every target's view blend.)
+    fn merged(&self, u: usize, value: impl Fn(usize) -> LightValue) -> LightValue {
         let (mut sum, mut proxy, mut n_valid, mut complete) = ([0.0; 3], 0.0, 0.0, true);
         for &m in &self.members[u] {
             match value(m) {
@@ -847,7 +848,7 @@ impl<'a> ViewBlender<'a> {
         b: &Barycentric,
         view: DVec3,
         light: DVec3,
-        fixed: &dyn Fn(usize) -> LightValue,
+        fixed: impl Fn(usize) -> LightValue,
         view_proxy: f64,
     ) -> LightValue {
         let half = (view + light).try_normalize();
@@ -867,8 +868,8 @@ impl<'a> ViewBlender<'a> {
                 _ => None,
             };
             let value = match aligned {
-                Some(l) => self.views.merged(u, &|m| self.samples.light_at(m, l)),
-                None => self.views.merged(u, fixed),
+                Some(l) => self.views.merged(u, |m| self.samples.light_at(m, l)),
+                None => self.views.merged(u, &fixed),
             };
             match value {
                 Some((v, c, e)) => {
@@ -891,10 +892,10 @@ impl<'a> ViewBlender<'a> {
 
     /// The nearest measured view's value at its fixed light, of the views in `order`, with
     /// the proxy of a fill (it bridges at least the whole gap to that view).
-    fn nearest(&self, order: &[usize], fixed: &dyn Fn(usize) -> LightValue) -> LightValue {
+    fn nearest(&self, order: &[usize], fixed: impl Fn(usize) -> LightValue) -> LightValue {
         order
             .iter()
-            .find_map(|&u| self.views.merged(u, fixed))
+            .find_map(|&u| self.views.merged(u, &fixed))
             .map(|(v, _, e)| (v, false, 1.0 + e))
     }
 
