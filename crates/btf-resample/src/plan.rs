@@ -471,6 +471,13 @@ pub(crate) struct Phases {
     pub decode_buffers: u64,
 }
 
+/// The most bytes one texel's footprint in one view's images takes while a run of them is
+/// read (`resample::ViewFootprints`): a 48-byte record and up to 4 x 4 bilinear samples of
+/// four taps, 16 bytes each. A footprint of 16 pixels or more takes 16 bytes a pixel it
+/// covers instead: about 16 bytes a pixel of the image, as the texels' footprints tile the
+/// sample.
+pub(crate) const FOOTPRINT_BYTES: u64 = 48 + 4 * 4 * 4 * 16;
+
 /// Texels whose surfaces the distribution pass computes at once (then keeps only their
 /// points and visibility bits).
 pub(crate) const SURFACE_CHUNK: usize = 1024;
@@ -483,8 +490,11 @@ pub(crate) fn budget_phases(m: &Manifest, opts: &Options, n_texels: usize) -> Ph
     // Samples, output, coverage fractions, and the surface with its visibility flags.
     let n_rot = m.n_rotations() as u64;
     let visibility = n_rot * (m.device.cameras.len() + m.device.leds.len()) as u64;
-    let per_texel = n_images * 12 + values * 4 + 16 + visibility + 160;
     let threads = rayon::current_num_threads() as u64;
+    // Per worker, the footprints of a run of one view's images (`ViewFootprints`): at most
+    // `FOOTPRINT_BYTES` a texel, and 16 bytes a pixel of the image for large footprints.
+    let footprints = threads * FOOTPRINT_BYTES;
+    let per_texel = n_images * 12 + values * 4 + 16 + visibility + 160 + footprints;
     let largest_image = m
         .device
         .cameras
@@ -500,6 +510,7 @@ pub(crate) fn budget_phases(m: &Manifest, opts: &Options, n_texels: usize) -> Ph
     // error proxies (56 per target), and the store-layout output.
     let n_angles = (n_dirs * n_dirs) as u64;
     let per_worker = largest_image
+        + largest_image / 12 * 16
         + n_views * n_dirs as u64 * 48
         + n_images / n_views.max(1) * n_views * 32
         + n_angles * 56
@@ -515,7 +526,8 @@ pub(crate) fn budget_phases(m: &Manifest, opts: &Options, n_texels: usize) -> Ph
     } else {
         0
     };
-    let distribute = threads * (largest_image + texels * 12)
+    let distribute = threads * (largest_image + largest_image / 12 * 16)
+        + texels * (threads * 12 + footprints)
         + texels * (24 + bits + 16)
         + SURFACE_CHUNK as u64 * (visibility + 160)
         + process_headroom(budget);

@@ -395,14 +395,14 @@ impl Totals {
 /// `skip_missing` is on.
 fn sample_or_skip(
     manifest: &Manifest,
-    rig: &Rig,
     r: &btf_capture::ImageRef,
     points: &SamplePoints,
+    footprints: &ViewFootprints,
     column: &mut [[f32; 3]],
     skip_missing: bool,
     skipped: &Mutex<Vec<PathBuf>>,
 ) -> Result<Coverage, ResampleError> {
-    match sample_image(manifest, rig, r, points, column) {
+    match sample_image(manifest, r, points, footprints, column) {
         Ok(c) => Ok(c),
         Err(e) if skip_missing && matches!(e, ResampleError::Image(_)) => {
             // A failed read may have written part of the column: mask it all.
@@ -434,6 +434,7 @@ pub fn resample_planned(
     let texels = plan.texels.clone();
     let tile_texels = plan.tile_texels;
     let refs = manifest.image_refs();
+    let runs = view_runs(&refs);
     let rig = Rig::new(manifest);
     let header = store_header(manifest, opts);
     // A killed run's half-written store (under its temporary name) goes before this one
@@ -482,6 +483,7 @@ pub fn resample_planned(
                     manifest,
                     rig: &rig,
                     refs: &refs,
+                    runs: &runs,
                     tiles: group,
                     surfaces_of: &surfaces_of,
                     relief: relief.is_some(),
@@ -511,25 +513,47 @@ pub fn resample_planned(
                 None => {
                     samples.fill([f32::NAN; 3]);
                     let points = SamplePoints::of(&surfaces, half_texel);
-                    let counts: Vec<Coverage> = refs
+                    // Each run of images of one view in its slice of the buffer.
+                    let mut rest = &mut samples[..];
+                    let mut slices = Vec::with_capacity(runs.len());
+                    for run in &runs {
+                        let (slice, tail) = rest.split_at_mut(run.len() * tile_len);
+                        slices.push(slice);
+                        rest = tail;
+                    }
+                    let counts: Vec<Vec<Coverage>> = runs
                         .par_iter()
-                        .zip(samples.par_chunks_mut(tile_len))
-                        .map(|(r, chunk)| {
-                            let c = sample_or_skip(
+                        .zip(slices)
+                        .map(|(run, slice)| {
+                            let first = &refs[run.start];
+                            let footprints = ViewFootprints::new(
                                 manifest,
                                 &rig,
-                                r,
+                                first.rotation,
+                                first.camera,
                                 &points,
-                                chunk,
-                                opts.skip_missing,
-                                &skipped,
                             );
-                            images_read.fetch_add(1, Ordering::Relaxed);
-                            on_image();
-                            c
+                            refs[run.clone()]
+                                .iter()
+                                .zip(slice.chunks_mut(tile_len))
+                                .map(|(r, chunk)| {
+                                    let c = sample_or_skip(
+                                        manifest,
+                                        r,
+                                        &points,
+                                        &footprints,
+                                        chunk,
+                                        opts.skip_missing,
+                                        &skipped,
+                                    );
+                                    images_read.fetch_add(1, Ordering::Relaxed);
+                                    on_image();
+                                    c
+                                })
+                                .collect::<Result<_, _>>()
                         })
                         .collect::<Result<_, _>>()?;
-                    counts.iter().for_each(|c| totals.coverage.add(c));
+                    counts.iter().flatten().for_each(|c| totals.coverage.add(c));
                 }
             }
 
@@ -706,6 +730,8 @@ struct Distribution<'a> {
     manifest: &'a Manifest,
     rig: &'a Rig,
     refs: &'a [btf_capture::ImageRef],
+    /// The images in runs of one view ([`view_runs`]).
+    runs: &'a [Range<usize>],
     /// The group's tiles (consecutive).
     tiles: &'a [Range<usize>],
     surfaces_of: &'a (dyn Fn(Range<usize>) -> Vec<TexelSurface> + Sync),
@@ -737,34 +763,40 @@ fn distribute(
         let chunk = (d.surfaces_of)(start..(start + SURFACE_CHUNK).min(texels.end));
         chunk.iter().for_each(|s| points.push(s));
     }
-    let counts: Vec<Coverage> = d
-        .refs
+    let counts: Vec<Vec<Coverage>> = d
+        .runs
         .par_iter()
-        .enumerate()
         .map_init(
             || vec![[f32::NAN; 3]; points.len()],
-            |column, (i, r)| {
-                column.fill([f32::NAN; 3]);
-                let c = sample_or_skip(
-                    d.manifest,
-                    d.rig,
-                    r,
-                    &points,
-                    column,
-                    d.skip_missing,
-                    d.skipped,
-                )?;
-                for (k, tile) in d.tiles.iter().enumerate() {
-                    let local = tile.start - texels.start..tile.end - texels.start;
-                    buckets.write(k, i, &column[local])?;
-                }
-                d.images_read.fetch_add(1, Ordering::Relaxed);
-                (d.on_image)();
-                Ok(c)
+            |column, run| {
+                let first = &d.refs[run.start];
+                let footprints =
+                    ViewFootprints::new(d.manifest, d.rig, first.rotation, first.camera, &points);
+                run.clone()
+                    .map(|i| {
+                        column.fill([f32::NAN; 3]);
+                        let c = sample_or_skip(
+                            d.manifest,
+                            &d.refs[i],
+                            &points,
+                            &footprints,
+                            column,
+                            d.skip_missing,
+                            d.skipped,
+                        )?;
+                        for (k, tile) in d.tiles.iter().enumerate() {
+                            let local = tile.start - texels.start..tile.end - texels.start;
+                            buckets.write(k, i, &column[local])?;
+                        }
+                        d.images_read.fetch_add(1, Ordering::Relaxed);
+                        (d.on_image)();
+                        Ok(c)
+                    })
+                    .collect::<Result<_, ResampleError>>()
             },
         )
         .collect::<Result<_, ResampleError>>()?;
-    counts.iter().for_each(|c| coverage.add(c));
+    counts.iter().flatten().for_each(|c| coverage.add(c));
     Ok(buckets)
 }
 
@@ -787,12 +819,134 @@ impl TexelSamples<'_> {
     }
 }
 
-/// Reads one image and writes its rho sample for every texel of the tile into `out`.
+/// At most this many images of one view share the footprints found for them (a run of
+/// images is one worker's job: long enough that the footprints cost little, short enough
+/// that a capture of few views still spreads over the cores).
+const MAX_RUN: usize = 32;
+
+/// The images in runs of at most [`MAX_RUN`], each of one view (rotation and camera): the
+/// manifest lists a view's images together.
+fn view_runs(refs: &[btf_capture::ImageRef]) -> Vec<Range<usize>> {
+    let mut runs: Vec<Range<usize>> = Vec::new();
+    for (i, r) in refs.iter().enumerate() {
+        match runs.last_mut() {
+            Some(run)
+                if run.len() < MAX_RUN
+                    && (refs[run.start].rotation, refs[run.start].camera)
+                        == (r.rotation, r.camera) =>
+            {
+                run.end = i + 1;
+            }
+            _ => runs.push(i..i + 1),
+        }
+    }
+    runs
+}
+
+/// One tap of a footprint: a pixel (column, row) and its weight.
+type Tap = (usize, usize, f64);
+
+/// Where the texels' footprints lie in the images of one view (rotation and camera): the
+/// pixels each averages with their weights, and whether the block of pixels they span stays
+/// on the physical sample. The same for every LED of the view, so found once for a run of
+/// its images rather than once per image (the projections were a tenth of resampling).
+struct ViewFootprints {
+    /// Per texel: its footprint, or why no image of the view has a sample of it.
+    texels: Vec<Result<Footprint, Masked>>,
+    /// Every footprint's taps: the pixels (`row * width + column`) and their weights.
+    pixels: Vec<usize>,
+    weights: Vec<f64>,
+}
+
+/// One texel's footprint in a view's images.
+struct Footprint {
+    /// Its taps in [`ViewFootprints::pixels`] and `weights`.
+    taps: Range<usize>,
+    /// Whether the pixel block of its taps sees the physical sample (else: masked as edge).
+    on_sample: bool,
+    /// The texel's surface point in the world.
+    p_w: DVec3,
+}
+
+impl ViewFootprints {
+    /// The footprints of `points` in the images of `camera` at turntable `rotation`.
+    fn new(m: &Manifest, rig: &Rig, rotation: u32, camera: u32, points: &SamplePoints) -> Self {
+        let cam = &m.device.cameras[camera as usize];
+        let rot = &rig.to_world[rotation as usize];
+        let normal_w = *rot * DVec3::Z;
+        // Only footprints that leave the physical sample (material region plus margin) mix
+        // in the background.
+        let half = m.sample.physical_half_mm();
+        // The footprint's rays meet the plane through the texel's surface point parallel to
+        // the sample (z = 0 for a flat sample).
+        let on_sample = |px: DVec2, z: f64| {
+            let d = cam.pixel_ray(px);
+            let denom = d.dot(normal_w);
+            if denom >= 0.0 {
+                return false;
+            }
+            let hit = cam.centre() + d * ((z - cam.centre().dot(normal_w)) / denom);
+            let q = rot.transpose() * hit;
+            q.x.abs() <= half[0] && q.y.abs() <= half[1]
+        };
+        let [width, height] = cam.image_size.map(f64::from);
+        let (mut pixels, mut weights) = (Vec::new(), Vec::new());
+        let mut taps = Vec::new();
+        let texels = points
+            .points
+            .iter()
+            .enumerate()
+            .map(|(t, p_s)| {
+                let p_w = *rot * *p_s;
+                let px = cam.project(p_w).ok_or(Masked::Outside)?;
+                let footprint = Geometry {
+                    width,
+                    height,
+                    on_sample: &on_sample,
+                    z: p_s.z,
+                };
+                taps.clear();
+                let on_sample = match points.edges.get(t) {
+                    Some(edges) => {
+                        let corners = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+                            .map(|(a, b)| cam.project(*rot * (*p_s + a * edges[0] + b * edges[1])));
+                        match corners {
+                            [Some(a), Some(b), Some(c), Some(d)] => {
+                                footprint.area([a, b, c, d], px, &mut taps)
+                            }
+                            _ => Err(Masked::Outside),
+                        }
+                    }
+                    None => footprint.bilinear(px, &mut taps),
+                };
+                let on_sample = on_sample?;
+                let start = pixels.len();
+                for &(i, j, w) in &taps {
+                    pixels.push(j * cam.image_size[0] as usize + i);
+                    weights.push(w);
+                }
+                Ok(Footprint {
+                    taps: start..pixels.len(),
+                    on_sample,
+                    p_w,
+                })
+            })
+            .collect();
+        Self {
+            texels,
+            pixels,
+            weights,
+        }
+    }
+}
+
+/// Reads one image and writes its rho sample for every texel of the tile into `out`, the
+/// texels' footprints in its view being `footprints`.
 fn sample_image(
     m: &Manifest,
-    rig: &Rig,
     r: &btf_capture::ImageRef,
     points: &SamplePoints,
+    footprints: &ViewFootprints,
     out: &mut [[f32; 3]],
 ) -> Result<Coverage, ResampleError> {
     let image = read_rgb(&r.path).map_err(ResampleError::Image)?;
@@ -807,27 +961,14 @@ fn sample_image(
         });
     }
     let led = &m.device.leds[r.led as usize];
-    let rot = &rig.to_world[r.rotation as usize];
-    let normal_w = *rot * DVec3::Z;
-    // Only footprints that leave the physical sample (material region plus margin) mix in
-    // the background.
-    let half = m.sample.physical_half_mm();
     let saturation = m
         .sensor
         .saturation
         .map(|s| s as f32)
         .unwrap_or(f32::INFINITY);
-    // The footprint's rays meet the plane through the texel's surface point parallel to
-    // the sample (z = 0 for a flat sample).
-    let on_sample = |px: DVec2, z: f64| {
-        let d = cam.pixel_ray(px);
-        let denom = d.dot(normal_w);
-        if denom >= 0.0 {
-            return false;
-        }
-        let hit = cam.centre() + d * ((z - cam.centre().dot(normal_w)) / denom);
-        let q = rot.transpose() * hit;
-        q.x.abs() <= half[0] && q.y.abs() <= half[1]
+    let pixels = Pixels {
+        image: &image,
+        saturation,
     };
     let mut cov = Coverage {
         samples: points.len() as u64,
@@ -835,34 +976,23 @@ fn sample_image(
     };
     let view = r.rotation as usize * m.device.cameras.len() + r.camera as usize;
     let light = r.rotation as usize * m.device.leds.len() + r.led as usize;
-    for (t, (p_s, slot)) in points.points.iter().zip(out.iter_mut()).enumerate() {
+    for (t, (footprint, slot)) in footprints.texels.iter().zip(out.iter_mut()).enumerate() {
         if !points.visible(t, view, light) {
             cov.masked_occluded += 1;
             continue;
         }
-        let p_w = *rot * *p_s;
-        let Some(px) = cam.project(p_w) else {
-            cov.masked_outside += 1;
-            continue;
-        };
-        let footprint = Pixels {
-            image: &image,
-            saturation,
-            on_sample: &on_sample,
-            z: p_s.z,
-        };
-        let value = match points.edges.get(t) {
-            Some(edges) => {
-                let corners = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
-                    .map(|(a, b)| cam.project(*rot * (*p_s + a * edges[0] + b * edges[1])));
-                match corners {
-                    [Some(a), Some(b), Some(c), Some(d)] => footprint.area([a, b, c, d], px),
-                    _ => Err(Masked::Outside),
-                }
+        let value = footprint.as_ref().map_err(|why| *why).and_then(|f| {
+            let value = pixels.mean(
+                &footprints.pixels[f.taps.clone()],
+                &footprints.weights[f.taps.clone()],
+            )?;
+            if f.on_sample {
+                Ok((value, f.p_w))
+            } else {
+                Err(Masked::Edge)
             }
-            None => footprint.bilinear(px),
-        };
-        let value = match value {
+        });
+        let (value, p_w) = match value {
             Ok(v) => v,
             Err(why) => {
                 match why {
@@ -883,12 +1013,13 @@ fn sample_image(
 }
 
 /// A texel footprint of at least this many pixels' area takes the mean of the pixels whose
-/// centres it covers; a smaller one, the supersampled bilinear mean ([`Pixels::supersampled`]).
+/// centres it covers; a smaller one, the supersampled bilinear mean ([`Geometry::supersampled`]).
 const MIN_COVERED_PIXELS: usize = 16;
 /// The most bilinear samples along a side of a footprint that covers few pixel centres.
 const MAX_SUPERSAMPLES: usize = 4;
 
 /// Why a sample is masked.
+#[derive(Clone, Copy, Debug)]
 enum Masked {
     Outside,
     NonFinite,
@@ -900,24 +1031,17 @@ enum Masked {
 struct Pixels<'a> {
     image: &'a btf_capture::RgbImage,
     saturation: f32,
-    /// Whether a point of the image (pixel units) sees the physical sample at height `z`.
-    on_sample: &'a dyn Fn(DVec2, f64) -> bool,
-    z: f64,
 }
 
 impl Pixels<'_> {
-    /// The mean of the pixels `taps` (index, weight), masked for a non-finite or saturated
-    /// pixel, or for a pixel block `[x0, x1] x [y0, y1]` (pixel units) that leaves the sample.
-    fn mean(
-        &self,
-        taps: impl Iterator<Item = (usize, usize, f64)>,
-        block: [f64; 4],
-    ) -> Result<[f64; 3], Masked> {
+    /// The mean of the pixels `pixels` (`row * width + column`) with weights `weights`,
+    /// masked for a non-finite or saturated pixel.
+    fn mean(&self, pixels: &[usize], weights: &[f64]) -> Result<[f64; 3], Masked> {
         let mut value = [0.0f64; 3];
         let mut w_sum = 0.0;
         let (mut non_finite, mut saturated) = (false, false);
-        for (ti, tj, w) in taps {
-            let p = self.image.at(ti, tj);
+        for (&k, &w) in pixels.iter().zip(weights) {
+            let p = self.image.pixels[k];
             non_finite |= p.iter().any(|v| !v.is_finite());
             saturated |= p.iter().any(|&v| v >= self.saturation);
             for c in 0..3 {
@@ -931,30 +1055,44 @@ impl Pixels<'_> {
         if saturated {
             return Err(Masked::Saturated);
         }
-        let [x0, x1, y0, y1] = block;
+        Ok(value.map(|v| v / w_sum.max(f64::MIN_POSITIVE)))
+    }
+}
+
+/// A footprint's place in the images of one view, as taps: the images' size, and whether a
+/// point of them sees the physical sample at height `z`. The `Ok` of each footprint is
+/// whether the block of pixels its taps span stays on the sample.
+struct Geometry<'a> {
+    width: f64,
+    height: f64,
+    /// Whether a point of the image (pixel units) sees the physical sample at height `z`.
+    on_sample: &'a dyn Fn(DVec2, f64) -> bool,
+    z: f64,
+}
+
+impl Geometry<'_> {
+    /// Whether the pixel block `[x0, x1] x [y0, y1]` (pixel units) stays on the sample.
+    fn block_on_sample(&self, [x0, x1, y0, y1]: [f64; 4]) -> bool {
         let corners = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)];
-        if !corners
+        corners
             .iter()
             .all(|&(x, y)| (self.on_sample)(DVec2::new(x, y), self.z))
-        {
-            return Err(Masked::Edge);
-        }
-        Ok(value.map(|v| v / w_sum.max(f64::MIN_POSITIVE)))
     }
 
     /// The bilinear sample at `px` (pixel centres at `i + 0.5`): a point footprint.
-    fn bilinear(&self, px: DVec2) -> Result<[f64; 3], Masked> {
-        let (taps, [x0, y0]) = self.bilinear_taps(px, 1.0).ok_or(Masked::Outside)?;
+    fn bilinear(&self, px: DVec2, taps: &mut Vec<Tap>) -> Result<bool, Masked> {
+        let (four, [x0, y0]) = self.bilinear_taps(px, 1.0).ok_or(Masked::Outside)?;
+        taps.extend(four);
         // The footprint of the four pixels spans [i, i + 2] x [j, j + 2] in pixel units.
-        self.mean(taps.into_iter(), [x0, x0 + 2.0, y0, y0 + 2.0])
+        Ok(self.block_on_sample([x0, x0 + 2.0, y0, y0 + 2.0]))
     }
 
     /// The four pixels (index, weight times `scale`) of the bilinear sample at `px`, and the
     /// first one's corner; `None` where they are not all in the image.
-    fn bilinear_taps(&self, px: DVec2, scale: f64) -> Option<([(usize, usize, f64); 4], [f64; 2])> {
+    fn bilinear_taps(&self, px: DVec2, scale: f64) -> Option<([Tap; 4], [f64; 2])> {
         let (x, y) = (px.x - 0.5, px.y - 0.5);
         let (x0, y0) = (x.floor(), y.floor());
-        let (w, h) = (self.image.width as f64, self.image.height as f64);
+        let (w, h) = (self.width, self.height);
         if !(x0 >= 0.0 && y0 >= 0.0 && x0 + 1.0 < w && y0 + 1.0 < h) {
             return None;
         }
@@ -977,8 +1115,8 @@ impl Pixels<'_> {
     /// pixel to the next as a grazing view's thin footprint moved: felt-mat at 24 steps
     /// measured 0.0540 with it and 0.0521 with the supersampled mean, the default material
     /// 0.0448 and 0.0430.)
-    fn area(&self, quad: [DVec2; 4], px: DVec2) -> Result<[f64; 3], Masked> {
-        let (w, h) = (self.image.width as f64, self.image.height as f64);
+    fn area(&self, quad: [DVec2; 4], px: DVec2, taps: &mut Vec<Tap>) -> Result<bool, Masked> {
+        let (w, h) = (self.width, self.height);
         let lo = quad
             .iter()
             .fold(DVec2::splat(f64::INFINITY), |a, q| a.min(*q));
@@ -996,7 +1134,7 @@ impl Pixels<'_> {
                 .sum::<f64>()
                 .abs();
         if area < MIN_COVERED_PIXELS as f64 {
-            return self.supersampled(quad, px);
+            return self.supersampled(quad, px, taps);
         }
         // A convex quadrilateral: a point is inside when it is on the same side of every
         // edge (either orientation, as the projection may mirror it).
@@ -1011,8 +1149,7 @@ impl Pixels<'_> {
         };
         let (i0, i1) = ((lo.x - 0.5).ceil() as usize, (hi.x - 0.5).floor() as isize);
         let (j0, j1) = ((lo.y - 0.5).ceil() as usize, (hi.y - 0.5).floor() as isize);
-        // The covered pixels and the block they span, without allocating (this runs once
-        // per texel and image).
+        // The covered pixels and the block they span.
         let mut block: Option<[usize; 4]> = None;
         let mut n = 0usize;
         let covered = (j0 as isize..=j1)
@@ -1025,11 +1162,11 @@ impl Pixels<'_> {
             }));
         }
         let Some([bi0, bi1, bj0, bj1]) = block else {
-            return self.supersampled(quad, px);
+            return self.supersampled(quad, px, taps);
         };
         let w = 1.0 / n as f64;
-        let edges = [bi0 as f64, bi1 as f64 + 1.0, bj0 as f64, bj1 as f64 + 1.0];
-        self.mean(covered.map(|(i, j)| (i, j, w)), edges)
+        taps.extend(covered.map(|(i, j)| (i, j, w)));
+        Ok(self.block_on_sample([bi0 as f64, bi1 as f64 + 1.0, bj0 as f64, bj1 as f64 + 1.0]))
     }
 
     /// The mean of bilinear samples on a grid over the projected square `quad`, at most a
@@ -1037,14 +1174,19 @@ impl Pixels<'_> {
     /// texel): for a texel that covers few pixel centres, whose mean would jump from one
     /// pixel to the next as the footprint moves (a grazing view's thin footprint); one
     /// sample at the centre's projection `px` for a texel smaller than a pixel.
-    fn supersampled(&self, quad: [DVec2; 4], px: DVec2) -> Result<[f64; 3], Masked> {
+    fn supersampled(
+        &self,
+        quad: [DVec2; 4],
+        px: DVec2,
+        taps: &mut Vec<Tap>,
+    ) -> Result<bool, Masked> {
         let side = |a: usize, b: usize, c: usize, d: usize| {
             let l = quad[a].distance(quad[b]).max(quad[c].distance(quad[d]));
             (l.ceil() as usize).clamp(1, MAX_SUPERSAMPLES)
         };
         let (ku, kv) = (side(0, 1, 3, 2), side(0, 3, 1, 2));
         if ku == 1 && kv == 1 {
-            return self.bilinear(px);
+            return self.bilinear(px, taps);
         }
         let point = |s: usize| {
             let (u, v) = (
@@ -1063,10 +1205,13 @@ impl Pixels<'_> {
             f64::INFINITY,
             f64::NEG_INFINITY,
         ];
+        let start = taps.len();
         for s in 0..ku * kv {
-            let (_, [x0, y0]) = self
-                .bilinear_taps(point(s), weight)
-                .ok_or(Masked::Outside)?;
+            let Some((four, [x0, y0])) = self.bilinear_taps(point(s), weight) else {
+                taps.truncate(start);
+                return Err(Masked::Outside);
+            };
+            taps.extend(four);
             block = [
                 block[0].min(x0),
                 block[1].max(x0 + 2.0),
@@ -1074,12 +1219,7 @@ impl Pixels<'_> {
                 block[3].max(y0 + 2.0),
             ];
         }
-        // Every sample's taps are in the image (checked above).
-        let taps = (0..ku * kv).flat_map(|s| {
-            self.bilinear_taps(point(s), weight)
-                .map_or([(0, 0, 0.0); 4], |(t, _)| t)
-        });
-        self.mean(taps, block)
+        Ok(self.block_on_sample(block))
     }
 }
 
@@ -1174,6 +1314,30 @@ mod tests {
         Manifest::parse(&text, Path::new("m.toml"), Path::new(".")).unwrap()
     }
 
+    /// The mean of `image` over the taps `footprint` finds in it (the whole image on the
+    /// sample, nothing saturated).
+    fn footprint_mean(
+        image: &btf_capture::RgbImage,
+        footprint: impl Fn(&Geometry, &mut Vec<Tap>) -> Result<bool, Masked>,
+    ) -> [f64; 3] {
+        let on_sample = |_: DVec2, _: f64| true;
+        let geometry = Geometry {
+            width: image.width as f64,
+            height: image.height as f64,
+            on_sample: &on_sample,
+            z: 0.0,
+        };
+        let mut taps = Vec::new();
+        assert!(footprint(&geometry, &mut taps).unwrap(), "on the sample");
+        let pixels = Pixels {
+            image,
+            saturation: f32::INFINITY,
+        };
+        let index: Vec<usize> = taps.iter().map(|t| t.1 * image.width + t.0).collect();
+        let weights: Vec<f64> = taps.iter().map(|t| t.2).collect();
+        pixels.mean(&index, &weights).unwrap()
+    }
+
     /// A checkerboard four checks to a texel, seen by the zenith camera: the area footprint
     /// reads every texel as its area average (half and half), where the point footprint
     /// reads whichever check the centre falls on.
@@ -1208,13 +1372,6 @@ mod tests {
                 image.pixels[j * w + i] = [value(q.x, q.y); 3];
             }
         }
-        let on_sample = |_: DVec2, _: f64| true;
-        let pixels = Pixels {
-            image: &image,
-            saturation: f32::INFINITY,
-            on_sample: &on_sample,
-            z: 0.0,
-        };
         let half = 0.5 * texel_mm;
         let (mut worst_area, mut worst_point) = (0.0f64, 0.0f64);
         for t in (7 * 15 + 3)..(7 * 15 + 12) {
@@ -1223,8 +1380,8 @@ mod tests {
             let quad = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)].map(|(a, b)| {
                 project_sample_point(&m, 0, 0, p + DVec3::new(a * half, b * half, 0.0)).unwrap()
             });
-            let area = pixels.area(quad, px).ok().unwrap()[0];
-            let point = pixels.bilinear(px).ok().unwrap()[0];
+            let area = footprint_mean(&image, |g, taps| g.area(quad, px, taps))[0];
+            let point = footprint_mean(&image, |g, taps| g.bilinear(px, taps))[0];
             worst_area = worst_area.max((area - 0.5).abs());
             worst_point = worst_point.max((point - 0.5).abs());
         }
@@ -1233,6 +1390,13 @@ mod tests {
         );
         assert!(worst_area < 0.02, "area footprint: {worst_area}");
         assert!(worst_point > 0.45, "point footprint: {worst_point}");
+    }
+
+    #[test]
+    fn the_budget_plans_for_the_largest_small_footprint() {
+        let largest = std::mem::size_of::<Result<Footprint, Masked>>()
+            + MAX_SUPERSAMPLES * MAX_SUPERSAMPLES * 4 * std::mem::size_of::<(usize, f64)>();
+        assert!(largest as u64 <= crate::plan::FOOTPRINT_BYTES, "{largest}");
     }
 
     #[test]
@@ -1248,20 +1412,13 @@ mod tests {
                 image.pixels[j * w + i] = [ramp(i as f64 + 0.5, j as f64 + 0.5) as f32; 3];
             }
         }
-        let on_sample = |_: DVec2, _: f64| true;
-        let pixels = Pixels {
-            image: &image,
-            saturation: f32::INFINITY,
-            on_sample: &on_sample,
-            z: 0.0,
-        };
         let mut covered_jump = 0.0f64;
         for k in 0..20 {
             let c = DVec2::new(6.0 + 0.05 * k as f64, 7.3);
             // A thin footprint, 3 x 0.8 pixels, as a grazing view sees a texel.
             let quad = [(-1.5, -0.4), (1.5, -0.4), (1.5, 0.4), (-1.5, 0.4)]
                 .map(|(a, b)| c + DVec2::new(a, b));
-            let got = pixels.area(quad, c).ok().unwrap()[0];
+            let got = footprint_mean(&image, |g, taps| g.area(quad, c, taps))[0];
             assert!((got - ramp(c.x, c.y)).abs() < 1e-5, "{got} at {c}");
             // The old rule: the mean of the covered pixel centres.
             let covered: Vec<f64> = (0..w)
@@ -1323,7 +1480,8 @@ mod tests {
             + 3 * n_dirs * n_dirs * size_of::<f32>()
             + size_of::<[f32; 4]>()
             + size_of::<TexelSurface>()
-            + flags * size_of::<bool>();
+            + flags * size_of::<bool>()
+            + rayon::current_num_threads() * crate::plan::FOOTPRINT_BYTES as usize;
         assert!(
             model as usize >= allocated && model as usize <= allocated + 16,
             "model {model} bytes per texel, allocated {allocated}"
