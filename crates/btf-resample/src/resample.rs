@@ -702,7 +702,7 @@ impl TileTexels<'_> {
         values
             .par_chunks_mut(values_per_texel)
             .enumerate()
-            .map_init(Vec::new, |rgb, (t, out)| {
+            .map_init(TexelScratch::default, |scratch, (t, out)| {
                 let texel = TexelSamples {
                     samples: self.samples,
                     tile_len,
@@ -715,7 +715,7 @@ impl TileTexels<'_> {
                     self.grid_dirs,
                     self.interpolation,
                     &texel,
-                    rgb,
+                    scratch,
                     out,
                 );
                 (self.on_texel)();
@@ -803,6 +803,14 @@ fn distribute(
 /// Measured views (rotations x cameras).
 fn n_views_of(m: &Manifest) -> usize {
     m.n_rotations() * m.device.cameras.len()
+}
+
+/// A worker's buffers, reused from one texel to the next (a fresh one per texel was page
+/// faults, a tenth of a run's time in the kernel): the texel's samples and its output.
+#[derive(Default)]
+struct TexelScratch {
+    samples: Vec<Option<[f32; 3]>>,
+    rgb: Vec<[f64; 3]>,
 }
 
 /// The samples of one texel: column `t` of an image-major tile buffer.
@@ -1232,16 +1240,21 @@ fn resample_texel(
     grid_dirs: &[DVec3],
     method: Interpolation,
     texel: &TexelSamples,
-    rgb: &mut Vec<[f64; 3]>,
+    scratch: &mut TexelScratch,
     values: &mut [f32],
 ) -> Result<TexelOutput, ResampleError> {
     let n_dirs = grid_dirs.len();
     let n_led = m.device.leds.len();
     let p_s = surface.point;
     let g = rig.geometry(surface);
+    // The texel's column of the image-major tile gathered once: the interpolation reads
+    // each sample several times, and the column is a cache line an image apart.
+    let TexelScratch { rgb, samples } = scratch;
+    samples.clear();
+    samples.extend((0..texel.samples.len() / texel.tile_len).map(|i| texel.get(i)));
     let sample = |view: usize, k: usize| {
         let led = g.light_leds[g.light_set_of_view[view]][k];
-        texel.get(view * n_led + led).map(|v| v.map(f64::from))
+        samples[view * n_led + led].map(|v| v.map(f64::from))
     };
     let capture = TexelCapture {
         views: &g.views,
@@ -1250,8 +1263,6 @@ fn resample_texel(
         sample: &sample,
     };
     let n_angles = n_dirs * n_dirs;
-    // The worker's buffer, reused from texel to texel (a fresh one per texel was page
-    // faults, a tenth of a run's time in the kernel).
     rgb.clear();
     rgb.resize(n_angles, [0.0; 3]);
     let result = interpolate_texel(&capture, grid_dirs, method, rgb)
