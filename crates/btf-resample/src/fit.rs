@@ -392,7 +392,7 @@ impl Problem<'_> {
                 }
             }
         }
-        let colours: [[f64; NB]; 3] = std::array::from_fn(|c| nnls(&gram, &rhs[c]));
+        let colours = nnls(&gram, &rhs);
         let mut residuals = Vec::with_capacity(3 * bases.len());
         for ((b, s), &w) in bases.iter().zip(self.samples).zip(&self.weights) {
             let sw = w.sqrt();
@@ -599,82 +599,105 @@ fn initial_shape(samples: &[FitSample], lum: impl Fn(&FitSample) -> f64) -> [f64
     ]
 }
 
-/// The non-negative least-squares solution of `min x'Gx - 2 x'b` over `x >= 0` with [`NB`]
-/// unknowns, by trying every set of free variables (thirty-one) and keeping the best feasible.
-fn nnls(g: &[[f64; NB]; NB], b: &[f64; NB]) -> [f64; NB] {
+/// The non-negative least-squares solutions of `min x'Gx - 2 x'b_c` over `x >= 0` with
+/// [`NB`] unknowns, for the three channels' `b_c` at once, by trying every set of free
+/// variables (thirty-one) and keeping the best feasible. The channels share `G`, so each
+/// set's elimination serves all three (each channel's arithmetic is what it would be alone).
+fn nnls(g: &[[f64; NB]; NB], b: &[[f64; NB]; 3]) -> [[f64; NB]; 3] {
     // The unconstrained minimum, where it is feasible, is the answer (the objective is
-    // convex): most shapes need no more than this one solve.
+    // convex).
     let mut a = [[0.0; 6]; 6];
-    let mut r = [0.0; 6];
+    let mut r = [[0.0; 6]; 3];
     for i in 0..NB {
         a[i][..NB].copy_from_slice(&g[i]);
         a[i][i] += 1e-12 * (g[i][i] + 1e-30);
-        r[i] = b[i];
+        (0..3).for_each(|c| r[c][i] = b[c][i]);
     }
-    if let Some(sol) = solve_n(a, r, NB)
-        && sol[..NB].iter().all(|&v| v >= 0.0)
-    {
-        return std::array::from_fn(|i| sol[i]);
+    let mut done = [None; 3];
+    for (c, sol) in solve_n(a, r, NB).into_iter().enumerate() {
+        if let Some(sol) = sol
+            && sol[..NB].iter().all(|&v| v >= 0.0)
+        {
+            done[c] = Some(std::array::from_fn(|i| sol[i]));
+        }
     }
-    let mut best = ([0.0; NB], 0.0);
+    if let [Some(x0), Some(x1), Some(x2)] = done {
+        return [x0, x1, x2];
+    }
+    let mut best = [([0.0; NB], 0.0); 3];
     for mask in 1u32..(1 << NB) - 1 {
-        let free: Vec<usize> = (0..NB).filter(|i| mask & (1 << i) != 0).collect();
-        let n = free.len();
+        let mut free = [0usize; NB];
+        let mut n = 0;
+        for i in (0..NB).filter(|i| mask & (1 << i) != 0) {
+            free[n] = i;
+            n += 1;
+        }
+        let free = &free[..n];
         let mut a = [[0.0; 6]; 6];
-        let mut r = [0.0; 6];
+        let mut r = [[0.0; 6]; 3];
         for (i, &fi) in free.iter().enumerate() {
             for (j, &fj) in free.iter().enumerate() {
                 a[i][j] = g[fi][fj];
             }
             a[i][i] += 1e-12 * (g[fi][fi] + 1e-30);
-            r[i] = b[fi];
+            (0..3).for_each(|c| r[c][i] = b[c][fi]);
         }
-        let Some(sol) = solve_n(a, r, n) else {
-            continue;
-        };
-        if sol[..n].iter().any(|&v| v < 0.0) {
-            continue;
-        }
-        let mut x = [0.0; NB];
-        free.iter().enumerate().for_each(|(i, &fi)| x[fi] = sol[i]);
-        // x'Gx - 2 x'b, which is -x'b at the stationary point of the free set.
-        let value = -(0..NB).map(|i| x[i] * b[i]).sum::<f64>();
-        if value < best.1 {
-            best = (x, value);
+        for (c, sol) in solve_n(a, r, n).into_iter().enumerate() {
+            let Some(sol) = sol.filter(|_| done[c].is_none()) else {
+                continue;
+            };
+            if sol[..n].iter().any(|&v| v < 0.0) {
+                continue;
+            }
+            let mut x = [0.0; NB];
+            free.iter().enumerate().for_each(|(i, &fi)| x[fi] = sol[i]);
+            // x'Gx - 2 x'b, which is -x'b at the stationary point of the free set.
+            let value = -(0..NB).map(|i| x[i] * b[c][i]).sum::<f64>();
+            if value < best[c].1 {
+                best[c] = (x, value);
+            }
         }
     }
-    best.0
+    std::array::from_fn(|c| done[c].unwrap_or(best[c].0))
 }
 
 fn solve6(a: [[f64; 6]; 6], b: [f64; 6]) -> Option<[f64; 6]> {
-    solve_n(a, b, 6)
+    let [x, _, _] = solve_n(a, [b, [0.0; 6], [0.0; 6]], 6);
+    x
 }
 
-/// Gaussian elimination with partial pivoting on the leading `n x n` block. Written out
-/// rather than taken from a linear algebra crate: the solves here are at most 6 x 6, run
-/// a few hundred times per texel, and need no allocation.
-fn solve_n(mut a: [[f64; 6]; 6], mut b: [f64; 6], n: usize) -> Option<[f64; 6]> {
+/// Gaussian elimination with partial pivoting on the leading `n x n` block, for three
+/// right-hand sides at once (the pivots depend on `a` alone, so each side's arithmetic is
+/// what it would be alone); `None` for a side whose solution is not finite, and for all
+/// three where `a` is singular. Written out rather than taken from a linear algebra crate:
+/// the solves here are at most 6 x 6, run thousands of times per texel, and need no
+/// allocation.
+fn solve_n(mut a: [[f64; 6]; 6], mut b: [[f64; 6]; 3], n: usize) -> [Option<[f64; 6]>; 3] {
     for col in 0..n {
-        let piv = (col..n).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        let piv = (col..n)
+            .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
+            .unwrap_or(col);
         if a[piv][col].abs() < 1e-300 || !a[piv][col].is_finite() {
-            return None;
+            return [None; 3];
         }
         a.swap(col, piv);
-        b.swap(col, piv);
+        b.iter_mut().for_each(|b| b.swap(col, piv));
         for row in col + 1..n {
             let f = a[row][col] / a[col][col];
             for k in col..n {
                 a[row][k] -= f * a[col][k];
             }
-            b[row] -= f * b[col];
+            b.iter_mut().for_each(|b| b[row] -= f * b[col]);
         }
     }
-    let mut x = [0.0; 6];
-    for row in (0..n).rev() {
-        let s: f64 = (row + 1..n).map(|k| a[row][k] * x[k]).sum();
-        x[row] = (b[row] - s) / a[row][row];
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
+    b.map(|b| {
+        let mut x = [0.0; 6];
+        for row in (0..n).rev() {
+            let s: f64 = (row + 1..n).map(|k| a[row][k] * x[k]).sum();
+            x[row] = (b[row] - s) / a[row][row];
+        }
+        x.iter().all(|v| v.is_finite()).then_some(x)
+    })
 }
 
 #[cfg(test)]
