@@ -513,46 +513,17 @@ pub fn resample_planned(
                 None => {
                     samples.fill([f32::NAN; 3]);
                     let points = SamplePoints::of(&surfaces, half_texel);
-                    // Each run of images of one view in its slice of the buffer.
-                    let mut rest = &mut samples[..];
-                    let mut slices = Vec::with_capacity(runs.len());
-                    for run in &runs {
-                        let (slice, tail) = rest.split_at_mut(run.len() * tile_len);
-                        slices.push(slice);
-                        rest = tail;
-                    }
-                    let counts: Vec<Vec<Coverage>> = runs
-                        .par_iter()
-                        .zip(slices)
-                        .map(|(run, slice)| {
-                            let first = &refs[run.start];
-                            let footprints = ViewFootprints::new(
-                                manifest,
-                                &rig,
-                                first.rotation,
-                                first.camera,
-                                &points,
-                            );
-                            refs[run.clone()]
-                                .iter()
-                                .zip(slice.chunks_mut(tile_len))
-                                .map(|(r, chunk)| {
-                                    let c = sample_or_skip(
-                                        manifest,
-                                        r,
-                                        &points,
-                                        &footprints,
-                                        chunk,
-                                        opts.skip_missing,
-                                        &skipped,
-                                    );
-                                    images_read.fetch_add(1, Ordering::Relaxed);
-                                    on_image();
-                                    c
-                                })
-                                .collect::<Result<_, _>>()
-                        })
-                        .collect::<Result<_, _>>()?;
+                    let reads = TileReads {
+                        manifest,
+                        rig: &rig,
+                        refs: &refs,
+                        runs: &runs,
+                        skip_missing: opts.skip_missing,
+                        skipped: &skipped,
+                        images_read: &images_read,
+                        on_image,
+                    };
+                    let counts = reads.read(&points, samples, tile_len)?;
                     counts.iter().flatten().for_each(|c| totals.coverage.add(c));
                 }
             }
@@ -720,6 +691,71 @@ impl TileTexels<'_> {
                 );
                 (self.on_texel)();
                 result
+            })
+            .collect()
+    }
+}
+
+/// What reading every image for one tile needs (the tiles method).
+struct TileReads<'a> {
+    manifest: &'a Manifest,
+    rig: &'a Rig,
+    refs: &'a [btf_capture::ImageRef],
+    /// The images in runs of one view ([`view_runs`]).
+    runs: &'a [Range<usize>],
+    skip_missing: bool,
+    skipped: &'a Mutex<Vec<PathBuf>>,
+    images_read: &'a AtomicU64,
+    on_image: &'a (dyn Fn() + Sync),
+}
+
+impl TileReads<'_> {
+    /// Reads every image's samples of `points` into `samples` (image-major, `tile_len` an
+    /// image), a run of one view's images per worker job; returns the masking counts.
+    fn read(
+        &self,
+        points: &SamplePoints,
+        samples: &mut [[f32; 3]],
+        tile_len: usize,
+    ) -> Result<Vec<Vec<Coverage>>, ResampleError> {
+        // Each run of images of one view in its slice of the buffer.
+        let mut rest = samples;
+        let mut slices = Vec::with_capacity(self.runs.len());
+        for run in self.runs {
+            let (slice, tail) = rest.split_at_mut(run.len() * tile_len);
+            slices.push(slice);
+            rest = tail;
+        }
+        self.runs
+            .par_iter()
+            .zip(slices)
+            .map(|(run, slice)| {
+                let first = &self.refs[run.start];
+                let footprints = ViewFootprints::new(
+                    self.manifest,
+                    self.rig,
+                    first.rotation,
+                    first.camera,
+                    points,
+                );
+                self.refs[run.clone()]
+                    .iter()
+                    .zip(slice.chunks_mut(tile_len))
+                    .map(|(r, chunk)| {
+                        let c = sample_or_skip(
+                            self.manifest,
+                            r,
+                            points,
+                            &footprints,
+                            chunk,
+                            self.skip_missing,
+                            self.skipped,
+                        );
+                        self.images_read.fetch_add(1, Ordering::Relaxed);
+                        (self.on_image)();
+                        c
+                    })
+                    .collect()
             })
             .collect()
     }
