@@ -3,6 +3,7 @@
 //! (PXR24, B44, B44A, DWAA, DWAB). HTJ2K and ZSTD files are not readable by `exr` and come
 //! back as an "unreadable" error that names the file.
 
+use btf_core::io::Durability;
 use exr::prelude::{
     Blocks, Compression, Encoding, Image, IntoSample, Layer, LayerAttributes, LineOrder,
     ReadChannels, ReadLayers, RgbaChannels, SpecificChannels, Vec2, WritableImage, f16, read,
@@ -177,6 +178,18 @@ pub fn write_rgb(
     pixel_type: PixelType,
     compression: ExrCompression,
 ) -> Result<(), ExrError> {
+    write_rgb_as(path, image, pixel_type, compression, Durability::Synced)
+}
+
+/// [`write_rgb`] with the data synced as `durability` says (one of many images whose
+/// writer syncs them all at once: [`btf_core::io::sync_file_system`]).
+pub fn write_rgb_as(
+    path: &Path,
+    image: &RgbImage,
+    pixel_type: PixelType,
+    compression: ExrCompression,
+    durability: Durability,
+) -> Result<(), ExrError> {
     let write_err = |message: String| ExrError::Write {
         path: path.to_owned(),
         message,
@@ -210,7 +223,7 @@ pub fn write_rgb(
         line_order: LineOrder::Increasing,
     };
     let result: Result<(), exr::error::Error> =
-        btf_core::io::write_atomically(path, |out| match pixel_type {
+        btf_core::io::write_atomically_as(path, durability, |out| match pixel_type {
             PixelType::Half => write_layer(out, image, encoding, f16::from_f32),
             PixelType::Float => write_layer(out, image, encoding, |v| v),
         });

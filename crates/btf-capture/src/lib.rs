@@ -13,7 +13,9 @@ pub mod manifest;
 pub mod validate;
 
 pub use device::{Camera, Device, Led, Turntable};
-pub use exr_io::{ExrCompression, ExrError, PixelType, RgbImage, read_rgb, write_rgb};
+pub use exr_io::{
+    ExrCompression, ExrError, PixelType, RgbImage, read_rgb, write_rgb, write_rgb_as,
+};
 pub use height::{HeightMap, HeightMapFile, SampleSurface};
 pub use manifest::{ImageRef, ImageTable, Manifest, ManifestError, SamplePlane, Sensor};
 pub use validate::{ValidationReport, validate_images};

@@ -273,12 +273,46 @@ pub fn write_atomically<E>(
 where
     E: From<std::io::Error>,
 {
+    write_atomically_as(path, Durability::Synced, write)
+}
+
+/// When the data of a file written by [`write_atomically_as`] reaches the disk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Durability {
+    /// Before the file takes its name (each file synced on its own).
+    Synced,
+    /// When the writer of many files calls [`sync_file_system`] before it records them as
+    /// complete (a capture's manifest after its thousands of images): one sync for all
+    /// instead of one wait per file. The rename is atomic either way: no reader ever sees
+    /// a half-written file under the name.
+    Batched,
+}
+
+/// [`write_atomically`] with the data synced as `durability` says.
+pub fn write_atomically_as<E>(
+    path: &Path,
+    durability: Durability,
+    write: impl FnOnce(&mut BufWriter<File>) -> Result<(), E>,
+) -> Result<(), E>
+where
+    E: From<std::io::Error>,
+{
     let (tmp, file) = Temporary::for_target(path)?;
     let mut out = BufWriter::new(file);
     write(&mut out)?;
     let file = out.into_inner().map_err(|e| e.into_error())?;
-    file.sync_data()?;
+    if durability == Durability::Synced {
+        file.sync_data()?;
+    }
     tmp.persist(path)?;
+    Ok(())
+}
+
+/// Writes everything written to the file system that holds `dir` to its disk
+/// (`syncfs`): what the files written [`Durability::Batched`] wait for.
+pub fn sync_file_system(dir: &Path) -> std::io::Result<()> {
+    let folder = File::open(dir)?;
+    rustix::fs::syncfs(&folder)?;
     Ok(())
 }
 
@@ -351,6 +385,27 @@ mod tests {
             .map(|e| e.file_name().to_string_lossy().into_owned())
             .filter(|n| n.contains(".partial-"))
             .collect()
+    }
+
+    #[test]
+    fn batched_writes_take_their_names_whole_and_one_sync_covers_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("image.exr");
+        write_bytes_atomically(&target, b"old").unwrap();
+        write_atomically_as(&target, Durability::Batched, |out| out.write_all(b"new")).unwrap();
+        assert_eq!(std::fs::read(&target).unwrap(), b"new");
+        assert!(partials(dir.path()).is_empty());
+        let failed: Result<(), std::io::Error> =
+            write_atomically_as(&target, Durability::Batched, |out| {
+                out.write_all(b"half")?;
+                Err(std::io::Error::other("killed"))
+            });
+        assert!(failed.is_err());
+        assert_eq!(std::fs::read(&target).unwrap(), b"new");
+        assert!(partials(dir.path()).is_empty());
+        sync_file_system(dir.path()).unwrap();
+        let missing = sync_file_system(&dir.path().join("gone")).unwrap_err();
+        assert_eq!(missing.kind(), std::io::ErrorKind::NotFound);
     }
 
     #[test]

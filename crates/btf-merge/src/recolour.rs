@@ -172,12 +172,38 @@ pub fn solid_angles(dirs: &[[f32; 2]]) -> Vec<f64> {
         .collect()
 }
 
-/// One channel's factors as f32 rows: `abrdf[row * k + c]` for the chosen rows and
-/// `texture[texel * k + c]`.
+/// One channel's factors as f32: `abrdf[c * picked + p]` for component `c` of the chosen
+/// row `p` (component-major, so that one component's values of consecutive rows are
+/// contiguous) and `texture[texel * k + c]`.
 struct Factors {
     k: usize,
     abrdf: Vec<f32>,
     texture: Vec<f32>,
+}
+
+/// Texels decoded together: each component's row values are read once for all of them.
+const BLOCK_TEXELS: usize = 8;
+
+impl Factors {
+    /// `out[i * picked + p] = sum_c abrdf[p, c] texture[texels.start + i, c]` for the block's
+    /// texels. Each sum runs over the components in order from -0.0, as the scalar
+    /// `iter().sum::<f32>()` of the products does, so the values are the same bits; the rows
+    /// side by side are independent sums, which the compiler vectorizes.
+    fn dots(&self, picked: usize, texels: std::ops::Range<usize>, out: &mut [f32]) {
+        out.fill(-0.0);
+        for (i, t) in texels.enumerate() {
+            let sums = &mut out[i * picked..(i + 1) * picked];
+            for (c, &b) in self.texture[t * self.k..(t + 1) * self.k]
+                .iter()
+                .enumerate()
+            {
+                let column = &self.abrdf[c * picked..(c + 1) * picked];
+                for (s, &a) in sums.iter_mut().zip(column) {
+                    *s += a * b;
+                }
+            }
+        }
+    }
 }
 
 impl DyeMap {
@@ -200,17 +226,17 @@ impl DyeMap {
             .iter()
             .flat_map(|&l| (0..nv).map(move |v| (v, l)))
             .collect();
+        let n_picked = picked.len();
         let factors: Vec<[Factors; 3]> = material
             .states
             .iter()
             .map(|s| {
                 std::array::from_fn(|c| {
                     let ch = &s.channels[c];
-                    let mut abrdf = Vec::with_capacity(picked.len() * ch.k);
-                    for &(v, l) in &picked {
-                        let row = l + v * nl;
-                        abrdf.extend((0..ch.k).map(|j| ch.value(&ch.abrdfs, rows, row, j)));
-                    }
+                    let abrdf = (0..ch.k)
+                        .flat_map(|j| picked.iter().map(move |&(v, l)| (j, l + v * nl)))
+                        .map(|(j, row)| ch.value(&ch.abrdfs, rows, row, j))
+                        .collect();
                     let texture = (0..texels)
                         .flat_map(|t| (0..ch.k).map(move |j| (t, j)))
                         .map(|(t, j)| ch.value(&ch.textures, texels, t, j))
@@ -225,58 +251,87 @@ impl DyeMap {
             .collect();
         let model = h.colour_model;
         let cosine = h.cosine_flag == 1;
-        let decode = |state: &[Factors; 3], p: usize, t: usize| -> [f64; 3] {
-            let c: [f64; 3] = std::array::from_fn(|ch| {
-                let f = &state[ch];
-                let (a, b) = (
-                    &f.abrdf[p * f.k..(p + 1) * f.k],
-                    &f.texture[t * f.k..(t + 1) * f.k],
-                );
-                a.iter().zip(b).map(|(x, y)| x * y).sum::<f32>() as f64
-            });
-            let rgb = if model == 11 {
-                btf_core::colour::decode_model11(c)
-            } else {
-                c
-            };
-            rgb.map(|x| if x.is_finite() { x.max(0.0) } else { 0.0 })
+        // The albedos' weight of each picked pair.
+        let weights: Vec<f64> = picked
+            .iter()
+            .map(|&(v, l)| {
+                let cos_l = (material.lights[l][0] as f64).cos().max(1e-6);
+                let cos_v = (material.views[v][0] as f64).cos().max(0.0);
+                omega[v] * cos_v / if cosine { cos_l } else { 1.0 }
+            })
+            .collect();
+        // One state's RGB at every picked pair of a block's texels:
+        // `rgb[i * n_picked + p]`, through the channels' sums in `dots`.
+        let decode = |state: &[Factors; 3],
+                      block: std::ops::Range<usize>,
+                      dots: &mut [Vec<f32>; 3],
+                      rgb: &mut Vec<[f64; 3]>| {
+            let len = block.len() * n_picked;
+            for (f, d) in state.iter().zip(dots.iter_mut()) {
+                d.resize(len, 0.0);
+                f.dots(n_picked, block.clone(), d);
+            }
+            rgb.clear();
+            rgb.extend((0..len).map(|x| {
+                let c = [dots[0][x] as f64, dots[1][x] as f64, dots[2][x] as f64];
+                let rgb = if model == 11 {
+                    btf_core::colour::decode_model11(c)
+                } else {
+                    c
+                };
+                rgb.map(|x| if x.is_finite() { x.max(0.0) } else { 0.0 })
+            }));
         };
-        let per_texel: Vec<([f32; 2], [f32; 4])> = (0..texels)
+        let blocks: Vec<std::ops::Range<usize>> = (0..texels)
+            .step_by(BLOCK_TEXELS)
+            .map(|s| s..(s + BLOCK_TEXELS).min(texels))
+            .collect();
+        let per_texel: Vec<([f32; 2], [f32; 4])> = blocks
             .into_par_iter()
-            .map(|t| {
+            .flat_map_iter(|block| {
+                let mut dots: [Vec<f32>; 3] = Default::default();
+                let (mut initial, mut rgb) = (Vec::new(), Vec::new());
+                let mut samples: Vec<Vec<(f64, [f64; 3])>> = vec![Vec::new(); block.len()];
                 // The chroma from every state's samples.
-                let mut samples: Vec<(f64, [f64; 3])> = Vec::new();
-                for state in &factors {
-                    for p in 0..picked.len() {
-                        let [y, u, v] = rgb_to_yuv(decode(state, p, t));
-                        if y > 1e-9 {
-                            samples.push(((u * u + v * v).sqrt() / y, [y, u, v]));
+                for (s, state) in factors.iter().enumerate() {
+                    let out = if s == 0 { &mut initial } else { &mut rgb };
+                    decode(state, block.clone(), &mut dots, out);
+                    for (i, texel) in samples.iter_mut().enumerate() {
+                        for &c in &out[i * n_picked..(i + 1) * n_picked] {
+                            let [y, u, v] = rgb_to_yuv(c);
+                            if y > 1e-9 {
+                                texel.push(((u * u + v * v).sqrt() / y, [y, u, v]));
+                            }
                         }
                     }
                 }
-                let chroma = dye_chroma(&mut samples);
                 // The albedos from the initial state's.
-                let mut dyed = [0.0f64; 3];
-                let mut white = 0.0f64;
-                for (p, &(v, l)) in picked.iter().enumerate() {
-                    let rgb = decode(&factors[0], p, t);
-                    let cos_l = (material.lights[l][0] as f64).cos().max(1e-6);
-                    let cos_v = (material.views[v][0] as f64).cos().max(0.0);
-                    let weight = omega[v] * cos_v / if cosine { cos_l } else { 1.0 };
-                    let w = white_part(rgb, chroma);
-                    (0..3).for_each(|c| dyed[c] += weight * (rgb[c] - w));
-                    white += weight * w;
-                }
                 let n = lights.len().max(1) as f64;
-                (
-                    chroma,
-                    [
-                        (dyed[0] / n) as f32,
-                        (dyed[1] / n) as f32,
-                        (dyed[2] / n) as f32,
-                        (white / n) as f32,
-                    ],
-                )
+                let texels: Vec<_> = samples
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, mut samples)| {
+                        let chroma = dye_chroma(&mut samples);
+                        let mut dyed = [0.0f64; 3];
+                        let mut white = 0.0f64;
+                        let rgb = &initial[i * n_picked..(i + 1) * n_picked];
+                        for (&rgb, &weight) in rgb.iter().zip(weights.iter()) {
+                            let w = white_part(rgb, chroma);
+                            (0..3).for_each(|c| dyed[c] += weight * (rgb[c] - w));
+                            white += weight * w;
+                        }
+                        (
+                            chroma,
+                            [
+                                (dyed[0] / n) as f32,
+                                (dyed[1] / n) as f32,
+                                (dyed[2] / n) as f32,
+                                (white / n) as f32,
+                            ],
+                        )
+                    })
+                    .collect();
+                texels
             })
             .collect();
         Ok(Self {
@@ -565,6 +620,42 @@ pub fn chroma_of(rgb: [f64; 3]) -> [f32; 2] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_blocked_sums_are_the_scalar_sums_bit_for_bit() {
+        // Values of mixed signs and magnitudes (and zeros of both signs), where any other
+        // order of the additions rounds differently.
+        let (picked, k, texels) = (37, 11, 5);
+        let value = |i: usize| {
+            let x = ((i * 2654435761) % 1000) as f32 / 37.0 - 13.0;
+            match i % 17 {
+                0 => 0.0,
+                1 => -0.0,
+                _ => x * 10f32.powi((i % 7) as i32 - 3),
+            }
+        };
+        let abrdf: Vec<f32> = (0..picked * k).map(value).collect();
+        let texture: Vec<f32> = (0..texels * k).map(|i| value(i + 5000)).collect();
+        let f = Factors {
+            k,
+            abrdf: abrdf.clone(),
+            texture: texture.clone(),
+        };
+        let mut out = vec![1.0; 3 * picked];
+        f.dots(picked, 1..4, &mut out);
+        for (i, t) in (1..4).enumerate() {
+            for p in 0..picked {
+                let scalar: f32 = (0..k)
+                    .map(|c| abrdf[c * picked + p] * texture[t * k + c])
+                    .sum();
+                assert_eq!(
+                    out[i * picked + p].to_bits(),
+                    scalar.to_bits(),
+                    "texel {t} row {p}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn the_split_recovers_white_and_dye() {

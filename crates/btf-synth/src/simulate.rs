@@ -23,8 +23,11 @@ use crate::material::{FibreMaterial, LocalFibre};
 use crate::noise;
 use crate::relief::Relief;
 use btf_capture::manifest::{ImageTable, Manifest, ManifestError, Sensor, resolve_device};
-use btf_capture::{Device, ExrError, HeightMapFile, RgbImage, SampleSurface, Turntable, write_rgb};
+use btf_capture::{
+    Device, ExrError, HeightMapFile, RgbImage, SampleSurface, Turntable, write_rgb_as,
+};
 use btf_core::dir::Frame;
+use btf_core::io::Durability;
 use glam::{DMat3, DVec2, DVec3};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
@@ -404,6 +407,16 @@ impl Plan {
             let dir = out_dir.join(&self.material.states[state_idx].name);
             let manifest = self.manifest(state_idx, &dir);
             std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+            // The manifest says the capture is complete: a rewrite takes the old one away
+            // first, so that a run stopped half-way leaves no manifest over a mixture of old
+            // and new images (it is written again, last, once every image is on disk).
+            let manifest_path = dir.join("manifest.toml");
+            match std::fs::remove_file(&manifest_path) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(io(&manifest_path)(e));
+                }
+                _ => {}
+            }
             if let Some(surface) = &manifest.height_map {
                 surface.map.write_exr(&dir.join(&surface.file.path))?;
             }
@@ -427,7 +440,14 @@ impl Plan {
                         let mut image = self.render_led(&view, idx[2]);
                         self.apply_sensor(&mut image, state_idx, idx);
                         let c = &self.config.synthetic.capture;
-                        write_rgb(&r.path, &image, c.pixel_type, c.compression)?;
+                        // Synced all at once below, before the manifest.
+                        write_rgb_as(
+                            &r.path,
+                            &image,
+                            c.pixel_type,
+                            c.compression,
+                            Durability::Batched,
+                        )?;
                         on_image();
                         Ok(std::fs::metadata(&r.path).map(|m| m.len()).unwrap_or(0))
                     })
@@ -435,7 +455,7 @@ impl Plan {
                 .collect();
             summary.image_bytes += bytes?.iter().sum::<u64>();
             summary.n_images += refs.len();
-            let manifest_path = dir.join("manifest.toml");
+            btf_core::io::sync_file_system(&dir).map_err(io(&dir))?;
             btf_core::io::write_bytes_atomically(&manifest_path, manifest.to_toml().as_bytes())
                 .map_err(io(&manifest_path))?;
             summary.manifests.push(manifest_path);
