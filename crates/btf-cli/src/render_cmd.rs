@@ -1,6 +1,7 @@
 //! `btf render`: a scene rendered headless to PNG or EXR, on the GPU or the CPU reference.
 
 use anyhow::{Context, Result, bail};
+use btf_render::shade::TexelTaps;
 use btf_render::{Backend, Prepared};
 use std::path::Path;
 use std::time::Instant;
@@ -174,22 +175,26 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
         .iter()
         .map(|&i| model.state(&header.states[i].name))
         .collect::<Result<_>>()?;
-    // Each texel's noise fields once (they are most of an evaluation's cost; a frame
-    // evaluates each texel many times, in two states).
+    // Each texel's noise fields and its fibre in the initial state once (they are most of
+    // an evaluation's cost; a frame evaluates each texel many times, in two states), and the
+    // part of the model that depends on the directions alone once per fragment and light
+    // (the texels of its filter share it).
     let [tw, th] = model.texels;
     let sites: Vec<_> = (0..(tw * th) as usize)
         .map(|t| fm.site(model.position(t)))
         .collect();
-    let rho = |direction: [f32; 4], texel: usize, wo: glam::Vec3, wi: glam::Vec3| {
+    let initial_fibres: Vec<_> = sites
+        .iter()
+        .map(|site| fm.local_at(&fm.states[initial], site))
+        .collect();
+    let rho = |direction: [f32; 4], texels: &TexelTaps, wo: glam::Vec3, wi: glam::Vec3| {
         if wo.z <= 0.0 || wi.z <= 0.0 {
             return glam::Vec3::ZERO;
         }
-        let site = match sites.get(texel) {
-            Some(site) => *site,
-            None => fm.site(model.position(texel)),
-        };
         let (wi, wo) = (wi.normalize().as_dvec3(), wo.normalize().as_dvec3());
-        let at = |state: &btf_synth::FibreState| fm.rho_local(&fm.local_at(state, &site), wi, wo);
+        let Some(pair) = fm.pair(wi, wo) else {
+            return glam::Vec3::ZERO;
+        };
         let s = if direction[2].is_finite() {
             direction[2].clamp(0.0, 1.0) as f64
         } else {
@@ -199,8 +204,7 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
             .bracket(direction[0], direction[1])
             .filter(|_| s > 0.0);
         let keep = 1.0 - if bracket.is_some() { s } else { 0.0 };
-        let mut r = at(&fm.states[initial]).map(|v| v * keep);
-        if let Some(k) = bracket {
+        let brushed = bracket.map(|k| {
             let (a, b) = (
                 &fm.states[synthetic[k.below.brushed as usize]],
                 &fm.states[synthetic[k.above.brushed as usize]],
@@ -209,19 +213,36 @@ fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cpu::I
             let lerp = |x: f64, y: f64| x + (y - x) * w;
             // A bracket exists, so the stroke has an angle.
             let angle = table.beta(direction[0], direction[1]).unwrap_or(0.0) as f64;
-            let state = btf_synth::FibreState {
+            btf_synth::FibreState {
                 brush_angle_deg: angle.to_degrees(),
                 lean_deg: lerp(a.lean_deg, b.lean_deg),
                 lean_jitter_deg: lerp(a.lean_jitter_deg, b.lean_jitter_deg),
                 azimuth_jitter_deg: lerp(a.azimuth_jitter_deg, b.azimuth_jitter_deg),
                 ..a.clone()
-            };
-            let brushed = at(&state);
-            for c in 0..3 {
-                r[c] += s * brushed[c];
             }
-        }
-        glam::Vec3::new(r[0] as f32, r[1] as f32, r[2] as f32)
+        });
+        texels.weighted(|texel| {
+            let (site, initial_fibre) = match (sites.get(texel), initial_fibres.get(texel)) {
+                (Some(site), Some(fibre)) => (*site, *fibre),
+                _ => {
+                    let site = fm.site(model.position(texel));
+                    (site, fm.local_at(&fm.states[initial], &site))
+                }
+            };
+            // rho >= 0, so a share of nothing is the zero the product would be.
+            let mut r = if keep > 0.0 {
+                fm.rho_pair(&initial_fibre, &pair).map(|v| v * keep)
+            } else {
+                [0.0; 3]
+            };
+            if let Some(state) = &brushed {
+                let brushed = fm.rho_pair(&fm.local_at(state, &site), &pair);
+                for c in 0..3 {
+                    r[c] += s * brushed[c];
+                }
+            }
+            glam::Vec3::new(r[0] as f32, r[1] as f32, r[2] as f32)
+        })
     };
     Ok(btf_render::cpu::render_field(
         &prepared.eval,
@@ -285,17 +306,33 @@ fn render_rule_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::c
         .iter()
         .map(|s| model.state(&s.header.name))
         .collect::<Result<_>>()?;
-    let rho = |state: usize, texel: usize, wo: glam::Vec3, wi: glam::Vec3| {
+    // Each state's fibre at each texel once; the part of the model that depends on the
+    // directions alone once per fragment and light.
+    let fm = &model.material;
+    let [tw, th] = model.texels;
+    let fibres: Vec<Vec<_>> = index
+        .iter()
+        .map(|&i| {
+            (0..(tw * th) as usize)
+                .map(|t| fm.local(i, model.position(t)))
+                .collect()
+        })
+        .collect();
+    let rho = |state: usize, texels: &TexelTaps, wo: glam::Vec3, wi: glam::Vec3| {
         if wo.z <= 0.0 || wi.z <= 0.0 {
             return glam::Vec3::ZERO;
         }
-        let r = model.material.rho(
-            index[state],
-            model.position(texel),
-            wi.normalize().as_dvec3(),
-            wo.normalize().as_dvec3(),
-        );
-        glam::Vec3::new(r[0] as f32, r[1] as f32, r[2] as f32)
+        let Some(pair) = fm.pair(wi.normalize().as_dvec3(), wo.normalize().as_dvec3()) else {
+            return glam::Vec3::ZERO;
+        };
+        texels.weighted(|texel| {
+            let fibre = match fibres[state].get(texel) {
+                Some(fibre) => *fibre,
+                None => fm.local(index[state], model.position(texel)),
+            };
+            let r = fm.rho_pair(&fibre, &pair);
+            glam::Vec3::new(r[0] as f32, r[1] as f32, r[2] as f32)
+        })
     };
     Ok(btf_render::cpu::render_with(
         &prepared.eval,

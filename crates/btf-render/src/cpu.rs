@@ -230,7 +230,7 @@ fn shade_fragments(
 /// Renders a frame on the CPU with another reflectance (see [`Evaluator::shade_with`]).
 pub fn render_with(
     eval: &Evaluator,
-    rho: &(dyn Fn(usize, usize, Vec3, Vec3) -> Vec3 + Sync),
+    rho: &(dyn Fn(usize, &crate::shade::TexelTaps, Vec3, Vec3) -> Vec3 + Sync),
     mesh: &Mesh,
     view: &View,
     lights: &[ShadeLight],
@@ -246,7 +246,7 @@ pub fn render_with(
 /// [`Evaluator::shade_field`]).
 pub fn render_field(
     eval: &Evaluator,
-    rho: &(dyn Fn([f32; 4], usize, Vec3, Vec3) -> Vec3 + Sync),
+    rho: &(dyn Fn([f32; 4], &crate::shade::TexelTaps, Vec3, Vec3) -> Vec3 + Sync),
     mesh: &Mesh,
     view: &View,
     lights: &[ShadeLight],

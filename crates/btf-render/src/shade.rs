@@ -129,6 +129,31 @@ pub struct Sampling {
     pub tiling: Tiling,
 }
 
+/// A fragment's filter taps as the reflectances of [`Evaluator::shade_with`] and
+/// [`Evaluator::shade_field`] read them: level-0 texels with their non-zero weights (not
+/// normalised). A reflectance returns [`TexelTaps::weighted`] of its value per texel, given
+/// the whole list so that it can share the work that depends on the directions alone.
+pub struct TexelTaps {
+    n: usize,
+    tap: [(usize, f32); MAX_TAPS],
+}
+
+impl TexelTaps {
+    /// The (texel, weight) pairs.
+    pub fn texels(&self) -> &[(usize, f32)] {
+        &self.tap[..self.n]
+    }
+
+    /// `sum w rho(texel)` over the taps, in tap order.
+    pub fn weighted(&self, mut rho: impl FnMut(usize) -> Vec3) -> Vec3 {
+        let mut r = Vec3::ZERO;
+        for &(texel, w) in self.texels() {
+            r += w * rho(texel);
+        }
+        r
+    }
+}
+
 /// One fragment's read of the eigen-textures: `sum taps + mean * layer mean`.
 #[derive(Clone, Copy, Debug)]
 pub struct Taps {
@@ -893,14 +918,15 @@ impl Evaluator {
         self.shade_impl(&radiance, surface, camera, direction, lights)
     }
 
-    /// [`Evaluator::shade`] with another reflectance in place of the material's: `rho(state,
-    /// texel, wo, wi)` for a loaded state index, a level-0 texel and local directions. The
-    /// brush logic, frames and taps stay the same (the mean of seamless tiling is left out
-    /// and the other weights renormalised), so an analytic model rendered through this is
-    /// compared with the material on equal terms.
+    /// [`Evaluator::shade`] with another reflectance in place of the material's:
+    /// `rho(state, texels, wo, wi)` for a loaded state index, the fragment's level-0 texels
+    /// with their filter weights ([`TexelTaps`]) and local directions. The brush logic,
+    /// frames and taps stay the same (the mean of seamless tiling is left out and the other
+    /// weights renormalised), so an analytic model rendered through this is compared with
+    /// the material on equal terms.
     pub fn shade_with(
         &self,
-        rho: &(dyn Fn(usize, usize, Vec3, Vec3) -> Vec3 + Sync),
+        rho: &(dyn Fn(usize, &TexelTaps, Vec3, Vec3) -> Vec3 + Sync),
         surface: &Surface,
         camera: Vec3,
         direction: [f32; 4],
@@ -908,15 +934,10 @@ impl Evaluator {
     ) -> Vec3 {
         let per_texel = |state: usize, taps: &Taps, wo: Vec3, l: &[(Vec3, Vec3)], _region| {
             let total: f32 = taps.tap[..taps.n].iter().map(|t| t.2).sum();
+            let texels = self.texel_taps(taps);
             let mut out = Vec3::ZERO;
             for (wi, e) in l {
-                let mut r = Vec3::ZERO;
-                for &(level, texel, w) in &taps.tap[..taps.n] {
-                    if w != 0.0 {
-                        r += w * rho(state, self.level0_texel(level, texel), wo, *wi);
-                    }
-                }
-                out += r / total * *e;
+                out += rho(state, &texels, wo, *wi) / total * *e;
             }
             out
         };
@@ -924,14 +945,15 @@ impl Evaluator {
     }
 
     /// The fragment shaded by a reflectance that takes the painted direction itself:
-    /// `rho(direction, texel, wo, wi)` for the direction texture's value, a level-0 texel and
-    /// directions in the fragment's own frame (not turned), read through the unturned taps
-    /// (weights normalised; the mean of seamless tiling left out). The analytic truth of a
-    /// continuous direction field renders through this (`btf render --truth`): its fibres
-    /// follow the field where the material's states are turned and blended.
+    /// `rho(direction, texels, wo, wi)` for the direction texture's value, the fragment's
+    /// level-0 texels with their filter weights ([`TexelTaps`]) and directions in the
+    /// fragment's own frame (not turned), read through the unturned taps (weights
+    /// normalised; the mean of seamless tiling left out). The analytic truth of a continuous
+    /// direction field renders through this (`btf render --truth`): its fibres follow the
+    /// field where the material's states are turned and blended.
     pub fn shade_field(
         &self,
-        rho: &(dyn Fn([f32; 4], usize, Vec3, Vec3) -> Vec3 + Sync),
+        rho: &(dyn Fn([f32; 4], &TexelTaps, Vec3, Vec3) -> Vec3 + Sync),
         surface: &Surface,
         camera: Vec3,
         direction: [f32; 4],
@@ -944,19 +966,28 @@ impl Evaluator {
         let wo = local((camera - surface.position).normalize());
         let taps = self.taps(surface.uv, surface.duv[0], surface.duv[1]);
         let total: f32 = taps.tap[..taps.n].iter().map(|t| t.2).sum();
+        let texels = self.texel_taps(&taps);
         let (world, count) = world_lights(surface.position, lights);
         let mut out = Vec3::ZERO;
         for &(w, e) in &world[..count] {
-            let wi = local(w);
-            let mut r = Vec3::ZERO;
-            for &(level, texel, k) in &taps.tap[..taps.n] {
-                if k != 0.0 {
-                    r += k * rho(direction, self.level0_texel(level, texel), wo, wi);
-                }
-            }
-            out += r / total * e;
+            out += rho(direction, &texels, wo, local(w)) / total * e;
         }
         out
+    }
+
+    /// The taps of non-zero weight as level-0 texels, in tap order.
+    fn texel_taps(&self, taps: &Taps) -> TexelTaps {
+        let mut t = TexelTaps {
+            n: 0,
+            tap: [(0, 0.0); MAX_TAPS],
+        };
+        for &(level, texel, w) in &taps.tap[..taps.n] {
+            if w != 0.0 {
+                t.tap[t.n] = (self.level0_texel(level, texel), w);
+                t.n += 1;
+            }
+        }
+        t
     }
 
     fn shade_impl(
