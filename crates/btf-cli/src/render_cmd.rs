@@ -80,7 +80,7 @@ fn animate(a: &RenderArgs, frames: u32) -> Result<()> {
         );
     }
     let start = Instant::now();
-    let mut prepared = Prepared::load(a.scene, false, true)?;
+    let prepared = Prepared::load(a.scene, false, true)?;
     let strokes = prepared.scene.scene.strokes.clone();
     let gpu = match a.backend {
         Backend::Cpu => None,
@@ -97,16 +97,24 @@ fn animate(a: &RenderArgs, frames: u32) -> Result<()> {
     let bg = glam::Vec3::from(prepared.scene.scene.background);
     let [dw, dh] = prepared.scene.scene.direction_resolution;
     let mut rgb = Vec::with_capacity(frames as usize);
+    // On the CPU each frame shades only the pixels whose painted direction changed.
+    enum Renderer<'a> {
+        Gpu(Box<btf_render::gpu::GpuRenderer>),
+        Cpu(btf_render::cpu::Frames<'a>),
+    }
+    let mut renderer = match gpu {
+        Some(g) => Renderer::Gpu(Box::new(g)),
+        None => Renderer::Cpu(prepared.cpu_frames()),
+    };
     for i in 0..frames {
         let mut d = btf_render::brush::DirectionTexture::new(dw, dh);
         for s in strokes_up_to(&strokes, i as f32 / (frames - 1) as f32) {
             d.paint(&s);
         }
-        prepared.directions = d;
-        let image = match &gpu {
-            Some(g) => {
+        let image = match &mut renderer {
+            Renderer::Gpu(g) => {
                 g.update_directions(
-                    &prepared.directions,
+                    &d,
                     btf_render::brush::Rect {
                         x0: 0,
                         y0: 0,
@@ -117,7 +125,7 @@ fn animate(a: &RenderArgs, frames: u32) -> Result<()> {
                 g.frame(&prepared.view, &prepared.lights, bg, true)?
                     .context("the frame was read back")?
             }
-            None => prepared.render_cpu(),
+            Renderer::Cpu(frames) => frames.frame(&d),
         };
         if let Some(bad) = image.pixels.iter().flatten().find(|v| !v.is_finite()) {
             bail!("frame {i} holds a non-finite value ({bad}); this is a bug");

@@ -227,10 +227,88 @@ fn shade_fragments(
     }
 }
 
+/// The frames of one scene whose painted directions change from frame to frame (strokes
+/// being painted): the mesh is rasterized once, and each frame shades again only the
+/// fragments whose direction value changed since the previous frame. A fragment's colour
+/// is a function of the fragment and that value alone, so every frame is the one
+/// [`render`] gives, bit for bit (a test compares them), at the cost of the changed part.
+pub struct Frames<'a> {
+    eval: &'a Evaluator,
+    view: &'a View,
+    lights: &'a [ShadeLight],
+    background: Vec3,
+    fragments: Vec<Option<Fragment>>,
+    /// The previous frame.
+    last: Option<Shown>,
+}
+
+/// A frame as [`Frames`] keeps it: each pixel's direction value and colour.
+struct Shown {
+    directions: Vec<[f32; 4]>,
+    colours: Vec<[f32; 3]>,
+}
+
+impl<'a> Frames<'a> {
+    /// The frames of `mesh` seen through `view` (shaded as [`render`] shades them).
+    pub fn new(
+        eval: &'a Evaluator,
+        mesh: &Mesh,
+        view: &'a View,
+        lights: &'a [ShadeLight],
+        background: Vec3,
+    ) -> Self {
+        Self {
+            eval,
+            view,
+            lights,
+            background,
+            fragments: rasterize(mesh, view),
+            last: None,
+        }
+    }
+
+    /// The next frame, painted as `directions` says.
+    pub fn frame(&mut self, directions: &DirectionTexture) -> Image {
+        let eval = self.eval;
+        let values: Vec<[f32; 4]> = self
+            .fragments
+            .par_iter()
+            .map(|f| match f {
+                Some(f) => read_direction(eval, directions, f.surface.uv),
+                None => [0.0; 4],
+            })
+            .collect();
+        let same =
+            |a: &[f32; 4], b: &[f32; 4]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+        let (view, lights, background) = (self.view, self.lights, self.background);
+        let last = self.last.as_ref();
+        let pixels: Vec<[f32; 3]> = self
+            .fragments
+            .par_iter()
+            .zip(&values)
+            .enumerate()
+            .map(|(i, (f, d))| match (f, last) {
+                (None, _) => background.to_array(),
+                (Some(_), Some(last)) if same(&last.directions[i], d) => last.colours[i],
+                (Some(f), _) => eval.shade(&f.surface, view.eye, *d, lights).to_array(),
+            })
+            .collect();
+        self.last = Some(Shown {
+            directions: values,
+            colours: pixels.clone(),
+        });
+        Image {
+            width: view.width,
+            height: view.height,
+            pixels,
+        }
+    }
+}
+
 /// Renders a frame on the CPU with another reflectance (see [`Evaluator::shade_with`]).
 pub fn render_with(
     eval: &Evaluator,
-    rho: &(dyn Fn(usize, &crate::shade::TexelTaps, Vec3, Vec3) -> Vec3 + Sync),
+    rho: &crate::shade::StateReflectance<'_>,
     mesh: &Mesh,
     view: &View,
     lights: &[ShadeLight],
@@ -246,7 +324,7 @@ pub fn render_with(
 /// [`Evaluator::shade_field`]).
 pub fn render_field(
     eval: &Evaluator,
-    rho: &(dyn Fn([f32; 4], &crate::shade::TexelTaps, Vec3, Vec3) -> Vec3 + Sync),
+    rho: &crate::shade::FieldReflectance<'_>,
     mesh: &Mesh,
     view: &View,
     lights: &[ShadeLight],

@@ -238,6 +238,19 @@ impl Prepared {
         Vec3::from(self.scene.scene.background)
     }
 
+    /// The CPU's frames of this scene under changing painted directions (an animation),
+    /// each shading only what changed ([`cpu::Frames`]).
+    pub fn cpu_frames(&self) -> cpu::Frames<'_> {
+        self.eval.prepare_cpu(&self.material);
+        cpu::Frames::new(
+            &self.eval,
+            &self.mesh,
+            &self.view,
+            &self.lights,
+            self.background(),
+        )
+    }
+
     /// Renders on the CPU.
     pub fn render_cpu(&self) -> Image {
         self.eval.prepare_cpu(&self.material);

@@ -138,6 +138,14 @@ pub struct TexelTaps {
     tap: [(usize, f32); MAX_TAPS],
 }
 
+/// A reflectance in place of the material's, per loaded state ([`Evaluator::shade_with`]):
+/// `rho(state, texels, wo, wi)`.
+pub type StateReflectance<'a> = dyn Fn(usize, &TexelTaps, Vec3, Vec3) -> Vec3 + Sync + 'a;
+
+/// A reflectance that takes the painted direction ([`Evaluator::shade_field`]):
+/// `rho(direction, texels, wo, wi)`.
+pub type FieldReflectance<'a> = dyn Fn([f32; 4], &TexelTaps, Vec3, Vec3) -> Vec3 + Sync + 'a;
+
 impl TexelTaps {
     /// The (texel, weight) pairs.
     pub fn texels(&self) -> &[(usize, f32)] {
@@ -926,7 +934,7 @@ impl Evaluator {
     /// the material on equal terms.
     pub fn shade_with(
         &self,
-        rho: &(dyn Fn(usize, &TexelTaps, Vec3, Vec3) -> Vec3 + Sync),
+        rho: &StateReflectance<'_>,
         surface: &Surface,
         camera: Vec3,
         direction: [f32; 4],
@@ -953,7 +961,7 @@ impl Evaluator {
     /// field where the material's states are turned and blended.
     pub fn shade_field(
         &self,
-        rho: &(dyn Fn([f32; 4], &TexelTaps, Vec3, Vec3) -> Vec3 + Sync),
+        rho: &FieldReflectance<'_>,
         surface: &Surface,
         camera: Vec3,
         direction: [f32; 4],
