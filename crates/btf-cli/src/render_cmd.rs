@@ -68,6 +68,66 @@ fn strokes_up_to(
     out
 }
 
+/// The frames of one prepared scene on the backend chosen, under changing painted
+/// directions: the GPU's renderer, its direction texture updated, or the CPU's frames, each
+/// shading again only the pixels whose painted direction changed ([`btf_render::cpu::Frames`]).
+enum Renderer<'a> {
+    Gpu(Box<btf_render::gpu::GpuRenderer>),
+    Cpu(btf_render::cpu::Frames<'a>),
+}
+
+impl<'a> Renderer<'a> {
+    /// `backend` as `Prepared::render` chooses it: `auto` takes a hardware GPU if there is
+    /// one and it starts, else the CPU.
+    fn new(prepared: &'a Prepared, backend: Backend) -> Result<Self> {
+        let gpu = match backend {
+            Backend::Cpu => None,
+            Backend::Gpu => Some(prepared.gpu()?),
+            Backend::Auto => btf_render::gpu::hardware_adapter()
+                .then(|| prepared.gpu().ok())
+                .flatten(),
+        };
+        Ok(match gpu {
+            Some(g) => Self::Gpu(Box::new(g)),
+            None => Self::Cpu(prepared.cpu_frames()),
+        })
+    }
+
+    /// The device, in words.
+    fn device(&self) -> String {
+        match self {
+            Self::Gpu(g) => g.adapter.clone(),
+            Self::Cpu(_) => "CPU reference".to_string(),
+        }
+    }
+
+    /// The frame painted as `directions` says.
+    fn frame(
+        &mut self,
+        prepared: &Prepared,
+        directions: &btf_render::brush::DirectionTexture,
+    ) -> Result<btf_render::cpu::Image> {
+        Ok(match self {
+            Self::Gpu(g) => {
+                let [dw, dh] = prepared.scene.scene.direction_resolution;
+                g.update_directions(
+                    directions,
+                    btf_render::brush::Rect {
+                        x0: 0,
+                        y0: 0,
+                        x1: dw,
+                        y1: dh,
+                    },
+                );
+                let bg = glam::Vec3::from(prepared.scene.scene.background);
+                g.frame(&prepared.view, &prepared.lights, bg, true)?
+                    .context("the frame was read back")?
+            }
+            Self::Cpu(frames) => frames.frame(directions),
+        })
+    }
+}
+
 /// Renders the scene's strokes being painted into an animated PNG of `frames` frames.
 fn animate(a: &RenderArgs, frames: u32) -> Result<()> {
     if frames < 2 {
@@ -82,51 +142,19 @@ fn animate(a: &RenderArgs, frames: u32) -> Result<()> {
     let start = Instant::now();
     let prepared = Prepared::load(a.scene, false, true)?;
     let strokes = prepared.scene.scene.strokes.clone();
-    let gpu = match a.backend {
-        Backend::Cpu => None,
-        Backend::Gpu => Some(prepared.gpu()?),
-        Backend::Auto => btf_render::gpu::hardware_adapter()
-            .then(|| prepared.gpu().ok())
-            .flatten(),
-    };
-    let device = gpu
-        .as_ref()
-        .map_or("CPU reference".to_string(), |g| g.adapter.clone());
+    // On the CPU each frame shades only the pixels whose painted direction changed.
+    let mut renderer = Renderer::new(&prepared, a.backend)?;
+    let device = renderer.device();
     let [w, h] = prepared.scene.scene.resolution;
     let exposure = prepared.scene.scene.exposure;
-    let bg = glam::Vec3::from(prepared.scene.scene.background);
     let [dw, dh] = prepared.scene.scene.direction_resolution;
     let mut rgb = Vec::with_capacity(frames as usize);
-    // On the CPU each frame shades only the pixels whose painted direction changed.
-    enum Renderer<'a> {
-        Gpu(Box<btf_render::gpu::GpuRenderer>),
-        Cpu(btf_render::cpu::Frames<'a>),
-    }
-    let mut renderer = match gpu {
-        Some(g) => Renderer::Gpu(Box::new(g)),
-        None => Renderer::Cpu(prepared.cpu_frames()),
-    };
     for i in 0..frames {
         let mut d = btf_render::brush::DirectionTexture::new(dw, dh);
         for s in strokes_up_to(&strokes, i as f32 / (frames - 1) as f32) {
             d.paint(&s);
         }
-        let image = match &mut renderer {
-            Renderer::Gpu(g) => {
-                g.update_directions(
-                    &d,
-                    btf_render::brush::Rect {
-                        x0: 0,
-                        y0: 0,
-                        x1: dw,
-                        y1: dh,
-                    },
-                );
-                g.frame(&prepared.view, &prepared.lights, bg, true)?
-                    .context("the frame was read back")?
-            }
-            Renderer::Cpu(frames) => frames.frame(&d),
-        };
+        let image = renderer.frame(&prepared, &d)?;
         if let Some(bad) = image.pixels.iter().flatten().find(|v| !v.is_finite()) {
             bail!("frame {i} holds a non-finite value ({bad}); this is a bug");
         }
@@ -412,10 +440,14 @@ pub fn render(a: &RenderArgs) -> Result<()> {
         return animate(a, frames);
     }
     let start = Instant::now();
-    let mut prepared = Prepared::load(a.scene, !a.no_strokes, false)?;
+    let prepared = Prepared::load(a.scene, !a.no_strokes, false)?;
     let load_s = start.elapsed().as_secs_f64();
     let t = Instant::now();
-    let (image, device) = prepared.render(a.backend)?;
+    // The continuity's unbrushed frame comes from the same renderer (on the CPU it shades
+    // only the brushed pixels again).
+    let mut renderer = Renderer::new(&prepared, a.backend)?;
+    let device = renderer.device();
+    let image = renderer.frame(&prepared, &prepared.directions)?;
     let render_s = t.elapsed().as_secs_f64();
     if let Some(bad) = image.pixels.iter().flatten().find(|v| !v.is_finite()) {
         bail!("the frame holds a non-finite value ({bad}); this is a bug");
@@ -497,13 +529,7 @@ pub fn render(a: &RenderArgs) -> Result<()> {
         // The unbrushed frame from the same loaded material: only the direction texture
         // changes (no second read of the file).
         let [dw, dh] = prepared.scene.scene.direction_resolution;
-        let painted = std::mem::replace(
-            &mut prepared.directions,
-            btf_render::brush::DirectionTexture::new(dw, dh),
-        );
-        let plain = prepared.render(a.backend);
-        prepared.directions = painted;
-        let (plain, _) = plain?;
+        let plain = renderer.frame(&prepared, &btf_render::brush::DirectionTexture::new(dw, dh))?;
         let c = btf_render::continuity::measure(
             &image,
             &plain,
