@@ -190,14 +190,13 @@ impl Factors {
     /// `iter().sum::<f32>()` of the products does, so the values are the same bits; the rows
     /// side by side are independent sums, which the compiler vectorizes.
     fn dots(&self, picked: usize, texels: std::ops::Range<usize>, out: &mut [f32]) {
+        debug_assert_eq!(out.len(), texels.len() * picked);
         out.fill(-0.0);
-        for (i, t) in texels.enumerate() {
-            let sums = &mut out[i * picked..(i + 1) * picked];
-            for (c, &b) in self.texture[t * self.k..(t + 1) * self.k]
-                .iter()
-                .enumerate()
-            {
-                let column = &self.abrdf[c * picked..(c + 1) * picked];
+        let first = texels.start;
+        for c in 0..self.k {
+            let column = &self.abrdf[c * picked..(c + 1) * picked];
+            for (i, sums) in out.chunks_exact_mut(picked).enumerate() {
+                let b = self.texture[(first + i) * self.k + c];
                 for (s, &a) in sums.iter_mut().zip(column) {
                     *s += a * b;
                 }
