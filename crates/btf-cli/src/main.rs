@@ -275,11 +275,39 @@ enum Command {
     },
 }
 
+/// `btf ... | head`: once the reader of the output is gone, printing fails with a broken
+/// pipe, on which std's `println!` panics. That is the end of the output the reader wanted,
+/// not a bug: the process ends quietly as the default SIGPIPE action would end it
+/// (128 + 13), its unfinished files removed first. Every other panic goes to the default
+/// hook. (Resetting SIGPIPE to its default action instead would also end `btf web` when a
+/// browser closes a connection mid-write.)
+fn quiet_on_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or_default();
+        let printing = message.starts_with("failed printing to stdout")
+            || message.starts_with("failed printing to stderr");
+        // std's message ends with the OS error: "Broken pipe (os error 32)".
+        let epipe = std::io::Error::from_raw_os_error(rustix::io::Errno::PIPE.raw_os_error());
+        if printing && message.ends_with(&epipe.to_string()) {
+            btf_core::io::abandon_live_temporaries();
+            std::process::exit(128 + 13);
+        }
+        default(info);
+    }));
+}
+
 fn main() -> std::process::ExitCode {
     // Errors are printed as one chain of causes, never with a backtrace: they are
     // messages for lab staff, not bug reports.
     let start = Instant::now();
     signals::install();
+    quiet_on_broken_pipe();
     let result = run(Cli::parse());
     if signals::stopping() {
         // The signal handler ends the process (with 128 + the signal) once it has cleaned

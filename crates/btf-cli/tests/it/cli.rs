@@ -94,6 +94,36 @@ fn default_capture_is_complete_finite_and_matches_the_model() {
 }
 
 #[test]
+fn output_into_a_closed_pipe_ends_quietly_as_sigpipe_would() {
+    // `btf info ... | head -1`: the reader goes away after its first line.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_btf"))
+        .args([
+            "info",
+            root()
+                .join("configs/materials/velvet-default.toml")
+                .to_str()
+                .unwrap(),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !stderr.contains("panicked"),
+        "a closed pipe is not a bug: {stderr}"
+    );
+    // Either it wrote everything before the pipe closed, or it ended as SIGPIPE would.
+    assert!(
+        out.status.success() || out.status.code() == Some(141),
+        "{:?}: {stderr}",
+        out.status
+    );
+}
+
+#[test]
 fn info_describes_manifests_configs_devices_and_images() {
     let out = btf(&[
         "info",
