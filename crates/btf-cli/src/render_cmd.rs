@@ -77,17 +77,9 @@ enum Renderer<'a> {
 }
 
 impl<'a> Renderer<'a> {
-    /// `backend` as `Prepared::render` chooses it: `auto` takes a hardware GPU if there is
-    /// one and it starts, else the CPU.
+    /// `backend` as `Prepared::render` chooses it ([`Prepared::gpu_for`]).
     fn new(prepared: &'a Prepared, backend: Backend) -> Result<Self> {
-        let gpu = match backend {
-            Backend::Cpu => None,
-            Backend::Gpu => Some(prepared.gpu()?),
-            Backend::Auto => btf_render::gpu::hardware_adapter()
-                .then(|| prepared.gpu().ok())
-                .flatten(),
-        };
-        Ok(match gpu {
+        Ok(match prepared.gpu_for(backend)? {
             Some(g) => Self::Gpu(Box::new(g)),
             None => Self::Cpu(prepared.cpu_frames()),
         })

@@ -280,20 +280,19 @@ impl Prepared {
         Ok(g)
     }
 
-    /// Renders one frame with `backend`; returns the image and what rendered it.
-    pub fn render(&self, backend: Backend) -> Result<(Image, String), RenderError> {
-        let gpu = match backend {
+    /// The GPU renderer `backend` asks for: `None` for the CPU; with `auto`, a hardware GPU
+    /// if there is one and it starts, else `None`.
+    pub fn gpu_for(&self, backend: Backend) -> Result<Option<gpu::GpuRenderer>, RenderError> {
+        Ok(match backend {
             Backend::Cpu => None,
             Backend::Gpu => Some(self.gpu()?),
-            Backend::Auto => {
-                if gpu::hardware_adapter() {
-                    self.gpu().ok()
-                } else {
-                    None
-                }
-            }
-        };
-        match gpu {
+            Backend::Auto => gpu::hardware_adapter().then(|| self.gpu().ok()).flatten(),
+        })
+    }
+
+    /// Renders one frame with `backend`; returns the image and what rendered it.
+    pub fn render(&self, backend: Backend) -> Result<(Image, String), RenderError> {
+        match self.gpu_for(backend)? {
             Some(g) => {
                 let image = g
                     .frame(&self.view, &self.lights, self.background(), true)?
