@@ -19,7 +19,7 @@ use std::process::ExitCode;
 use test::{ensure_slurm, ensure_software_vulkan, ensure_web_tools};
 use web::web;
 
-#[path = "../../crates/btf-cli/src/bench_line.rs"]
+#[path = "../../crates/btf-build/src/bench_line.rs"]
 mod bench_line;
 
 fn main() -> ExitCode {

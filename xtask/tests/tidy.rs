@@ -77,10 +77,25 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
     ("btf-compress-gpu", &["btf-compress"]),
     ("btf-merge", &["btf-core"]),
     ("btf-render", &["btf-core", "btf-merge"]),
-    // Only the binary ties the stages and the ground truth together.
+    // The staged build runs every stage (as `btf` processes) and reads the synthetic
+    // config to plan the synthesis: with the binary, the only user of btf-synth.
+    (
+        "btf-build",
+        &[
+            "btf-core",
+            "btf-capture",
+            "btf-synth",
+            "btf-resample",
+            "btf-merge",
+            "btf-render",
+            "btf-compress",
+        ],
+    ),
+    // Only the binary ties the stages, the build and the ground truth together.
     (
         "btf-cli",
         &[
+            "btf-build",
             "btf-core",
             "btf-capture",
             "btf-synth",

@@ -418,18 +418,7 @@ fn print_summary(
 
 /// Parses "THETA,PHI" in degrees.
 pub fn parse_direction(text: &str, flag: &str) -> Result<Spherical> {
-    let parts: Vec<f64> = text
-        .split(',')
-        .map(|p| p.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("{flag} '{text}': expected THETA,PHI in degrees"))?;
-    let [theta, phi] = parts[..] else {
-        bail!("{flag} '{text}': expected THETA,PHI in degrees")
-    };
-    if !(0.0..=90.0).contains(&theta) || !phi.is_finite() {
-        bail!("{flag} '{text}': theta must lie in [0, 90] degrees and phi be finite");
-    }
-    Ok(Spherical::from_degrees(theta, phi))
+    btf_core::units::parse_direction(flag, text).map_err(anyhow::Error::msg)
 }
 
 /// Writes the RGB texture of a DFMF file at one (view, light) as an EXR image; rows are

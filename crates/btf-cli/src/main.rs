@@ -2,25 +2,23 @@
 //! (`cargo xtask` drives the pipeline through it). It ties the library crates together and
 //! holds no stage logic of its own: parse arguments, call a library, show progress, print.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::time::Instant;
 
-mod bench_line;
-mod build;
+use btf_build as build;
+use btf_build::{plot, signals};
 mod compress_cmd;
 mod http_head;
 mod info_cmd;
 mod make_store;
 mod merge_cmd;
-mod plot;
 mod preview;
 mod recolour_cmd;
 mod render_cmd;
 mod resample_cmd;
-mod signals;
 mod synth_cmd;
 mod truth;
 mod web_cmd;
@@ -552,27 +550,7 @@ pub(crate) fn parse_rows(text: &str) -> Result<[u32; 2]> {
 
 /// Parsed size `text` of the flag `flag` (4GiB, 512MiB, 200GB, 1000000).
 pub(crate) fn parse_size(flag: &str, text: &str) -> Result<u64> {
-    let t = text.trim();
-    let split = t
-        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .unwrap_or(t.len());
-    let (number, unit) = t.split_at(split);
-    let number: f64 = number
-        .parse()
-        .with_context(|| format!("{flag} '{text}': expected a size like 4GiB"))?;
-    let scale = match unit.trim() {
-        "" | "B" => 1.0,
-        "KiB" => 1024.0,
-        "MiB" => 1024.0 * 1024.0,
-        "GiB" => 1024.0 * 1024.0 * 1024.0,
-        "KB" | "kB" => 1e3,
-        "MB" => 1e6,
-        "GB" => 1e9,
-        other => bail!(
-            "{flag} '{text}': unknown unit '{other}', expected B, KiB, MiB, GiB, KB, MB or GB"
-        ),
-    };
-    Ok((number * scale) as u64)
+    btf_core::units::parse_size(flag, text).map_err(anyhow::Error::msg)
 }
 
 /// `btf build`'s arguments.

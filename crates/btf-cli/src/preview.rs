@@ -79,15 +79,7 @@ pub fn write_png_exposed(
     save_png(&png, out)
 }
 
-/// Writes `image` as a PNG at `out` through the crash-safe writer.
-pub fn save_png(image: &image::RgbImage, out: &Path) -> Result<()> {
-    btf_core::io::write_atomically(out, |w| {
-        image
-            .write_to(w, image::ImageFormat::Png)
-            .map_err(std::io::Error::other)
-    })
-    .with_context(|| format!("cannot write '{}'", out.display()))
-}
+pub use btf_build::plot::save_png;
 
 /// 8-bit sRGB of linear RGB times `exposure` (non-finite values white).
 pub fn srgb8_exposed(linear: &[[f32; 3]], exposure: f32) -> Vec<u8> {

@@ -89,7 +89,7 @@ pub(crate) struct InterpolationArgs {
 
 impl InterpolationArgs {
     pub(crate) fn parse(&self) -> Result<btf_resample::Interpolation> {
-        interpolation_named(&MethodNames {
+        btf_resample::interpolation_named(&btf_resample::MethodNames {
             interpolation: &self.interpolation,
             reciprocity: &self.reciprocity,
             quantity: &self.quantity,
@@ -98,70 +98,6 @@ impl InterpolationArgs {
         })
         .map_err(|(name, message)| anyhow::anyhow!("--{name} {message}"))
     }
-}
-
-/// The names of a resampling method's settings: the flags of `btf resample`, the fields of
-/// `[build]`.
-pub(crate) struct MethodNames<'a> {
-    pub interpolation: &'a str,
-    pub reciprocity: &'a str,
-    pub quantity: &'a str,
-    pub prior: &'a str,
-    pub selection: &'a str,
-}
-
-/// The resampling method its settings name; on a bad one, which setting (`interpolation`,
-/// `reciprocity`, `quantity`, `prior` or `selection`) and what is wrong with it.
-pub(crate) fn interpolation_named(
-    names: &MethodNames,
-) -> std::result::Result<btf_resample::Interpolation, (&'static str, String)> {
-    let MethodNames {
-        interpolation: view_blend,
-        reciprocity,
-        quantity,
-        prior,
-        selection,
-    } = *names;
-    let unknown = |field, given: &str, all: &[&str]| {
-        (
-            field,
-            format!("'{given}', expected one of {}", all.join(", ")),
-        )
-    };
-    let method = btf_resample::Interpolation {
-        view_blend: btf_resample::ViewBlend::parse(view_blend).ok_or_else(|| {
-            let all = btf_resample::ViewBlend::ALL.map(|v| v.name());
-            unknown("interpolation", view_blend, &all)
-        })?,
-        reciprocity: match reciprocity {
-            "on" => true,
-            "off" => false,
-            other => return Err(("reciprocity", format!("'{other}', expected on or off"))),
-        },
-        quantity: btf_resample::Quantity::parse(quantity).ok_or_else(|| {
-            unknown(
-                "quantity",
-                quantity,
-                &btf_resample::Quantity::ALL.map(|v| v.name()),
-            )
-        })?,
-        prior: btf_resample::Prior::parse(prior)
-            .ok_or_else(|| unknown("prior", prior, &btf_resample::Prior::ALL.map(|v| v.name())))?,
-        selection: btf_resample::Selection::parse(selection).ok_or_else(|| {
-            let all = btf_resample::Selection::ALL.map(|v| v.name());
-            unknown("selection", selection, &all)
-        })?,
-    };
-    method.check().map_err(|e| {
-        (
-            "quantity",
-            format!(
-                "'{quantity}' with interpolation '{view_blend}', prior '{prior}', selection \
-                 '{selection}': {e}"
-            ),
-        )
-    })?;
-    Ok(method)
 }
 
 /// A hook for tests that must kill a stage at a known point: when `BTF_PAUSE_AT` names

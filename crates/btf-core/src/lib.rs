@@ -19,6 +19,7 @@ pub mod io;
 pub mod metrics;
 pub mod state;
 pub mod toml_file;
+pub mod units;
 
 pub use dir::{Frame, Spherical};
 pub use grid::AngularGrid;

@@ -33,7 +33,8 @@ pub mod surface;
 pub mod texel;
 
 pub use interpolate::{
-    Interpolation, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend,
+    Interpolation, MethodNames, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend,
+    interpolation_named,
 };
 pub use options::{Options, ReadMethod, ResampleError, TexelFootprint};
 pub use plan::{RunPlan, plan_run};

@@ -44,7 +44,7 @@ pub fn text(out: &Output) -> String {
     )
 }
 
-#[path = "../../src/bench_line.rs"]
+#[path = "../../../btf-build/src/bench_line.rs"]
 mod bench_line;
 
 /// The value of `key=` on the `bench:` line that `btf resample` and `btf compress` print.

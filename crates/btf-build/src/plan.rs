@@ -675,9 +675,9 @@ impl Planner<'_> {
             let scene = preview_scene(&material, stroke)?;
             renders.push((name, scene, Vec::new(), self.synthetic.is_some()));
         }
-        let cushion = include_str!("../../../../configs/scenes/velvet-cushion.toml");
-        let sphere = include_str!("../../../../configs/scenes/velvet-sphere.toml");
-        let strokes = include_str!("../../../../configs/scenes/velvet-strokes.toml");
+        let cushion = include_str!("../../../configs/scenes/velvet-cushion.toml");
+        let sphere = include_str!("../../../configs/scenes/velvet-sphere.toml");
+        let strokes = include_str!("../../../configs/scenes/velvet-strokes.toml");
         // The brushed scenes also measure their continuity (one more render, unbrushed); the
         // plane with curved and crossing strokes is rendered from the truth too.
         for (name, text, animate, truth) in [
@@ -752,7 +752,7 @@ impl Planner<'_> {
 /// The default scene (`configs/scenes/velvet-plane.toml`) pointed at `material`, with one
 /// stroke (or none).
 pub(crate) fn preview_scene(material: &Path, stroke: Option<[[f64; 2]; 2]>) -> Result<String> {
-    let mut scene: toml::Table = include_str!("../../../../configs/scenes/velvet-plane.toml")
+    let mut scene: toml::Table = include_str!("../../../configs/scenes/velvet-plane.toml")
         .parse()
         .context("the default scene parses")?;
     let absolute = std::path::absolute(material)?;

@@ -87,7 +87,8 @@ pub fn slurm(a: &BuildArgs, sl: &SlurmArgs) -> Result<()> {
         .map(str::to_owned)
         .or(first.settings.memory_budget.clone())
         .unwrap_or_else(|| "4GiB".into());
-    let budget = crate::parse_size("memory budget", &budget_text)?;
+    let budget =
+        btf_core::units::parse_size("memory budget", &budget_text).map_err(anyhow::Error::msg)?;
     let sizing = size_states(&args, &first, sl.bands, budget, cpus)?;
     let bands: BTreeMap<String, Vec<[u32; 2]>> = sizing
         .iter()

@@ -151,7 +151,7 @@ impl BuildSettings {
         if let Err(e) = btf_core::grid::AngularGrid::by_name(&self.grid) {
             return Err(field("grid", format!("'{}': {e}", self.grid)));
         }
-        crate::resample_cmd::interpolation_named(&crate::resample_cmd::MethodNames {
+        btf_resample::interpolation_named(&btf_resample::MethodNames {
             interpolation: &self.interpolation,
             reciprocity: &self.reciprocity,
             quantity: &self.quantity,
@@ -190,7 +190,7 @@ impl BuildSettings {
             ("scratch_limit", &self.scratch_limit),
         ] {
             if let Some(text) = size {
-                crate::parse_size(&format!("field `build.{name}`"), text)
+                btf_core::units::parse_size(&format!("field `build.{name}`"), text)
                     .map_err(|e| anyhow::anyhow!("'{}': {e}", config.display()))?;
             }
         }
@@ -198,7 +198,7 @@ impl BuildSettings {
             ("preview_view", &self.preview_view),
             ("preview_light", &self.preview_light),
         ] {
-            crate::compress_cmd::parse_direction(text, &format!("field `build.{name}`"))
+            btf_core::units::parse_direction(&format!("field `build.{name}`"), text)
                 .map_err(|e| anyhow::anyhow!("'{}': {e}", config.display()))?;
         }
         Ok(())

@@ -17,10 +17,13 @@
 //! a valid record. Settings that cannot change an output (the memory budget: tiling never
 //! changes a value) are not part of any key.
 
+pub mod bench_line;
 mod plan;
+pub mod plot;
 mod report;
 mod runner;
 mod settings;
+pub mod signals;
 pub mod slurm;
 mod stage;
 
@@ -446,11 +449,7 @@ mod tests {
     fn default_settings_are_the_papers() {
         let s = BuildSettings::default();
         assert_eq!(s.components, [50, 8, 8]);
-        // `btf compress --components` defaults to the same text the library's default is.
-        assert_eq!(
-            crate::compress_cmd::parse_components("50,8,8").unwrap(),
-            btf_compress::DEFAULT_COMPONENTS
-        );
+        assert_eq!(s.components, btf_compress::DEFAULT_COMPONENTS);
         assert_eq!(s.method, "randomized");
         assert_eq!(s.grid, "ubo151");
     }

@@ -267,7 +267,7 @@ pub fn plot(
         black,
     );
     c.text(8, (TOP - 20) as i64, y_label, false, black);
-    crate::preview::save_png(&c.img, out)
+    save_png(&c.img, out)
 }
 
 /// Plots columns of a CSV file (as the report commands write): one series per distinct
@@ -312,4 +312,14 @@ pub fn plot_csv(
         }
     }
     plot(out, title, x_col, y_col, &series, log_y)
+}
+
+/// Writes `image` as a PNG at `out` through the crash-safe writer.
+pub fn save_png(image: &image::RgbImage, out: &Path) -> Result<()> {
+    btf_core::io::write_atomically(out, |w| {
+        image
+            .write_to(w, image::ImageFormat::Png)
+            .map_err(std::io::Error::other)
+    })
+    .with_context(|| format!("cannot write '{}'", out.display()))
 }
