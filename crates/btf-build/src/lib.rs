@@ -18,6 +18,7 @@
 //! changes a value) are not part of any key.
 
 pub mod bench_line;
+pub mod inputs;
 mod plan;
 pub mod plot;
 mod report;
@@ -118,7 +119,24 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     }
     let report = out.join("report.md");
     runner.done += 1;
-    let report_fresh = runner.ran.is_empty() && !a.force && report.exists();
+    // The report is keyed like a stage, by what it shows that no stage's record holds (the
+    // description, the settings) and every stage's key: a stage rerun or a new description
+    // writes it again, and a build killed before it was written writes it on the rerun.
+    let report_stage = Stage::new(
+        "report".into(),
+        0,
+        &[
+            &toml::to_string(&description).context("the description serializes")?,
+            &toml::to_string(&settings).context("the settings serialize")?,
+        ],
+        runner
+            .records
+            .values()
+            .map(|r| Arg::Setting(r.key.clone()))
+            .collect(),
+        vec![report.clone(), out.join("report.json")],
+    );
+    let report_fresh = runner.ran.is_empty() && !a.force && valid_record(out, &report_stage).is_some();
     if report_fresh {
         runner.line(&format!(
             "[{}/{}] {:<18} up to date",
@@ -135,6 +153,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
             elapsed: start.elapsed().as_secs_f64(),
             parallel,
         })?;
+        write_record(out, "report", &record_of_outputs(&report_stage)?)?;
         runner.line(&format!(
             "[{}/{}] {:<18} written",
             runner.done, runner.total, "report"

@@ -61,6 +61,14 @@ pub(crate) fn capture_fingerprint(manifest: &Path) -> Result<String> {
             .map_or(0, |d| d.as_nanos());
         text.push_str(&format!("\n{}:{}:{mtime}", r.path.display(), meta.len()));
     }
+    // The device file's content, where the manifest names one.
+    if let btf_capture::manifest::DeviceSource::File(name) = &m.device_source {
+        let file = m.base_dir.join(name);
+        text.push_str(&format!(
+            "\ndevice:{}",
+            super::inputs::file_fingerprint(&file)?
+        ));
+    }
     // The height map's content (it is loaded and checked with the manifest).
     if let Some(h) = &m.height_map {
         let bytes: Vec<u8> = h
@@ -402,15 +410,11 @@ impl Planner<'_> {
         // A state given as a finished DFMF file needs no stage.
         if st.dfmf.is_some() {
             let path = btf_merge::merge::state_path(description, a.config, out, i);
-            let meta = std::fs::metadata(&path).with_context(|| {
-                format!(
-                    "'{}': field `states[{i}].dfmf`: cannot read '{}'",
-                    a.config.display(),
-                    path.display()
-                )
+            // Keyed by its content (a file replaced by another of the same size is new).
+            let fingerprint = super::inputs::file_fingerprint(&path).with_context(|| {
+                format!("'{}': field `states[{i}].dfmf`", a.config.display())
             })?;
-            p.compress_keys
-                .push(hash(&format!("given|{}|{}", s(&path), meta.len())));
+            p.compress_keys.push(fingerprint);
             return Ok(());
         }
         let (manifest, upstream) = self.capture_of(i, st, p)?;
@@ -549,25 +553,18 @@ impl Planner<'_> {
                             st.name
                         )
                     })?;
-                // What the synthesis reads of the config: the material, the sample, the
-                // capture, this state and the relief (not the [build] table or the others).
-                let reads = hash(&format!(
-                    "{}|{}|{}|{}|{:?}",
-                    toml::to_string(&cfg.synthetic.material)?,
-                    toml::to_string(&cfg.synthetic.sample)?,
-                    toml::to_string(&cfg.synthetic.capture)?,
-                    toml::to_string(state)?,
-                    cfg.synthetic.relief
-                ));
+                // The synthesis is given its part of the config, and keyed by it.
+                let input = super::inputs::synth(a.config, out, cfg, state)?;
                 let capture = out.join("capture");
                 let manifest = capture.join(&st.name).join("manifest.toml");
-                let synth = Stage::new(
+                let synth = Stage::given(
                     format!("synth.{}", st.name),
                     v_synth,
-                    &[&reads],
+                    &[],
+                    input.clone(),
                     vec![
                         Arg::Setting("synth".into()),
-                        Arg::Path(a.config.to_owned()),
+                        Arg::Path(input.file),
                         Arg::Setting("--out".into()),
                         Arg::Path(capture),
                         Arg::Setting("--state".into()),
@@ -605,25 +602,18 @@ impl Planner<'_> {
         } = self.versions;
         let material = material.to_owned();
         let compress_keys = &p.compress_keys;
-        // What the merge reads of the config: the states, the dominant direction and the
-        // symmetry rule.
-        let reads = hash(&format!(
-            "{:?}|{}|{}",
-            description.states,
-            description
-                .dominant_direction_deg
-                .map_or("none".into(), |d| d.to_string()),
-            description.symmetry().name(),
-        ));
-        let mut inputs = vec![reads.as_str()];
-        inputs.extend(compress_keys.iter().map(String::as_str));
-        let merge = Stage::new(
+        // The merge is given its part of the config (name, description, states, dominant
+        // direction, symmetry), and keyed by it and by every state's compression.
+        let input = super::inputs::merge(a.config, out, description)?;
+        let inputs: Vec<&str> = compress_keys.iter().map(String::as_str).collect();
+        let merge = Stage::given(
             "merge".into(),
             v_merge,
             &inputs,
+            input.clone(),
             vec![
                 Arg::Setting("merge".into()),
-                Arg::Path(a.config.to_owned()),
+                Arg::Path(input.file),
                 Arg::Setting("--inputs".into()),
                 Arg::Path(out.to_owned()),
                 Arg::Setting("--out".into()),
@@ -705,25 +695,27 @@ impl Planner<'_> {
             args.extend(setting_args(["--backend", "auto"]));
             args.extend(setting_args(extra));
             let mut outputs = vec![png];
-            if truth {
+            let id = format!("preview.{name}");
+            let mut given = None;
+            if let (true, Some(cfg)) = (truth, self.synthetic) {
+                let input = super::inputs::truth(a.config, out, &id, cfg)?;
                 args.extend([
                     Arg::Setting("--truth".into()),
-                    Arg::Path(a.config.to_owned()),
+                    Arg::Path(input.file.clone()),
                 ]);
                 outputs.push(out.join("previews").join(format!("{name}-truth.png")));
+                given = Some(input);
             }
             // The scene file and the studio map are written by the build, not by a stage:
             // their content is among the inputs.
             let scene_text = hash(&scene);
             let studio_size = format!("studio {STUDIO_SIZE:?}");
             p.scene_files.push((scene_path, scene));
-            p.stages.push(Stage::new(
-                format!("preview.{name}"),
-                v_render,
-                &[&mkey, &scene_text, &studio_size],
-                args,
-                outputs,
-            ));
+            let inputs = [mkey.as_str(), &scene_text, &studio_size];
+            p.stages.push(match given {
+                Some(input) => Stage::given(id, v_render, &inputs, input, args, outputs),
+                None => Stage::new(id, v_render, &inputs, args, outputs),
+            });
         }
         Ok(())
     }

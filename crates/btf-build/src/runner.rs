@@ -147,14 +147,7 @@ impl Runner<'_> {
                 let tag = format!("[{}/{}] {:<18}", self.done, self.total, stage.id);
                 match result {
                     Ok(record) => {
-                        let record_path = self.record_path(&stage.id);
-                        std::fs::create_dir_all(record_path.parent().unwrap_or(self.out))?;
-                        btf_core::io::write_bytes_atomically(
-                            &record_path,
-                            toml::to_string(&record)
-                                .context("record serializes")?
-                                .as_bytes(),
-                        )?;
+                        write_record(self.out, &stage.id, &record)?;
                         self.line(&format!(
                             "{tag} done in {:.1} s (CPU {:.1} s, peak {:.0} MiB)",
                             record.wall_seconds, record.cpu_seconds, record.peak_rss_mb
@@ -212,6 +205,9 @@ pub(crate) fn execute(
 ) -> Result<Record> {
     let log_path = out.join("logs").join(format!("{}.log", stage.id));
     std::fs::create_dir_all(log_path.parent().unwrap_or(out))?;
+    stage
+        .write_given()
+        .with_context(|| format!("cannot write the input of stage {}", stage.id))?;
     let mut cmd = Command::new(exe);
     if let Some(j) = jobs {
         cmd.arg("--jobs").arg(j.to_string());

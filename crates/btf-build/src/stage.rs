@@ -2,6 +2,7 @@
 //! record in `DIR/.build/<stage>.toml`: the key it ran with, its outputs' sizes and what it
 //! cost; the cache key hash.
 
+use super::inputs::ConfigInput;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -52,6 +53,9 @@ pub(crate) struct Stage {
     pub(crate) outputs: Vec<PathBuf>,
     /// Stages whose outputs this one reads (filled by [`super::plan::dependencies`]).
     pub(crate) deps: Vec<String>,
+    /// The part of the config the stage is given (its arguments name the file), written by
+    /// the runner just before the stage runs.
+    pub(crate) given: Option<ConfigInput>,
 }
 
 /// One argument of a stage's command, by what it means to the cache.
@@ -114,7 +118,37 @@ impl Stage {
             args,
             outputs,
             deps: Vec::new(),
+            given: None,
         }
+    }
+
+    /// A stage given a part of the config, `config` (the file its `args` name): its key
+    /// hashes that part too, before `inputs`.
+    pub(crate) fn given(
+        id: String,
+        version: u32,
+        inputs: &[&str],
+        config: ConfigInput,
+        args: Vec<Arg>,
+        outputs: Vec<PathBuf>,
+    ) -> Self {
+        let key = super::inputs::key_of(&config);
+        let mut all = vec![key.as_str()];
+        all.extend_from_slice(inputs);
+        let mut stage = Self::new(id, version, &all, args, outputs);
+        stage.given = Some(config);
+        stage
+    }
+
+    /// Writes the part of the config this stage is given where its arguments name it.
+    pub(crate) fn write_given(&self) -> anyhow::Result<()> {
+        if let Some(g) = &self.given {
+            if let Some(dir) = g.file.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            btf_core::io::write_bytes_atomically(&g.file, g.text.as_bytes())?;
+        }
+        Ok(())
     }
 }
 
@@ -154,4 +188,32 @@ pub(crate) fn valid_record(out: &Path, stage: &Stage) -> Option<Record> {
                 *p == s(want) && std::fs::metadata(want).is_ok_and(|m| m.len() == *size)
             });
     (r.key == stage.key && outputs_intact).then_some(r)
+}
+
+/// Writes `record` as the record of stage `id` in `out` (atomically).
+pub(crate) fn write_record(out: &Path, id: &str, record: &Record) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let path = record_path(out, id);
+    std::fs::create_dir_all(path.parent().unwrap_or(out))?;
+    let text = toml::to_string(record).context("record serializes")?;
+    btf_core::io::write_bytes_atomically(&path, text.as_bytes())
+        .with_context(|| format!("cannot write '{}'", path.display()))
+}
+
+/// The record of a stage that ran outside a child process (the report): its key and its
+/// outputs' sizes as they are now.
+pub(crate) fn record_of_outputs(stage: &Stage) -> anyhow::Result<Record> {
+    use anyhow::Context;
+    let mut outputs = Vec::new();
+    for p in &stage.outputs {
+        let len = std::fs::metadata(p)
+            .with_context(|| format!("stage {} did not write '{}'", stage.id, p.display()))?
+            .len();
+        outputs.push((s(p), len));
+    }
+    Ok(Record {
+        key: stage.key.clone(),
+        outputs,
+        ..Record::default()
+    })
 }

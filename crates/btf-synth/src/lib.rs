@@ -12,7 +12,10 @@
 /// that changes the synthetic capture never reuses a cached one. Bump it with any change to the output;
 /// `crates/btf-cli/tests/it/stage_versions.rs` pins a fingerprint of a small fixed input's
 /// output next to it and fails until both are updated together.
-pub const ALGORITHM_VERSION: u32 = 1;
+///
+/// Version 2: each state's config copy beside its manifest, and its sensor noise seeded by
+/// its name instead of its place in the list (noise-free images keep their bits).
+pub const ALGORITHM_VERSION: u32 = 2;
 
 pub mod config;
 pub mod material;

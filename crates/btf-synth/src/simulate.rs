@@ -33,7 +33,11 @@ use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// The file-name pattern of synthetic captures.
+/// The config a state was synthesized from, in the state's folder beside its manifest
+/// (named by the manifest's `synthetic_config` provenance, which the truth is read from).
+pub const CONFIG_COPY: &str = "material.toml";
+
+/// The file-name pattern of synthetic captures, in a state's folder.
 pub const IMAGE_PATTERN: &str = "rot{rotation:02}/cam{camera:02}/led{led:03}.exr";
 
 /// Why a synthetic capture could not be written.
@@ -191,7 +195,7 @@ impl Plan {
             "generator".into(),
             format!("btf synth {}", env!("CARGO_PKG_VERSION")),
         );
-        provenance.insert("synthetic_config".into(), "../material.toml".into());
+        provenance.insert("synthetic_config".into(), CONFIG_COPY.into());
         provenance.insert("synthetic_state".into(), state.name.clone());
         Manifest {
             base_dir: dir.to_owned(),
@@ -339,8 +343,16 @@ impl Plan {
         {
             return;
         }
+        // Seeded by the state's name, not its place in the config's list: the noise
+        // follows the state, and a build can give the synthesis one state alone.
+        let name: Vec<i64> = self.material.states[state_idx]
+            .name
+            .bytes()
+            .map(i64::from)
+            .collect();
+        let state_key = noise::hash(0, &name) as i64;
         let key = [
-            state_idx as i64,
+            state_key,
             indices[0] as i64,
             indices[1] as i64,
             indices[2] as i64,
@@ -375,7 +387,7 @@ impl Plan {
     }
 
     /// Writes the capture of the selected states (all when `states` is empty) under
-    /// `out_dir/<state>/`, with the config copied to `out_dir/material.toml`. Each image and
+    /// `out_dir/<state>/`, with the config copied to `out_dir/<state>/material.toml`. Each image and
     /// manifest is written atomically; a state's manifest is written last, so a folder
     /// without one is an incomplete capture.
     pub fn synthesize(
@@ -391,13 +403,6 @@ impl Plan {
             move |source| SynthError::Io { path, source }
         };
         std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
-        let config_copy = out_dir.join("material.toml");
-        // Jobs synthesizing other states of the same config into this folder write the same
-        // copy: one at a time, under a lock (`.material.toml.lock`).
-        let lock_path = out_dir.join(".material.toml.lock");
-        let _lock = btf_core::io::lock(&lock_path).map_err(io(&lock_path))?;
-        btf_core::io::write_bytes_atomically(&config_copy, config_text.as_bytes())
-            .map_err(io(&config_copy))?;
         let mut summary = Summary {
             manifests: Vec::new(),
             n_images: 0,
@@ -420,6 +425,12 @@ impl Plan {
             if let Some(surface) = &manifest.height_map {
                 surface.map.write_exr(&dir.join(&surface.file.path))?;
             }
+            // The config the state was synthesized from, beside its manifest (each state's
+            // own: jobs synthesizing other states into this folder may be given other
+            // parts of the config).
+            let config_copy = dir.join(CONFIG_COPY);
+            btf_core::io::write_bytes_atomically(&config_copy, config_text.as_bytes())
+                .map_err(io(&config_copy))?;
             let refs = manifest.image_refs();
             for r in &refs {
                 let parent = r.path.parent().expect("image paths have a folder");

@@ -150,7 +150,7 @@ fn written_capture_reads_back_with_a_manifest_and_the_model_values() {
     assert_eq!(manifest.state, "against");
     assert_eq!(manifest.n_images(), 2 * 11 * 198);
     assert_eq!(
-        std::fs::read_to_string(dir.path().join("material.toml")).unwrap(),
+        std::fs::read_to_string(dir.path().join("against").join("material.toml")).unwrap(),
         "copied config"
     );
     let report = btf_capture::validate_images(&manifest, || {});

@@ -129,9 +129,7 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
         &manifest
             .parent()
             .unwrap()
-            .parent()
-            .unwrap()
-            .join("material.toml"),
+            .join(btf_synth::simulate::CONFIG_COPY),
     )
     .unwrap();
     let material = config.material();

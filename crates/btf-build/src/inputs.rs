@@ -1,0 +1,164 @@
+//! What each stage is given of the material config: one function per stage kind that reads
+//! the config, each returning the one value the stage is run with and keyed by.
+//!
+//! A stage never reads the user's config. The build writes the part of the config a stage
+//! reads to `DIR/.build/inputs/<stage>.toml` (a valid config of its own, with the files it
+//! names given by absolute path) and passes that file to the stage's command. The stage's
+//! key hashes the same table, with each named file's content fingerprint in place of its
+//! path. So a field the stage reads is in its key by construction: a field left out here is
+//! one the stage cannot see (its command then fails or ignores it, which the field-walk test
+//! catches), never a field that changes an output while the stage says "up to date".
+
+use super::stage::{hash, hash_bytes};
+use anyhow::{Context, Result};
+use btf_merge::MaterialDescription;
+use btf_synth::MaterialConfig;
+use btf_synth::material::FibreState;
+use std::path::{Path, PathBuf};
+
+/// The part of the config one stage is given.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConfigInput {
+    /// Where the build writes it for the stage (`DIR/.build/inputs/<stage>.toml`).
+    pub file: PathBuf,
+    /// What the stage reads: a config with absolute paths to the files it names.
+    pub text: String,
+    /// What its key hashes: the same table with the named files' content fingerprints
+    /// instead of their paths (a config moved with its files keeps its keys).
+    pub key: String,
+}
+
+/// Where stage `id`'s config input is written in the output folder `out`.
+pub fn input_path(out: &Path, id: &str) -> PathBuf {
+    out.join(".build").join("inputs").join(format!("{id}.toml"))
+}
+
+/// A content fingerprint of the file at `path` (the key of an input no stage makes).
+pub fn file_fingerprint(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read '{}'", path.display()))?;
+    Ok(hash_bytes(&bytes))
+}
+
+/// The synthesis of `state`: the material's name (the manifests name it), the appearance
+/// parameters, this one state, the sample, its relief and the capture settings, with the
+/// device file's content when the device is a file. Not the description, the other states
+/// (a state's sensor noise is seeded by its name, not its place in the list) or `[build]`.
+pub fn synth(
+    config_path: &Path,
+    out: &Path,
+    config: &MaterialConfig,
+    state: &FibreState,
+) -> Result<ConfigInput> {
+    let mut given = MaterialConfig {
+        name: config.name.clone(),
+        description: String::new(),
+        synthetic: config.synthetic.clone(),
+        dominant_direction_deg: None,
+        symmetry: None,
+        states: None,
+        build: None,
+    };
+    given.synthetic.states = vec![state.clone()];
+    let device = &config.synthetic.capture.device;
+    let is_builtin = btf_capture::manifest::BUILTIN_DEVICES
+        .iter()
+        .any(|(n, _)| n == device);
+    let mut keyed = given.clone();
+    if !is_builtin {
+        let file = std::path::absolute(base_dir(config_path).join(device))?;
+        let fingerprint = file_fingerprint(&file).with_context(|| {
+            format!(
+                "'{}': field `synthetic.capture.device`",
+                config_path.display()
+            )
+        })?;
+        given.synthetic.capture.device = file.to_string_lossy().into_owned();
+        keyed.synthetic.capture.device = format!("file {fingerprint}");
+    }
+    Ok(ConfigInput {
+        file: input_path(out, &format!("synth.{}", state.name)),
+        text: toml::to_string(&given).context("a synthetic config serializes")?,
+        key: toml::to_string(&keyed).context("a synthetic config serializes")?,
+    })
+}
+
+/// The merge: the material's name and description (its header carries both), the
+/// dominant direction, the symmetry and the states, each given DFMF file by content.
+/// Not the synthesis, the captures or `[build]`.
+pub fn merge(
+    config_path: &Path,
+    out: &Path,
+    description: &MaterialDescription,
+) -> Result<ConfigInput> {
+    let mut given = MaterialDescription {
+        synthetic: None,
+        build: None,
+        ..description.clone()
+    };
+    let mut keyed = given.clone();
+    for (i, (g, k)) in given.states.iter_mut().zip(&mut keyed.states).enumerate() {
+        g.manifest = None;
+        k.manifest = None;
+        if g.dfmf.is_some() {
+            let file = std::path::absolute(btf_merge::merge::state_path(
+                description,
+                config_path,
+                out,
+                i,
+            ))?;
+            let fingerprint = file_fingerprint(&file).with_context(|| {
+                format!("'{}': field `states[{i}].dfmf`", config_path.display())
+            })?;
+            g.dfmf = Some(file);
+            k.dfmf = Some(PathBuf::from(format!("file {fingerprint}")));
+        }
+    }
+    Ok(ConfigInput {
+        file: input_path(out, "merge"),
+        text: toml::to_string(&given).context("a material description serializes")?,
+        key: toml::to_string(&keyed).context("a material description serializes")?,
+    })
+}
+
+/// A render from the analytic truth (`btf render --truth`): the synthetic section, which
+/// holds the model (the truth renders read its material, states and sample), under the
+/// material's name. Not the description, the states' brush angles or `[build]`.
+pub fn truth(config_path: &Path, out: &Path, id: &str, config: &MaterialConfig) -> Result<ConfigInput> {
+    let mut given = MaterialConfig {
+        name: config.name.clone(),
+        description: String::new(),
+        synthetic: config.synthetic.clone(),
+        dominant_direction_deg: None,
+        symmetry: None,
+        states: None,
+        build: None,
+    };
+    // The truth reads no device: a file named by a relative path would not be found from
+    // `.build/inputs/`, so it is given by absolute path (and, being read by no one here,
+    // not fingerprinted).
+    let device = &config.synthetic.capture.device;
+    if !btf_capture::manifest::BUILTIN_DEVICES
+        .iter()
+        .any(|(n, _)| n == device)
+    {
+        let file = std::path::absolute(base_dir(config_path).join(device))?;
+        given.synthetic.capture.device = file.to_string_lossy().into_owned();
+    }
+    let mut keyed = given.clone();
+    keyed.synthetic.capture.device = String::new();
+    Ok(ConfigInput {
+        file: input_path(out, id),
+        text: toml::to_string(&given).context("a synthetic config serializes")?,
+        key: toml::to_string(&keyed).context("a synthetic config serializes")?,
+    })
+}
+
+/// The folder a config's relative paths start from.
+fn base_dir(config_path: &Path) -> &Path {
+    config_path.parent().unwrap_or(Path::new("."))
+}
+
+/// [`hash`] of a config input's key text, as stages take their inputs' keys.
+pub fn key_of(input: &ConfigInput) -> String {
+    hash(&input.key)
+}
