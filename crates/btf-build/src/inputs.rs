@@ -123,7 +123,12 @@ pub fn merge(
 /// A render from the analytic truth (`btf render --truth`): the synthetic section, which
 /// holds the model (the truth renders read its material, states and sample), under the
 /// material's name. Not the description, the states' brush angles or `[build]`.
-pub fn truth(config_path: &Path, out: &Path, id: &str, config: &MaterialConfig) -> Result<ConfigInput> {
+pub fn truth(
+    config_path: &Path,
+    out: &Path,
+    id: &str,
+    config: &MaterialConfig,
+) -> Result<ConfigInput> {
     let mut given = MaterialConfig {
         name: config.name.clone(),
         description: String::new(),

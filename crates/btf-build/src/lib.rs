@@ -29,6 +29,7 @@ pub mod slurm;
 mod stage;
 
 pub use plan::{BuildArgs, Plan, Versions, plan};
+pub use settings::BuildSettings;
 
 use anyhow::{Context, Result};
 use plan::*;
@@ -136,7 +137,8 @@ pub fn build(a: &BuildArgs) -> Result<()> {
             .collect(),
         vec![report.clone(), out.join("report.json")],
     );
-    let report_fresh = runner.ran.is_empty() && !a.force && valid_record(out, &report_stage).is_some();
+    let report_fresh =
+        runner.ran.is_empty() && !a.force && valid_record(out, &report_stage).is_some();
     if report_fresh {
         runner.line(&format!(
             "[{}/{}] {:<18} up to date",

@@ -411,9 +411,8 @@ impl Planner<'_> {
         if st.dfmf.is_some() {
             let path = btf_merge::merge::state_path(description, a.config, out, i);
             // Keyed by its content (a file replaced by another of the same size is new).
-            let fingerprint = super::inputs::file_fingerprint(&path).with_context(|| {
-                format!("'{}': field `states[{i}].dfmf`", a.config.display())
-            })?;
+            let fingerprint = super::inputs::file_fingerprint(&path)
+                .with_context(|| format!("'{}': field `states[{i}].dfmf`", a.config.display()))?;
             p.compress_keys.push(fingerprint);
             return Ok(());
         }

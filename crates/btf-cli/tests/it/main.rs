@@ -9,6 +9,7 @@ mod build;
 mod cli;
 mod compress;
 mod configs;
+mod field_walk;
 mod fuzz_corpus;
 mod hostile;
 mod lab_scale;
