@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 /// `btf web`'s request-head parser, the very file the binary compiles.
-#[path = "../../crates/btf-cli/src/http_head.rs"]
+#[path = "../../crates/btf-web/src/http_head.rs"]
 #[allow(dead_code)]
 mod http_head;
 

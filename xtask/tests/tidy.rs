@@ -91,11 +91,14 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
             "btf-compress",
         ],
     ),
+    // The viewer's server and site writer read materials and scenes, nothing of the build.
+    ("btf-web", &["btf-core", "btf-merge", "btf-render"]),
     // Only the binary ties the stages, the build and the ground truth together.
     (
         "btf-cli",
         &[
             "btf-build",
+            "btf-web",
             "btf-core",
             "btf-capture",
             "btf-synth",

@@ -59,6 +59,14 @@ pub fn synth(
         build: None,
     };
     given.synthetic.states = vec![state.clone()];
+    // A sensor seed with nothing to seed (no noise, no dead pixels) reaches no image.
+    let sensor = &mut given.synthetic.capture.sensor;
+    if sensor.noise_relative == 0.0
+        && sensor.noise_absolute == 0.0
+        && sensor.dead_pixel_fraction == 0.0
+    {
+        sensor.seed = 0;
+    }
     let device = &config.synthetic.capture.device;
     let is_builtin = btf_capture::manifest::BUILTIN_DEVICES
         .iter()

@@ -10,8 +10,8 @@ use std::time::Instant;
 
 use btf_build as build;
 use btf_build::{plot, signals};
+use btf_web as web_cmd;
 mod compress_cmd;
-mod http_head;
 mod info_cmd;
 mod make_store;
 mod merge_cmd;
@@ -21,7 +21,6 @@ mod render_cmd;
 mod resample_cmd;
 mod synth_cmd;
 mod truth;
-mod web_cmd;
 
 use info_cmd::{check, info};
 use resample_cmd::{InterpolationArgs, resample_floor};

@@ -15,7 +15,7 @@
 //! 25 s a field on 2 cores).
 
 use crate::common::{btf, root, text};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// The fields the gate always walks: the description (the merge's header and the report
@@ -89,12 +89,13 @@ fn every_field_reruns_exactly_the_stages_it_reaches() {
         std::fs::remove_dir_all(&out).unwrap();
         build(&config, &out);
         let clean = outputs(&out);
+        // Files of the clean build that the rebuilt folder lacks or holds otherwise. (Files
+        // only the rebuilt folder holds are what a renamed material or state left behind:
+        // no stage of the changed config reads them.)
         let stale: Vec<&String> = clean
-            .keys()
-            .chain(rebuilt.keys())
-            .collect::<BTreeSet<_>>()
-            .into_iter()
-            .filter(|f| clean.get(*f) != rebuilt.get(*f))
+            .iter()
+            .filter(|(f, h)| rebuilt.get(*f) != Some(h))
+            .map(|(f, _)| f)
             .collect();
         if !stale.is_empty() {
             failures.push(format!(

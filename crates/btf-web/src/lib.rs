@@ -1,4 +1,4 @@
-//! `btf web`: the browser viewer (`web/`, plain JavaScript on WebGPU, drawing with
+//! The browser viewer behind `btf web`: the viewer (`web/`, plain JavaScript on WebGPU, drawing with
 //! `shaders/render.wgsl` itself) served with a material and a scene on 127.0.0.1, or written
 //! out as a static site.
 //!
@@ -20,6 +20,8 @@
 //! malformed ones 400; on a loopback address only loopback `Host`s (DNS rebinding); the
 //! material opened once at start and served from that handle with an `ETag`, so a file
 //! rebuilt mid-session never mixes two versions in one page.
+
+pub mod http_head;
 
 use crate::http_head::{HEAD_LIMIT, Head, HeadError, Range, head_end, parse_head, parse_range};
 use anyhow::{Context, Result, bail};
