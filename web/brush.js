@@ -8,11 +8,9 @@
 // R = du, G = dv, B = s, A = 1 (what `btf view` writes with `S` and reads with `O`).
 
 const f32 = Math.fround;
-const MAX_PIECES = 256;
-// How far, in stroke radii, the pieces' tangents reach into a texel's direction (brush.rs).
-const DIRECTION_REACH = 2;
-// Most texel visits one stroke's painting may take (brush.rs PAINT_BUDGET).
-const PAINT_BUDGET = 2 ** 28;
+// The most pieces per span, how far (in stroke radii) the pieces' tangents reach into a
+// texel's direction, and the most texel visits one stroke's painting may take: brush.rs's.
+import { DIRECTION_REACH, MAX_PIECES, PAINT_BUDGET } from "./generated.js";
 
 /**
  * The stroke through `points` as a polyline of short pieces (brush.rs stroke_curve): finite,

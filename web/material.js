@@ -7,11 +7,11 @@
 /** A material that cannot be shown, with a message naming the file and the field. */
 export class MaterialError extends Error {}
 
-const MAX_HEADER = 100_000_000;
-// Maps, not plain objects: a name from the file such as "constructor" or "__proto__" must
+// The header limit, the texture limit and the dtype and symmetry tables come from Rust. They
+// are Maps, not plain objects: a name from the file such as "constructor" or "__proto__" must
 // not find an inherited property.
-const DTYPE_BYTES = new Map([["F16", 2], ["F32", 4], ["U32", 4]]);
-const SYMMETRY = new Map([["none", 0], ["perpendicular-reversal", 1], ["isotropic", 2]]);
+import { DTYPE_BYTES, MAX_HEADER, MAX_TEXELS, SYMMETRY } from "./generated.js";
+
 const NAME = /^[A-Za-z0-9_-]+$/;
 
 const f32 = new Float32Array(1);
@@ -89,9 +89,6 @@ function positiveInt(file, obj, name, max = 2 ** 31) {
   }
   return v;
 }
-
-/** Largest width x height (btf_core::dfmf::MAX_TEXELS, an 8192 x 8192 texture). */
-const MAX_TEXELS = 2 ** 26;
 
 const isUint = (v, max) => Number.isInteger(v) && v >= 0 && v <= max;
 /** What a field of the header must be, as the Rust reader's types (btf-merge format.rs). */

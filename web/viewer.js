@@ -9,6 +9,7 @@
 // every component; the benchmark's baseline).
 // `window.btfViewer` reports the state for scripts (phase, step, components, bytes, frames).
 
+import * as Rust from "./generated.js";
 import * as M from "./material.js";
 import { fetchBytes, LIMIT_SCENE, LIMIT_MESH, LIMIT_MATERIAL } from "./fetch.js";
 import { DirectionTexture, Drag } from "./brush.js";
@@ -182,10 +183,10 @@ async function main() {
   const meshBytes = (await fetchBytes(params.get("mesh") ?? "mesh.bin", null, null, LIMIT_MESH)).body;
   const nv = scene.mesh.vertices;
   const ni = scene.mesh.indices;
-  if (meshBytes.length !== nv * 44 + ni * 4) return fail(`mesh.bin is ${meshBytes.length} bytes, the scene says ${nv} vertices and ${ni} indices`);
+  if (meshBytes.length !== nv * Rust.VERTEX_STRIDE + ni * 4) return fail(`mesh.bin is ${meshBytes.length} bytes, the scene says ${nv} vertices and ${ni} indices`);
   const mesh = {
-    vertices: new Float32Array(meshBytes.buffer.slice(0, nv * 44)),
-    indices: new Uint32Array(meshBytes.buffer.slice(nv * 44)),
+    vertices: new Float32Array(meshBytes.buffer.slice(0, nv * Rust.VERTEX_STRIDE)),
+    indices: new Uint32Array(meshBytes.buffer.slice(nv * Rust.VERTEX_STRIDE)),
   };
   const [shaderText, presentText] = await Promise.all([text("render.wgsl"), text("present.wgsl")]);
 
@@ -347,22 +348,14 @@ async function main() {
         { binding: 8, resource: means.createView() },
       ],
     });
-    const constants = { LAYERS_Y: plan.layers[0], LAYERS_U: plan.layers[1], LAYERS_V: plan.layers[2], READS_ONCE: lights.length > 1 ? 1 : 0 };
+    const constants = { LAYERS_Y: plan.layers[0], LAYERS_U: plan.layers[1], LAYERS_V: plan.layers[2], READS_ONCE: lights.length >= Rust.READS_ONCE_FROM_LIGHTS ? 1 : 0 };
     const pipeline = device.createRenderPipeline({
       layout: pipelineLayout,
       vertex: {
         module,
         entryPoint: "vs",
         constants,
-        buffers: [{
-          arrayStride: 44,
-          attributes: [
-            { shaderLocation: 0, offset: 0, format: "float32x3" },
-            { shaderLocation: 1, offset: 12, format: "float32x3" },
-            { shaderLocation: 2, offset: 24, format: "float32x3" },
-            { shaderLocation: 3, offset: 36, format: "float32x2" },
-          ],
-        }],
+        buffers: [{ arrayStride: Rust.VERTEX_STRIDE, attributes: Rust.VERTEX_ATTRIBUTES }],
       },
       fragment: { module, entryPoint: "fs", constants, targets: [{ format: "rgba16float" }] },
       primitive: { topology: "triangle-list", cullMode: "none" },
@@ -389,7 +382,7 @@ async function main() {
       f.set([...l.vector, l.point ? 1 : 0], light);
       f.set([...l.rgb, 0], light + 4);
     });
-    f.set(table.angles.slice(0, 8), at("angles"));
+    f.set(table.angles.slice(0, Rust.MAX_BRUSHED), at("angles"));
     gpu.layerBase.forEach((base, s) => u.set([base[0], base[1], base[2], base[3] ?? 0], at("layer_base") + 4 * s));
     u.set([h.width, h.height, h.nLights, h.lut], at("dims"));
     u.set([Math.min(lights.length, G.max_lights), table.angles.length, h.colourModel, h.cosine], at("counts"));

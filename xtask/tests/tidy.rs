@@ -91,6 +91,18 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
             "btf-compress",
         ],
     ),
+    // Measurement against the analytic truth: with btf-build, the only library on btf-synth.
+    (
+        "btf-eval",
+        &[
+            "btf-core",
+            "btf-capture",
+            "btf-synth",
+            "btf-resample",
+            "btf-merge",
+            "btf-render",
+        ],
+    ),
     // The viewer's server and site writer read materials and scenes, nothing of the build.
     ("btf-web", &["btf-core", "btf-merge", "btf-render"]),
     // Only the binary ties the stages, the build and the ground truth together.
@@ -99,6 +111,7 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
         &[
             "btf-build",
             "btf-web",
+            "btf-eval",
             "btf-core",
             "btf-capture",
             "btf-synth",

@@ -226,9 +226,17 @@ mod tests {
             ),
             (
                 "reciprocity = \"yes\"",
-                "`build.reciprocity`: 'yes', expected on or off",
+                "`build.reciprocity`: 'yes', expected one of on, off",
             ),
-            ("quantity = \"lin\"", "`build.quantity`: 'lin'"),
+            (
+                "quantity = \"lin\"",
+                "`build.quantity`: 'lin', expected one of rho, fr",
+            ),
+            // A valid name in a combination the resampler refuses.
+            (
+                "quantity = \"log\"",
+                "`build.quantity`: 'log': the fit prior",
+            ),
             ("grid = \"ubo81\"", "`build.grid`: 'ubo81'"),
             ("method = \"svd\"", "`build.method`: 'svd'"),
             ("components = [50, 0, 8]", "`build.components`"),
@@ -471,7 +479,8 @@ mod tests {
         let s = BuildSettings::default();
         assert_eq!(s.components, [50, 8, 8]);
         assert_eq!(s.components, btf_compress::DEFAULT_COMPONENTS);
-        assert_eq!(s.method, "randomized");
-        assert_eq!(s.grid, "ubo151");
+        assert_eq!(s.method.name(), "randomized");
+        assert_eq!(s.grid.name(), "ubo151");
+        assert_eq!(s.interpolation(), btf_resample::Interpolation::default());
     }
 }

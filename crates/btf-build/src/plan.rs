@@ -280,17 +280,7 @@ pub fn plan(a: &BuildArgs, versions: Versions) -> Result<Plan> {
     let text = std::fs::read_to_string(a.config)
         .with_context(|| format!("cannot read '{}'", a.config.display()))?;
     let description = MaterialDescription::parse(&text, a.config)?;
-    let settings: BuildSettings = match &description.build {
-        Some(t) => t.clone().try_into().map_err(|e: toml::de::Error| {
-            anyhow::anyhow!(
-                "'{}': table [build]: {}",
-                a.config.display(),
-                e.to_string().trim().replace('\n', " ")
-            )
-        })?,
-        None => BuildSettings::default(),
-    };
-    settings.check(a.config)?;
+    let settings = BuildSettings::from_table(description.build.as_ref(), a.config)?;
     let synthetic = match description.synthetic {
         Some(_) => Some(MaterialConfig::parse(&text, a.config)?),
         None => None,
@@ -432,20 +422,20 @@ impl Planner<'_> {
                 Arg::Path(store.to_owned()),
             ];
             args.extend(setting_args([
-                "--grid",
-                &settings.grid,
-                "--interpolation",
-                &settings.interpolation,
-                "--reciprocity",
-                &settings.reciprocity,
-                "--quantity",
-                &settings.quantity,
-                "--prior",
-                &settings.prior,
-                "--selection",
-                &settings.selection,
-                "--footprint",
-                &settings.footprint,
+                "--grid".to_string(),
+                settings.grid.to_string(),
+                "--interpolation".into(),
+                settings.interpolation.to_string(),
+                "--reciprocity".into(),
+                settings.reciprocity.to_string(),
+                "--quantity".into(),
+                settings.quantity.to_string(),
+                "--prior".into(),
+                settings.prior.to_string(),
+                "--selection".into(),
+                settings.selection.to_string(),
+                "--footprint".into(),
+                settings.footprint.to_string(),
             ]));
             if let Some(n) = settings.error_texels {
                 args.extend(setting_args(["--error-texels".into(), n.to_string()]));
@@ -840,7 +830,7 @@ pub(crate) fn compress_flags(settings: &BuildSettings, sweep_k: Option<usize>) -
     }
     args.extend([
         "--method".into(),
-        settings.method.clone(),
+        settings.method.to_string(),
         "--power-iterations".into(),
         settings.power_iterations.to_string(),
         "--oversampling".into(),

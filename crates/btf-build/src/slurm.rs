@@ -183,7 +183,7 @@ fn size_states(
         }
         None => None,
     };
-    let grid = btf_core::AngularGrid::by_name(&first.settings.grid).context("[build] grid")?;
+    let grid = first.settings.grid.grid();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(cpus)
         .build()

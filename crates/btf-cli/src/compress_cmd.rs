@@ -27,20 +27,6 @@ impl ColumnSource for StoreColumns<'_> {
     }
 }
 
-/// Parsed `--components 50,8,8` (or one number for all three).
-pub fn parse_components(text: &str) -> Result<[usize; 3]> {
-    let parts: Vec<usize> = text
-        .split(',')
-        .map(|p| p.trim().parse::<usize>())
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("--components '{text}': expected three counts like 50,8,8"))?;
-    match parts.as_slice() {
-        [k] if *k > 0 => Ok([*k; 3]),
-        [y, u, v] if *y > 0 && *u > 0 && *v > 0 => Ok([*y, *u, *v]),
-        _ => bail!("--components '{text}': expected one or three positive counts, like 50,8,8"),
-    }
-}
-
 /// Texels the check after compressing decodes by default (`--verify sampled`): enough for a
 /// 95 % interval a few per cent wide on the default material, and a fixed cost whatever the
 /// sample's size (a 400 x 400 state decoded in full takes longer than its compression).
@@ -57,16 +43,16 @@ pub(crate) struct CompressCli {
     #[arg(long)]
     out: PathBuf,
     /// Components for Y, U and V (or one count for all).
-    #[arg(long, default_value = "50,8,8", conflicts_with = "max_rel_error")]
-    components: String,
+    #[arg(long, default_value_t = btf_compress::ComponentCounts::default(), conflicts_with = "max_rel_error")]
+    components: btf_compress::ComponentCounts,
     /// Instead of fixed counts: the fewest components per channel whose relative
     /// Frobenius error is at most this.
     #[arg(long)]
     max_rel_error: Option<f64>,
     /// randomized (streamed, the default), single-pass (one read, two sketches) or exact
     /// (dense, for small problems).
-    #[arg(long, default_value = "randomized", value_parser = ["randomized", "single-pass", "exact"])]
-    method: String,
+    #[arg(long, default_value_t = btf_compress::MethodName::default())]
+    method: btf_compress::MethodName,
     /// Power iterations of the randomized method (one, with 20 extra columns, reaches
     /// 1.013x the optimal error in 3 passes: docs/benchmarks.md, "Compression: error against run time").
     #[arg(long, default_value_t = btf_compress::DEFAULT_POWER_ITERATIONS)]
@@ -107,23 +93,16 @@ impl CompressCli {
     pub(crate) fn run(self) -> Result<()> {
         let components = match self.max_rel_error {
             Some(e) => Components::MaxRelError(e),
-            None => Components::Fixed(parse_components(&self.components)?),
+            None => Components::Fixed(self.components.0),
         };
         let fused = match self.passes.as_str() {
             "fused" => true,
             "separate" => false,
             other => bail!("--passes '{other}': expected fused or separate"),
         };
-        let method = match self.method.as_str() {
-            "randomized" => Method::Randomized {
-                power_iterations: self.power_iterations,
-                oversampling: self.oversampling,
-                fused,
-            },
-            "single-pass" => Method::SinglePass,
-            "exact" => Method::Exact,
-            other => bail!("--method '{other}': expected randomized, single-pass or exact"),
-        };
+        let method = self
+            .method
+            .method(self.power_iterations, self.oversampling, fused);
         let precision = match self.precision.as_str() {
             "f32" => Precision::F32,
             "f64" => Precision::F64,

@@ -10,6 +10,7 @@ use std::time::Instant;
 
 use btf_build as build;
 use btf_build::{plot, signals};
+use btf_eval::truth;
 use btf_web as web_cmd;
 mod compress_cmd;
 mod info_cmd;
@@ -20,7 +21,6 @@ mod recolour_cmd;
 mod render_cmd;
 mod resample_cmd;
 mod synth_cmd;
-mod truth;
 
 use info_cmd::{check, info};
 use resample_cmd::{InterpolationArgs, resample_floor};
@@ -71,8 +71,8 @@ enum Command {
         /// The capture manifest (synthetic: its provenance names the material).
         manifest: PathBuf,
         /// Target angular grid for views and lights.
-        #[arg(long, default_value = "ubo151", value_parser = ["ubo151"])]
-        grid: String,
+        #[arg(long, default_value_t = btf_core::grid::GridName::default())]
+        grid: btf_core::grid::GridName,
         /// The angular interpolation method, as for `btf resample`.
         #[command(flatten)]
         method: InterpolationArgs,
@@ -355,7 +355,7 @@ fn run(cli: Cli) -> Result<()> {
             manifest,
             grid,
             method,
-        } => resample_floor(&manifest, &grid, method.parse()?),
+        } => resample_floor(&manifest, grid.name(), method.parse()?),
         Command::Compress(args) => args.run(),
         Command::Recolour(args) => args.run(),
         Command::Redye(args) => args.run(),

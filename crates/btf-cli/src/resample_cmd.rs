@@ -4,6 +4,7 @@
 use crate::{parse_size, peak_rss_mb, progress, truth};
 use anyhow::{Context, Result, bail};
 use btf_capture::Manifest;
+use btf_resample::Interpolation;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -61,21 +62,21 @@ pub(crate) fn resample_floor(
 pub(crate) struct InterpolationArgs {
     /// View blending: `aligned` (half-vector aligned, the default) or `separable`
     /// (measured views blended at the target light, the first release's scheme).
-    #[arg(long, default_value = "aligned", value_parser = btf_resample::ViewBlend::ALL.map(|v| v.name()))]
-    interpolation: String,
+    #[arg(long, default_value_t = Interpolation::default().view_blend)]
+    interpolation: btf_resample::ViewBlend,
     /// Blend the reciprocal estimate in (`on`, the default) or not (`off`, for a
     /// material that is not reciprocal); `on` also prints the reciprocity residual.
-    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
-    reciprocity: String,
+    #[arg(long, default_value_t = Interpolation::default().reciprocity.into())]
+    reciprocity: btf_core::names::Switch,
     /// The quantity blended: `fr` (rho / cos theta_light, the default), `rho`, `log`
     /// (ln(f_r + 1e-5)) or `model11` (colour model 11 channels of f_r).
-    #[arg(long, default_value = "fr", value_parser = btf_resample::Quantity::ALL.map(|v| v.name()))]
-    quantity: String,
+    #[arg(long, default_value_t = Interpolation::default().quantity)]
+    quantity: btf_resample::Quantity,
     /// What is blended: `fit` (the residual against a per-texel reflectance fit, which is
     /// added back at every target: a lobe between two LEDs is placed by the fit, not cut
     /// off by the blend; the default) or `none` (the measurements themselves).
-    #[arg(long, default_value = "fit", value_parser = btf_resample::Prior::ALL.map(|v| v.name()))]
-    prior: String,
+    #[arg(long, default_value_t = Interpolation::default().prior)]
+    prior: btf_resample::Prior,
     /// `view-rings` (the method above, with the prior taken or left per texel and ring of
     /// target views, by which predicts the texel's measurements at their reciprocal pairs
     /// better: the prior above unless the other is clearly better; the default), `fixed`
@@ -83,20 +84,29 @@ pub(crate) struct InterpolationArgs {
     /// method, among aligned/separable x reciprocity on/off x prior none/fit, that predicts
     /// a held-back sixth of its measured views best: the method above unless another is
     /// clearly better).
-    #[arg(long, default_value = "view-rings", value_parser = btf_resample::Selection::ALL.map(|v| v.name()))]
-    selection: String,
+    #[arg(long, default_value_t = Interpolation::default().selection)]
+    selection: btf_resample::Selection,
 }
 
 impl InterpolationArgs {
-    pub(crate) fn parse(&self) -> Result<btf_resample::Interpolation> {
-        btf_resample::interpolation_named(&btf_resample::MethodNames {
-            interpolation: &self.interpolation,
-            reciprocity: &self.reciprocity,
-            quantity: &self.quantity,
-            prior: &self.prior,
-            selection: &self.selection,
-        })
-        .map_err(|(name, message)| anyhow::anyhow!("--{name} {message}"))
+    pub(crate) fn parse(&self) -> Result<Interpolation> {
+        let method = Interpolation {
+            view_blend: self.interpolation,
+            reciprocity: self.reciprocity.is_on(),
+            quantity: self.quantity,
+            prior: self.prior,
+            selection: self.selection,
+        };
+        method.check().map_err(|e| {
+            anyhow::anyhow!(
+                "--quantity '{}' with --interpolation '{}', --prior '{}', --selection '{}': {e}",
+                self.quantity,
+                self.interpolation,
+                self.prior,
+                self.selection
+            )
+        })?;
+        Ok(method)
     }
 }
 
@@ -144,8 +154,8 @@ pub(crate) struct ResampleCli {
     #[arg(long)]
     out: PathBuf,
     /// Target angular grid for views and lights.
-    #[arg(long, default_value = "ubo151", value_parser = ["ubo151"])]
-    grid: String,
+    #[arg(long, default_value_t = btf_core::grid::GridName::default())]
+    grid: btf_core::grid::GridName,
     /// Memory budget, for example 4GiB, 512MiB or 1000000 (bytes).
     #[arg(long, default_value = "4GiB")]
     memory_budget: String,
@@ -162,8 +172,8 @@ pub(crate) struct ResampleCli {
     /// What a texel's sample of an image is: `area` (the mean of the pixels whose centres
     /// its projected square covers: the texel's area average, the default) or `point` (the
     /// bilinear sample at its centre's projection, the first release's).
-    #[arg(long, default_value = "area", value_parser = btf_resample::TexelFootprint::ALL.map(|v| v.name()))]
-    footprint: String,
+    #[arg(long, default_value_t = btf_resample::TexelFootprint::default())]
+    footprint: btf_resample::TexelFootprint,
     /// Compute the error against the truth (synthetic captures) over a seeded subset of
     /// this many texels instead of all.
     #[arg(long)]
@@ -199,13 +209,12 @@ impl ResampleCli {
         resample(&ResampleArgs {
             manifest: &self.manifest,
             out: &self.out,
-            grid: &self.grid,
+            grid: self.grid.name(),
             budget: &self.memory_budget,
             skip_missing: self.skip_missing,
             ignore_height_map: self.ignore_height_map,
             interpolation: self.method.parse()?,
-            footprint: btf_resample::TexelFootprint::parse(&self.footprint)
-                .context("--footprint")?,
+            footprint: self.footprint,
             error_texels: self.error_texels,
             read: btf_resample::ReadMethod::parse(&self.read),
             scratch: self.scratch.as_deref(),

@@ -125,6 +125,82 @@ impl Method {
     };
 }
 
+/// A factorization's name in configs and flags (`randomized`, `single-pass`, `exact`),
+/// without its parameters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum MethodName {
+    /// [`Method::Randomized`], the default.
+    #[default]
+    Randomized,
+    /// [`Method::SinglePass`].
+    SinglePass,
+    /// [`Method::Exact`].
+    Exact,
+}
+
+impl MethodName {
+    /// Every value.
+    pub const ALL: [Self; 3] = [Self::Randomized, Self::SinglePass, Self::Exact];
+
+    /// The name in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Randomized => "randomized",
+            Self::SinglePass => "single-pass",
+            Self::Exact => "exact",
+        }
+    }
+
+    /// The method, with the randomized one's parameters.
+    pub fn method(self, power_iterations: usize, oversampling: usize, fused: bool) -> Method {
+        match self {
+            Self::Randomized => Method::Randomized {
+                power_iterations,
+                oversampling,
+                fused,
+            },
+            Self::SinglePass => Method::SinglePass,
+            Self::Exact => Method::Exact,
+        }
+    }
+}
+
+btf_core::named!(MethodName);
+
+/// Components per channel (Y, U, V), written `50,8,8` (or one count for all three).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ComponentCounts(pub [usize; 3]);
+
+impl Default for ComponentCounts {
+    fn default() -> Self {
+        Self(DEFAULT_COMPONENTS)
+    }
+}
+
+impl std::str::FromStr for ComponentCounts {
+    type Err = String;
+    fn from_str(text: &str) -> Result<Self, String> {
+        let expected = || format!("'{text}': expected one or three positive counts, like 50,8,8");
+        let parts: Vec<usize> = text
+            .split(',')
+            .map(|p| p.trim().parse::<usize>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| expected())?;
+        match parts.as_slice() {
+            [k] if *k > 0 => Ok(Self([*k; 3])),
+            [y, u, v] if *y > 0 && *u > 0 && *v > 0 => Ok(Self([*y, *u, *v])),
+            _ => Err(expected()),
+        }
+    }
+}
+
+impl std::fmt::Display for ComponentCounts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [y, u, v] = self.0;
+        write!(f, "{y},{u},{v}")
+    }
+}
+
 /// Power iterations of the default randomized method (`btf compress`, `[build]`).
 pub const DEFAULT_POWER_ITERATIONS: usize = 1;
 /// Extra sketch columns of the default randomized method.

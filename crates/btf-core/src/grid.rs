@@ -247,6 +247,35 @@ pub fn theta_rings_of(thetas_deg: &[f64]) -> (Vec<f64>, Vec<usize>) {
     (thetas, ring_of)
 }
 
+/// The name of a built-in angular grid in configs and flags.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum GridName {
+    /// The 151 directions of the UBO2014 files, the default.
+    #[default]
+    Ubo151,
+}
+
+impl GridName {
+    /// Every built-in grid.
+    pub const ALL: [Self; 1] = [Self::Ubo151];
+
+    /// The name in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ubo151 => "ubo151",
+        }
+    }
+
+    /// The grid.
+    pub fn grid(self) -> AngularGrid {
+        match self {
+            Self::Ubo151 => AngularGrid::ubo151(),
+        }
+    }
+}
+
+crate::named!(GridName);
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -17,6 +17,7 @@ pub mod grid;
 pub mod interp;
 pub mod io;
 pub mod metrics;
+pub mod names;
 pub mod state;
 pub mod toml_file;
 pub mod units;

@@ -29,6 +29,9 @@
 use crate::description::StateKind;
 use crate::state_table::Symmetry;
 pub use safetensors::tensor::Dtype;
+
+/// The tensor dtypes a material holds: F16 and F32 factors, U32 lookup indices.
+pub const DTYPES: [Dtype; 3] = [Dtype::F16, Dtype::F32, Dtype::U32];
 use safetensors::tensor::{Metadata, TensorInfo, View};
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;

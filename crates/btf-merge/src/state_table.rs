@@ -46,6 +46,18 @@ pub enum Symmetry {
 }
 
 impl Symmetry {
+    /// Every rule.
+    pub const ALL: [Self; 3] = [Self::None, Self::PerpendicularReversal, Self::Isotropic];
+
+    /// The rule's number in the shader's uniform block (and the web page's).
+    pub fn code(self) -> u32 {
+        match self {
+            Symmetry::None => 0,
+            Symmetry::PerpendicularReversal => 1,
+            Symmetry::Isotropic => 2,
+        }
+    }
+
     /// The name used in configs and headers.
     pub fn name(self) -> &'static str {
         match self {

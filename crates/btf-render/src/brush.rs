@@ -570,7 +570,7 @@ pub const DIRECTION_REACH: f32 = 2.0;
 pub const PAINT_BUDGET: u64 = 1 << 28;
 
 /// Most pieces one span of a stroke is cut into.
-const MAX_PIECES: usize = 256;
+pub const MAX_PIECES: usize = 256;
 
 /// The stroke through `points` as a polyline of short pieces: finite points only, repeated
 /// points (closer than 1e-6) dropped, then each span between two points evaluated on the

@@ -305,10 +305,11 @@ impl<'a> Frames<'a> {
     }
 }
 
-/// Renders a frame on the CPU with another reflectance (see [`Evaluator::shade_with`]).
-pub fn render_with(
+/// Renders a frame on the CPU with another reflectance in place of the material's (see
+/// [`Evaluator::shade_as`]).
+pub fn render_as(
     eval: &Evaluator,
-    rho: &crate::shade::StateReflectance<'_>,
+    rho: crate::shade::Reflectance<'_>,
     mesh: &Mesh,
     view: &View,
     lights: &[ShadeLight],
@@ -316,23 +317,7 @@ pub fn render_with(
     background: Vec3,
 ) -> Image {
     shade_fragments(eval, mesh, view, directions, background, &|s, d| {
-        eval.shade_with(rho, s, view.eye, d, lights)
-    })
-}
-
-/// Renders a frame on the CPU with a reflectance that takes the painted direction (see
-/// [`Evaluator::shade_field`]).
-pub fn render_field(
-    eval: &Evaluator,
-    rho: &crate::shade::FieldReflectance<'_>,
-    mesh: &Mesh,
-    view: &View,
-    lights: &[ShadeLight],
-    directions: &DirectionTexture,
-    background: Vec3,
-) -> Image {
-    shade_fragments(eval, mesh, view, directions, background, &|s, d| {
-        eval.shade_field(rho, s, view.eye, d, lights)
+        eval.shade_as(rho, s, view.eye, d, lights)
     })
 }
 

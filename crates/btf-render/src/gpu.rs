@@ -7,7 +7,6 @@ use crate::cpu::{Image, View};
 use crate::mesh::Mesh;
 use crate::shade::MAX_LIGHTS;
 use crate::shade::{Evaluator, ShadeLight};
-use btf_merge::Symmetry;
 use btf_merge::format::Material;
 use glam::Vec3;
 use wgpu::util::DeviceExt;
@@ -180,8 +179,27 @@ pub fn open_device(
 /// (docs/benchmarks.md, "Rendering"): with 8 lights reading once is 1.8x (nearest) to 3.7x (seamless)
 /// faster; with 1 light the per-light order is 1.2x to 1.7x faster (no private arrays).
 pub fn reads_once_for(lights: usize) -> bool {
-    lights > 1
+    lights >= READS_ONCE_FROM_LIGHTS
 }
+
+/// The fewest lights from which the shader reads the textures once ([`reads_once_for`]).
+pub const READS_ONCE_FROM_LIGHTS: usize = 2;
+
+/// The vertex layout the shader reads (`vs` in render.wgsl): position, normal and tangent
+/// (three f32 each) and uv (two), interleaved; `btf web`'s `mesh.bin` holds the same.
+pub const VERTEX_ATTRIBUTES: [wgpu::VertexAttribute; 4] =
+    wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x3, 3 => Float32x2];
+
+/// Bytes per vertex: the attributes' sizes together.
+pub const VERTEX_STRIDE: u64 = {
+    let mut bytes = 0;
+    let mut i = 0;
+    while i < VERTEX_ATTRIBUTES.len() {
+        bytes += VERTEX_ATTRIBUTES[i].format.size();
+        i += 1;
+    }
+    bytes
+};
 
 /// Whether wgpu finds any adapter (a software one counts), and why not.
 pub fn adapter_available() -> Result<(), String> {
@@ -376,11 +394,7 @@ pub fn base_globals(
         angles[i / 4][i % 4] = *a;
     }
     let h = &material.header;
-    let symmetry = match eval.table.symmetry {
-        Symmetry::None => 0.0,
-        Symmetry::PerpendicularReversal => 1.0,
-        Symmetry::Isotropic => 2.0,
-    };
+    let symmetry = eval.table.symmetry.code() as f32;
     Globals {
         view_proj: [[0.0; 4]; 4],
         eye: [0.0; 4],
@@ -1033,8 +1047,6 @@ fn make_pipeline(
         constants: &constants,
         zero_initialize_workgroup_memory: false,
     };
-    let attributes =
-        wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x3, 3 => Float32x2];
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some("render"),
         layout: Some(layout),
@@ -1043,9 +1055,9 @@ fn make_pipeline(
             entry_point: Some("vs"),
             compilation_options: options.clone(),
             buffers: &[Some(wgpu::VertexBufferLayout {
-                array_stride: 44,
+                array_stride: VERTEX_STRIDE,
                 step_mode: wgpu::VertexStepMode::Vertex,
-                attributes: &attributes,
+                attributes: &VERTEX_ATTRIBUTES,
             })],
         },
         primitive: wgpu::PrimitiveState {

@@ -146,6 +146,18 @@ pub type StateReflectance<'a> = dyn Fn(usize, &TexelTaps, Vec3, Vec3) -> Vec3 + 
 /// `rho(direction, texels, wo, wi)`.
 pub type FieldReflectance<'a> = dyn Fn([f32; 4], &TexelTaps, Vec3, Vec3) -> Vec3 + Sync + 'a;
 
+/// A reflectance in place of the material's, the one interface of [`Evaluator::shade_as`] and
+/// `cpu::render_as`: per loaded state through the renderer's own rule of choosing, turning
+/// and blending states, or of the painted direction itself, the rule left out.
+#[derive(Clone, Copy)]
+pub enum Reflectance<'a> {
+    /// `rho(state, texels, wo, wi)` per loaded state ([`Evaluator::shade_with`]).
+    PerState(&'a StateReflectance<'a>),
+    /// `rho(direction, texels, wo, wi)` in the fragment's own frame
+    /// ([`Evaluator::shade_field`]).
+    Field(&'a FieldReflectance<'a>),
+}
+
 impl TexelTaps {
     /// The (texel, weight) pairs.
     pub fn texels(&self) -> &[(usize, f32)] {
@@ -926,13 +938,29 @@ impl Evaluator {
         self.shade_impl(&radiance, surface, camera, direction, lights)
     }
 
+    /// [`Evaluator::shade`] with another reflectance in place of the material's
+    /// ([`Reflectance`]: per state through the rule, or of the painted direction itself).
+    pub fn shade_as(
+        &self,
+        rho: Reflectance<'_>,
+        surface: &Surface,
+        camera: Vec3,
+        direction: [f32; 4],
+        lights: &[ShadeLight],
+    ) -> Vec3 {
+        match rho {
+            Reflectance::PerState(r) => self.shade_with(r, surface, camera, direction, lights),
+            Reflectance::Field(r) => self.shade_field(r, surface, camera, direction, lights),
+        }
+    }
+
     /// [`Evaluator::shade`] with another reflectance in place of the material's:
     /// `rho(state, texels, wo, wi)` for a loaded state index, the fragment's level-0 texels
     /// with their filter weights ([`TexelTaps`]) and local directions. The brush logic,
     /// frames and taps stay the same (the mean of seamless tiling is left out and the other
     /// weights renormalised), so an analytic model rendered through this is compared with
     /// the material on equal terms.
-    pub fn shade_with(
+    fn shade_with(
         &self,
         rho: &StateReflectance<'_>,
         surface: &Surface,
@@ -959,7 +987,7 @@ impl Evaluator {
     /// normalised; the mean of seamless tiling left out). The analytic truth of a continuous
     /// direction field renders through this (`btf render --truth`): its fibres follow the
     /// field where the material's states are turned and blended.
-    pub fn shade_field(
+    fn shade_field(
         &self,
         rho: &FieldReflectance<'_>,
         surface: &Surface,

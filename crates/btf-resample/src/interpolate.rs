@@ -1040,6 +1040,11 @@ fn reciprocal_blend(
     residual
 }
 
+btf_core::named!(Prior);
+btf_core::named!(Selection);
+btf_core::named!(ViewBlend);
+btf_core::named!(Quantity);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1451,68 +1456,4 @@ mod tests {
         assert!(((vk + lk).normalize() - h).length() < 1e-12);
         assert!((lk.length() - 1.0).abs() < 1e-12);
     }
-}
-
-/// The names of a resampling method's settings: the flags of `btf resample`, the fields of
-/// `[build]`.
-pub struct MethodNames<'a> {
-    /// The view blend's name.
-    pub interpolation: &'a str,
-    /// `on` or `off`.
-    pub reciprocity: &'a str,
-    /// The quantity's name.
-    pub quantity: &'a str,
-    /// The prior's name.
-    pub prior: &'a str,
-    /// The selection's name.
-    pub selection: &'a str,
-}
-
-/// The resampling method its settings name; on a bad one, which setting (`interpolation`,
-/// `reciprocity`, `quantity`, `prior` or `selection`) and what is wrong with it.
-pub fn interpolation_named(
-    names: &MethodNames,
-) -> std::result::Result<Interpolation, (&'static str, String)> {
-    let MethodNames {
-        interpolation: view_blend,
-        reciprocity,
-        quantity,
-        prior,
-        selection,
-    } = *names;
-    let unknown = |field, given: &str, all: &[&str]| {
-        (
-            field,
-            format!("'{given}', expected one of {}", all.join(", ")),
-        )
-    };
-    let method = crate::Interpolation {
-        view_blend: ViewBlend::parse(view_blend).ok_or_else(|| {
-            let all = ViewBlend::ALL.map(|v| v.name());
-            unknown("interpolation", view_blend, &all)
-        })?,
-        reciprocity: match reciprocity {
-            "on" => true,
-            "off" => false,
-            other => return Err(("reciprocity", format!("'{other}', expected on or off"))),
-        },
-        quantity: Quantity::parse(quantity)
-            .ok_or_else(|| unknown("quantity", quantity, &Quantity::ALL.map(|v| v.name())))?,
-        prior: Prior::parse(prior)
-            .ok_or_else(|| unknown("prior", prior, &Prior::ALL.map(|v| v.name())))?,
-        selection: Selection::parse(selection).ok_or_else(|| {
-            let all = Selection::ALL.map(|v| v.name());
-            unknown("selection", selection, &all)
-        })?,
-    };
-    method.check().map_err(|e| {
-        (
-            "quantity",
-            format!(
-                "'{quantity}' with interpolation '{view_blend}', prior '{prior}', selection \
-                 '{selection}': {e}"
-            ),
-        )
-    })?;
-    Ok(method)
 }

@@ -33,8 +33,7 @@ pub mod surface;
 pub mod texel;
 
 pub use interpolate::{
-    Interpolation, MethodNames, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend,
-    interpolation_named,
+    Interpolation, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend,
 };
 pub use options::{Options, ReadMethod, ResampleError, TexelFootprint};
 pub use plan::{RunPlan, plan_run};

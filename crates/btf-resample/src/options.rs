@@ -36,11 +36,12 @@ impl ReadMethod {
 }
 
 /// What one texel's sample of an image is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum TexelFootprint {
     /// The mean of every pixel whose centre lies in the projection of the texel's square
     /// (`area`): the texel's area average of what the camera saw, as a renderer's filters
-    /// take a texel to be.
+    /// take a texel to be. The default.
+    #[default]
     Area,
     /// The bilinear sample at the projection of the texel's centre (`point`, the first
     /// release's): aliased where the material has detail finer than a texel.
@@ -99,7 +100,7 @@ impl Options {
             memory_budget,
             skip_missing: false,
             interpolation: Interpolation::default(),
-            footprint: TexelFootprint::Area,
+            footprint: TexelFootprint::default(),
             ignore_height_map: false,
             read: None,
             scratch: None,
@@ -182,3 +183,6 @@ pub enum ResampleError {
         source: std::io::Error,
     },
 }
+
+btf_core::named!(ReadMethod);
+btf_core::named!(TexelFootprint);

@@ -21,6 +21,7 @@
 //! material opened once at start and served from that handle with an `ETag`, so a file
 //! rebuilt mid-session never mixes two versions in one page.
 
+pub mod generated;
 pub mod http_head;
 
 use crate::http_head::{HEAD_LIMIT, Head, HeadError, Range, head_end, parse_head, parse_range};
@@ -58,7 +59,12 @@ fn head_deadline() -> Duration {
 const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// The page's files, embedded: (URL path, content type, text).
-const PAGE: [(&str, &str, &str); 8] = [
+const PAGE: [(&str, &str, &str); 9] = [
+    (
+        "generated.js",
+        "text/javascript",
+        include_str!("../../../web/generated.js"),
+    ),
     (
         "index.html",
         "text/html; charset=utf-8",
@@ -392,6 +398,7 @@ fn build_site(material: &Path, scene: Option<&Path>) -> Result<Site> {
             "indices": mesh.indices.len(),
         },
     });
+    // As the renderer uploads them (btf_render::gpu::VERTEX_ATTRIBUTES).
     let mut mesh_bin = Vec::new();
     for v in mesh.vertices() {
         for x in v {

@@ -11,7 +11,9 @@ use std::path::Path;
 
 /// (stage, the version the fingerprint belongs to, fingerprint).
 const PINNED: [(&str, u32, &str); 5] = [
-    ("synth", 1, "278610462ae1ba1a"),
+    // Version 2: each state's config copy beside its manifest, its noise seeded by its
+    // name (this input is noise-free: the same images).
+    ("synth", 2, "278610462ae1ba1a"),
     // Version 4: the prior chosen per view ring (the default), the texel table's
     // `prior_rings` column.
     ("resample", 4, "8305bfb17615c3c3"),

@@ -1,0 +1,22 @@
+// Generated from the Rust definitions by crates/btf-web/src/generated.rs: do not edit.
+// `cargo test -p btf-web` rewrites it (and fails until the new file is committed).
+
+/** Brushed states the shader holds beside the initial one (btf_render::gpu::MAX_BRUSHED). */
+export const MAX_BRUSHED = 8;
+/** The vertex buffer's layout (btf_render::gpu::VERTEX_ATTRIBUTES, VERTEX_STRIDE); mesh.bin holds it. */
+export const VERTEX_STRIDE = 44;
+export const VERTEX_ATTRIBUTES = [{ shaderLocation: 0, offset: 0, format: "float32x3" }, { shaderLocation: 1, offset: 12, format: "float32x3" }, { shaderLocation: 2, offset: 24, format: "float32x3" }, { shaderLocation: 3, offset: 36, format: "float32x2" }];
+/** The shader reads the textures once with the lights inside from this many lights on (btf_render::gpu::reads_once_for). */
+export const READS_ONCE_FROM_LIGHTS = 2;
+/** The largest material header accepted (btf_merge::format::MAX_HEADER_BYTES). */
+export const MAX_HEADER = 100000000;
+/** The most texels of a texture (btf_core::dfmf::MAX_TEXELS). */
+export const MAX_TEXELS = 67108864;
+/** Bytes per element of each tensor dtype a material holds (btf_merge::format::DTYPES). */
+export const DTYPE_BYTES = new Map([["F16", 2], ["F32", 4], ["U32", 4]]);
+/** Symmetry rules by name, with the shader's code (btf_merge::state_table::Symmetry). */
+export const SYMMETRY = new Map([["none", 0], ["perpendicular-reversal", 1], ["isotropic", 2]]);
+/** Brush strokes (btf_render::brush): the reach of a stroke's direction in radii, the paint work a frame may take, the most pieces per span. */
+export const DIRECTION_REACH = 2.0;
+export const PAINT_BUDGET = 268435456;
+export const MAX_PIECES = 256;
