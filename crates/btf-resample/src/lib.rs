@@ -26,6 +26,7 @@ pub mod options;
 pub mod plan;
 pub mod resample;
 pub mod rings;
+pub mod sample;
 pub mod scratch;
 pub mod select;
 pub mod store;
@@ -37,10 +38,8 @@ pub use interpolate::{
 };
 pub use options::{Options, ReadMethod, ResampleError, TexelFootprint};
 pub use plan::{RunPlan, plan_run};
-pub use resample::{
-    Report, RingShares, TexelGeometry, resample, resample_planned, texel_centre, texel_geometry,
-    texel_surface_of,
-};
+pub use resample::{Report, RingShares, resample, resample_planned};
+pub use sample::{TexelGeometry, texel_centre, texel_geometry, texel_surface_of};
 pub use store::{Coverage, StoreHeader, StoreReader, StoreSet, StoreWriter};
 pub use surface::{Relief, TexelSurface};
 pub use texel::interpolate_texel;
