@@ -49,15 +49,7 @@ pub fn synth(
     config: &MaterialConfig,
     state: &FibreState,
 ) -> Result<ConfigInput> {
-    let mut given = MaterialConfig {
-        name: config.name.clone(),
-        description: String::new(),
-        synthetic: config.synthetic.clone(),
-        dominant_direction_deg: None,
-        symmetry: None,
-        states: None,
-        build: None,
-    };
+    let mut given = synthetic_part(config);
     given.synthetic.states = vec![state.clone()];
     // A sensor seed with nothing to seed (no noise, no dead pixels) reaches no image.
     let sensor = &mut given.synthetic.capture.sensor;
@@ -67,13 +59,8 @@ pub fn synth(
     {
         sensor.seed = 0;
     }
-    let device = &config.synthetic.capture.device;
-    let is_builtin = btf_capture::manifest::BUILTIN_DEVICES
-        .iter()
-        .any(|(n, _)| n == device);
     let mut keyed = given.clone();
-    if !is_builtin {
-        let file = std::path::absolute(base_dir(config_path).join(device))?;
+    if let Some(file) = device_file(config_path, config)? {
         let fingerprint = file_fingerprint(&file).with_context(|| {
             format!(
                 "'{}': field `synthetic.capture.device`",
@@ -137,24 +124,11 @@ pub fn truth(
     id: &str,
     config: &MaterialConfig,
 ) -> Result<ConfigInput> {
-    let mut given = MaterialConfig {
-        name: config.name.clone(),
-        description: String::new(),
-        synthetic: config.synthetic.clone(),
-        dominant_direction_deg: None,
-        symmetry: None,
-        states: None,
-        build: None,
-    };
+    let mut given = synthetic_part(config);
     // The truth reads no device: a file named by a relative path would not be found from
     // `.build/inputs/`, so it is given by absolute path (and, being read by no one here,
     // not fingerprinted).
-    let device = &config.synthetic.capture.device;
-    if !btf_capture::manifest::BUILTIN_DEVICES
-        .iter()
-        .any(|(n, _)| n == device)
-    {
-        let file = std::path::absolute(base_dir(config_path).join(device))?;
+    if let Some(file) = device_file(config_path, config)? {
         given.synthetic.capture.device = file.to_string_lossy().into_owned();
     }
     let mut keyed = given.clone();
@@ -164,6 +138,33 @@ pub fn truth(
         text: toml::to_string(&given).context("a synthetic config serializes")?,
         key: toml::to_string(&keyed).context("a synthetic config serializes")?,
     })
+}
+
+/// The config's name and synthetic section alone.
+fn synthetic_part(config: &MaterialConfig) -> MaterialConfig {
+    MaterialConfig {
+        name: config.name.clone(),
+        description: String::new(),
+        synthetic: config.synthetic.clone(),
+        dominant_direction_deg: None,
+        symmetry: None,
+        states: None,
+        build: None,
+    }
+}
+
+/// The absolute path of the synthetic capture's device file, `None` for a built-in device.
+fn device_file(config_path: &Path, config: &MaterialConfig) -> Result<Option<PathBuf>> {
+    let device = &config.synthetic.capture.device;
+    if btf_capture::manifest::BUILTIN_DEVICES
+        .iter()
+        .any(|(n, _)| n == device)
+    {
+        return Ok(None);
+    }
+    Ok(Some(std::path::absolute(
+        base_dir(config_path).join(device),
+    )?))
 }
 
 /// The folder a config's relative paths start from.

@@ -247,13 +247,7 @@ pub(crate) fn execute(
     }
     let bench = crate::bench_line::parse(&stdout);
     let (wall, cpu, rss) = cpu_and_rss(&bench);
-    let mut outputs = Vec::new();
-    for p in &stage.outputs {
-        let len = std::fs::metadata(p)
-            .with_context(|| format!("stage {} did not write '{}'", stage.id, p.display()))?
-            .len();
-        outputs.push((s(p), len));
-    }
+    let outputs = output_sizes(stage)?;
     Ok(Record {
         key: stage.key.clone(),
         outputs,

@@ -203,17 +203,24 @@ pub(crate) fn write_record(out: &Path, id: &str, record: &Record) -> anyhow::Res
 /// The record of a stage that ran outside a child process (the report): its key and its
 /// outputs' sizes as they are now.
 pub(crate) fn record_of_outputs(stage: &Stage) -> anyhow::Result<Record> {
-    use anyhow::Context;
-    let mut outputs = Vec::new();
-    for p in &stage.outputs {
-        let len = std::fs::metadata(p)
-            .with_context(|| format!("stage {} did not write '{}'", stage.id, p.display()))?
-            .len();
-        outputs.push((s(p), len));
-    }
     Ok(Record {
         key: stage.key.clone(),
-        outputs,
+        outputs: output_sizes(stage)?,
         ..Record::default()
     })
+}
+
+/// Each output of `stage` with its size, an error naming the first it did not write.
+pub(crate) fn output_sizes(stage: &Stage) -> anyhow::Result<Vec<(String, u64)>> {
+    use anyhow::Context;
+    stage
+        .outputs
+        .iter()
+        .map(|p| {
+            let len = std::fs::metadata(p)
+                .with_context(|| format!("stage {} did not write '{}'", stage.id, p.display()))?
+                .len();
+            Ok((s(p), len))
+        })
+        .collect()
 }

@@ -66,8 +66,8 @@ pub(crate) struct CompressCli {
     passes: String,
     /// Scalar of the products over the store: f32 (the default; channels whose error f32
     /// cannot resolve are redone in f64) or f64.
-    #[arg(long, default_value = "f32", value_parser = ["f32", "f64"])]
-    precision: String,
+    #[arg(long, default_value_t = Precision::default())]
+    precision: Precision,
     /// The error check after writing: sampled (over --error-texels texels, 1024 if not
     /// given, with a 95 % confidence interval) or full (every texel).
     #[arg(long, default_value = "sampled", value_parser = ["sampled", "full"])]
@@ -103,11 +103,6 @@ impl CompressCli {
         let method = self
             .method
             .method(self.power_iterations, self.oversampling, fused);
-        let precision = match self.precision.as_str() {
-            "f32" => Precision::F32,
-            "f64" => Precision::F64,
-            other => bail!("--precision '{other}': expected f32 or f64"),
-        };
         let error_texels = match self.verify.as_str() {
             "sampled" => Some(self.error_texels.unwrap_or(VERIFY_TEXELS)),
             "full" if self.error_texels.is_some() => {
@@ -126,7 +121,7 @@ impl CompressCli {
             out: &self.out,
             components,
             method,
-            precision,
+            precision: self.precision,
             gpu,
             seed: self.seed,
             baseline_read: self.baseline_read,
@@ -378,7 +373,6 @@ fn print_summary(
     if let Some(name) = &factors.accelerator {
         println!("  products on the GPU: {name}");
     }
-    let precision_name = |p: Precision| if p == Precision::F32 { "f32" } else { "f64" };
     format!(
         "bench: state={} seconds={seconds:.3} passes={} bytes={size} read_seconds={:.3} wait_seconds={:.3} compute_seconds={:.3} bound={} precision={}",
         h.state,
@@ -387,7 +381,7 @@ fn print_summary(
         t.wait_seconds,
         t.compute_seconds(),
         if t.disk_bound() { "disk" } else { "compute" },
-        factors.precision.map(precision_name).join(",")
+        factors.precision.map(Precision::name).join(",")
     ) + if factors.accelerator.is_some() {
         " device=gpu"
     } else {

@@ -211,14 +211,31 @@ pub const DEFAULT_COMPONENTS: [usize; 3] = [50, 8, 8];
 pub const DEFAULT_SEED: u64 = 1;
 
 /// The scalar of the products over the store.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Precision {
     /// f64 throughout (each tile converted from the store's f32).
     F64,
     /// f32 products over the tiles in place (twice the SIMD width, no conversion), f64 for
-    /// everything else; channels whose error f32 cannot resolve are redone in f64.
+    /// everything else; channels whose error f32 cannot resolve are redone in f64. The
+    /// default.
+    #[default]
     F32,
 }
+
+impl Precision {
+    /// Every value.
+    pub const ALL: [Self; 2] = [Self::F32, Self::F64];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::F32 => "f32",
+            Self::F64 => "f64",
+        }
+    }
+}
+
+btf_core::named!(Precision);
 
 /// The relative error below which f32 products are not trusted: a channel whose f32 run
 /// reports less is recomputed in f64. The sketch and power products carry rounding of about

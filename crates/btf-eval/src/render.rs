@@ -96,7 +96,7 @@ pub fn render_truth(prepared: &Prepared, config: &Path) -> Result<btf_render::cp
             glam::Vec3::new(r[0] as f32, r[1] as f32, r[2] as f32)
         })
     };
-    Ok(btf_render::cpu::render_as(
+    Ok(btf_render::cpu::render(
         &prepared.eval,
         btf_render::shade::Reflectance::Field(&rho),
         &prepared.mesh,
@@ -186,7 +186,7 @@ pub fn render_rule_truth(prepared: &Prepared, config: &Path) -> Result<btf_rende
             glam::Vec3::new(r[0] as f32, r[1] as f32, r[2] as f32)
         })
     };
-    Ok(btf_render::cpu::render_as(
+    Ok(btf_render::cpu::render(
         &prepared.eval,
         btf_render::shade::Reflectance::PerState(&rho),
         &prepared.mesh,

@@ -176,20 +176,6 @@ fn rasterize(mesh: &Mesh, view: &View) -> Vec<Option<Fragment>> {
     frags
 }
 
-/// Renders a frame on the CPU.
-pub fn render(
-    eval: &Evaluator,
-    mesh: &Mesh,
-    view: &View,
-    lights: &[ShadeLight],
-    directions: &DirectionTexture,
-    background: Vec3,
-) -> Image {
-    shade_fragments(eval, mesh, view, directions, background, &|s, d| {
-        eval.shade(s, view.eye, d, lights)
-    })
-}
-
 /// The direction texture as the shader reads it (nearest with the nearest filter, else
 /// bilinear).
 fn read_direction(eval: &Evaluator, directions: &DirectionTexture, uv: Vec2) -> [f32; 4] {
@@ -305,9 +291,10 @@ impl<'a> Frames<'a> {
     }
 }
 
-/// Renders a frame on the CPU with another reflectance in place of the material's (see
-/// [`Evaluator::shade_as`]).
-pub fn render_as(
+/// Renders a frame on the CPU, with the material's reflectance
+/// ([`Reflectance::Material`](crate::shade::Reflectance::Material)) or another in its
+/// place (see [`Evaluator::shade_as`]).
+pub fn render(
     eval: &Evaluator,
     rho: crate::shade::Reflectance<'_>,
     mesh: &Mesh,

@@ -256,6 +256,7 @@ impl Prepared {
         self.eval.prepare_cpu(&self.material);
         cpu::render(
             &self.eval,
+            shade::Reflectance::Material,
             &self.mesh,
             &self.view,
             &self.lights,

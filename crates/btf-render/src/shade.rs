@@ -146,11 +146,14 @@ pub type StateReflectance<'a> = dyn Fn(usize, &TexelTaps, Vec3, Vec3) -> Vec3 + 
 /// `rho(direction, texels, wo, wi)`.
 pub type FieldReflectance<'a> = dyn Fn([f32; 4], &TexelTaps, Vec3, Vec3) -> Vec3 + Sync + 'a;
 
-/// A reflectance in place of the material's, the one interface of [`Evaluator::shade_as`] and
-/// `cpu::render_as`: per loaded state through the renderer's own rule of choosing, turning
-/// and blending states, or of the painted direction itself, the rule left out.
+/// The reflectance a fragment is shaded with, the one interface of [`Evaluator::shade_as`]
+/// and `cpu::render`: the material's, another per loaded state through the renderer's own
+/// rule of choosing, turning and blending states, or one of the painted direction itself,
+/// the rule left out.
 #[derive(Clone, Copy)]
 pub enum Reflectance<'a> {
+    /// The material's own ([`Evaluator::shade`]).
+    Material,
     /// `rho(state, texels, wo, wi)` per loaded state ([`Evaluator::shade_with`]).
     PerState(&'a StateReflectance<'a>),
     /// `rho(direction, texels, wo, wi)` in the fragment's own frame
@@ -949,6 +952,7 @@ impl Evaluator {
         lights: &[ShadeLight],
     ) -> Vec3 {
         match rho {
+            Reflectance::Material => self.shade(surface, camera, direction, lights),
             Reflectance::PerState(r) => self.shade_with(r, surface, camera, direction, lights),
             Reflectance::Field(r) => self.shade_field(r, surface, camera, direction, lights),
         }

@@ -2,7 +2,7 @@
 //! the sample frame), a texel's measured directions and surface, its footprint in a view's
 //! images (the pixels it averages, area or point, and whether they stay on the physical
 //! sample) and the sampling of one image for every texel of a tile. The executor
-//! ([`crate::resample`]) decides which texels and images, in which order and memory; this
+//! (the `resample` module) decides which texels and images, in which order and memory; this
 //! module decides what each sample is.
 
 use crate::options::ResampleError;
