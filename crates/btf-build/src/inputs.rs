@@ -51,14 +51,6 @@ pub fn synth(
 ) -> Result<ConfigInput> {
     let mut given = synthetic_part(config);
     given.synthetic.states = vec![state.clone()];
-    // A sensor seed with nothing to seed (no noise, no dead pixels) reaches no image.
-    let sensor = &mut given.synthetic.capture.sensor;
-    if sensor.noise_relative == 0.0
-        && sensor.noise_absolute == 0.0
-        && sensor.dead_pixel_fraction == 0.0
-    {
-        sensor.seed = 0;
-    }
     let mut keyed = given.clone();
     if let Some(file) = device_file(config_path, config)? {
         let fingerprint = file_fingerprint(&file).with_context(|| {
@@ -142,7 +134,7 @@ pub fn truth(
 
 /// The config's name and synthetic section alone.
 fn synthetic_part(config: &MaterialConfig) -> MaterialConfig {
-    MaterialConfig {
+    let mut part = MaterialConfig {
         name: config.name.clone(),
         description: String::new(),
         synthetic: config.synthetic.clone(),
@@ -150,7 +142,16 @@ fn synthetic_part(config: &MaterialConfig) -> MaterialConfig {
         symmetry: None,
         states: None,
         build: None,
+    };
+    // A sensor seed with nothing to seed (no noise, no dead pixels) reaches no image.
+    let sensor = &mut part.synthetic.capture.sensor;
+    if sensor.noise_relative == 0.0
+        && sensor.noise_absolute == 0.0
+        && sensor.dead_pixel_fraction == 0.0
+    {
+        sensor.seed = 0;
     }
+    part
 }
 
 /// The absolute path of the synthetic capture's device file, `None` for a built-in device.

@@ -11,8 +11,8 @@
 //!   early cut-off yet.
 //!
 //! The gate walks the fields that always matter (the description, and one field per stage
-//! kind) and a seeded sample of the others; `BTF_FIELD_WALK=all` walks every field (about
-//! 25 s a field on 2 cores).
+//! kind) and a seeded sample of the others; `BTF_FIELD_WALK=all` walks every field (57 of
+//! them, 28 minutes on 2 cores), `BTF_FIELD_WALK=a.b,c` the fields named.
 
 use crate::common::{btf, root, text};
 use std::collections::BTreeMap;
@@ -33,18 +33,33 @@ const SAMPLED: usize = 1;
 
 #[test]
 fn every_field_reruns_exactly_the_stages_it_reaches() {
-    let all = std::env::var("BTF_FIELD_WALK").is_ok_and(|v| v == "all");
+    // `all`, or a comma-separated list of fields (`synthetic.capture.sensor.seed,name`).
+    let asked = std::env::var("BTF_FIELD_WALK").unwrap_or_default();
+    let all = asked == "all";
+    let listed: Vec<&str> = asked.split(',').filter(|f| !f.is_empty() && !all).collect();
     let base = base_config();
     let leaves = leaves(&base);
-    let mut chosen: Vec<&(String, toml::Value)> = leaves
-        .iter()
-        .filter(|(path, _)| all || ALWAYS.contains(&path.as_str()))
-        .collect();
+    let walks = |path: &str| match listed.is_empty() {
+        true => all || ALWAYS.contains(&path),
+        false => listed.contains(&path),
+    };
+    let mut chosen: Vec<&(String, toml::Value)> =
+        leaves.iter().filter(|(path, _)| walks(path)).collect();
+    let expected = if listed.is_empty() {
+        ALWAYS.len()
+    } else {
+        listed.len()
+    };
     assert!(
-        all || chosen.len() == ALWAYS.len(),
-        "the config lost one of the fields the gate walks: {ALWAYS:?}"
+        all || chosen.len() == expected,
+        "the config has no field among those asked for: {:?}",
+        if listed.is_empty() {
+            &ALWAYS[..]
+        } else {
+            &listed[..]
+        }
     );
-    if !all {
+    if !all && listed.is_empty() {
         // A seeded sample of the rest (a different one each day would be flaky to debug).
         let rest: Vec<_> = leaves
             .iter()
@@ -135,7 +150,7 @@ fn every_field_reruns_exactly_the_stages_it_reaches() {
         eprintln!("field walk: {path} = {changed}: ran {ran:?}");
     }
     assert!(
-        walked >= if all { 40 } else { ALWAYS.len() },
+        walked >= if all { 40 } else { expected },
         "walked only {walked} fields"
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
