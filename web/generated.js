@@ -20,3 +20,7 @@ export const SYMMETRY = new Map([["none", 0], ["perpendicular-reversal", 1], ["i
 export const DIRECTION_REACH = 2.0;
 export const PAINT_BUDGET = 268435456;
 export const MAX_PIECES = 256;
+/** The codes of the filters that read the mip chain (btf_render::shade::Filter::uses_mips). */
+export const MIP_FILTERS = new Set([2, 3]);
+/** The recolour's modes by name, the shader's codes (btf_render::gpu::RecolourMode). */
+export const RECOLOUR_MODE = new Map([["off", 0], ["all", 1], ["brushed", 2]]);

@@ -302,14 +302,14 @@ async function main() {
     ],
   });
 
-  const levels = scene.filter >= 2 ? M.mipLevels(h.width, h.height) : 1;
+  const levels = Rust.MIP_FILTERS.has(scene.filter) ? M.mipLevels(h.width, h.height) : 1;
   const table = M.stateTable(m);
   const lights = scene.lights.map((l) => ({ ...l }));
   const values = new Map();
   const layerCache = new Map();
   let gpu = null; // { pipeline, bindGroup, textures, components }
   // The recolour (btf-merge recolour.rs): its layer once fetched, the factors and the mode.
-  const recolour = { layer: null, k: [1, 1, 1], mode: 0, loading: null, busy: false };
+  const recolour = { layer: null, k: [1, 1, 1], mode: Rust.RECOLOUR_MODE.get("off"), loading: null, busy: false };
 
   function makeTexture2d(label, format, w, ht, data, bytesPerTexel) {
     const t = device.createTexture({ label, size: [w, ht], format, usage: GPUTextureUsage.TEXTURE_BINDING | GPUTextureUsage.COPY_DST });
@@ -391,9 +391,10 @@ async function main() {
     u.set([scene.filter, scene.tiling, levels, 0], at("sampling"));
     f.set([scene.direction_scale[0], scene.direction_scale[1], 0, 0], at("dir_scale"));
     f.set([...scene.background, 1], at("background"));
-    // Recolour (gpu.rs Globals::recolour): factors on the dyed part, mode 0 none, 1 all, 2 brushed.
-    const on = recolour.layer && recolour.mode > 0;
-    f.set(on ? [...recolour.k, recolour.mode] : [1, 1, 1, 0], at("recolour"));
+    // Recolour (gpu.rs Globals::recolour): factors on the dyed part and the mode.
+    const off = Rust.RECOLOUR_MODE.get("off");
+    const on = recolour.layer && recolour.mode !== off;
+    f.set(on ? [...recolour.k, recolour.mode] : [1, 1, 1, off], at("recolour"));
     device.queue.writeBuffer(globals, 0, b);
   }
 
@@ -579,13 +580,13 @@ async function main() {
     const chosen = () => {
       const hex = colour.value;
       const target = [1, 3, 5].map((i) => srgbToLinear(parseInt(hex.slice(i, i + 2), 16) / 255));
-      return setRecolour(target, region.value === "brushed" ? 2 : 1);
+      return setRecolour(target, Rust.RECOLOUR_MODE.get(region.value === "brushed" ? "brushed" : "all"));
     };
     colour.oninput = () => chosen().catch((e) => fail(e.message));
     region.onchange = colour.oninput;
     $("recolour-reset").onclick = () => {
       colour.value = linearToHex(h.dye.measured);
-      setRecolour(h.dye.measured, 0).catch((e) => fail(e.message));
+      setRecolour(h.dye.measured, Rust.RECOLOUR_MODE.get("off")).catch((e) => fail(e.message));
     };
   }
   // The page's hook for tests: recolour to linear `target` (mode 1 all, 2 brushed, 0 off).
@@ -690,8 +691,8 @@ async function main() {
   }
   // The scene's recolour, else the one the material holds.
   try {
-    if (scene.recolour && h.dye) await setRecolour(scene.recolour.to, scene.recolour.region === "brushed" ? 2 : 1);
-    else if (h.recolour) await setRecolour(h.recolour.to, 1);
+    if (scene.recolour && h.dye) await setRecolour(scene.recolour.to, Rust.RECOLOUR_MODE.get(scene.recolour.region === "brushed" ? "brushed" : "all"));
+    else if (h.recolour) await setRecolour(h.recolour.to, Rust.RECOLOUR_MODE.get("all"));
   } catch (e) {
     return fail(e.message);
   }

@@ -182,6 +182,31 @@ pub fn reads_once_for(lights: usize) -> bool {
     lights >= READS_ONCE_FROM_LIGHTS
 }
 
+/// Where the recolour applies, the shader's `Globals::recolour[3]` (and the web page's).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RecolourMode {
+    /// No recolour.
+    Off = 0,
+    /// On the whole dyed part.
+    All = 1,
+    /// Only where brushed.
+    Brushed = 2,
+}
+
+impl RecolourMode {
+    /// Every mode.
+    pub const ALL: [Self; 3] = [Self::Off, Self::All, Self::Brushed];
+
+    /// The mode's name (the web page's region control).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Off => "off",
+            Self::All => "all",
+            Self::Brushed => "brushed",
+        }
+    }
+}
+
 /// The fewest lights from which the shader reads the textures once ([`reads_once_for`]).
 pub const READS_ONCE_FROM_LIGHTS: usize = 2;
 
@@ -428,13 +453,15 @@ pub fn base_globals(
         dir_scale: [eval.direction_scale.x, eval.direction_scale.y, 0.0, 0.0],
         background: [0.0; 4],
         recolour: match &eval.recolour {
-            Some(r) => [
-                r.k[0],
-                r.k[1],
-                r.k[2],
-                if r.brushed_only { 2.0 } else { 1.0 },
-            ],
-            None => [1.0, 1.0, 1.0, 0.0],
+            Some(r) => {
+                let mode = if r.brushed_only {
+                    RecolourMode::Brushed
+                } else {
+                    RecolourMode::All
+                };
+                [r.k[0], r.k[1], r.k[2], mode as u32 as f32]
+            }
+            None => [1.0, 1.0, 1.0, RecolourMode::Off as u32 as f32],
         },
     }
 }
@@ -843,7 +870,7 @@ impl GpuRenderer {
         );
     }
 
-    /// Sets the recolour's factors and mode (0 none, 1 everywhere, 2 only where brushed)
+    /// Sets the recolour's factors and mode ([`RecolourMode`] as a number)
     /// when its layer was uploaded (the evaluator had one); returns whether it was.
     pub fn set_recolour(&mut self, k: [f32; 3], mode: u32) -> bool {
         if self.base.layer_base[0][3] == 0 {

@@ -99,6 +99,14 @@ pub enum Tiling {
 }
 
 impl Filter {
+    /// Every filter.
+    pub const ALL: [Self; 4] = [Self::Nearest, Self::Linear, Self::Mipmap, Self::Anisotropic];
+
+    /// Whether the filter reads the mip chain (which is then built at load).
+    pub fn uses_mips(self) -> bool {
+        matches!(self, Self::Mipmap | Self::Anisotropic)
+    }
+
     /// The filter's code in the shader's `Globals.sampling.x` (and the web page's).
     pub fn code(self) -> u32 {
         match self {
@@ -501,7 +509,7 @@ impl Evaluator {
             .map(|(_, a)| *a)
             .collect();
         let size = [m.header.width, m.header.height];
-        let levels = if matches!(sampling.filter, Filter::Mipmap | Filter::Anisotropic) {
+        let levels = if sampling.filter.uses_mips() {
             mip_levels(size[0], size[1])
         } else {
             1
@@ -728,7 +736,7 @@ impl Evaluator {
         // Levels and their weights, probes along the longer axis.
         let (mut lv, mut lw, mut n_levels) = ([0u32; 2], [1.0f32, 0.0], 1);
         let (mut probes, mut axis) = (1u32, Vec2::ZERO);
-        if matches!(self.sampling.filter, Filter::Mipmap | Filter::Anisotropic) {
+        if self.sampling.filter.uses_mips() {
             let (lambda, n, ax) = self.footprint(dx, dy);
             (probes, axis) = (n, ax);
             let top = (self.levels - 1) as f32;

@@ -28,6 +28,15 @@ pub fn generated_js() -> String {
         .iter()
         .map(|s| format!("[\"{}\", {}]", s.name(), s.code()))
         .collect();
+    let mip_filters: Vec<String> = btf_render::shade::Filter::ALL
+        .iter()
+        .filter(|f| f.uses_mips())
+        .map(|f| f.code().to_string())
+        .collect();
+    let recolour: Vec<String> = gpu::RecolourMode::ALL
+        .iter()
+        .map(|m| format!("[\"{}\", {}]", m.name(), *m as u32))
+        .collect();
     format!(
         "// Generated from the Rust definitions by crates/btf-web/src/generated.rs: do not edit.\n\
          // `cargo test -p btf-web` rewrites it (and fails until the new file is committed).\n\
@@ -50,7 +59,11 @@ pub fn generated_js() -> String {
          /** Brush strokes (btf_render::brush): the reach of a stroke's direction in radii, the paint work a frame may take, the most pieces per span. */\n\
          export const DIRECTION_REACH = {reach:?};\n\
          export const PAINT_BUDGET = {budget};\n\
-         export const MAX_PIECES = {pieces};\n",
+         export const MAX_PIECES = {pieces};\n\
+         /** The codes of the filters that read the mip chain (btf_render::shade::Filter::uses_mips). */\n\
+         export const MIP_FILTERS = new Set([{mip_filters}]);\n\
+         /** The recolour's modes by name, the shader's codes (btf_render::gpu::RecolourMode). */\n\
+         export const RECOLOUR_MODE = new Map([{recolour}]);\n",
         max_brushed = gpu::MAX_BRUSHED,
         stride = gpu::VERTEX_STRIDE,
         attributes = attributes.join(", "),
@@ -62,6 +75,8 @@ pub fn generated_js() -> String {
         reach = brush::DIRECTION_REACH,
         budget = brush::PAINT_BUDGET,
         pieces = brush::MAX_PIECES,
+        mip_filters = mip_filters.join(", "),
+        recolour = recolour.join(", "),
     )
 }
 
