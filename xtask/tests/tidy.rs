@@ -65,6 +65,9 @@ fn every_source_file_opens_with_a_module_doc() {
     );
 }
 
+/// Any workspace crate (the binary's entry).
+const ANY: &[&str] = &["*"];
+
 /// Workspace crates each crate may depend on: one direction, leaf first.
 const ALLOWED_DEPS: &[(&str, &[&str])] = &[
     ("btf-core", &[]),
@@ -78,50 +81,36 @@ const ALLOWED_DEPS: &[(&str, &[&str])] = &[
     ("btf-merge", &["btf-core"]),
     ("btf-render", &["btf-core", "btf-merge"]),
     // The staged build runs every stage (as `btf` processes) and reads the synthetic
-    // config to plan the synthesis: with the binary, the only user of btf-synth.
+    // config to plan the synthesis (in alphabetical order, as the lists below).
     (
         "btf-build",
         &[
-            "btf-core",
             "btf-capture",
-            "btf-synth",
-            "btf-resample",
+            "btf-compress",
+            "btf-core",
             "btf-merge",
             "btf-render",
-            "btf-compress",
+            "btf-resample",
+            "btf-synth",
         ],
     ),
     // Measurement against the analytic truth: with btf-build, the only library on btf-synth.
     (
         "btf-eval",
         &[
-            "btf-core",
             "btf-capture",
-            "btf-synth",
-            "btf-resample",
+            "btf-core",
             "btf-merge",
             "btf-render",
+            "btf-resample",
+            "btf-synth",
         ],
     ),
     // The viewer's server and site writer read materials and scenes, nothing of the build.
     ("btf-web", &["btf-core", "btf-merge", "btf-render"]),
-    // Only the binary ties the stages, the build and the ground truth together.
-    (
-        "btf-cli",
-        &[
-            "btf-build",
-            "btf-web",
-            "btf-eval",
-            "btf-core",
-            "btf-capture",
-            "btf-synth",
-            "btf-resample",
-            "btf-merge",
-            "btf-render",
-            "btf-compress",
-            "btf-compress-gpu",
-        ],
-    ),
+    // Only the binary ties the stages, the build and the ground truth together: it is the
+    // top of the graph, so it may depend on any of them (nothing may depend on it).
+    ("btf-cli", ANY),
 ];
 
 #[test]
@@ -145,7 +134,10 @@ fn dependencies_point_one_way() {
         for line in manifest.lines() {
             let dep = line.split(['.', ' ', '=']).next().unwrap_or("");
             if dep.starts_with("btf-") && dep != name {
-                assert!(allowed.contains(&dep), "{name} must not depend on {dep}");
+                assert!(
+                    dep != "btf-cli" && (allowed == ANY || allowed.contains(&dep)),
+                    "{name} must not depend on {dep}"
+                );
             }
         }
         assert!(

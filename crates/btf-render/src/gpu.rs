@@ -71,8 +71,6 @@ pub struct GlobalsLayout {
     pub light_bytes: usize,
     /// Lights the block holds.
     pub max_lights: usize,
-    /// Loaded states the block's `layer_base` holds.
-    pub max_states: usize,
     /// (field, byte offset) in the order of the struct.
     pub offsets: Vec<(&'static str, usize)>,
 }
@@ -80,26 +78,31 @@ pub struct GlobalsLayout {
 /// [`GlobalsLayout`] of this build's [`Globals`].
 pub fn globals_layout() -> GlobalsLayout {
     use std::mem::{offset_of, size_of};
+    macro_rules! field_offsets {
+        ($t:ty: $($field:ident),*) => {
+            vec![$((stringify!($field), offset_of!($t, $field))),*]
+        };
+    }
     GlobalsLayout {
         bytes: size_of::<Globals>(),
         light_bytes: size_of::<GpuLight>(),
         max_lights: MAX_LIGHTS,
-        max_states: 1 + MAX_BRUSHED,
-        offsets: vec![
-            ("view_proj", offset_of!(Globals, view_proj)),
-            ("eye", offset_of!(Globals, eye)),
-            ("lights", offset_of!(Globals, lights)),
-            ("angles", offset_of!(Globals, angles)),
-            ("layer_base", offset_of!(Globals, layer_base)),
-            ("dims", offset_of!(Globals, dims)),
-            ("counts", offset_of!(Globals, counts)),
-            ("table", offset_of!(Globals, table)),
-            ("dir_dims", offset_of!(Globals, dir_dims)),
-            ("sampling", offset_of!(Globals, sampling)),
-            ("dir_scale", offset_of!(Globals, dir_scale)),
-            ("background", offset_of!(Globals, background)),
-            ("recolour", offset_of!(Globals, recolour)),
-        ],
+        // Each field named once: its name and its offset.
+        offsets: field_offsets!(
+            Globals: view_proj,
+            eye,
+            lights,
+            angles,
+            layer_base,
+            dims,
+            counts,
+            table,
+            dir_dims,
+            sampling,
+            dir_scale,
+            background,
+            recolour
+        ),
     }
 }
 

@@ -352,7 +352,6 @@ fn build_site(material: &Path, scene: Option<&Path>) -> Result<Site> {
         "bytes": g.bytes,
         "light_bytes": g.light_bytes,
         "max_lights": g.max_lights,
-        "max_states": g.max_states,
         "offsets": g
             .offsets
             .iter()
