@@ -70,8 +70,10 @@ pub fn synth(
 }
 
 /// The merge: the material's name and description (its header carries both), the
-/// dominant direction, the symmetry and the states, each given DFMF file by content.
-/// Not the synthesis, the captures or `[build]`.
+/// dominant direction, the symmetry and the states, each given DFMF file by absolute path.
+/// Not the synthesis, the captures or `[build]`. A given file's content is not hashed here:
+/// the plan keys each state's DFMF (a given file by its fingerprint) among the merge's
+/// inputs, so the file is read once per plan.
 pub fn merge(
     config_path: &Path,
     out: &Path,
@@ -87,17 +89,9 @@ pub fn merge(
         g.manifest = None;
         k.manifest = None;
         if g.dfmf.is_some() {
-            let file = std::path::absolute(btf_merge::merge::state_path(
-                description,
-                config_path,
-                out,
-                i,
-            ))?;
-            let fingerprint = file_fingerprint(&file).with_context(|| {
-                format!("'{}': field `states[{i}].dfmf`", config_path.display())
-            })?;
-            g.dfmf = Some(file);
-            k.dfmf = Some(PathBuf::from(format!("file {fingerprint}")));
+            let file = btf_merge::merge::state_path(description, config_path, out, i);
+            g.dfmf = Some(std::path::absolute(file)?);
+            k.dfmf = Some(PathBuf::from("given"));
         }
     }
     Ok(ConfigInput {
@@ -110,19 +104,10 @@ pub fn merge(
 /// A render from the analytic truth (`btf render --truth`): the synthetic section, which
 /// holds the model (the truth renders read its material, states and sample), under the
 /// material's name. Not the description, the states' brush angles or `[build]`.
-pub fn truth(
-    config_path: &Path,
-    out: &Path,
-    id: &str,
-    config: &MaterialConfig,
-) -> Result<ConfigInput> {
-    let mut given = synthetic_part(config);
-    // The truth reads no device: a file named by a relative path would not be found from
-    // `.build/inputs/`, so it is given by absolute path (and, being read by no one here,
-    // not fingerprinted).
-    if let Some(file) = device_file(config_path, config)? {
-        given.synthetic.capture.device = file.to_string_lossy().into_owned();
-    }
+pub fn truth(out: &Path, id: &str, config: &MaterialConfig) -> Result<ConfigInput> {
+    let given = synthetic_part(config);
+    // The truth reads no device (the config's check does not resolve it either), so the
+    // device is left as written and out of the key.
     let mut keyed = given.clone();
     keyed.synthetic.capture.device = String::new();
     Ok(ConfigInput {

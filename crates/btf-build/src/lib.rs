@@ -7,9 +7,10 @@
 //! binary (`btf <stage command>`), so a stage is exactly what a person could run by hand, its
 //! memory is its own, and killing it kills nothing else.
 //!
-//! Caching: a stage's key hashes its settings and the keys of the stages it reads, so a change
-//! invalidates exactly the stages downstream of it (component counts rerun compress, merge,
-//! preview, sweep-free report...). When a stage completes, `DIR/.build/<stage>.toml` records the
+//! Caching: a stage's key hashes its input (the part of the config it is given, written to
+//! `DIR/.build/inputs/<stage>.toml` and read by the stage instead of the config: `inputs`),
+//! its settings and the keys of the stages it reads, so a change invalidates exactly the
+//! stages downstream of it (component counts rerun compress, merge, preview, the report...). When a stage completes, `DIR/.build/<stage>.toml` records the
 //! key, its outputs with their sizes and what the run cost. Before a stage runs, its record is
 //! removed; every output is written to a temporary name and renamed when complete (all `btf`
 //! commands do). A run killed at any point therefore leaves, per stage, either a complete

@@ -1,6 +1,7 @@
 //! Planning: every stage of a build with its key, from the config and the arguments, before
-//! anything runs (a pure function that writes nothing). A key hashes the stage's settings,
-//! its code's `ALGORITHM_VERSION` and the keys of the stages it reads.
+//! anything runs (a pure function that writes nothing). A key hashes the part of the config
+//! the stage is given (`inputs`), its command's settings, its code's `ALGORITHM_VERSION` and
+//! the keys of the stages it reads (or the fingerprints of files no stage makes).
 
 use super::settings::*;
 use super::stage::*;
@@ -244,7 +245,8 @@ impl Versions {
 
 /// What a build will do: every stage with its key and arguments, and the scene files the
 /// render stages read (written by [`build`] before it runs anything). Planning reads the
-/// configs and, for real captures, the files' sizes and times, and writes nothing.
+/// configs, the content of given DFMF and device files and, for real captures, the images'
+/// sizes and times, and writes nothing.
 pub struct Plan {
     /// The material description.
     pub description: MaterialDescription,
@@ -687,7 +689,7 @@ impl Planner<'_> {
             let id = format!("preview.{name}");
             let mut given = None;
             if let (true, Some(cfg)) = (truth, self.synthetic) {
-                let input = super::inputs::truth(a.config, out, &id, cfg)?;
+                let input = super::inputs::truth(out, &id, cfg)?;
                 args.extend([
                     Arg::Setting("--truth".into()),
                     Arg::Path(input.file.clone()),

@@ -732,3 +732,26 @@ impl ChannelFactors {
             .sum()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `btf compress --components` and `[build] components` default to the library's
+    /// counts, and the text form round-trips.
+    #[test]
+    fn component_counts_default_to_the_papers_and_round_trip() {
+        assert_eq!(ComponentCounts::default().0, DEFAULT_COMPONENTS);
+        assert_eq!(ComponentCounts::default().to_string(), "50,8,8");
+        assert_eq!("50,8,8".parse(), Ok(ComponentCounts([50, 8, 8])));
+        assert_eq!("12".parse(), Ok(ComponentCounts([12; 3])));
+        assert!(
+            "50,0,8"
+                .parse::<ComponentCounts>()
+                .unwrap_err()
+                .contains("positive")
+        );
+        assert_eq!("single-pass".parse(), Ok(MethodName::SinglePass));
+        assert_eq!(Precision::default().to_string(), "f32");
+    }
+}

@@ -513,3 +513,49 @@ sweep = []
     let e = build_error(&cfg, &out);
     assert!(e.contains("states[1].manifest"), "{e}");
 }
+
+/// States given as finished DFMF files are keyed by their content: a file replaced by
+/// another of the same size reruns the merge (a key of path and size said "up to date"),
+/// and the material equals a plain `btf merge` of the new files.
+#[test]
+fn a_given_dfmf_file_replaced_by_one_of_the_same_size_reruns_the_merge() {
+    let shared = crate::common::shared_material();
+    let dir = tempfile::tempdir().unwrap();
+    for state in ["upright", "along", "against"] {
+        let name = format!("{state}.btf");
+        std::fs::copy(shared.dir.join(&name), dir.path().join(&name)).unwrap();
+    }
+    let config = dir.path().join("given.toml");
+    std::fs::write(
+        &config,
+        "name = \"given\"\ndominant_direction_deg = 0.0\n\n\
+         [[states]]\nname = \"upright\"\nkind = \"initial\"\ndfmf = \"upright.btf\"\n\n\
+         [[states]]\nname = \"along\"\nkind = \"brushed\"\nbrush_angle_deg = 0.0\ndfmf = \"along.btf\"\n\n\
+         [[states]]\nname = \"against\"\nkind = \"brushed\"\nbrush_angle_deg = 180.0\ndfmf = \"against.btf\"\n",
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let only = ["--stages", "merge"];
+    assert_eq!(ran(&build(&config, &out, &only)), ["merge"]);
+    assert_eq!(ran(&build(&config, &out, &only)), Vec::<String>::new());
+    let (along, against) = (dir.path().join("along.btf"), dir.path().join("against.btf"));
+    assert_eq!(
+        std::fs::metadata(&along).unwrap().len(),
+        std::fs::metadata(&against).unwrap().len(),
+        "the two states' files have the same size"
+    );
+    std::fs::copy(&along, &against).unwrap();
+    assert_eq!(ran(&build(&config, &out, &only)), ["merge"]);
+    let merged = dir.path().join("plain.material");
+    let o = btf(&[
+        "merge",
+        config.to_str().unwrap(),
+        "--out",
+        merged.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(
+        std::fs::read(out.join("given.material")).unwrap(),
+        std::fs::read(&merged).unwrap()
+    );
+}

@@ -84,6 +84,7 @@ fn every_field_reruns_exactly_the_stages_it_reaches() {
     build(&config, &out);
     copy_tree(&out, &saved);
     let base_outputs = outputs(&out);
+    let base_records = records(&saved);
     let mut failures = Vec::new();
     let mut walked = 0;
     for (path, value) in chosen {
@@ -117,7 +118,6 @@ fn every_field_reruns_exactly_the_stages_it_reaches() {
                 "{path} = {changed}: ran {ran:?}, but these outputs differ from a clean build: {stale:?}"
             ));
         }
-        let base_records = records(&saved);
         for id in ran.iter().filter(|id| !reads_a_stage_that_ran(id, &ran)) {
             // A synthesis's outputs are its state's whole capture folder (its record names
             // the manifest, which says the capture is complete).
