@@ -24,3 +24,16 @@ export const MAX_PIECES = 256;
 export const MIP_FILTERS = new Set([2, 3]);
 /** The recolour's modes by name, the shader's codes (btf_render::gpu::RecolourMode). */
 export const RECOLOUR_MODE = new Map([["off", 0], ["all", 1], ["brushed", 2]]);
+/** The material format's name and version (btf_merge::format::FORMAT, VERSION). */
+export const FORMAT = "btf-material";
+export const VERSION = 1;
+/** The material header's fields and the kind of each (btf_merge::format::Header), the optional ones, and a state's (StateHeader). */
+export const HEADER_FIELDS = { format: "string", version: "u32", name: "string", description: "string", dominant_direction_deg: "number?", symmetry: "string", width: "u32", height: "u32", colour_model: "i32", channel_names: "strings", cosine_flag: "u32", ppmm: "number", n_views: "u32", n_lights: "u32", lookup_resolution: "u32", states: "list", provenance: "string map", dye: "object?", recolour: "object?" };
+export const OPTIONAL_FIELDS = new Set(["dye", "recolour"]);
+export const STATE_FIELDS = { name: "string", kind: "string", brush_angle_deg: "number", components: "u32s", dtypes: "strings", bytes: "u64", source: "string" };
+/** The shader's bind group (btf_render::gpu::bind_group_layout_entries); `stages` name GPUShaderStage flags. */
+export const BIND_GROUP_ENTRIES = [{ binding: 0, stages: ["VERTEX", "FRAGMENT"], buffer: { type: "uniform" } }, { binding: 1, stages: ["FRAGMENT"], texture: { sampleType: "unfilterable-float", viewDimension: "2d-array" } }, { binding: 2, stages: ["FRAGMENT"], texture: { sampleType: "unfilterable-float", viewDimension: "2d-array" } }, { binding: 3, stages: ["FRAGMENT"], texture: { sampleType: "uint", viewDimension: "2d" } }, { binding: 4, stages: ["FRAGMENT"], texture: { sampleType: "unfilterable-float", viewDimension: "2d" } }, { binding: 5, stages: ["FRAGMENT"], texture: { sampleType: "uint", viewDimension: "2d" } }, { binding: 6, stages: ["FRAGMENT"], texture: { sampleType: "unfilterable-float", viewDimension: "2d" } }, { binding: 7, stages: ["FRAGMENT"], texture: { sampleType: "unfilterable-float", viewDimension: "2d" } }, { binding: 8, stages: ["FRAGMENT"], texture: { sampleType: "unfilterable-float", viewDimension: "2d" } }];
+/** The lanes of present.wgsl's uniform block (btf_render::gpu::PRESENT_LANES). */
+export const PRESENT_LANES = ["frame_width", "frame_height", "window_width", "window_height", "exposure", "srgb_curve", "unused", "unused"];
+/** The fields of the uniform block in the order of btf_render::gpu::Globals (their offsets come in scene.json). */
+export const GLOBALS_FIELDS = ["view_proj", "eye", "lights", "angles", "layer_base", "dims", "counts", "table", "dir_dims", "sampling", "dir_scale", "background", "recolour"];

@@ -10,7 +10,7 @@ export class MaterialError extends Error {}
 // The header limit, the texture limit and the dtype and symmetry tables come from Rust. They
 // are Maps, not plain objects: a name from the file such as "constructor" or "__proto__" must
 // not find an inherited property.
-import { DTYPE_BYTES, MAX_HEADER, MAX_TEXELS, SYMMETRY } from "./generated.js";
+import { DTYPE_BYTES, FORMAT, HEADER_FIELDS, MAX_HEADER, MAX_TEXELS, OPTIONAL_FIELDS, STATE_FIELDS, SYMMETRY, VERSION } from "./generated.js";
 
 const NAME = /^[A-Za-z0-9_-]+$/;
 
@@ -105,26 +105,14 @@ const KINDS = {
   "object?": [(v) => v === undefined || v === null || (typeof v === "object" && !Array.isArray(v)), "an object or null"],
   "string map": [(v) => v !== null && typeof v === "object" && !Array.isArray(v) && Object.values(v).every((x) => typeof x === "string"), "an object of strings"],
 };
-/** Header fields, every one required but the dominant direction (Rust: `Header`). */
-const HEADER_FIELDS = {
-  format: "string", version: "u32", name: "string", description: "string", dominant_direction_deg: "number?",
-  symmetry: "string", width: "u32", height: "u32", colour_model: "i32", channel_names: "strings", cosine_flag: "u32",
-  ppmm: "number", n_views: "u32", n_lights: "u32", lookup_resolution: "u32", states: "list", provenance: "string map",
-  dye: "object?", recolour: "object?",
-};
-/** Optional fields: absent in files written before recolouring existed. */
-const OPTIONAL = new Set(["dye", "recolour"]);
-/** A state's fields, every one required (Rust: `StateHeader`). */
-const STATE_FIELDS = { name: "string", kind: "string", brush_angle_deg: "number", components: "u32s", dtypes: "strings", bytes: "u64", source: "string" };
-
 /** Checks `obj` has exactly the fields of `spec`, each of its kind (`prefix` names them). */
 function checkFields(file, obj, spec, prefix) {
   if (obj === null || typeof obj !== "object" || Array.isArray(obj)) throw field(file, prefix || "__metadata__.btf-material", "expected an object");
   for (const key of Object.keys(obj)) {
-    if (!Object.hasOwn(spec, key)) throw field(file, `${prefix}${key}`, "unknown field (this viewer reads btf-material version 1)");
+    if (!Object.hasOwn(spec, key)) throw field(file, `${prefix}${key}`, `unknown field (this viewer reads ${FORMAT} version ${VERSION})`);
   }
   for (const [key, kind] of Object.entries(spec)) {
-    if (OPTIONAL.has(key) && obj[key] === undefined) continue;
+    if (OPTIONAL_FIELDS.has(key) && obj[key] === undefined) continue;
     const [ok, what] = KINDS[kind];
     if (!ok(obj[key])) throw field(file, `${prefix}${key}`, `${JSON.stringify(obj[key]) ?? "missing"}, expected ${what}`);
   }
@@ -196,8 +184,8 @@ export function parseHeader(json, headerLen, fileLength, file) {
     throw field(file, "__metadata__.btf-material", `not valid JSON (${e.message})`);
   }
   checkFields(file, h, HEADER_FIELDS, "");
-  if (h.format !== "btf-material") throw field(file, "format", `${JSON.stringify(h.format)}, expected "btf-material"`);
-  if (h.version !== 1) throw field(file, "version", `${JSON.stringify(h.version)}, expected 1 (this viewer reads version 1)`);
+  if (h.format !== FORMAT) throw field(file, "format", `${JSON.stringify(h.format)}, expected "${FORMAT}"`);
+  if (h.version !== VERSION) throw field(file, "version", `${JSON.stringify(h.version)}, expected ${VERSION} (this viewer reads version ${VERSION})`);
   const { width, height } = h;
   if (width === 0 || height === 0 || width * height > MAX_TEXELS) {
     throw field(file, "width x height", `${width} x ${height} texels, expected 1 to ${MAX_TEXELS} texels in all (8192 x 8192)`);

@@ -1,7 +1,8 @@
-// The browser viewer: loads a `.material` progressively with HTTP range requests, uploads its
-// layers as btf-render does (crates/btf-render/src/gpu.rs), draws with shaders/render.wgsl
-// itself (served unmodified by `btf web`) into an RGBA16F frame and shows it with
-// shaders/present.wgsl, and brushes the painted direction texture with the mouse.
+// The browser viewer: loads a `.material` progressively with HTTP range requests
+// (loading.js), uploads its layers as btf-render does (crates/btf-render/src/gpu.rs), draws
+// with shaders/render.wgsl itself (served unmodified by `btf web`; device, layout and present
+// pass in gpu.js) into an RGBA16F frame, and brushes the painted direction texture with the
+// mouse (controls.js). This module holds the page's state and its frame loop.
 //
 // URL parameters: `scene` (default scene.json), `material` (default: the scene's), `steps`
 // (stop after that many progressive steps; the tests use 1), `strokes=0` (leave the scene's
@@ -11,9 +12,12 @@
 
 import * as Rust from "./generated.js";
 import * as M from "./material.js";
-import { fetchBytes, LIMIT_SCENE, LIMIT_MESH, LIMIT_MATERIAL } from "./fetch.js";
-import { DirectionTexture, Drag } from "./brush.js";
-import { Orbit, View, pick, normalize } from "./camera.js";
+import { fetchBytes, LIMIT_SCENE, LIMIT_MESH } from "./fetch.js";
+import { Remote, openMaterial, readStep } from "./loading.js";
+import { requestDevice, compileShaders, materialLayout, texture2d, presentPass } from "./gpu.js";
+import { DirectionTexture } from "./brush.js";
+import { Orbit, View } from "./camera.js";
+import { directionControls, brushControls, lightControls, componentControls, recolourControls, pointerControls } from "./controls.js";
 
 const params = new URLSearchParams(location.search);
 const $ = (id) => document.getElementById(id);
@@ -51,74 +55,10 @@ window.addEventListener("unhandledrejection", (e) => {
   if (status.phase !== "error") fail(`unexpected error: ${e.reason?.message ?? e.reason}`);
 });
 
-/** The material file: its length and ranged reads (the whole file once where the server ignores ranges). */
-class Remote {
-  constructor(url) {
-    this.url = url;
-    this.whole = null;
-  }
-
-  async open(whole) {
-    if (whole) {
-      // Not progressive (the benchmark's baseline): the whole file in one request.
-      status.requests.push([0, null]);
-      this.whole = (await fetchBytes(this.url, null, (n) => {
-        status.bytes += n;
-        progress();
-      }, LIMIT_MATERIAL)).body;
-      this.length = this.whole.length;
-      return this.whole;
-    }
-    const first = await fetchBytes(this.url, [0, 65536], (n) => (status.bytes += n), LIMIT_MATERIAL);
-    // The version every later range must come from (btf web sends a strong ETag).
-    this.etag = first.etag;
-    status.requests.push([0, 65536]);
-    if (first.status === 200) {
-      // The server ignored the range: it sent the whole file. Everything is here; the steps
-      // below still refine in order, without further requests.
-      this.whole = first.body;
-      this.length = first.body.length;
-      status.rangeSupport = false;
-      return first.body;
-    }
-    const m = /^bytes (\d+)-(\d+)\/(\d+)$/.exec(first.contentRange ?? "");
-    if (!m || Number(m[1]) !== 0) {
-      throw new M.MaterialError(`'${this.url}': a 206 answer without a valid Content-Range ('${first.contentRange}')`);
-    }
-    this.length = Number(m[3]);
-    this.head = first.body;
-    status.rangeSupport = true;
-    return first.body;
-  }
-
-  async read(start, end) {
-    if (this.whole) return this.whole.subarray(start, end);
-    if (end <= this.head.length) return this.head.subarray(start, end);
-    status.requests.push([start, end]);
-    const r = await fetchBytes(this.url, [start, end], (n) => {
-      status.bytes += n;
-      progress();
-    }, LIMIT_MATERIAL, this.etag);
-    if (this.etag && r.etag !== this.etag) {
-      throw new M.MaterialError(`'${this.url}': the material changed on the server while the page loaded it (ETag ${this.etag}, now ${r.etag}); reload the page`);
-    }
-    if (r.status === 200) {
-      if (r.body.length !== this.length) {
-        throw new M.MaterialError(`'${this.url}': the server sent the whole file of ${r.body.length} bytes, not the ${this.length} it had`);
-      }
-      return r.body.subarray(start, end);
-    }
-    if (r.body.length !== end - start) {
-      throw new M.MaterialError(`'${this.url}': asked for bytes ${start}-${end - 1}, got ${r.body.length} bytes`);
-    }
-    return r.body;
-  }
-}
-
 /** The uniform block's layout as `btf web` wrote it into scene.json (gpu.rs's `globals_layout`). */
 function globalsLayout(scene) {
   const G = scene.globals;
-  const fields = ["view_proj", "eye", "lights", "angles", "layer_base", "dims", "counts", "table", "dir_dims", "sampling", "dir_scale", "background", "recolour"];
+  const fields = Rust.GLOBALS_FIELDS;
   const ok = G && Number.isInteger(G.bytes) && G.bytes > 0 && G.bytes <= 65536 && Number.isInteger(G.light_bytes) && Number.isInteger(G.max_lights)
     && G.offsets && fields.every((k) => Object.hasOwn(G.offsets, k) && Number.isInteger(G.offsets[k]) && G.offsets[k] % 16 === 0 && G.offsets[k] < G.bytes);
   if (!ok) throw new M.MaterialError("scene.json has no valid `globals` layout: write it with this version of btf web");
@@ -133,38 +73,14 @@ function progress(text) {
 }
 
 async function main() {
-  if (!("gpu" in navigator)) {
-    return fail(
-      "This browser has no WebGPU (navigator.gpu is missing), so the material cannot be drawn.\n\n" +
-        "Use a browser with WebGPU: Chrome or Edge 113 or later, Safari 26, Firefox 141 or later on Windows. " +
-        "On Linux, Chrome needs it switched on: start it with --enable-unsafe-webgpu --enable-features=Vulkan " +
-        "(or enable chrome://flags/#enable-unsafe-webgpu). The page must come from http://127.0.0.1, localhost or https.",
-    );
-  }
-  let adapter = null;
+  let adapter, device;
   try {
-    adapter = await navigator.gpu.requestAdapter({ powerPreference: "high-performance" });
+    ({ adapter, device } = await requestDevice());
   } catch (e) {
-    adapter = null;
-  }
-  if (!adapter) {
-    return fail(
-      "WebGPU is present but no adapter is available (requestAdapter gave none), so the material cannot be drawn.\n\n" +
-        "Switch on hardware acceleration in the browser's settings, or start Chrome with --enable-unsafe-webgpu " +
-        "(with --use-webgpu-adapter=swiftshader it draws on the CPU, slowly). chrome://gpu says why WebGPU is off.",
-    );
+    return fail(e.message);
   }
   const info = adapter.info ?? {};
   status.adapter = `${info.vendor ?? ""} ${info.architecture ?? ""} ${info.description ?? ""}`.trim();
-  const device = await adapter.requestDevice({
-    requiredLimits: {
-      maxTextureArrayLayers: adapter.limits.maxTextureArrayLayers,
-      maxTextureDimension2D: adapter.limits.maxTextureDimension2D,
-    },
-  });
-  // Held for the page's lifetime: where the adapter was collected, Chrome's WebGPU rejected
-  // later queue callbacks ("A valid external Instance reference no longer exists").
-  window.btfGpu = { adapter, device };
   // The page never destroys its device, so any loss is an error (a browser that cannot
   // present a WebGPU canvas destroys the device at the first frame).
   device.lost.then((i) => {
@@ -191,13 +107,10 @@ async function main() {
   const [shaderText, presentText] = await Promise.all([text("render.wgsl"), text("present.wgsl")]);
 
   const materialUrl = params.get("material") ?? scene.material;
-  const remote = new Remote(materialUrl);
+  const remote = new Remote(materialUrl, status, progress);
   let m;
   try {
-    const first = await remote.open(params.get("whole") === "1");
-    const n = M.headerLength(first.subarray(0, 8), remote.length, materialUrl);
-    const json = 8 + n <= first.length ? first.subarray(8, 8 + n) : await remote.read(8, 8 + n);
-    m = M.parseHeader(json, n, remote.length, materialUrl);
+    m = await openMaterial(remote, params.get("whole") === "1");
   } catch (e) {
     return fail(e.message);
   }
@@ -214,8 +127,8 @@ async function main() {
     }
   }
   const brushedCount = h.states.filter((x) => x.kind === "brushed").length;
-  if (brushedCount > 8) {
-    return fail(`'${materialUrl}' has ${brushedCount} brushed states; the shader holds 8 (as btf-render)`);
+  if (brushedCount > Rust.MAX_BRUSHED) {
+    return fail(`'${materialUrl}' has ${brushedCount} brushed states; the shader holds ${Rust.MAX_BRUSHED} (as btf-render)`);
   }
   const states = M.loadedStates(m);
   const progressive = M.progressiveSteps(m, scene.components);
@@ -230,28 +143,13 @@ async function main() {
   status.totalBytes = remote.whole ? remote.length : status.bytes + plans.flat().reduce((a, r) => a + r.end - r.start, 0);
 
   // GPU objects that do not depend on the components.
-  const module = device.createShaderModule({ label: "render.wgsl", code: shaderText });
-  const presentModule = device.createShaderModule({ label: "present.wgsl", code: presentText });
-  for (const [name, mod] of [["render.wgsl", module], ["present.wgsl", presentModule]]) {
-    const errors = (await mod.getCompilationInfo()).messages.filter((x) => x.type === "error");
-    if (errors.length) return fail(`${name} does not compile here: ${errors.map((x) => `${x.lineNum}:${x.linePos} ${x.message}`).join("; ")}`);
+  let module, presentModule;
+  try {
+    ({ module, presentModule } = await compileShaders(device, shaderText, presentText));
+  } catch (e) {
+    return fail(e.message);
   }
-  const tex = (t) => ({ sampleType: t, viewDimension: "2d" });
-  const F = "unfilterable-float";
-  const layout = device.createBindGroupLayout({
-    label: "material",
-    entries: [
-      { binding: 0, visibility: GPUShaderStage.VERTEX | GPUShaderStage.FRAGMENT, buffer: { type: "uniform" } },
-      { binding: 1, visibility: GPUShaderStage.FRAGMENT, texture: { sampleType: F, viewDimension: "2d-array" } },
-      { binding: 2, visibility: GPUShaderStage.FRAGMENT, texture: { sampleType: F, viewDimension: "2d-array" } },
-      { binding: 3, visibility: GPUShaderStage.FRAGMENT, texture: tex("uint") },
-      { binding: 4, visibility: GPUShaderStage.FRAGMENT, texture: tex(F) },
-      { binding: 5, visibility: GPUShaderStage.FRAGMENT, texture: tex("uint") },
-      { binding: 6, visibility: GPUShaderStage.FRAGMENT, texture: tex(F) },
-      { binding: 7, visibility: GPUShaderStage.FRAGMENT, texture: tex(F) },
-      { binding: 8, visibility: GPUShaderStage.FRAGMENT, texture: tex(F) },
-    ],
-  });
+  const layout = materialLayout(device);
   const pipelineLayout = device.createPipelineLayout({ bindGroupLayouts: [layout] });
   const [W, H] = scene.resolution;
   const canvas = $("canvas");
@@ -286,21 +184,7 @@ async function main() {
   directions.undoStack.length = 0;
   uploadDirections({ x0: 0, y0: 0, x1: DW, y1: DH });
 
-  const presentUniform = device.createBuffer({ size: 32, usage: GPUBufferUsage.UNIFORM | GPUBufferUsage.COPY_DST });
-  device.queue.writeBuffer(presentUniform, 0, new Float32Array([W, H, W, H, scene.exposure, 1, 0, 0]));
-  const presentPipeline = device.createRenderPipeline({
-    layout: "auto",
-    vertex: { module: presentModule, entryPoint: "vs" },
-    fragment: { module: presentModule, entryPoint: "fs", targets: [{ format: canvasFormat }] },
-    primitive: { topology: "triangle-list" },
-  });
-  const presentBind = device.createBindGroup({
-    layout: presentPipeline.getBindGroupLayout(0),
-    entries: [
-      { binding: 0, resource: { buffer: presentUniform } },
-      { binding: 1, resource: frame.createView() },
-    ],
-  });
+  const present = presentPass(device, presentModule, canvasFormat, frame, [W, H], scene.exposure);
 
   const levels = Rust.MIP_FILTERS.has(scene.filter) ? M.mipLevels(h.width, h.height) : 1;
   const table = M.stateTable(m);
@@ -311,11 +195,7 @@ async function main() {
   // The recolour (btf-merge recolour.rs): its layer once fetched, the factors and the mode.
   const recolour = { layer: null, k: [1, 1, 1], mode: Rust.RECOLOUR_MODE.get("off"), loading: null, busy: false };
 
-  function makeTexture2d(label, format, w, ht, data, bytesPerTexel) {
-    const t = device.createTexture({ label, size: [w, ht], format, usage: GPUTextureUsage.TEXTURE_BINDING | GPUTextureUsage.COPY_DST });
-    device.queue.writeTexture({ texture: t }, data, { bytesPerRow: w * bytesPerTexel }, [w, ht, 1]);
-    return t;
-  }
+  const makeTexture2d = (...args) => texture2d(device, ...args);
   let luts = null;
 
   /** Builds the textures, bind group and pipeline for `components` from the fetched layers. */
@@ -413,13 +293,13 @@ async function main() {
     pass.setIndexBuffer(indexBuffer, "uint32");
     pass.drawIndexed(mesh.indices.length);
     pass.end();
-    const present = enc.beginRenderPass({
+    const presentEncoder = enc.beginRenderPass({
       colorAttachments: [{ view: context.getCurrentTexture().createView(), loadOp: "clear", storeOp: "store", clearValue: { r: 0, g: 0, b: 0, a: 1 } }],
     });
-    present.setPipeline(presentPipeline);
-    present.setBindGroup(0, presentBind);
-    present.draw(3);
-    present.end();
+    presentEncoder.setPipeline(present.pipeline);
+    presentEncoder.setBindGroup(0, present.bindGroup);
+    presentEncoder.draw(3);
+    presentEncoder.end();
     device.queue.submit([enc.finish()]);
   }
 
@@ -445,102 +325,15 @@ async function main() {
     });
   }
 
-  // Controls.
-  const radius = $("radius");
-  const softness = $("softness");
-  const first = scene.strokes[0];
-  radius.value = first ? first.radius : 0.08;
-  softness.value = first ? (first.softness ?? 0.5) : 0.5;
-  const brush = { radius: Number(radius.value), softness: Number(softness.value) };
-  const showBrush = () => {
-    $("radius-value").textContent = brush.radius.toFixed(3);
-    $("softness-value").textContent = brush.softness.toFixed(2);
-  };
-  radius.oninput = () => ((brush.radius = Number(radius.value)), showBrush());
-  softness.oninput = () => ((brush.softness = Number(softness.value)), showBrush());
-  showBrush();
-  const light0 = lights[0];
-  const az = $("light-azimuth");
-  const el = $("light-elevation");
-  if (light0 && !light0.point) {
-    const v = normalize(light0.vector);
-    az.value = ((Math.atan2(v[1], v[0]) * 180) / Math.PI).toFixed(0);
-    el.value = ((Math.asin(v[2]) * 180) / Math.PI).toFixed(0);
-  } else {
-    az.disabled = el.disabled = true;
-  }
-  const showLight = () => {
-    $("light-azimuth-value").textContent = `${az.value} deg`;
-    $("light-elevation-value").textContent = `${el.value} deg`;
-  };
-  showLight();
-  az.oninput = el.oninput = () => {
-    const a = (Number(az.value) * Math.PI) / 180;
-    const e = (Number(el.value) * Math.PI) / 180;
-    light0.vector = [Math.cos(e) * Math.cos(a), Math.cos(e) * Math.sin(a), Math.sin(e)];
-    showLight();
-    redraw();
-  };
-  const select = $("components");
-  let follow = true;
-  select.onchange = () => {
-    follow = false;
-    upload(JSON.parse(select.value));
-  };
-  const offerComponents = (upTo) => {
-    const k = M.sharedComponents(m);
-    const choices = [];
-    for (const c of [upTo, [16, 4, 4], [8, 2, 2], [4, 1, 1]]) {
-      const s = c.map((x, i) => Math.min(x, upTo[i], k[i]));
-      if (!choices.some((x) => x.join() === s.join())) choices.push(s);
-    }
-    select.innerHTML = "";
-    for (const c of choices) {
-      const o = document.createElement("option");
-      o.value = JSON.stringify(c);
-      o.textContent = `${c.join(" / ")}${c.join() === k.join() ? " (all)" : ""}`;
-      select.appendChild(o);
-    }
-    select.disabled = false;
-    select.value = JSON.stringify(follow ? upTo : status.components);
-  };
-  const undo = () => {
-    const rect = directions.undo();
-    uploadDirections(rect);
-    redraw();
-  };
-  $("undo").onclick = undo;
-  $("download").onclick = () => {
-    const a = document.createElement("a");
-    a.href = URL.createObjectURL(directions.toExr());
-    a.download = `${(m.header.name || "material").replace(/[^A-Za-z0-9_-]/g, "_")}.directions.exr`;
-    document.body.appendChild(a);
-    a.click();
-    a.remove();
-  };
-  window.addEventListener("keydown", (e) => {
-    if (e.key === "z" || e.key === "Z") undo();
-    else if (e.key === "[") brush.radius = Math.max(brush.radius / 1.25, 0.002);
-    else if (e.key === "]") brush.radius = Math.min(brush.radius * 1.25, 1);
-    else if (e.key === "-") brush.softness = Math.max(brush.softness - 0.1, 0);
-    else if (e.key === "=") brush.softness = Math.min(brush.softness + 0.1, 1);
-    else return;
-    radius.value = brush.radius;
-    softness.value = brush.softness;
-    showBrush();
-  });
+  // Controls (controls.js).
+  const undo = directionControls({ directions, uploadDirections, redraw, name: m.header.name });
+  const brush = brushControls(scene, undo);
+  lightControls(lights, redraw);
+  const components = componentControls(m, upload, () => status.components);
 
-  // Recolour: the dye's target albedo from the colour input (sRGB), the factors on the dyed
-  // part = target / the material's measured dye albedo; the dye chroma (and a stored mask)
-  // are fetched the first time a colour is chosen, then only the uniform changes.
-  const srgbToLinear = (x) => (x <= 0.04045 ? x / 12.92 : ((x + 0.055) / 1.055) ** 2.4);
-  const linearToHex = (c) => "#" + c.map((x) => {
-    const v = Math.min(Math.max(x, 0), 1);
-    const s = v <= 0.0031308 ? 12.92 * v : 1.055 * v ** (1 / 2.4) - 0.055;
-    return Math.round(s * 255).toString(16).padStart(2, "0");
-  }).join("");
-  const colour = $("recolour");
-  const region = $("recolour-region");
+  // Recolour: the factors on the dyed part = target / the material's measured dye albedo;
+  // the dye chroma (and a stored mask) are fetched the first time a colour is chosen, then
+  // only the uniform changes.
   async function loadRecolourLayer() {
     if (recolour.layer) return;
     recolour.loading ??= (async () => {
@@ -572,71 +365,11 @@ async function main() {
     }
     redraw();
   }
-  if (h.dye) {
-    colour.disabled = false;
-    region.disabled = false;
-    colour.value = linearToHex(h.dye.measured);
-    $("recolour-measured").textContent = `measured dye ${linearToHex(h.dye.measured)}`;
-    const chosen = () => {
-      const hex = colour.value;
-      const target = [1, 3, 5].map((i) => srgbToLinear(parseInt(hex.slice(i, i + 2), 16) / 255));
-      return setRecolour(target, Rust.RECOLOUR_MODE.get(region.value === "brushed" ? "brushed" : "all"));
-    };
-    colour.oninput = () => chosen().catch((e) => fail(e.message));
-    region.onchange = colour.oninput;
-    $("recolour-reset").onclick = () => {
-      colour.value = linearToHex(h.dye.measured);
-      setRecolour(h.dye.measured, Rust.RECOLOUR_MODE.get("off")).catch((e) => fail(e.message));
-    };
-  }
+  recolourControls(h, setRecolour, fail);
   // The page's hook for tests: recolour to linear `target` (mode 1 all, 2 brushed, 0 off).
   status.setRecolour = (target, mode) => setRecolour(target, mode);
 
-  // Mouse: the left button brushes (a ray picked against the mesh gives the uv; successive
-  // uvs make stroke segments), the right button or Shift + left orbits, the wheel zooms.
-  let drag = null;
-  const pixel = (e) => {
-    const r = canvas.getBoundingClientRect();
-    return [((e.clientX - r.left) * W) / r.width, ((e.clientY - r.top) * H) / r.height];
-  };
-  const uvAt = (e) => {
-    const [x, y] = pixel(e);
-    const [o, d] = currentView().ray(x, y);
-    const uv = pick(mesh, o, d);
-    return uv ? [uv[0] * scene.direction_scale[0], uv[1] * scene.direction_scale[1]] : null;
-  };
-  canvas.addEventListener("contextmenu", (e) => e.preventDefault());
-  canvas.addEventListener("pointerdown", (e) => {
-    canvas.setPointerCapture(e.pointerId);
-    if (e.button === 2 || (e.button === 0 && e.shiftKey)) {
-      drag = { orbit: pixel(e) };
-    } else if (e.button === 0) {
-      drag = { brush: new Drag() };
-      uploadDirections(drag.brush.extend(directions, uvAt(e), brush.radius, brush.softness));
-    }
-  });
-  canvas.addEventListener("pointermove", (e) => {
-    if (!drag) return;
-    if (drag.orbit) {
-      const p = pixel(e);
-      orbit.rotate(p[0] - drag.orbit[0], p[1] - drag.orbit[1]);
-      drag.orbit = p;
-      redraw();
-      return;
-    }
-    if (drag.brush) {
-      uploadDirections(drag.brush.extend(directions, uvAt(e), brush.radius, brush.softness));
-      redraw();
-    }
-  });
-  const end = () => (drag = null);
-  canvas.addEventListener("pointerup", end);
-  canvas.addEventListener("pointercancel", end);
-  canvas.addEventListener("wheel", (e) => {
-    e.preventDefault();
-    orbit.zoom(Math.exp(e.deltaY * 0.001));
-    redraw();
-  }, { passive: false });
+  pointerControls({ canvas, size: [W, H], currentView, mesh, scene, orbit, directions, uploadDirections, brush, redraw });
   status.painted = () => directions.painted();
   // Milliseconds per frame over `n` frames drawn back to back, each waited for on the GPU.
   status.timeFrames = async (n) => {
@@ -657,21 +390,7 @@ async function main() {
     for (let i = 0; i < plans.length; i++) {
       const c = status.steps[i];
       progress(`step ${i + 1} of ${steps.length}: components ${c.join(" / ")} of ${total.join(" / ")}`);
-      const queue = [...plans[i]];
-      const worker = async () => {
-        for (let r = queue.shift(); r; r = queue.shift()) {
-          const bytes = await remote.read(r.start, r.end);
-          for (const p of r.parts) {
-            const part = bytes.subarray(p.start - r.start, p.end - r.start);
-            if (!p.key.startsWith("lookup.")) {
-              const tensor = p.key.replace(/\.\d+$/, "");
-              M.checkFinite(part, m.tensors.get(tensor).dtype, `${tensor} layer ${p.key.split(".").pop()}`, materialUrl);
-            }
-            values.set(p.key, part);
-          }
-        }
-      };
-      await Promise.all([worker(), worker(), worker(), worker()]);
+      await readStep(remote, m, plans[i], values);
       if (i === 0) {
         const l = M.decodeLookups(m, values);
         const R = h.lut;
@@ -682,8 +401,8 @@ async function main() {
       }
       status.step = i;
       status.stepBytes[i] = status.bytes;
-      if (follow) upload(c);
-      offerComponents(c);
+      if (components.follows()) upload(c);
+      components.offer(c);
       progress(`step ${i + 1} of ${steps.length}: drawing components ${c.join(" / ")} of ${total.join(" / ")}`);
     }
   } catch (e) {

@@ -683,7 +683,8 @@ impl Planner<'_> {
                 Arg::Setting("--out".into()),
                 Arg::Path(png.clone()),
             ];
-            args.extend(setting_args(["--backend", "auto"]));
+            let backend = btf_render::Backend::default().to_string();
+            args.extend(setting_args(["--backend", &backend]));
             args.extend(setting_args(extra));
             let mut outputs = vec![png];
             let id = format!("preview.{name}");
@@ -844,7 +845,7 @@ pub(crate) fn compress_flags(settings: &BuildSettings, sweep_k: Option<usize>) -
         Some(n) => args.extend(["--error-texels".into(), n.to_string()]),
         // No subset asked for: every texel, as in the other stages (compress alone would
         // sample 1024).
-        None => args.extend(["--verify".into(), "full".into()]),
+        None => args.extend(["--verify".into(), btf_compress::Verify::Full.to_string()]),
     }
     args
 }

@@ -86,7 +86,7 @@ pub fn slurm(a: &BuildArgs, sl: &SlurmArgs) -> Result<()> {
         .memory_budget
         .map(str::to_owned)
         .or(first.settings.memory_budget.clone())
-        .unwrap_or_else(|| "4GiB".into());
+        .unwrap_or_else(|| btf_resample::DEFAULT_MEMORY_BUDGET.to_string());
     let budget =
         btf_core::units::parse_size("memory budget", &budget_text).map_err(anyhow::Error::msg)?;
     let sizing = size_states(&args, &first, sl.bands, budget, cpus)?;

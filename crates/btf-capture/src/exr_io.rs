@@ -23,6 +23,11 @@ pub struct RgbImage {
 }
 
 impl RgbImage {
+    /// Bytes of the pixels of a `width x height` image.
+    pub fn bytes(width: usize, height: usize) -> u64 {
+        (width * height * std::mem::size_of::<[f32; 3]>()) as u64
+    }
+
     /// A black image.
     pub fn new(width: usize, height: usize) -> Self {
         Self {

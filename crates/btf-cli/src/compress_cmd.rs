@@ -3,10 +3,9 @@
 
 use crate::truth;
 use anyhow::{Context, Result, bail};
-use btf_compress::{ColumnSource, Components, Method, Precision, Settings};
+use btf_compress::{ColumnSource, Components, Method, Precision, Settings, Verify};
 use btf_core::dfmf::{Channel, Dfmf, Scalar};
 use btf_core::dir::Spherical;
-use btf_core::interp::DirectionTriangulation;
 use btf_resample::StoreSet;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -62,20 +61,20 @@ pub(crate) struct CompressCli {
     oversampling: usize,
     /// Randomized power iterations in one read each (fused, the default) or two
     /// (separate, re-orthonormalised in between).
-    #[arg(long, default_value = "fused", value_parser = ["fused", "separate"])]
-    passes: String,
+    #[arg(long, default_value_t = btf_compress::Passes::default())]
+    passes: btf_compress::Passes,
     /// Scalar of the products over the store: f32 (the default; channels whose error f32
     /// cannot resolve are redone in f64) or f64.
     #[arg(long, default_value_t = Precision::default())]
     precision: Precision,
     /// The error check after writing: sampled (over --error-texels texels, 1024 if not
     /// given, with a 95 % confidence interval) or full (every texel).
-    #[arg(long, default_value = "sampled", value_parser = ["sampled", "full"])]
-    verify: String,
+    #[arg(long, default_value_t = btf_compress::Verify::default())]
+    verify: btf_compress::Verify,
     /// Where the products over the store run: cpu (the default) or gpu (any wgpu
     /// adapter, f32; randomized method only).
-    #[arg(long, default_value = "cpu", value_parser = ["cpu", "gpu"])]
-    device: String,
+    #[arg(long, default_value_t = btf_compress::Device::default())]
+    device: btf_compress::Device,
     /// Seed of the random sketch.
     #[arg(long, default_value_t = btf_compress::DEFAULT_SEED)]
     seed: u64,
@@ -95,27 +94,17 @@ impl CompressCli {
             Some(e) => Components::MaxRelError(e),
             None => Components::Fixed(self.components.0),
         };
-        let fused = match self.passes.as_str() {
-            "fused" => true,
-            "separate" => false,
-            other => bail!("--passes '{other}': expected fused or separate"),
-        };
         let method = self
             .method
-            .method(self.power_iterations, self.oversampling, fused);
-        let error_texels = match self.verify.as_str() {
-            "sampled" => Some(self.error_texels.unwrap_or(VERIFY_TEXELS)),
-            "full" if self.error_texels.is_some() => {
+            .method(self.power_iterations, self.oversampling, self.passes);
+        let error_texels = match self.verify {
+            Verify::Sampled => Some(self.error_texels.unwrap_or(VERIFY_TEXELS)),
+            Verify::Full if self.error_texels.is_some() => {
                 bail!("--verify full checks every texel: leave out --error-texels")
             }
-            "full" => None,
-            other => bail!("--verify '{other}': expected sampled or full"),
+            Verify::Full => None,
         };
-        let gpu = match self.device.as_str() {
-            "cpu" => false,
-            "gpu" => true,
-            other => bail!("--device '{other}': expected cpu or gpu"),
-        };
+        let gpu = self.device == btf_compress::Device::Gpu;
         compress(&CompressArgs {
             inputs: &self.stores,
             out: &self.out,
@@ -394,8 +383,10 @@ pub fn parse_direction(text: &str, flag: &str) -> Result<Spherical> {
     btf_core::units::parse_direction(flag, text).map_err(anyhow::Error::msg)
 }
 
-/// Writes the RGB texture of a DFMF file at one (view, light) as an EXR image; rows are
-/// texel rows (y = 0 first), never flipped.
+/// Writes the RGB texture of a DFMF file, or of a material's state, at one (view, light)
+/// as an EXR image (or a PNG for people); rows are texel rows (y = 0 first), never flipped.
+/// A material is decoded by `Material::rgb_at`: with the recolour it stores, as the
+/// renderers show it.
 pub fn decode(
     file: &Path,
     state: Option<&str>,
@@ -404,60 +395,48 @@ pub fn decode(
     interpolate: bool,
     out: &Path,
 ) -> Result<()> {
-    let d = if crate::merge_cmd::is_material(file) {
-        crate::merge_cmd::state_as_dfmf(file, state)?
-    } else if let Some(s) = state {
-        bail!(
-            "--state {s}: '{}' is a DFMF file with one state",
+    let weights = |list: &[[f32; 2]], q: Spherical| {
+        btf_core::dfmf::direction_weights(
+            &btf_core::dir::unit_vectors(list),
+            q.to_dir(),
+            interpolate,
+        )
+        .map_err(|e| anyhow::anyhow!("'{}': {e}", file.display()))
+    };
+    let unknown_model = |model: i32| {
+        anyhow::anyhow!(
+            "'{}': colour model {model} is not supported (0 and 11 are)",
             file.display()
+        )
+    };
+    let (image, views, lights, wv, wl);
+    if crate::merge_cmd::is_material(file) {
+        let material = crate::merge_cmd::load_state(file, state)?;
+        let s = &material.states[0];
+        (wv, wl) = (
+            weights(&material.views, view)?,
+            weights(&material.lights, light)?,
         );
+        let [w, h] = [material.header.width, material.header.height].map(|x| x as usize);
+        image = rgb_image(w, h, |t| material.rgb_at(s, &wv, &wl, t))
+            .ok_or_else(|| unknown_model(material.header.colour_model))?;
+        (views, lights) = (material.views.clone(), material.lights.clone());
     } else {
-        read(file)?
-    };
-    let dirs = btf_core::dir::unit_vectors;
-    let (views, lights) = (dirs(&d.views), dirs(&d.lights));
-    // Each direction becomes up to three (index, weight) pairs.
-    let weights = |list: &[glam::DVec3], q: Spherical| -> Result<Vec<(usize, f64)>> {
-        let qd = q.to_dir();
-        if interpolate {
-            let tri = DirectionTriangulation::new(list)
-                .map_err(|e| anyhow::anyhow!("'{}': directions: {e}", file.display()))?;
-            let b = tri.locate(qd).context("direction below the horizon")?;
-            Ok((0..3)
-                .map(|k| (b.indices[k] as usize, b.weights[k]))
-                .filter(|(_, w)| *w > 0.0)
-                .collect())
-        } else {
-            let best = (0..list.len())
-                .max_by(|&a, &b| list[a].dot(qd).total_cmp(&list[b].dot(qd)))
-                .context("no directions")?;
-            Ok(vec![(best, 1.0)])
-        }
-    };
-    let (wv, wl) = (weights(&views, view)?, weights(&lights, light)?);
-    let (w, h) = (d.width as usize, d.height as usize);
-    let mut image = btf_capture::RgbImage::new(w, h);
-    let n_lights = d.lights.len();
-    for (t, px) in image.pixels.iter_mut().enumerate() {
-        // Blend the channels (linear in U), then decode the colour model once.
-        let mut c = [0.0f64; 3];
-        for &(vi, vw) in &wv {
-            for &(li, lw) in &wl {
-                for (ch, channel) in d.channels.iter().enumerate().take(3) {
-                    c[ch] += vw * lw * channel.decode(li + vi * n_lights, t);
-                }
-            }
-        }
-        let rgb = match d.colour_model {
-            0 => c,
-            11 => btf_core::colour::decode_model11(c),
-            other => bail!(
-                "'{}': colour model {other} is not supported (0 and 11 are)",
+        if let Some(s) = state {
+            bail!(
+                "--state {s}: '{}' is a DFMF file with one state",
                 file.display()
-            ),
-        };
-        *px = rgb.map(|x| x as f32);
+            );
+        }
+        let d = read(file)?;
+        (wv, wl) = (weights(&d.views, view)?, weights(&d.lights, light)?);
+        image = rgb_image(d.width as usize, d.height as usize, |t| {
+            d.rgb_at(&wv, &wl, t)
+        })
+        .ok_or_else(|| unknown_model(d.colour_model))?;
+        (views, lights) = (d.views, d.lights);
     }
+    let (w, h) = (image.width, image.height);
     if out.extension().is_some_and(|e| e == "png") {
         // For people: scaled up to at least 1024 pixels across with square texels (each texel
         // a block, so that texels show), +y of the sample at the top (display images may flip;
@@ -488,12 +467,25 @@ pub fn decode(
         };
         println!(
             "nearest grid directions: view {}, light {}",
-            name(&d.views, wv[0].0),
-            name(&d.lights, wl[0].0)
+            name(&views, wv[0].0),
+            name(&lights, wl[0].0)
         );
     }
     println!("wrote {} ({w} x {h})", out.display());
     Ok(())
+}
+
+/// A `w x h` image of `rgb(texel)`; `None` where one texel has none.
+fn rgb_image(
+    w: usize,
+    h: usize,
+    rgb: impl Fn(usize) -> Option<[f64; 3]>,
+) -> Option<btf_capture::RgbImage> {
+    let mut image = btf_capture::RgbImage::new(w, h);
+    for (t, px) in image.pixels.iter_mut().enumerate() {
+        *px = rgb(t)?.map(|x| x as f32);
+    }
+    Some(image)
 }
 
 fn read(file: &Path) -> Result<Dfmf> {

@@ -116,8 +116,8 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// gpu, cpu (the reference) or auto (the GPU when there is an adapter).
-        #[arg(long, default_value = "auto", value_parser = ["auto", "gpu", "cpu"])]
-        backend: String,
+        #[arg(long, default_value_t = btf_render::Backend::default())]
+        backend: btf_render::Backend,
         /// Leave out the scene's strokes.
         #[arg(long)]
         no_strokes: bool,
@@ -381,7 +381,7 @@ fn run(cli: Cli) -> Result<()> {
             truth: truth.as_deref(),
             scene: &scene,
             out: &out,
-            backend: render_cmd::parse_backend(&backend)?,
+            backend,
             no_strokes,
             compare_cpu,
         }),
@@ -531,7 +531,6 @@ fn peak_rss_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-/// Parses a size such as `4GiB`, `512MiB`, `64KiB`, `2GB` or a plain number of bytes.
 /// Parsed `--texel-rows START..END` (texel rows, end exclusive).
 pub(crate) fn parse_rows(text: &str) -> Result<[u32; 2]> {
     let parsed = text
@@ -545,11 +544,6 @@ pub(crate) fn parse_rows(text: &str) -> Result<[u32; 2]> {
             )
         }
     }
-}
-
-/// Parsed size `text` of the flag `flag` (4GiB, 512MiB, 200GB, 1000000).
-pub(crate) fn parse_size(flag: &str, text: &str) -> Result<u64> {
-    btf_core::units::parse_size(flag, text).map_err(anyhow::Error::msg)
 }
 
 /// `btf build`'s arguments.

@@ -1,6 +1,6 @@
 //! `btf merge`, `btf import-ubo --out` and `btf info` on a `.material` file.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use btf_merge::format::{self, MaterialFile};
 use btf_merge::merge::{self, StateInput};
 use btf_merge::{MaterialDescription, StateKind, Subset};
@@ -175,8 +175,9 @@ pub fn is_material(file: &Path) -> bool {
     file.extension().is_some_and(|e| e == "material")
 }
 
-/// Loads one state of a material as a DFMF structure, so that `btf decode` serves both.
-pub fn state_as_dfmf(file: &Path, state: Option<&str>) -> Result<btf_core::dfmf::Dfmf> {
+/// Loads one state of a material (the initial one by default), with its dye where the file
+/// stores a recolour, for `btf decode`.
+pub fn load_state(file: &Path, state: Option<&str>) -> Result<btf_merge::Material> {
     let mut m = MaterialFile::open(file)?;
     let h = m.header().clone();
     let name = match state {
@@ -188,59 +189,12 @@ pub fn state_as_dfmf(file: &Path, state: Option<&str>) -> Result<btf_core::dfmf:
             .map(|s| s.name.clone())
             .unwrap_or_default(),
     };
-    let material = m.load(&Subset {
-        states: Some(vec![name.clone()]),
+    if !h.states.iter().any(|s| s.name == name) {
+        bail!("'{}' has no state '{name}'", file.display());
+    }
+    Ok(m.load(&Subset {
+        states: Some(vec![name]),
         components: None,
-        dye: false,
-    })?;
-    let s = material
-        .state(&name)
-        .with_context(|| format!("'{}' has no state '{name}'", file.display()))?;
-    let texels = h.width as usize * h.height as usize;
-    let rows = material.views.len() * material.lights.len();
-    let channels = s
-        .channels
-        .iter()
-        .map(|c| {
-            let unpack = |bytes: &[u8], n: usize| {
-                let mut out = vec![0f32; n * c.k];
-                for i in 0..n {
-                    for j in 0..c.k {
-                        out[i * c.k + j] = c.value(bytes, n, i, j);
-                    }
-                }
-                out
-            };
-            btf_core::dfmf::Channel {
-                k: c.k,
-                rows,
-                cols: texels,
-                s: c.singular_values.clone(),
-                u: unpack(&c.abrdfs, rows),
-                sxv: unpack(&c.textures, texels),
-            }
-        })
-        .collect();
-    Ok(btf_core::dfmf::Dfmf {
-        meta: btf_core::dfmf::Meta {
-            version: 4,
-            measurement_setup: String::new(),
-            image_sensor: String::new(),
-            light_source: String::new(),
-            ppmm: h.ppmm,
-            rgb_scale: [1.0; 3],
-            cosine_flag: h.cosine_flag,
-            xml: String::new(),
-            channel_names: h.channel_names.clone(),
-        },
-        views: material.views.clone(),
-        lights: material.lights.clone(),
-        width: h.width,
-        height: h.height,
-        rotations: Some(vec![]),
-        colour_model: h.colour_model,
-        colour_mean: [0.0; 3],
-        colour_matrix: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        channels,
-    })
+        dye: h.recolour.is_some(),
+    })?)
 }

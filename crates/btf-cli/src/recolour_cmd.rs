@@ -2,6 +2,7 @@
 //! file, applied by every renderer; `btf_merge::recolour` has the model).
 
 use anyhow::{Context, Result, bail};
+use btf_eval::truth::RelError;
 use btf_merge::format::{self, MaterialFile, RecolourHeader};
 use btf_merge::recolour::{self, DyeMap, Response};
 use btf_merge::{Material, Subset};
@@ -282,141 +283,94 @@ pub struct RecolourCheckCli {
     images: Option<PathBuf>,
 }
 
-/// [`state_rgb`] recoloured by per-texel factors `k`.
-fn edited<'a>(
-    m: &'a Material,
-    dye: &'a DyeMap,
-    state: usize,
-    k: &'a [[f64; 3]],
-) -> impl Fn(usize) -> Result<Vec<[f64; 3]>> + Sync + 'a {
-    move |t| {
-        Ok(state_rgb(m, state, t)
-            .into_iter()
-            .map(|rgb| recolour::edit_rgb(rgb, dye.chroma[t], k[t]))
-            .collect())
-    }
-}
-
-/// Linear RGB of one texel of a loaded state at every (view, light), `light + view * n`.
-fn state_rgb(m: &Material, state: usize, t: usize) -> Vec<[f64; 3]> {
-    let s = &m.states[state];
-    let nl = m.lights.len();
-    (0..m.views.len() * nl)
-        .map(|a| m.decode_rgb(s, a / nl, a % nl, t).unwrap_or([0.0; 3]))
-        .collect()
-}
-
 impl RecolourCheckCli {
     /// Runs it.
     pub fn run(self) -> Result<()> {
-        use crate::truth;
+        use btf_eval::recolour::{Dyed, check, side_by_side};
         let start = Instant::now();
         let (_, red, red_dye) = load_with_dye(&self.red)?;
         let (_, redyed, redyed_dye) = load_with_dye(&self.redyed)?;
-        let h = &red.header;
-        if (h.width, h.height) != (redyed.header.width, redyed.header.height) {
-            bail!("the two materials differ in size");
-        }
-        let grid = btf_core::AngularGrid::ubo151();
-        if red.views.len() != grid.len() || red.lights.len() != grid.len() {
-            bail!("'{}': expected the ubo151 grid", self.red.display());
-        }
-        let target = redyed_dye.measured();
-        let measured = red_dye.measured();
-        let k_linear = red_dye.factors(target, Response::Linear, None)?;
-        let k_km = red_dye.factors(target, Response::KubelkaMunk, None)?;
-        let (red_total, redyed_total) = (red_dye.total(), redyed_dye.total());
-        let k_naive: [f64; 3] = std::array::from_fn(|c| redyed_total[c] / red_total[c].max(1e-12));
+        let dyed = |path, material, dye| Dyed {
+            path,
+            material,
+            dye,
+        };
+        let c = check(
+            &dyed(&self.red, &red, &red_dye),
+            &dyed(&self.redyed, &redyed, &redyed_dye),
+            &self.captures,
+            self.error_texels,
+        )?;
+        let k = c.naive_factors;
         println!(
             "red dye {} -> target {} (the re-dyed material's measured dye); naive factors on \
              the whole reflectance {:.3}, {:.3}, {:.3}",
-            recolour::describe(measured),
-            recolour::describe(target),
-            k_naive[0],
-            k_naive[1],
-            k_naive[2]
+            recolour::describe(c.measured),
+            recolour::describe(c.target),
+            k[0],
+            k[1],
+            k[2]
         );
-        let resolution = [h.width, h.height];
-        let sample = Some(self.error_texels);
         let mut bench = format!(
             "bench: stage=recolour-check target={} measured={}",
-            recolour::hex(target),
-            recolour::hex(measured)
+            recolour::hex(c.target),
+            recolour::hex(c.measured)
         );
-        let mut worst_ratio = 0.0f64;
-        for (si, s) in red.states.iter().enumerate() {
-            let name = &s.header.name;
-            let Some(ri) = redyed.states.iter().position(|x| &x.header.name == name) else {
-                bail!("'{}' has no state '{name}'", self.redyed.display());
-            };
-            let manifest_path = self.captures.join(name).join("manifest.toml");
-            let manifest = btf_capture::Manifest::load(&manifest_path)?;
-            let truth = truth::truth_rgb(&manifest, &grid, truth::Truth::Area)?;
-            let red = &red;
-            let naive = |t: usize| -> Result<Vec<[f64; 3]>> {
-                Ok(state_rgb(red, si, t)
-                    .into_iter()
-                    .map(|rgb| std::array::from_fn(|c| rgb[c] * k_naive[c]))
-                    .collect())
-            };
-            let redyed_rgb = |t: usize| -> Result<Vec<[f64; 3]>> { Ok(state_rgb(&redyed, ri, t)) };
-            let recoloured = edited(red, &red_dye, si, &k_linear);
-            let km = edited(red, &red_dye, si, &k_km);
-            let err = |a: &truth::TexelRgb, b: &truth::TexelRgb| {
-                truth::rel_error(&grid, resolution, a, b, sample)
-            };
-            let e_rec = err(&recoloured, &*truth)?;
-            let e_own = err(&redyed_rgb, &*truth)?;
-            let e_naive = err(&naive, &*truth)?;
-            let e_km = err(&km, &*truth)?;
-            let e_mat = err(&recoloured, &redyed_rgb)?;
-            let ratio = e_rec.overall / e_own.overall.max(1e-12);
-            worst_ratio = worst_ratio.max(ratio);
-            let worst_ring = |e: &truth::RelError| {
-                e.by_view_ring
-                    .iter()
-                    .chain(&e.by_light_ring)
-                    .map(|r| r.1)
-                    .fold(0.0, f64::max)
-            };
+        let worst_ring = |e: &RelError| {
+            e.by_view_ring
+                .iter()
+                .chain(&e.by_light_ring)
+                .map(|r| r.1)
+                .fold(0.0, f64::max)
+        };
+        let rings = |e: &RelError| {
+            e.by_view_ring
+                .iter()
+                .map(|(t, v)| format!("{t:.0}:{v:.3}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        for s in &c.states {
+            let (name, ratio) = (&s.name, s.ratio());
             println!(
                 "  {name}: against the re-dyed truth (area): recoloured {:.4}, re-dyed material \
                  {:.4} (ratio {ratio:.2}), naive {:.4}, Kubelka-Munk {:.4}; recoloured against \
                  the re-dyed material {:.4}; worst ring recoloured {:.4}, re-dyed {:.4}",
-                e_rec.overall,
-                e_own.overall,
-                e_naive.overall,
-                e_km.overall,
-                e_mat.overall,
-                worst_ring(&e_rec),
-                worst_ring(&e_own)
+                s.recoloured.overall,
+                s.redyed.overall,
+                s.naive.overall,
+                s.kubelka_munk.overall,
+                s.vs_material.overall,
+                worst_ring(&s.recoloured),
+                worst_ring(&s.redyed)
             );
-            let rings = |e: &truth::RelError| {
-                e.by_view_ring
-                    .iter()
-                    .map(|(t, v)| format!("{t:.0}:{v:.3}"))
-                    .collect::<Vec<_>>()
-                    .join(",")
-            };
-            println!("    view rings, recoloured: {}", rings(&e_rec));
-            println!("    view rings, re-dyed:    {}", rings(&e_own));
-            println!("    view rings, naive:      {}", rings(&e_naive));
+            println!("    view rings, recoloured: {}", rings(&s.recoloured));
+            println!("    view rings, re-dyed:    {}", rings(&s.redyed));
+            println!("    view rings, naive:      {}", rings(&s.naive));
             bench += &format!(
                 " {name}_recoloured={:.4} {name}_redyed={:.4} {name}_naive={:.4} {name}_km={:.4} \
                  {name}_vs_material={:.4} {name}_ratio={ratio:.3} {name}_rings_recoloured={} \
                  {name}_rings_redyed={} {name}_rings_naive={}",
-                e_rec.overall,
-                e_own.overall,
-                e_naive.overall,
-                e_km.overall,
-                e_mat.overall,
-                rings(&e_rec),
-                rings(&e_own),
-                rings(&e_naive)
+                s.recoloured.overall,
+                s.redyed.overall,
+                s.naive.overall,
+                s.kubelka_munk.overall,
+                s.vs_material.overall,
+                rings(&s.recoloured),
+                rings(&s.redyed),
+                rings(&s.naive)
             );
         }
         if let (Some(scene), Some(images)) = (&self.scene, &self.images) {
-            let [recoloured, red] = side_by_side(scene, &self.redyed, target, images)?;
+            let side = side_by_side(scene, &self.redyed, c.target, images)?;
+            crate::preview::write_png_exposed(
+                &side.pixels,
+                3 * side.width,
+                side.height,
+                side.exposure,
+                images,
+            )?;
+            let [recoloured, red] = side.errors;
             println!(
                 "wrote {}; the renders against the re-dyed one (relative RMSE): recoloured \
                  {recoloured:.4}, the red material unrecoloured {red:.4}",
@@ -424,6 +378,7 @@ impl RecolourCheckCli {
             );
             bench += &format!(" render_recoloured={recoloured:.4} render_red={red:.4}");
         }
+        let worst_ratio = c.worst_ratio();
         println!(
             "worst ratio recoloured / re-dyed against the truth: {worst_ratio:.2} (aim <= 1.5)"
         );
@@ -434,65 +389,4 @@ impl RecolourCheckCli {
         println!("{bench}");
         Ok(())
     }
-}
-
-/// Renders `scene` (of the red material) recoloured to `target` and with `redyed` in its
-/// place, on the CPU, and writes recoloured | re-dyed | 4 x |difference| side by side;
-/// returns the relative RMSE against the re-dyed render of the recoloured render and of the
-/// red one unrecoloured.
-fn side_by_side(scene: &Path, redyed: &Path, target: [f64; 3], out: &Path) -> Result<[f64; 2]> {
-    let text = btf_core::toml_file::read(scene)?;
-    let mut doc: toml::Table = toml::from_str(&text)?;
-    let dir = scene.parent().unwrap_or(Path::new("."));
-    let red = dir.join(
-        doc.get("material")
-            .and_then(|m| m.as_str())
-            .context("scene.material")?,
-    );
-    let tmp = out.with_extension("scenes");
-    std::fs::create_dir_all(&tmp)?;
-    let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_owned());
-    let to = format!("{},{},{}", target[0], target[1], target[2]);
-    let mut recolour = toml::Table::new();
-    recolour.insert("to".into(), toml::Value::String(to));
-    let mut render = |material: &Path, recolour: Option<&toml::Table>, name: &str| -> Result<_> {
-        doc.insert(
-            "material".into(),
-            toml::Value::String(abs(material).display().to_string()),
-        );
-        match recolour {
-            Some(r) => doc.insert("recolour".into(), toml::Value::Table(r.clone())),
-            None => doc.remove("recolour"),
-        };
-        let path = tmp.join(name);
-        std::fs::write(&path, toml::to_string(&doc)?)?;
-        let prepared = btf_render::Prepared::load(&path, true, false)?;
-        Ok((prepared.render_cpu(), prepared.scene.scene.exposure))
-    };
-    let (a, exposure) = render(&red, Some(&recolour), "recoloured.toml")?;
-    let (b, _) = render(redyed, None, "redyed.toml")?;
-    let (plain, _) = render(&red, None, "red.toml")?;
-    let rel = |x: &btf_render::cpu::Image| {
-        let (mut e, mut n) = (0.0f64, 0.0f64);
-        for (p, q) in x.pixels.iter().zip(&b.pixels) {
-            for c in 0..3 {
-                e += (p[c] as f64 - q[c] as f64).powi(2);
-                n += (q[c] as f64).powi(2);
-            }
-        }
-        (e / n.max(1e-30)).sqrt()
-    };
-    let errors = [rel(&a), rel(&plain)];
-    let (w, h) = (a.width as usize, a.height as usize);
-    let mut linear = vec![[0.0f32; 3]; 3 * w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let (p, q) = (a.pixels[y * w + x], b.pixels[y * w + x]);
-            linear[y * 3 * w + x] = p;
-            linear[y * 3 * w + w + x] = q;
-            linear[y * 3 * w + 2 * w + x] = std::array::from_fn(|c| 4.0 * (p[c] - q[c]).abs());
-        }
-    }
-    crate::preview::write_png_exposed(&linear, 3 * w, h, exposure, out)?;
-    Ok(errors)
 }

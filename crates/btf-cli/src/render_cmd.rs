@@ -430,16 +430,3 @@ pub fn continuity_of(scene: &Path, brushed: &Path, unbrushed: &Path) -> Result<(
     );
     Ok(())
 }
-
-/// Parses `--backend`.
-pub fn parse_backend(text: &str) -> Result<Backend> {
-    match text {
-        "gpu" => Ok(Backend::Gpu),
-        "cpu" => Ok(Backend::Cpu),
-        "auto" => Ok(Backend::Auto),
-        other => Err(anyhow::anyhow!(
-            "--backend '{other}': expected gpu, cpu or auto"
-        ))
-        .context("bad argument"),
-    }
-}

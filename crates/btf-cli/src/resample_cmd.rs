@@ -1,7 +1,7 @@
 //! `btf resample` and `btf resample-floor`: one state's capture onto the angular grid, with
 //! its error against the truth for synthetic captures, and where that error comes from.
 
-use crate::{parse_size, peak_rss_mb, progress, truth};
+use crate::{peak_rss_mb, progress, truth};
 use anyhow::{Context, Result, bail};
 use btf_capture::Manifest;
 use btf_resample::Interpolation;
@@ -26,28 +26,8 @@ pub(crate) fn resample_floor(
         method.describe()
     );
     let mut bench = String::from("bench:");
-    for (what, prefix, variant) in [
-        (
-            "at the capture's directions",
-            "floor_capture",
-            truth::FloorVariant::Capture,
-        ),
-        (
-            "with a camera at every target view (LED spacing alone)",
-            "floor_led_spacing",
-            truth::FloorVariant::CameraAtEveryView,
-        ),
-        (
-            "with a LED at every target light (view spacing alone)",
-            "floor_view_spacing",
-            truth::FloorVariant::LedAtEveryLight,
-        ),
-        (
-            "by the fit prior's model alone, no interpolation",
-            "floor_fit_alone",
-            truth::FloorVariant::FitAlone,
-        ),
-    ] {
+    for variant in truth::FloorVariant::ALL {
+        let (what, prefix) = (variant.describe(), variant.key());
         let start = Instant::now();
         let e = truth::angular_floor(&manifest, &grid, method, variant)?;
         bench += &e.report(what, prefix);
@@ -130,7 +110,7 @@ pub(crate) struct ResampleArgs<'a> {
     pub manifest: &'a Path,
     pub out: &'a Path,
     pub grid: &'a str,
-    pub budget: &'a str,
+    pub budget: u64,
     pub skip_missing: bool,
     pub ignore_height_map: bool,
     pub interpolation: btf_resample::Interpolation,
@@ -157,8 +137,8 @@ pub(crate) struct ResampleCli {
     #[arg(long, default_value_t = btf_core::grid::GridName::default())]
     grid: btf_core::grid::GridName,
     /// Memory budget, for example 4GiB, 512MiB or 1000000 (bytes).
-    #[arg(long, default_value = "4GiB")]
-    memory_budget: String,
+    #[arg(long, default_value_t = btf_resample::DEFAULT_MEMORY_BUDGET)]
+    memory_budget: btf_core::units::ByteSize,
     /// Mask missing or unreadable images and go on, instead of failing.
     #[arg(long)]
     skip_missing: bool,
@@ -181,8 +161,8 @@ pub(crate) struct ResampleCli {
     /// How to read the images when the budget needs several texel tiles: tiles (every
     /// image once per tile), buckets (every image once, samples bucketed per tile on
     /// the scratch disk) or auto (the cheaper by the printed cost model).
-    #[arg(long, default_value = "auto", value_parser = ["auto", "tiles", "buckets"])]
-    read: String,
+    #[arg(long, default_value_t = btf_resample::ReadChoice::default())]
+    read: btf_resample::ReadChoice,
     /// Folder of the bucket file (default: the output's folder); its space need is
     /// printed before the run.
     #[arg(long)]
@@ -191,7 +171,7 @@ pub(crate) struct ResampleCli {
     /// (default: its free space); when the whole file does not fit, tiles are bucketed
     /// in groups that do, one read of the images per group.
     #[arg(long)]
-    scratch_limit: Option<String>,
+    scratch_limit: Option<btf_core::units::ByteSize>,
     /// Only the texel rows START..END (end exclusive): a partial store, one machine's
     /// share of the state; `btf compress` takes all the bands of a state together.
     /// (`--texels`, the old name, still works.)
@@ -210,19 +190,15 @@ impl ResampleCli {
             manifest: &self.manifest,
             out: &self.out,
             grid: self.grid.name(),
-            budget: &self.memory_budget,
+            budget: self.memory_budget.0,
             skip_missing: self.skip_missing,
             ignore_height_map: self.ignore_height_map,
             interpolation: self.method.parse()?,
             footprint: self.footprint,
             error_texels: self.error_texels,
-            read: btf_resample::ReadMethod::parse(&self.read),
+            read: self.read.method(),
             scratch: self.scratch.as_deref(),
-            scratch_limit: self
-                .scratch_limit
-                .as_deref()
-                .map(|t| crate::parse_size("--scratch-limit", t))
-                .transpose()?,
+            scratch_limit: self.scratch_limit.map(|b| b.0),
             texel_rows: self
                 .texel_rows
                 .as_deref()
@@ -255,7 +231,7 @@ pub(crate) fn resample(a: &ResampleArgs) -> Result<()> {
     let grid = btf_core::AngularGrid::by_name(grid).context("--grid")?;
     let opts = btf_resample::Options {
         grid,
-        memory_budget: parse_size("--memory-budget", budget)?,
+        memory_budget: budget,
         skip_missing,
         interpolation,
         footprint: a.footprint,

@@ -152,12 +152,12 @@ impl MethodName {
     }
 
     /// The method, with the randomized one's parameters.
-    pub fn method(self, power_iterations: usize, oversampling: usize, fused: bool) -> Method {
+    pub fn method(self, power_iterations: usize, oversampling: usize, passes: Passes) -> Method {
         match self {
             Self::Randomized => Method::Randomized {
                 power_iterations,
                 oversampling,
-                fused,
+                fused: passes == Passes::Fused,
             },
             Self::SinglePass => Method::SinglePass,
             Self::Exact => Method::Exact,
@@ -166,6 +166,81 @@ impl MethodName {
 }
 
 btf_core::named!(MethodName);
+
+/// How the randomized method's power iterations read the store (`btf compress --passes`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Passes {
+    /// One read per iteration, the two products fused (the default).
+    #[default]
+    Fused,
+    /// Two reads per iteration, re-orthonormalised in between.
+    Separate,
+}
+
+impl Passes {
+    /// Every value.
+    pub const ALL: [Self; 2] = [Self::Fused, Self::Separate];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Fused => "fused",
+            Self::Separate => "separate",
+        }
+    }
+}
+
+btf_core::named!(Passes);
+
+/// Where the products over the store run (`btf compress --device`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Device {
+    /// The CPU (the default).
+    #[default]
+    Cpu,
+    /// Any wgpu adapter, in f32 (`btf-compress-gpu`; randomized method only).
+    Gpu,
+}
+
+impl Device {
+    /// Every value.
+    pub const ALL: [Self; 2] = [Self::Cpu, Self::Gpu];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cpu => "cpu",
+            Self::Gpu => "gpu",
+        }
+    }
+}
+
+btf_core::named!(Device);
+
+/// The error check after a DFMF file is written (`btf compress --verify`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Verify {
+    /// Over a seeded subset of texels, with a 95 % confidence interval (the default).
+    #[default]
+    Sampled,
+    /// Over every texel.
+    Full,
+}
+
+impl Verify {
+    /// Every value.
+    pub const ALL: [Self; 2] = [Self::Sampled, Self::Full];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sampled => "sampled",
+            Self::Full => "full",
+        }
+    }
+}
+
+btf_core::named!(Verify);
 
 /// Components per channel (Y, U, V), written `50,8,8` (or one count for all three).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -327,7 +402,7 @@ impl Default for Settings {
             components: Components::Fixed(DEFAULT_COMPONENTS),
             seed: DEFAULT_SEED,
             tile_cols: 256,
-            precision: Precision::F64,
+            precision: Precision::default(),
         }
     }
 }

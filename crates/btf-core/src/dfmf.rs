@@ -192,17 +192,76 @@ impl Channel {
     }
 }
 
+/// A direction among a file's directions as (index, weight) pairs: the nearest one, or
+/// (`interpolate`) the barycentric blend of the triangle of directions around it.
+pub fn direction_weights(
+    list: &[glam::DVec3],
+    q: glam::DVec3,
+    interpolate: bool,
+) -> Result<Vec<(usize, f64)>, String> {
+    if interpolate {
+        let tri = crate::interp::DirectionTriangulation::new(list)
+            .map_err(|e| format!("directions: {e}"))?;
+        let b = tri.locate(q).ok_or("direction below the horizon")?;
+        Ok((0..3)
+            .map(|k| (b.indices[k] as usize, b.weights[k]))
+            .filter(|(_, w)| *w > 0.0)
+            .collect())
+    } else {
+        let best = (0..list.len())
+            .max_by(|&a, &b| list[a].dot(q).total_cmp(&list[b].dot(q)))
+            .ok_or("no directions")?;
+        Ok(vec![(best, 1.0)])
+    }
+}
+
+/// Linear RGB blended over weighted views and lights, the one decoding every reader of a
+/// DFMF-layout file uses (a DFMF file, a material's state): the channels are blended
+/// (linear in U), then the colour model (0 or 11; `None` for another) is decoded once.
+/// `channel(ch, row)` is channel `ch` at row `light + view * n_lights`.
+pub fn blend_rgb(
+    colour_model: i32,
+    n_lights: usize,
+    views: &[(usize, f64)],
+    lights: &[(usize, f64)],
+    channel: impl Fn(usize, usize) -> f64,
+) -> Option<[f64; 3]> {
+    let mut c = [0.0f64; 3];
+    for &(vi, vw) in views {
+        for &(li, lw) in lights {
+            let row = li + vi * n_lights;
+            for (ch, x) in c.iter_mut().enumerate() {
+                *x += vw * lw * channel(ch, row);
+            }
+        }
+    }
+    match colour_model {
+        0 => Some(c),
+        11 => Some(crate::colour::decode_model11(c)),
+        _ => None,
+    }
+}
+
 impl Dfmf {
     /// Decodes linear RGB at (view, light, texel) for colour models 0 and 11.
     pub fn decode_rgb(&self, view: usize, light: usize, texel: usize) -> Option<[f64; 3]> {
-        let row = light + view * self.lights.len();
-        let c: [f64; 3] =
-            std::array::from_fn(|ch| self.channels.get(ch).map_or(0.0, |c| c.decode(row, texel)));
-        match self.colour_model {
-            0 => Some(c),
-            11 => Some(crate::colour::decode_model11(c)),
-            _ => None,
-        }
+        self.rgb_at(&[(view, 1.0)], &[(light, 1.0)], texel)
+    }
+
+    /// [`blend_rgb`] of `texel` over weighted views and lights ([`direction_weights`]).
+    pub fn rgb_at(
+        &self,
+        views: &[(usize, f64)],
+        lights: &[(usize, f64)],
+        texel: usize,
+    ) -> Option<[f64; 3]> {
+        blend_rgb(
+            self.colour_model,
+            self.lights.len(),
+            views,
+            lights,
+            |ch, row| self.channels.get(ch).map_or(0.0, |c| c.decode(row, texel)),
+        )
     }
 
     /// The scalar size [`Dfmf::write`] will use: half when every value fits, else single.

@@ -32,6 +32,30 @@ pub fn parse_size(what: &str, text: &str) -> Result<u64, String> {
     Ok((number * scale) as u64)
 }
 
+/// A size in bytes: read as [`parse_size`] reads it, printed in the largest binary unit
+/// that divides it (`4GiB`, `26MiB`, `1000000`), so a default prints as a user writes it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ByteSize(pub u64);
+
+impl std::str::FromStr for ByteSize {
+    type Err = String;
+    fn from_str(text: &str) -> Result<Self, String> {
+        parse_size("size", text).map(Self)
+    }
+}
+
+impl std::fmt::Display for ByteSize {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.0;
+        for (unit, shift) in [("GiB", 30), ("MiB", 20), ("KiB", 10)] {
+            if n > 0 && n.is_multiple_of(1 << shift) {
+                return write!(f, "{}{unit}", n >> shift);
+            }
+        }
+        write!(f, "{n}")
+    }
+}
+
 /// Parses a direction `THETA,PHI` in degrees (theta in [0, 90]); `what` names the flag or
 /// field in the message.
 pub fn parse_direction(what: &str, text: &str) -> Result<Spherical, String> {
@@ -65,6 +89,9 @@ mod tests {
                 .unwrap_err()
                 .contains("--memory-budget")
         );
+        for text in ["4GiB", "26MiB", "64KiB", "1000000"] {
+            assert_eq!(text.parse::<ByteSize>().unwrap().to_string(), text);
+        }
         assert!(parse_direction("--view", "45,0").is_ok());
         assert!(
             parse_direction("--view", "95,0")

@@ -8,8 +8,11 @@
 //! - `render`: a scene rendered from the model, the field truth and the rule truth, for the
 //!   error of a rendered frame.
 //!
+//! - `recolour`: a recoloured material against the truth of the same pile re-dyed.
+//!
 //! It depends on the stage crates it measures and on btf-synth; no stage crate depends on
 //! it, and with btf-build it is the only library that reads btf-synth.
 
+pub mod recolour;
 pub mod render;
 pub mod truth;

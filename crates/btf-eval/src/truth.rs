@@ -349,6 +349,36 @@ pub enum FloorVariant {
     FitAlone,
 }
 
+impl FloorVariant {
+    /// Every variant, in the order `btf resample-floor` reports them.
+    pub const ALL: [Self; 4] = [
+        Self::Capture,
+        Self::CameraAtEveryView,
+        Self::LedAtEveryLight,
+        Self::FitAlone,
+    ];
+
+    /// What the variant measures, as the report says it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Capture => "at the capture's directions",
+            Self::CameraAtEveryView => "with a camera at every target view (LED spacing alone)",
+            Self::LedAtEveryLight => "with a LED at every target light (view spacing alone)",
+            Self::FitAlone => "by the fit prior's model alone, no interpolation",
+        }
+    }
+
+    /// The prefix of its figures on the bench line.
+    pub fn key(self) -> &'static str {
+        match self {
+            Self::Capture => "floor_capture",
+            Self::CameraAtEveryView => "floor_led_spacing",
+            Self::LedAtEveryLight => "floor_view_spacing",
+            Self::FitAlone => "floor_fit_alone",
+        }
+    }
+}
+
 /// The error of the angular interpolation alone: the resampler's interpolation fed with the
 /// analytic model's own values at the texel centre (no image, no pixel footprint), at the
 /// directions of `variant`. Against the store's error, the difference is what the pixel

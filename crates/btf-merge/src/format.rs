@@ -468,7 +468,8 @@ impl Material {
         self.states.iter().find(|s| s.header.name == name)
     }
 
-    /// Decodes linear RGB of a loaded state at grid indices, as [`btf_core::dfmf::Dfmf`] does.
+    /// Decodes linear RGB of a loaded state at grid indices, as [`btf_core::dfmf::Dfmf`] does
+    /// (the measured colour: no recolour).
     pub fn decode_rgb(
         &self,
         state: &LoadedState,
@@ -476,20 +477,57 @@ impl Material {
         light: usize,
         texel: usize,
     ) -> Option<[f64; 3]> {
+        self.measured_rgb(state, &[(view, 1.0)], &[(light, 1.0)], texel)
+    }
+
+    /// [`btf_core::dfmf::blend_rgb`] of a loaded state's `texel` over weighted views and
+    /// lights: the measured colour.
+    pub fn measured_rgb(
+        &self,
+        state: &LoadedState,
+        views: &[(usize, f64)],
+        lights: &[(usize, f64)],
+        texel: usize,
+    ) -> Option<[f64; 3]> {
         let rows = self.views.len() * self.lights.len();
         let texels = self.header.width as usize * self.header.height as usize;
-        let row = light + view * self.lights.len();
-        let c: [f64; 3] = std::array::from_fn(|ch| {
-            state
-                .channels
-                .get(ch)
-                .map_or(0.0, |c| c.decode(rows, row, texels, texel))
-        });
-        match self.header.colour_model {
-            0 => Some(c),
-            11 => Some(btf_core::colour::decode_model11(c)),
-            _ => None,
+        btf_core::dfmf::blend_rgb(
+            self.header.colour_model,
+            self.lights.len(),
+            views,
+            lights,
+            |ch, row| {
+                state
+                    .channels
+                    .get(ch)
+                    .map_or(0.0, |c| c.decode(rows, row, texels, texel))
+            },
+        )
+    }
+
+    /// [`Material::measured_rgb`] with the recolour the file stores applied, as every
+    /// renderer applies it (`recolour::edit_rgb`, the factors weighted by the mask): what the
+    /// material looks like. The dye must be loaded (`Subset::dye`) when the file holds a
+    /// recolour; `None` when it is not or the colour model is unknown.
+    pub fn rgb_at(
+        &self,
+        state: &LoadedState,
+        views: &[(usize, f64)],
+        lights: &[(usize, f64)],
+        texel: usize,
+    ) -> Option<[f64; 3]> {
+        let rgb = self.measured_rgb(state, views, lights, texel)?;
+        let Some(r) = &self.header.recolour else {
+            return Some(rgb);
+        };
+        let dye = self.dye.as_ref()?;
+        let m = self.recolour_mask.as_ref().map_or(1.0, |m| m[texel] as f64);
+        // Unedited where the mask is 0, as the renderers leave it.
+        if !(m > 0.0) {
+            return Some(rgb);
         }
+        let k = dye.uniform_factors(r.to).map(|k| 1.0 + m * (k - 1.0));
+        Some(crate::recolour::edit_rgb(rgb, dye.chroma[texel], k))
     }
 
     /// Bytes the GPU would hold for the loaded states and tables.

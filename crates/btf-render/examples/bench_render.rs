@@ -39,13 +39,14 @@ fn main() {
     let out = std::path::absolute(&out).unwrap();
     let (w, h) = if quick { (225, 100) } else { (900, 400) };
     let t = Instant::now();
-    let material = btf_render::testing::write_material(
+    let material = btf_render::testing::write_material_with(
         &out,
         "none",
         &[("along", 0.0), ("against", 180.0)],
         w,
         h,
         [50, 8, 8],
+        btf_render::testing::Options::default(),
     );
     println!(
         "material: {w} x {h} texels, 50/8/8, 3 states, {:.1} MB, written in {:.1} s",

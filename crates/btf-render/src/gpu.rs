@@ -611,8 +611,8 @@ fn upload_textures(
 }
 
 /// The shader's one bind group: the uniform block (0) and the eight textures (1 to 8; the
-/// first two are arrays).
-fn bind_group_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+/// first two are arrays). The web page builds its layout from these (web/generated.js).
+pub fn bind_group_layout_entries() -> [wgpu::BindGroupLayoutEntry; 9] {
     let tex_entry = |binding, sample_type| wgpu::BindGroupLayoutEntry {
         binding,
         visibility: wgpu::ShaderStages::FRAGMENT,
@@ -628,29 +628,65 @@ fn bind_group_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
         count: None,
     };
     let float = wgpu::TextureSampleType::Float { filterable: false };
+    [
+        wgpu::BindGroupLayoutEntry {
+            binding: 0,
+            visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        },
+        tex_entry(1, float),
+        tex_entry(2, float),
+        tex_entry(3, wgpu::TextureSampleType::Uint),
+        tex_entry(4, float),
+        tex_entry(5, wgpu::TextureSampleType::Uint),
+        tex_entry(6, float),
+        tex_entry(7, float),
+        tex_entry(8, float),
+    ]
+}
+
+fn bind_group_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("material"),
-        entries: &[
-            wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
-                },
-                count: None,
-            },
-            tex_entry(1, float),
-            tex_entry(2, float),
-            tex_entry(3, wgpu::TextureSampleType::Uint),
-            tex_entry(4, float),
-            tex_entry(5, wgpu::TextureSampleType::Uint),
-            tex_entry(6, float),
-            tex_entry(7, float),
-            tex_entry(8, float),
-        ],
+        entries: &bind_group_layout_entries(),
     })
+}
+
+/// The lanes of present.wgsl's uniform block (`Present`), in order.
+pub const PRESENT_LANES: [&str; 8] = [
+    "frame_width",
+    "frame_height",
+    "window_width",
+    "window_height",
+    "exposure",
+    "srgb_curve",
+    "unused",
+    "unused",
+];
+
+/// present.wgsl's uniform block for a `frame` shown in a `window` (sizes in pixels) at
+/// `exposure`; the shader applies the sRGB curve unless the surface encodes by itself.
+pub fn present_uniform(
+    frame: [u32; 2],
+    window: [u32; 2],
+    exposure: f32,
+    srgb_surface: bool,
+) -> [f32; 8] {
+    [
+        frame[0] as f32,
+        frame[1] as f32,
+        window[0] as f32,
+        window[1] as f32,
+        exposure,
+        if srgb_surface { 0.0 } else { 1.0 },
+        0.0,
+        0.0,
+    ]
 }
 
 fn bind_group(
@@ -1115,4 +1151,29 @@ fn make_pipeline(
         multiview_mask: None,
         cache: None,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_present_uniform_puts_each_value_in_its_named_lane() {
+        let u = present_uniform([3, 4], [5, 6], 0.5, false);
+        let lane = |name: &str| u[PRESENT_LANES.iter().position(|l| *l == name).unwrap()];
+        let want = [
+            ("frame_width", 3.0),
+            ("frame_height", 4.0),
+            ("window_width", 5.0),
+            ("window_height", 6.0),
+            ("exposure", 0.5),
+            ("srgb_curve", 1.0),
+        ];
+        for (name, v) in want {
+            assert_eq!(lane(name), v, "{name}");
+        }
+        assert_eq!(present_uniform([3, 4], [5, 6], 0.5, true)[5], 0.0);
+        // The shader's block is two vec4s: as many lanes as the array.
+        assert_eq!(std::mem::size_of_val(&u), 32);
+    }
 }

@@ -40,8 +40,8 @@ use scene::{LoadedScene, Scene};
 use shade::{Evaluator, ShadeLight};
 use std::path::Path;
 
-/// Where a frame is rendered.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Where a frame is rendered (`btf render --backend`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Backend {
     /// The GPU (or the software Vulkan driver); an error without an adapter.
     Gpu,
@@ -49,9 +49,26 @@ pub enum Backend {
     Cpu,
     /// A hardware GPU when there is one, else the CPU reference (a software driver such as
     /// lavapipe is 2 to 5 times slower than the CPU reference on the same cores: see the
-    /// the rendering figures of docs/benchmarks.md).
+    /// the rendering figures of docs/benchmarks.md). The default.
+    #[default]
     Auto,
 }
+
+impl Backend {
+    /// Every value.
+    pub const ALL: [Self; 3] = [Self::Auto, Self::Gpu, Self::Cpu];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Gpu => "gpu",
+            Self::Cpu => "cpu",
+            Self::Auto => "auto",
+        }
+    }
+}
+
+btf_core::named!(Backend);
 
 /// Why a scene could not be rendered.
 #[derive(Debug, thiserror::Error)]

@@ -170,20 +170,9 @@ fn state(
 }
 
 /// Writes the test material (`symmetry` and states as given: `(name, brush angle)` after
-/// the initial state), `width x height` texels with `k` components per channel, into `dir`
-/// and returns its path.
-pub fn write_material(
-    dir: &Path,
-    symmetry: &str,
-    brushed: &[(&str, f32)],
-    width: u32,
-    height: u32,
-    k: [usize; 3],
-) -> PathBuf {
-    write_material_with(dir, symmetry, brushed, width, height, k, Options::default())
-}
-
-/// [`write_material`] with a pattern and a precision.
+/// the initial state), `width x height` texels with `k` components per channel, with a
+/// pattern and a precision (`Options::default()`: the plain one), into `dir` and returns
+/// its path.
 pub fn write_material_with(
     dir: &Path,
     symmetry: &str,

@@ -406,16 +406,12 @@ impl App {
         let (device, queue) = g.renderer.device();
         let [w, h] = self.prepared.scene.scene.resolution;
         let srgb_surface = g.config.format.is_srgb();
-        let uniform: [f32; 8] = [
-            w as f32,
-            h as f32,
-            g.config.width as f32,
-            g.config.height as f32,
+        let uniform = crate::gpu::present_uniform(
+            [w, h],
+            [g.config.width, g.config.height],
             self.prepared.scene.scene.exposure,
-            if srgb_surface { 0.0 } else { 1.0 },
-            0.0,
-            0.0,
-        ];
+            srgb_surface,
+        );
         queue.write_buffer(&g.present_uniform, 0, bytemuck::cast_slice(&uniform));
         let target = frame.texture.create_view(&Default::default());
         let mut enc = device.create_command_encoder(&Default::default());

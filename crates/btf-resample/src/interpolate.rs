@@ -416,6 +416,22 @@ pub(crate) fn light_sets(capture: &TexelCapture) -> Result<Vec<LightSet>, Triang
 /// One light blend: value in the quantity, whether complete, and its error proxy.
 pub(crate) type LightValue = Option<([f64; 3], bool, f64)>;
 
+/// The most bytes one texel's interpolation holds besides its output, for `n_views`
+/// measured views with `n_samples` samples in all onto a grid of `n_dirs` directions: per
+/// kind of samples (at most two: the residual against the prior and the measurements), the
+/// samples in the blended quantity ([`Samples`]) and the light blends of every view at the
+/// grid's lights; the error proxies of every target; the grid's parabolic points and each
+/// view's proxy.
+pub(crate) fn texel_bytes(n_views: u64, n_samples: u64, n_dirs: u64) -> u64 {
+    use std::mem::size_of;
+    const KINDS: u64 = 2;
+    let per_kind = n_samples * size_of::<Option<[f64; 3]>>() as u64
+        + n_views * n_dirs * size_of::<LightValue>() as u64;
+    KINDS * per_kind
+        + n_dirs * n_dirs * size_of::<f64>() as u64
+        + n_dirs * (size_of::<DVec2>() + size_of::<f64>()) as u64
+}
+
 /// A barycentric blend being summed: the weighted values, their weights and error proxies,
 /// and whether every vertex had a value.
 struct Blend {

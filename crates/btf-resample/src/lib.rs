@@ -36,7 +36,9 @@ pub mod texel;
 pub use interpolate::{
     Interpolation, Prior, Quantity, Residual, Selection, TexelCapture, ViewBlend,
 };
-pub use options::{Options, ReadMethod, ResampleError, TexelFootprint};
+pub use options::{
+    DEFAULT_MEMORY_BUDGET, Options, ReadChoice, ReadMethod, ResampleError, TexelFootprint,
+};
 pub use plan::{RunPlan, plan_run};
 pub use resample::{Report, RingShares, resample, resample_planned};
 pub use sample::{TexelGeometry, texel_centre, texel_geometry, texel_surface_of};

@@ -28,10 +28,41 @@ impl ReadMethod {
             Self::Buckets => "buckets",
         }
     }
+}
 
-    /// The method of a name.
-    pub fn parse(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|m| m.name() == name)
+/// How `btf resample --read` picks the read method: by the printed cost model (`auto`, the
+/// default) or one method.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ReadChoice {
+    /// The cheaper by the cost model.
+    #[default]
+    Auto,
+    /// This method.
+    Only(ReadMethod),
+}
+
+impl ReadChoice {
+    /// Every value.
+    pub const ALL: [Self; 3] = [
+        Self::Auto,
+        Self::Only(ReadMethod::Tiles),
+        Self::Only(ReadMethod::Buckets),
+    ];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Only(m) => m.name(),
+        }
+    }
+
+    /// The method asked for (`None`: chosen by the cost model).
+    pub fn method(self) -> Option<ReadMethod> {
+        match self {
+            Self::Auto => None,
+            Self::Only(m) => Some(m),
+        }
     }
 }
 
@@ -59,12 +90,10 @@ impl TexelFootprint {
             Self::Point => "point",
         }
     }
-
-    /// The footprint of a name.
-    pub fn parse(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|m| m.name() == name)
-    }
 }
+
+/// The memory budget of `btf resample` and of a build's resampling when none is given.
+pub const DEFAULT_MEMORY_BUDGET: btf_core::units::ByteSize = btf_core::units::ByteSize(4 << 30);
 
 /// Settings of a resampling run.
 #[derive(Clone, Debug)]
@@ -185,4 +214,5 @@ pub enum ResampleError {
 }
 
 btf_core::named!(ReadMethod);
+btf_core::named!(ReadChoice);
 btf_core::named!(TexelFootprint);

@@ -471,71 +471,62 @@ pub(crate) struct Phases {
     pub decode_buffers: u64,
 }
 
-/// The most bytes one texel's footprint in one view's images takes while a run of them is
-/// read (`resample::ViewFootprints`): a 48-byte record and up to 4 x 4 bilinear samples of
-/// four taps, 16 bytes each. A footprint of 16 pixels or more takes 16 bytes a pixel it
-/// covers instead: about 16 bytes a pixel of the image, as the texels' footprints tile the
-/// sample.
-pub(crate) const FOOTPRINT_BYTES: u64 = 48 + 4 * 4 * 4 * 16;
-
 /// Texels whose surfaces the distribution pass computes at once (then keeps only their
 /// points and visibility bits).
 pub(crate) const SURFACE_CHUNK: usize = 1024;
 
-/// The budget's terms for `n_texels` texels (the run's band) on a grid of `n_dirs`.
+/// The budget's terms for `n_texels` texels (the run's band) on a grid of `n_dirs`: the
+/// sums of the buffers' own size functions (faer's `StackReq` pattern), so that a buffer
+/// that changes its type changes the plan with it.
 pub(crate) fn budget_phases(m: &Manifest, opts: &Options, n_texels: usize) -> Phases {
-    let (n_dirs, budget) = (opts.grid.len(), opts.memory_budget);
+    use crate::resample::{FRACTION_BYTES, TexelScratch, tile_bytes_per_texel};
+    use crate::sample::{SamplePoints, ViewFootprints};
+    use crate::surface::TexelSurface;
+    let (n_dirs, budget) = (opts.grid.len() as u64, opts.memory_budget);
     let n_images = m.n_images() as u64;
-    let values = 3 * (n_dirs * n_dirs) as u64;
-    // Samples, output, coverage fractions, and the surface with its visibility flags.
+    let n_angles = n_dirs * n_dirs;
+    let values = 3 * n_angles;
+    // One visibility flag per (rotation, camera) and per (rotation, LED).
     let n_rot = m.n_rotations() as u64;
-    let visibility = n_rot * (m.device.cameras.len() + m.device.leds.len()) as u64;
+    let flags = n_rot * (m.device.cameras.len() + m.device.leds.len()) as u64;
     let threads = rayon::current_num_threads() as u64;
-    // Per worker, the footprints of a run of one view's images (`ViewFootprints`): at most
-    // `FOOTPRINT_BYTES` a texel, and 16 bytes a pixel of the image for large footprints.
-    let footprints = threads * FOOTPRINT_BYTES;
-    let per_texel = n_images * 12 + values * 4 + 16 + visibility + 160 + footprints;
-    let largest_image = m
+    // Per worker, the footprints of a run of one view's images.
+    let footprints = threads * ViewFootprints::TEXEL_BYTES;
+    let per_texel =
+        tile_bytes_per_texel(n_images, values) + TexelSurface::bytes(flags) + footprints;
+    let largest_pixels = m
         .device
         .cameras
         .iter()
         .map(|c| c.image_size[0] as u64 * c.image_size[1] as u64)
         .max()
-        .unwrap_or(0)
-        * 12;
+        .unwrap_or(0);
+    // One decoded image, and the taps of large footprints in it.
+    let image = btf_capture::RgbImage::bytes(largest_pixels as usize, 1)
+        + largest_pixels * ViewFootprints::TAP_BYTES;
     let n_views = (m.n_rotations() * m.device.cameras.len()) as u64;
-    // Per worker: one decoded image, and one texel's interpolation: light blends of every
-    // measured view at the target lights (48 bytes each), the samples in the blended
-    // quantity (32 each), the f64 output with its copy for the reciprocal blend and its
-    // error proxies (56 per target), and the store-layout output.
-    let n_angles = (n_dirs * n_dirs) as u64;
-    let per_worker = largest_image
-        + largest_image / 12 * 16
-        + n_views * n_dirs as u64 * 48
-        + n_images / n_views.max(1) * n_views * 32
-        + n_angles * 56
-        + values * 4 * 2;
+    // Per worker: one image, and one texel's interpolation and scratch.
+    let per_worker = image
+        + crate::interpolate::texel_bytes(n_views, n_images, n_dirs)
+        + TexelScratch::bytes(n_images, n_angles);
     let texels = n_texels as u64;
-    let fixed = threads * per_worker + texels * 16 + process_headroom(budget);
-    // The distribution pass: per worker one decoded image and one image's samples of every
-    // texel; every texel's point and visibility bits (with a height map); one chunk of full
-    // surfaces.
+    let fixed = threads * per_worker + texels * FRACTION_BYTES + process_headroom(budget);
+    // The distribution pass: per worker one image and one image's samples of every texel;
+    // every texel's point and visibility bits (with a height map) and its fractions; one
+    // chunk of full surfaces.
     let relief = height_map_in_use(m, opts.ignore_height_map).is_some();
-    let bits = if relief {
-        visibility.div_ceil(64) * 8
-    } else {
-        0
-    };
-    let distribute = threads * (largest_image + largest_image / 12 * 16)
-        + texels * (threads * 12 + footprints)
-        + texels * (24 + bits + 16)
-        + SURFACE_CHUNK as u64 * (visibility + 160)
+    let area = opts.footprint == crate::TexelFootprint::Area;
+    let bits = if relief { flags } else { 0 };
+    let distribute = threads * image
+        + texels * (threads * SAMPLE_BYTES + footprints)
+        + texels * (SamplePoints::bytes_per_texel(bits, area) + FRACTION_BYTES)
+        + SURFACE_CHUNK as u64 * TexelSurface::bytes(flags)
         + process_headroom(budget);
     Phases {
         per_texel,
         fixed,
         distribute,
-        decode_buffers: threads * largest_image,
+        decode_buffers: threads * btf_capture::RgbImage::bytes(largest_pixels as usize, 1),
     }
 }
 

@@ -606,10 +606,30 @@ fn n_views_of(m: &Manifest) -> usize {
 /// A worker's buffers, reused from one texel to the next (a fresh one per texel was page
 /// faults, a tenth of a run's time in the kernel): the texel's samples and its output.
 #[derive(Default)]
-struct TexelScratch {
+pub(crate) struct TexelScratch {
     samples: Vec<Option<[f32; 3]>>,
     rgb: Vec<[f64; 3]>,
 }
+
+impl TexelScratch {
+    /// Bytes of a worker's scratch for `n_images` samples and `n_angles` outputs.
+    pub(crate) fn bytes(n_images: u64, n_angles: u64) -> u64 {
+        n_images * std::mem::size_of::<Option<[f32; 3]>>() as u64
+            + n_angles * std::mem::size_of::<[f64; 3]>() as u64
+    }
+}
+
+/// Bytes a tile holds per texel for the whole tile: its samples (one RGB f32 per image,
+/// image-major), its values in the store's layout, and its coverage fractions (kept for the
+/// run, [`TexelOutput::fractions`]).
+pub(crate) fn tile_bytes_per_texel(n_images: u64, n_values: u64) -> u64 {
+    n_images * crate::scratch::SAMPLE_BYTES
+        + n_values * std::mem::size_of::<f32>() as u64
+        + FRACTION_BYTES
+}
+
+/// Bytes of one texel's coverage fractions.
+pub(crate) const FRACTION_BYTES: u64 = std::mem::size_of::<[f32; 4]>() as u64;
 
 /// The samples of one texel: column `t` of an image-major tile buffer.
 struct TexelSamples<'a> {
@@ -799,13 +819,6 @@ mod tests {
     }
 
     #[test]
-    fn the_budget_plans_for_the_largest_small_footprint() {
-        let largest = std::mem::size_of::<Result<Footprint, Masked>>()
-            + MAX_SUPERSAMPLES * MAX_SUPERSAMPLES * 4 * std::mem::size_of::<(usize, f64)>();
-        assert!(largest as u64 <= crate::plan::FOOTPRINT_BYTES, "{largest}");
-    }
-
-    #[test]
     fn a_small_footprint_is_the_bilinear_image_integrated_over_it_and_moves_smoothly() {
         // A linear ramp: its bilinear reconstruction is exact, so the supersampled mean over a
         // parallelogram is the ramp at its centre, wherever the footprint lies; the mean of the
@@ -868,30 +881,44 @@ mod tests {
         assert!(texel_centre(&m, 0).y < 0.0 && texel_centre(&m, 0).x < 0.0);
     }
 
-    /// The cost model (`plan::budget_phases`) counts, per texel of a tile, what the run
-    /// allocates for it: its samples (one RGB f32 per image, `resample_planned`'s `samples`),
-    /// its values (`values`), its coverage fractions (`TexelOutput::fractions`, kept for the
-    /// whole run) and its surface (`TexelSurface` with one visibility flag per (rotation,
-    /// camera) and per (rotation, LED)), with at most 16 bytes of slack for the surface.
+    /// The cost model's size functions hold the values a run really builds: a texel's
+    /// surface (measured by its own vectors' capacities) and the footprints of every texel
+    /// in one view's images, on a test capture with area footprints.
     #[test]
-    fn the_cost_model_counts_what_a_tile_allocates_per_texel() {
+    fn the_cost_model_holds_the_surfaces_and_footprints_a_run_builds() {
         use std::mem::size_of;
         let m = manifest(8, "[0.0, 90.0, 180.0]");
-        let opts = Options::new(AngularGrid::ubo151(), 1 << 30);
-        let model = crate::plan::budget_phases(&m, &opts, 64).per_texel;
-        let n_dirs = opts.grid.len();
-        let n_rot = m.n_rotations();
-        let flags = n_rot * (m.device.cameras.len() + m.device.leds.len());
-        let allocated = m.n_images() * size_of::<[f32; 3]>()
-            + 3 * n_dirs * n_dirs * size_of::<f32>()
-            + size_of::<[f32; 4]>()
-            + size_of::<TexelSurface>()
-            + flags * size_of::<bool>()
-            + rayon::current_num_threads() * crate::plan::FOOTPRINT_BYTES as usize;
-        assert!(
-            model as usize >= allocated && model as usize <= allocated + 16,
-            "model {model} bytes per texel, allocated {allocated}"
-        );
+        let rig = Rig::new(&m);
+        let surfaces: Vec<TexelSurface> = (0..64)
+            .map(|t| rig.surface(texel_centre(&m, t), None))
+            .collect();
+        let flags = (m.n_rotations() * (m.device.cameras.len() + m.device.leds.len())) as u64;
+        for s in &surfaces {
+            let held =
+                size_of::<TexelSurface>() + s.view_visible.capacity() + s.led_visible.capacity();
+            assert!(
+                held as u64 <= TexelSurface::bytes(flags),
+                "{held} > {}",
+                TexelSurface::bytes(flags)
+            );
+        }
+        let half_texel = Some(m.sample.size_mm.map(|s| s / 16.0));
+        let points = SamplePoints::of(&surfaces, half_texel);
+        for camera in 0..m.device.cameras.len() as u32 {
+            let f = ViewFootprints::new(&m, &rig, 0, camera, &points);
+            let held = f.texels.capacity() * size_of::<Result<Footprint, Masked>>()
+                + f.pixels.capacity() * size_of::<usize>()
+                + f.weights.capacity() * size_of::<f64>();
+            // Small footprints take at most TEXEL_BYTES a texel, large ones a tap a pixel.
+            let [w, h] = m.device.cameras[camera as usize].image_size.map(u64::from);
+            let model = surfaces.len() as u64 * ViewFootprints::TEXEL_BYTES
+                + w * h * ViewFootprints::TAP_BYTES;
+            assert!(
+                held as u64 <= model,
+                "camera {camera}: {held} bytes for {} texels, the model {model}",
+                surfaces.len()
+            );
+        }
     }
 
     #[test]

@@ -10,6 +10,7 @@ use crate::store::Coverage;
 use crate::surface::{Relief, TexelSurface, height_map_in_use, texel_surface};
 use btf_capture::{Manifest, read_rgb};
 use glam::{DMat3, DVec2, DVec3};
+use std::mem::size_of;
 use std::ops::Range;
 
 /// Per-rotation geometry shared by all texels: rotation matrices, cameras and LEDs in the
@@ -180,6 +181,13 @@ pub(crate) struct SamplePoints {
 }
 
 impl SamplePoints {
+    /// Bytes one texel takes: its point, its square's half edges with area footprints, and
+    /// one bit per visibility flag where the sample hides some (`n_flags`, else 0).
+    pub(crate) fn bytes_per_texel(n_flags: u64, area: bool) -> u64 {
+        let edges = if area { size_of::<[DVec3; 2]>() } else { 0 };
+        (size_of::<DVec3>() + edges) as u64 + n_flags.div_ceil(64) * size_of::<u64>() as u64
+    }
+
     pub(crate) fn new(
         n_views: usize,
         n_lights: usize,
@@ -301,6 +309,16 @@ pub(crate) struct Footprint {
 }
 
 impl ViewFootprints {
+    /// Bytes of one tap: its pixel and its weight.
+    pub(crate) const TAP_BYTES: u64 = (size_of::<usize>() + size_of::<f64>()) as u64;
+
+    /// The most bytes one texel's footprint takes while a run of a view's images is read:
+    /// its record and up to `MAX_SUPERSAMPLES` squared bilinear samples of four taps. A
+    /// footprint of 16 pixels or more takes a tap per pixel it covers instead: about
+    /// [`Self::TAP_BYTES`] a pixel of the image, as the texels' footprints tile the sample.
+    pub(crate) const TEXEL_BYTES: u64 = size_of::<Result<Footprint, Masked>>() as u64
+        + (MAX_SUPERSAMPLES * MAX_SUPERSAMPLES * 4) as u64 * Self::TAP_BYTES;
+
     /// The footprints of `points` in the images of `camera` at turntable `rotation`.
     pub(crate) fn new(
         m: &Manifest,

@@ -23,8 +23,8 @@ use std::io::Write;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
-/// Bytes per bucketed sample (RGB f32).
-pub const SAMPLE_BYTES: u64 = 12;
+/// Bytes per bucketed sample (RGB f32), in the bucket file and in memory alike.
+pub const SAMPLE_BYTES: u64 = std::mem::size_of::<[f32; 3]>() as u64;
 
 /// The bucket file of one run, removed on drop.
 pub(crate) struct Buckets {

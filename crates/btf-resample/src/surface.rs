@@ -27,6 +27,13 @@ pub struct TexelSurface {
     pub led_visible: Vec<bool>,
 }
 
+impl TexelSurface {
+    /// Bytes of one texel's surface with `n_flags` visibility flags (views and LEDs).
+    pub fn bytes(n_flags: u64) -> u64 {
+        std::mem::size_of::<Self>() as u64 + n_flags * std::mem::size_of::<bool>() as u64
+    }
+}
+
 /// Occluders shallower than this fraction of a map cell are below what the map resolves
 /// (the bilinear surface departs from the smooth tangent plane by about that much within a
 /// cell), so they do not hide anything.

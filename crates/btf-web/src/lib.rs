@@ -59,7 +59,7 @@ fn head_deadline() -> Duration {
 const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// The page's files, embedded: (URL path, content type, text).
-const PAGE: [(&str, &str, &str); 9] = [
+const PAGE: [(&str, &str, &str); 12] = [
     (
         "generated.js",
         "text/javascript",
@@ -94,6 +94,21 @@ const PAGE: [(&str, &str, &str); 9] = [
         "camera.js",
         "text/javascript",
         include_str!("../../../web/camera.js"),
+    ),
+    (
+        "gpu.js",
+        "text/javascript",
+        include_str!("../../../web/gpu.js"),
+    ),
+    (
+        "loading.js",
+        "text/javascript",
+        include_str!("../../../web/loading.js"),
+    ),
+    (
+        "controls.js",
+        "text/javascript",
+        include_str!("../../../web/controls.js"),
     ),
     ("render.wgsl", "text/wgsl", btf_render::gpu::SHADER),
     (

@@ -151,6 +151,42 @@ fn recolour_measures_writes_a_recoloured_material_and_refuses_what_it_cannot_rea
     let half = render(&scene(dir.path(), &masked, "masked.toml", ""));
     assert!(rel_diff(&half, &red) > 0.01 && rel_diff(&half, &blue) > 0.01);
 
+    // `btf decode` shows a material as the renderers do: with the recolour it stores, and
+    // only where its mask is (the left half of the texels here).
+    let decode = |material: &Path| {
+        let exr = dir
+            .path()
+            .join(material.file_name().unwrap())
+            .with_extension("exr");
+        let out = btf(&[
+            "decode",
+            s(material),
+            "--view",
+            "30,0",
+            "--light",
+            "40,180",
+            "--interpolate",
+            "--out",
+            s(&exr),
+        ]);
+        assert!(out.status.success(), "{}", text(&out));
+        btf_capture::read_rgb(&exr).unwrap()
+    };
+    let (red_t, navy_t, half_t) = (decode(m), decode(&navy), decode(&masked));
+    assert!(
+        ratio(&navy_t.pixels) > 2.0 * ratio(&red_t.pixels),
+        "decode shows the measured colour of a recoloured material"
+    );
+    let w = half_t.width;
+    for (t, p) in half_t.pixels.iter().enumerate() {
+        let want = if t % w < w / 2 {
+            navy_t.pixels[t]
+        } else {
+            red_t.pixels[t]
+        };
+        assert_eq!(*p, want, "texel {t}: the mask is not applied");
+    }
+
     // Refused, by name, and nothing written.
     let bad = dir.path().join("bad.material");
     for (to, says) in [

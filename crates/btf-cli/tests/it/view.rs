@@ -24,13 +24,14 @@ fn the_viewer_presents_frames_that_match_the_headless_render() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let material = btf_render::testing::write_material(
+    let material = btf_render::testing::write_material_with(
         dir.path(),
         "none",
         &[("along", 0.0), ("against", 180.0)],
         8,
         8,
         [3, 1, 1],
+        btf_render::testing::Options::default(),
     );
     let scene = dir.path().join("scene.toml");
     std::fs::write(

@@ -7,7 +7,15 @@ use std::path::{Path, PathBuf};
 /// The synthetic test material, 8 x 8 texels, 3/1/1 components.
 #[allow(dead_code)]
 pub fn material(dir: &Path, symmetry: &str, brushed: &[(&str, f32)]) -> PathBuf {
-    btf_render::testing::write_material(dir, symmetry, brushed, 8, 8, [3, 1, 1])
+    btf_render::testing::write_material_with(
+        dir,
+        symmetry,
+        brushed,
+        8,
+        8,
+        [3, 1, 1],
+        btf_render::testing::Options::default(),
+    )
 }
 
 /// Loads every part of a material.
