@@ -411,8 +411,10 @@ pub fn decode(
     };
     let (image, views, lights, wv, wl);
     if crate::merge_cmd::is_material(file) {
-        let material = crate::merge_cmd::load_state(file, state)?;
-        let s = &material.states[0];
+        let (material, name) = crate::merge_cmd::load_state(file, state)?;
+        let s = material
+            .state(&name)
+            .with_context(|| format!("'{}' has no state '{name}'", file.display()))?;
         (wv, wl) = (
             weights(&material.views, view)?,
             weights(&material.lights, light)?,

@@ -176,8 +176,9 @@ pub fn is_material(file: &Path) -> bool {
 }
 
 /// Loads one state of a material (the initial one by default), with its dye where the file
-/// stores a recolour, for `btf decode`.
-pub fn load_state(file: &Path, state: Option<&str>) -> Result<btf_merge::Material> {
+/// stores a recolour, for `btf decode`: the material and the state's name (the initial
+/// state is loaded too, first).
+pub fn load_state(file: &Path, state: Option<&str>) -> Result<(btf_merge::Material, String)> {
     let mut m = MaterialFile::open(file)?;
     let h = m.header().clone();
     let name = match state {
@@ -192,9 +193,10 @@ pub fn load_state(file: &Path, state: Option<&str>) -> Result<btf_merge::Materia
     if !h.states.iter().any(|s| s.name == name) {
         bail!("'{}' has no state '{name}'", file.display());
     }
-    Ok(m.load(&Subset {
-        states: Some(vec![name]),
+    let material = m.load(&Subset {
+        states: Some(vec![name.clone()]),
         components: None,
         dye: h.recolour.is_some(),
-    })?)
+    })?;
+    Ok((material, name))
 }

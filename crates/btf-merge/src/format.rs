@@ -505,31 +505,6 @@ impl Material {
         )
     }
 
-    /// [`Material::measured_rgb`] with the recolour the file stores applied, as every
-    /// renderer applies it (`recolour::edit_rgb`, the factors weighted by the mask): what the
-    /// material looks like. The dye must be loaded (`Subset::dye`) when the file holds a
-    /// recolour; `None` when it is not or the colour model is unknown.
-    pub fn rgb_at(
-        &self,
-        state: &LoadedState,
-        views: &[(usize, f64)],
-        lights: &[(usize, f64)],
-        texel: usize,
-    ) -> Option<[f64; 3]> {
-        let rgb = self.measured_rgb(state, views, lights, texel)?;
-        let Some(r) = &self.header.recolour else {
-            return Some(rgb);
-        };
-        let dye = self.dye.as_ref()?;
-        let m = self.recolour_mask.as_ref().map_or(1.0, |m| m[texel] as f64);
-        // Unedited where the mask is 0, as the renderers leave it.
-        if !(m > 0.0) {
-            return Some(rgb);
-        }
-        let k = dye.uniform_factors(r.to).map(|k| 1.0 + m * (k - 1.0));
-        Some(crate::recolour::edit_rgb(rgb, dye.chroma[texel], k))
-    }
-
     /// Bytes the GPU would hold for the loaded states and tables.
     pub fn upload_bytes(&self) -> u64 {
         let states: usize = self

@@ -55,7 +55,7 @@
 //! texels' albedos vary by about 15 %), so the renderers apply the linear response, one
 //! factor per channel in a uniform.
 
-use crate::format::Material;
+use crate::format::{LoadedState, Material};
 use btf_core::colour::{rgb_to_yuv, yuv_to_rgb};
 
 /// Lights used for the dye's chromaticity and the albedos: up to this zenith angle.
@@ -613,6 +613,33 @@ pub fn chroma_of(rgb: [f64; 3]) -> [f32; 2] {
         [(u / y) as f32, (v / y) as f32]
     } else {
         [0.0; 2]
+    }
+}
+
+impl Material {
+    /// [`Material::measured_rgb`] with the recolour the file stores applied, as every
+    /// renderer applies it (`recolour::edit_rgb`, the factors weighted by the mask): what the
+    /// material looks like. The dye must be loaded (`Subset::dye`) when the file holds a
+    /// recolour; `None` when it is not or the colour model is unknown.
+    pub fn rgb_at(
+        &self,
+        state: &LoadedState,
+        views: &[(usize, f64)],
+        lights: &[(usize, f64)],
+        texel: usize,
+    ) -> Option<[f64; 3]> {
+        let rgb = self.measured_rgb(state, views, lights, texel)?;
+        let Some(r) = &self.header.recolour else {
+            return Some(rgb);
+        };
+        let dye = self.dye.as_ref()?;
+        let m = self.recolour_mask.as_ref().map_or(1.0, |m| m[texel] as f64);
+        // Unedited where the mask is 0, as the renderers leave it.
+        if !(m > 0.0) {
+            return Some(rgb);
+        }
+        let k = dye.uniform_factors(r.to).map(|k| 1.0 + m * (k - 1.0));
+        Some(edit_rgb(rgb, dye.chroma[texel], k))
     }
 }
 

@@ -479,9 +479,9 @@ pub(crate) const SURFACE_CHUNK: usize = 1024;
 /// sums of the buffers' own size functions (faer's `StackReq` pattern), so that a buffer
 /// that changes its type changes the plan with it.
 pub(crate) fn budget_phases(m: &Manifest, opts: &Options, n_texels: usize) -> Phases {
-    use crate::resample::{FRACTION_BYTES, TexelScratch, tile_bytes_per_texel};
     use crate::sample::{SamplePoints, ViewFootprints};
     use crate::surface::TexelSurface;
+    use crate::texel::{FRACTION_BYTES, TexelScratch, tile_bytes_per_texel};
     let (n_dirs, budget) = (opts.grid.len() as u64, opts.memory_budget);
     let n_images = m.n_images() as u64;
     let n_angles = n_dirs * n_dirs;

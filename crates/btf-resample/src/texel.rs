@@ -81,3 +81,31 @@ pub(crate) fn by_view_rings(
     result.prior_rings = Some(choice.mask);
     Ok(result)
 }
+
+/// A worker's buffers, reused from one texel to the next (a fresh one per texel was page
+/// faults, a tenth of a run's time in the kernel): the texel's samples and its output.
+#[derive(Default)]
+pub(crate) struct TexelScratch {
+    pub(crate) samples: Vec<Option<[f32; 3]>>,
+    pub(crate) rgb: Vec<[f64; 3]>,
+}
+
+impl TexelScratch {
+    /// Bytes of a worker's scratch for `n_images` samples and `n_angles` outputs.
+    pub(crate) fn bytes(n_images: u64, n_angles: u64) -> u64 {
+        n_images * std::mem::size_of::<Option<[f32; 3]>>() as u64
+            + n_angles * std::mem::size_of::<[f64; 3]>() as u64
+    }
+}
+
+/// Bytes a tile holds per texel for the whole tile: its samples (one RGB f32 per image,
+/// image-major), its values in the store's layout, and its coverage fractions (kept for the
+/// run, `resample::TexelOutput::fractions`).
+pub(crate) fn tile_bytes_per_texel(n_images: u64, n_values: u64) -> u64 {
+    n_images * crate::scratch::SAMPLE_BYTES
+        + n_values * std::mem::size_of::<f32>() as u64
+        + FRACTION_BYTES
+}
+
+/// Bytes of one texel's coverage fractions.
+pub(crate) const FRACTION_BYTES: u64 = std::mem::size_of::<[f32; 4]>() as u64;
