@@ -33,8 +33,8 @@ export function brushControls(scene, undo) {
   const radius = $("radius");
   const softness = $("softness");
   const first = scene.strokes[0];
-  radius.value = first ? first.radius : 0.08;
-  softness.value = first ? (first.softness ?? 0.5) : 0.5;
+  radius.value = first ? first.radius : Rust.DEFAULT_RADIUS;
+  softness.value = first ? (first.softness ?? Rust.DEFAULT_SOFTNESS) : Rust.DEFAULT_SOFTNESS;
   const brush = { radius: Number(radius.value), softness: Number(softness.value) };
   const showBrush = () => {
     $("radius-value").textContent = brush.radius.toFixed(3);
@@ -45,10 +45,10 @@ export function brushControls(scene, undo) {
   showBrush();
   window.addEventListener("keydown", (e) => {
     if (e.key === "z" || e.key === "Z") undo();
-    else if (e.key === "[") brush.radius = Math.max(brush.radius / 1.25, 0.002);
-    else if (e.key === "]") brush.radius = Math.min(brush.radius * 1.25, 1);
-    else if (e.key === "-") brush.softness = Math.max(brush.softness - 0.1, 0);
-    else if (e.key === "=") brush.softness = Math.min(brush.softness + 0.1, 1);
+    else if (e.key === "[") brush.radius = Math.max(brush.radius / Rust.RADIUS_STEP, Rust.RADIUS_RANGE[0]);
+    else if (e.key === "]") brush.radius = Math.min(brush.radius * Rust.RADIUS_STEP, Rust.RADIUS_RANGE[1]);
+    else if (e.key === "-") brush.softness = Math.max(brush.softness - Rust.SOFTNESS_STEP, 0);
+    else if (e.key === "=") brush.softness = Math.min(brush.softness + Rust.SOFTNESS_STEP, 1);
     else return;
     radius.value = brush.radius;
     softness.value = brush.softness;

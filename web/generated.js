@@ -20,6 +20,12 @@ export const SYMMETRY = new Map([["none", 0], ["perpendicular-reversal", 1], ["i
 export const DIRECTION_REACH = 2.0;
 export const PAINT_BUDGET = 268435456;
 export const MAX_PIECES = 256;
+/** The interactive brush (btf_render::brush): its start, and what its keys do. */
+export const DEFAULT_RADIUS = 0.08;
+export const DEFAULT_SOFTNESS = 0.5;
+export const RADIUS_STEP = 1.25;
+export const RADIUS_RANGE = [0.002, 1.0];
+export const SOFTNESS_STEP = 0.1;
 /** The codes of the filters that read the mip chain (btf_render::shade::Filter::uses_mips). */
 export const MIP_FILTERS = new Set([2, 3]);
 /** The recolour's modes by name, the shader's codes (btf_render::gpu::RecolourMode). */
@@ -37,3 +43,7 @@ export const BIND_GROUP_ENTRIES = [{ binding: 0, stages: ["VERTEX", "FRAGMENT"],
 export const PRESENT_LANES = ["frame_width", "frame_height", "window_width", "window_height", "exposure", "srgb_curve", "unused", "unused"];
 /** The fields of the uniform block in the order of btf_render::gpu::Globals (their offsets come in scene.json). */
 export const GLOBALS_FIELDS = ["view_proj", "eye", "lights", "angles", "layer_base", "dims", "counts", "table", "dir_dims", "sampling", "dir_scale", "background", "recolour"];
+/** The named lanes of the Globals fields that pack several values (btf_render::gpu::GLOBALS_LANES; "" unused). */
+export const GLOBALS_LANES = { "eye": ["x", "y", "z", "one"], "dims": ["width", "height", "lights", "lookup"], "counts": ["scene_lights", "brushed", "colour_model", "cosine"], "table": ["dominant", "has_dominant", "symmetry", ""], "dir_dims": ["width", "height", "", ""], "sampling": ["filter", "tiling", "levels", ""], "dir_scale": ["u", "v", "", ""], "recolour": ["k_r", "k_g", "k_b", "mode"], "light.vector": ["x", "y", "z", "point"], "light.rgb": ["r", "g", "b", ""] };
+/** Byte offsets of a light's fields inside the lights array (btf_render::gpu::GpuLight). */
+export const LIGHT_OFFSETS = { vector: 0, rgb: 16 };

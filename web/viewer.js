@@ -179,7 +179,7 @@ async function main() {
     );
   };
   if (params.get("strokes") !== "0") {
-    for (const s of scene.strokes) directions.paint(s.points, s.radius, s.softness ?? 0.5);
+    for (const s of scene.strokes) directions.paint(s.points, s.radius, s.softness ?? Rust.DEFAULT_SOFTNESS);
   }
   directions.undoStack.length = 0;
   uploadDirections({ x0: 0, y0: 0, x1: DW, y1: DH });
@@ -255,26 +255,32 @@ async function main() {
     const u = new Uint32Array(b);
     // Offsets in 4-byte words, from gpu.rs's struct (scene.json's `globals`).
     const at = (field) => G.offsets[field] / 4;
+    // A field's lanes by name (gpu.rs GLOBALS_LANES), unnamed and unused lanes 0.
+    const lanes = (array, field, values) => array.set(Rust.GLOBALS_LANES[field].map((name) => values[name] ?? 0), at(field));
     f.set(view.viewProj, at("view_proj"));
-    f.set([...view.eye, 1], at("eye"));
+    lanes(f, "eye", { x: view.eye[0], y: view.eye[1], z: view.eye[2], one: 1 });
     lights.slice(0, G.max_lights).forEach((l, i) => {
-      const light = at("lights") + (i * G.light_bytes) / 4;
-      f.set([...l.vector, l.point ? 1 : 0], light);
-      f.set([...l.rgb, 0], light + 4);
+      const light = G.offsets.lights + i * G.light_bytes;
+      const [x, y, z] = l.vector;
+      const [r, g, b] = l.rgb;
+      const put = (field, values) => f.set(Rust.GLOBALS_LANES[`light.${field}`].map((name) => values[name] ?? 0), (light + Rust.LIGHT_OFFSETS[field]) / 4);
+      put("vector", { x, y, z, point: l.point ? 1 : 0 });
+      put("rgb", { r, g, b });
     });
     f.set(table.angles.slice(0, Rust.MAX_BRUSHED), at("angles"));
     gpu.layerBase.forEach((base, s) => u.set([base[0], base[1], base[2], base[3] ?? 0], at("layer_base") + 4 * s));
-    u.set([h.width, h.height, h.nLights, h.lut], at("dims"));
-    u.set([Math.min(lights.length, G.max_lights), table.angles.length, h.colourModel, h.cosine], at("counts"));
-    f.set([table.dominant, table.hasDominant, table.symmetry, 0], at("table"));
-    u.set([DW, DH, 0, 0], at("dir_dims"));
-    u.set([scene.filter, scene.tiling, levels, 0], at("sampling"));
-    f.set([scene.direction_scale[0], scene.direction_scale[1], 0, 0], at("dir_scale"));
+    lanes(u, "dims", { width: h.width, height: h.height, lights: h.nLights, lookup: h.lut });
+    lanes(u, "counts", { scene_lights: Math.min(lights.length, G.max_lights), brushed: table.angles.length, colour_model: h.colourModel, cosine: h.cosine });
+    lanes(f, "table", { dominant: table.dominant, has_dominant: table.hasDominant, symmetry: table.symmetry });
+    lanes(u, "dir_dims", { width: DW, height: DH });
+    lanes(u, "sampling", { filter: scene.filter, tiling: scene.tiling, levels });
+    lanes(f, "dir_scale", { u: scene.direction_scale[0], v: scene.direction_scale[1] });
     f.set([...scene.background, 1], at("background"));
     // Recolour (gpu.rs Globals::recolour): factors on the dyed part and the mode.
     const off = Rust.RECOLOUR_MODE.get("off");
     const on = recolour.layer && recolour.mode !== off;
-    f.set(on ? [...recolour.k, recolour.mode] : [1, 1, 1, off], at("recolour"));
+    const [k_r, k_g, k_b] = on ? recolour.k : [1, 1, 1];
+    lanes(f, "recolour", { k_r, k_g, k_b, mode: on ? recolour.mode : off });
     device.queue.writeBuffer(globals, 0, b);
   }
 

@@ -4,7 +4,7 @@
 use crate::truth;
 use anyhow::{Context, Result, bail};
 use btf_compress::{ColumnSource, Components, Method, Precision, Settings, Verify};
-use btf_core::dfmf::{Channel, Dfmf, Scalar};
+use btf_core::dfmf::{Blend, Channel, Dfmf, Scalar};
 use btf_core::dir::Spherical;
 use btf_resample::StoreSet;
 use std::path::{Path, PathBuf};
@@ -395,13 +395,9 @@ pub fn decode(
     interpolate: bool,
     out: &Path,
 ) -> Result<()> {
-    let weights = |list: &[[f32; 2]], q: Spherical| {
-        btf_core::dfmf::direction_weights(
-            &btf_core::dir::unit_vectors(list),
-            q.to_dir(),
-            interpolate,
-        )
-        .map_err(|e| anyhow::anyhow!("'{}': {e}", file.display()))
+    let blend = |views: &[[f32; 2]], lights: &[[f32; 2]]| {
+        Blend::at(views, lights, view.to_dir(), light.to_dir(), interpolate)
+            .map_err(|e| anyhow::anyhow!("'{}': {e}", file.display()))
     };
     let unknown_model = |model: i32| {
         anyhow::anyhow!(
@@ -409,18 +405,15 @@ pub fn decode(
             file.display()
         )
     };
-    let (image, views, lights, wv, wl);
+    let (image, views, lights, b);
     if crate::merge_cmd::is_material(file) {
         let (material, name) = crate::merge_cmd::load_state(file, state)?;
         let s = material
             .state(&name)
             .with_context(|| format!("'{}' has no state '{name}'", file.display()))?;
-        (wv, wl) = (
-            weights(&material.views, view)?,
-            weights(&material.lights, light)?,
-        );
+        b = blend(&material.views, &material.lights)?;
         let [w, h] = [material.header.width, material.header.height].map(|x| x as usize);
-        image = rgb_image(w, h, |t| material.rgb_at(s, &wv, &wl, t))
+        image = rgb_image(w, h, |t| material.rgb_at(s, &b, t))
             .ok_or_else(|| unknown_model(material.header.colour_model))?;
         (views, lights) = (material.views.clone(), material.lights.clone());
     } else {
@@ -431,11 +424,9 @@ pub fn decode(
             );
         }
         let d = read(file)?;
-        (wv, wl) = (weights(&d.views, view)?, weights(&d.lights, light)?);
-        image = rgb_image(d.width as usize, d.height as usize, |t| {
-            d.rgb_at(&wv, &wl, t)
-        })
-        .ok_or_else(|| unknown_model(d.colour_model))?;
+        b = blend(&d.views, &d.lights)?;
+        image = rgb_image(d.width as usize, d.height as usize, |t| d.rgb_at(&b, t))
+            .ok_or_else(|| unknown_model(d.colour_model))?;
         (views, lights) = (d.views, d.lights);
     }
     let (w, h) = (image.width, image.height);
@@ -469,8 +460,8 @@ pub fn decode(
         };
         println!(
             "nearest grid directions: view {}, light {}",
-            name(&views, wv[0].0),
-            name(&lights, wl[0].0)
+            name(&views, b.views[0].0),
+            name(&lights, b.lights[0].0)
         );
     }
     println!("wrote {} ({w} x {h})", out.display());

@@ -192,9 +192,69 @@ impl Channel {
     }
 }
 
-/// A direction among a file's directions as (index, weight) pairs: the nearest one, or
-/// (`interpolate`) the barycentric blend of the triangle of directions around it.
-pub fn direction_weights(
+/// A (view, light) pair among a file's directions, as weighted grid indices: the nearest
+/// direction, or the barycentric blend of the triangle of directions around it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Blend {
+    /// (view index, weight) pairs.
+    pub views: Vec<(usize, f64)>,
+    /// (light index, weight) pairs.
+    pub lights: Vec<(usize, f64)>,
+}
+
+impl Blend {
+    /// The grid directions `view` and `light` themselves.
+    pub fn grid(view: usize, light: usize) -> Self {
+        Self {
+            views: vec![(view, 1.0)],
+            lights: vec![(light, 1.0)],
+        }
+    }
+
+    /// `view` among `views` and `light` among `lights` (theta, phi in radians): the nearest
+    /// directions, or (`interpolate`) their barycentric blends.
+    pub fn at(
+        views: &[[f32; 2]],
+        lights: &[[f32; 2]],
+        view: glam::DVec3,
+        light: glam::DVec3,
+        interpolate: bool,
+    ) -> Result<Self, String> {
+        Ok(Self {
+            views: weights(&crate::dir::unit_vectors(views), view, interpolate)?,
+            lights: weights(&crate::dir::unit_vectors(lights), light, interpolate)?,
+        })
+    }
+
+    /// Linear RGB blended over the pairs, the one decoding every reader of a DFMF-layout
+    /// file uses (a DFMF file, a material's state): the channels are blended (linear in U),
+    /// then the colour model (0 or 11; `None` for another) is decoded once. `channel(ch,
+    /// row)` is channel `ch` at row `light + view * n_lights`.
+    pub fn rgb(
+        &self,
+        colour_model: i32,
+        n_lights: usize,
+        channel: impl Fn(usize, usize) -> f64,
+    ) -> Option<[f64; 3]> {
+        let mut c = [0.0f64; 3];
+        for &(vi, vw) in &self.views {
+            for &(li, lw) in &self.lights {
+                let row = li + vi * n_lights;
+                for (ch, x) in c.iter_mut().enumerate() {
+                    *x += vw * lw * channel(ch, row);
+                }
+            }
+        }
+        match colour_model {
+            0 => Some(c),
+            11 => Some(crate::colour::decode_model11(c)),
+            _ => None,
+        }
+    }
+}
+
+/// `q` among `list` as (index, weight) pairs (see [`Blend::at`]).
+fn weights(
     list: &[glam::DVec3],
     q: glam::DVec3,
     interpolate: bool,
@@ -215,53 +275,17 @@ pub fn direction_weights(
     }
 }
 
-/// Linear RGB blended over weighted views and lights, the one decoding every reader of a
-/// DFMF-layout file uses (a DFMF file, a material's state): the channels are blended
-/// (linear in U), then the colour model (0 or 11; `None` for another) is decoded once.
-/// `channel(ch, row)` is channel `ch` at row `light + view * n_lights`.
-pub fn blend_rgb(
-    colour_model: i32,
-    n_lights: usize,
-    views: &[(usize, f64)],
-    lights: &[(usize, f64)],
-    channel: impl Fn(usize, usize) -> f64,
-) -> Option<[f64; 3]> {
-    let mut c = [0.0f64; 3];
-    for &(vi, vw) in views {
-        for &(li, lw) in lights {
-            let row = li + vi * n_lights;
-            for (ch, x) in c.iter_mut().enumerate() {
-                *x += vw * lw * channel(ch, row);
-            }
-        }
-    }
-    match colour_model {
-        0 => Some(c),
-        11 => Some(crate::colour::decode_model11(c)),
-        _ => None,
-    }
-}
-
 impl Dfmf {
     /// Decodes linear RGB at (view, light, texel) for colour models 0 and 11.
     pub fn decode_rgb(&self, view: usize, light: usize, texel: usize) -> Option<[f64; 3]> {
-        self.rgb_at(&[(view, 1.0)], &[(light, 1.0)], texel)
+        self.rgb_at(&Blend::grid(view, light), texel)
     }
 
-    /// [`blend_rgb`] of `texel` over weighted views and lights ([`direction_weights`]).
-    pub fn rgb_at(
-        &self,
-        views: &[(usize, f64)],
-        lights: &[(usize, f64)],
-        texel: usize,
-    ) -> Option<[f64; 3]> {
-        blend_rgb(
-            self.colour_model,
-            self.lights.len(),
-            views,
-            lights,
-            |ch, row| self.channels.get(ch).map_or(0.0, |c| c.decode(row, texel)),
-        )
+    /// Linear RGB of `texel` blended by `blend` ([`Blend::rgb`]).
+    pub fn rgb_at(&self, blend: &Blend, texel: usize) -> Option<[f64; 3]> {
+        blend.rgb(self.colour_model, self.lights.len(), |ch, row| {
+            self.channels.get(ch).map_or(0.0, |c| c.decode(row, texel))
+        })
     }
 
     /// The scalar size [`Dfmf::write`] will use: half when every value fits, else single.

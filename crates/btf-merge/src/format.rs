@@ -477,32 +477,25 @@ impl Material {
         light: usize,
         texel: usize,
     ) -> Option<[f64; 3]> {
-        self.measured_rgb(state, &[(view, 1.0)], &[(light, 1.0)], texel)
+        self.measured_rgb(state, &btf_core::dfmf::Blend::grid(view, light), texel)
     }
 
-    /// [`btf_core::dfmf::blend_rgb`] of a loaded state's `texel` over weighted views and
-    /// lights: the measured colour.
+    /// Linear RGB of a loaded state's `texel` blended by `blend` (`Blend::rgb`): the
+    /// measured colour.
     pub fn measured_rgb(
         &self,
         state: &LoadedState,
-        views: &[(usize, f64)],
-        lights: &[(usize, f64)],
+        blend: &btf_core::dfmf::Blend,
         texel: usize,
     ) -> Option<[f64; 3]> {
         let rows = self.views.len() * self.lights.len();
         let texels = self.header.width as usize * self.header.height as usize;
-        btf_core::dfmf::blend_rgb(
-            self.header.colour_model,
-            self.lights.len(),
-            views,
-            lights,
-            |ch, row| {
-                state
-                    .channels
-                    .get(ch)
-                    .map_or(0.0, |c| c.decode(rows, row, texels, texel))
-            },
-        )
+        blend.rgb(self.header.colour_model, self.lights.len(), |ch, row| {
+            state
+                .channels
+                .get(ch)
+                .map_or(0.0, |c| c.decode(rows, row, texels, texel))
+        })
     }
 
     /// Bytes the GPU would hold for the loaded states and tables.

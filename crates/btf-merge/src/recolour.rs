@@ -624,11 +624,10 @@ impl Material {
     pub fn rgb_at(
         &self,
         state: &LoadedState,
-        views: &[(usize, f64)],
-        lights: &[(usize, f64)],
+        blend: &btf_core::dfmf::Blend,
         texel: usize,
     ) -> Option<[f64; 3]> {
-        let rgb = self.measured_rgb(state, views, lights, texel)?;
+        let rgb = self.measured_rgb(state, blend, texel)?;
         let Some(r) = &self.header.recolour else {
             return Some(rgb);
         };

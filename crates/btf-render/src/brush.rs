@@ -41,8 +41,20 @@ pub struct Stroke {
 }
 
 fn default_softness() -> f32 {
-    0.5
+    DEFAULT_SOFTNESS
 }
+
+/// A stroke's softness where none is given, and the interactive brush's at the start.
+pub const DEFAULT_SOFTNESS: f32 = 0.5;
+/// The interactive brush's radius (uv units) when the scene has no stroke to start from.
+pub const DEFAULT_RADIUS: f32 = 0.08;
+/// The interactive brush's keys: `[` and `]` divide and multiply the radius by this, within
+/// [`RADIUS_RANGE`]; `-` and `=` move the softness by [`SOFTNESS_STEP`] within 0 to 1.
+pub const RADIUS_STEP: f32 = 1.25;
+/// The smallest and largest radius the keys reach.
+pub const RADIUS_RANGE: [f32; 2] = [0.002, 1.0];
+/// The softness step of the keys.
+pub const SOFTNESS_STEP: f32 = 0.1;
 
 /// A rectangle of texels, `[x0, x1) x [y0, y1)`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

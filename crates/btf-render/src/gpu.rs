@@ -61,6 +61,26 @@ pub struct Globals {
     pub recolour: [f32; 4],
 }
 
+/// The lanes of the [`Globals`] fields that pack several values, by name (`""`: unused;
+/// `light.` names a [`GpuLight`] field):
+/// the web page writes each lane by its name (web/generated.js), and a test holds the names
+/// to what [`base_globals`] and a frame put there.
+pub const GLOBALS_LANES: [(&str, [&str; 4]); 10] = [
+    ("eye", ["x", "y", "z", "one"]),
+    ("dims", ["width", "height", "lights", "lookup"]),
+    (
+        "counts",
+        ["scene_lights", "brushed", "colour_model", "cosine"],
+    ),
+    ("table", ["dominant", "has_dominant", "symmetry", ""]),
+    ("dir_dims", ["width", "height", "", ""]),
+    ("sampling", ["filter", "tiling", "levels", ""]),
+    ("dir_scale", ["u", "v", "", ""]),
+    ("recolour", ["k_r", "k_g", "k_b", "mode"]),
+    ("light.vector", ["x", "y", "z", "point"]),
+    ("light.rgb", ["r", "g", "b", ""]),
+];
+
 /// The layout of [`Globals`] for another host of `render.wgsl` (the web page writes the
 /// same uniform block): its size, one light's size and each field's byte offset, from the
 /// Rust struct itself, so the page never restates them.
@@ -1156,6 +1176,74 @@ fn make_pipeline(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The lane of `field` called `name` in [`GLOBALS_LANES`].
+    fn lane(field: &str, name: &str) -> usize {
+        let (_, lanes) = GLOBALS_LANES.iter().find(|(f, _)| *f == field).unwrap();
+        lanes.iter().position(|l| *l == name).unwrap()
+    }
+
+    #[test]
+    fn the_globals_lanes_are_where_base_globals_puts_each_value() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = crate::testing::write_material_with(
+            dir.path(),
+            "perpendicular-reversal",
+            &[("along", 0.0), ("against", 180.0)],
+            6,
+            5,
+            [3, 1, 1],
+            crate::testing::Options::default(),
+        );
+        let material = btf_merge::format::MaterialFile::open(&path)
+            .unwrap()
+            .load(&btf_merge::Subset::default())
+            .unwrap();
+        let eval = Evaluator::new(&material);
+        let directions = DirectionTexture::new(7, 3);
+        let g = base_globals(&material, &eval, &directions, [[0; 4]; 1 + MAX_BRUSHED]);
+        let h = &material.header;
+        assert_eq!(g.dims[lane("dims", "width")], 6);
+        assert_eq!(g.dims[lane("dims", "height")], 5);
+        assert_eq!(g.dims[lane("dims", "lights")], h.n_lights);
+        assert_eq!(g.dims[lane("dims", "lookup")], h.lookup_resolution);
+        assert_eq!(g.counts[lane("counts", "brushed")], 2);
+        assert_eq!(
+            g.counts[lane("counts", "colour_model")],
+            h.colour_model as u32
+        );
+        assert_eq!(
+            g.counts[lane("counts", "cosine")],
+            u32::from(eval.cosine_in_values)
+        );
+        assert_eq!(g.table[lane("table", "has_dominant")], 1.0);
+        assert_eq!(
+            g.table[lane("table", "symmetry")],
+            btf_merge::state_table::Symmetry::PerpendicularReversal.code() as f32
+        );
+        assert_eq!(g.dir_dims[lane("dir_dims", "width")], 7);
+        assert_eq!(g.dir_dims[lane("dir_dims", "height")], 3);
+        assert_eq!(
+            g.sampling[lane("sampling", "filter")],
+            eval.sampling.filter.code()
+        );
+        assert_eq!(
+            g.sampling[lane("sampling", "tiling")],
+            eval.sampling.tiling.code()
+        );
+        assert_eq!(g.sampling[lane("sampling", "levels")], eval.levels);
+        assert_eq!(g.dir_scale[lane("dir_scale", "u")], eval.direction_scale.x);
+        assert_eq!(g.dir_scale[lane("dir_scale", "v")], eval.direction_scale.y);
+        assert_eq!(
+            g.recolour[lane("recolour", "mode")],
+            RecolourMode::Off as u32 as f32
+        );
+        // The lane a frame sets: the scene's lights (`GpuRenderer::record`), and the
+        // eye's homogeneous one.
+        assert_eq!(lane("counts", "scene_lights"), 0);
+        assert_eq!(lane("eye", "one"), 3);
+        assert_eq!(lane("light.vector", "point"), 3);
+    }
 
     #[test]
     fn the_present_uniform_puts_each_value_in_its_named_lane() {

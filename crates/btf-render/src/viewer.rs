@@ -11,6 +11,7 @@
 //! the window title and keys cover these settings without a UI stack.)
 
 use crate::brush::{DirectionTexture, Rect};
+use crate::brush::{RADIUS_RANGE, RADIUS_STEP, SOFTNESS_STEP};
 use crate::cpu::View;
 use crate::gpu::{GpuError, GpuRenderer};
 use crate::{Prepared, RenderError};
@@ -171,7 +172,7 @@ pub fn run(options: ViewerOptions) -> Result<Option<crate::cpu::Image>, RenderEr
         .scene
         .strokes
         .first()
-        .map_or(0.08, |s| s.radius);
+        .map_or(crate::brush::DEFAULT_RADIUS, |s| s.radius);
     let mut app = App {
         options,
         prepared,
@@ -182,7 +183,7 @@ pub fn run(options: ViewerOptions) -> Result<Option<crate::cpu::Image>, RenderEr
         brushing: None,
         orbiting: None,
         radius,
-        softness: 0.5,
+        softness: crate::brush::DEFAULT_SOFTNESS,
         components: 0,
         presets,
         preset: 0,
@@ -477,10 +478,10 @@ impl App {
             Key::Named(NamedKey::ArrowRight) => turn_light(0.1, 0.0),
             Key::Named(NamedKey::ArrowUp) => turn_light(0.0, 0.05),
             Key::Named(NamedKey::ArrowDown) => turn_light(0.0, -0.05),
-            Key::Character("[") => self.radius = (self.radius / 1.25).max(0.002),
-            Key::Character("]") => self.radius = (self.radius * 1.25).min(1.0),
-            Key::Character("-") => self.softness = (self.softness - 0.1).max(0.0),
-            Key::Character("=") => self.softness = (self.softness + 0.1).min(1.0),
+            Key::Character("[") => self.radius = (self.radius / RADIUS_STEP).max(RADIUS_RANGE[0]),
+            Key::Character("]") => self.radius = (self.radius * RADIUS_STEP).min(RADIUS_RANGE[1]),
+            Key::Character("-") => self.softness = (self.softness - SOFTNESS_STEP).max(0.0),
+            Key::Character("=") => self.softness = (self.softness + SOFTNESS_STEP).min(1.0),
             Key::Character("c") | Key::Character("C") => self.set_components(self.components + 1),
             Key::Character("p") | Key::Character("P") if !self.presets.is_empty() => {
                 self.preset = (self.preset + 1) % self.presets.len();

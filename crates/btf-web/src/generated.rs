@@ -159,6 +159,12 @@ pub fn generated_js() -> String {
          export const DIRECTION_REACH = {reach:?};\n\
          export const PAINT_BUDGET = {budget};\n\
          export const MAX_PIECES = {pieces};\n\
+         /** The interactive brush (btf_render::brush): its start, and what its keys do. */\n\
+         export const DEFAULT_RADIUS = {default_radius:?};\n\
+         export const DEFAULT_SOFTNESS = {default_softness:?};\n\
+         export const RADIUS_STEP = {radius_step:?};\n\
+         export const RADIUS_RANGE = [{radius_min:?}, {radius_max:?}];\n\
+         export const SOFTNESS_STEP = {softness_step:?};\n\
          /** The codes of the filters that read the mip chain (btf_render::shade::Filter::uses_mips). */\n\
          export const MIP_FILTERS = new Set([{mip_filters}]);\n\
          /** The recolour's modes by name, the shader's codes (btf_render::gpu::RecolourMode). */\n\
@@ -175,7 +181,11 @@ pub fn generated_js() -> String {
          /** The lanes of present.wgsl's uniform block (btf_render::gpu::PRESENT_LANES). */\n\
          export const PRESENT_LANES = [{present}];\n\
          /** The fields of the uniform block in the order of btf_render::gpu::Globals (their offsets come in scene.json). */\n\
-         export const GLOBALS_FIELDS = [{globals_fields}];\n",
+         export const GLOBALS_FIELDS = [{globals_fields}];\n\
+         /** The named lanes of the Globals fields that pack several values (btf_render::gpu::GLOBALS_LANES; \"\" unused). */\n\
+         export const GLOBALS_LANES = {{ {globals_lanes} }};\n\
+         /** Byte offsets of a light's fields inside the lights array (btf_render::gpu::GpuLight). */\n\
+         export const LIGHT_OFFSETS = {{ vector: {light_vector}, rgb: {light_rgb} }};\n",
         max_brushed = gpu::MAX_BRUSHED,
         stride = gpu::VERTEX_STRIDE,
         attributes = attributes.join(", "),
@@ -187,12 +197,28 @@ pub fn generated_js() -> String {
         reach = brush::DIRECTION_REACH,
         budget = brush::PAINT_BUDGET,
         pieces = brush::MAX_PIECES,
+        default_radius = brush::DEFAULT_RADIUS,
+        default_softness = brush::DEFAULT_SOFTNESS,
+        radius_step = brush::RADIUS_STEP,
+        radius_min = brush::RADIUS_RANGE[0],
+        radius_max = brush::RADIUS_RANGE[1],
+        softness_step = brush::SOFTNESS_STEP,
         mip_filters = mip_filters.join(", "),
         recolour = recolour.join(", "),
         format = btf_merge::format::FORMAT,
         version = btf_merge::format::VERSION,
         bind_group = bind_group_entries(),
         present = gpu::PRESENT_LANES.map(|l| format!("\"{l}\"")).join(", "),
+        globals_lanes = gpu::GLOBALS_LANES
+            .iter()
+            .map(|(f, lanes)| {
+                let names = lanes.map(|l| format!("\"{l}\"")).join(", ");
+                format!("\"{f}\": [{names}]")
+            })
+            .collect::<Vec<_>>()
+            .join(", "),
+        light_vector = std::mem::offset_of!(gpu::GpuLight, vector),
+        light_rgb = std::mem::offset_of!(gpu::GpuLight, rgb),
         header_fields = js_fields(&HEADER_FIELDS),
         optional = OPTIONAL_FIELDS.map(|f| format!("\"{f}\"")).join(", "),
         state_fields = js_fields(&STATE_FIELDS),

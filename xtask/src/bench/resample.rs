@@ -386,18 +386,43 @@ pub(crate) fn bench_scale() -> Result<(), String> {
         "capture: {:.2} GB in {synth_secs:.0} s; one read (btf check): {read_secs:.2} s",
         image_bytes as f64 / 1e9
     );
-    // Budgets that give each tile count (the cost model of btf-resample's plan: a tile's
-    // samples and output per texel, and a fixed part per worker thread).
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()) as u64;
-    let n_images = 8712u64;
-    let (n_texels, values) = (1024u64, 3 * 151 * 151u64);
-    let per_texel = n_images * 12 + values * 4 + 16 + 4 * (11 + 198) + 160;
-    let per_worker = 384 * 384 * 12 + 44 * 151 * 48 + n_images * 32 + 151 * 151 * 56 + values * 8;
-    let budget_for = |tiles: u64| {
-        let tile = n_texels.div_ceil(tiles);
-        let base = threads * per_worker + n_texels * 16 + per_texel * tile + per_texel / 2;
-        let with_headroom = (base + (12 << 20)).max(base * 16 / 15 + 1);
-        with_headroom.to_string()
+    // Budgets that give each tile count: the smallest budget whose plan (`btf resample
+    // --plan-only`, btf-resample's own cost model) has at most that many tiles, found by
+    // bisection, so that the bench never restates the model.
+    let tiles_at = |budget: u64| -> Result<Option<u64>, String> {
+        let args = [
+            "resample".into(),
+            s(&manifest),
+            "--out".into(),
+            s(&dir.join("plan.resampled")),
+            "--memory-budget".into(),
+            budget.to_string(),
+            "--read".into(),
+            "tiles".into(),
+            "--plan-only".into(),
+        ];
+        // A budget below one texel is refused: no plan.
+        let Ok(out) = btf_output(&args) else {
+            return Ok(None);
+        };
+        let fields = bench_fields(&out);
+        let tiles = fields
+            .iter()
+            .find(|(k, _)| k == "tiles")
+            .and_then(|(_, v)| v.parse().ok())
+            .ok_or(format!("btf resample --plan-only printed no tiles:\n{out}"))?;
+        Ok(Some(tiles))
+    };
+    let budget_for = |tiles: u64| -> Result<String, String> {
+        let (mut lo, mut hi) = (1u64 << 20, 1u64 << 36);
+        while hi - lo > 1 << 14 {
+            let mid = lo + (hi - lo) / 2;
+            match tiles_at(mid)? {
+                Some(t) if t <= tiles => hi = mid,
+                _ => lo = mid,
+            }
+        }
+        Ok(hi.to_string())
     };
     let cases: [(&str, u64, bool); 7] = [
         ("whole state in memory", 1, true),
@@ -412,12 +437,12 @@ pub(crate) fn bench_scale() -> Result<(), String> {
     let mut rows = Vec::new();
     let mut per_pass = f64::NAN;
     for (label, tiles, run_tiles) in cases {
+        let budget = budget_for(tiles)?;
         for method in ["tiles", "buckets"] {
             if method == "buckets" && tiles == 1 {
                 continue; // one tile: nothing to bucket (auto reads in one pass)
             }
             let store = dir.join(format!("{method}-{tiles}.resampled"));
-            let budget = budget_for(tiles);
             let fields = if method == "tiles" && !run_tiles {
                 None
             } else {
