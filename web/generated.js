@@ -33,6 +33,13 @@ export const RECOLOUR_MODE = new Map([["off", 0], ["all", 1], ["brushed", 2]]);
 /** The material format's name and version (btf_merge::format::FORMAT, VERSION). */
 export const FORMAT = "btf-material";
 export const VERSION = 1;
+/** The header's ranges and codes (btf_merge::format): directions, lookup cells and components at most, the colour models, a state's factor dtypes and kinds. */
+export const MAX_DIRECTIONS = 65536;
+export const MAX_LOOKUP_RESOLUTION = 8192;
+export const MAX_COMPONENTS = 4096;
+export const COLOUR_MODELS = [0, 11];
+export const FACTOR_DTYPES = ["F16", "F32"];
+export const STATE_KINDS = ["initial", "brushed"];
 /** The material header's fields and the kind of each (btf_merge::format::Header), the optional ones, and a state's (StateHeader). */
 export const HEADER_FIELDS = { format: "string", version: "u32", name: "string", description: "string", dominant_direction_deg: "number?", symmetry: "string", width: "u32", height: "u32", colour_model: "i32", channel_names: "strings", cosine_flag: "u32", ppmm: "number", n_views: "u32", n_lights: "u32", lookup_resolution: "u32", states: "list", provenance: "string map", dye: "object?", recolour: "object?" };
 export const OPTIONAL_FIELDS = new Set(["dye", "recolour"]);

@@ -10,7 +10,10 @@ export class MaterialError extends Error {}
 // The header limit, the texture limit and the dtype and symmetry tables come from Rust. They
 // are Maps, not plain objects: a name from the file such as "constructor" or "__proto__" must
 // not find an inherited property.
-import { DTYPE_BYTES, FORMAT, HEADER_FIELDS, MAX_HEADER, MAX_TEXELS, OPTIONAL_FIELDS, STATE_FIELDS, SYMMETRY, VERSION } from "./generated.js";
+import {
+  COLOUR_MODELS, DTYPE_BYTES, FACTOR_DTYPES, FORMAT, HEADER_FIELDS, MAX_BRUSHED, MAX_COMPONENTS, MAX_DIRECTIONS, MAX_HEADER,
+  MAX_LOOKUP_RESOLUTION, MAX_TEXELS, OPTIONAL_FIELDS, STATE_FIELDS, STATE_KINDS, SYMMETRY, VERSION,
+} from "./generated.js";
 
 const NAME = /^[A-Za-z0-9_-]+$/;
 
@@ -191,10 +194,10 @@ export function parseHeader(json, headerLen, fileLength, file) {
     throw field(file, "width x height", `${width} x ${height} texels, expected 1 to ${MAX_TEXELS} texels in all (8192 x 8192)`);
   }
   if (h.channel_names.length !== 3) throw field(file, "channel_names", `${h.channel_names.length} channels, expected 3`);
-  const nViews = positiveInt(file, h, "n_views", 65536);
-  const nLights = positiveInt(file, h, "n_lights", 65536);
-  const lut = positiveInt(file, h, "lookup_resolution", 8192);
-  if (h.colour_model !== 0 && h.colour_model !== 11) throw field(file, "colour_model", `${JSON.stringify(h.colour_model)}, expected 0 or 11`);
+  const nViews = positiveInt(file, h, "n_views", MAX_DIRECTIONS);
+  const nLights = positiveInt(file, h, "n_lights", MAX_DIRECTIONS);
+  const lut = positiveInt(file, h, "lookup_resolution", MAX_LOOKUP_RESOLUTION);
+  if (!COLOUR_MODELS.includes(h.colour_model)) throw field(file, "colour_model", `${JSON.stringify(h.colour_model)}, expected ${COLOUR_MODELS.join(" or ")}`);
   if (h.cosine_flag !== 0 && h.cosine_flag !== 1) throw field(file, "cosine_flag", `${JSON.stringify(h.cosine_flag)}, expected 0 or 1`);
   const symmetry = typeof h.symmetry === "string" ? SYMMETRY.get(h.symmetry) : undefined;
   if (symmetry === undefined) throw field(file, "symmetry", `${JSON.stringify(h.symmetry)}, expected none, perpendicular-reversal or isotropic`);
@@ -203,12 +206,12 @@ export function parseHeader(json, headerLen, fileLength, file) {
     const f = (n) => `states[${i}].${n}`;
     checkFields(file, s, STATE_FIELDS, `states[${i}].`);
     if (!NAME.test(s.name)) throw field(file, f("name"), `${JSON.stringify(s.name)}, expected ASCII letters, digits, - and _`);
-    if (s.kind !== "initial" && s.kind !== "brushed") throw field(file, f("kind"), `${JSON.stringify(s.kind)}, expected initial or brushed`);
-    if (s.components.length !== 3 || !s.components.every((k) => k > 0 && k <= 4096)) {
-      throw field(file, f("components"), `${JSON.stringify(s.components)}, expected three counts in 1..=4096`);
+    if (!STATE_KINDS.includes(s.kind)) throw field(file, f("kind"), `${JSON.stringify(s.kind)}, expected ${STATE_KINDS.join(" or ")}`);
+    if (s.components.length !== 3 || !s.components.every((k) => k > 0 && k <= MAX_COMPONENTS)) {
+      throw field(file, f("components"), `${JSON.stringify(s.components)}, expected three counts in 1..=${MAX_COMPONENTS}`);
     }
-    if (s.dtypes.length !== 3 || !s.dtypes.every((d) => d === "F16" || d === "F32")) {
-      throw field(file, f("dtypes"), `${JSON.stringify(s.dtypes)}, expected three of F16, F32`);
+    if (s.dtypes.length !== 3 || !s.dtypes.every((d) => FACTOR_DTYPES.includes(d))) {
+      throw field(file, f("dtypes"), `${JSON.stringify(s.dtypes)}, expected three of ${FACTOR_DTYPES.join(", ")}`);
     }
     return { name: s.name, kind: s.kind, angleDeg: s.brush_angle_deg, components: s.components, dtypes: s.dtypes };
   });
@@ -260,10 +263,10 @@ export function parseHeader(json, headerLen, fileLength, file) {
   };
 }
 
-/** The loaded states: the initial one first, then the brushed ones in file order (at most 8). */
+/** The loaded states: the initial one first, then the brushed ones in file order (at most MAX_BRUSHED). */
 export function loadedStates(m) {
   const s = m.header.states;
-  return [s.find((x) => x.kind === "initial"), ...s.filter((x) => x.kind === "brushed")].slice(0, 9);
+  return [s.find((x) => x.kind === "initial"), ...s.filter((x) => x.kind === "brushed")].slice(0, 1 + MAX_BRUSHED);
 }
 
 /** Components per channel the loaded states share (the fewest any has). */

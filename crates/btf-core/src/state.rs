@@ -13,3 +13,16 @@ pub enum StateKind {
     /// After a stroke at the state's brush angle: fibres brushed flat in one direction.
     Brushed,
 }
+
+impl StateKind {
+    /// Every kind.
+    pub const ALL: [Self; 2] = [Self::Initial, Self::Brushed];
+
+    /// The name in configs and material files (serde's).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Initial => "initial",
+            Self::Brushed => "brushed",
+        }
+    }
+}

@@ -32,6 +32,16 @@ pub use safetensors::tensor::Dtype;
 
 /// The tensor dtypes a material holds: F16 and F32 factors, U32 lookup indices.
 pub const DTYPES: [Dtype; 3] = [Dtype::F16, Dtype::F32, Dtype::U32];
+/// The dtypes a state's factors may have.
+pub const FACTOR_DTYPES: [Dtype; 2] = [Dtype::F16, Dtype::F32];
+/// The most view or light directions a header may name.
+pub const MAX_DIRECTIONS: u32 = 65536;
+/// The most cells per axis of a lookup table.
+pub const MAX_LOOKUP_RESOLUTION: u32 = 8192;
+/// The most components per channel of a state.
+pub const MAX_COMPONENTS: u32 = 4096;
+/// The DFMF colour models a material may use (0: RGB; 11: ln Y, U/Y, V/Y).
+pub const COLOUR_MODELS: [i32; 2] = [0, 11];
 use safetensors::tensor::{Metadata, TensorInfo, View};
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
@@ -657,15 +667,19 @@ impl MaterialFile {
         // The ranges the web page's reader (web/material.js) holds to; a test runs both
         // readers over the same files and expects the same answer.
         for (field, value, max) in [
-            ("n_views", h.n_views, 65536),
-            ("n_lights", h.n_lights, 65536),
-            ("lookup_resolution", h.lookup_resolution, 8192),
+            ("n_views", h.n_views, MAX_DIRECTIONS),
+            ("n_lights", h.n_lights, MAX_DIRECTIONS),
+            (
+                "lookup_resolution",
+                h.lookup_resolution,
+                MAX_LOOKUP_RESOLUTION,
+            ),
         ] {
             if !(1..=max).contains(&value) {
                 return invalid(&self.path, field, format!("{value}, expected 1 to {max}"));
             }
         }
-        if !matches!(h.colour_model, 0 | 11) {
+        if !COLOUR_MODELS.contains(&h.colour_model) {
             return invalid(
                 &self.path,
                 "colour_model",
@@ -758,21 +772,25 @@ impl MaterialFile {
                     format!("{:?}, expected ASCII letters, digits, - and _", s.name),
                 );
             }
-            if s.components.len() != 3 || !s.components.iter().all(|k| (1..=4096).contains(k)) {
+            if s.components.len() != 3
+                || !s
+                    .components
+                    .iter()
+                    .all(|k| (1..=MAX_COMPONENTS).contains(k))
+            {
                 return invalid(
                     &self.path,
                     &field("components"),
-                    format!("{:?}, expected three counts in 1..=4096", s.components),
+                    format!(
+                        "{:?}, expected three counts in 1..={MAX_COMPONENTS}",
+                        s.components
+                    ),
                 );
             }
             let dtypes: Option<Vec<Dtype>> = s
                 .dtypes
                 .iter()
-                .map(|d| match d.as_str() {
-                    "F16" => Some(Dtype::F16),
-                    "F32" => Some(Dtype::F32),
-                    _ => None,
-                })
+                .map(|d| FACTOR_DTYPES.into_iter().find(|f| format!("{f:?}") == *d))
                 .collect();
             let Some(dtypes) = dtypes.filter(|d| d.len() == 3) else {
                 return invalid(

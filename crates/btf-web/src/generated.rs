@@ -172,6 +172,13 @@ pub fn generated_js() -> String {
          /** The material format's name and version (btf_merge::format::FORMAT, VERSION). */\n\
          export const FORMAT = \"{format}\";\n\
          export const VERSION = {version};\n\
+         /** The header's ranges and codes (btf_merge::format): directions, lookup cells and components at most, the colour models, a state's factor dtypes and kinds. */\n\
+         export const MAX_DIRECTIONS = {max_directions};\n\
+         export const MAX_LOOKUP_RESOLUTION = {max_lookup};\n\
+         export const MAX_COMPONENTS = {max_components};\n\
+         export const COLOUR_MODELS = [{colour_models}];\n\
+         export const FACTOR_DTYPES = [{factor_dtypes}];\n\
+         export const STATE_KINDS = [{state_kinds}];\n\
          /** The material header's fields and the kind of each (btf_merge::format::Header), the optional ones, and a state's (StateHeader). */\n\
          export const HEADER_FIELDS = {header_fields};\n\
          export const OPTIONAL_FIELDS = new Set([{optional}]);\n\
@@ -219,6 +226,18 @@ pub fn generated_js() -> String {
             .join(", "),
         light_vector = std::mem::offset_of!(gpu::GpuLight, vector),
         light_rgb = std::mem::offset_of!(gpu::GpuLight, rgb),
+        max_directions = btf_merge::format::MAX_DIRECTIONS,
+        max_lookup = btf_merge::format::MAX_LOOKUP_RESOLUTION,
+        max_components = btf_merge::format::MAX_COMPONENTS,
+        colour_models = btf_merge::format::COLOUR_MODELS
+            .map(|c| c.to_string())
+            .join(", "),
+        factor_dtypes = btf_merge::format::FACTOR_DTYPES
+            .map(|d| format!("\"{d:?}\""))
+            .join(", "),
+        state_kinds = btf_core::state::StateKind::ALL
+            .map(|k| format!("\"{}\"", k.name()))
+            .join(", "),
         header_fields = js_fields(&HEADER_FIELDS),
         optional = OPTIONAL_FIELDS.map(|f| format!("\"{f}\"")).join(", "),
         state_fields = js_fields(&STATE_FIELDS),
