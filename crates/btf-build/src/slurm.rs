@@ -344,7 +344,10 @@ impl ScriptCommon<'_> {
 fn write_script(path: &Path, header: &str, body: &str) -> Result<()> {
     btf_core::io::write_bytes_atomically(path, format!("{header}{body}").as_bytes())?;
     use std::os::unix::fs::PermissionsExt;
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o755))?;
+    std::fs::set_permissions(
+        path,
+        std::fs::Permissions::from_mode(btf_core::io::output_mode(0o777)),
+    )?;
     Ok(())
 }
 

@@ -7,7 +7,9 @@
 //!
 //! - its name is unpredictable (`.NAME.partial-HOST-PID-RANDOM`) and it is created with
 //!   `O_EXCL` and mode 0600 ([`tempfile`]), so a link planted at a guessed name is never
-//!   followed and nobody else can read it before it is renamed;
+//!   followed and nobody else can read it before it is renamed; renamed, it takes the mode
+//!   any Unix tool's output takes, 0666 less the process's umask ([`output_mode`]: 0644
+//!   under 022), so a web server's user or a colleague can read it;
 //! - its writer holds an advisory lock (`flock`) on it for its whole life. A sweep of left
 //!   temporaries ([`remove_dead_temporaries`]) removes only files it can lock, which no live
 //!   writer on any host holds, that belong to the current user and are regular files. The
@@ -24,6 +26,24 @@ use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use tempfile::TempPath;
+
+/// `mode` less the process's umask: the mode an output file takes (0o666 for data, 0o777 for
+/// a script), as `open(2)` would give it. The umask is read once from `/proc/self/status`
+/// (setting it to read it back would race with other threads creating files); where it
+/// cannot be read, 022 is assumed.
+pub fn output_mode(mode: u32) -> u32 {
+    static UMASK: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
+    let umask = *UMASK.get_or_init(|| {
+        std::fs::read_to_string("/proc/self/status")
+            .ok()
+            .and_then(|s| {
+                let line = s.lines().find(|l| l.starts_with("Umask:"))?;
+                u32::from_str_radix(line["Umask:".len()..].trim(), 8).ok()
+            })
+            .unwrap_or(0o022)
+    });
+    mode & !umask
+}
 
 /// The temporaries this process has open, by path (removed on a signal).
 static LIVE: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
@@ -125,9 +145,14 @@ impl Temporary {
             .expect("a temporary has a path until persisted")
     }
 
-    /// Renames the temporary to `target` (in the same folder, so the rename is atomic). The
-    /// caller has flushed and synced its handle.
+    /// Renames the temporary to `target` (in the same folder, so the rename is atomic), with
+    /// the output's mode ([`output_mode`]). The caller has flushed and synced its handle.
     pub fn persist(mut self, target: &Path) -> std::io::Result<()> {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(
+            self.path(),
+            std::fs::Permissions::from_mode(output_mode(0o666)),
+        )?;
         let path = self.path.take().expect("persisted once");
         // Under the registry's lock, so that a signal handler that has begun removing the
         // live temporaries never sees one renamed under it.
@@ -454,6 +479,12 @@ mod tests {
         write_bytes_atomically(&target, b"new").unwrap();
         assert_eq!(std::fs::read(&victim).unwrap(), b"precious");
         assert_eq!(std::fs::read(&target).unwrap(), b"new");
+        // Renamed, it takes the umask as any output does.
+        let mode = std::fs::symlink_metadata(&target)
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(mode & 0o777, output_mode(0o666), "{mode:o}");
     }
 
     #[test]

@@ -585,3 +585,59 @@ fn hostile_height_maps_are_refused_from_their_header_in_bounded_memory() {
     }
     eprintln!("{report} files of {sizes:?} bytes");
 }
+
+/// Outputs take the process's umask as any Unix tool's do (0644 under 022), so a web server
+/// running as another user can serve `btf web --out`'s site and colleagues can read a shared
+/// folder; the temporaries they are written through stay private until renamed (btf-core's
+/// `io` tests).
+#[test]
+fn outputs_take_the_umask() {
+    use std::os::unix::fs::PermissionsExt;
+    let shared = common::shared_material();
+    let material = shared.material.to_str().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mode = |p: &std::path::Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    for (umask, want) in [("022", 0o644), ("027", 0o640), ("077", 0o600)] {
+        let site = dir.path().join(format!("site-{umask}"));
+        let exr = dir.path().join(format!("decoded-{umask}.exr"));
+        let out = std::process::Command::new("sh")
+            .args([
+                "-c",
+                &format!(
+                    "umask {umask} && \"$0\" web \"$1\" --out \"$2\" && \
+                     \"$0\" decode \"$1\" --view 0,0 --light 0,0 --out \"$3\""
+                ),
+                env!("CARGO_BIN_EXE_btf"),
+                material,
+                site.to_str().unwrap(),
+                exr.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", text(&out));
+        let mut files = vec![exr.clone()];
+        for entry in std::fs::read_dir(&site).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_file() {
+                files.push(path);
+            }
+        }
+        assert!(files.len() > 5, "{files:?}");
+        for f in &files {
+            assert_eq!(
+                mode(f),
+                want,
+                "umask {umask}: '{}' is {:o}",
+                f.display(),
+                mode(f)
+            );
+        }
+    }
+    // The shared build's outputs, made under this process's umask.
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    let line = status.lines().find(|l| l.starts_with("Umask:")).unwrap();
+    let umask = u32::from_str_radix(line["Umask:".len()..].trim(), 8).unwrap();
+    for f in [&shared.material, &shared.dir.join("along.btf")] {
+        assert_eq!(mode(f), 0o666 & !umask, "'{}'", f.display());
+    }
+}
