@@ -35,7 +35,8 @@ pub fn input_path(out: &Path, id: &str) -> PathBuf {
 
 /// A content fingerprint of the file at `path` (the key of an input no stage makes).
 pub fn file_fingerprint(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read '{}'", path.display()))?;
+    let bytes = btf_core::io::read_regular(path)
+        .with_context(|| format!("cannot read '{}'", path.display()))?;
     Ok(hash_bytes(&bytes))
 }
 

@@ -395,6 +395,12 @@ pub fn decode(
     interpolate: bool,
     out: &Path,
 ) -> Result<()> {
+    if btf_core::io::same_file(file, out) {
+        bail!(
+            "--out '{}' is the file it decodes: write the image elsewhere",
+            out.display()
+        );
+    }
     let blend = |views: &[[f32; 2]], lights: &[[f32; 2]]| {
         Blend::at(views, lights, view.to_dir(), light.to_dir(), interpolate)
             .map_err(|e| anyhow::anyhow!("'{}': {e}", file.display()))
@@ -482,7 +488,8 @@ fn rgb_image(
 }
 
 fn read(file: &Path) -> Result<Dfmf> {
-    let bytes = std::fs::read(file).with_context(|| format!("cannot read '{}'", file.display()))?;
+    let bytes = btf_core::io::read_regular(file)
+        .with_context(|| format!("cannot read '{}'", file.display()))?;
     Dfmf::parse(&bytes).with_context(|| format!("'{}' is not a valid DFMF file", file.display()))
 }
 

@@ -572,8 +572,8 @@ struct BuildCli {
     force: bool,
     /// Stages run at once (default 2, or 1 on one core); each stage gets the memory
     /// budget.
-    #[arg(long)]
-    parallel: Option<usize>,
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    parallel: Option<u32>,
     /// Run only the stages of these kinds (synth, resample, compress, merge, preview,
     /// sweep; comma-separated): every other stage of the plan must be up to date. What
     /// each cluster job runs (`--slurm`).
@@ -590,7 +590,7 @@ struct BuildCli {
     slurm: bool,
     /// With --slurm: bands of texel rows per state (default: from the plan, the fewest
     /// bands whose jobs each read the images once within the memory budget).
-    #[arg(long, requires = "slurm")]
+    #[arg(long, requires = "slurm", value_parser = clap::value_parser!(u32).range(1..))]
     bands: Option<u32>,
     /// With --slurm: sbatch options for every job, for example "--partition=lab
     /// --account=velvet --time=4:00:00" (separated by spaces; written as #SBATCH lines).
@@ -639,7 +639,7 @@ impl BuildCli {
             memory_budget: memory_budget.as_deref(),
             force,
             jobs,
-            parallel,
+            parallel: parallel.map(|p| p as usize),
             only: stages.as_deref(),
             scratch: scratch.as_deref(),
             cluster_bands: None,

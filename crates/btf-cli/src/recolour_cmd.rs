@@ -58,6 +58,14 @@ pub fn mask_weights(path: &Path, w: usize, h: usize) -> Result<Vec<f32>> {
     if iw == 0 || ih == 0 {
         bail!("'{}': an empty image", path.display());
     }
+    // Spanning the material: its shape, at any scale (not stretched to fit).
+    if iw * h != ih * w {
+        bail!(
+            "'{}': {iw} x {ih} pixels, expected the material's shape ({w} x {h} texels, or a \
+             multiple)",
+            path.display()
+        );
+    }
     Ok((0..w * h)
         .map(|t| {
             let x = ((t % w) * iw + iw / 2) / w;
@@ -89,6 +97,9 @@ impl RecolourCli {
         let Some(to) = &self.to else {
             if self.out.is_some() {
                 bail!("--out needs --to: the colour to write");
+            }
+            if self.mask.is_some() {
+                bail!("--mask needs --to: the colour to write where the mask is");
             }
             return Ok(());
         };
@@ -180,6 +191,12 @@ impl RedyeCli {
     /// colours' mean to the target, so that the colour noise, clumps and states stay.
     pub fn run(self) -> Result<()> {
         let target = recolour::parse_colour(&self.fibre_albedo).context("--fibre-albedo")?;
+        if btf_core::io::same_file(&self.config, &self.out) {
+            bail!(
+                "--out '{}' is the config it reads: write the re-dyed config elsewhere",
+                self.out.display()
+            );
+        }
         let text = btf_core::toml_file::read(&self.config)?;
         // Parsed as the simulator parses it first, so that a bad config fails here.
         btf_synth::MaterialConfig::parse(&text, &self.config)?;

@@ -367,11 +367,9 @@ pub fn copy_atomically(from: &Path, to: &Path) -> std::io::Result<bool> {
     Ok(true)
 }
 
-/// Reads the text file `path`, refusing what is not a regular file (a FIFO or `/dev/zero`
-/// named as a scene or a mesh would block or never end) and files over `max_bytes`, before
-/// reading more than that.
-pub fn read_text_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> {
-    use std::io::Read;
+/// Refuses what is not a regular file before it is opened: a FIFO would block the open and
+/// `/dev/zero` would never end.
+pub fn check_regular(path: &Path) -> std::io::Result<std::fs::Metadata> {
     let meta = std::fs::metadata(path)?;
     if !meta.is_file() {
         return Err(std::io::Error::new(
@@ -379,6 +377,21 @@ pub fn read_text_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> 
             "not a regular file",
         ));
     }
+    Ok(meta)
+}
+
+/// Reads the whole file `path` after [`check_regular`].
+pub fn read_regular(path: &Path) -> std::io::Result<Vec<u8>> {
+    check_regular(path)?;
+    std::fs::read(path)
+}
+
+/// Reads the text file `path`, refusing what is not a regular file (a FIFO or `/dev/zero`
+/// named as a scene or a mesh would block or never end) and files over `max_bytes`, before
+/// reading more than that.
+pub fn read_text_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    use std::io::Read;
+    let meta = check_regular(path)?;
     let too_long = || {
         std::io::Error::new(
             std::io::ErrorKind::InvalidData,

@@ -530,6 +530,7 @@ impl MaterialFile {
             path: path.to_owned(),
             source,
         };
+        btf_core::io::check_regular(path).map_err(io)?;
         let file = File::open(path).map_err(io)?;
         let file_len = file.metadata().map_err(io)?.len();
         let mut bytes_read = 0;

@@ -80,7 +80,7 @@ pub fn read_dfmf(path: &Path) -> Result<Dfmf, MergeError> {
         path: path.to_owned(),
         message,
     };
-    let bytes = std::fs::read(path).map_err(|e| input(e.to_string()))?;
+    let bytes = btf_core::io::read_regular(path).map_err(|e| input(e.to_string()))?;
     Dfmf::parse(&bytes).map_err(|e| input(e.to_string()))
 }
 

@@ -17,9 +17,40 @@ struct Region {
     y1: usize,
 }
 
+/// The most pixels an environment map may have (64 Mpixel, 768 MB as f32 RGB: a 16K x 4K
+/// panorama); a larger one is refused from its header, before any pixel is allocated.
+pub const MAX_ENV_PIXELS: usize = 1 << 26;
+
+/// Refuses what is not a regular file, and headers whose size no environment map has: more
+/// than [`MAX_ENV_PIXELS`], or more than 4096 pixels per byte of file (compression shrinks a
+/// flat image a thousandfold; a 321-byte header that claims 100000 x 100000 is not a map).
+fn check_header(path: &Path) -> Result<(), String> {
+    let meta = std::fs::metadata(path).map_err(|e| e.to_string())?;
+    if !meta.is_file() {
+        return Err("not a regular file".into());
+    }
+    let headers = exr::meta::MetaData::read_from_file(path, false).map_err(|e| e.to_string())?;
+    for h in headers.headers.iter() {
+        let (w, ht) = (h.layer_size.width(), h.layer_size.height());
+        match w.checked_mul(ht) {
+            Some(n) if n > 0 && n <= MAX_ENV_PIXELS && n / 4096 <= meta.len() as usize => {}
+            _ => {
+                return Err(format!(
+                    "header: {w} x {ht} pixels in a file of {} bytes; at most {MAX_ENV_PIXELS} \
+                     pixels (and 4096 per byte of file) are read",
+                    meta.len()
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The `count` lights standing in for the map in `path`.
 pub fn median_cut(path: &Path, count: usize) -> Result<Vec<ShadeLight>, String> {
     use exr::prelude::*;
+    check_header(path)
+        .map_err(|e| format!("cannot read the environment map '{}': {e}", path.display()))?;
     let image = read_first_rgba_layer_from_file(
         path,
         |res, _| {
@@ -270,5 +301,36 @@ mod tests {
         std::fs::write(&p, b"not an exr").unwrap();
         let e = median_cut(&p, 8).unwrap_err();
         assert!(e.contains("sky.exr"), "{e}");
+    }
+
+    /// A small map whose header is edited to claim 100000 x 100000 pixels (its data window
+    /// and display window), as a hostile file would: refused from the header, before a
+    /// pixel is allocated (it asked for 120 GB), naming the file and the size.
+    #[test]
+    fn a_header_that_claims_a_huge_map_is_refused_before_any_allocation() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("huge.exr");
+        exr::prelude::write_rgb_file(&p, 4, 4, |_, _| (1.0, 1.0, 1.0)).unwrap();
+        let mut bytes = std::fs::read(&p).unwrap();
+        for name in [&b"dataWindow\0box2i\0"[..], &b"displayWindow\0box2i\0"[..]] {
+            let at = bytes
+                .windows(name.len())
+                .position(|w| w == name)
+                .expect("the header names its windows")
+                + name.len()
+                + 4; // the attribute's size
+            // xmax and ymax of the box (xmin and ymin stay 0).
+            bytes[at + 8..at + 12].copy_from_slice(&99_999i32.to_le_bytes());
+            bytes[at + 12..at + 16].copy_from_slice(&99_999i32.to_le_bytes());
+        }
+        std::fs::write(&p, &bytes).unwrap();
+        let e = median_cut(&p, 8).unwrap_err();
+        assert!(
+            e.contains("huge.exr") && e.contains("100000 x 100000"),
+            "{e}"
+        );
+        // Not a regular file: refused, never opened (a FIFO would block).
+        let e = median_cut(dir.path(), 8).unwrap_err();
+        assert!(e.contains("not a regular file"), "{e}");
     }
 }

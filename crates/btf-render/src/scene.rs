@@ -307,6 +307,33 @@ impl Scene {
         if !(k.is_finite() && k > 0.0 && k <= 1000.0) {
             return Err(field("mesh.uv_scale", format!("{k}, expected (0, 1000]")));
         }
+        // The mesh's own sizes: positive and finite (a NaN size draws nothing and says
+        // nothing; a negative one turns the mesh inside out).
+        let sizes: &[(&str, f32)] = match &scene.mesh {
+            MeshSpec::Plane { size, .. } => &[("mesh.size", *size)],
+            MeshSpec::Sphere { radius, .. } => &[("mesh.radius", *radius)],
+            MeshSpec::Cushion { size, height, .. } => {
+                if !(height.is_finite() && *height >= 0.0) {
+                    return Err(field(
+                        "mesh.height",
+                        format!("{height}, expected 0 or a positive number"),
+                    ));
+                }
+                &[("mesh.size", *size)]
+            }
+            _ => &[],
+        };
+        for &(name, v) in sizes {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(field(name, format!("{v}, expected a positive number")));
+            }
+        }
+        if !(scene.exposure.is_finite() && scene.exposure > 0.0) {
+            return Err(field(
+                "exposure",
+                format!("{}, expected a positive number", scene.exposure),
+            ));
+        }
         if scene.lights.is_empty() {
             return Err(field("lights", "a scene needs at least one light".into()));
         }
@@ -438,6 +465,12 @@ mod tests {
             ("", "kind = \"plane\"\nuv_scale = 0.0", "mesh.uv_scale"),
             ("", "kind = \"cushion\"\nuv_scale = -3.0", "mesh.uv_scale"),
             ("", "kind = \"plane\"\nuv_scale = nan", "mesh.uv_scale"),
+            ("", "kind = \"plane\"\nsize = nan", "mesh.size"),
+            ("", "kind = \"plane\"\nsize = -1.0", "mesh.size"),
+            ("", "kind = \"sphere\"\nradius = 0.0", "mesh.radius"),
+            ("", "kind = \"cushion\"\nheight = nan", "mesh.height"),
+            ("exposure = nan", "kind = \"plane\"", "exposure"),
+            ("exposure = -1.0", "kind = \"plane\"", "exposure"),
         ] {
             let e = scene_with(dir.path(), top, mesh).unwrap_err().to_string();
             assert!(

@@ -641,3 +641,145 @@ fn outputs_take_the_umask() {
         assert_eq!(mode(f), 0o666 & !umask, "'{}'", f.display());
     }
 }
+
+/// Files that are not regular files are refused by name before they are opened (a FIFO
+/// blocked merge and `btf recolour`; `/dev/zero` as a DFMF file grew to 4.2 GB), and outputs
+/// that would overwrite their input are refused, leaving the input as it was.
+#[test]
+fn special_files_and_outputs_over_inputs_are_refused() {
+    let shared = common::shared_material();
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("pipe.material");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let fifo_btf = dir.path().join("pipe.btf");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo_btf)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    // Each with a deadline: on the old code the FIFO cases never returned.
+    let refused = |args: &[String], says: &str| {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_btf"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let start = Instant::now();
+        while child.try_wait().unwrap().is_none() {
+            if start.elapsed() > Duration::from_secs(30) {
+                let _ = child.kill();
+                panic!("btf {args:?} hung");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let out = child.wait_with_output().unwrap();
+        let t = text(&out);
+        assert!(!out.status.success(), "btf {args:?} succeeded:\n{t}");
+        assert!(t.contains(says), "btf {args:?}: expected '{says}' in\n{t}");
+        assert!(!t.contains("panicked"), "{t}");
+    };
+    let view = [
+        "--view".to_string(),
+        "0,0".into(),
+        "--light".into(),
+        "0,0".into(),
+    ];
+    for file in ["/dev/zero".to_string(), s(&fifo_btf)] {
+        let mut decode = vec!["decode".to_string(), file.clone()];
+        decode.extend(view.clone());
+        decode.extend(["--out".into(), s(&dir.path().join("x.exr"))]);
+        refused(&decode, "not a regular file");
+        refused(&["import-ubo".into(), file.clone()], "not a regular file");
+    }
+    refused(&["recolour".into(), s(&fifo)], "not a regular file");
+    refused(&["info".into(), s(&fifo)], "not a regular file");
+    // A description whose state names /dev/zero as its DFMF file.
+    let config = dir.path().join("zero.toml");
+    std::fs::write(
+        &config,
+        "name = \"zero\"\n[[states]]\nname = \"upright\"\nkind = \"initial\"\ndfmf = \"/dev/zero\"\n",
+    )
+    .unwrap();
+    refused(
+        &[
+            "merge".into(),
+            s(&config),
+            "--out".into(),
+            s(&dir.path().join("m.material")),
+        ],
+        "not a regular file",
+    );
+
+    // An output that is its own input.
+    let copy = dir.path().join("copy.material");
+    std::fs::copy(&shared.material, &copy).unwrap();
+    let before = std::fs::read(&copy).unwrap();
+    let mut decode = vec!["decode".to_string(), s(&copy)];
+    decode.extend(view);
+    decode.extend(["--out".into(), s(&copy)]);
+    refused(&decode, "is the file it decodes");
+    assert_eq!(std::fs::read(&copy).unwrap(), before);
+    let own = dir.path().join("own.toml");
+    std::fs::copy(shared.dir.join("velvet.toml"), &own).unwrap();
+    let before = std::fs::read(&own).unwrap();
+    refused(
+        &[
+            "redye".into(),
+            s(&own),
+            "--fibre-albedo".into(),
+            "#203060".into(),
+            "--out".into(),
+            s(&own),
+        ],
+        "is the config it reads",
+    );
+    assert_eq!(std::fs::read(&own).unwrap(), before);
+    // A recolour mask of another shape, and a mask without a colour.
+    let mask = dir.path().join("wide.png");
+    image::GrayImage::from_pixel(32, 8, image::Luma([255]))
+        .save(&mask)
+        .unwrap();
+    let m = s(&shared.material);
+    refused(
+        &[
+            "recolour".into(),
+            m.clone(),
+            "--to".into(),
+            "#1f2a44".into(),
+            "--mask".into(),
+            s(&mask),
+            "--out".into(),
+            s(&dir.path().join("r.material")),
+        ],
+        "expected the material's shape",
+    );
+    refused(
+        &["recolour".into(), m, "--mask".into(), s(&mask)],
+        "--mask needs --to",
+    );
+}
+
+/// Counts that mean nothing are refused when the flags are read, naming the flag.
+#[test]
+fn zero_parallel_and_zero_bands_are_refused() {
+    let config = common::root().join("configs/materials/velvet-default.toml");
+    let config = config.to_str().unwrap();
+    for (args, flag) in [
+        (vec!["build", config, "--parallel", "0"], "--parallel"),
+        (vec!["build", config, "--slurm", "--bands", "0"], "--bands"),
+    ] {
+        let out = btf(&args);
+        let t = text(&out);
+        assert!(!out.status.success() && t.contains(flag), "{args:?}: {t}");
+    }
+}
