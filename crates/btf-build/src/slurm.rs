@@ -67,6 +67,8 @@ struct Job {
 /// Writes the job scripts into `OUT/slurm/`, then prints the sbatch commands or, with
 /// `--submit`, submits the jobs that are not up to date.
 pub fn slurm(a: &BuildArgs, sl: &SlurmArgs) -> Result<()> {
+    // Before anything is made: a folder that no script can name is refused as given.
+    carried_by_sbatch(a.out)?;
     std::fs::create_dir_all(a.out)
         .with_context(|| format!("cannot create '{}'", a.out.display()))?;
     let out = std::fs::canonicalize(a.out)?;
@@ -107,7 +109,11 @@ pub fn slurm(a: &BuildArgs, sl: &SlurmArgs) -> Result<()> {
     let synthetic = by_id.keys().any(|id| id.starts_with("synth."));
     let dir = out.join("slurm");
     std::fs::create_dir_all(dir.join("logs"))?;
-    let user_args: Vec<&str> = sl.sbatch_args.split_whitespace().collect();
+    for path in [exe.as_path(), &config, &out].into_iter().chain(a.scratch) {
+        carried_by_sbatch(path)?;
+    }
+    let user_args = sbatch_words(sl.sbatch_args)?;
+    let user_args: Vec<&str> = user_args.iter().map(String::as_str).collect();
     let scratch_on_node = a.scratch.is_none() && first.settings.scratch.is_none();
     let name = &first.description.name;
     let budget_mb = mb(budget);
@@ -266,9 +272,11 @@ impl ScriptCommon<'_> {
         if let Some(n) = array {
             let _ = writeln!(t, "#SBATCH --array=0-{}", n.max(1) - 1);
         }
+        // Double-quoted for sbatch, which splits `#SBATCH` values at white space (the path
+        // holds no quote, `%` or line break: `carried_by_sbatch`).
         let _ = writeln!(
             t,
-            "#SBATCH --output={}",
+            "#SBATCH --output=\"{}\"",
             s(&dir.join("logs").join(format!("{log}.out")))
         );
         let _ = writeln!(t, "#SBATCH --cpus-per-task={}", self.cpus);
@@ -339,6 +347,60 @@ impl ScriptCommon<'_> {
         let _ = writeln!(t, "exec {} {args}", self.build_command(false));
         t
     }
+}
+
+/// Refuses a path that a job script cannot carry: a line break ends a `#SBATCH` line and
+/// would make the rest of the path a line of the script; `"` and `\\` end or escape
+/// sbatch's quoting; `%` starts one of sbatch's file-name patterns (`%j`, `%x`).
+fn carried_by_sbatch(path: &Path) -> Result<()> {
+    let text = path.to_string_lossy();
+    if let Some(c) = text
+        .chars()
+        .find(|c| c.is_control() || matches!(c, '"' | '\\' | '%'))
+    {
+        anyhow::bail!(
+            "'{}': a path with {} cannot go into a SLURM job script (sbatch reads `#SBATCH` \
+             lines one by one, splits their values at white space and expands `%` \
+             patterns); choose a folder whose path has none",
+            text.escape_debug(),
+            match c {
+                '%' => "'%'".to_string(),
+                '"' => "a double quote".to_string(),
+                '\\' => "a backslash".to_string(),
+                c => format!("the control character {:?}", c),
+            }
+        );
+    }
+    Ok(())
+}
+
+/// `--sbatch-args` as words, split as a shell splits them (`--comment="a b"` is one word),
+/// each written back quoted for sbatch where it holds white space.
+fn sbatch_words(args: &str) -> Result<Vec<String>> {
+    let words = shlex::split(args).with_context(|| {
+        format!(
+            "--sbatch-args '{args}': unbalanced quotes (expected options as a shell writes them)"
+        )
+    })?;
+    words
+        .into_iter()
+        .map(|w| {
+            if w.chars().any(|c| c.is_control() || c == '"') {
+                anyhow::bail!(
+                    "--sbatch-args: '{}' holds a line break or a double quote, which a \
+                     `#SBATCH` line cannot carry",
+                    w.escape_debug()
+                );
+            }
+            Ok(if !w.contains(char::is_whitespace) {
+                w
+            } else if let Some((key, value)) = w.split_once('=') {
+                format!("{key}=\"{value}\"")
+            } else {
+                format!("\"{w}\"")
+            })
+        })
+        .collect()
 }
 
 fn write_script(path: &Path, header: &str, body: &str) -> Result<()> {

@@ -783,3 +783,78 @@ fn zero_parallel_and_zero_bands_are_refused() {
         assert!(!out.status.success() && t.contains(flag), "{args:?}: {t}");
     }
 }
+
+/// The SLURM scripts carry any path a shell and sbatch can: a space is quoted in the
+/// `#SBATCH --output` line and in the commands; a line break (which made the rest of the path
+/// a line of the script), `%` (an sbatch file-name pattern) or a double quote in the output
+/// folder is refused by name before anything is written; `--sbatch-args` keeps quoted
+/// words together.
+#[test]
+fn slurm_scripts_quote_their_paths_and_refuse_what_sbatch_cannot_carry() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::default_at_16(dir.path(), "velvet.toml", |t| t);
+    let config = config.to_str().unwrap();
+    let slurm = |out: &Path, extra: &[&str]| {
+        let mut args = vec!["build", config, "--out", out.to_str().unwrap(), "--slurm"];
+        args.extend(extra);
+        btf(&args)
+    };
+    let spaced = dir.path().join("out with space");
+    let o = slurm(
+        &spaced,
+        &["--sbatch-args", "--comment=\"a b\" --time=1:00:00"],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let scripts: Vec<_> = std::fs::read_dir(spaced.join("slurm"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "sbatch" || e == "sh"))
+        .collect();
+    assert!(scripts.len() >= 3, "{scripts:?}");
+    for script in &scripts {
+        let checked = Command::new("bash").arg("-n").arg(script).output().unwrap();
+        assert!(
+            checked.status.success(),
+            "{}: {}",
+            script.display(),
+            text(&checked)
+        );
+        let body = std::fs::read_to_string(script).unwrap();
+        if script.extension().is_some_and(|e| e == "sbatch") {
+            let output = body
+                .lines()
+                .find(|l| l.starts_with("#SBATCH --output="))
+                .unwrap();
+            assert!(
+                output.starts_with("#SBATCH --output=\"") && output.contains("out with space"),
+                "{output}"
+            );
+            assert!(body.contains("#SBATCH --comment=\"a b\"\n"), "{body}");
+            assert!(body.contains("#SBATCH --time=1:00:00\n"), "{body}");
+            assert!(
+                body.contains("'"),
+                "the commands quote the spaced path: {body}"
+            );
+        }
+    }
+    for (bad, says) in [
+        ("line\nbreak", "control character"),
+        ("fifty%jpercent", "'%'"),
+        ("quote\"d", "double quote"),
+    ] {
+        let out = dir.path().join(bad);
+        let o = slurm(&out, &[]);
+        let t = text(&o);
+        assert!(!o.status.success() && t.contains(says), "{bad:?}: {t}");
+        assert!(!out.exists(), "{bad:?}: the folder was made");
+    }
+    let o = slurm(
+        &dir.path().join("ok"),
+        &["--sbatch-args", "--comment=\"a b"],
+    );
+    assert!(
+        !o.status.success() && text(&o).contains("unbalanced quotes"),
+        "{}",
+        text(&o)
+    );
+}
