@@ -76,6 +76,9 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     if let Some(only) = a.only {
         stages = only_kinds(stages, only);
     }
+    // The report shows the material: it is written by a run whose stages hold the merge
+    // (`--stages synth` on a fresh folder makes no material to report on).
+    let reports = whole && stages.iter().any(|st| st.id == "merge");
     let mut runner = Runner {
         out,
         force: a.force,
@@ -83,7 +86,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
         tty: std::io::stderr().is_terminal(),
         ran: Vec::new(),
         records: BTreeMap::new(),
-        total: stages.len() + usize::from(whole),
+        total: stages.len() + usize::from(reports),
         done: 0,
         only: a.only.map(<[String]>::to_vec),
     };
@@ -97,6 +100,15 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     let ids: Vec<String> = stages.iter().map(|st| st.id.clone()).collect();
     let parallel = a.parallel.unwrap_or_else(default_parallel);
     runner.run_all(stages, parallel)?;
+    if whole && !reports {
+        println!("{}", runner.ran_line(ids.len(), start));
+        println!(
+            "ran the stages of the kinds {:?}; a run whose stages include merge (or without \
+             --stages) writes the material and the report",
+            a.only.unwrap_or_default()
+        );
+        return Ok(());
+    }
     if !whole {
         println!("{}", runner.ran_line(ids.len(), start));
         if let Some([r0, r1]) = a.texel_rows {

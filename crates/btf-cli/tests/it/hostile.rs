@@ -858,3 +858,28 @@ fn slurm_scripts_quote_their_paths_and_refuse_what_sbatch_cannot_carry() {
         text(&o)
     );
 }
+
+/// `btf build --stages synth` on a fresh folder synthesizes and stops there, saying how
+/// to go on; it used to exit 1 with a doubled OS error, as the report wanted the material.
+#[test]
+fn stages_without_the_merge_write_no_report_and_succeed() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::default_at_16(dir.path(), "velvet.toml", |t| {
+        t.replace("turntable_steps = 4", "turntable_steps = 1")
+    });
+    let out = dir.path().join("out");
+    let o = btf(&[
+        "build",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--stages",
+        "synth",
+    ]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("writes the material and the report"), "{t}");
+    assert!(!t.contains("os error"), "{t}");
+    assert!(out.join("capture/along/manifest.toml").exists());
+    assert!(!out.join("report.md").exists());
+}
