@@ -657,16 +657,11 @@ impl MaterialFile {
         Ok(())
     }
 
-    fn check(&self) -> Result<(), MaterialError> {
+    /// The header's counts and codes within the ranges the web page's reader
+    /// (web/material.js, from web/generated.js) holds to; a test runs both readers over the
+    /// same files and expects the same answer.
+    fn check_ranges(&self) -> Result<(), MaterialError> {
         let h = &self.header;
-        let (nv, nl) = (h.n_views as usize, h.n_lights as usize);
-        if let Err((field, message)) = btf_core::dfmf::check_texture_size(h.width, h.height) {
-            return invalid(&self.path, &field, message);
-        }
-        let (w, ht) = (h.width as usize, h.height as usize);
-        let r = h.lookup_resolution as usize;
-        // The ranges the web page's reader (web/material.js) holds to; a test runs both
-        // readers over the same files and expects the same answer.
         for (field, value, max) in [
             ("n_views", h.n_views, MAX_DIRECTIONS),
             ("n_lights", h.n_lights, MAX_DIRECTIONS),
@@ -697,6 +692,18 @@ impl MaterialFile {
                 format!("{}, expected 0 or 1", h.cosine_flag),
             );
         }
+        Ok(())
+    }
+
+    fn check(&self) -> Result<(), MaterialError> {
+        let h = &self.header;
+        let (nv, nl) = (h.n_views as usize, h.n_lights as usize);
+        if let Err((field, message)) = btf_core::dfmf::check_texture_size(h.width, h.height) {
+            return invalid(&self.path, &field, message);
+        }
+        let (w, ht) = (h.width as usize, h.height as usize);
+        let r = h.lookup_resolution as usize;
+        self.check_ranges()?;
         if h.channel_names.len() != 3 {
             return invalid(
                 &self.path,
@@ -797,7 +804,11 @@ impl MaterialFile {
                 return invalid(
                     &self.path,
                     &field("dtypes"),
-                    format!("{:?}, expected three of F16, F32", s.dtypes),
+                    format!(
+                        "{:?}, expected three of {}",
+                        s.dtypes,
+                        FACTOR_DTYPES.map(|d| format!("{d:?}")).join(", ")
+                    ),
                 );
             };
             for (c, &k) in s.components.iter().enumerate() {
