@@ -62,6 +62,7 @@ pub fn build(a: &BuildArgs) -> Result<()> {
         whole,
     } = plan(a, Versions::CURRENT)?;
     let out = a.out;
+    let _folder = folder_lock(out, whole && a.only.is_none())?;
     if let Some(studio) = &studio {
         std::fs::create_dir_all(out.join("scenes"))?;
         btf_render::envmap::write_studio(studio, STUDIO_SIZE[0], STUDIO_SIZE[1])
@@ -174,9 +175,16 @@ pub fn build(a: &BuildArgs) -> Result<()> {
             runner.done, runner.total, "report"
         ));
     }
-    if runner.ran.is_empty() {
+    if runner.ran.is_empty() && report_fresh {
         println!(
             "nothing to do: every stage is up to date ({:.1} s)",
+            start.elapsed().as_secs_f64()
+        );
+    } else if runner.ran.is_empty() {
+        // A build killed after its last stage, before the report's record was written.
+        println!(
+            "every stage is up to date; the report was missing or out of date and is written \
+             again ({:.1} s)",
             start.elapsed().as_secs_f64()
         );
     } else {
@@ -186,6 +194,37 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     println!("previews: {}", out.join("previews").display());
     println!("report:   {}", report.display());
     Ok(())
+}
+
+/// The lock of the whole output folder (`.build/build.lock`), held until the build ends:
+/// exclusive for a build of everything (it writes every stage, the scenes and the report,
+/// whatever config it was given), shared for one limited by `--state` or `--stages` (the
+/// jobs of one build split across processes and hosts, which the stages' own locks keep
+/// apart). So a build of everything never runs beside another build of the folder.
+fn folder_lock(out: &std::path::Path, exclusive: bool) -> Result<std::fs::File> {
+    let path = out.join(".build").join("build.lock");
+    std::fs::create_dir_all(path.parent().unwrap_or(out))
+        .with_context(|| format!("cannot create '{}'", out.join(".build").display()))?;
+    let taken = if exclusive {
+        btf_core::io::try_lock(&path)
+    } else {
+        btf_core::io::try_lock_shared(&path)
+    };
+    taken
+        .with_context(|| format!("cannot open the lock '{}'", path.display()))?
+        .with_context(|| {
+            format!(
+                "another build of '{}' is running (it holds '{}'): {}; wait for it to finish, \
+                 or stop it",
+                out.display(),
+                path.display(),
+                if exclusive {
+                    "a build of every stage runs alone"
+                } else {
+                    "a build of every stage runs alone, and one is running now"
+                }
+            )
+        })
 }
 
 /// The stages of the kinds `only` and every stage they read, directly or not (which must be

@@ -51,11 +51,23 @@ impl Runner<'_> {
         }
     }
 
-    /// A stage's record if it is up to date (and not forced); else removes the stale record
-    /// and temporaries so that it can run.
+    /// The keys of the stages `stage` reads, as this build holds them (up to date or just
+    /// run): what its record must have been made from.
+    fn input_keys(&self, stage: &Stage) -> BTreeMap<String, String> {
+        stage
+            .deps
+            .iter()
+            .filter_map(|d| self.records.get(d).map(|r| (d.clone(), r.key.clone())))
+            .collect()
+    }
+
+    /// A stage's record if it is up to date (not forced, its key, its outputs intact and made
+    /// from the inputs this build holds); an error if it is not but this run may not run it
+    /// (`--stages`).
     pub(crate) fn check(&mut self, stage: &Stage) -> Result<Option<Record>> {
         if !self.force
             && let Some(r) = self.valid_record(stage)
+            && r.inputs == self.input_keys(stage)
         {
             return Ok(Some(r));
         }
@@ -72,6 +84,13 @@ impl Runner<'_> {
                     .display()
             );
         }
+        Ok(None)
+    }
+
+    /// Takes the locks a stage runs under ([`StageLocks`]), then removes its stale record and
+    /// temporaries so that it can run.
+    fn prepare(&self, stage: &Stage) -> Result<StageLocks> {
+        let locks = self.stage_locks(stage)?;
         let record_path = self.record_path(&stage.id);
         match std::fs::remove_file(&record_path) {
             Ok(()) => {}
@@ -79,7 +98,56 @@ impl Runner<'_> {
             Err(e) => return Err(e).context(format!("cannot remove '{}'", record_path.display())),
         }
         remove_stale_temporaries(stage);
-        Ok(None)
+        Ok(locks)
+    }
+
+    /// The stage's own lock, exclusive, and each of its inputs' locks, shared, taken without
+    /// waiting: across jobs and hosts sharing the folder, one run of a stage at a time, and
+    /// none while another stage reads its outputs. Once they are held, each input's record
+    /// must still hold the key this build checked: another build may have rerun that stage
+    /// in between.
+    fn stage_locks(&self, stage: &Stage) -> Result<StageLocks> {
+        let own = lock_path(self.out, &stage.id);
+        std::fs::create_dir_all(own.parent().unwrap_or(self.out))?;
+        let mut files = vec![
+            btf_core::io::try_lock(&own)
+                .with_context(|| format!("cannot open the lock '{}'", own.display()))?
+                .with_context(|| {
+                    format!(
+                        "stage {} is being run, or its outputs read, by another build of this \
+                         folder (it holds '{}'): wait for it to finish, or stop it",
+                        stage.id,
+                        own.display()
+                    )
+                })?,
+        ];
+        for (dep, key) in self.input_keys(stage) {
+            let path = lock_path(self.out, &dep);
+            files.push(
+                btf_core::io::try_lock_shared(&path)
+                    .with_context(|| format!("cannot open the lock '{}'", path.display()))?
+                    .with_context(|| {
+                        format!(
+                            "stage {} reads the outputs of stage {dep}, which another build of \
+                             this folder is running now (it holds '{}'): wait for it to \
+                             finish, or stop it",
+                            stage.id,
+                            path.display()
+                        )
+                    })?,
+            );
+            if intact_record(self.out, &dep).is_none_or(|r| r.key != key) {
+                bail!(
+                    "the outputs of stage {dep}, which stage {} reads, were rewritten by \
+                     another build of this folder after this one checked them (its record \
+                     '{}' no longer holds their key): run this build again once the other \
+                     one has finished",
+                    stage.id,
+                    self.record_path(&dep).display()
+                );
+            }
+        }
+        Ok(StageLocks(files))
     }
 
     /// Runs the stages, at most `parallel` at a time, each as soon as the stages it reads
@@ -94,7 +162,7 @@ impl Runner<'_> {
         let exe = std::env::current_exe().context("cannot find the btf binary")?;
         let mut failure: Option<anyhow::Error> = None;
         std::thread::scope(|scope| -> Result<()> {
-            let (tx, rx) = std::sync::mpsc::channel::<(Stage, Result<Record>, std::fs::File)>();
+            let (tx, rx) = std::sync::mpsc::channel::<(Stage, Result<Record>, StageLocks)>();
             let mut running = 0usize;
             loop {
                 let mut i = 0;
@@ -117,9 +185,7 @@ impl Runner<'_> {
                         i = 0;
                         continue;
                     }
-                    // One run of a stage at a time, across jobs and hosts sharing the
-                    // folder: its lock is held until its record is written.
-                    let lock = stage_lock(self.out, &stage)?;
+                    let locks = self.prepare(&stage)?;
                     self.line(&format!("start {}", stage.id));
                     let bar = progress.as_ref().map(|m| {
                         let b = m.add(indicatif::ProgressBar::new_spinner());
@@ -129,24 +195,26 @@ impl Runner<'_> {
                     });
                     let (tx, exe, out, jobs) = (tx.clone(), exe.clone(), self.out, self.jobs);
                     scope.spawn(move || {
-                        let result = execute(&exe, out, jobs, &stage);
+                        let result = execute(&exe, out, jobs, &stage, &locks);
                         if let Some(b) = bar {
                             b.finish_and_clear();
                         }
-                        let _ = tx.send((stage, result, lock));
+                        let _ = tx.send((stage, result, locks));
                     });
                     running += 1;
                 }
                 if running == 0 {
                     break;
                 }
-                let (stage, result, _lock) =
+                // The locks are let go once the record is written (at the end of this turn).
+                let (stage, result, _locks) =
                     rx.recv().context("a stage thread ended without a word")?;
                 running -= 1;
                 self.done += 1;
                 let tag = format!("[{}/{}] {:<18}", self.done, self.total, stage.id);
                 match result {
-                    Ok(record) => {
+                    Ok(mut record) => {
+                        record.inputs = self.input_keys(&stage);
                         write_record(self.out, &stage.id, &record)?;
                         self.line(&format!(
                             "{tag} done in {:.1} s (CPU {:.1} s, peak {:.0} MiB)",
@@ -179,21 +247,30 @@ impl Runner<'_> {
     }
 }
 
-/// The lock of `stage` in `out` (`.build/<stage>.lock`, an `flock`), taken without waiting;
-/// an error when another build holds it (a second job given the same stage).
-fn stage_lock(out: &Path, stage: &Stage) -> Result<std::fs::File> {
-    let path = out.join(".build").join(format!("{}.lock", stage.id));
-    std::fs::create_dir_all(path.parent().unwrap_or(out))?;
-    btf_core::io::try_lock(&path)
-        .with_context(|| format!("cannot open the lock '{}'", path.display()))?
-        .with_context(|| {
-            format!(
-                "stage {} is being run by another build of this folder (it holds '{}'): wait \
-                 for it to finish, or stop it",
-                stage.id,
-                path.display()
-            )
-        })
+/// The lock files a stage runs under (see [`Runner::stage_locks`]), held by the build until
+/// the stage's record is written, and by the stage's process as long as it lives: a build
+/// killed with `kill -9` lets go of them, but its stage, still cleaning up, does not, so a
+/// rerun never starts a second copy of it.
+pub(crate) struct StageLocks(Vec<std::fs::File>);
+
+/// Spawns `cmd` with the lock files `locks` open in the child (the one place a descriptor
+/// of this process is inherited: every other is opened close-on-exec). The handles are made
+/// inheritable only while this spawn runs, under a lock, so a stage started at the same
+/// time by another thread never holds another stage's locks.
+fn spawn_holding(cmd: &mut Command, locks: &StageLocks) -> std::io::Result<std::process::Child> {
+    use rustix::io::{FdFlags, fcntl_getfd, fcntl_setfd};
+    static SPAWNING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one_at_a_time = SPAWNING.lock().unwrap_or_else(|e| e.into_inner());
+    for f in &locks.0 {
+        let flags = fcntl_getfd(f)?;
+        fcntl_setfd(f, flags.difference(FdFlags::CLOEXEC))?;
+    }
+    let child = cmd.spawn();
+    for f in &locks.0 {
+        let flags = fcntl_getfd(f)?;
+        fcntl_setfd(f, flags.union(FdFlags::CLOEXEC))?;
+    }
+    child
 }
 
 /// Runs one stage as a child process of this binary, with its log, and returns its record.
@@ -202,6 +279,7 @@ pub(crate) fn execute(
     out: &Path,
     jobs: Option<usize>,
     stage: &Stage,
+    locks: &StageLocks,
 ) -> Result<Record> {
     let log_path = out.join("logs").join(format!("{}.log", stage.id));
     std::fs::create_dir_all(log_path.parent().unwrap_or(out))?;
@@ -212,14 +290,14 @@ pub(crate) fn execute(
     if let Some(j) = jobs {
         cmd.arg("--jobs").arg(j.to_string());
     }
-    cmd.args(&stage.args).env("BTF_REPORT_USAGE", "1");
-    let start = Instant::now();
-    let child = cmd
+    cmd.args(&stage.args)
+        .env("BTF_REPORT_USAGE", "1")
+        .env(crate::signals::BUILD_PID, std::process::id().to_string())
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .context("cannot start the stage")?;
+        .stderr(std::process::Stdio::piped());
+    let start = Instant::now();
+    let child = spawn_holding(&mut cmd, locks).context("cannot start the stage")?;
     // A SIGINT or SIGTERM to the build is passed on to the stage, which cleans up.
     let pid = child.id();
     crate::signals::track_child(pid);
@@ -259,6 +337,7 @@ pub(crate) fn execute(
         cpu_seconds: cpu,
         peak_rss_mb: rss,
         bench,
+        inputs: BTreeMap::new(),
     })
 }
 

@@ -3,9 +3,14 @@
 //! says what it removed, instead of leaving it for a rerun to find. A `btf build` passes
 //! the signal on to the stage it runs as a child and waits for it to clean up too.
 
+use std::io::Write;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::{Duration, Instant};
+
+/// The variable in a stage process's environment that names the `btf build` that runs it
+/// (its PID): the stage then ends with the build ([`die_with_build`]).
+pub const BUILD_PID: &str = "BTF_BUILD_PID";
 
 /// The stage processes `btf build` runs now, by PID.
 static CHILDREN: Mutex<Vec<u32>> = Mutex::new(Vec::new());
@@ -49,6 +54,29 @@ pub fn track_child(pid: u32) {
 /// Forgets a child process once it has been waited for.
 pub fn untrack_child(pid: u32) {
     children().retain(|&p| p != pid);
+}
+
+/// In a stage process of `btf build` ([`BUILD_PID`] set), asks the kernel for a SIGTERM when
+/// the build ends, however it ends (`kill -9` included), so the stage cleans up and exits
+/// instead of running on unwatched; and exits at once if the build has already ended. Call
+/// it after [`install`], so that the SIGTERM removes what the stage had not finished.
+pub fn die_with_build() {
+    let Some(build) = std::env::var(BUILD_PID)
+        .ok()
+        .and_then(|v| v.parse::<i32>().ok())
+    else {
+        return;
+    };
+    // Linux only; where it fails the stage runs on as before, which is no worse.
+    let _ = rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM));
+    // The build may have ended before the request was made: then no signal will come.
+    if rustix::process::getppid().map(|p| p.as_raw_nonzero().get()) != Some(build) {
+        let _ = writeln!(
+            std::io::stderr(),
+            "btf: the build that started this stage (PID {build}) has ended; stopping"
+        );
+        std::process::exit(128 + signal_hook::consts::SIGTERM);
+    }
 }
 
 /// Starts the thread that handles SIGINT and SIGTERM for the whole process. Without it the
@@ -103,6 +131,9 @@ fn stop(sig: i32) -> ! {
             report += &format!("\n  {} ({:.1} MB)", path.display(), *len as f64 / 1e6);
         }
     }
-    eprintln!("{report}");
+    // Not `eprintln!`: the build that reads this stage's stderr may be gone (it was killed,
+    // hence the signal), and a failed print must not panic here, where the unfinished files'
+    // list is held until exit.
+    let _ = writeln!(std::io::stderr(), "{report}");
     std::process::exit(128 + sig);
 }

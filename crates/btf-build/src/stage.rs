@@ -22,6 +22,10 @@ pub struct Record {
     pub peak_rss_mb: f64,
     /// Its `bench:` fields (and `usage_` ones).
     pub bench: BTreeMap<String, String>,
+    /// The key of each stage whose outputs it read, by stage id, as their records held them
+    /// while it ran: it is up to date only while those records still hold these keys.
+    #[serde(default)]
+    pub inputs: BTreeMap<String, String>,
 }
 
 /// 64-bit FNV-1a: a cache key only has to change when its input does (not resist an
@@ -178,16 +182,30 @@ pub(crate) fn record_path(out: &Path, id: &str) -> PathBuf {
 /// The record of `stage` in `out` if it is up to date: the same key, and every output there
 /// with its recorded size.
 pub(crate) fn valid_record(out: &Path, stage: &Stage) -> Option<Record> {
-    let text = std::fs::read_to_string(record_path(out, &stage.id)).ok()?;
-    let r: Record = toml::from_str(&text).ok()?;
-    let outputs_intact = r.outputs.len() == stage.outputs.len()
+    let r = intact_record(out, &stage.id)?;
+    let same_outputs = r.outputs.len() == stage.outputs.len()
         && r.outputs
             .iter()
             .zip(&stage.outputs)
-            .all(|((p, size), want)| {
-                *p == s(want) && std::fs::metadata(want).is_ok_and(|m| m.len() == *size)
-            });
-    (r.key == stage.key && outputs_intact).then_some(r)
+            .all(|((p, _), want)| *p == s(want));
+    (r.key == stage.key && same_outputs).then_some(r)
+}
+
+/// The record of stage `id` in `out` if every output it names is there with its recorded
+/// size (whatever its key).
+pub(crate) fn intact_record(out: &Path, id: &str) -> Option<Record> {
+    let text = std::fs::read_to_string(record_path(out, id)).ok()?;
+    let r: Record = toml::from_str(&text).ok()?;
+    r.outputs
+        .iter()
+        .all(|(p, size)| std::fs::metadata(p).is_ok_and(|m| m.len() == *size))
+        .then_some(r)
+}
+
+/// Where the lock of stage `id` is kept in `out`: held exclusively while the stage runs and
+/// shared while a stage reads its outputs.
+pub(crate) fn lock_path(out: &Path, id: &str) -> PathBuf {
+    out.join(".build").join(format!("{id}.lock"))
 }
 
 /// Writes `record` as the record of stage `id` in `out` (atomically).

@@ -304,6 +304,7 @@ fn main() -> std::process::ExitCode {
     // messages for lab staff, not bug reports.
     let start = Instant::now();
     signals::install();
+    signals::die_with_build();
     quiet_on_broken_pipe();
     let result = run(Cli::parse());
     if signals::stopping() {

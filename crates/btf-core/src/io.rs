@@ -214,12 +214,24 @@ pub fn lock(path: &Path) -> std::io::Result<File> {
 /// when another process, on this host or another sharing the file system, holds it. Unlike
 /// a PID in a file, this needs no `/proc` of the holder's host and never goes stale.
 pub fn try_lock(path: &Path) -> std::io::Result<Option<File>> {
+    try_flock(path, FlockOperation::NonBlockingLockExclusive)
+}
+
+/// [`try_lock`] shared: any number of holders of the shared lock at once, `None` while one
+/// holds it exclusively (and an exclusive [`try_lock`] is `None` while one holds it
+/// shared). A build reads a stage's outputs under its shared lock, so that no other build
+/// can rerun that stage meanwhile.
+pub fn try_lock_shared(path: &Path) -> std::io::Result<Option<File>> {
+    try_flock(path, FlockOperation::NonBlockingLockShared)
+}
+
+fn try_flock(path: &Path, operation: FlockOperation) -> std::io::Result<Option<File>> {
     let file = std::fs::OpenOptions::new()
         .create(true)
         .truncate(false)
         .write(true)
         .open(path)?;
-    match rustix::fs::flock(&file, FlockOperation::NonBlockingLockExclusive) {
+    match rustix::fs::flock(&file, operation) {
         Ok(()) => Ok(Some(file)),
         Err(rustix::io::Errno::WOULDBLOCK) => Ok(None),
         // A file system without locks: nothing to hold, and nothing another job can hold.

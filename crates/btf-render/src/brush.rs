@@ -138,6 +138,18 @@ impl Drag {
     }
 }
 
+/// Bytes of one texel of a [`DirectionTexture`] (du, dv, s, 0 as f32).
+pub const TEXEL_BYTES: usize = std::mem::size_of::<[f32; 4]>();
+
+/// The most texels a direction texture may hold (4096 x 4096: 256 MiB at 16 bytes a texel;
+/// each side at most 8192). The scene refuses more by name.
+pub const MAX_DIRECTION_TEXELS: u64 = 1 << 24;
+
+/// The bytes the undo steps of a [`DirectionTexture`] may hold (each step is a copy of the
+/// rectangle its stroke changed): past it the oldest are forgotten. Without a bound, a scene
+/// of 40 strokes across an 8192 x 8192 texture held 40 copies of it (over 6 GB).
+pub const UNDO_BUDGET_BYTES: usize = 256 << 20;
+
 /// The direction texture, texel (x, y) covering uv in `[x, x+1) / w x [y, y+1) / h`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DirectionTexture {
@@ -277,7 +289,18 @@ impl DirectionTexture {
             return None;
         }
         self.undo.push((rect, before));
+        // The oldest steps go first past the budget; the last is always kept (a drag
+        // repaints its stroke by undoing it).
+        let mut held: usize = self.undo.iter().map(|(_, t)| t.len() * TEXEL_BYTES).sum();
+        while held > UNDO_BUDGET_BYTES && self.undo.len() > 1 {
+            held -= self.undo.remove(0).1.len() * TEXEL_BYTES;
+        }
         Some(rect)
+    }
+
+    /// How many strokes [`Self::undo`] can still undo.
+    pub fn undo_steps(&self) -> usize {
+        self.undo.len()
     }
 
     /// Undoes the last stroke; returns the rectangle to upload.
@@ -398,6 +421,27 @@ mod tests {
             })
             .all(|i| t.texels[i] == [1.0, 0.0, 0.0, 0.0]);
         assert!(outside);
+    }
+
+    /// Forty strokes across a 1024 x 1024 texture (16 MiB a copy): the undo steps stay
+    /// within their budget, the newest are kept and still undo exactly.
+    #[test]
+    fn undo_steps_stay_within_their_budget() {
+        let mut t = DirectionTexture::new(1024, 1024);
+        let mut states = Vec::new();
+        for i in 0..40 {
+            states.push(t.texels.clone());
+            let y = 0.1 + 0.02 * i as f32;
+            t.paint(&stroke(&[[0.0, y], [1.0, 1.0 - y]], 2.0, 0.5))
+                .unwrap();
+        }
+        let per_step = 1024 * 1024 * TEXEL_BYTES;
+        assert_eq!(t.undo_steps(), UNDO_BUDGET_BYTES / per_step);
+        for i in (40 - t.undo_steps()..40).rev() {
+            t.undo().unwrap();
+            assert!(t.texels == states[i], "undo {i}");
+        }
+        assert!(t.undo().is_none());
     }
 
     #[test]

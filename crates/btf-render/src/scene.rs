@@ -276,10 +276,14 @@ impl Scene {
             ));
         }
         let [dw, dh] = scene.direction_resolution;
-        if dw == 0 || dh == 0 || dw > 8192 || dh > 8192 {
+        let max = crate::brush::MAX_DIRECTION_TEXELS;
+        if dw == 0 || dh == 0 || dw > 8192 || dh > 8192 || dw as u64 * dh as u64 > max {
             return Err(field(
                 "direction_resolution",
-                format!("{dw}x{dh}, expected 1..=8192 each"),
+                format!(
+                    "{dw}x{dh}, expected 1..=8192 each and at most {max} texels in all \
+                     (4096 x 4096)"
+                ),
             ));
         }
         let c = &scene.camera;
@@ -449,6 +453,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let s = scene_with(dir.path(), "", "kind = \"plane\"").unwrap();
         assert_eq!(s.scene.filter, Filter::Mipmap);
+        let big = "direction_resolution = [8192, 2048]";
+        let s = scene_with(dir.path(), big, "kind = \"plane\"").unwrap();
+        assert_eq!(s.scene.direction_resolution, [8192, 2048]);
         assert_eq!(s.scene.tiling, Tiling::Plain);
         let s = scene_with(
             dir.path(),
@@ -471,6 +478,17 @@ mod tests {
             ("", "kind = \"cushion\"\nheight = nan", "mesh.height"),
             ("exposure = nan", "kind = \"plane\"", "exposure"),
             ("exposure = -1.0", "kind = \"plane\"", "exposure"),
+            // 1 GiB of directions (and its undo copies): past the 2^24-texel limit.
+            (
+                "direction_resolution = [8192, 8192]",
+                "kind = \"plane\"",
+                "direction_resolution",
+            ),
+            (
+                "direction_resolution = [8192, 0]",
+                "kind = \"plane\"",
+                "direction_resolution",
+            ),
         ] {
             let e = scene_with(dir.path(), top, mesh).unwrap_err().to_string();
             assert!(

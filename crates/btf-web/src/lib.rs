@@ -15,7 +15,9 @@
 //! README): it serves a fixed list of files, so an HTTP crate would bring more surface than
 //! it takes away. Its limits: at most [`MAX_CONNECTIONS`] connections, each on a thread with
 //! a small stack, and when all are taken the one that has waited longest for its request
-//! head is closed for the newcomer (a slow or idle client can never lock a browser out);
+//! head is closed for the newcomer, or else the slowest reader of an answer (one whose
+//! write has waited over [`SLOW_READER_WAIT`] for it), so neither idle clients nor slow
+//! readers can lock a browser out;
 //! one deadline for the whole request head; heads over 16 KiB answered 431, non-UTF-8 or
 //! malformed ones 400; on a loopback address only loopback `Host`s (DNS rebinding); the
 //! material opened once at start and served from that handle with an `ETag`, so a file
@@ -57,6 +59,13 @@ fn head_deadline() -> Duration {
 
 /// The time one write of the answer may block (a client that stops reading is dropped).
 const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// A reader whose answer's current write has waited this long for it to read is closed for
+/// a newcomer when every connection is taken (the one that has kept its write waiting
+/// longest). A browser on the same machine keeps up with every write; a reader that takes
+/// 2 KB every 8 s keeps a write of 64 KiB waiting for minutes, and its slot for nothing. A
+/// slow reader is never closed while slots are free.
+pub const SLOW_READER_WAIT: Duration = Duration::from_secs(1);
 
 /// The page's files, embedded: (URL path, content type, text).
 const PAGE: [(&str, &str, &str); 12] = [
@@ -181,15 +190,93 @@ struct Shared {
     head_deadline: Duration,
     /// Connections being served now.
     active: AtomicUsize,
-    /// Connections still reading their request head, oldest first, with their ids: the
-    /// first to be closed when every slot is taken.
-    waiting: Mutex<VecDeque<(u64, TcpStream)>>,
+    /// The connections served now, oldest first: the ones to close when every slot is
+    /// taken ([`Shared::evict`]).
+    conns: Mutex<VecDeque<Conn>>,
     next_id: AtomicU64,
 }
 
+/// A connection being served: its id, a handle to close it by, and once its head is read,
+/// what its answer's writes wait for ([`Waits`]).
+struct Conn {
+    id: u64,
+    stream: TcpStream,
+    answer: Option<Arc<Waits>>,
+}
+
+/// When the write an answer is in began (ms after `since`, plus one), 0 between writes.
+struct Waits {
+    since: Instant,
+    writing: AtomicU64,
+}
+
+impl Waits {
+    /// How long the write now under way has waited, if one is.
+    fn waited(&self) -> Option<Duration> {
+        let began = self.writing.load(Ordering::Relaxed).checked_sub(1)?;
+        Some(
+            self.since
+                .elapsed()
+                .saturating_sub(Duration::from_millis(began)),
+        )
+    }
+}
+
 impl Shared {
-    fn waiting(&self) -> std::sync::MutexGuard<'_, VecDeque<(u64, TcpStream)>> {
-        self.waiting.lock().unwrap_or_else(|e| e.into_inner())
+    fn conns(&self) -> std::sync::MutexGuard<'_, VecDeque<Conn>> {
+        self.conns.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Closes one connection for a newcomer, when every slot is taken: the one that has
+    /// waited longest for its request head, or else the reader whose answer's write has
+    /// waited longest for it, past [`SLOW_READER_WAIT`]. Its thread ends at once (its read
+    /// or write fails) and gives the slot back.
+    fn evict(&self) {
+        let mut conns = self.conns();
+        let waiting = conns.iter().position(|c| c.answer.is_none());
+        let slowest = || {
+            conns
+                .iter()
+                .enumerate()
+                .filter_map(|(i, c)| Some((i, c.answer.as_ref()?.waited()?)))
+                .filter(|(_, w)| *w >= SLOW_READER_WAIT)
+                .max_by_key(|(_, w)| *w)
+                .map(|(i, _)| i)
+        };
+        if let Some(i) = waiting.or_else(slowest)
+            && let Some(c) = conns.remove(i)
+        {
+            let _ = c.stream.shutdown(Shutdown::Both);
+        }
+    }
+
+    /// Notes that connection `id` has read its head and writes its answer, timed by `waits`:
+    /// from now on it is closed for a newcomer only as a slow reader.
+    fn answering(&self, id: u64, waits: Arc<Waits>) {
+        if let Some(c) = self.conns().iter_mut().find(|c| c.id == id) {
+            c.answer = Some(waits);
+        }
+    }
+}
+
+/// The answer's stream, timing each write (what [`Shared::evict`] judges a reader by).
+struct Timed<'a> {
+    stream: &'a TcpStream,
+    waits: &'a Waits,
+}
+
+impl Write for Timed<'_> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let w = self.waits;
+        w.writing
+            .store(w.since.elapsed().as_millis() as u64 + 1, Ordering::Relaxed);
+        let n = (&mut &*self.stream).write(buf);
+        w.writing.store(0, Ordering::Relaxed);
+        n
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        (&mut &*self.stream).flush()
     }
 }
 
@@ -201,7 +288,7 @@ struct Slot<'a> {
 
 impl Drop for Slot<'_> {
     fn drop(&mut self) {
-        self.shared.waiting().retain(|(id, _)| *id != self.id);
+        self.shared.conns().retain(|c| c.id != self.id);
         self.shared.active.fetch_sub(1, Ordering::SeqCst);
     }
 }
@@ -222,7 +309,7 @@ pub fn web(a: &WebArgs) -> Result<()> {
         loopback_only,
         head_deadline: head_deadline(),
         active: AtomicUsize::new(0),
-        waiting: Mutex::new(VecDeque::new()),
+        conns: Mutex::new(VecDeque::new()),
         next_id: AtomicU64::new(0),
     });
     println!(
@@ -273,15 +360,12 @@ fn write_site(site: &Site, dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Takes a connection slot for `stream` (closing the connection that has waited longest
-/// for its head when all are taken) and serves it on a thread of its own; answers 503 when
-/// no slot can be had or no thread started.
+/// Takes a connection slot for `stream` (closing one for it when all are taken:
+/// [`Shared::evict`]) and serves it on a thread of its own; answers 503 when no slot can be
+/// had or no thread started.
 fn accept(shared: &Arc<Shared>, stream: TcpStream) {
     if shared.active.load(Ordering::SeqCst) >= MAX_CONNECTIONS {
-        // Close the oldest that is still sending its head; its thread ends at once.
-        if let Some((_, oldest)) = shared.waiting().pop_front() {
-            let _ = oldest.shutdown(Shutdown::Both);
-        }
+        shared.evict();
         let waited = Instant::now();
         while shared.active.load(Ordering::SeqCst) >= MAX_CONNECTIONS
             && waited.elapsed() < Duration::from_millis(100)
@@ -295,7 +379,11 @@ fn accept(shared: &Arc<Shared>, stream: TcpStream) {
     }
     let id = shared.next_id.fetch_add(1, Ordering::SeqCst);
     match stream.try_clone() {
-        Ok(clone) => shared.waiting().push_back((id, clone)),
+        Ok(clone) => shared.conns().push_back(Conn {
+            id,
+            stream: clone,
+            answer: None,
+        }),
         Err(_) => {
             shared.active.fetch_sub(1, Ordering::SeqCst);
             return busy(stream);
@@ -317,7 +405,7 @@ fn accept(shared: &Arc<Shared>, stream: TcpStream) {
             let _ = serve(stream, &slot);
         });
     if started.is_err() {
-        shared.waiting().retain(|(i, _)| *i != id);
+        shared.conns().retain(|c| c.id != id);
         shared.active.fetch_sub(1, Ordering::SeqCst);
         if let Ok(s) = spare {
             busy(s);
@@ -498,9 +586,17 @@ fn serve(stream: TcpStream, slot: &Slot) -> std::io::Result<()> {
     let shared = slot.shared;
     stream.set_write_timeout(Some(WRITE_TIMEOUT))?;
     let head = read_head(&stream, shared.head_deadline);
-    // Past its head a connection is no longer the first to go for a newcomer.
-    shared.waiting().retain(|(id, _)| *id != slot.id);
-    let mut out = std::io::BufWriter::new(&stream);
+    // Past its head a connection is no longer the first to go for a newcomer: only as a
+    // slow reader of its answer.
+    let waits = Arc::new(Waits {
+        since: Instant::now(),
+        writing: AtomicU64::new(0),
+    });
+    shared.answering(slot.id, waits.clone());
+    let mut out = std::io::BufWriter::new(Timed {
+        stream: &stream,
+        waits: &waits,
+    });
     let head = match head {
         Ok(bytes) => parse_head(&bytes),
         Err(NoHead::Gone) => return Ok(()),

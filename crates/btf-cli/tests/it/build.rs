@@ -148,6 +148,18 @@ fn each_setting_reruns_exactly_the_stages_after_it_and_a_kill_resumes() {
     assert!(again.contains("nothing to do"), "{again}");
     // A memory budget cannot change an output: still nothing.
     assert!(build(&cfg, &a, &["--memory-budget", "64MiB"]).contains("nothing to do"));
+    // Killed after the last stage, before the report's record: the rerun writes the report
+    // again and says so (it used to say "nothing to do" over a report of another build).
+    std::fs::remove_file(a.join(".build/report.toml")).unwrap();
+    std::fs::write(a.join("report.md"), "a report of another build\n").unwrap();
+    let again = build(&cfg, &a, &[]);
+    assert!(again.contains("report             written"), "{again}");
+    assert!(
+        again.contains("the report was missing or out of date"),
+        "{again}"
+    );
+    let rewritten = std::fs::read_to_string(a.join("report.md")).unwrap();
+    assert!(rewritten.contains("| resample.along |"), "{rewritten}");
 
     // Component counts: compression, merge and previews; not synthesis, resampling or the
     // sweep (whose components are its own).

@@ -446,6 +446,68 @@ fn btf_web_under_load_stays_up_bounded_and_serves_correct_bytes() {
     assert!(count("431") > 0 && count("408") + count("closed") > 0);
 }
 
+/// 64 clients each asking for the whole material and reading 2 KB of it every 2 s (slow
+/// readers, not slow senders: their heads came at once) used to hold every slot for as long
+/// as they read, and a browser got 503 all that time. Now, when every slot is taken, the
+/// slowest reader (below 1 MiB/s after its first second) is closed for the newcomer.
+#[test]
+fn slow_readers_of_the_material_never_lock_a_browser_out() {
+    let dir = tempfile::tempdir().unwrap();
+    // Larger than the socket buffers on both sides, so an answer waits on its reader.
+    let (_, bytes) = material(dir.path(), 48 << 20);
+    let server = Server::start(dir.path(), "127.0.0.1", 2000);
+    let port = server.port();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let readers: Vec<_> = (0..64)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+                s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+                let request = format!("GET /m.material HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n");
+                s.write_all(request.as_bytes()).unwrap();
+                let mut chunk = [0u8; 2048];
+                while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+                    if matches!(s.read(&mut chunk), Ok(0) | Err(_)) {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_secs(2));
+                }
+            })
+        })
+        .collect();
+    // Every slot taken by a reader past its grace second.
+    std::thread::sleep(Duration::from_millis(2500));
+    let began = Instant::now();
+    let mut tries = 0;
+    let answer = loop {
+        tries += 1;
+        let (h, body) = get(port, "/m.material", "Range: bytes=1000-66535\r\n");
+        if h.starts_with("HTTP/1.1 206") {
+            break body;
+        }
+        assert!(h.is_empty() || h.starts_with("HTTP/1.1 503"), "{h}");
+        assert!(
+            began.elapsed() < Duration::from_secs(5),
+            "the browser got no answer in 5 s beside 64 slow readers ({tries} tries: {h:?})"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let waited = began.elapsed();
+    assert_eq!(answer, bytes[1000..66536]);
+    let (h, _) = get(port, "/index.html", "");
+    assert!(h.starts_with("HTTP/1.1 200"), "{h}");
+    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    for r in readers {
+        r.join().unwrap();
+    }
+    eprintln!(
+        "slow readers: a browser answered in {:.2} s ({tries} tries) beside 64 readers of 2 KB \
+         every 2 s",
+        waited.as_secs_f64()
+    );
+}
+
 /// A capture manifest (the committed lab example, images not included) with `table` as its
 /// `[height_map]`, in `dir`.
 fn manifest_with_map(dir: &Path, table: &str) -> std::path::PathBuf {

@@ -8,6 +8,7 @@ mod brushing;
 mod build;
 mod cli;
 mod compress;
+mod concurrency;
 mod configs;
 mod field_walk;
 mod fuzz_corpus;
