@@ -64,15 +64,16 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     let out = a.out;
     let _folder = folder_lock(out, whole && a.only.is_none())?;
     if let Some(studio) = &studio {
-        std::fs::create_dir_all(out.join("scenes"))?;
+        create_dir(&out.join("scenes"))?;
         btf_render::envmap::write_studio(studio, STUDIO_SIZE[0], STUDIO_SIZE[1])
             .map_err(anyhow::Error::msg)?;
     }
     for (path, text) in &scene_files {
-        btf_core::io::write_bytes_atomically(path, text.as_bytes())?;
+        btf_core::io::write_bytes_atomically(path, text.as_bytes())
+            .with_context(|| format!("cannot write the scene '{}'", path.display()))?;
     }
-    std::fs::create_dir_all(out.join("sweep"))?;
-    std::fs::create_dir_all(out.join("previews"))?;
+    create_dir(&out.join("sweep"))?;
+    create_dir(&out.join("previews"))?;
     dependencies(&mut stages, &description.states[description.initial()].name);
     if let Some(only) = a.only {
         stages = only_kinds(stages, only);
@@ -194,6 +195,12 @@ pub fn build(a: &BuildArgs) -> Result<()> {
     println!("previews: {}", out.join("previews").display());
     println!("report:   {}", report.display());
     Ok(())
+}
+
+/// `create_dir_all`, its error naming the folder (a full disk at the start of a build used
+/// to say only "No space left on device").
+pub(crate) fn create_dir(dir: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create '{}'", dir.display()))
 }
 
 /// The lock of the whole output folder (`.build/build.lock`), held until the build ends:

@@ -87,7 +87,8 @@ pub fn write(i: &Inputs) -> Result<()> {
     btf_core::io::write_bytes_atomically(
         &i.out.join("report.json"),
         serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
+    )
+    .with_context(|| format!("cannot write '{}'", i.out.join("report.json").display()))?;
     btf_core::io::write_bytes_atomically(&i.out.join("report.md"), md.as_bytes())
         .with_context(|| format!("cannot write '{}'", i.out.join("report.md").display()))?;
     Ok(())
@@ -413,7 +414,8 @@ fn sweep_section(i: &Inputs, md: &mut String) -> Result<Vec<Point>> {
         }
     }
     if !sweep.is_empty() {
-        btf_core::io::write_bytes_atomically(&i.out.join("sweep.csv"), csv.as_bytes())?;
+        btf_core::io::write_bytes_atomically(&i.out.join("sweep.csv"), csv.as_bytes())
+            .with_context(|| format!("cannot write '{}'", i.out.join("sweep.csv").display()))?;
         let series = |name: &str, pick: fn(&Point) -> Option<f64>| Series {
             name: name.into(),
             points: sweep

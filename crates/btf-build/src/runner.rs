@@ -68,6 +68,7 @@ impl Runner<'_> {
         if !self.force
             && let Some(r) = self.valid_record(stage)
             && r.inputs == self.input_keys(stage)
+            && r.content == content_of(stage)
         {
             return Ok(Some(r));
         }
@@ -108,7 +109,7 @@ impl Runner<'_> {
     /// in between.
     fn stage_locks(&self, stage: &Stage) -> Result<StageLocks> {
         let own = lock_path(self.out, &stage.id);
-        std::fs::create_dir_all(own.parent().unwrap_or(self.out))?;
+        crate::create_dir(own.parent().unwrap_or(self.out))?;
         let mut files = vec![
             btf_core::io::try_lock(&own)
                 .with_context(|| format!("cannot open the lock '{}'", own.display()))?
@@ -215,6 +216,7 @@ impl Runner<'_> {
                 match result {
                     Ok(mut record) => {
                         record.inputs = self.input_keys(&stage);
+                        record.content = content_of(&stage);
                         write_record(self.out, &stage.id, &record)?;
                         self.line(&format!(
                             "{tag} done in {:.1} s (CPU {:.1} s, peak {:.0} MiB)",
@@ -282,7 +284,7 @@ pub(crate) fn execute(
     locks: &StageLocks,
 ) -> Result<Record> {
     let log_path = out.join("logs").join(format!("{}.log", stage.id));
-    std::fs::create_dir_all(log_path.parent().unwrap_or(out))?;
+    crate::create_dir(log_path.parent().unwrap_or(out))?;
     stage
         .write_given()
         .with_context(|| format!("cannot write the input of stage {}", stage.id))?;
@@ -306,23 +308,37 @@ pub(crate) fn execute(
     let output = output.context("cannot wait for the stage")?;
     let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
     let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
-    btf_core::io::write_bytes_atomically(
+    let logged = btf_core::io::write_bytes_atomically(
         &log_path,
         format!("$ btf {}\n{stdout}{stderr}", stage.args.join(" ")).as_bytes(),
-    )?;
+    );
     if !output.status.success() {
+        // The stage's own error first: a full disk fails the stage and then its log.
         let last = stderr
             .lines()
             .rev()
             .find(|l| l.starts_with("error:"))
             .unwrap_or("(no error message)");
+        let log = match &logged {
+            Ok(()) => format!("full log: {}", log_path.display()),
+            Err(e) => format!(
+                "its log could not be written ('{}': {e})",
+                log_path.display()
+            ),
+        };
         bail!(
-            "stage {} failed ({}): {last}\n  full log: {}",
+            "stage {} failed ({}): {last}\n  {log}",
             stage.id,
-            output.status,
-            log_path.display()
+            output.status
         );
     }
+    logged.with_context(|| {
+        format!(
+            "stage {}: cannot write its log '{}'",
+            stage.id,
+            log_path.display()
+        )
+    })?;
     let bench = crate::bench_line::parse(&stdout);
     let (wall, cpu, rss) = cpu_and_rss(&bench);
     let outputs = output_sizes(stage)?;
@@ -337,8 +353,21 @@ pub(crate) fn execute(
         cpu_seconds: cpu,
         peak_rss_mb: rss,
         bench,
-        inputs: BTreeMap::new(),
+        ..Record::default()
     })
+}
+
+/// A fingerprint of what `stage` wrote that its declared outputs' sizes do not show, `None`
+/// where they show it all: a synthesis declares its manifest, and its images are known only
+/// from it (an image replaced or deleted must rerun the synthesis, not pass as up to date).
+/// A capture that cannot be read has none, so its record never matches.
+fn content_of(stage: &Stage) -> Option<String> {
+    let manifest = stage.outputs.first()?;
+    stage
+        .id
+        .starts_with("synth.")
+        .then(|| crate::plan::capture_fingerprint(manifest).ok())
+        .flatten()
 }
 
 /// Removes what a killed earlier run of this stage left under temporary names (every output

@@ -108,7 +108,7 @@ pub fn slurm(a: &BuildArgs, sl: &SlurmArgs) -> Result<()> {
         .collect();
     let synthetic = by_id.keys().any(|id| id.starts_with("synth."));
     let dir = out.join("slurm");
-    std::fs::create_dir_all(dir.join("logs"))?;
+    crate::create_dir(&dir.join("logs"))?;
     for path in [exe.as_path(), &config, &out].into_iter().chain(a.scratch) {
         carried_by_sbatch(path)?;
     }
@@ -404,7 +404,8 @@ fn sbatch_words(args: &str) -> Result<Vec<String>> {
 }
 
 fn write_script(path: &Path, header: &str, body: &str) -> Result<()> {
-    btf_core::io::write_bytes_atomically(path, format!("{header}{body}").as_bytes())?;
+    btf_core::io::write_bytes_atomically(path, format!("{header}{body}").as_bytes())
+        .with_context(|| format!("cannot write '{}'", path.display()))?;
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(
         path,
@@ -623,7 +624,8 @@ fn submit(dir: &Path, jobs: &[Job], needed: &[Vec<usize>], bands: &[Band]) -> Re
         ids.insert(j.name.clone(), id.clone());
         order.push(id);
     }
-    btf_core::io::write_bytes_atomically(&submitted_path, order.join(" ").as_bytes())?;
+    btf_core::io::write_bytes_atomically(&submitted_path, order.join(" ").as_bytes())
+        .with_context(|| format!("cannot write '{}'", submitted_path.display()))?;
     let list = order.join(",");
     println!("watch: squeue -j {list}");
     println!(

@@ -26,6 +26,10 @@ pub struct Record {
     /// while it ran: it is up to date only while those records still hold these keys.
     #[serde(default)]
     pub inputs: BTreeMap<String, String>,
+    /// A fingerprint of what the stage wrote beyond its declared outputs' sizes, where they
+    /// do not show it: a synthesis's every image (size and mtime) beside its manifest.
+    #[serde(default)]
+    pub content: Option<String>,
 }
 
 /// 64-bit FNV-1a: a cache key only has to change when its input does (not resist an
@@ -146,11 +150,13 @@ impl Stage {
 
     /// Writes the part of the config this stage is given where its arguments name it.
     pub(crate) fn write_given(&self) -> anyhow::Result<()> {
+        use anyhow::Context;
         if let Some(g) = &self.given {
             if let Some(dir) = g.file.parent() {
-                std::fs::create_dir_all(dir)?;
+                crate::create_dir(dir)?;
             }
-            btf_core::io::write_bytes_atomically(&g.file, g.text.as_bytes())?;
+            btf_core::io::write_bytes_atomically(&g.file, g.text.as_bytes())
+                .with_context(|| format!("cannot write '{}'", g.file.display()))?;
         }
         Ok(())
     }
@@ -212,7 +218,7 @@ pub(crate) fn lock_path(out: &Path, id: &str) -> PathBuf {
 pub(crate) fn write_record(out: &Path, id: &str, record: &Record) -> anyhow::Result<()> {
     use anyhow::Context;
     let path = record_path(out, id);
-    std::fs::create_dir_all(path.parent().unwrap_or(out))?;
+    crate::create_dir(path.parent().unwrap_or(out))?;
     let text = toml::to_string(record).context("record serializes")?;
     btf_core::io::write_bytes_atomically(&path, text.as_bytes())
         .with_context(|| format!("cannot write '{}'", path.display()))

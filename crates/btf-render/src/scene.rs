@@ -97,6 +97,50 @@ pub struct Camera {
     pub fov_deg: f32,
 }
 
+impl Light {
+    /// The first field of this light that no renderer can use (non-finite, negative, a zero
+    /// direction), with what is expected: a NaN irradiance used to reach the frame and be
+    /// reported as a bug.
+    fn bad_field(&self) -> Option<(&'static str, String)> {
+        let rgb = |name: &'static str, v: &[f32; 3]| {
+            (!v.iter().all(|c| c.is_finite() && *c >= 0.0))
+                .then(|| (name, format!("{v:?}, expected finite values of 0 or more")))
+        };
+        match self {
+            Light::Directional {
+                direction,
+                irradiance,
+            } => {
+                let d = Vec3::from(*direction);
+                if !(d.is_finite() && d.length() > 1e-6) {
+                    return Some((
+                        "direction",
+                        format!("{direction:?}, expected a finite, non-zero vector"),
+                    ));
+                }
+                rgb("irradiance", irradiance)
+            }
+            Light::Point {
+                position,
+                intensity,
+            } => {
+                if !position.iter().all(|c| c.is_finite()) {
+                    return Some(("position", format!("{position:?}, expected finite values")));
+                }
+                rgb("intensity", intensity)
+            }
+            Light::Environment { scale, .. } => {
+                (!(scale.is_finite() && *scale >= 0.0)).then(|| {
+                    (
+                        "scale",
+                        format!("{scale}, expected a finite value of 0 or more"),
+                    )
+                })
+            }
+        }
+    }
+}
+
 fn z_up() -> [f32; 3] {
     [0.0, 0.0, 1.0]
 }
@@ -341,6 +385,20 @@ impl Scene {
         if scene.lights.is_empty() {
             return Err(field("lights", "a scene needs at least one light".into()));
         }
+        for (i, light) in scene.lights.iter().enumerate() {
+            if let Some((name, message)) = light.bad_field() {
+                return Err(field(&format!("lights[{i}].{name}"), message));
+            }
+        }
+        if !scene.background.iter().all(|v| v.is_finite() && *v >= 0.0) {
+            return Err(field(
+                "background",
+                format!(
+                    "{:?}, expected finite values of 0 or more",
+                    scene.background
+                ),
+            ));
+        }
         for (i, s) in scene.strokes.iter().enumerate() {
             if !(s.radius.is_finite() && s.radius > 0.0) {
                 return Err(field(
@@ -448,6 +506,55 @@ mod tests {
         Scene::load(&path)
     }
 
+    /// A light no renderer can use is refused by its field (a NaN irradiance used to reach
+    /// the frame, and `btf render` called it a bug).
+    #[test]
+    fn bad_light_fields_are_named_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scene.toml");
+        for (light, needle) in [
+            (
+                "kind = \"directional\"\ndirection = [0.0, 0.0, 1.0]\nirradiance = [nan, 1.0, 1.0]",
+                "lights[1].irradiance",
+            ),
+            (
+                "kind = \"directional\"\ndirection = [0.0, 0.0, 1.0]\nirradiance = [1.0, -1.0, 1.0]",
+                "lights[1].irradiance",
+            ),
+            (
+                "kind = \"directional\"\ndirection = [0.0, 0.0, 0.0]",
+                "lights[1].direction",
+            ),
+            (
+                "kind = \"point\"\nposition = [0.0, inf, 1.0]",
+                "lights[1].position",
+            ),
+            (
+                "kind = \"point\"\nposition = [0.0, 0.0, 1.0]\nintensity = [1.0, 1.0, nan]",
+                "lights[1].intensity",
+            ),
+            (
+                "kind = \"environment\"\npath = \"sky.exr\"\nscale = nan",
+                "lights[1].scale",
+            ),
+        ] {
+            std::fs::write(
+                &path,
+                format!(
+                    "material = \"m.material\"\n[mesh]\nkind = \"plane\"\n[camera]\n\
+                     position = [0.0, -2.0, 2.0]\n[[lights]]\nkind = \"directional\"\n\
+                     direction = [0.0, 0.0, 1.0]\n[[lights]]\n{light}\n"
+                ),
+            )
+            .unwrap();
+            let e = Scene::load(&path).unwrap_err().to_string();
+            assert!(
+                e.contains(needle) && e.contains("scene.toml"),
+                "{needle}: {e}"
+            );
+        }
+    }
+
     #[test]
     fn sampling_fields_parse_and_bad_values_are_named_errors() {
         let dir = tempfile::tempdir().unwrap();
@@ -478,6 +585,11 @@ mod tests {
             ("", "kind = \"cushion\"\nheight = nan", "mesh.height"),
             ("exposure = nan", "kind = \"plane\"", "exposure"),
             ("exposure = -1.0", "kind = \"plane\"", "exposure"),
+            (
+                "background = [0.0, nan, 0.0]",
+                "kind = \"plane\"",
+                "background",
+            ),
             // 1 GiB of directions (and its undo copies): past the 2^24-texel limit.
             (
                 "direction_resolution = [8192, 8192]",

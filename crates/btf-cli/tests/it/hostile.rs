@@ -704,6 +704,78 @@ fn outputs_take_the_umask() {
     }
 }
 
+/// `btf web M --out DIR` under umask 022, served by Python's `http.server` running as
+/// `nobody` (as nginx or Apache run as their own user): the page and the material are
+/// served. Every output used to be 0600, and such a server answered 404 for each. Needs
+/// root (to start the server as another user) and `/usr/bin/python3`; elsewhere the modes
+/// alone are checked (`outputs_take_the_umask`), and this says so.
+#[test]
+fn a_static_site_is_served_by_a_server_running_as_another_user() {
+    use std::os::unix::fs::PermissionsExt;
+    let python = Path::new("/usr/bin/python3");
+    if !rustix::process::geteuid().is_root() || !python.exists() {
+        eprintln!(
+            "skipped: serving as nobody needs root and /usr/bin/python3 (the modes are \
+             checked by outputs_take_the_umask)"
+        );
+        return;
+    }
+    let shared = common::shared_material();
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+    let site = dir.path().join("site");
+    let out = Command::new("sh")
+        .args(["-c", "umask 022 && \"$0\" web \"$1\" --out \"$2\""])
+        .arg(env!("CARGO_BIN_EXE_btf"))
+        .arg(&shared.material)
+        .arg(&site)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let mut server = Command::new("setpriv")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+        .arg(python)
+        .args([
+            "-u",
+            "-m",
+            "http.server",
+            "0",
+            "--bind",
+            "127.0.0.1",
+            "--directory",
+        ])
+        .arg(&site)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(server.stdout.take().unwrap()),
+        &mut line,
+    )
+    .unwrap();
+    // "Serving HTTP on 127.0.0.1 port 45678 (http://127.0.0.1:45678/) ..."
+    let port: Option<u16> = line
+        .split_whitespace()
+        .skip_while(|w| *w != "port")
+        .nth(1)
+        .and_then(|p| p.parse().ok());
+    let served = port.map(|port| {
+        let name = shared.material.file_name().unwrap().to_str().unwrap();
+        (
+            get(port, "/index.html", ""),
+            get(port, &format!("/{name}"), ""),
+        )
+    });
+    let _ = server.kill();
+    let _ = server.wait();
+    let ((page, _), (head, body)) = served.unwrap_or_else(|| panic!("no port in {line:?}"));
+    assert!(page.starts_with("HTTP/1.0 200"), "{page}");
+    assert!(head.starts_with("HTTP/1.0 200"), "{head}");
+    assert!(body == std::fs::read(&shared.material).unwrap());
+}
+
 /// Files that are not regular files are refused by name before they are opened (a FIFO
 /// blocked merge and `btf recolour`; `/dev/zero` as a DFMF file grew to 4.2 GB), and outputs
 /// that would overwrite their input are refused, leaving the input as it was.
@@ -944,4 +1016,112 @@ fn stages_without_the_merge_write_no_report_and_succeed() {
     assert!(!t.contains("os error"), "{t}");
     assert!(out.join("capture/along/manifest.toml").exists());
     assert!(!out.join("report.md").exists());
+}
+
+/// A synthetic capture's image replaced (same size, new bytes) or deleted: the synthesis
+/// reruns. Its record used to hold the manifest's size only, so the build said "up to date"
+/// and resampled a capture it had not made (or failed on the missing image).
+#[test]
+fn a_synthetic_capture_changed_by_hand_is_synthesized_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::default_at_16(dir.path(), "velvet.toml", |t| {
+        t.replace("turntable_steps = 4", "turntable_steps = 1")
+    });
+    let out = dir.path().join("out");
+    let build = || {
+        let o = btf(&[
+            "build",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--state",
+            "along",
+            "--stages",
+            "synth",
+        ]);
+        let t = text(&o);
+        assert!(o.status.success(), "{t}");
+        t
+    };
+    build();
+    assert!(build().contains("synth.along        up to date"));
+    let images: Vec<_> = std::fs::read_dir(out.join("capture/along/rot00/cam00"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "exr"))
+        .collect();
+    assert!(images.len() > 2, "{images:?}");
+    // The same size, one byte of its last pixel changed.
+    let mut bytes = std::fs::read(&images[0]).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x55;
+    std::fs::write(&images[0], &bytes).unwrap();
+    assert!(build().contains("synth.along        done"));
+    std::fs::remove_file(&images[1]).unwrap();
+    assert!(build().contains("synth.along        done"));
+    assert!(images[1].exists());
+    assert!(build().contains("synth.along        up to date"));
+}
+
+/// A full disk at the start of a build, at several fill levels (so it fails at different
+/// writes: the scenes, a stage's input, an image, the log): every error names the file, and
+/// a stage's failure names the stage. One used to say only "No space left on device". Needs
+/// root to mount a small tmpfs; elsewhere it is skipped with a note.
+#[test]
+fn a_full_disk_names_the_file_and_the_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let fs = dir.path().join("fs");
+    std::fs::create_dir(&fs).unwrap();
+    let mounted = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=256k", "tmpfs"])
+        .arg(&fs)
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("skipped: mounting a small tmpfs needs root");
+        return;
+    }
+    struct Unmount<'a>(&'a Path);
+    impl Drop for Unmount<'_> {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg(self.0).status();
+        }
+    }
+    let _unmount = Unmount(&fs);
+    let config = common::default_at_16(dir.path(), "velvet.toml", |t| {
+        t.replace("turntable_steps = 4", "turntable_steps = 1")
+    });
+    let mut stages_named = 0;
+    for free_kib in [0u64, 8, 56, 120] {
+        for e in std::fs::read_dir(&fs).unwrap() {
+            let p = e.unwrap().path();
+            let _ = std::fs::remove_dir_all(&p).or_else(|_| std::fs::remove_file(&p));
+        }
+        // Fill all but `free_kib` (the last write stops where the disk is full).
+        let fill = vec![0u8; ((256 - free_kib) << 10) as usize];
+        let _ = std::fs::write(fs.join("fill"), &fill);
+        let out = fs.join("out");
+        let o = btf(&[
+            "build",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--state",
+            "along",
+            "--stages",
+            "synth",
+        ]);
+        let t = text(&o);
+        assert!(!o.status.success(), "{free_kib} KiB free: {t}");
+        let error = t.lines().find(|l| l.starts_with("error:")).unwrap_or("");
+        assert!(error.contains("No space left"), "{free_kib} KiB free: {t}");
+        assert!(
+            error.contains(&format!("'{}", fs.display())),
+            "{free_kib} KiB free: no file named: {t}"
+        );
+        assert!(!t.contains("panicked"), "{t}");
+        stages_named += error.contains("stage synth.along") as usize;
+    }
+    assert!(stages_named > 0, "no failure named the stage");
 }
