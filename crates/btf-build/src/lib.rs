@@ -523,6 +523,41 @@ mod tests {
         assert_eq!(count(&relief, "synth."), 3, "{relief:?}");
     }
 
+    /// A device file named by `synthetic.capture.device` is keyed by its content: one LED's
+    /// intensity changed reruns every synthesis (it used to be keyed by its name only).
+    #[test]
+    fn a_device_files_content_is_in_the_synthesis_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let device = std::fs::read_to_string(root.join("configs/devices/dome2.toml")).unwrap();
+        let text = std::fs::read_to_string(root.join("configs/materials/velvet-default.toml"))
+            .unwrap()
+            .replace("device = \"dome2\"", "device = \"dev.toml\"");
+        let config = dir.path().join("m.toml");
+        std::fs::write(&config, text).unwrap();
+        let out = dir.path().join("out");
+        let keys = |device: &str| -> BTreeMap<String, String> {
+            std::fs::write(dir.path().join("dev.toml"), device).unwrap();
+            let args = whole_build(&config, &out);
+            plan(&args, Versions::CURRENT)
+                .unwrap()
+                .keys()
+                .into_iter()
+                .collect()
+        };
+        let base = keys(&device);
+        assert_eq!(base, keys(&device));
+        let one_led = device.replacen(
+            "intensity_rgb = [902500.0,",
+            "intensity_rgb = [902501.0,",
+            1,
+        );
+        assert_ne!(one_led, device);
+        let ids = changed(&base, &keys(&one_led));
+        let synth = ids.iter().filter(|i| i.starts_with("synth.")).count();
+        assert_eq!(synth, 3, "{ids:?}");
+    }
+
     #[test]
     fn bands_from_two_splits_still_cover_the_rows() {
         // Sorted by start: an old split into 0..8 and 8..12 beside a new 0..5, 5..11, 11..16;
