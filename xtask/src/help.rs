@@ -31,12 +31,15 @@ Commands:
         The default material on a sample with relief (waves of 1 and 2 mm) against the
         flat sample: error per view ring through the height map and with the flat
         assumption, samples the relief hides, and the run time of both at 64 x 64.
-  bench resample [--full]
+  bench resample [--full] [--measured]
         The resampling ablation: the 'along' state of the default and the shiny material
         (configs/materials/velvet-shiny.toml) captured with 4, 12 and 24 turntable steps,
         resampled with every interpolation method (the separable baseline, each new part
         alone, all together, and the other blended quantities), and with sensor noise at 4
-        steps; writes target/bench-resample/report.md and .csv (seconds, time per image
+        steps; then the four materials measured by a gonio-photometer
+        (configs/materials/rgl-*.toml) at 4, 12 and 24 steps with the baseline, each rule
+        of the default alone and the default (--measured: those alone, into
+        target/bench-resample-measured/); writes target/bench-resample/report.md and .csv (seconds, time per image
         against the baseline of the same capture, relative RMSE against the analytic truth
         overall, central, edge, per view and light ring, reciprocity residual), rings.csv,
         floor.md (where the error comes from: btf resample-floor) and one error-against-

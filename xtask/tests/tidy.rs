@@ -162,16 +162,18 @@ fn test_data_is_small_and_documented() {
     let readme = std::fs::read_to_string(dir.join("README.md"))
         .expect("testdata/README.md documents the fixtures");
     let mut files = Vec::new();
-    for ext in ["toml", "exr", "png", "btf", "txt", "bin"] {
+    for ext in ["toml", "exr", "png", "btf", "txt", "bin", "bsdf"] {
         files_with_ext(&dir, ext, &mut files);
     }
     let total: u64 = files
         .iter()
         .map(|f| std::fs::metadata(f).unwrap().len())
         .sum();
+    // 2 MB of fixtures of our own, and the four measured BRDFs of the RGL database
+    // (0.66 MB each, CC0): the one real reflectance the simulator renders.
     assert!(
-        total < 2_000_000,
-        "testdata holds {total} bytes; the budget is 2 MB"
+        total < 4_700_000,
+        "testdata holds {total} bytes; the budget is 4.7 MB"
     );
     for f in &files {
         let rel = f.strip_prefix(&dir).unwrap().display().to_string();

@@ -63,6 +63,7 @@ pub fn synth(
         given.synthetic.capture.device = file.to_string_lossy().into_owned();
         keyed.synthetic.capture.device = format!("file {fingerprint}");
     }
+    measured_by_content(config_path, &mut given, &mut keyed)?;
     Ok(ConfigInput {
         file: input_path(out, &format!("synth.{}", state.name)),
         text: toml::to_string(&given).context("a synthetic config serializes")?,
@@ -105,17 +106,50 @@ pub fn merge(
 /// A render from the analytic truth (`btf render --truth`): the synthetic section, which
 /// holds the model (the truth renders read its material, states and sample), under the
 /// material's name. Not the description, the states' brush angles or `[build]`.
-pub fn truth(out: &Path, id: &str, config: &MaterialConfig) -> Result<ConfigInput> {
-    let given = synthetic_part(config);
+pub fn truth(
+    config_path: &Path,
+    out: &Path,
+    id: &str,
+    config: &MaterialConfig,
+) -> Result<ConfigInput> {
+    let mut given = synthetic_part(config);
     // The truth reads no device (the config's check does not resolve it either), so the
     // device is left as written and out of the key.
     let mut keyed = given.clone();
     keyed.synthetic.capture.device = String::new();
+    measured_by_content(config_path, &mut given, &mut keyed)?;
     Ok(ConfigInput {
         file: input_path(out, id),
         text: toml::to_string(&given).context("a synthetic config serializes")?,
         key: toml::to_string(&keyed).context("a synthetic config serializes")?,
     })
+}
+
+/// A measured material's file: given by absolute path (the stage reads its config from
+/// `.build/inputs/`), keyed by its content (another file of the same name reruns the stage).
+fn measured_by_content(
+    config_path: &Path,
+    given: &mut MaterialConfig,
+    keyed: &mut MaterialConfig,
+) -> Result<()> {
+    use btf_synth::config::MaterialSpec;
+    let Some(file) = given.measured_file(base_dir(config_path)) else {
+        return Ok(());
+    };
+    let file = std::path::absolute(file)?;
+    let fingerprint = file_fingerprint(&file).with_context(|| {
+        format!(
+            "'{}': field `synthetic.material.file`",
+            config_path.display()
+        )
+    })?;
+    if let MaterialSpec::Measured(m) = &mut given.synthetic.material {
+        m.file = file.to_string_lossy().into_owned();
+    }
+    if let MaterialSpec::Measured(m) = &mut keyed.synthetic.material {
+        m.file = format!("file {fingerprint}");
+    }
+    Ok(())
 }
 
 /// The config's name and synthetic section alone.

@@ -558,6 +558,55 @@ mod tests {
         assert_eq!(synth, 3, "{ids:?}");
     }
 
+    /// A measured material's file is keyed by its content too: another file under the same
+    /// name reruns the synthesis and every render of the truth.
+    #[test]
+    fn a_measured_materials_file_content_is_in_the_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let brdf = std::fs::read(root.join("testdata/measured-brdf/cardboard_rgb.bsdf")).unwrap();
+        let text = std::fs::read_to_string(root.join("configs/materials/rgl-cardboard.toml"))
+            .unwrap()
+            .replace("../../testdata/measured-brdf/cardboard_rgb.bsdf", "m.bsdf");
+        let config = dir.path().join("m.toml");
+        std::fs::write(&config, text).unwrap();
+        let out = dir.path().join("out");
+        let keys = |bytes: &[u8]| -> BTreeMap<String, String> {
+            std::fs::write(dir.path().join("m.bsdf"), bytes).unwrap();
+            let args = whole_build(&config, &out);
+            plan(&args, Versions::CURRENT)
+                .unwrap()
+                .keys()
+                .into_iter()
+                .collect()
+        };
+        let base = keys(&brdf);
+        let white =
+            std::fs::read(root.join("testdata/measured-brdf/acrylic_felt_white_rgb.bsdf")).unwrap();
+        let ids = changed(&base, &keys(&white));
+        for id in [
+            "synth.measured",
+            "resample.measured",
+            "preview.render-initial",
+        ] {
+            assert!(ids.contains(&id.to_owned()), "{id}: {ids:?}");
+        }
+        // The truth a render is compared with reads the file by its absolute path (the
+        // stage's config lies in `.build/inputs/`) and is keyed by its content.
+        let cfg = btf_synth::MaterialConfig::load(&config).unwrap();
+        let input = inputs::truth(&config, &out, "preview.render-initial", &cfg).unwrap();
+        assert!(
+            input
+                .text
+                .contains(&format!("{}", dir.path().join("m.bsdf").display()))
+        );
+        assert!(
+            input.key.contains("file ") && !input.key.contains("m.bsdf"),
+            "{}",
+            input.key
+        );
+    }
+
     #[test]
     fn bands_from_two_splits_still_cover_the_rows() {
         // Sorted by start: an old split into 0..8 and 8..12 beside a new 0..5, 5..11, 11..16;

@@ -690,7 +690,7 @@ impl Planner<'_> {
             let id = format!("preview.{name}");
             let mut given = None;
             if let (true, Some(cfg)) = (truth, self.synthetic) {
-                let input = super::inputs::truth(out, &id, cfg)?;
+                let input = super::inputs::truth(a.config, out, &id, cfg)?;
                 args.extend([
                     Arg::Setting("--truth".into()),
                     Arg::Path(input.file.clone()),

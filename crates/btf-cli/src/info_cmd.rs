@@ -162,11 +162,20 @@ fn print_config(c: &MaterialConfig) {
     if !c.description.is_empty() {
         println!("  {}", c.description);
     }
-    for st in &s.states {
-        println!(
-            "  state '{}': {:?}, brush angle {} deg, lean {} deg",
-            st.name, st.kind, st.brush_angle_deg, st.lean_deg
-        );
+    if let btf_synth::config::MaterialSpec::Measured(m) = &s.material {
+        let what = m.brdf.as_ref().map_or("", |b| b.description.as_str());
+        println!("  material: measured BRDF '{}' ({what})", m.file);
+        for st in &s.states {
+            println!("  state '{}': {:?}", st.name, st.kind);
+        }
+    } else {
+        println!("  material: the analytic fibre model");
+        for st in &s.states {
+            println!(
+                "  state '{}': {:?}, brush angle {} deg, lean {} deg",
+                st.name, st.kind, st.brush_angle_deg, st.lean_deg
+            );
+        }
     }
     println!(
         "  sample: {:?} mm, {:?} texels",

@@ -89,7 +89,23 @@ pub fn truth_rgb<'a>(
         0.5 * m.sample.size_mm[0] / w as f64,
         0.5 * m.sample.size_mm[1] / h as f64,
     ];
+    // A measured material is the same at every point of the sample: one table serves every
+    // texel (its area average is its value), computed once instead of per texel.
+    let uniform: Option<Vec<[f64; 3]>> = material.measured.is_some().then(|| {
+        let here = material.local(state, [0.0, 0.0]);
+        dirs.iter()
+            .flat_map(|view| dirs.iter().map(move |light| (view, light)))
+            .map(|(view, light)| {
+                material
+                    .pair(*light, *view)
+                    .map_or([0.0; 3], |pair| material.rho_pair(&here, &pair))
+            })
+            .collect()
+    });
     Ok(Box::new(move |t| {
+        if let Some(table) = &uniform {
+            return Ok(table.clone());
+        }
         let p = btf_resample::texel_centre(m, t);
         let n = match truth {
             Truth::Area => AREA_SUPERSAMPLING,

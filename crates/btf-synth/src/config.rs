@@ -2,10 +2,12 @@
 //! material, its states, the sample plane and how to capture it.
 
 use crate::material::{FibreMaterial, FibreState, MaterialParams};
+use crate::measured::MeasuredBrdf;
 use crate::relief::ReliefSettings;
 use btf_capture::{ExrCompression, PixelType, SamplePlane};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use std::sync::Arc;
 
 /// A material config with a synthetic section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -38,8 +40,8 @@ pub struct MaterialConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SyntheticSection {
-    /// Appearance parameters.
-    pub material: MaterialParams,
+    /// The material: the analytic fibre model's parameters, or a measured BRDF.
+    pub material: MaterialSpec,
     /// Fibre states, each captured separately.
     pub states: Vec<FibreState>,
     /// The sample plane.
@@ -49,6 +51,81 @@ pub struct SyntheticSection {
     pub relief: Option<ReliefSettings>,
     /// The simulated acquisition.
     pub capture: CaptureSettings,
+}
+
+/// `[synthetic.material]`: the analytic fibre material (`kind = "fibre"`, the default: its
+/// parameters) or a measured one (`kind = "measured"`, `file` an RGB tensor file of the RGL
+/// database, relative to the config's folder), uniform over the sample.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MaterialSpec {
+    /// The analytic model.
+    Fibre(MaterialParams),
+    /// A measured BRDF.
+    Measured(MeasuredSpec),
+}
+
+/// A measured material: its file, and the BRDF read from it when the config was loaded.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeasuredSpec {
+    /// `"measured"`.
+    pub kind: String,
+    /// The tensor file, relative to the config's folder (or absolute).
+    pub file: String,
+    /// Seed of the relief, where the sample has one (a measured material has no noise).
+    #[serde(default)]
+    pub seed: u64,
+    /// The BRDF, read by [`MaterialConfig::parse`].
+    #[serde(skip)]
+    pub brdf: Option<Arc<MeasuredBrdf>>,
+}
+
+impl PartialEq for MeasuredSpec {
+    fn eq(&self, other: &Self) -> bool {
+        (&self.kind, &self.file, self.seed) == (&other.kind, &other.file, other.seed)
+    }
+}
+
+impl MaterialSpec {
+    /// The seed of the material's noise fields (and of the relief).
+    pub fn seed(&self) -> u64 {
+        match self {
+            Self::Fibre(p) => p.seed,
+            Self::Measured(m) => m.seed,
+        }
+    }
+}
+
+impl Serialize for MaterialSpec {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Fibre(p) => p.serialize(s),
+            Self::Measured(m) => m.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for MaterialSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let mut table = toml::Table::deserialize(d)?;
+        match table.get("kind").map(|k| k.as_str()) {
+            Some(Some("measured")) => MeasuredSpec::deserialize(toml::Value::Table(table))
+                .map(Self::Measured)
+                .map_err(D::Error::custom),
+            None | Some(Some("fibre")) => {
+                table.remove("kind");
+                MaterialParams::deserialize(toml::Value::Table(table))
+                    .map(Self::Fibre)
+                    .map_err(D::Error::custom)
+            }
+            Some(_) => Err(D::Error::custom(format!(
+                "`kind` is {}, expected \"fibre\" (the analytic model, the default) or \
+                 \"measured\"",
+                table["kind"]
+            ))),
+        }
+    }
 }
 
 /// How the simulated device captures the sample.
@@ -110,7 +187,16 @@ impl MaterialConfig {
 
     /// Parses and checks config text; `path` is for messages.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let config: Self = btf_core::toml_file::parse(text, path, "material config")?;
+        let mut config: Self = btf_core::toml_file::parse(text, path, "material config")?;
+        if let MaterialSpec::Measured(m) = &mut config.synthetic.material {
+            let file = path.parent().unwrap_or(Path::new(".")).join(&m.file);
+            let brdf = MeasuredBrdf::load(&file).map_err(|e| ConfigError::Field {
+                path: path.to_owned(),
+                field: "synthetic.material.file".into(),
+                message: e.to_string(),
+            })?;
+            m.brdf = Some(Arc::new(brdf));
+        }
         config
             .check()
             .map_err(|(field, message)| ConfigError::Field {
@@ -123,9 +209,23 @@ impl MaterialConfig {
 
     /// The analytic material this config describes.
     pub fn material(&self) -> FibreMaterial {
+        let (params, measured) = match &self.synthetic.material {
+            MaterialSpec::Fibre(p) => (p.clone(), None),
+            MaterialSpec::Measured(m) => (MaterialParams::neutral(m.seed), m.brdf.clone()),
+        };
         FibreMaterial {
-            params: self.synthetic.material.clone(),
+            params,
             states: self.synthetic.states.clone(),
+            measured,
+        }
+    }
+
+    /// The measured material's file as the config names it, resolved against the config's
+    /// folder `base`; `None` for the analytic material.
+    pub fn measured_file(&self, base: &Path) -> Option<std::path::PathBuf> {
+        match &self.synthetic.material {
+            MaterialSpec::Measured(m) => Some(base.join(&m.file)),
+            MaterialSpec::Fibre(_) => None,
         }
     }
 
@@ -144,6 +244,18 @@ impl MaterialConfig {
         self.material()
             .check()
             .map_err(|e| (format!("synthetic.{}", e.field), e.message))?;
+        if matches!(self.synthetic.material, MaterialSpec::Measured(_))
+            && self.synthetic.states.len() != 1
+        {
+            return Err((
+                "synthetic.states".into(),
+                format!(
+                    "{} states, expected 1: a measured material has one look (its fibre \
+                     fields are not used)",
+                    self.synthetic.states.len()
+                ),
+            ));
+        }
         let s = &self.synthetic.sample;
         if !s.size_mm.iter().all(|x| x.is_finite() && *x > 0.0) {
             return Err((

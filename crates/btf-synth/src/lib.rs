@@ -1,7 +1,9 @@
 //! Ground truth: an analytic micro-fibre material whose reflectance is known exactly at any
 //! (position, view, light, state) ([`material`], with every formula in its docs), and a
 //! simulator that renders it into a DOME II capture set exactly as the device would see it
-//! ([`simulate`]), driven by the `[synthetic]` section of a material config ([`config`]).
+//! ([`simulate`]), driven by the `[synthetic]` section of a material config ([`config`]);
+//! or, in place of the analytic material, a real one measured by a gonio-photometer
+//! ([`measured`]: the RGL database's tensor files).
 //!
 //! It depends on btf-core and btf-capture (it writes what a lab would hand over), and on no
 //! stage crate: its physics must stay independent of the code it checks. Never tune the
@@ -19,6 +21,7 @@ pub const ALGORITHM_VERSION: u32 = 2;
 
 pub mod config;
 pub mod material;
+pub mod measured;
 pub mod noise;
 pub mod relief;
 pub mod simulate;

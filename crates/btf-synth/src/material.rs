@@ -111,12 +111,36 @@ pub struct FibreState {
 pub const MAX_LEAN_DEG: f64 = 85.0;
 
 /// The material: parameters, states and the sample's size.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct FibreMaterial {
     /// Appearance parameters.
     pub params: MaterialParams,
     /// The states, in order.
     pub states: Vec<FibreState>,
+    /// A measured BRDF that replaces the analytic model everywhere on the sample (the
+    /// parameters then only seed the relief).
+    pub measured: Option<std::sync::Arc<crate::measured::MeasuredBrdf>>,
+}
+
+impl MaterialParams {
+    /// Valid parameters that say nothing: those of a material whose reflectance is
+    /// measured ([`FibreMaterial::measured`]), with the seed of its relief.
+    pub fn neutral(seed: u64) -> Self {
+        Self {
+            seed,
+            fibre_colour_a: [0.5; 3],
+            fibre_colour_b: [0.5; 3],
+            base_albedo: [0.5; 3],
+            colour_scale_mm: 1.0,
+            clump_size_mm: 1.0,
+            clump_brightness: 0.0,
+            fibre_roughness: 0.5,
+            optical_depth: 1.0,
+            sheen_weight: 0.0,
+            sheen_roughness: 0.5,
+            sheen_tint: 0.0,
+        }
+    }
 }
 
 /// What the material looks like at one point in one state.
@@ -215,6 +239,15 @@ impl FibreMaterial {
         // noise with no meaningful direction; the limit there depends on the path of
         // approach, and the normal is the symmetric choice (it keeps reciprocity and
         // rotation invariance exact).
+        if let Some(m) = &self.measured {
+            return Some(DirectionPair {
+                wi,
+                wo,
+                h: DVec3::Z,
+                sheen: 0.0,
+                measured: Some(m.rho(wi, wo)),
+            });
+        }
         let sum = wi + wo;
         let h = if sum.length_squared() < 1e-18 {
             DVec3::Z
@@ -225,13 +258,28 @@ impl FibreMaterial {
         let r = self.params.sheen_roughness;
         let d_sheen = (2.0 + 1.0 / r) * sin_h.powf(1.0 / r) / (2.0 * PI);
         let sheen = self.params.sheen_weight * d_sheen / (4.0 * (mu_i + mu_o - mu_i * mu_o));
-        Some(DirectionPair { wi, wo, h, sheen })
+        Some(DirectionPair {
+            wi,
+            wo,
+            h,
+            sheen,
+            measured: None,
+        })
     }
 
     /// `rho` for an already evaluated local fibre and direction pair: the same value as
     /// [`Self::rho_local`], cheaper where many fibres share one pair (an area average).
     pub fn rho_pair(&self, local: &LocalFibre, pair: &DirectionPair) -> [f64; 3] {
-        let DirectionPair { wi, wo, h, sheen } = *pair;
+        let DirectionPair {
+            wi,
+            wo,
+            h,
+            sheen,
+            measured,
+        } = *pair;
+        if let Some(rho) = measured {
+            return rho;
+        }
         let (mu_i, mu_o) = (wi.z, wo.z);
         let p = &self.params;
         let t = local.tangent;
@@ -276,6 +324,8 @@ pub struct DirectionPair {
     wo: DVec3,
     h: DVec3,
     sheen: f64,
+    /// A measured material's `rho` (the same at every point of the sample).
+    measured: Option<[f64; 3]>,
 }
 
 /// Why a material description is unusable.

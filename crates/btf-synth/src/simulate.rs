@@ -160,7 +160,7 @@ impl Plan {
                 .synthetic
                 .relief
                 .as_ref()
-                .map(|r| Relief::new(r, config.synthetic.material.seed)),
+                .map(|r| Relief::new(r, config.synthetic.material.seed())),
         })
     }
 

@@ -35,6 +35,19 @@ fn expected_radiance(
     x: f64,
     y: f64,
 ) -> [f64; 3] {
+    expected_radiance_of(m, idx, x, y, &|q, to_light, to_cam| {
+        plan.material.rho(state, q, to_light, to_cam)
+    })
+}
+
+/// [`expected_radiance`] for the reflectance `rho(position, to_light, to_viewer)`.
+fn expected_radiance_of(
+    m: &Manifest,
+    idx: [usize; 3],
+    x: f64,
+    y: f64,
+    rho: &dyn Fn([f64; 2], DVec3, DVec3) -> [f64; 3],
+) -> [f64; 3] {
     let [rot, cam_idx, led_idx] = idx;
     let cam = &m.device.cameras[cam_idx];
     let led = &m.device.leds[led_idx];
@@ -73,9 +86,7 @@ fn expected_radiance(
     let to_light = [l[0] - hit[0], l[1] - hit[1], l[2] - hit[2]];
     let to_cam = [c[0] - hit[0], c[1] - hit[1], c[2] - hit[2]];
     let d2: f64 = to_light.iter().map(|v| v * v).sum();
-    let rho = plan
-        .material
-        .rho(state, [q.x, q.y], to_sample(to_light), to_sample(to_cam));
+    let rho = rho([q.x, q.y], to_sample(to_light), to_sample(to_cam));
     std::array::from_fn(|k| rho[k] * led.intensity_rgb[k] / d2)
 }
 
@@ -269,4 +280,61 @@ fn clipped_half_pixels_equal_the_recorded_saturation_level() {
     let m = Manifest::load(&dir.path().join("along/manifest.toml")).unwrap();
     let report = btf_capture::validate_images(&m, || {});
     assert!(report.n_saturated > 0, "{report}");
+}
+
+/// A measured material (the RGL green felt) in place of the analytic one: every pixel is the
+/// file's BRDF, read here on its own, at the LED's direction as the incident one and the
+/// camera's as the outgoing one, times the LED's irradiance; uniform over the sample.
+#[test]
+fn a_measured_material_renders_its_brdf_with_the_light_as_the_incident_direction() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let config_path = root.join("configs/materials/rgl-felt-green.toml");
+    let text = std::fs::read_to_string(&config_path)
+        .unwrap()
+        .replace("turntable_steps = 4", "turntable_steps = 2")
+        .replace("image_size = [48, 48]", "image_size = [12, 12]")
+        .replace("supersampling = 2", "supersampling = 1")
+        .replace("pixel_type = \"half\"", "pixel_type = \"float\"");
+    let config = MaterialConfig::parse(&text, &config_path).unwrap();
+    let plan = Plan::new(&config, &config_path).unwrap();
+    let brdf = btf_synth::measured::MeasuredBrdf::load(
+        &root.join("testdata/measured-brdf/acrylic_felt_green_rgb.bsdf"),
+    )
+    .unwrap();
+    let manifest = plan.manifest(0, Path::new("/unused"));
+    let (mut checked, mut covered) = (0, 0);
+    for idx in [[0, 0, 0], [1, 4, 57], [0, 10, 197], [1, 7, 120], [0, 2, 3]] {
+        let image = plan.render_image(0, idx[0], idx[1], idx[2]);
+        for y in 0..12 {
+            for x in 0..12 {
+                let want = expected_radiance_of(
+                    &manifest,
+                    idx,
+                    x as f64 + 0.5,
+                    y as f64 + 0.5,
+                    &|_, to_light, to_cam| brdf.rho(to_light, to_cam),
+                );
+                let got = image.at(x, y);
+                for k in 0..3 {
+                    let tol = 1e-6 * want[k].abs() + 1e-12;
+                    assert!(
+                        (got[k] as f64 - want[k]).abs() <= tol,
+                        "{idx:?} ({x}, {y}): {got:?} vs {want:?}"
+                    );
+                }
+                checked += 1;
+                covered += (want[0] > 0.0) as usize;
+            }
+        }
+    }
+    assert!(covered > checked / 3, "{covered}/{checked}");
+    // Reciprocity does not hold exactly in measured data: swapping light and view changes
+    // the value, so the test above would catch the directions given the wrong way round.
+    let dir = |t: f64, p: f64| {
+        let (t, p) = (t.to_radians(), p.to_radians());
+        DVec3::new(t.sin() * p.cos(), t.sin() * p.sin(), t.cos())
+    };
+    let (l, v) = (dir(60.0, 0.0), dir(20.0, 150.0));
+    let (a, b) = (brdf.rho(l, v), brdf.rho(v, l));
+    assert!((a[1] - b[1]).abs() > 1e-3 * a[1], "{a:?} {b:?}");
 }

@@ -78,3 +78,26 @@ pub(crate) fn default_at_16(dir: &Path) -> Result<PathBuf, String> {
     .map_err(|e| e.to_string())?;
     Ok(path)
 }
+
+/// A measured material's config (`configs/materials/NAME.toml`) at 16 x 16 texels, as
+/// [`default_at_16`], its tensor file named by absolute path, written into `dir`.
+pub(crate) fn measured_at_16(dir: &Path, name: &str) -> Result<PathBuf, String> {
+    let path = root().join(format!("configs/materials/{name}.toml"));
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    if !text.contains("resolution = [64, 64]") || !text.contains("\"../../testdata/") {
+        return Err(format!(
+            "{}: expected resolution = [64, 64] and a file under ../../testdata/",
+            path.display()
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
+    let out = dir.join(format!("{name}-16.toml"));
+    let testdata = root().join("testdata");
+    std::fs::write(
+        &out,
+        text.replace("resolution = [64, 64]", "resolution = [16, 16]")
+            .replace("\"../../testdata/", &format!("\"{}/", testdata.display())),
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(out)
+}

@@ -20,7 +20,12 @@ pub(crate) fn bench(args: &[String]) -> Result<(), String> {
         Some("synth") => {}
         Some("resample") if args.iter().any(|a| a == "--relief") => return bench_relief(),
         Some("resample") if args.iter().any(|a| a == "--scale") => return bench_scale(),
-        Some("resample") => return bench_resample(args.iter().any(|a| a == "--full")),
+        Some("resample") => {
+            return bench_resample(
+                args.iter().any(|a| a == "--full"),
+                args.iter().any(|a| a == "--measured"),
+            );
+        }
         Some("compress") => return bench_compress(&args[1..]),
         Some("recolour") => return recolour::bench_recolour(),
         Some("web") => return bench_web(),

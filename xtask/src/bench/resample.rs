@@ -8,7 +8,7 @@ use std::path::Path;
 /// The interpolation methods of the resampling ablation: (label, btf resample flags). The
 /// first is the first release's scheme, the baseline every row's time is compared with.
 /// Flags: interpolation, reciprocity, quantity, prior, selection, footprint.
-pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 12] = [
+pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 16] = [
     (
         "separable (baseline)",
         ["separable", "off", "rho", "none", "fixed", "point"],
@@ -57,7 +57,35 @@ pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 12] = [
         "all: + the fit prior chosen per view ring (default)",
         ["aligned", "on", "fr", "fit", "view-rings", "area"],
     ),
+    // Each rule of the default alone on the baseline (the measured materials' rows).
+    (
+        "view blend alone (aligned)",
+        ["aligned", "off", "rho", "none", "fixed", "point"],
+    ),
+    (
+        "fit prior alone",
+        ["separable", "off", "rho", "fit", "fixed", "point"],
+    ),
+    (
+        "fit prior with its per-view-ring selection alone",
+        ["separable", "off", "rho", "fit", "view-rings", "point"],
+    ),
+    (
+        "area texels alone",
+        ["separable", "off", "rho", "none", "fixed", "area"],
+    ),
 ];
+
+/// The materials measured by a gonio-photometer (the RGL database's, rendered by the
+/// simulator as one state named `measured`): the baseline, each rule of the default alone
+/// and the default.
+pub(crate) const MEASURED: [&str; 4] = [
+    "rgl-felt-green",
+    "rgl-felt-white",
+    "rgl-cardboard",
+    "rgl-satin",
+];
+const MEASURED_METHODS: [usize; 8] = [0, 12, 3, 13, 14, 15, 1, DEFAULT_METHOD];
 
 /// The row of [`RESAMPLE_METHODS`] that is the default.
 pub(crate) const DEFAULT_METHOD: usize = 11;
@@ -79,13 +107,21 @@ pub(crate) fn resample_flags(flags: [&str; 6]) -> Vec<String> {
     .collect()
 }
 
-pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
+/// `bench resample`: every capture below (`measured_only`: the measured materials' alone).
+pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), String> {
     build_btf()?;
-    let dir = root().join("target/bench-resample");
+    let dir = root().join(if measured_only {
+        "target/bench-resample-measured"
+    } else {
+        "target/bench-resample"
+    });
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
     let config = |name: &str| {
         if name == "velvet-default" {
             return default_at_16(&dir).map(|p| p.display().to_string());
+        }
+        if MEASURED.contains(&name) {
+            return measured_at_16(&dir, name).map(|p| p.display().to_string());
         }
         Ok(root()
             .join(format!("configs/materials/{name}.toml"))
@@ -109,21 +145,33 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
     let held_out = vec![0, 4, FIT_EVERYWHERE, DEFAULT_METHOD];
     let default_only = vec![DEFAULT_METHOD];
     let mut captures: Vec<(&str, u32, f64, f64, &[usize])> = Vec::new();
-    for material in ["velvet-default", "velvet-shiny"] {
+    if !measured_only {
+        for material in ["velvet-default", "velvet-shiny"] {
+            for steps in [4, 12, 24] {
+                captures.push((material, steps, 0.0, 0.0, &all));
+            }
+        }
+        for material in ["satin-weave", "felt-mat"] {
+            for steps in [4, 24] {
+                captures.push((material, steps, 0.0, 0.0, &held_out));
+            }
+        }
+        captures.push(("velvet-default", 4, 0.02, 1e-4, &default_only));
+        if full {
+            captures.push(("dome2-full", 12, 0.0, 0.0, &default_only));
+        }
+    }
+    for material in MEASURED {
         for steps in [4, 12, 24] {
-            captures.push((material, steps, 0.0, 0.0, &all));
+            captures.push((material, steps, 0.0, 0.0, &MEASURED_METHODS));
         }
-    }
-    for material in ["satin-weave", "felt-mat"] {
-        for steps in [4, 24] {
-            captures.push((material, steps, 0.0, 0.0, &held_out));
-        }
-    }
-    captures.push(("velvet-default", 4, 0.02, 1e-4, &default_only));
-    if full {
-        captures.push(("dome2-full", 12, 0.0, 0.0, &default_only));
     }
     for &(material, steps, rel, abs, method_rows) in &captures {
+        let state = if MEASURED.contains(&material) {
+            "measured"
+        } else {
+            "along"
+        };
         let cap = dir.join("capture");
         let _ = std::fs::remove_dir_all(&cap);
         let capture_label = if rel > 0.0 {
@@ -142,7 +190,7 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
             "--out".into(),
             s(&cap),
             "--state".into(),
-            "along".into(),
+            state.into(),
             "--turntable-steps".into(),
             steps.to_string(),
             "--noise-relative".into(),
@@ -150,8 +198,8 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
             "--noise-absolute".into(),
             abs.to_string(),
         ])?;
-        let manifest = s(&cap.join("along/manifest.toml"));
-        let store = dir.join("along.resampled");
+        let manifest = s(&cap.join(state).join("manifest.toml"));
+        let store = dir.join(format!("{state}.resampled"));
         let methods: Vec<_> = method_rows.iter().map(|&i| RESAMPLE_METHODS[i]).collect();
         let (mut baseline_per_image, mut second_per_image) = (None, None);
         for (label, flags) in methods {
@@ -296,7 +344,12 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
     let ring_header: Vec<&str> = ring_header.iter().map(String::as_str).collect();
     write_named_table(&dir, "rings", &ring_header, &ring_rows)?;
     // Error against run time, one line per method (its points are the capture densities).
-    for material in ["velvet-default", "velvet-shiny"] {
+    let plotted: &[&str] = if measured_only {
+        &MEASURED
+    } else {
+        &["velvet-default", "velvet-shiny", "rgl-felt-green"]
+    };
+    for &material in plotted {
         let mut csv = String::from("method,resample_seconds,rel_rmse\n");
         for r in rows
             .iter()
@@ -317,7 +370,7 @@ pub(crate) fn bench_resample(full: bool) -> Result<(), String> {
             "method".into(),
             "--log-y".into(),
             "--title".into(),
-            format!("{material} along: error against run time (4, 12, 24 steps)"),
+            format!("{material}: error against run time (4, 12, 24 steps)"),
             "--out".into(),
             dir.join(format!("error-vs-time-{material}.png"))
                 .display()

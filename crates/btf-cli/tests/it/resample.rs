@@ -321,3 +321,69 @@ fn memory_budget_holds_on_a_capture_larger_than_the_budget_and_tiles_change_noth
         );
     }
 }
+
+/// A capture of a real material (the RGL green felt, measured by a gonio-photometer) at
+/// 16 x 16 texels and one turntable step, resampled with the default and with the first
+/// release's method (every flag named), each scored against its truth: the measured BRDF
+/// itself. Measured: 0.430 against 0.571 for the baseline (docs/resampling.md, "Measured
+/// materials"); the bounds leave 10 %.
+#[test]
+fn a_measured_felt_resamples_against_its_own_brdf_better_than_the_baseline() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = crate::common::root();
+    let config_text = std::fs::read_to_string(root.join("configs/materials/rgl-felt-green.toml"))
+        .unwrap()
+        .edit("resolution = [64, 64]", "resolution = [16, 16]")
+        .edit("turntable_steps = 4", "turntable_steps = 1")
+        .edit(
+            "\"../../testdata/",
+            &format!("\"{}/", root.join("testdata").display()),
+        );
+    let config = dir.path().join("felt.toml");
+    std::fs::write(&config, config_text).unwrap();
+    let cap = dir.path().join("cap");
+    let out = crate::common::btf(&[
+        "synth",
+        config.to_str().unwrap(),
+        "--out",
+        cap.to_str().unwrap(),
+        "--state",
+        "measured",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let manifest = cap.join("measured/manifest.toml");
+    let error = |store: &str, flags: &[&str]| -> f64 {
+        let out = resample(&manifest, &dir.path().join(store), flags);
+        assert!(out.status.success(), "{}", text(&out));
+        println!("{store}: {}", bench_value(&out, "rel_rmse_view_rings"));
+        bench_value(&out, "rel_rmse").parse().unwrap()
+    };
+    let default = error("default.resampled", &[]);
+    let baseline = error(
+        "baseline.resampled",
+        &[
+            "--interpolation",
+            "separable",
+            "--reciprocity",
+            "off",
+            "--quantity",
+            "rho",
+            "--prior",
+            "none",
+            "--selection",
+            "fixed",
+            "--footprint",
+            "point",
+        ],
+    );
+    println!("measured felt, one step: default {default:.4}, baseline {baseline:.4}");
+    assert!(default.is_finite() && default < 0.47, "default {default}");
+    assert!(
+        baseline.is_finite() && baseline < 0.63,
+        "baseline {baseline}"
+    );
+    assert!(
+        default < 0.85 * baseline,
+        "default {default}, baseline {baseline}"
+    );
+}
