@@ -523,6 +523,16 @@ mod tests {
         assert_eq!(count(&relief, "synth."), 3, "{relief:?}");
     }
 
+    /// Every stage's key in the whole build of `config` into `out`, by stage id.
+    fn plan_keys(config: &Path, out: &Path) -> BTreeMap<String, String> {
+        let args = whole_build(config, out);
+        plan(&args, Versions::CURRENT)
+            .unwrap()
+            .keys()
+            .into_iter()
+            .collect()
+    }
+
     /// A device file named by `synthetic.capture.device` is keyed by its content: one LED's
     /// intensity changed reruns every synthesis (it used to be keyed by its name only).
     #[test]
@@ -538,12 +548,7 @@ mod tests {
         let out = dir.path().join("out");
         let keys = |device: &str| -> BTreeMap<String, String> {
             std::fs::write(dir.path().join("dev.toml"), device).unwrap();
-            let args = whole_build(&config, &out);
-            plan(&args, Versions::CURRENT)
-                .unwrap()
-                .keys()
-                .into_iter()
-                .collect()
+            plan_keys(&config, &out)
         };
         let base = keys(&device);
         assert_eq!(base, keys(&device));
@@ -573,12 +578,7 @@ mod tests {
         let out = dir.path().join("out");
         let keys = |bytes: &[u8]| -> BTreeMap<String, String> {
             std::fs::write(dir.path().join("m.bsdf"), bytes).unwrap();
-            let args = whole_build(&config, &out);
-            plan(&args, Versions::CURRENT)
-                .unwrap()
-                .keys()
-                .into_iter()
-                .collect()
+            plan_keys(&config, &out)
         };
         let base = keys(&brdf);
         let white =

@@ -8,7 +8,7 @@ use std::path::Path;
 /// The interpolation methods of the resampling ablation: (label, btf resample flags). The
 /// first is the first release's scheme, the baseline every row's time is compared with.
 /// Flags: interpolation, reciprocity, quantity, prior, selection, footprint.
-pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 16] = [
+pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 15] = [
     (
         "separable (baseline)",
         ["separable", "off", "rho", "none", "fixed", "point"],
@@ -57,11 +57,8 @@ pub(crate) const RESAMPLE_METHODS: [(&str, [&str; 6]); 16] = [
         "all: + the fit prior chosen per view ring (default)",
         ["aligned", "on", "fr", "fit", "view-rings", "area"],
     ),
-    // Each rule of the default alone on the baseline (the measured materials' rows).
-    (
-        "view blend alone (aligned)",
-        ["aligned", "off", "rho", "none", "fixed", "point"],
-    ),
+    // Each rule of the default alone on the baseline (the measured materials' rows; the
+    // view blend alone is "aligned + f_r" above: the aligned blend needs f_r).
     (
         "fit prior alone",
         ["separable", "off", "rho", "fit", "fixed", "point"],
@@ -85,7 +82,7 @@ pub(crate) const MEASURED: [&str; 4] = [
     "rgl-cardboard",
     "rgl-satin",
 ];
-const MEASURED_METHODS: [usize; 8] = [0, 12, 3, 13, 14, 15, 1, DEFAULT_METHOD];
+const MEASURED_METHODS: [usize; 8] = [0, 1, 2, 3, 12, 13, 14, DEFAULT_METHOD];
 
 /// The row of [`RESAMPLE_METHODS`] that is the default.
 pub(crate) const DEFAULT_METHOD: usize = 11;

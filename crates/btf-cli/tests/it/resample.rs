@@ -7,6 +7,23 @@ use btf_synth::MaterialConfig;
 
 use crate::common::{Edit, bench_value, resample, shared_synth, synth, text};
 
+/// The first release's resampling method, every flag named (so the baseline never takes a
+/// new default).
+const FIRST_RELEASE: [&str; 12] = [
+    "--interpolation",
+    "separable",
+    "--reciprocity",
+    "off",
+    "--quantity",
+    "rho",
+    "--prior",
+    "none",
+    "--selection",
+    "fixed",
+    "--footprint",
+    "point",
+];
+
 #[test]
 fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handedness() {
     let dir = tempfile::tempdir().unwrap();
@@ -44,24 +61,7 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
     // moving fibre lobe by more than the benchmark's factor of the second release (1.73),
     // with a margin.
     let baseline_store = dir.path().join("baseline.resampled");
-    let baseline = resample(
-        &manifest,
-        &baseline_store,
-        &[
-            "--interpolation",
-            "separable",
-            "--reciprocity",
-            "off",
-            "--quantity",
-            "rho",
-            "--prior",
-            "none",
-            "--selection",
-            "fixed",
-            "--footprint",
-            "point",
-        ],
-    );
+    let baseline = resample(&manifest, &baseline_store, &FIRST_RELEASE);
     assert!(baseline.status.success(), "{}", text(&baseline));
     let base: f64 = bench_value(&baseline, "rel_rmse").parse().unwrap();
     assert!(
@@ -359,23 +359,7 @@ fn a_measured_felt_resamples_against_its_own_brdf_better_than_the_baseline() {
         bench_value(&out, "rel_rmse").parse().unwrap()
     };
     let default = error("default.resampled", &[]);
-    let baseline = error(
-        "baseline.resampled",
-        &[
-            "--interpolation",
-            "separable",
-            "--reciprocity",
-            "off",
-            "--quantity",
-            "rho",
-            "--prior",
-            "none",
-            "--selection",
-            "fixed",
-            "--footprint",
-            "point",
-        ],
-    );
+    let baseline = error("baseline.resampled", &FIRST_RELEASE);
     println!("measured felt, one step: default {default:.4}, baseline {baseline:.4}");
     assert!(default.is_finite() && default < 0.47, "default {default}");
     assert!(
