@@ -34,8 +34,10 @@
 //!   in the parabolic map (the squared distance a linear interpolant bridges), plus the
 //!   weight lost to masked vertices or to the horizon beyond the measured hull. An estimate
 //!   with `e = 0` is a measurement and wins outright (the forward one where both are). Real BTFs are only approximately
-//!   reciprocal (masking, inter-reflection, calibration), so this can be switched off, and
-//!   [`Residual`] reports how far the two estimates disagree where both are dense.
+//!   reciprocal (masking, inter-reflection, calibration), so a target view that the
+//!   measured views closely surround ([`RECIPROCAL_VIEW_PROXY`]) keeps its forward
+//!   estimate, the blend can be switched off, and [`Residual`] reports how far the two
+//!   estimates disagree where both are dense.
 //! * **The interpolated quantity** ([`Quantity`]): `rho` as measured (it contains
 //!   `cos(theta_l)`), `f_r = rho / cos(theta_l)`, `ln(f_r + 1e-5)` per channel, or the colour
 //!   model 11 channels of `f_r`. Linear `f_r` measures best (docs/benchmarks.md, "Resampling: error against run time"): `rho`
@@ -322,6 +324,17 @@ const MIN_ALIGNED_Z: f64 = 0.0871557427;
 /// Both estimates count as dense for the reciprocity residual where the view blend of each
 /// bridges at most this squared parabolic distance (about 4 degrees at the pole).
 pub const DENSE_VIEW_PROXY: f64 = 0.035 * 0.035;
+/// A target view whose view blend bridges at most this squared parabolic distance (0.1 in
+/// the map, about 11 degrees at the pole) takes its forward estimate alone: the reciprocal
+/// estimate stands in for views that are missing, and where the measured views surround the
+/// target closely the forward estimate is better than the data's reciprocity. Measured
+/// materials are reciprocal only to 3 to 11 % RMS (the RGL felts, cardboard and satin
+/// against their own swapped directions below 70 degrees, docs/resampling.md), more than the
+/// forward estimate's error near the measured views (1 to 2 % at the zenith ring): blending
+/// the reciprocal estimate there made the cardboard's zenith ring 4.7 times worse than the
+/// first release's method at 24 turntable steps, and 0.72 times with this bound. (Any bound
+/// from 0.01 to 0.05 measures the same within 2 %: it is not a tuned peak.)
+pub const RECIPROCAL_VIEW_PROXY: f64 = 0.01;
 
 /// One texel's measurements, in the texel's own frame.
 pub struct TexelCapture<'a> {
@@ -1002,7 +1015,8 @@ pub(crate) fn reciprocal_weights(e_fwd: f64, e_rec: f64) -> (f64, f64) {
 }
 
 /// Blends each forward estimate with its reciprocal, weighted by their error proxies, in
-/// place; returns the residual between the two where both are dense. The reciprocal
+/// place, at the target views the measured views do not closely surround
+/// ([`RECIPROCAL_VIEW_PROXY`]); returns the residual between the two where both are dense. The reciprocal
 /// estimate of (i, j) is the forward estimate of (j, i), rescaled from cos(theta_i) to
 /// cos(theta_j).
 fn reciprocal_blend(
@@ -1038,6 +1052,9 @@ fn reciprocal_blend(
     // Each pair of targets (i, j) and (j, i) blended from their two forward estimates, in
     // place (no copy of the forward estimates is needed: each pair reads only its own two).
     let blended = |f: [f64; 3], rec: [f64; 3], a: usize, r: usize| -> [f64; 3] {
+        if view_proxy[a / n] <= RECIPROCAL_VIEW_PROXY && proxies[a].is_finite() {
+            return f;
+        }
         let (w_fwd, w_rec) = reciprocal_weights(exact(proxies[a]), exact(proxies[r]));
         std::array::from_fn(|c| (w_fwd * f[c] + w_rec * rec[c]) / (w_fwd + w_rec))
     };
@@ -1300,6 +1317,41 @@ mod tests {
         };
         let (_, _, result) = run(&views, &set_of_view, &sets, &fibre_lobe, off);
         assert_eq!(result.residual.n, 0);
+    }
+
+    #[test]
+    fn a_target_view_among_the_measured_views_keeps_its_forward_estimate() {
+        // On data that is not reciprocal, the reciprocal estimate carries the mismatch; at the
+        // zenith, which the zenith camera measures from every rotation, the forward estimate
+        // alone is kept, while between the cameras' arcs the reciprocal estimate still counts.
+        let (views, set_of_view, sets) = dome(4);
+        let skewed = |v: DVec3, l: DVec3| fibre_lobe(v, l).map(|x| x * (1.0 + 0.5 * (1.0 - v.z)));
+        let on = Interpolation::SECOND_RELEASE;
+        let off = Interpolation {
+            reciprocity: false,
+            ..on
+        };
+        let (with, truth, _) = run(&views, &set_of_view, &sets, &skewed, on);
+        let (without, _, _) = run(&views, &set_of_view, &sets, &skewed, off);
+        let grid = AngularGrid::ubo151().unit_vectors();
+        let n = grid.len();
+        let zenith = grid.iter().position(|d| d.z > 1.0 - 1e-9).unwrap();
+        let row = |v: &[[f64; 3]], i: usize| v[i * n..(i + 1) * n].to_vec();
+        assert_eq!(row(&with, zenith), row(&without, zenith));
+        // The target view farthest from every measured view, between the arcs, still blends
+        // the reciprocal estimate in.
+        let nearest = |d: DVec3| views.iter().map(|v| v.dot(d)).fold(f64::MIN, f64::max);
+        let between = (0..n)
+            .filter(|&i| grid[i].z > 0.5)
+            .min_by(|&a, &b| nearest(grid[a]).total_cmp(&nearest(grid[b])))
+            .unwrap();
+        assert_ne!(row(&with, between), row(&without, between));
+        let err = |v: &[[f64; 3]]| rel_rmse(&row(v, between), &row(&truth, between));
+        println!(
+            "between the arcs: with {:.4}, without {:.4}",
+            err(&with),
+            err(&without)
+        );
     }
 
     /// A glossy lobe narrower than the LED spacing (a Phong lobe of exponent 400 about a

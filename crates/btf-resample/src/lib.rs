@@ -18,7 +18,7 @@
 /// that changes the resampled store never reuses a cached one. Bump it with any change to the output;
 /// `crates/btf-cli/tests/it/stage_versions.rs` pins a fingerprint of a small fixed input's
 /// output next to it and fails until both are updated together.
-pub const ALGORITHM_VERSION: u32 = 4;
+pub const ALGORITHM_VERSION: u32 = 5;
 
 pub mod fit;
 pub mod interpolate;

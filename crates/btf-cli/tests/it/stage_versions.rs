@@ -14,14 +14,14 @@ const PINNED: [(&str, u32, &str); 5] = [
     // Version 2: each state's config copy beside its manifest, its noise seeded by its
     // name (this input is noise-free: the same images).
     ("synth", 2, "278610462ae1ba1a"),
-    // Version 4: the prior chosen per view ring (the default), the texel table's
-    // `prior_rings` column.
-    ("resample", 4, "8305bfb17615c3c3"),
+    // Version 5: the reciprocal estimate left out at target views the measured views closely
+    // surround (`interpolate::RECIPROCAL_VIEW_PROXY`).
+    ("resample", 5, "290b743f532c0362"),
     (
         "compress",
         // Its input is resample's output: resample 2 (area texels, the fit prior), 3 (a
         // shorter fit, small footprints supersampled) and 4 (the prior per view ring)
-        // changed it. Version 2: the same factors on any number of threads (last bits, not
+        // changed it (5, the reciprocal estimate's bound, not in this figure). Version 2: the same factors on any number of threads (last bits, not
         // this figure).
         2,
         "1.7451e6/-3.1547e6,7.0435e2/-5.9138e4,5.4913e4/5.2281e5",
