@@ -135,6 +135,7 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
     let mut rows = Vec::new();
     let mut ring_rows = Vec::new();
     let mut floor_rows = Vec::new();
+    let mut aim_rows = Vec::new();
     // (material, steps, relative noise, absolute noise, the rows of RESAMPLE_METHODS run)
     let all: Vec<usize> = (0..RESAMPLE_METHODS.len()).collect();
     // The held-out materials: the baseline, the second release, the fit prior everywhere
@@ -199,6 +200,8 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
         let store = dir.join(format!("{state}.resampled"));
         let methods: Vec<_> = method_rows.iter().map(|&i| RESAMPLE_METHODS[i]).collect();
         let (mut baseline_per_image, mut second_per_image) = (None, None);
+        // (overall, view rings, light rings) of the baseline and of the default, for the aims.
+        let (mut baseline_errors, mut default_errors) = (None, None);
         for (label, flags) in methods {
             let mut args = vec![
                 "resample".into(),
@@ -226,6 +229,12 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
                 rings(&get("rel_rmse_light_rings")),
             );
             let overall = get("rel_rmse").parse::<f64>().unwrap_or(f64::NAN);
+            if label.contains("baseline") {
+                baseline_errors = Some((overall, views.clone(), lights.clone()));
+            }
+            if label.contains("(default)") {
+                default_errors = Some((overall, views.clone(), lights.clone()));
+            }
             let worst_view = views
                 .iter()
                 .filter_map(|(_, e)| e.parse::<f64>().ok())
@@ -269,6 +278,9 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
             ring_row.extend(views.iter().map(|(_, e)| e.clone()));
             ring_row.extend(lights.iter().map(|(_, e)| e.clone()));
             ring_rows.push(ring_row);
+        }
+        if let (Some(base), Some(default)) = (&baseline_errors, &default_errors) {
+            aim_rows.push(aim_row(&capture_label, steps, base, default));
         }
         if rel == 0.0 {
             // Where the default method's error comes from.
@@ -331,6 +343,15 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
         "fit alone (no interpolation)",
     ];
     let floor_md = write_named_table(&dir, "floor", &floor_header, &floor_rows)?;
+    let aims_header = [
+        "capture",
+        "default / baseline overall",
+        "aim",
+        "worst view ring / baseline's",
+        "worst light ring / baseline's",
+        "rings more than 5 % worse than the baseline",
+    ];
+    let aims_md = write_named_table(&dir, "aims", &aims_header, &aim_rows)?;
     // Per view and light ring, for the CSV only (the rings of the UBO151 grid).
     let thetas = [
         "0", "11", "23.5", "30", "37.5", "45", "52.5", "60", "67.5", "75",
@@ -375,10 +396,57 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
         ])?;
     }
     println!(
-        "\n{md}\n{floor_md}\nwritten: {} (and floor.md, rings.csv, error-vs-time-*.png)",
+        "\n{md}\n{floor_md}\n{aims_md}\nwritten: {} (and floor.md, aims.md, rings.csv, error-vs-time-*.png)",
         dir.join("report.md").display()
     );
     Ok(())
+}
+
+/// Errors of one method: overall, and (theta, error) per view ring and per light ring.
+type Errors = (f64, Vec<(String, String)>, Vec<(String, String)>);
+
+/// The aims of the resampling issue for one capture: the default at most 0.8 times the
+/// baseline overall at 4 turntable steps and 0.9 times at 24, and no view or light ring
+/// worse than the baseline's by more than 5 %.
+fn aim_row(capture: &str, steps: u32, base: &Errors, default: &Errors) -> Vec<String> {
+    let ratio = default.0 / base.0;
+    let aim = match steps {
+        4 => Some(0.8),
+        24 => Some(0.9),
+        _ => None,
+    };
+    // The worst ring's ratio against the baseline's same ring, and how many exceed 1.05.
+    let rings = |d: &[(String, String)], b: &[(String, String)]| -> (String, usize) {
+        let ratios: Vec<(String, f64)> = d
+            .iter()
+            .zip(b)
+            .filter_map(|((t, e), (_, be))| {
+                Some((t.clone(), e.parse::<f64>().ok()? / be.parse::<f64>().ok()?))
+            })
+            .collect();
+        let over = ratios.iter().filter(|(_, r)| *r > 1.05).count();
+        let worst = ratios
+            .iter()
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(t, r)| format!("{r:.2} ({t} deg)"))
+            .unwrap_or_default();
+        (worst, over)
+    };
+    let (worst_view, over_view) = rings(&default.1, &base.1);
+    let (worst_light, over_light) = rings(&default.2, &base.2);
+    vec![
+        capture.to_owned(),
+        format!("{ratio:.3}"),
+        aim.map(|a| format!("{a} ({})", if ratio <= a { "met" } else { "missed" }))
+            .unwrap_or_else(|| "-".into()),
+        worst_view,
+        worst_light,
+        format!(
+            "{} of {}",
+            over_view + over_light,
+            default.1.len() + default.2.len()
+        ),
+    ]
 }
 
 /// `bench resample --scale`: see HELP. The tile counts are those `btf resample`'s cost model
