@@ -475,7 +475,7 @@ pub(crate) const MIN_COVERED_PIXELS: usize = 16;
 pub(crate) const MAX_SUPERSAMPLES: usize = 4;
 
 /// Why a sample is masked.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Masked {
     Outside,
     NonFinite,
@@ -625,9 +625,27 @@ impl Geometry<'_> {
         let Some([bi0, bi1, bj0, bj1]) = block else {
             return self.supersampled(quad, px, taps);
         };
-        let w = 1.0 / n as f64;
-        taps.extend(covered.map(|(i, j)| (i, j, w)));
-        Ok(self.block_on_sample([bi0 as f64, bi1 as f64 + 1.0, bj0 as f64, bj1 as f64 + 1.0]))
+        if self.block_on_sample([bi0 as f64, bi1 as f64 + 1.0, bj0 as f64, bj1 as f64 + 1.0]) {
+            let w = 1.0 / n as f64;
+            taps.extend(covered.map(|(i, j)| (i, j, w)));
+            return Ok(true);
+        }
+        // The block reaches past the sample's edge: a texel at the border of a crop that
+        // reaches the sample's edge, whose outer pixels straddle it. Its pixels that see only
+        // the sample are its sample (masking the whole texel lost every view of the border
+        // texels: 0.74 against 0.15 inside, `docs/resampling.md`); with none, it is masked.
+        let pixel_on = |&(i, j): &(usize, usize)| {
+            self.block_on_sample([i as f64, i as f64 + 1.0, j as f64, j as f64 + 1.0])
+        };
+        let kept = covered.clone().filter(pixel_on).count();
+        if kept == 0 {
+            let w = 1.0 / n as f64;
+            taps.extend(covered.map(|(i, j)| (i, j, w)));
+            return Ok(false);
+        }
+        let w = 1.0 / kept as f64;
+        taps.extend(covered.filter(pixel_on).map(|(i, j)| (i, j, w)));
+        Ok(true)
     }
 
     /// The mean of bilinear samples on a grid over the projected square `quad`, at most a
@@ -659,27 +677,89 @@ impl Geometry<'_> {
                 + u * v * quad[2]
                 + (1.0 - u) * v * quad[3]
         };
-        let weight = 1.0 / (ku * kv) as f64;
-        let mut block = [
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        ];
-        let start = taps.len();
-        for s in 0..ku * kv {
-            let Some((four, [x0, y0])) = self.bilinear_taps(point(s), weight) else {
-                taps.truncate(start);
-                return Err(Masked::Outside);
-            };
-            taps.extend(four);
-            block = [
-                block[0].min(x0),
-                block[1].max(x0 + 2.0),
-                block[2].min(y0),
-                block[3].max(y0 + 2.0),
-            ];
+        // Each bilinear sample with whether its four pixels see only the sample.
+        // (On the stack: this runs for every texel of every view.)
+        let mut all = [([(0, 0, 0.0); 4], false); MAX_SUPERSAMPLES * MAX_SUPERSAMPLES];
+        let samples = &mut all[..ku * kv];
+        for (s, sample) in samples.iter_mut().enumerate() {
+            let (four, [x0, y0]) = self.bilinear_taps(point(s), 1.0).ok_or(Masked::Outside)?;
+            *sample = (four, self.block_on_sample([x0, x0 + 2.0, y0, y0 + 2.0]));
         }
-        Ok(self.block_on_sample(block))
+        // As for a larger footprint (`area`): at the sample's edge, the bilinear samples that
+        // see only the sample are the texel's sample; with none, it is masked.
+        let kept = samples.iter().filter(|(_, on)| *on).count();
+        let on_sample = kept > 0;
+        let weight = 1.0 / if on_sample { kept } else { samples.len() } as f64;
+        for &(four, on) in samples.iter() {
+            if on || !on_sample {
+                taps.extend(four.map(|(i, j, w)| (i, j, w * weight)));
+            }
+        }
+        Ok(on_sample)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(x0: f64, x1: f64, y0: f64, y1: f64) -> [DVec2; 4] {
+        [(x0, y0), (x1, y0), (x1, y1), (x0, y1)].map(|(x, y)| DVec2::new(x, y))
+    }
+
+    fn weight_sum(taps: &[Tap]) -> f64 {
+        taps.iter().map(|t| t.2).sum()
+    }
+
+    #[test]
+    fn a_footprint_at_the_samples_edge_keeps_the_pixels_that_see_only_the_sample() {
+        // The sample ends at x = 9.7 pixels: pixel 9 ([9, 10]) straddles its edge.
+        let on = |p: DVec2, _z: f64| p.x <= 9.7;
+        let g = Geometry {
+            width: 64.0,
+            height: 64.0,
+            on_sample: &on,
+            z: 0.0,
+        };
+        // A texel square from 4.2 to 9.7 along x covers the centres of pixels 4 to 9 in six
+        // rows: pixel 9's column is left out, the rest is the texel's sample.
+        let quad = square(4.2, 9.7, 20.2, 26.2);
+        let mut taps = Vec::new();
+        assert_eq!(g.area(quad, DVec2::new(7.0, 23.2), &mut taps), Ok(true));
+        assert_eq!(taps.len(), 5 * 6);
+        assert!(taps.iter().all(|&(i, _, _)| (4..=8).contains(&i)));
+        assert!((weight_sum(&taps) - 1.0).abs() < 1e-12);
+        // A footprint whose every pixel straddles or leaves the sample is masked.
+        let off = |p: DVec2, _z: f64| p.x <= 3.0;
+        let g_off = Geometry {
+            on_sample: &off,
+            ..g
+        };
+        taps.clear();
+        assert_eq!(
+            g_off.area(quad, DVec2::new(7.0, 23.2), &mut taps),
+            Ok(false)
+        );
+        // A small footprint (under 16 pixels: bilinear samples over the square) keeps the
+        // samples whose four pixels see only the sample.
+        let edge6 = |p: DVec2, _z: f64| p.x <= 6.0;
+        let g6 = Geometry {
+            on_sample: &edge6,
+            ..g
+        };
+        let small = square(4.2, 7.7, 20.2, 22.2);
+        taps.clear();
+        assert_eq!(g6.area(small, DVec2::new(6.0, 21.2), &mut taps), Ok(true));
+        assert!(!taps.is_empty() && taps.iter().all(|&(i, _, _)| i + 1 <= 6));
+        assert!((weight_sum(&taps) - 1.0).abs() < 1e-12);
+        // Inside the sample, every covered pixel counts, equally.
+        let everywhere = |_: DVec2, _z: f64| true;
+        let g_in = Geometry {
+            on_sample: &everywhere,
+            ..g
+        };
+        taps.clear();
+        assert_eq!(g_in.area(quad, DVec2::new(7.0, 23.2), &mut taps), Ok(true));
+        assert_eq!(taps.len(), 6 * 6);
     }
 }

@@ -85,8 +85,11 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
     // texel's sub-texel detail a point truth counts as error).
     assert!(zenith < 0.06, "relative RMSE at the zenith view {zenith}");
 
-    // Without a margin (the material is the whole sample), grazing footprints of the edge
-    // texels leave the sample and are masked, and the edge texels measure worse.
+    // Without a margin (the material is the whole sample, as a lab's crop often is), the
+    // border texels' outer pixels straddle the sample's edge: those pixels are left out of
+    // the footprint, not the whole texel (which lost every view of the border texels: 0.74
+    // against 0.15 inside, docs/resampling.md), so no target is empty and the edge texels
+    // measure within 30 % of the central ones (measured 1.09x).
     std::fs::create_dir_all(dir.path().join("bare")).unwrap();
     let bare = synth(&dir.path().join("bare"), "along", |t| {
         t.edit("margin_mm = 4.0", "margin_mm = 0.0")
@@ -94,8 +97,19 @@ fn default_capture_resamples_within_the_error_threshold_and_keeps_azimuth_handed
     let bare_out = resample(&bare, &dir.path().join("bare.resampled"), &[]);
     assert!(bare_out.status.success(), "{}", text(&bare_out));
     let bare_edge: f64 = bench_value(&bare_out, "rel_rmse_edge").parse().unwrap();
-    println!("edge texels: {edge:.4} with the margin, {bare_edge:.4} without");
-    assert!(bare_edge > edge * 1.1, "{bare_edge} against {edge}");
+    let bare_central: f64 = bench_value(&bare_out, "rel_rmse_interior").parse().unwrap();
+    println!(
+        "edge texels: {edge:.4} with the margin, {bare_edge:.4} without (central {bare_central:.4})"
+    );
+    assert!(
+        bare_edge < 1.3 * bare_central,
+        "{bare_edge} against {bare_central}"
+    );
+    assert!(
+        text(&bare_out).contains("0.00 % empty"),
+        "{}",
+        text(&bare_out)
+    );
 
     // Azimuth handedness: fibres brushed along +x. Compare the two mirror configurations
     // (view on +x, light on -x) and (view on -x, light on +x), both measured directly (a

@@ -15,16 +15,17 @@ const PINNED: [(&str, u32, &str); 5] = [
     // name (this input is noise-free: the same images).
     ("synth", 2, "278610462ae1ba1a"),
     // Version 5: the reciprocal estimate left out at target views the measured views closely
-    // surround (`interpolate::RECIPROCAL_VIEW_PROXY`).
-    ("resample", 5, "290b743f532c0362"),
+    // surround (`interpolate::RECIPROCAL_VIEW_PROXY`); a footprint at the sample's edge keeps
+    // its pixels that see only the sample.
+    ("resample", 5, "7fbff8060a57bff0"),
     (
         "compress",
         // Its input is resample's output: resample 2 (area texels, the fit prior), 3 (a
-        // shorter fit, small footprints supersampled) and 4 (the prior per view ring)
-        // changed it (5, the reciprocal estimate's bound, not in this figure). Version 2: the same factors on any number of threads (last bits, not
-        // this figure).
+        // shorter fit, small footprints supersampled), 4 (the prior per view ring) and 5
+        // (the footprint at the sample's edge) changed it. Version 2: the same factors on
+        // any number of threads (last bits, not this figure).
         2,
-        "1.7451e6/-3.1547e6,7.0435e2/-5.9138e4,5.4913e4/5.2281e5",
+        "1.7570e6/-3.1643e6,7.5254e2/-6.0991e4,5.9333e4/5.4159e5",
     ),
     ("merge", 2, "e2af7f486cdc2d5f"),
     // Version 2: continuous brushing (the fixed input has no stroke that turns: same image).
