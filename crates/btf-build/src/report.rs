@@ -70,7 +70,7 @@ pub fn write(i: &Inputs) -> Result<()> {
     let states = states_section(i, &mut md)?;
     let mut file = MaterialFile::open(i.material)?;
     let m = file.load(&Subset::default())?;
-    let (material_bytes, raw_half) = material_section(i, &m, &mut md)?;
+    let (material_bytes, raw_half, renders) = material_section(i, &m, &mut md)?;
     let plots = singular_value_section(i, &m, &mut md)?;
     let sweep = sweep_section(i, &mut md)?;
     let report = json!({
@@ -83,6 +83,7 @@ pub fn write(i: &Inputs) -> Result<()> {
         "sweep": sweep.iter().map(|p| json!({"k_y": p.0, "seconds": p.1,
             "rel_rmse_vs_resampled": p.2, "rel_rmse_vs_truth": p.3, "bytes": p.4})).collect::<Vec<_>>(),
         "plots": plots,
+        "renders": renders,
     });
     btf_core::io::write_bytes_atomically(
         &i.out.join("report.json"),
@@ -232,7 +233,13 @@ fn states_section(i: &Inputs, md: &mut String) -> Result<Vec<Value>> {
 
 /// The material: its size on disk and on the GPU against the raw data, and each state's
 /// decoded preview. Returns (file bytes, raw half-float bytes).
-fn material_section(i: &Inputs, m: &btf_merge::Material, md: &mut String) -> Result<(u64, u64)> {
+/// The material's section: its size, previews and renders; returns its bytes, the bytes of
+/// its raw half-float data and the renders' JSON (time and error against the truth render).
+fn material_section(
+    i: &Inputs,
+    m: &btf_merge::Material,
+    md: &mut String,
+) -> Result<(u64, u64, Vec<Value>)> {
     let d = i.description;
     let material_bytes = std::fs::metadata(i.material)?.len();
     let rows = (m.header.n_views * m.header.n_lights) as u64;
@@ -272,8 +279,14 @@ fn material_section(i: &Inputs, m: &btf_merge::Material, md: &mut String) -> Res
          nap / a stroke across it):\n\n![initial](previews/render-initial.png) \
          ![along](previews/render-along.png) ![across](previews/render-across.png)\n"
     )?;
+    let mut renders = Vec::new();
     for name in ["render-initial", "render-along", "render-across"] {
         if let Some(r) = i.records.get(&format!("preview.{name}")) {
+            renders.push(json!({
+                "name": name,
+                "render_seconds": num(r, "render_seconds"),
+                "rel_rmse_vs_truth": num(r, "rel_rmse_vs_truth"),
+            }));
             writeln!(
                 md,
                 "- {name}: rendered in {} s (the log names the device: logs/preview.{name}.log); \
@@ -339,7 +352,7 @@ fn material_section(i: &Inputs, m: &btf_merge::Material, md: &mut String) -> Res
         }
     }
     writeln!(md)?;
-    Ok((material_bytes, raw_half))
+    Ok((material_bytes, raw_half, renders))
 }
 
 /// The singular-value decay of every channel, one plot per channel over the states; the

@@ -352,6 +352,7 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
         "rings more than 5 % worse than the baseline",
     ];
     let aims_md = write_named_table(&dir, "aims", &aims_header, &aim_rows)?;
+    let build_md = measured_builds(&dir)?;
     // Per view and light ring, for the CSV only (the rings of the UBO151 grid).
     let thetas = [
         "0", "11", "23.5", "30", "37.5", "45", "52.5", "60", "67.5", "75",
@@ -396,10 +397,67 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
         ])?;
     }
     println!(
-        "\n{md}\n{floor_md}\n{aims_md}\nwritten: {} (and floor.md, aims.md, rings.csv, error-vs-time-*.png)",
+        "\n{md}\n{floor_md}\n{aims_md}\n{build_md}\nwritten: {} (and floor.md, aims.md, measured-builds.md, rings.csv, error-vs-time-*.png)",
         dir.join("report.md").display()
     );
     Ok(())
+}
+
+/// Each measured material built whole (16 x 16 texels, 4 turntable steps, the default
+/// settings): its resampling, its DFMF file against the resampled data and against the
+/// measured truth, and its default scene's render against the same scene rendered from the
+/// truth, read from the build's report. Returns the table.
+fn measured_builds(dir: &Path) -> Result<String, String> {
+    let mut rows = Vec::new();
+    for name in MEASURED {
+        let out = dir.join(format!("build-{name}"));
+        let _ = std::fs::remove_dir_all(&out);
+        let start = std::time::Instant::now();
+        btf_output(&[
+            "build".into(),
+            measured_at_16(dir, name)?.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ])?;
+        let seconds = start.elapsed().as_secs_f64();
+        let report_path = out.join("report.md");
+        let report = std::fs::read_to_string(&report_path)
+            .map_err(|e| format!("{}: {e}", report_path.display()))?;
+        let missing = |what: &str| format!("{}: no {what}", report_path.display());
+        // The states table's row: state, resample vs truth, its point truth, DFMF vs
+        // resampled, DFMF vs truth, ...
+        let state: Vec<String> = report
+            .lines()
+            .find(|l| l.starts_with("| measured |"))
+            .ok_or_else(|| missing("row of the state 'measured'"))?
+            .split('|')
+            .map(|c| c.trim().to_owned())
+            .collect();
+        let render = report
+            .lines()
+            .find(|l| l.starts_with("- render-initial:"))
+            .and_then(|l| l.rsplit(": ").next())
+            .ok_or_else(|| missing("render-initial line"))?;
+        let cell = |k: usize| state.get(k).cloned().unwrap_or_default();
+        rows.push(vec![
+            name.to_owned(),
+            cell(2),
+            cell(4),
+            cell(5),
+            render.trim().to_owned(),
+            format!("{seconds:.0}"),
+        ]);
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    let header = [
+        "material (16 x 16 texels, 4 steps)",
+        "resampled vs truth",
+        "DFMF vs resampled",
+        "DFMF vs truth",
+        "default scene's render vs the truth's render",
+        "build s",
+    ];
+    write_named_table(dir, "measured-builds", &header, &rows)
 }
 
 /// Errors of one method: overall, and (theta, error) per view ring and per light ring.
