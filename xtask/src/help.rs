@@ -31,7 +31,7 @@ Commands:
         The default material on a sample with relief (waves of 1 and 2 mm) against the
         flat sample: error per view ring through the height map and with the flat
         assumption, samples the relief hides, and the run time of both at 64 x 64.
-  bench resample [--full] [--measured]
+  bench resample [--full] [--measured | --measured-builds]
         The resampling ablation: the 'along' state of the default and the shiny material
         (configs/materials/velvet-shiny.toml) captured with 4, 12 and 24 turntable steps,
         resampled with every interpolation method (the separable baseline, each new part
@@ -42,9 +42,13 @@ Commands:
         target/bench-resample-measured/); writes target/bench-resample/report.md and .csv (seconds, time per image
         against the baseline of the same capture, relative RMSE against the analytic truth
         overall, central, edge, per view and light ring, reciprocity residual), rings.csv,
-        floor.md (where the error comes from: btf resample-floor) and one error-against-
-        run-time plot per material. With --full, also the benchmark-scale dome2-full
-        capture (about 2 GB, minutes).
+        floor.md (where the error comes from: btf resample-floor), aims.md (the default
+        against the baseline: overall at 4 and 24 steps, the worst view and light ring) and
+        one error-against-run-time plot per material; with --measured also
+        measured-builds.md: each measured material built whole at 16 x 16 texels, 4 steps
+        (resampled and DFMF against the measured truth, the default scene's render against
+        the truth's render; --measured-builds: that table alone). With --full, also the
+        benchmark-scale dome2-full capture (about 2 GB, minutes).
   bench compress [--resolution WxH | --store STATE.resampled] [--dir DIR] [--gpu] [--quick]
         Compression at scale: a resampled store of WxH texels (default 400x400, UBO2014's;
         44 GB of f32 at 151 x 151) with a known spectrum (btf make-store), then btf compress

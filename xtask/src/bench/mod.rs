@@ -20,6 +20,9 @@ pub(crate) fn bench(args: &[String]) -> Result<(), String> {
         Some("synth") => {}
         Some("resample") if args.iter().any(|a| a == "--relief") => return bench_relief(),
         Some("resample") if args.iter().any(|a| a == "--scale") => return bench_scale(),
+        Some("resample") if args.iter().any(|a| a == "--measured-builds") => {
+            return measured_builds_alone();
+        }
         Some("resample") => {
             return bench_resample(
                 args.iter().any(|a| a == "--full"),

@@ -352,7 +352,11 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
         "rings more than 5 % worse than the baseline",
     ];
     let aims_md = write_named_table(&dir, "aims", &aims_header, &aim_rows)?;
-    let build_md = measured_builds(&dir)?;
+    let build_md = if measured_only {
+        measured_builds(&dir)?
+    } else {
+        String::new()
+    };
     // Per view and light ring, for the CSV only (the rings of the UBO151 grid).
     let thetas = [
         "0", "11", "23.5", "30", "37.5", "45", "52.5", "60", "67.5", "75",
@@ -397,8 +401,22 @@ pub(crate) fn bench_resample(full: bool, measured_only: bool) -> Result<(), Stri
         ])?;
     }
     println!(
-        "\n{md}\n{floor_md}\n{aims_md}\n{build_md}\nwritten: {} (and floor.md, aims.md, measured-builds.md, rings.csv, error-vs-time-*.png)",
+        "\n{md}\n{floor_md}\n{aims_md}\n{build_md}\nwritten: {} (and floor.md, aims.md, rings.csv, error-vs-time-*.png; measured-builds.md with --measured)",
         dir.join("report.md").display()
+    );
+    Ok(())
+}
+
+/// `bench resample --measured-builds`: [`measured_builds`] alone, into
+/// target/bench-resample-measured/.
+pub(crate) fn measured_builds_alone() -> Result<(), String> {
+    build_btf()?;
+    let dir = root().join("target/bench-resample-measured");
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let md = measured_builds(&dir)?;
+    println!(
+        "\n{md}\nwritten: {}",
+        dir.join("measured-builds.md").display()
     );
     Ok(())
 }
