@@ -637,14 +637,14 @@ impl Geometry<'_> {
         let pixel_on = |&(i, j): &(usize, usize)| {
             self.block_on_sample([i as f64, i as f64 + 1.0, j as f64, j as f64 + 1.0])
         };
-        let kept = covered.clone().filter(pixel_on).count();
-        if kept == 0 {
+        let kept: Vec<(usize, usize)> = covered.clone().filter(pixel_on).collect();
+        if kept.is_empty() {
             let w = 1.0 / n as f64;
             taps.extend(covered.map(|(i, j)| (i, j, w)));
             return Ok(false);
         }
-        let w = 1.0 / kept as f64;
-        taps.extend(covered.filter(pixel_on).map(|(i, j)| (i, j, w)));
+        let w = 1.0 / kept.len() as f64;
+        taps.extend(kept.into_iter().map(|(i, j)| (i, j, w)));
         Ok(true)
     }
 

@@ -451,17 +451,20 @@ fn measured_builds(dir: &Path) -> Result<String, String> {
             .split('|')
             .map(|c| c.trim().to_owned())
             .collect();
+        // "", state, resample vs truth, its point truth, DFMF vs resampled, DFMF vs truth, ...
+        if state.len() < 6 {
+            return Err(missing("DFMF columns in the row of the state 'measured'"));
+        }
         let render = report
             .lines()
             .find(|l| l.starts_with("- render-initial:"))
             .and_then(|l| l.rsplit(": ").next())
             .ok_or_else(|| missing("render-initial line"))?;
-        let cell = |k: usize| state.get(k).cloned().unwrap_or_default();
         rows.push(vec![
             name.to_owned(),
-            cell(2),
-            cell(4),
-            cell(5),
+            state[2].clone(),
+            state[4].clone(),
+            state[5].clone(),
             render.trim().to_owned(),
             format!("{seconds:.0}"),
         ]);
